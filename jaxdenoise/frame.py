@@ -1,0 +1,164 @@
+"""The Frame: one rendered image and its auxiliary buffers (AOVs), as a JAX pytree.
+
+Every field is an (H, W, C) array (HWC; float32, except ``objectid`` which is uint32) or
+``None`` when the source lacks that buffer. ``Frame`` is a NamedTuple, hence a pytree: it
+passes through ``jax.jit``, ``jax.vmap`` (stack frames on a leading axis) and ``jax.grad``.
+
+The channel names of the tracer's EXRs (../shared/DESIGN.md) map onto the fields through
+``CHANNELS``; ``frame_from_channels`` / ``frame_to_channels`` convert both ways.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+__all__ = ["Frame", "CHANNELS", "frame_from_channels", "frame_to_channels", "FrameError",
+           "validate_frame"]
+
+
+class FrameError(ValueError):
+    """A frame or buffer that is malformed: the message names the field and the problem."""
+
+
+class Frame(NamedTuple):
+    """Colour and optional AOVs, each (H, W, C).
+
+    Attributes:
+      color: (H, W, 3) mean radiance, linear HDR.
+      albedo: (H, W, 3) reflectance at the first hit.
+      normal: (H, W, 3) shading normal at the first hit (unit length where defined).
+      depth: (H, W, 1) camera-space z of the first hit.
+      variance: (H, W, 1) variance of the pixel mean of luminance (sample variance / spp).
+      direct, indirect: (H, W, 3) colour split into direct and indirect light.
+      direct_variance, indirect_variance: (H, W, 1) their luminance variances.
+      motion: (H, W, 2) screen-space offset in pixels to the previous frame.
+      objectid: (H, W, 1) uint32 object index at the first hit.
+      roughness: (H, W, 1) material roughness at the first hit.
+    """
+
+    color: np.ndarray
+    albedo: Optional[np.ndarray] = None
+    normal: Optional[np.ndarray] = None
+    depth: Optional[np.ndarray] = None
+    variance: Optional[np.ndarray] = None
+    direct: Optional[np.ndarray] = None
+    indirect: Optional[np.ndarray] = None
+    direct_variance: Optional[np.ndarray] = None
+    indirect_variance: Optional[np.ndarray] = None
+    motion: Optional[np.ndarray] = None
+    objectid: Optional[np.ndarray] = None
+    roughness: Optional[np.ndarray] = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of the frame."""
+        return tuple(self.color.shape[-3:-1])
+
+    def present(self) -> tuple[str, ...]:
+        """Names of the fields that hold a buffer."""
+        return tuple(k for k, v in self._asdict().items() if v is not None)
+
+    def require(self, *names: str) -> None:
+        """Raise a FrameError naming every requested buffer that this frame lacks."""
+        missing = [n for n in names if getattr(self, n) is None]
+        if missing:
+            raise FrameError(f"frame lacks buffer(s) {', '.join(missing)}; "
+                             f"it has {', '.join(self.present())}")
+
+
+# field -> EXR channel names, in channel order (DESIGN.md).
+CHANNELS: dict[str, tuple[str, ...]] = {
+    "color": ("R", "G", "B"),
+    "albedo": ("albedo.R", "albedo.G", "albedo.B"),
+    "normal": ("normal.X", "normal.Y", "normal.Z"),
+    "depth": ("depth.Z",),
+    "variance": ("variance.Y",),
+    "direct": ("direct.R", "direct.G", "direct.B"),
+    "indirect": ("indirect.R", "indirect.G", "indirect.B"),
+    "direct_variance": ("direct_variance.Y",),
+    "indirect_variance": ("indirect_variance.Y",),
+    "motion": ("motion.X", "motion.Y"),
+    "objectid": ("objectid.ID",),
+    "roughness": ("roughness.Y",),
+}
+
+
+def frame_from_channels(channels: dict[str, np.ndarray]) -> Frame:
+    """Build a Frame from EXR channels named as in DESIGN.md (other channels are ignored).
+
+    A field is filled when all its channels are present; a field with only some of its channels
+    is an error naming the missing ones.
+    """
+    fields = {}
+    for field, names in CHANNELS.items():
+        have = [n for n in names if n in channels]
+        if not have:
+            continue
+        if len(have) != len(names):
+            missing = [n for n in names if n not in channels]
+            raise FrameError(f"buffer {field!r} is incomplete: missing channel(s) {missing}")
+        dtype = np.uint32 if field == "objectid" else np.float32
+        fields[field] = np.stack([np.asarray(channels[n], dtype=dtype) for n in names], axis=-1)
+    if "color" not in fields:
+        raise FrameError(f"no colour channels R, G, B among {sorted(channels)}")
+    return Frame(**fields)
+
+
+def frame_to_channels(frame: Frame) -> dict[str, np.ndarray]:
+    """The inverse of ``frame_from_channels``: field buffers split into named (H, W) channels."""
+    out = {}
+    for field, names in CHANNELS.items():
+        buf = getattr(frame, field)
+        if buf is None:
+            continue
+        buf = np.asarray(buf)
+        for i, n in enumerate(names):
+            out[n] = buf[..., i]
+    return out
+
+
+_CHANNEL_COUNT = {field: len(names) for field, names in CHANNELS.items()}
+
+
+def validate_frame(frame: Frame, *, normal_tolerance: float = 1e-2,
+                   allow_nonfinite: bool = False) -> Frame:
+    """Check a frame and raise a FrameError naming the first problem found.
+
+    Checks: every buffer is (H, W, C) with the channel count of its field and the colour's H, W;
+    float buffers are finite (unless ``allow_nonfinite``); variances are non-negative; normals
+    are unit length within ``normal_tolerance`` where they are non-zero (zero marks "no hit").
+    Returns the frame unchanged, so that ``validate_frame(f)`` can be used inline.
+    """
+    color = np.asarray(frame.color)
+    if color.ndim != 3:
+        raise FrameError(f"color must be (H, W, 3), got shape {color.shape}")
+    h, w = color.shape[:2]
+    if h < 1 or w < 1:
+        raise FrameError(f"color is empty: shape {color.shape}")
+    for field, buf in frame._asdict().items():
+        if buf is None:
+            continue
+        a = np.asarray(buf)
+        c = _CHANNEL_COUNT[field]
+        if a.ndim != 3 or a.shape[2] != c:
+            raise FrameError(f"{field} must be (H, W, {c}), got shape {a.shape}")
+        if a.shape[:2] != (h, w):
+            raise FrameError(f"{field} is {a.shape[0]}x{a.shape[1]} but color is {h}x{w}")
+        if field == "objectid":
+            continue
+        if not allow_nonfinite:
+            bad = ~np.isfinite(a)
+            if bad.any():
+                raise FrameError(f"{field} has {int(bad.sum())} NaN or Inf value(s)")
+        if field.endswith("variance") and np.nanmin(a) < 0:
+            raise FrameError(f"{field} has negative values (min {float(np.nanmin(a)):.3g})")
+        if field == "normal":
+            length = np.linalg.norm(a, axis=-1)
+            defined = length > 0
+            off = np.abs(length[defined] - 1.0)
+            if off.size and off.max() > normal_tolerance:
+                raise FrameError(f"normal is not unit length: {int((off > normal_tolerance).sum())} "
+                                 f"pixel(s) off by more than {normal_tolerance} (max {off.max():.3g})")
+    return frame

@@ -1,0 +1,1 @@
+"""tracer: a wavefront CPU path tracer on embreex (Embree 4), numpy only."""
