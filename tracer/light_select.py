@@ -1,0 +1,93 @@
+"""Emissive triangles as one light set, with uniform, area and power light selection.
+
+Sampling a light point returns the point and its pdf together (pbrt-v4 style): a triangle is
+chosen with probability ``pmf[t]`` (uniform 1/T, proportional to area, or proportional to
+emitted power), then a point uniformly on it, so the pdf in area measure is
+``pmf[t] / area[t]`` (pbrt-v4, "Light Sampling", Sec. 12.6; uniform triangle sampling by the
+square-root map, Sec. A.5.5 / Eq. A.11). Emitters are one-sided Lambertian: radiance ``Le``
+leaves the front side (along the normal of ``e1 x e2``), so a triangle's power is
+``pi * area * luminance(Le)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["LightSet", "luminance", "STRATEGIES"]
+
+STRATEGIES = ("uniform", "area", "power")
+_LUM = np.array([0.2126, 0.7152, 0.0722])
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """Rec. 709 luminance of (..., 3) linear RGB -> (...)."""
+    return np.asarray(rgb) @ _LUM
+
+
+class LightSet:
+    """T emissive triangles.
+
+    Args:
+      tris: (T, 3, 3) vertex positions, world space.
+      Le: (T, 3) emitted radiance (RGB) of each triangle's front side.
+    """
+
+    def __init__(self, tris: np.ndarray, Le: np.ndarray):
+        tris = np.asarray(tris, np.float64)
+        Le = np.asarray(Le, np.float64)
+        if tris.ndim != 3 or tris.shape[1:] != (3, 3) or Le.shape != (tris.shape[0], 3):
+            raise ValueError(f"light set wants tris (T, 3, 3) and Le (T, 3); got "
+                             f"{tris.shape} and {Le.shape}")
+        if tris.shape[0] == 0:
+            raise ValueError("light set is empty: the scene has no emissive triangles")
+        if not (np.all(np.isfinite(tris)) and np.all(np.isfinite(Le)) and np.all(Le >= 0)):
+            raise ValueError("light set has non-finite vertices or negative/non-finite Le")
+        self.v0 = tris[:, 0]
+        self.e1 = tris[:, 1] - tris[:, 0]
+        self.e2 = tris[:, 2] - tris[:, 0]
+        c = np.cross(self.e1, self.e2)
+        twice = np.linalg.norm(c, axis=1)
+        if np.any(twice <= 0):
+            raise ValueError("light set has degenerate (zero-area) triangles")
+        self.area = 0.5 * twice
+        self.normal = c / twice[:, None]
+        self.Le = Le
+        self.power = np.pi * self.area * luminance(Le)
+        self._pmf = {
+            "uniform": np.full(len(self), 1.0 / len(self)),
+            "area": self.area / self.area.sum(),
+            "power": self.power / self.power.sum(),
+        }
+        self._cdf = {k: np.cumsum(v) for k, v in self._pmf.items()}
+
+    def __len__(self) -> int:
+        return self.area.shape[0]
+
+    def pmf(self, strategy: str) -> np.ndarray:
+        """(T,) selection probabilities of ``strategy`` (one of STRATEGIES)."""
+        if strategy not in self._pmf:
+            raise ValueError(f"unknown light selection {strategy!r}; known: {', '.join(STRATEGIES)}")
+        return self._pmf[strategy]
+
+    def sample(self, strategy: str, u: np.ndarray) -> tuple[dict, np.ndarray]:
+        """Sample light points.
+
+        Args:
+          strategy: light selection, one of STRATEGIES.
+          u: (N, 3) uniforms in [0, 1): selection, then two for the point.
+        Returns:
+          (y, pdf): y = dict(tri (N,) int32, x (N, 3) point, n (N, 3) normal, Le (N, 3)),
+          pdf (N,) in area measure.
+        """
+        pmf = self.pmf(strategy)
+        t = np.searchsorted(self._cdf[strategy], u[:, 0] * self._cdf[strategy][-1], side="right")
+        t = np.minimum(t, len(self) - 1).astype(np.int32)
+        su = np.sqrt(u[:, 1])
+        b1, b2 = 1.0 - su, u[:, 2] * su
+        x = self.v0[t] + b1[:, None] * self.e1[t] + b2[:, None] * self.e2[t]
+        y = {"tri": t, "x": x, "n": self.normal[t], "Le": self.Le[t]}
+        return y, pmf[t] / self.area[t]
+
+    def pdf(self, strategy: str, tri: np.ndarray) -> np.ndarray:
+        """(N,) area-measure pdf of ``sample`` for points on triangles ``tri`` (N,)."""
+        return self.pmf(strategy)[tri] / self.area[tri]
