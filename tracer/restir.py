@@ -37,8 +37,8 @@ Visibility = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarr
 
 
 def lambert(pts: "ShadingPoints", wi: np.ndarray) -> np.ndarray:
-    """Lambertian BRDF albedo / pi, (N, 3) (zero below the surface is handled by G)."""
-    return pts.albedo / np.pi
+    """Lambertian f_r cos(theta_i) = albedo / pi * max(n.wi, 0), (N, 3)."""
+    return pts.albedo * (np.maximum(np.einsum("ij,ij->i", pts.n, wi), 0.0) / np.pi)[:, None]
 
 
 @dataclasses.dataclass
@@ -51,7 +51,8 @@ class ShadingPoints:
       depth: (N,) camera-space z (for the neighbour rejection test).
       valid: (N,) bool, True where there is a non-emissive surface to shade.
       extra: dict of (N, ...) material arrays a non-Lambertian ``bsdf`` reads.
-      bsdf: f(pts, wi) -> (N, 3) BSDF value f_r(wo, wi) (without the cosine).
+      bsdf: f(pts, wi) -> (N, 3) f_r(wo, wi) cos(theta_i) for unit directions wi to the light
+        (the tracer's ``bsdf_eval`` value; zero below the surface).
     """
 
     p: np.ndarray
@@ -86,9 +87,8 @@ def contribution(pts: ShadingPoints, y: dict) -> np.ndarray:
     wi = d * inv[:, None]
     cos_i = np.einsum("ij,ij->i", pts.n, wi)
     cos_l = -np.einsum("ij,ij->i", y["n"], wi)
-    g = np.where(pts.valid & (cos_i > 0) & (cos_l > 0) & (d2 > 1e-30),
-                 cos_i * cos_l * inv * inv, 0.0)
-    return pts.bsdf(pts, wi) * y["Le"] * g[:, None]
+    g = np.where(pts.valid & (cos_i > 0) & (cos_l > 0) & (d2 > 1e-30), cos_l * inv * inv, 0.0)
+    return pts.bsdf(pts, wi) * y["Le"] * g[:, None]  # bsdf carries cos_i
 
 
 def _vis(visible: Optional[Visibility], pts: ShadingPoints, y: dict) -> np.ndarray:

@@ -1,0 +1,245 @@
+"""Rendering a frame: batches of paths on a 2-thread pool, per-pixel statistics, the Render.
+
+Work is cut into batches of about 64K paths (a block of pixels times a run of sample indices);
+batch i goes to pipeline i % threads, each pipeline keeps its own per-pixel statistics, and the
+pipelines' statistics are merged in a fixed order at the end, so the result does not depend on
+thread timing. embreex releases the GIL, so two pipelines overlap numpy and Embree work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from jaxdenoise.frame import CHANNELS, Frame
+from jaxdenoise.progress import Progress
+
+from .integrator import MISS_DEPTH, trace
+from .scenes import get_scene, scene_names
+
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709 Y
+BATCH_PATHS = 1 << 16
+MAX_SPP = 1 << 20
+MAX_PIXELS = 1 << 24
+
+
+@dataclasses.dataclass
+class Render:
+    """A rendered frame: ``frame`` (Frame of float32 HWC arrays, objectid uint32), ``header``
+    (EXR attributes) and ``stats`` (timings: seconds, embree_seconds, samples_per_s)."""
+
+    frame: Frame
+    header: dict
+    stats: dict
+
+    def channels(self) -> dict[str, np.ndarray]:
+        """EXR channel name (DESIGN.md) -> (H, W) array."""
+        out = {}
+        for field, names in CHANNELS.items():
+            buf = getattr(self.frame, field)
+            if buf is not None:
+                for i, name in enumerate(names):
+                    out[name] = buf[..., i]
+        return out
+
+    def write(self, path) -> None:
+        from jaxdenoise.io import write_exr
+
+        write_exr(path, self.channels(), self.header)
+
+
+class _Stats:
+    """Per-pixel accumulators of one pipeline: float64 sums of the averaged AOVs and, for the
+    three luminances, count / mean / M2 merged batch by batch with Chan, Golub and LeVeque's
+    pairwise update (the parallel form of Welford's algorithm; "Algorithms for computing the
+    sample variance", 1983, eq. 2.1)."""
+
+    def __init__(self, npix: int):
+        self.n = np.zeros(npix, np.int64)
+        self.sums = {k: np.zeros((npix, c)) for k, c in
+                     (("direct", 3), ("indirect", 3), ("albedo", 3), ("normal", 3), ("depth", 1),
+                      ("roughness", 1))}
+        self.mean = np.zeros((npix, 3))  # luminance of colour, direct, indirect
+        self.m2 = np.zeros((npix, 3))
+
+    def add(self, pix: np.ndarray, m: int, values: dict) -> None:
+        """Add m samples of each of the P pixels ``pix``; values[k] is (m * P, C), sample-major."""
+        for k, s in self.sums.items():
+            s[pix] += values[k].reshape(m, len(pix), -1).sum(axis=0)
+        d = values["direct"].reshape(m, len(pix), 3) @ LUMINANCE.astype(np.float64)
+        i = values["indirect"].reshape(m, len(pix), 3) @ LUMINANCE.astype(np.float64)
+        y = np.stack([d + i, d, i], axis=-1)                        # (m, P, 3)
+        mb = y.mean(axis=0)
+        m2b = ((y - mb) ** 2).sum(axis=0)
+        self.merge(pix, m, mb, m2b)
+
+    def merge(self, pix, nb, mb, m2b) -> None:
+        na = self.n[pix][:, None].astype(np.float64)
+        n = na + nb
+        delta = mb - self.mean[pix]
+        self.mean[pix] += delta * (nb / n)
+        self.m2[pix] += m2b + delta ** 2 * (na * nb / n)
+        self.n[pix] += nb
+
+    def absorb(self, other: "_Stats") -> None:
+        for k in self.sums:
+            self.sums[k] += other.sums[k]
+        pix = np.nonzero(other.n)[0]
+        if len(pix):
+            nb = other.n[pix][:, None].astype(np.float64)
+            na = self.n[pix][:, None].astype(np.float64)
+            n = na + nb
+            delta = other.mean[pix] - self.mean[pix]
+            self.mean[pix] += delta * (nb / n)
+            self.m2[pix] += other.m2[pix] + delta ** 2 * (na * nb / n)
+            self.n[pix] += other.n[pix]
+
+
+def _batches(npix: int, spp: int) -> list[tuple[int, int, int, int]]:
+    """(first pixel, pixel count, first sample, sample count) blocks of <= BATCH_PATHS paths."""
+    block = min(npix, BATCH_PATHS)
+    per = max(1, min(spp, BATCH_PATHS // block))
+    return [(p0, min(block, npix - p0), s0, min(per, spp - s0))
+            for s0 in range(0, spp, per) for p0 in range(0, npix, block)]
+
+
+def validate_args(scene: str, spp: int, width: int, height: int, max_depth: int, rr_depth: int,
+                  frame: int = 0, seed: int = 0) -> None:
+    """Raise ValueError naming the first bad argument (before any tracing starts)."""
+    known = scene_names()
+    if scene not in known:
+        raise ValueError(f"unknown scene {scene!r}; known scenes: {', '.join(known)}")
+    checks = [
+        ("spp", spp, 1 <= spp <= MAX_SPP, f"between 1 and {MAX_SPP}"),
+        ("width", width, width >= 1, ">= 1"),
+        ("height", height, height >= 1, ">= 1"),
+        ("max_depth", max_depth, max_depth == -1 or max_depth >= 1, "-1 (unbounded) or >= 1"),
+        ("rr_depth", rr_depth, rr_depth >= 1, ">= 1"),
+        ("frame", frame, frame >= 0, ">= 0"),
+        ("seed", seed, 0 <= seed < 2 ** 63, "in [0, 2^63)"),
+    ]
+    for name, value, ok, want in checks:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+        if not ok:
+            raise ValueError(f"{name} must be {want}, got {value}")
+    if width * height > MAX_PIXELS:
+        raise ValueError(f"image of {width}x{height} pixels exceeds the limit of {MAX_PIXELS}")
+
+
+def check_writable(path) -> None:
+    """Raise ValueError if an output file cannot be created at ``path``."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"output directory {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ValueError(f"output path {path} is not writable")
+    if path.suffix.lower() != ".exr":
+        raise ValueError(f"output path {path} must end in .exr")
+
+
+def render(scene: str, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
+           rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2) -> Render:
+    """Render ``scene`` at ``spp`` samples per pixel; see the module docstring for the batching.
+
+    Returns a Render whose frame holds every AOV of DESIGN.md; ``motion`` is the offset to the
+    previous frame of the scene's camera path (zero for frame 0).
+    """
+    validate_args(scene, spp, width, height, max_depth, rr_depth, frame, seed)
+    sc = get_scene(scene)
+    cam = sc.camera(frame)
+    npix = width * height
+    batches = _batches(npix, spp)
+    threads = max(1, min(threads, len(batches)))
+    stats = [_Stats(npix) for _ in range(threads)]
+    embree_s = [0.0] * threads
+    start = time.perf_counter()
+
+    with Progress(len(batches), f"{scene} {width}x{height} {spp}spp", quiet=quiet) as bar:
+        def pipeline(k: int) -> None:
+            for p0, count, s0, m in batches[k::threads]:
+                pix = np.arange(p0, p0 + count)
+                res = trace(sc, cam, np.tile(pix, m), np.repeat(np.arange(s0, s0 + m), count),
+                            seed=seed, width=width, height=height, max_depth=max_depth,
+                            rr_depth=rr_depth)
+                stats[k].add(pix, m, {"direct": res.direct, "indirect": res.indirect,
+                                      "albedo": res.albedo, "normal": res.normal,
+                                      "depth": res.depth[:, None],
+                                      "roughness": res.roughness[:, None]})
+                embree_s[k] += res.embree_s
+                bar.update(1)
+
+        if threads == 1:
+            pipeline(0)
+        else:
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(pipeline, range(threads)))
+    seconds = time.perf_counter() - start
+    total = stats[0]
+    for s in stats[1:]:
+        total.absorb(s)
+
+    img = _frame(sc, total, width, height, spp, frame)
+    header = {"scene": scene, "spp": spp, "seed": seed, "width": width, "height": height,
+              "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth,
+              "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
+              "pixel_filter": "box", "miss_depth": MISS_DEPTH, "miss_albedo": 1.0,
+              "emitter_albedo": 1.0, "miss_normal": 0.0, "miss_objectid": 0, "miss_roughness": 0.0,
+              "diffuse_roughness": 1.0, "objectid_names": ",".join(sc.object_names),
+              "variance": "of the pixel mean of luminance Y (Rec. 709); 0 when spp = 1",
+              "objectid_motion": "from one ray through the pixel centre",
+              **cam.header()}
+    run_stats = {"seconds": seconds, "embree_seconds": sum(embree_s),
+                 "embree_share": sum(embree_s) / max(seconds * threads, 1e-12),
+                 "samples_per_s": npix * spp / max(seconds, 1e-12)}
+    return Render(img, header, run_stats)
+
+
+def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int) -> Frame:
+    """Turn accumulated sums into the HWC Frame (plus the pixel-centre objectid/motion pass)."""
+    hw = lambda a: np.ascontiguousarray(a.reshape(height, width, -1), dtype=np.float32)  # noqa
+    s = total.sums
+    direct, indirect = hw(s["direct"] / spp), hw(s["indirect"] / spp)
+    nrm = s["normal"]
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+    var = total.m2 / max(spp - 1, 1) / spp if spp > 1 else np.zeros_like(total.m2)
+    objectid, motion = _centre_pass(sc, width, height, frame)
+    return Frame(color=direct + indirect, albedo=hw(s["albedo"] / spp), normal=hw(nrm),
+                 depth=hw(s["depth"] / spp), variance=hw(var[:, 0]), direct=direct,
+                 indirect=indirect, direct_variance=hw(var[:, 1]),
+                 indirect_variance=hw(var[:, 2]), motion=motion, objectid=objectid,
+                 roughness=hw(s["roughness"] / spp))
+
+
+def _centre_pass(sc, width: int, height: int, frame: int):
+    """objectid (H, W, 1) uint32 and motion (H, W, 2) from rays through the pixel centres.
+
+    Motion is where the centre ray's first hit (or, for a miss, the point MISS_DEPTH along it)
+    projects in the previous frame's camera, minus the pixel centre; zero for frame 0.
+    """
+    cam = sc.camera(frame)
+    y, x = np.divmod(np.arange(width * height), width)
+    o, d = cam.rays(x + 0.5, y + 0.5, width, height)
+    hit = sc.embree().run(o, d, output=1)
+    tri = hit["primID"]
+    objectid = np.where(tri >= 0, sc.object_id[np.maximum(tri, 0)], 0).astype(np.uint32)
+    motion = np.zeros((width * height, 2), np.float32)
+    if frame > 0:
+        t = np.where(tri >= 0, hit["tfar"], MISS_DEPTH)
+        p = o + t[:, None] * d
+        prev = sc.camera(frame - 1).project(p.astype(np.float64), width, height)
+        motion = (prev - np.stack([x + 0.5, y + 0.5], axis=1)).astype(np.float32)
+    return objectid.reshape(height, width, 1), motion.reshape(height, width, 2)
+
+
+def render_sequence(scene: str, *, frames: int, first: int = 0, **kwargs) -> list[Render]:
+    """Frames first .. first + frames - 1 of the scene's camera path (motion vectors filled)."""
+    if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
+        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+    return [render(scene, frame=first + f, **kwargs) for f in range(frames)]

@@ -1,0 +1,168 @@
+"""Scene description: triangles with per-triangle material, emission and object id, plus the
+Embree acceleration structure.
+
+Shapes follow Mitsuba 3's canonical primitives so that scenes can be written with Mitsuba's
+transforms: ``rectangle`` is [-1, 1]^2 in the z = 0 plane facing +z, ``cube`` is [-1, 1]^3 with
+outward faces.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Optional
+
+import numpy as np
+
+from .camera import Camera
+from .lights import Lights, build_lights
+
+
+@dataclasses.dataclass(frozen=True)
+class Material:
+    """albedo: RGB diffuse reflectance (or F0 of the glossy model); roughness: GGX alpha, None
+    for diffuse; checker: (second RGB albedo, square size in scene units) for a checkerboard
+    in the world xz plane, or None."""
+
+    albedo: tuple[float, float, float]
+    roughness: Optional[float] = None
+    checker: Optional[tuple[tuple[float, float, float], float]] = None
+
+
+# ---- transforms (4x4, column vectors, as Mitsuba's ScalarTransform4f) -------------------------
+
+def translate(x, y, z) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = (x, y, z)
+    return m
+
+
+def scale(x, y=None, z=None) -> np.ndarray:
+    return np.diag([x, x if y is None else y, x if z is None else z, 1.0])
+
+
+def rotate(axis, degrees) -> np.ndarray:
+    """Rotation about ``axis`` by ``degrees`` (right-handed, Rodrigues' formula)."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    t = np.radians(degrees)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    m = np.eye(4)
+    m[:3, :3] = np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * k @ k
+    return m
+
+
+def _apply(m: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    return tris @ m[:3, :3].T + m[:3, 3]
+
+
+_QUAD = np.array([[[-1, -1, 0], [1, -1, 0], [1, 1, 0]], [[-1, -1, 0], [1, 1, 0], [-1, 1, 0]]], float)
+
+
+def rectangle(to_world: np.ndarray = np.eye(4)) -> np.ndarray:
+    """Two triangles (2, 3, 3) of Mitsuba's rectangle under ``to_world``."""
+    return _apply(to_world, _QUAD)
+
+
+_CUBE_FACES = np.array([  # quads (a, b, c, d), counter-clockwise seen from outside
+    [[1, -1, -1], [1, 1, -1], [1, 1, 1], [1, -1, 1]],
+    [[-1, -1, -1], [-1, -1, 1], [-1, 1, 1], [-1, 1, -1]],
+    [[-1, 1, -1], [-1, 1, 1], [1, 1, 1], [1, 1, -1]],
+    [[-1, -1, -1], [1, -1, -1], [1, -1, 1], [-1, -1, 1]],
+    [[-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]],
+    [[-1, -1, -1], [-1, 1, -1], [1, 1, -1], [1, -1, -1]]], float)
+
+
+def cube(to_world: np.ndarray = np.eye(4)) -> np.ndarray:
+    """Twelve triangles (12, 3, 3) of Mitsuba's cube under ``to_world``, faces outward."""
+    q = _CUBE_FACES
+    tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    return _apply(to_world, tris)
+
+
+class SceneBuilder:
+    """Collects objects; ``build`` freezes them into a Scene."""
+
+    def __init__(self):
+        self.objects: list[tuple[str, np.ndarray, Material, np.ndarray]] = []
+
+    def add(self, name: str, tris: np.ndarray, material: Material,
+            emission=(0.0, 0.0, 0.0)) -> int:
+        """Add an object (triangles (k, 3, 3)); returns its object id (1-based, 0 = miss)."""
+        self.objects.append((name, np.asarray(tris, float), material, np.asarray(emission, float)))
+        return len(self.objects)
+
+    def build(self, name: str, camera_path: Callable[[int], Camera], description: str) -> "Scene":
+        tris = np.concatenate([o[1] for o in self.objects])
+        per_tri = lambda f: np.concatenate([np.repeat(np.asarray(f(o))[None], len(o[1]), 0)  # noqa: E731
+                                            for o in self.objects])
+        oid = per_tri(lambda o: self.objects.index(o) + 1).astype(np.uint32)
+        cross = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+        area = 0.5 * np.linalg.norm(cross, axis=1)
+        normals = cross / np.maximum(2 * area, 1e-30)[:, None]
+        mats = [o[2] for o in self.objects]
+        albedo = per_tri(lambda o: o[2].albedo)
+        emission = per_tri(lambda o: o[3])
+        return Scene(
+            name=name, description=description, camera_path=camera_path,
+            tris=tris.astype(np.float32), normals=normals.astype(np.float32),
+            object_id=oid, object_names=tuple(o[0] for o in self.objects),
+            albedo=albedo.astype(np.float32),
+            alpha=per_tri(lambda o: o[2].roughness or 1.0).astype(np.float32),
+            glossy=per_tri(lambda o: o[2].roughness is not None).astype(bool),
+            checker=per_tri(lambda o: o[2].checker is not None).astype(bool),
+            albedo2=per_tri(lambda o: o[2].checker[0] if o[2].checker else o[2].albedo).astype(np.float32),
+            checker_size=per_tri(lambda o: o[2].checker[1] if o[2].checker else 1.0).astype(np.float32),
+            emission=emission.astype(np.float32),
+            lights=build_lights(tris, normals, area, emission),
+            has_glossy=any(m.roughness is not None for m in mats),
+            has_texture=any(m.checker is not None for m in mats))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scene:
+    """Per-triangle arrays (T = triangle count) and the lights; ``embree()`` is built lazily."""
+
+    name: str
+    description: str
+    camera_path: Callable[[int], Camera]
+    tris: np.ndarray          # (T, 3, 3) float32
+    normals: np.ndarray       # (T, 3) unit geometric (= shading) normals
+    object_id: np.ndarray     # (T,) uint32, 1-based
+    object_names: tuple
+    albedo: np.ndarray        # (T, 3)
+    alpha: np.ndarray         # (T,) GGX alpha (1 for diffuse: the roughness AOV)
+    glossy: np.ndarray        # (T,) bool
+    checker: np.ndarray       # (T,) bool
+    albedo2: np.ndarray       # (T, 3) second checker colour
+    checker_size: np.ndarray  # (T,)
+    emission: np.ndarray      # (T, 3) radiance of the front side
+    lights: Lights
+    has_glossy: bool
+    has_texture: bool
+
+    def camera(self, frame: int = 0) -> Camera:
+        return self.camera_path(frame)
+
+    def albedo_at(self, tri: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Albedo (n, 3) at hit points p (n, 3) on triangles tri (n,), checker applied."""
+        alb = self.albedo[tri]
+        if self.has_texture:
+            t = self.checker[tri]
+            if t.any():
+                s = self.checker_size[tri[t]]
+                odd = (np.floor(p[t, 0] / s) + np.floor(p[t, 2] / s)) % 2 == 1
+                alb[np.nonzero(t)[0][odd]] = self.albedo2[tri[t][odd]]
+        return alb
+
+    def embree(self):
+        """The committed Embree scene (built once; safe to query from several threads)."""
+        emb = self.__dict__.get("_embree")
+        if emb is None:
+            from embreex import rtcore_scene
+            from embreex.mesh_construction import TriangleMesh
+
+            emb = rtcore_scene.EmbreeScene(robust=False)  # robust=True is 1.2-1.3x slower
+            TriangleMesh(emb, self.tris)
+            z = np.zeros((1, 3), np.float32)
+            emb.run(z, z + np.float32([0, 0, 1]))  # commits the BVH before threads share it
+            object.__setattr__(self, "_embree", emb)
+        return emb
