@@ -1,0 +1,211 @@
+"""``jaxdenoise demo``: render a built-in scene noisy and converged, denoise it with every
+available method, print a table of errors and times, write EXRs and one labelled PNG.
+
+Times are wall-clock on this machine: ``compile`` is the first call minus a steady call
+(tracing plus XLA compilation), ``time`` the median of ``--repeats`` calls after it. The
+reference render is cached under the output folder, keyed by scene, size, spp and seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_parser", "run_demo", "Row"]
+
+
+@dataclasses.dataclass
+class Row:
+    """One line of the demo table (errors against the reference; seconds)."""
+
+    name: str
+    relmse: float
+    mse: float
+    psnr: float
+    ssim: float
+    seconds: float | None = None
+    compile_seconds: float | None = None
+
+
+def _timed(fn, repeats: int):
+    """(result, first-call seconds minus steady seconds, median steady seconds)."""
+    t0 = time.perf_counter()
+    out = np.asarray(fn())
+    first = time.perf_counter() - t0
+    steady = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        np.asarray(fn())
+        steady.append(time.perf_counter() - t0)
+    median = statistics.median(steady) if steady else first
+    return out, max(first - median, 0.0), median
+
+
+def _metrics(x, ref) -> tuple[float, float, float, float]:
+    import jax.numpy as jnp
+
+    from . import metrics
+
+    x, ref = jnp.asarray(x), jnp.asarray(ref)
+    return tuple(float(f(x, ref)) for f in (metrics.relmse, metrics.mse, metrics.psnr,
+                                            metrics.ssim))
+
+
+def _oidn_runner(frame):
+    """OIDN (Intel Open Image Denoise, the ``peers`` extra) as a comparison, or None."""
+    try:
+        import pyoidn
+    except ImportError:
+        return None
+    color = np.maximum(np.asarray(frame.color, np.float32), 0)
+    aux = {}
+    if frame.albedo is not None and frame.normal is not None:
+        aux = {"albedo": np.clip(np.asarray(frame.albedo, np.float32), 0, 1),
+               "normal": np.asarray(frame.normal, np.float32)}
+    return lambda: pyoidn.denoise(color, hdr=True, **aux)
+
+
+def _render(scene, spp, seed, size, quiet):
+    import tracer
+
+    return tracer.render(scene, spp=spp, seed=seed, width=size[0], height=size[1], quiet=quiet)
+
+
+def _reference(scene, spp, seed, size, out: Path, quiet):
+    """The converged image, read from the cache when an earlier demo rendered it."""
+    from .frame import frame_from_channels
+    from .io import read_exr, write_exr
+
+    cache = out / f"reference_{scene}_{size[0]}x{size[1]}_{spp}spp_seed{seed}.exr"
+    if cache.is_file():
+        return frame_from_channels(read_exr(cache)[0]), cache, True
+    render = _render(scene, spp, seed, size, quiet)
+    write_exr(cache, render.channels(), render.header)
+    return render.frame, cache, False
+
+
+def run_demo(*, scene="cornell", spp=4, ref_spp=256, size=(64, 64), methods=None,
+             out="out/demo", seed=0, repeats=3, quiet=False, stream=None) -> list[Row]:
+    """Render, denoise with every method, write files; returns the table's rows.
+
+    Args:
+      scene: a name from ``tracer.scenes()``.
+      spp, ref_spp: samples per pixel of the noisy image and of the reference.
+      size: (width, height) in pixels.
+      methods: method names to run (default: every registered one the frame allows, plus
+        ``oidn`` when pyoidn is installed).
+      out: output folder (created).
+      repeats: timed calls after the first, per method.
+    """
+    import jax
+
+    import tracer
+
+    from .cli import (CliError, available_methods, choose_method, jitted_apply, preview_u8,
+                      to_jax_frame)
+    from .compose import compose
+    from .io import write_exr, write_png
+    from .progress import Progress
+
+    stream = stream or sys.stdout
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, file=stream))
+    if scene not in tracer.scenes():
+        raise CliError(f"unknown scene {scene!r}; built-in scenes: {', '.join(tracer.scenes())}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    noisy = _render(scene, spp, seed, size, quiet)
+    say(f"rendered {scene} {size[0]}x{size[1]} at {spp} spp in {time.perf_counter() - t0:.1f} s")
+    t0 = time.perf_counter()
+    ref, ref_path, cached = _reference(scene, ref_spp, seed + 1_000_003, size, out, quiet)
+    say(f"reference {ref_spp} spp: " + (f"read from {ref_path}" if cached else
+                                         f"rendered in {time.perf_counter() - t0:.1f} s"))
+    frame = noisy.frame
+    if methods is None:
+        chosen = available_methods(frame)[0]
+        oidn = _oidn_runner(frame)
+    else:
+        chosen = [choose_method(m, frame, f"the {scene} render") for m in methods if m != "oidn"]
+        oidn = _oidn_runner(frame) if "oidn" in methods else None
+        if "oidn" in methods and oidn is None:
+            raise CliError("method 'oidn' needs pyoidn: pip install -e '.[peers]'")
+    write_exr(out / "noisy.exr", noisy.channels(), noisy.header)
+    jframe = to_jax_frame(frame)
+    rows = [Row(f"noisy {spp}spp", *_metrics(frame.color, ref.color))]
+    tiles = [([f"noisy {spp} spp", f"relMSE {rows[0].relmse:.4f}"], preview_u8(frame.color))]
+    runs = [(m.name, m) for m in chosen] + ([("oidn", None)] if oidn is not None else [])
+    with Progress(len(runs), "denoising", quiet=quiet, delay=0.0) as bar:
+        for name, m in runs:
+            if m is None:
+                fn = oidn
+            else:  # one jit per method, reused by its timed calls
+                jitted, params = jitted_apply(m), m.default_params()
+                fn = lambda: jax.block_until_ready(jitted(jframe, params))  # noqa: E731
+            image, comp, steady = _timed(fn, repeats)
+            rows.append(Row(name, *_metrics(image, ref.color), steady,
+                            comp if name != "oidn" else None))
+            header = {**noisy.header, "jaxdenoise.method": name}
+            write_exr(out / f"{name}.exr", {c: image[..., i] for i, c in enumerate("RGB")}, header)
+            tiles.append(([name, f"relMSE {rows[-1].relmse:.4f}"], preview_u8(image)))
+            bar.update(1, method=name)
+    tiles.append(([f"reference {ref_spp} spp"], preview_u8(ref.color)))
+    write_png(out / "compare.png", compose(tiles))
+    say(format_table(rows))
+    say(f"wrote {out}/noisy.exr, {out}/<method>.exr, {ref_path} and {out}/compare.png")
+    return rows
+
+
+def format_table(rows) -> str:
+    """The demo table as aligned text (time and compile time in milliseconds)."""
+    def ms(s):
+        return "" if s is None else f"{1e3 * s:.1f}"
+
+    lines = [f"{'method':<18} {'relMSE':>9} {'MSE':>10} {'PSNR dB':>8} {'SSIM':>6} "
+             f"{'time ms':>9} {'compile ms':>11}"]
+    for r in rows:
+        lines.append(f"{r.name:<18} {r.relmse:>9.5f} {r.mse:>10.4g} {r.psnr:>8.2f} {r.ssim:>6.3f} "
+                     f"{ms(r.seconds):>9} {ms(r.compile_seconds):>11}")
+    return "\n".join(lines)
+
+
+def _size(text: str) -> tuple[int, int]:
+    import argparse
+
+    w, _, h = text.lower().partition("x")
+    try:
+        size = (int(w), int(h or w))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be W or WxH, got {text!r}") from None
+    if min(size) < 1:
+        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
+    return size
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("demo", help="render a built-in scene, denoise it with every method, "
+                       "compare", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scene", default="cornell", help="built-in scene (default cornell; "
+                   "see `tracer scenes`)")
+    p.add_argument("--spp", type=int, default=4, help="samples per pixel of the noisy image")
+    p.add_argument("--ref-spp", type=int, default=256, help="samples per pixel of the reference")
+    p.add_argument("--size", type=_size, default=(64, 64), metavar="WxH",
+                   help="image size (default 64x64)")
+    p.add_argument("--methods", type=lambda s: [m.strip() for m in s.split(",") if m.strip()],
+                   help="comma-separated method names (default: all available, oidn included "
+                   "when pyoidn is installed)")
+    p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--repeats", type=int, default=3, help="timed calls per method after the first")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=_run)
+
+
+def _run(a) -> int:
+    run_demo(scene=a.scene, spp=a.spp, ref_spp=a.ref_spp, size=a.size, methods=a.methods,
+             out=a.out, seed=a.seed, repeats=a.repeats, quiet=a.quiet)
+    return 0
