@@ -20,6 +20,7 @@ from jaxdenoise.frame import CHANNELS, Frame
 from jaxdenoise.progress import Progress
 
 from .integrator import MISS_DEPTH, trace
+from .scene import Scene
 from .scenes import get_scene, scene_names
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709 Y
@@ -112,7 +113,7 @@ def validate_args(scene: str, spp: int, width: int, height: int, max_depth: int,
                   frame: int = 0, seed: int = 0) -> None:
     """Raise ValueError naming the first bad argument (before any tracing starts)."""
     known = scene_names()
-    if scene not in known:
+    if not isinstance(scene, Scene) and scene not in known:
         raise ValueError(f"unknown scene {scene!r}; known scenes: {', '.join(known)}")
     checks = [
         ("spp", spp, 1 <= spp <= MAX_SPP, f"between 1 and {MAX_SPP}"),
@@ -144,15 +145,15 @@ def check_writable(path) -> None:
         raise ValueError(f"output path {path} must end in .exr")
 
 
-def render(scene: str, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
+def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
            rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2) -> Render:
-    """Render ``scene`` at ``spp`` samples per pixel; see the module docstring for the batching.
+    """Render ``scene`` (a built-in name or a Scene) at ``spp`` samples per pixel.
 
     Returns a Render whose frame holds every AOV of DESIGN.md; ``motion`` is the offset to the
     previous frame of the scene's camera path (zero for frame 0).
     """
     validate_args(scene, spp, width, height, max_depth, rr_depth, frame, seed)
-    sc = get_scene(scene)
+    sc = scene if isinstance(scene, Scene) else get_scene(scene)
     cam = sc.camera(frame)
     npix = width * height
     batches = _batches(npix, spp)
@@ -161,7 +162,7 @@ def render(scene: str, *, spp: int, seed: int = 0, width: int, height: int, max_
     embree_s = [0.0] * threads
     start = time.perf_counter()
 
-    with Progress(len(batches), f"{scene} {width}x{height} {spp}spp", quiet=quiet) as bar:
+    with Progress(len(batches), f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
         def pipeline(k: int) -> None:
             for p0, count, s0, m in batches[k::threads]:
                 pix = np.arange(p0, p0 + count)
@@ -186,7 +187,7 @@ def render(scene: str, *, spp: int, seed: int = 0, width: int, height: int, max_
         total.absorb(s)
 
     img = _frame(sc, total, width, height, spp, frame)
-    header = {"scene": scene, "spp": spp, "seed": seed, "width": width, "height": height,
+    header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
               "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth,
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
               "pixel_filter": "box", "miss_depth": MISS_DEPTH, "miss_albedo": 1.0,

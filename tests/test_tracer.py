@@ -1,0 +1,159 @@
+"""Tracer correctness: white furnace, sampling pdfs, estimator split, variance, seeds, EXR."""
+
+import numpy as np
+import pytest
+
+import tracer
+from jaxdenoise.frame import CHANNELS, frame_from_channels, validate_frame
+from jaxdenoise.io import read_exr
+from tracer.camera import Camera
+from tracer.lights import sample_light
+from tracer.materials import bsdf_eval, bsdf_sample
+from tracer.scene import Material, SceneBuilder, cube, scale
+from tracer.scenes import get_scene
+
+RHO, LE = 0.5, 1.0
+
+
+def furnace(rho=RHO, le=LE):
+    """A closed cube whose inside faces all emit ``le`` and reflect ``rho`` (diffuse)."""
+    b = SceneBuilder()
+    inward = cube(scale(2.0))[:, [0, 2, 1]]
+    b.add("box", inward, Material((rho, rho, rho)), emission=(le, le, le))
+    cam = Camera((0.3, -0.2, 0.1), (1.0, 0.5, -1.0))
+    return b.build("furnace", lambda frame: cam, "white furnace")
+
+
+@pytest.mark.parametrize("max_depth", [1, 2, 5])
+def test_white_furnace_matches_closed_form(max_depth):
+    # radiance after D vertices: le * (1 + rho + ... + rho^(D-1)); rr_depth > D: no roulette
+    r = tracer.render(furnace(), spp=8, width=24, height=16, max_depth=max_depth, rr_depth=10)
+    expect = LE * (1 - RHO ** max_depth) / (1 - RHO)
+    f = r.frame
+    assert np.allclose(f.color.mean(), expect, rtol=3e-3)
+    # direct = emission seen + one bounce; indirect = the rest
+    assert np.allclose(f.direct.mean(), LE * (1 + RHO * (max_depth > 1)), rtol=3e-3)
+    assert np.allclose(f.indirect.mean(), expect - LE * (1 + RHO * (max_depth > 1)), atol=5e-3)
+
+
+def test_white_furnace_with_russian_roulette_is_unbiased():
+    r = tracer.render(furnace(), spp=16, width=16, height=16, max_depth=-1, rr_depth=2)
+    assert np.allclose(r.frame.color.mean(), LE / (1 - RHO), rtol=1e-2)
+
+
+def _directions(n, seed):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3)).astype(np.float32)
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("alpha", [None, 0.2, 0.5, 0.9])
+def test_bsdf_pdf_integrates_to_one_and_matches_its_sampler(alpha):
+    n_dirs = 400_000
+    normal = np.tile(np.float32([0, 0, 1]), (n_dirs, 1))
+    wi = np.tile(np.float32([0.5, 0, 0.866]), (n_dirs, 1))
+    alb = np.full((n_dirs, 3), 0.7, np.float32)
+    a = np.full(n_dirs, alpha or 1.0, np.float32)
+    glossy = np.full(n_dirs, alpha is not None)
+    rng = np.random.default_rng(1)
+    u1, u2 = rng.random((2, n_dirs), dtype=np.float32)
+    wo, weight, spdf = bsdf_sample(wi, normal, alb, a, glossy, u1, u2)
+    ok = spdf > 0
+    # (1) the pdf over uniform directions of the sphere, E[4 pi pdf], integrates to one, less
+    # the share of GGX samples that reflect below the horizon (and are rejected)
+    _, pdf = bsdf_eval(wi, _directions(n_dirs, 0), normal, alb, a, glossy)
+    assert 4 * np.pi * pdf.mean() == pytest.approx(ok.mean(), rel=0.02)
+    if alpha is None:
+        assert ok.mean() > 0.999
+    # (2) the sampler's density is its stated pdf: E[1 / pdf] = solid angle of its support
+    assert np.mean(np.where(ok, 1 / np.where(ok, spdf, 1), 0)) == pytest.approx(2 * np.pi, rel=0.02)
+    value, epdf = bsdf_eval(wi[ok], wo[ok], normal[ok], alb[ok], a[ok], glossy[ok])
+    assert np.allclose(epdf, spdf[ok], rtol=1e-3)
+    assert np.allclose(value / epdf[:, None], weight[ok], rtol=2e-3)
+
+
+def _triangle_solid_angle(p, a, b, c):
+    """Van Oosterom and Strackee (1983): solid angle of triangle abc seen from p."""
+    ra, rb, rc = a - p, b - p, c - p
+    la, lb, lc = (np.linalg.norm(x) for x in (ra, rb, rc))
+    num = abs(np.dot(ra, np.cross(rb, rc)))
+    den = la * lb * lc + np.dot(ra, rb) * lc + np.dot(ra, rc) * lb + np.dot(rb, rc) * la
+    return 2 * np.arctan2(num, den)
+
+
+def test_light_pdf_matches_the_solid_angle_of_the_light():
+    lights = get_scene("cornell").lights
+    p = np.float64([0.2, -1.0, 0.3])
+    omega = sum(_triangle_solid_angle(p, lights.a[i], lights.b[i], lights.c[i])
+                for i in range(len(lights.tri)))
+    n = 200_000
+    rng = np.random.default_rng(2)
+    u = rng.random((3, n), dtype=np.float32)
+    s = sample_light(lights, np.tile(p.astype(np.float32), (n, 1)), *u)
+    assert np.all(s.pdf > 0)
+    assert np.mean(1 / s.pdf) == pytest.approx(omega, rel=0.01)
+
+
+def test_direct_plus_indirect_is_colour(render_small):
+    f = render_small().frame
+    assert np.array_equal(f.direct + f.indirect, f.color)
+    assert f.indirect.sum() > 0 and f.direct.sum() > 0
+
+
+def test_aovs_are_valid_and_stated(render_small):
+    r = render_small()
+    f = validate_frame(r.frame)
+    assert f.objectid.dtype == np.uint32 and f.objectid.max() == len(get_scene("cornell").object_names)
+    assert 0 < f.depth.min() and f.depth.max() <= r.header["miss_depth"]
+    assert np.all(f.albedo >= 0) and np.all(f.albedo <= 1)
+    inside = f.depth[..., 0] < 100  # every sample of the pixel hit the (all diffuse) box
+    assert np.all(f.roughness[inside] == 1.0) and np.all(f.roughness[~inside] < 1.0)
+    assert np.all(f.motion == 0)  # a single frame has no previous one
+
+
+def test_variance_of_the_mean_falls_as_one_over_spp():
+    # the furnace's radiance is bounded, so the image mean of the estimates is a stable statistic
+    v = {spp: tracer.render(furnace(), spp=spp, width=32, height=32, seed=5).frame.variance
+         for spp in (4, 16)}
+    assert v[4].mean() / v[16].mean() == pytest.approx(4.0, rel=0.1)
+
+
+def test_variance_estimate_matches_the_spread_across_seeds():
+    sc = furnace()
+    renders = [tracer.render(sc, spp=4, width=16, height=16, seed=s) for s in range(12)]
+    lum = np.stack([r.frame.color @ np.float32([0.2126, 0.7152, 0.0722]) for r in renders])
+    empirical = lum.var(axis=0, ddof=1).mean()
+    estimated = np.mean([r.frame.variance.mean() for r in renders])
+    assert estimated == pytest.approx(empirical, rel=0.1)
+
+
+def test_reproducible_for_a_seed_and_independent_across_seeds_and_pixels(render_small):
+    a, b = render_small(seed=0), tracer.render("cornell", spp=4, width=32, height=32, seed=0)
+    for field in a.frame._fields:
+        assert np.array_equal(getattr(a.frame, field), getattr(b.frame, field)), field
+    one = tracer.render("cornell", spp=4, width=32, height=32, seed=0, threads=1)
+    assert np.allclose(one.frame.color, a.frame.color, rtol=1e-5, atol=1e-6)
+    assert not np.array_equal(a.frame.color, render_small(seed=1).frame.color)
+    # in the furnace the exact mean is known: residuals of two seeds, and of neighbouring
+    # pixels, must be uncorrelated (|corr| within ~4 standard errors of 0)
+    sc, expect = furnace(), LE * (1 - RHO ** 5) / (1 - RHO)
+    ra, rc = (tracer.render(sc, spp=2, width=48, height=48, seed=s).frame.color[..., 0] - expect
+              for s in (3, 4))
+    limit = 4 / np.sqrt(ra.size)
+    assert abs(np.corrcoef(ra.ravel(), rc.ravel())[0, 1]) < limit
+    assert abs(np.corrcoef(ra[:, 1:].ravel(), ra[:, :-1].ravel())[0, 1]) < limit
+    assert abs(np.corrcoef(ra[1:].ravel(), ra[:-1].ravel())[0, 1]) < limit
+
+
+def test_exr_has_every_channel_and_header_attribute(render_small, tmp_path):
+    r = render_small()
+    r.write(tmp_path / "c.exr")
+    channels, header = read_exr(tmp_path / "c.exr")
+    assert set(channels) == {n for names in CHANNELS.values() for n in names}
+    assert channels["objectid.ID"].dtype == np.uint32
+    for key in ("spp", "seed", "scene", "camera_origin", "camera_target", "fov", "miss_depth",
+                "miss_albedo", "emitter_albedo", "max_depth", "rr_depth"):
+        assert key in header, key
+    assert header["spp"] == 4 and header["scene"] == "cornell"
+    f = frame_from_channels(channels)
+    assert np.array_equal(f.color, r.frame.color) and np.array_equal(f.objectid, r.frame.objectid)
