@@ -121,16 +121,20 @@ def ris(pts: ShadingPoints, lights: LightSet, m: int, source: str,
     return r
 
 
-def shade(pts: ShadingPoints, r: Reservoirs, visible: Optional[Visibility]) -> np.ndarray:
-    """f(y) V(y) W of each reservoir's sample, (N, 3); sets W = 0 where y is shadowed.
+def shade(pts: ShadingPoints, r: Reservoirs, visible: Optional[Visibility],
+          keep_visibility: bool = True) -> np.ndarray:
+    """f(y) V(y) W of each reservoir's sample, (N, 3).
 
-    Zeroing W makes the stored reservoir a contribution weight for the target with
-    visibility, which is what the unbiased reuse of later passes and frames assumes.
+    ``keep_visibility`` also sets W = 0 in ``r`` where y is shadowed: the visibility reuse of
+    Bitterli et al. 2020, Alg. 5, which makes ``r`` a contribution weight for the target with
+    visibility (what the unbiased reuse of later passes and frames assumes).
     """
     f = contribution(pts, r.sample)
     v = _vis(visible, pts, r.sample)
-    r.W = np.where(v, r.W, 0.0)
-    return f * r.W[:, None]
+    w = np.where(v, r.W, 0.0)
+    if keep_visibility:
+        r.W = w
+    return f * w[:, None]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,7 +183,8 @@ class ReSTIR:
                  rng: np.random.Generator) -> Reservoirs:
         """Resample one output per point from inputs [(reservoirs, owner points, mask)].
 
-        Bitterli et al. 2020 Alg. 4 (biased, Z = sum M) or Alg. 6 (unbiased, 1/Z).
+        Bitterli et al. 2020 Alg. 4 (biased, Z = sum M) or Alg. 6 (unbiased, 1/Z). The first
+        input must be the canonical one: the points' own reservoirs.
         """
         n = len(pts)
         out = Reservoirs.empty(n, inputs[0][0].sample)
@@ -189,11 +194,17 @@ class ReSTIR:
             out.finalize()
             return out
         z = np.zeros(n)
-        for r, owner, mask in inputs:
+        for i, (r, owner, mask) in enumerate(inputs):
             ok = mask & (luminance(contribution(owner, out.sample)) > 0)
             ok &= _vis(visible, owner, out.sample)
             z += np.where(ok, r.M, 0.0)
+            if i == 0:
+                seen_here = ok
         out.finalize(z)
+        # The next pass's Z assumes each input is a contribution weight for its target *with*
+        # visibility, so a sample shadowed at its owner must carry W = 0 (as after Alg. 5's
+        # visibility reuse); without this, two spatial passes come out ~17% too bright.
+        out.W = np.where(seen_here, out.W, 0.0)
         return out
 
     def _pixel_xy(self, n_total: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -249,6 +260,8 @@ class ReSTIR:
                     inputs.append((r.take(j), nb_pts, inside & self._similar(pts, nb_pts)))
                 r = self._combine(pts, inputs, visible, rng)
 
-        out = shade(pts, r, visible)
+        # The biased form keeps W of a shadowed final sample, as Alg. 5 does: zeroing it while
+        # its M (up to 20x) stays would darken the next frame's temporal reuse.
+        out = shade(pts, r, visible, keep_visibility=c.unbiased)
         self.prev = (r, pts)
         return out

@@ -1,0 +1,137 @@
+"""The ``--lights`` strategies on the tracer's scenes: direct light at the first hit.
+
+Glue between the tracer (scene, camera, materials, Embree, counter-based RNG) and the
+estimators of ``restir``: it builds the first-hit G-buffer of every (pixel, sample) path with
+the integrator's own pixel jitter (dimension 0 of the path key), so that a path's first vertex
+here is the integrator's first vertex, and it estimates the direct light there with
+
+- ``uniform`` / ``power``: one light sample, light selection uniform or by power (NEE);
+- ``ris``: RIS with ``ris_m`` candidates from power selection and one shadow ray;
+- ``restir``: ReSTIR DI over the whole image (a ``restir.ReSTIR`` carries its reservoirs from
+  frame to frame); the samples of a pixel are its independent reservoir chains.
+
+All are pure light-sampling estimators (no MIS against BSDF sampling at this vertex).
+Random numbers: ``tracer.rng`` keys of (seed, pixel, sample + frame * 2^32), counters from
+2^20 on, disjoint from the integrator's per-vertex dimensions.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Optional
+
+import numpy as np
+
+from . import restir as rs
+from .camera import Camera
+from .integrator import EPS, MISS_DEPTH
+from .light_select import LightSet
+from .materials import bsdf_eval
+from .rng import path_keys, uniform2
+from .scene import Scene
+
+STRATEGIES = ("uniform", "power", "ris", "restir")
+_DIM0 = 1 << 20
+
+
+class KeyedRNG:
+    """``random(shape)`` like numpy's Generator, drawn from counter-based keys (one per row).
+
+    Each call consumes fresh counters of the row keys, so a result depends only on
+    (key, call order), never on batching.
+    """
+
+    def __init__(self, keys: np.ndarray, dim: int = _DIM0):
+        self.keys, self.dim = keys, dim
+
+    def random(self, shape) -> np.ndarray:
+        shape = (shape,) if np.isscalar(shape) else tuple(shape)
+        if shape[0] != len(self.keys):
+            raise ValueError(f"KeyedRNG has {len(self.keys)} keys, asked for shape {shape}")
+        k = int(np.prod(shape[1:], dtype=np.int64))
+        cols = []
+        for _ in range((k + 1) // 2):
+            cols.extend(uniform2(self.keys, self.dim))
+            self.dim += 1
+        return np.stack(cols[:k], axis=1).astype(np.float64).reshape(shape)
+
+
+@functools.lru_cache(maxsize=16)
+def light_set(scene: Scene) -> LightSet:
+    """The scene's emissive triangles as a LightSet (one per scene object)."""
+    lt = scene.lights
+    return LightSet(np.stack([lt.a, lt.b, lt.c], axis=1), lt.radiance)
+
+
+def visibility(scene: Scene):
+    """Shadow-ray query visible(p, n, x, nx) -> (N,) bool, with the integrator's offsets."""
+    emb = scene.embree()
+
+    def visible(p, n, x, nx):
+        o = (p + EPS * n).astype(np.float32)
+        d = (x - o).astype(np.float32)  # unnormalised: tfar 1 - 1e-3 stops just short of x
+        occ = emb.run(o, d, query="OCCLUDED", dists=np.full(len(o), 1 - 1e-3, np.float32))
+        return occ < 0
+
+    return visible
+
+
+def _tracer_bsdf(pts: rs.ShadingPoints, wl: np.ndarray) -> np.ndarray:
+    """The tracer's BSDF value f cos towards the light (its ``wi`` is our ``wo``)."""
+    return bsdf_eval(pts.wo.astype(np.float32), wl.astype(np.float32), pts.n, pts.albedo,
+                     pts.extra["alpha"], pts.extra["glossy"])[0]
+
+
+def gbuffer(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *,
+            seed: int, width: int, height: int):
+    """First hits of the integrator's camera paths (pixels = y * width + x, samples: (N,)).
+
+    Returns (ShadingPoints, emitted (N, 3) radiance seen directly, aux dict of (N, ...) AOVs
+    albedo, normal, depth, roughness with the integrator's conventions for misses/emitters).
+    Back faces end a path there (one-sided surfaces, as in the integrator): not valid.
+    """
+    keys = path_keys(seed, pixels, samples)
+    jx, jy = uniform2(keys, 0)
+    o, d = camera.rays((pixels % width) + jx, (pixels // width) + jy, width, height)
+    hit = scene.embree().run(o, d, output=1)
+    tri = np.maximum(hit["primID"], 0)
+    ok = hit["primID"] >= 0
+    t = np.where(ok, hit["tfar"], MISS_DEPTH)
+    p = o + t[:, None] * d
+    n = np.where(ok[:, None], scene.normals[tri], 0.0).astype(np.float32)
+    front = ok & (-np.einsum("ij,ij->i", d, n) > 0)
+    is_light = ok & (scene.lights.pdf_area[tri] > 0)
+    emitted = np.where((front & is_light)[:, None], scene.emission[tri], 0.0)
+    albedo = scene.albedo_at(tri, p)
+    pts = rs.ShadingPoints(p.astype(np.float64), n, -d, albedo, camera.depth(p), front,
+                           {"alpha": scene.alpha[tri], "glossy": scene.glossy[tri] & front},
+                           _tracer_bsdf)
+    aux = {"albedo": np.where((ok & ~is_light)[:, None], albedo, 1.0), "normal": n,
+           "depth": np.where(ok, camera.depth(p), MISS_DEPTH),
+           "roughness": np.where(ok, scene.alpha[tri], 0.0)}
+    return pts, emitted, aux
+
+
+def direct_light(scene: Scene, pts: rs.ShadingPoints, pixels: np.ndarray,
+                 samples: np.ndarray, *, strategy: str, seed: int, frame: int = 0,
+                 ris_m: int = 32, restir: Optional[rs.ReSTIR] = None,
+                 motion: Optional[np.ndarray] = None, shadows: bool = True) -> np.ndarray:
+    """Direct light (N, 3) reflected at the first hits ``pts`` by ``strategy``.
+
+    ``restir`` (required for "restir") holds the ReSTIR state; its points must be the whole
+    image for each of its chains (pixels = tile(arange(H*W), S), samples = repeat(arange(S))).
+    ``shadows=False`` sets V = 1 (the unshadowed integral, for effective-sample counts).
+    """
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown light strategy {strategy!r}; known: {', '.join(STRATEGIES)}")
+    keys = path_keys(seed, pixels, samples.astype(np.uint64) + (np.uint64(frame) << np.uint64(32)))
+    rng = KeyedRNG(keys)
+    lights = light_set(scene)
+    vis = visibility(scene) if shadows else None
+    if strategy in ("uniform", "power"):
+        return rs.nee(pts, lights, strategy, rng, vis)
+    if strategy == "ris":
+        return rs.shade(pts, rs.ris(pts, lights, ris_m, "power", rng), vis)
+    if restir is None:
+        raise ValueError("strategy 'restir' needs a restir.ReSTIR state object")
+    return restir.frame(pts, lights, rng, vis, motion)
