@@ -47,14 +47,20 @@ class PathBatch(NamedTuple):
 
 
 def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *, seed: int,
-          width: int, height: int, max_depth: int, rr_depth: int) -> PathBatch:
+          width: int, height: int, max_depth: int, rr_depth: int, lights=None,
+          direct0=None) -> PathBatch:
     """Trace one camera path per (pixel, sample) pair; pixels = y * width + x, both (N,) ints.
+
+    ``lights`` replaces the scene's Lights (another selection pmf, e.g. uniform); ``direct0``
+    (N, 3), if given, is the direct light reflected at the first vertex estimated by a
+    many-light strategy (``tracer.many_lights``): it replaces both the first vertex's light
+    sample and the MIS-weighted emission found by its BSDF sample, so nothing is counted twice.
 
     First-hit AOVs: misses get albedo 1, normal 0, depth MISS_DEPTH, roughness 0; emitters get
     albedo 1 (so that demodulation divides by one there).
     """
     emb = scene.embree()
-    lights = scene.lights
+    lights = scene.lights if lights is None else lights
     n_paths = len(pixels)
     keys = path_keys(seed, pixels, samples)
     jx, jy = uniform2(keys, 0)
@@ -90,6 +96,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             le = scene.emission[tri[e]] * beta[e]
             if b > 0:  # a BSDF-sampled hit: MIS against the light sampler (ray dirs are unit)
                 le *= power_heuristic(prev_pdf[e], light_pdf(lights, tri[e], t[e], cos_i[e]))[:, None]
+            if b == 1 and direct0 is not None:
+                le[:] = 0  # the first vertex's direct light is direct0
             sink[slot[e]] += le
         if b == 0:
             albedo[slot] = np.where(emitted[:, None], 1.0, scene.albedo_at(tri, p))
@@ -114,6 +122,9 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         w = np.where(ls.pdf > 0, power_heuristic(ls.pdf, pdf_b) / np.where(ls.pdf > 0, ls.pdf, 1), 0)
         contrib = beta * value * ls.radiance * w[:, None]
         needed = contrib.max(axis=1) > 0
+        if b == 0 and direct0 is not None:
+            needed[:] = False
+            direct[slot] += direct0[slot]
         # unneeded shadow rays get a negative length: Embree skips them
         t0 = time.perf_counter()
         occluded = emb.run(origin, ls.point - origin, query="OCCLUDED",

@@ -135,3 +135,47 @@ def direct_light(scene: Scene, pts: rs.ShadingPoints, pixels: np.ndarray,
     if restir is None:
         raise ValueError("strategy 'restir' needs a restir.ReSTIR state object")
     return restir.frame(pts, lights, rng, vis, motion)
+
+
+def uniform_lights(lights):
+    """The scene's ``Lights`` with uniform instead of power selection (same triangles).
+
+    ``cdf`` and ``pdf_area`` change together, so the integrator's ``light_pdf`` (its MIS
+    against BSDF sampling) stays the pdf of ``sample_light``.
+    """
+    k = len(lights.tri)
+    pdf_area = np.zeros_like(lights.pdf_area)
+    area = 0.5 * np.linalg.norm(np.cross(lights.b - lights.a, lights.c - lights.a), axis=1)
+    pdf_area[lights.tri] = 1.0 / (k * area)
+    return lights._replace(cdf=np.arange(1, k + 1) / k, pdf_area=pdf_area)
+
+
+def first_vertex_direct(scene: Scene, frame: int, *, spp: int, seed: int, width: int,
+                        height: int, strategy: str, ris_m: int = 32,
+                        restir: Optional[rs.ReSTIR] = None) -> np.ndarray:
+    """Direct light reflected at the first vertex of every path of a frame, (spp, H*W, 3).
+
+    Path (pixel, sample) here is the integrator's path (pixel, sample): same key, same jitter,
+    same first hit. For "restir" the spp samples of a pixel are its ``spp`` reservoir chains
+    and ``restir`` (shape (H, W), ``spp`` chains) carries the reservoirs to the next frame;
+    temporal reuse reprojects each path's first hit into the previous frame's camera.
+    """
+    npix = width * height
+    pix = np.tile(np.arange(npix), spp)
+    smp = np.repeat(np.arange(spp), npix)
+    cam = scene.camera(frame)
+    pts, _, _ = gbuffer(scene, cam, pix, smp, seed=seed, width=width, height=height)
+    motion = None
+    if strategy == "restir" and frame > 0:
+        prev = scene.camera(frame - 1).project(pts.p, width, height)
+        centre = np.stack([pix % width + 0.5, pix // width + 0.5], axis=1)
+        motion = prev - centre
+    out = direct_light(scene, pts, pix, smp, strategy=strategy, seed=seed, frame=frame,
+                       ris_m=ris_m, restir=restir, motion=motion)
+    return out.reshape(spp, npix, 3)
+
+
+def new_restir(width: int, height: int, spp: int, **config) -> rs.ReSTIR:
+    """A fresh ReSTIR state for (height, width) images with ``spp`` chains; ``config``:
+    fields of ``restir.ReSTIRConfig`` (M, k, radius, iterations, unbiased, ...)."""
+    return rs.ReSTIR(rs.ReSTIRConfig(**config), (height, width), spp)

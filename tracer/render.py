@@ -20,6 +20,8 @@ from jaxdenoise.frame import CHANNELS, Frame
 from jaxdenoise.progress import Progress
 
 from .integrator import MISS_DEPTH, trace
+from .many_lights import STRATEGIES as LIGHT_STRATEGIES
+from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .scene import Scene
 from .scenes import get_scene, scene_names
 
@@ -146,13 +148,21 @@ def check_writable(path) -> None:
 
 
 def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
-           rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2) -> Render:
+           rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2,
+           lights: str = "power", ris_m: int = 32, restir=None) -> Render:
     """Render ``scene`` (a built-in name or a Scene) at ``spp`` samples per pixel.
+
+    ``lights`` is the light-sampling strategy of the first vertex (``tracer.many_lights``):
+    "uniform" or "power" selection (NEE with MIS, at every vertex), "ris" (``ris_m``
+    candidates) or "restir" (ReSTIR DI; ``restir``, a ``tracer.restir.ReSTIR`` for (height,
+    width) and spp chains, carries reservoirs across the frames of a sequence).
 
     Returns a Render whose frame holds every AOV of DESIGN.md; ``motion`` is the offset to the
     previous frame of the scene's camera path (zero for frame 0).
     """
     validate_args(scene, spp, width, height, max_depth, rr_depth, frame, seed)
+    if lights not in LIGHT_STRATEGIES:
+        raise ValueError(f"unknown lights {lights!r}; known: {', '.join(LIGHT_STRATEGIES)}")
     sc = scene if isinstance(scene, Scene) else get_scene(scene)
     cam = sc.camera(frame)
     npix = width * height
@@ -161,6 +171,13 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     stats = [_Stats(npix) for _ in range(threads)]
     embree_s = [0.0] * threads
     start = time.perf_counter()
+    table = uniform_lights(sc.lights) if lights == "uniform" else None
+    direct0 = None
+    if lights in ("ris", "restir"):
+        if lights == "restir" and restir is None:
+            restir = new_restir(width, height, spp)
+        direct0 = first_vertex_direct(sc, frame, spp=spp, seed=seed, width=width, height=height,
+                                      strategy=lights, ris_m=ris_m, restir=restir)
 
     with Progress(len(batches), f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
         def pipeline(k: int) -> None:
@@ -168,7 +185,9 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                 pix = np.arange(p0, p0 + count)
                 res = trace(sc, cam, np.tile(pix, m), np.repeat(np.arange(s0, s0 + m), count),
                             seed=seed, width=width, height=height, max_depth=max_depth,
-                            rr_depth=rr_depth)
+                            rr_depth=rr_depth, lights=table,
+                            direct0=None if direct0 is None
+                            else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
                 stats[k].add(pix, m, {"direct": res.direct, "indirect": res.indirect,
                                       "albedo": res.albedo, "normal": res.normal,
                                       "depth": res.depth[:, None],
@@ -188,7 +207,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
 
     img = _frame(sc, total, width, height, spp, frame)
     header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
-              "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth,
+              "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights,
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
               "pixel_filter": "box", "miss_depth": MISS_DEPTH, "miss_albedo": 1.0,
               "emitter_albedo": 1.0, "miss_normal": 0.0, "miss_objectid": 0, "miss_roughness": 0.0,
@@ -243,4 +262,6 @@ def render_sequence(scene: str, *, frames: int, first: int = 0, **kwargs) -> lis
     """Frames first .. first + frames - 1 of the scene's camera path (motion vectors filled)."""
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+    if kwargs.get("lights") == "restir" and kwargs.get("restir") is None:  # one state for all
+        kwargs["restir"] = new_restir(kwargs["width"], kwargs["height"], kwargs["spp"])
     return [render(scene, frame=first + f, **kwargs) for f in range(frames)]

@@ -221,8 +221,8 @@ class ReSTIR:
 
         Args:
           pts: S*H*W shading points (chain-major).
-          motion: (H*W, 2) offset in pixels from each pixel to where its first hit was in the
-            previous frame (None: a still camera, zero motion).
+          motion: (H*W, 2) or (S*H*W, 2) offset in pixels from each pixel (each path) to
+            where its first hit was in the previous frame (None: zero motion).
         """
         c = self.config
         h, w = self.shape
@@ -236,7 +236,7 @@ class ReSTIR:
         if c.temporal and self.prev is not None:
             prev_r, prev_pts = self.prev
             mv = np.zeros((h * w, 2)) if motion is None else np.asarray(motion, np.float64)
-            mv = np.tile(mv, (self.chains, 1))
+            mv = np.tile(mv, (n // len(mv), 1))
             px = np.rint(x + mv[:, 0]).astype(np.int64)
             py = np.rint(y + mv[:, 1]).astype(np.int64)
             inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
