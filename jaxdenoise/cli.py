@@ -88,7 +88,9 @@ def _load_params(path, method_name: str | None):
         raise CliError(f"params file {path}: no such file")
     try:
         name, params = load_params(path)
-    except Exception as exc:  # a foreign file fails in json/npz parsing with many error types
+    except ValueError as exc:  # load_params names the file and the problem
+        raise CliError(str(exc)) from None
+    except Exception as exc:  # a foreign file can fail in npz/json parsing in other ways
         raise CliError(f"params file {path}: not a jaxdenoise params file ({exc})") from None
     if method_name is not None and name != method_name:
         raise CliError(f"params file {path} is for method {name!r}, not {method_name!r}")
@@ -140,9 +142,9 @@ def to_jax_frame(frame):
 
 def preview_u8(image) -> np.ndarray:
     """(H, W, 3) linear HDR -> uint8 display pixels through the project's tone map."""
-    from .tonemap import to_png8, tonemap
+    from .tonemap import to_png8
 
-    return np.asarray(to_png8(tonemap(image)))
+    return np.asarray(to_png8(np.asarray(image, np.float32)))
 
 
 def _list_methods(args) -> int:

@@ -1,0 +1,183 @@
+"""`jaxdenoise denoise` in-process on the real Cycles/Mitsuba fixtures, and its error cases.
+
+Compilation dominates the time, so every denoise here is one of two jitted calls, each
+compiled once for the module (cli.jitted_apply caches per method): "bilateral" on the 32x24
+Cycles buffers (colour, albedo, normal, depth) and the default method of the 16x16 Mitsuba file.
+"""
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxdenoise.cli import main
+from jaxdenoise.io import read_exr, write_exr
+
+FIX = Path(__file__).parent / "fixtures"
+CYCLES = FIX / "cycles_32x24.exr"
+MITSUBA = FIX / "mitsuba_short_names_16x16.exr"   # colour, normal, depth; no albedo
+
+
+def _digest(path):
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _error(capsys, argv, *patterns):
+    """Run, expect exit 2 and one stderr line matching every pattern."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("jaxdenoise: error: "), err
+    for p in patterns:
+        assert p in err[0], (p, err[0])
+    return err[0]
+
+
+@pytest.fixture(scope="module")
+def cycles_out(tmp_path_factory):
+    """Denoise the Cycles file once with the default method and a preview."""
+    d = tmp_path_factory.mktemp("cycles")
+    before = _digest(CYCLES)
+    assert main(["denoise", str(CYCLES), "-o", str(d / "out.exr"), "--method", "bilateral",
+                 "--preview", str(d / "out.png"), "-q"]) == 0
+    assert _digest(CYCLES) == before            # never modifies its input
+    return d
+
+
+def test_denoise_cycles_keeps_channels_and_header(cycles_out):
+    src, src_header = read_exr(CYCLES)
+    out, header = read_exr(cycles_out / "out.exr")
+    # every input channel is carried through bit-exact; the denoised colour is added as R,G,B
+    assert set(out) == set(src) | {"R", "G", "B"}
+    for k in src:
+        assert np.array_equal(out[k], src[k]), k
+    rgb = np.stack([out[c] for c in "RGB"], -1)
+    noisy = np.stack([src[f"RenderLayer.Combined.{c}"] for c in "RGB"], -1)
+    assert np.isfinite(rgb).all() and not np.allclose(rgb, noisy)
+    # Cycles' header survives, with the method and its parameters added
+    assert header["cycles.RenderLayer.samples"] == src_header["cycles.RenderLayer.samples"]
+    params = json.loads(header["jaxdenoise.params"])
+    assert header["jaxdenoise.method"] == "bilateral" and header["jaxdenoise.input"] == CYCLES.name
+    assert set(params) == {"sigma_s", "sigma_color"}
+    png = (cycles_out / "out.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_denoise_reports_buffers_and_method(tmp_path, capsys):
+    assert main(["denoise", str(MITSUBA), "-o", str(tmp_path / "m.exr")]) == 0
+    text = capsys.readouterr().out
+    assert "Mitsuba 3 EXR, 16x16" in text and "normal" in text and "nn.X/Y/Z" in text
+    assert "(no albedo, variance)" in text
+    from jaxdenoise.methods import get_method
+    _, header = read_exr(tmp_path / "m.exr")
+    chosen = get_method(header["jaxdenoise.method"])
+    assert "albedo" not in chosen.needs          # the best method this file allows
+    assert f"method {chosen.name}" in text
+
+
+def test_list_methods(capsys):
+    from jaxdenoise.methods import METHODS
+    assert main(["denoise", "--list-methods"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in METHODS)
+    assert main(["denoise", "--list-methods", str(MITSUBA)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    flagged = {line[2:].split()[0]: line[0] for line in lines if line[:1] in "*- "}
+    for name, m in METHODS.items():
+        lacks = set(m.needs) - {"color", "normal", "depth"}
+        assert (flagged[name] == "-") == bool(lacks), name
+    assert list(flagged.values()).count("*") == 1
+
+
+def test_separate_albedo_and_normal_files(cycles_out, tmp_path, capsys):
+    src, _ = read_exr(CYCLES)
+    alb = {c: np.clip(src[f"RenderLayer.Denoising Albedo.{c}"], 0, 1) for c in "RGB"}
+    nrm = {c: src[f"RenderLayer.Denoising Normal.{x}"] for c, x in zip("RGB", "XYZ")}
+    colour = {c: src[f"RenderLayer.Combined.{c}"] for c in "RGB"}
+    colour["depth.Z"] = src["RenderLayer.Denoising Depth.Z"]
+    for name, ch in (("color", colour), ("albedo", alb), ("normal", nrm)):
+        write_exr(tmp_path / f"{name}.exr", ch)
+    assert main(["denoise", str(tmp_path / "color.exr"), "--albedo", str(tmp_path / "albedo.exr"),
+                 "--normal", str(tmp_path / "normal.exr"), "-o", str(tmp_path / "o.exr"),
+                 "--method", "bilateral"]) == 0
+    out = capsys.readouterr().out
+    assert "albedo.exr:R" in out and "normal.exr:R" in out
+    # the same result as the multilayer file with its own guides
+    a, b = read_exr(tmp_path / "o.exr")[0], read_exr(cycles_out / "out.exr")[0]
+    assert all(np.allclose(a[c], b[c], rtol=1e-5, atol=1e-6) for c in "RGB")
+    small = {c: v[:8, :8] for c, v in alb.items()}
+    write_exr(tmp_path / "small.exr", small)
+    _error(capsys, ["denoise", str(tmp_path / "color.exr"), "--albedo", str(tmp_path / "small.exr"),
+                    "-o", str(tmp_path / "x.exr")], "albedo file", "is 8x8 but the colour image is 32x24")
+
+
+def test_params_file_round_trip_and_wrong_filter(tmp_path, capsys):
+    from jaxdenoise.fit import save_params
+    from jaxdenoise.methods import get_method
+    m = get_method("bilateral")
+    params = {k: np.asarray(v) * 2 for k, v in m.default_params().items()}
+    save_params(tmp_path / "bilateral.json", "bilateral", params)
+    assert main(["denoise", str(CYCLES), "-o", str(tmp_path / "p.exr"), "-q",
+                 "--params", str(tmp_path / "bilateral.json")]) == 0
+    _, header = read_exr(tmp_path / "p.exr")
+    assert header["jaxdenoise.method"] == "bilateral"
+    saved = json.loads(header["jaxdenoise.params"])
+    assert all(np.allclose(saved[k], np.asarray(v)) for k, v in params.items())
+    _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"), "--method", "gaussian",
+                    "--params", str(tmp_path / "bilateral.json")],
+           "is for method 'bilateral', not 'gaussian'")
+    (tmp_path / "junk.json").write_text("{not json")
+    _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"),
+                    "--params", str(tmp_path / "junk.json")], "junk.json")
+
+
+def test_error_missing_and_unreadable_files(tmp_path, capsys):
+    _error(capsys, ["denoise", str(tmp_path / "nope.exr"), "-o", str(tmp_path / "o.exr")],
+           "nope.exr", "no such file")
+    (tmp_path / "junk.exr").write_bytes(b"hello")
+    _error(capsys, ["denoise", str(tmp_path / "junk.exr"), "-o", str(tmp_path / "o.exr")],
+           "not a readable EXR")
+    write_exr(tmp_path / "depth.exr", {"depth.Z": np.ones((4, 4), np.float32)})
+    _error(capsys, ["denoise", str(tmp_path / "depth.exr"), "-o", str(tmp_path / "o.exr")],
+           "no colour channels", "depth.Z")
+
+
+def test_error_method_needs_missing_buffer(tmp_path, capsys):
+    line = _error(capsys, ["denoise", str(MITSUBA), "-o", str(tmp_path / "o.exr"),
+                           "--method", "joint_bilateral"],
+                  "'joint_bilateral' needs albedo", "methods that work without it:")
+    assert "gaussian" in line.split("without it:")[1]
+    _error(capsys, ["denoise", str(MITSUBA), "-o", str(tmp_path / "o.exr"), "--method", "nope"],
+           "nope")
+
+
+def test_error_nan_and_sanitize(tmp_path, capsys):
+    src, header = read_exr(MITSUBA)
+    src["R"] = src["R"].copy()
+    src["R"][3, 4], src["R"][0, 0] = np.nan, np.inf
+    write_exr(tmp_path / "nan.exr", src, header)
+    _error(capsys, ["denoise", str(tmp_path / "nan.exr"), "-o", str(tmp_path / "o.exr")],
+           "color has 2 pixel(s) with NaN or Inf", "--sanitize")
+    assert not (tmp_path / "o.exr").exists()
+    assert main(["denoise", str(tmp_path / "nan.exr"), "-o", str(tmp_path / "o.exr"),
+                 "--sanitize"]) == 0
+    assert "replaced NaN/Inf with 0 in 2 color pixel(s)" in capsys.readouterr().out
+    out, _ = read_exr(tmp_path / "o.exr")
+    assert all(np.isfinite(out[c]).all() for c in "RGB")
+
+
+def test_error_never_overwrites(tmp_path, capsys):
+    shutil.copy(MITSUBA, tmp_path / "in.exr")
+    before = _digest(tmp_path / "in.exr")
+    _error(capsys, ["denoise", str(tmp_path / "in.exr"), "-o", str(tmp_path / "in.exr"), "--force"],
+           "is the input")
+    (tmp_path / "o.exr").write_bytes(b"keep")
+    _error(capsys, ["denoise", str(tmp_path / "in.exr"), "-o", str(tmp_path / "o.exr")],
+           "exists; pass --force")
+    assert (tmp_path / "o.exr").read_bytes() == b"keep" and _digest(tmp_path / "in.exr") == before
+    assert main(["denoise", str(tmp_path / "in.exr"), "-o", str(tmp_path / "o.exr"), "--force",
+                 "-q"]) == 0
+    assert read_exr(tmp_path / "o.exr")[0]["R"].shape == (16, 16)
+    _error(capsys, ["denoise", str(tmp_path / "in.exr"), "-o", str(tmp_path / "no" / "o.exr")],
+           "does not exist")
