@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from .many_lights import STRATEGIES as LIGHT_STRATEGIES
+from .many_lights import new_restir
 from .render import check_writable, render, validate_args
 from .scenes import scene_names
 
@@ -31,6 +33,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="render N frames of the scene's camera path; the frame number is "
                    "inserted before .exr (out_0000.exr, ...) when N > 1 (default 1)")
     r.add_argument("--frame", type=int, default=0, help="first frame of the camera path (default 0)")
+    r.add_argument("--lights", choices=LIGHT_STRATEGIES, default="power",
+                   help="light sampling at the first vertex: uniform or power selection (NEE "
+                   "with MIS), ris (32 candidates, resampled) or restir (ReSTIR DI, reservoirs "
+                   "reused across pixels and across the frames of --frames) (default power)")
     r.add_argument("--out", "-o", required=True, help="output .exr path")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
     sub.add_parser("scenes", help="list the built-in scenes")
@@ -61,10 +67,11 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"tracer: error: {exc}", file=sys.stderr)
         return 2
+    restir = new_restir(args.width, args.height, args.spp) if args.lights == "restir" else None
     for i, path in enumerate(outputs):
         r = render(args.scene, spp=args.spp, seed=args.seed, width=args.width,
                    height=args.height, max_depth=args.max_depth, rr_depth=args.rr_depth,
-                   frame=args.frame + i, quiet=args.quiet)
+                   frame=args.frame + i, quiet=args.quiet, lights=args.lights, restir=restir)
         r.write(path)
         if not args.quiet:
             print(f"wrote {path} ({args.width}x{args.height}, {args.spp} spp, "

@@ -14,6 +14,7 @@ import numpy as np
 
 from .camera import Camera
 from .scene import Material, Scene, SceneBuilder, cube, rectangle, rotate, scale, translate
+from .scenes_manylights import manylights, manylights_pan
 
 WHITE = Material((0.885809, 0.698859, 0.666422))
 GREEN = Material((0.105421, 0.37798, 0.076425))
@@ -119,7 +120,8 @@ def thin() -> Scene:
                    "checker-textured floor")
 
 
-_SCENES = {"cornell": cornell, "whiteroom": whiteroom, "thin": thin}
+_SCENES = {"cornell": cornell, "whiteroom": whiteroom, "thin": thin,
+           "manylights": manylights, "manylights-pan": manylights_pan}
 
 
 def scene_names() -> dict[str, str]:
