@@ -2,7 +2,9 @@
 
 Sampling a light point returns the point and its pdf together (pbrt-v4 style): a triangle is
 chosen with probability ``pmf[t]`` (uniform 1/T, proportional to area, or proportional to
-emitted power), then a point uniformly on it, so the pdf in area measure is
+emitted power) in O(1) by Walker's alias method (Vose's construction: "A linear algorithm for
+generating random numbers with a given distribution", IEEE TSE 1991), then a point uniformly
+on it, so the pdf in area measure is
 ``pmf[t] / area[t]`` (pbrt-v4, "Light Sampling", Sec. 12.6; uniform triangle sampling by the
 square-root map, Sec. A.5.5 / Eq. A.11). Emitters are one-sided Lambertian: radiance ``Le``
 leaves the front side (along the normal of ``e1 x e2``), so a triangle's power is
@@ -17,6 +19,24 @@ __all__ = ["LightSet", "luminance", "STRATEGIES"]
 
 STRATEGIES = ("uniform", "area", "power")
 _LUM = np.array([0.2126, 0.7152, 0.0722])
+
+
+def _alias_table(pmf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Walker/Vose alias table of a pmf (T,): (prob (T,), alias (T,) int32).
+
+    Sample: i uniform in [0, T), keep i with probability prob[i], else take alias[i].
+    """
+    t = len(pmf)
+    scaled = pmf * t / pmf.sum()
+    prob, alias = np.ones(t), np.arange(t, dtype=np.int32)
+    small = [i for i in range(t) if scaled[i] < 1.0]
+    large = [i for i in range(t) if scaled[i] >= 1.0]
+    while small and large:
+        s, g = small.pop(), large.pop()
+        prob[s], alias[s] = scaled[s], g
+        scaled[g] -= 1.0 - scaled[s]
+        (small if scaled[g] < 1.0 else large).append(g)
+    return prob, alias  # leftovers keep prob 1 (round-off only)
 
 
 def luminance(rgb: np.ndarray) -> np.ndarray:
@@ -58,7 +78,9 @@ class LightSet:
             "area": self.area / self.area.sum(),
             "power": self.power / self.power.sum(),
         }
-        self._cdf = {k: np.cumsum(v) for k, v in self._pmf.items()}
+        self._alias = {k: _alias_table(v) for k, v in self._pmf.items()}
+        # one row per triangle, gathered once per sample: v0, e1, e2, normal, Le
+        self._rows = np.hstack([self.v0, self.e1, self.e2, self.normal, self.Le])
 
     def __len__(self) -> int:
         return self.area.shape[0]
@@ -74,18 +96,20 @@ class LightSet:
 
         Args:
           strategy: light selection, one of STRATEGIES.
-          u: (N, 3) uniforms in [0, 1): selection, then two for the point.
+          u: (N, 4) uniforms in [0, 1): two for the alias table, two for the point.
         Returns:
           (y, pdf): y = dict(tri (N,) int32, x (N, 3) point, n (N, 3) normal, Le (N, 3)),
           pdf (N,) in area measure.
         """
         pmf = self.pmf(strategy)
-        t = np.searchsorted(self._cdf[strategy], u[:, 0] * self._cdf[strategy][-1], side="right")
-        t = np.minimum(t, len(self) - 1).astype(np.int32)
-        su = np.sqrt(u[:, 1])
-        b1, b2 = 1.0 - su, u[:, 2] * su
-        x = self.v0[t] + b1[:, None] * self.e1[t] + b2[:, None] * self.e2[t]
-        y = {"tri": t, "x": x, "n": self.normal[t], "Le": self.Le[t]}
+        prob, alias = self._alias[strategy]
+        i = np.minimum((u[:, 0] * len(self)).astype(np.int32), len(self) - 1)
+        t = np.where(u[:, 1] < prob[i], i, alias[i])
+        r = self._rows[t]
+        su = np.sqrt(u[:, 2])
+        b1, b2 = 1.0 - su, u[:, 3] * su
+        x = r[:, 0:3] + b1[:, None] * r[:, 3:6] + b2[:, None] * r[:, 6:9]
+        y = {"tri": t, "x": x, "n": r[:, 9:12], "Le": r[:, 12:15]}
         return y, pmf[t] / self.area[t]
 
     def pdf(self, strategy: str, tri: np.ndarray) -> np.ndarray:

@@ -71,8 +71,8 @@ class Reservoirs:
         # u < w / w_sum without the division: false for w = 0, true for the first w > 0.
         take = u * self.w_sum < w
         for k, v in self.sample.items():
-            v[take] = np.asarray(sample[k])[take]
-        self.p_hat[take] = p_hat[take]
+            np.copyto(v, sample[k], where=take.reshape((-1,) + (1,) * (v.ndim - 1)))
+        np.copyto(self.p_hat, p_hat, where=take)
 
     def update(self, sample: dict, w: np.ndarray, p_hat: np.ndarray, u: np.ndarray,
                m: float | np.ndarray = 1.0) -> None:

@@ -100,7 +100,7 @@ def _vis(visible: Optional[Visibility], pts: ShadingPoints, y: dict) -> np.ndarr
 def nee(pts: ShadingPoints, lights: LightSet, strategy: str, rng: np.random.Generator,
         visible: Optional[Visibility]) -> np.ndarray:
     """One-sample next-event estimate f V / p with light selection ``strategy``, (N, 3)."""
-    y, pdf = lights.sample(strategy, rng.random((len(pts), 3)))
+    y, pdf = lights.sample(strategy, rng.random((len(pts), 4)))
     f = contribution(pts, y)
     v = _vis(visible, pts, y) & (luminance(f) > 0)
     return np.where(v[:, None], f / pdf[:, None], 0.0)
@@ -112,7 +112,7 @@ def ris(pts: ShadingPoints, lights: LightSet, m: int, source: str,
     n = len(pts)
     r = None
     for _ in range(m):
-        y, pdf = lights.sample(source, rng.random((n, 3)))
+        y, pdf = lights.sample(source, rng.random((n, 4)))
         ph = luminance(contribution(pts, y))
         if r is None:
             r = Reservoirs.empty(n, y)

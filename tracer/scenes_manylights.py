@@ -58,12 +58,12 @@ def _build(name: str, path, description: str) -> Scene:
     b.add("shelf", cube(translate(0.2, 1.1, -1.6) @ scale(1.3, 0.04, 0.35)), _BOX)
     for i, x in enumerate((-1.9, 1.9)):
         b.add(f"pillar-{i}", cube(translate(x, 1.3, -0.9) @ scale(0.12, 1.3, 0.12)), _BOX)
-    # ceiling lamps: 20 x 13 grid, facing down, radiance log-uniform over [2, 200]
+    # ceiling lamps: 20 x 13 grid, facing down, radiance log-uniform over [0.5, 50]
     warm, cool = np.array([1.0, 0.78, 0.55]), np.array([0.62, 0.78, 1.0])
     for j, z in enumerate(np.linspace(-1.9, 3.0, 13)):
         for i, x in enumerate(np.linspace(-2.2, 2.2, 20)):
             size = rng.uniform(0.025, 0.06)
-            le = np.exp(rng.uniform(np.log(2.0), np.log(200.0)))
+            le = np.exp(rng.uniform(np.log(0.5), np.log(50.0)))
             col = warm if rng.random() < 0.6 else cool
             b.add(f"lamp-{j:02d}-{i:02d}",
                   rectangle(translate(x, 2.59, z) @ rotate((1, 0, 0), 90) @ scale(size)),
@@ -73,7 +73,7 @@ def _build(name: str, path, description: str) -> Scene:
     for i, s in enumerate(np.linspace(-2.3, 2.3, 130)):
         for k in range(2):
             yy = 1.75 + 0.28 * np.sin(2.2 * s + k * np.pi) - 0.25 * k
-            le = np.exp(rng.uniform(np.log(5.0), np.log(60.0)))
+            le = np.exp(rng.uniform(np.log(1.5), np.log(15.0)))
             b.add(f"neon-{k}-{i:03d}",
                   rectangle(translate(s, yy, -2.19) @ rotate((0, 0, 1), 30 * np.cos(2.2 * s))
                             @ scale(0.016, 0.006, 1)),
