@@ -8,7 +8,7 @@ from jaxdenoise.frame import CHANNELS, frame_from_channels, validate_frame
 from jaxdenoise.io import read_exr
 from tracer.camera import Camera
 from tracer.lights import sample_light
-from tracer.materials import bsdf_eval, bsdf_sample
+from tracer.materials import bsdf_eval, eval_bsdf, sample_bsdf
 from tracer.scene import Material, SceneBuilder, cube, scale
 from tracer.scenes import get_scene
 
@@ -50,26 +50,28 @@ def _directions(n, seed):
 @pytest.mark.parametrize("alpha", [None, 0.2, 0.5, 0.9])
 def test_bsdf_pdf_integrates_to_one_and_matches_its_sampler(alpha):
     n_dirs = 400_000
-    normal = np.tile(np.float32([0, 0, 1]), (n_dirs, 1))
-    wi = np.tile(np.float32([0.5, 0, 0.866]), (n_dirs, 1))
-    alb = np.full((n_dirs, 3), 0.7, np.float32)
+    col = lambda v: np.tile(np.float32(v)[:, None], (1, n_dirs))  # noqa: E731  (3, n)
+    normal, wi, alb = col([0, 0, 1]), col([0.5, 0, 0.866]), col([0.7, 0.7, 0.7])
     a = np.full(n_dirs, alpha or 1.0, np.float32)
     glossy = np.full(n_dirs, alpha is not None)
     rng = np.random.default_rng(1)
     u1, u2 = rng.random((2, n_dirs), dtype=np.float32)
-    wo, weight, spdf = bsdf_sample(wi, normal, alb, a, glossy, u1, u2)
+    wo, weight, spdf = sample_bsdf(wi, normal, alb, a, glossy, u1, u2)
     ok = spdf > 0
     # (1) the pdf over uniform directions of the sphere, E[4 pi pdf], integrates to one, less
     # the share of GGX samples that reflect below the horizon (and are rejected)
-    _, pdf = bsdf_eval(wi, _directions(n_dirs, 0), normal, alb, a, glossy)
+    _, pdf = eval_bsdf(wi, np.ascontiguousarray(_directions(n_dirs, 0).T), normal, alb, a, glossy)
     assert 4 * np.pi * pdf.mean() == pytest.approx(ok.mean(), rel=0.02)
     if alpha is None:
         assert ok.mean() > 0.999
     # (2) the sampler's density is its stated pdf: E[1 / pdf] = solid angle of its support
     assert np.mean(np.where(ok, 1 / np.where(ok, spdf, 1), 0)) == pytest.approx(2 * np.pi, rel=0.02)
-    value, epdf = bsdf_eval(wi[ok], wo[ok], normal[ok], alb[ok], a[ok], glossy[ok])
+    value, epdf = eval_bsdf(wi[:, ok], wo[:, ok], normal[:, ok], alb[:, ok], a[ok], glossy[ok])
     assert np.allclose(epdf, spdf[ok], rtol=1e-3)
-    assert np.allclose(value / epdf[:, None], weight[ok], rtol=2e-3)
+    assert np.allclose(value / epdf, weight[:, ok], rtol=2e-3)
+    # the row-vector adapter gives the same numbers
+    rows, rpdf = bsdf_eval(wi[:, ok].T, wo[:, ok].T, normal[:, ok].T, alb[:, ok].T, a[ok], glossy[ok])
+    assert np.allclose(rows, value.T) and np.allclose(rpdf, epdf)
 
 
 def _triangle_solid_angle(p, a, b, c):
@@ -89,7 +91,7 @@ def test_light_pdf_matches_the_solid_angle_of_the_light():
     n = 200_000
     rng = np.random.default_rng(2)
     u = rng.random((3, n), dtype=np.float32)
-    s = sample_light(lights, np.tile(p.astype(np.float32), (n, 1)), *u)
+    s = sample_light(lights, np.tile(p.astype(np.float32)[:, None], (1, n)), *u)
     assert np.all(s.pdf > 0)
     assert np.mean(1 / s.pdf) == pytest.approx(omega, rel=0.01)
 

@@ -34,19 +34,20 @@ class Camera:
 
     def rays(self, x: np.ndarray, y: np.ndarray, width: int, height: int):
         """Primary rays through pixel positions (x, y) (n,): (origins (n, 3), unit dirs (n, 3))."""
-        f, r, u = self.basis()
-        s = self._scale(width, height)
-        sx = (x - 0.5 * width) * s
-        sy = (0.5 * height - y) * s
-        d = f[None] + sx[:, None] * r[None] + sy[:, None] * u[None]
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        o = np.broadcast_to(np.asarray(self.origin, np.float32), d.shape)
-        return np.ascontiguousarray(o, dtype=np.float32), d.astype(np.float32)
+        f, r, u = (v.astype(np.float32) for v in self.basis())
+        s = np.float32(self._scale(width, height))
+        sx = (np.asarray(x, np.float32) - np.float32(0.5 * width)) * s
+        sy = (np.float32(0.5 * height) - np.asarray(y, np.float32)) * s
+        d = np.stack([f[i] + sx * r[i] + sy * u[i] for i in range(3)], axis=1)
+        d *= (1.0 / np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2))[:, None]
+        o = np.empty_like(d)
+        o[:] = np.asarray(self.origin, np.float32)
+        return o, d
 
     def depth(self, points: np.ndarray) -> np.ndarray:
-        """Camera-space z (distance along the view axis) of world points (n, 3) -> (n,)."""
+        """Camera-space z (distance along the view axis) of world points (3, n) -> (n,)."""
         f, _, _ = self.basis()
-        return (points - np.asarray(self.origin)) @ f
+        return sum(np.float32(f[i]) * (points[i] - np.float32(self.origin[i])) for i in range(3))
 
     def project(self, points: np.ndarray, width: int, height: int) -> np.ndarray:
         """Pixel coordinates (n, 2) of world points (n, 3), the inverse of ``rays``."""

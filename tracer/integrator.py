@@ -11,8 +11,11 @@ Humphreys, PBR 4th ed., sec. 13.4).
 Depth convention (Mitsuba's): vertex b = 0 is the camera ray's hit; ``max_depth`` counts
 vertices, so 1 = emitters seen directly, 2 = direct light only, -1 = unbounded.
 
-Random-number dimensions of path key k: 0 = pixel jitter, then per vertex b:
-1 + 3b = light point, 2 + 3b = BSDF direction, 3 + 3b = (light choice, roulette).
+Random-number dimensions of path key k: 0 = pixel jitter (``uniform2``), then per vertex b:
+1 + 2b = (light choice, light point), 2 + 2b = (BSDF direction, roulette) (``uniform3``).
+
+Path state is component-first (3, n) float32 (see ``sampling``); Embree gets (n, 3) copies.
+Compaction uses ``np.take``, which is an order of magnitude faster than fancy indexing here.
 """
 
 from __future__ import annotations
@@ -24,18 +27,21 @@ import numpy as np
 
 from .camera import Camera
 from .lights import light_pdf, sample_light
-from .materials import bsdf_eval, bsdf_sample
-from .rng import path_keys, uniform2
+from .materials import eval_bsdf, sample_bsdf
+from .rng import path_keys, uniform2, uniform3
 from .sampling import dot, power_heuristic
 from .scene import Scene
 
 EPS = np.float32(2e-4)     # ray-origin offset along the normal, scene units
 MISS_DEPTH = 1.0e4         # depth AOV of camera rays that hit nothing
+_SHADOW_T = np.float32(1 - 1e-3)  # shadow rays stop just short of the light point
+_SKIP = np.float32(-1)             # a negative length: Embree skips the shadow ray
 
 
 class PathBatch(NamedTuple):
-    """Per-path results of ``trace`` (N paths). direct, indirect: (N, 3) radiance; albedo,
-    normal: (N, 3) at the first hit; depth, roughness: (N,); embree_s: seconds inside Embree."""
+    """Per-path results of ``trace`` (N paths), component-first: direct, indirect: (3, N)
+    radiance; albedo, normal: (3, N) at the first hit; depth, roughness: (1, N);
+    embree_s: seconds spent inside Embree."""
 
     direct: np.ndarray
     indirect: np.ndarray
@@ -44,6 +50,11 @@ class PathBatch(NamedTuple):
     depth: np.ndarray
     roughness: np.ndarray
     embree_s: float
+
+
+def _rows(v: np.ndarray) -> np.ndarray:
+    """(3, n) -> contiguous (n, 3) float32, the layout Embree reads."""
+    return np.stack((v[0], v[1], v[2]), axis=1)
 
 
 def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *, seed: int,
@@ -64,86 +75,95 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     n_paths = len(pixels)
     keys = path_keys(seed, pixels, samples)
     jx, jy = uniform2(keys, 0)
-    o, d = camera.rays((pixels % width) + jx, (pixels // width) + jy, width, height)
+    o_rows, d_rows = camera.rays((pixels % width) + jx, (pixels // width) + jy, width, height)
+    o, d = np.ascontiguousarray(o_rows.T), np.ascontiguousarray(d_rows.T)
     slot = np.arange(n_paths)
-    beta = np.ones((n_paths, 3), np.float32)
+    beta = np.ones((3, n_paths), np.float32)
     prev_pdf = np.zeros(n_paths, np.float32)
-    direct = np.zeros((n_paths, 3), np.float32)
-    indirect = np.zeros((n_paths, 3), np.float32)
-    albedo = np.ones((n_paths, 3), np.float32)
-    normal = np.zeros((n_paths, 3), np.float32)
-    depth = np.full(n_paths, MISS_DEPTH, np.float32)
-    rough = np.zeros(n_paths, np.float32)
+    direct = np.zeros((3, n_paths), np.float32)
+    indirect = np.zeros((3, n_paths), np.float32)
+    albedo = np.ones((3, n_paths), np.float32)
+    normal = np.zeros((3, n_paths), np.float32)
+    depth = np.full((1, n_paths), MISS_DEPTH, np.float32)
+    rough = np.zeros((1, n_paths), np.float32)
     embree_s = 0.0
 
     b = 0
     while len(slot):
         t0 = time.perf_counter()
-        hit = emb.run(o, d, output=1)
+        hit = emb.run(o_rows, d_rows, output=1)
         embree_s += time.perf_counter() - t0
-        h = np.nonzero(hit["primID"] >= 0)[0]
-        tri, t = hit["primID"][h], hit["tfar"][h]
-        d, beta, slot, keys, prev_pdf = d[h], beta[h], slot[h], keys[h], prev_pdf[h]
-        p = o[h] + t[:, None] * d
-        n = scene.normals[tri]
+        h = np.flatnonzero(hit["primID"] >= 0)
+        tri, t = hit["primID"].take(h), hit["tfar"].take(h)
+        o, d, beta = o.take(h, axis=1), d.take(h, axis=1), beta.take(h, axis=1)
+        slot, keys, prev_pdf = slot.take(h), keys.take(h), prev_pdf.take(h)
+        g = scene.table.take(tri, axis=1)
+        n, pdf_area = g[0:3], g[8]
+        p = o + t * d
         cos_i = -dot(d, n)
         front = cos_i > 0
-        emitted = front & (lights.pdf_area[tri] > 0)
+        emitted = front & (pdf_area > 0)
         sink = direct if b <= 1 else indirect
 
         if emitted.any():
-            e = np.nonzero(emitted)[0]
-            le = scene.emission[tri[e]] * beta[e]
+            e = np.flatnonzero(emitted)
+            le = scene.emission.take(tri[e], axis=0).T * beta[:, e]
             if b > 0:  # a BSDF-sampled hit: MIS against the light sampler (ray dirs are unit)
-                le *= power_heuristic(prev_pdf[e], light_pdf(lights, tri[e], t[e], cos_i[e]))[:, None]
+                le *= power_heuristic(prev_pdf[e], light_pdf(lights, tri[e], t[e], cos_i[e]))
             if b == 1 and direct0 is not None:
                 le[:] = 0  # the first vertex's direct light is direct0
-            sink[slot[e]] += le
+            sink[:, slot[e]] += le
         if b == 0:
-            albedo[slot] = np.where(emitted[:, None], 1.0, scene.albedo_at(tri, p))
-            normal[slot] = n
-            depth[slot] = camera.depth(p)
-            rough[slot] = scene.alpha[tri]
+            alb0 = g[3:6].copy()
+            second = scene.second_colour(tri, p[0], p[2])
+            alb0[:, second] = scene.albedo2.take(tri[second], axis=0).T
+            albedo[:, slot] = np.where(emitted, np.float32(1), alb0)
+            normal[:, slot] = n
+            depth[0, slot] = camera.depth(p)
+            rough[0, slot] = g[6]
         if 0 <= max_depth <= b + 1:
             break
 
         # one-sided surfaces: a path that meets a back face ends (Mitsuba's diffuse does too)
-        f = np.nonzero(front)[0]
-        tri, p, n, d, beta, slot, keys = tri[f], p[f], n[f], d[f], beta[f], slot[f], keys[f]
+        f = np.flatnonzero(front)
+        tri, p, g, d, beta = tri.take(f), p.take(f, axis=1), g.take(f, axis=1), d.take(f, axis=1), beta.take(f, axis=1)
+        slot, keys = slot.take(f), keys.take(f)
+        n, alb, alpha, glossy = g[0:3], g[3:6], g[6], g[7] > 0
+        second = scene.second_colour(tri, p[0], p[2])
+        alb[:, second] = scene.albedo2.take(tri[second], axis=0).T
         wi = -d
-        alb, alpha, glossy = scene.albedo_at(tri, p), scene.alpha[tri], scene.glossy[tri]
         origin = p + EPS * n
 
         # next-event estimation, MIS-weighted against BSDF sampling
-        u1, u2 = uniform2(keys, 1 + 3 * b)
-        u_sel, u_rr = uniform2(keys, 3 + 3 * b)
+        u_sel, u1, u2 = uniform3(keys, 1 + 2 * b)
         ls = sample_light(lights, p, u_sel, u1, u2)
-        value, pdf_b = bsdf_eval(wi, ls.wi, n, alb, alpha, glossy)
-        w = np.where(ls.pdf > 0, power_heuristic(ls.pdf, pdf_b) / np.where(ls.pdf > 0, ls.pdf, 1), 0)
-        contrib = beta * value * ls.radiance * w[:, None]
-        needed = contrib.max(axis=1) > 0
+        value, pdf_b = eval_bsdf(wi, ls.wi, n, alb, alpha, glossy)
+        w = power_heuristic(ls.pdf, pdf_b) / np.where(ls.pdf > 0, ls.pdf, np.float32(np.inf))
+        contrib = beta * value * ls.radiance * w
+        needed = contrib.max(axis=0) > 0
         if b == 0 and direct0 is not None:
             needed[:] = False
-            direct[slot] += direct0[slot]
-        # unneeded shadow rays get a negative length: Embree skips them
+            direct[:, slot] += direct0.T[:, slot]
         t0 = time.perf_counter()
-        occluded = emb.run(origin, ls.point - origin, query="OCCLUDED",
-                           dists=np.where(needed, np.float32(1 - 1e-3), np.float32(-1)))
+        occluded = emb.run(_rows(origin), _rows(ls.point - origin), query="OCCLUDED",
+                           dists=np.where(needed, _SHADOW_T, _SKIP))
         embree_s += time.perf_counter() - t0
-        seen = np.nonzero(needed & (occluded < 0))[0]
-        (direct if b == 0 else indirect)[slot[seen]] += contrib[seen]
+        seen = np.flatnonzero(needed & (occluded < 0))
+        (direct if b == 0 else indirect)[:, slot[seen]] += contrib[:, seen]
 
         # BSDF sampling for the next vertex, then Russian roulette (Mitsuba's rule)
-        v1, v2 = uniform2(keys, 2 + 3 * b)
-        wo, weight, pdf = bsdf_sample(wi, n, alb, alpha, glossy, v1, v2)
-        beta = beta * weight
-        bmax = beta.max(axis=1)
+        v1, v2, u_rr = uniform3(keys, 2 + 2 * b)
+        wo, weight, pdf = sample_bsdf(wi, n, alb, alpha, glossy, v1, v2)
+        beta *= weight
+        bmax = beta.max(axis=0)
         alive = bmax > 0
         if b >= rr_depth:
-            q = np.minimum(bmax, 0.95)
+            q = np.minimum(bmax, np.float32(0.95))
             alive &= u_rr < q
-            beta /= np.where(alive, q, 1)[:, None]
-        a = np.nonzero(alive)[0]
-        o, d, beta, slot, keys, prev_pdf = origin[a], wo[a], beta[a], slot[a], keys[a], pdf[a]
+            beta /= np.where(alive, q, np.float32(1))
+        a = np.flatnonzero(alive)
+        o, d, beta = origin.take(a, axis=1), wo.take(a, axis=1), beta.take(a, axis=1)
+        slot, keys, prev_pdf = slot.take(a), keys.take(a), pdf.take(a)
+        o_rows, d_rows = _rows(o), _rows(d)
         b += 1
     return PathBatch(direct, indirect, albedo, normal, depth, rough, embree_s)

@@ -28,6 +28,7 @@ class Lights(NamedTuple):
     radiance: np.ndarray
     cdf: np.ndarray
     pdf_area: np.ndarray
+    geometry: np.ndarray  # (15, L): a, b - a, c - a, normal, radiance; gathered at once
 
 
 def build_lights(tris: np.ndarray, normals: np.ndarray, area: np.ndarray,
@@ -44,13 +45,16 @@ def build_lights(tris: np.ndarray, normals: np.ndarray, area: np.ndarray,
     cdf = np.cumsum(p)
     cdf[-1] = 1.0
     f32 = lambda x: np.ascontiguousarray(x, dtype=np.float32)  # noqa: E731
-    return Lights(idx.astype(np.int32), f32(tris[idx, 0]), f32(tris[idx, 1]), f32(tris[idx, 2]),
-                  f32(normals[idx]), f32(emission[idx]), cdf, pdf_area)
+    a, b, c = tris[idx, 0], tris[idx, 1], tris[idx, 2]
+    geometry = np.concatenate([a, b - a, c - a, normals[idx], emission[idx]], axis=1).T
+    return Lights(idx.astype(np.int32), f32(a), f32(b), f32(c), f32(normals[idx]),
+                  f32(emission[idx]), cdf, pdf_area, f32(geometry))
 
 
 class LightSample(NamedTuple):
-    """point: (n, 3) on the light; wi: (n, 3) unit direction to it; dist: (n,); radiance: (n, 3) emitted
-    towards the shading point (0 when it sees the back of the light); pdf: (n,) per steradian."""
+    """point: (3, n) on the light; wi: (3, n) unit direction to it; dist: (n,); radiance:
+    (3, n) emitted towards the shading point (0 where it sees the back of the light); pdf: (n,)
+    per steradian (0 likewise)."""
 
     point: np.ndarray
     wi: np.ndarray
@@ -61,26 +65,27 @@ class LightSample(NamedTuple):
 
 def sample_light(lights: Lights, p: np.ndarray, u_sel: np.ndarray, u1: np.ndarray,
                  u2: np.ndarray) -> LightSample:
-    """Sample a point on the lights as seen from shading points p (n, 3): value and pdf.
+    """Sample a point on the lights as seen from shading points p (3, n): value and pdf.
 
-    pdf is converted from area to solid angle: pdf_area * dist^2 / cos(theta_light)
-    (Veach 1997, eq. 8.10). Points on the back of a one-sided light get radiance 0, pdf 0.
+    The one light-sampling strategy of the integrator: a triangle by ``lights.cdf``, then a
+    uniform point on it. The pdf is converted from area to solid angle,
+    pdf_area * dist^2 / cos(theta_light) (Veach 1997, eq. 8.10).
     """
     k = np.minimum(np.searchsorted(lights.cdf, u_sel, side="right"), len(lights.cdf) - 1)
-    q = uniform_triangle(lights.a[k], lights.b[k], lights.c[k], u1, u2)
+    g = np.take(lights.geometry, k, axis=1)  # (15, n)
+    q = uniform_triangle(g[0:3], g[3:6], g[6:9], u1, u2)
     d = q - p
     dist2 = dot(d, d)
     dist = np.sqrt(dist2)
-    wi = d / np.maximum(dist, 1e-30)[:, None]
-    cos_l = -dot(wi, lights.normal[k])
+    wi = d * (1.0 / np.maximum(dist, np.float32(1e-30)))
+    cos_l = -dot(wi, g[9:12])
     front = cos_l > 0
-    pdf = np.where(front, lights.pdf_area[lights.tri[k]] * dist2 / np.where(front, cos_l, 1.0), 0.0)
-    radiance = np.where(front[:, None], lights.radiance[k], 0.0)
-    return LightSample(q.astype(np.float32), wi.astype(np.float32), dist.astype(np.float32),
-                       radiance.astype(np.float32), pdf.astype(np.float32))
+    pdf = np.take(lights.pdf_area, np.take(lights.tri, k)) * dist2 / np.where(front, cos_l, np.float32(np.inf))
+    return LightSample(q, wi, dist, g[12:15] * front, pdf)
+
 
 
 def light_pdf(lights: Lights, tri: np.ndarray, dist: np.ndarray, cos_l: np.ndarray) -> np.ndarray:
     """Solid-angle pdf with which ``sample_light`` would have produced a hit on emitter triangle
     ``tri`` (n,) at distance dist (n,) and cosine cos_l (n,) > 0 at the light."""
-    return lights.pdf_area[tri] * dist * dist / np.maximum(cos_l, 1e-12)
+    return np.take(lights.pdf_area, tri) * dist * dist / np.maximum(cos_l, np.float32(1e-12))

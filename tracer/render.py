@@ -64,19 +64,20 @@ class _Stats:
 
     def __init__(self, npix: int):
         self.n = np.zeros(npix, np.int64)
-        self.sums = {k: np.zeros((npix, c)) for k, c in
+        self.sums = {k: np.zeros((c, npix)) for k, c in
                      (("direct", 3), ("indirect", 3), ("albedo", 3), ("normal", 3), ("depth", 1),
                       ("roughness", 1))}
         self.mean = np.zeros((npix, 3))  # luminance of colour, direct, indirect
         self.m2 = np.zeros((npix, 3))
 
     def add(self, pix: np.ndarray, m: int, values: dict) -> None:
-        """Add m samples of each of the P pixels ``pix``; values[k] is (m * P, C), sample-major."""
+        """Add m samples of each of the P pixels ``pix``; values[k] is (C, m * P), sample-major."""
         for k, s in self.sums.items():
-            s[pix] += values[k].reshape(m, len(pix), -1).sum(axis=0)
-        d = values["direct"].reshape(m, len(pix), 3) @ LUMINANCE.astype(np.float64)
-        i = values["indirect"].reshape(m, len(pix), 3) @ LUMINANCE.astype(np.float64)
-        y = np.stack([d + i, d, i], axis=-1)                        # (m, P, 3)
+            s[:, pix] += values[k].reshape(len(s), m, len(pix)).sum(axis=1)
+        lum = LUMINANCE.astype(np.float64)
+        d = lum @ values["direct"].reshape(3, m * len(pix))
+        i = lum @ values["indirect"].reshape(3, m * len(pix))
+        y = np.stack([d + i, d, i], axis=-1).reshape(m, len(pix), 3)
         mb = y.mean(axis=0)
         m2b = ((y - mb) ** 2).sum(axis=0)
         self.merge(pix, m, mb, m2b)
@@ -188,10 +189,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                             rr_depth=rr_depth, lights=table,
                             direct0=None if direct0 is None
                             else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
-                stats[k].add(pix, m, {"direct": res.direct, "indirect": res.indirect,
-                                      "albedo": res.albedo, "normal": res.normal,
-                                      "depth": res.depth[:, None],
-                                      "roughness": res.roughness[:, None]})
+                stats[k].add(pix, m, res._asdict())
                 embree_s[k] += res.embree_s
                 bar.update(1)
 
@@ -224,7 +222,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
 def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int) -> Frame:
     """Turn accumulated sums into the HWC Frame (plus the pixel-centre objectid/motion pass)."""
     hw = lambda a: np.ascontiguousarray(a.reshape(height, width, -1), dtype=np.float32)  # noqa
-    s = total.sums
+    s = {k: v.T for k, v in total.sums.items()}  # (npix, C)
     direct, indirect = hw(s["direct"] / spp), hw(s["indirect"] / spp)
     nrm = s["normal"]
     nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)

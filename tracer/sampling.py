@@ -1,6 +1,8 @@
 """Sampling routines; each returns the sample together with its pdf (pbrt-v4 style).
 
-Vectors are (n, 3) float32 arrays, uniforms are (n,) float32 arrays in [0, 1).
+Layout: vectors are component-first (3, n) float32 arrays ("structure of arrays"): numpy's
+elementwise work and reductions over the 3 components are several times faster this way than
+on (n, 3) rows. Uniforms are (n,) float32 arrays in [0, 1).
 """
 
 from __future__ import annotations
@@ -8,57 +10,53 @@ from __future__ import annotations
 import numpy as np
 
 INV_PI = np.float32(1.0 / np.pi)
+TWO_PI = np.float32(2.0 * np.pi)
 
 
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot product of (n, 3) arrays -> (n,)."""
-    return np.einsum("ij,ij->i", a, b)
+    """Dot products of (3, n) vectors -> (n,)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def normalize(v: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit length (zero rows stay zero)."""
-    length = np.sqrt(dot(v, v))
-    return v / np.maximum(length, 1e-30)[:, None]
+    """(3, n) vectors scaled to unit length (zero vectors stay zero)."""
+    return v * (1.0 / np.maximum(np.sqrt(dot(v, v)), np.float32(1e-30)))
 
 
 def onb(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Tangent and bitangent of unit normals n, (n, 3) each.
+    """Tangent and bitangent (3, n) of unit normals n (3, n).
 
     Duff et al., "Building an orthonormal basis, revisited", JCGT 6(1), 2017, listing 2.
     """
-    sign = np.where(n[:, 2] >= 0, 1.0, -1.0).astype(np.float32)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
-    s = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
-    return t.astype(np.float32), s.astype(np.float32)
+    sign = np.where(n[2] >= 0, np.float32(1), np.float32(-1))
+    a = -1.0 / (sign + n[2])
+    b = n[0] * n[1] * a
+    t = np.stack([1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]])
+    s = np.stack([b, sign + n[1] * n[1] * a, -n[1]])
+    return t, s
 
 
 def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray):
-    """Cosine-weighted direction about unit normals n: (wo (n, 3), pdf (n,) per steradian).
+    """Cosine-weighted directions about unit normals n (3, n): (wo (3, n), pdf (n,) per sr).
 
-    Uses the fact that n + (a uniform point on the unit sphere), normalised, is
-    cosine-distributed about n (Shirley's "Ray Tracing in One Weekend" construction), which
-    needs no tangent frame. pdf = cos(theta) / pi.
+    n + (a uniform point on the unit sphere), normalised, is cosine-distributed about n
+    (the construction of Shirley's "Ray Tracing in One Weekend"); it needs no tangent frame.
+    pdf = cos(theta) / pi.
     """
     z = 1.0 - 2.0 * u1
-    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    phi = np.float32(2.0 * np.pi) * u2
-    s = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-    wo = normalize(n + s)
-    return wo, np.maximum(dot(wo, n), 0.0) * INV_PI
+    r = np.sqrt(np.maximum(np.float32(0), 1.0 - z * z))
+    phi = TWO_PI * u2
+    wo = normalize(n + np.stack([r * np.cos(phi), r * np.sin(phi), z]))
+    return wo, np.maximum(dot(wo, n), np.float32(0)) * INV_PI
 
 
-def uniform_triangle(a: np.ndarray, b: np.ndarray, c: np.ndarray, u1: np.ndarray,
+def uniform_triangle(a: np.ndarray, e1: np.ndarray, e2: np.ndarray, u1: np.ndarray,
                      u2: np.ndarray) -> np.ndarray:
-    """A uniform point on each triangle (a, b, c), (n, 3); its area pdf is 1 / area.
-
-    pbrt-v4's square-root parameterisation (Physically Based Rendering, 4th ed., eq. 6.2 ff).
+    """A uniform point (3, n) on each triangle (a, a + e1, a + e2) (3, n each); area pdf =
+    1 / area. The square-root parameterisation (Pharr et al., PBR 4th ed., sec. A.5.5).
     """
     su = np.sqrt(u1)
-    b0 = (1.0 - su)[:, None]
-    b1 = (su * (1.0 - u2))[:, None]
-    return b0 * a + b1 * b + (1.0 - b0 - b1) * c
+    return a + (su * (1.0 - u2)) * e1 + (su * u2) * e2
 
 
 def power_heuristic(pdf_a: np.ndarray, pdf_b: np.ndarray) -> np.ndarray:
@@ -68,33 +66,31 @@ def power_heuristic(pdf_a: np.ndarray, pdf_b: np.ndarray) -> np.ndarray:
     """
     a2 = pdf_a * pdf_a
     den = a2 + pdf_b * pdf_b
-    return np.where(den > 0, a2 / np.where(den > 0, den, 1.0), 0.0).astype(np.float32)
+    return a2 / np.where(den > 0, den, np.float32(np.inf))
 
 
 def ggx_d(cos_h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """GGX / Trowbridge-Reitz normal distribution D(h) for cos(theta_h) (Walter et al. 2007, eq. 33)."""
+    """GGX (Trowbridge-Reitz) normal distribution D(h) (Walter et al. 2007, eq. 33)."""
     a2 = alpha * alpha
-    c2 = cos_h * cos_h
-    t = c2 * (a2 - 1.0) + 1.0
-    return np.where(cos_h > 0, a2 / (np.float32(np.pi) * t * t), 0.0).astype(np.float32)
+    t = cos_h * cos_h * (a2 - 1.0) + 1.0
+    return np.where(cos_h > 0, a2 / (np.float32(np.pi) * t * t), np.float32(0))
 
 
 def ggx_g1(cos_v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """Smith masking G1 for GGX (Walter et al. 2007, eq. 34), cos_v = cos of the direction."""
-    c2 = np.maximum(cos_v * cos_v, 1e-12)
-    tan2 = (1.0 - c2) / c2
-    return (2.0 / (1.0 + np.sqrt(1.0 + alpha * alpha * tan2))).astype(np.float32)
+    """Smith masking G1 of GGX for a direction with cosine cos_v (Walter et al. 2007, eq. 34)."""
+    c2 = np.maximum(cos_v * cos_v, np.float32(1e-12))
+    return 2.0 / (1.0 + np.sqrt(1.0 + alpha * alpha * (1.0 - c2) / c2))
 
 
 def ggx_half_vector(n: np.ndarray, alpha: np.ndarray, u1: np.ndarray, u2: np.ndarray):
-    """Half vector h ~ D(h) cos(theta_h) about n: (h (n, 3), pdf_h (n,) = D(h) cos(theta_h)).
+    """Half vectors h (3, n) ~ D(h) cos(theta_h) about n: (h, pdf_h = D(h) cos(theta_h)).
 
-    Walter et al., "Microfacet models for refraction through rough surfaces", EGSR 2007, eq. 35-36.
+    Walter et al., "Microfacet models for refraction through rough surfaces", 2007, eq. 35-36.
     """
-    tan2 = alpha * alpha * u1 / np.maximum(1.0 - u1, 1e-7)
+    tan2 = alpha * alpha * u1 / np.maximum(1.0 - u1, np.float32(1e-7))
     cos_t = 1.0 / np.sqrt(1.0 + tan2)
-    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
-    phi = np.float32(2.0 * np.pi) * u2
+    sin_t = np.sqrt(np.maximum(np.float32(0), 1.0 - cos_t * cos_t))
+    phi = TWO_PI * u2
     t, s = onb(n)
-    h = (sin_t * np.cos(phi))[:, None] * t + (sin_t * np.sin(phi))[:, None] * s + cos_t[:, None] * n
-    return h.astype(np.float32), ggx_d(cos_t, alpha) * cos_t
+    h = (sin_t * np.cos(phi)) * t + (sin_t * np.sin(phi)) * s + cos_t * n
+    return h, ggx_d(cos_t, alpha) * cos_t

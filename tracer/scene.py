@@ -101,18 +101,22 @@ class SceneBuilder:
         mats = [o[2] for o in self.objects]
         albedo = per_tri(lambda o: o[2].albedo)
         emission = per_tri(lambda o: o[3])
+        lights = build_lights(tris, normals, area, emission)
+        glossy = per_tri(lambda o: o[2].roughness is not None).astype(bool)
+        alpha = per_tri(lambda o: o[2].roughness or 1.0)
+        table = np.concatenate([normals.T, albedo.T, alpha[None], glossy[None],
+                                lights.pdf_area[None]]).astype(np.float32)
         return Scene(
             name=name, description=description, camera_path=camera_path,
             tris=tris.astype(np.float32), normals=normals.astype(np.float32),
             object_id=oid, object_names=tuple(o[0] for o in self.objects),
             albedo=albedo.astype(np.float32),
-            alpha=per_tri(lambda o: o[2].roughness or 1.0).astype(np.float32),
-            glossy=per_tri(lambda o: o[2].roughness is not None).astype(bool),
+            alpha=alpha.astype(np.float32), glossy=glossy,
             checker=per_tri(lambda o: o[2].checker is not None).astype(bool),
             albedo2=per_tri(lambda o: o[2].checker[0] if o[2].checker else o[2].albedo).astype(np.float32),
             checker_size=per_tri(lambda o: o[2].checker[1] if o[2].checker else 1.0).astype(np.float32),
             emission=emission.astype(np.float32),
-            lights=build_lights(tris, normals, area, emission),
+            lights=lights, table=np.ascontiguousarray(table),
             has_glossy=any(m.roughness is not None for m in mats),
             has_texture=any(m.checker is not None for m in mats))
 
@@ -136,21 +140,27 @@ class Scene:
     checker_size: np.ndarray  # (T,)
     emission: np.ndarray      # (T, 3) radiance of the front side
     lights: Lights
+    table: np.ndarray         # (9, T): normal xyz, albedo rgb, alpha, glossy, light pdf_area
     has_glossy: bool
     has_texture: bool
 
     def camera(self, frame: int = 0) -> Camera:
         return self.camera_path(frame)
 
+    def second_colour(self, tri: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Indices into tri (n,) of hits at world (x, z) that get the checker's second colour."""
+        if not self.has_texture:
+            return np.zeros(0, np.int64)
+        t = np.flatnonzero(self.checker[tri])
+        s = self.checker_size[tri[t]]
+        odd = (np.floor(x[t] / s) + np.floor(z[t] / s)) % 2 == 1
+        return t[odd]
+
     def albedo_at(self, tri: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Albedo (n, 3) at hit points p (n, 3) on triangles tri (n,), checker applied."""
         alb = self.albedo[tri]
-        if self.has_texture:
-            t = self.checker[tri]
-            if t.any():
-                s = self.checker_size[tri[t]]
-                odd = (np.floor(p[t, 0] / s) + np.floor(p[t, 2] / s)) % 2 == 1
-                alb[np.nonzero(t)[0][odd]] = self.albedo2[tri[t][odd]]
+        i = self.second_colour(tri, p[:, 0], p[:, 2])
+        alb[i] = self.albedo2[tri[i]]
         return alb
 
     def embree(self):
