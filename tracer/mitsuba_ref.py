@@ -15,14 +15,12 @@ import numpy as np
 def mitsuba_cornell(*, width: int, height: int, spp: int, max_depth: int = 5, rr_depth: int = 5,
                     seed: int = 0, threads: int = 2) -> tuple[np.ndarray, float]:
     """(image (H, W, 3) float32 linear RGB, seconds of ``mi.render``) of Mitsuba's Cornell box."""
+    import drjit as dr
     import mitsuba as mi
 
     mi.set_variant("scalar_rgb")
     mi.set_log_level(mi.LogLevel.Warn)
-    try:
-        mi.Thread.set_thread_count(threads)
-    except AttributeError:  # older Mitsuba without the setter
-        pass
+    dr.set_thread_count(threads)  # the render pool of the scalar variants
     d = mi.cornell_box()
     d["integrator"] = {"type": "path", "max_depth": max_depth, "rr_depth": rr_depth}
     d["sensor"]["film"].update(width=width, height=height, rfilter={"type": "box"})

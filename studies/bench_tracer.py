@@ -1,0 +1,119 @@
+"""Tracer throughput against Mitsuba 3 (scalar_rgb) on ``cornell``, measured in the same run.
+
+    python -m studies.bench_tracer [--quick] [--json FILE] [--repeats N]
+
+Both render the same scene (ours reproduces ``mitsuba.cornell_box()``) at the same size, spp,
+max depth and rr depth, with a box pixel filter, on the same thread count (2 by default). After
+one warm-up render each (scene build, BVH, first allocations), each renderer is timed
+``--repeats`` times and the median is reported; samples/s = width * height * spp / seconds.
+The Embree share is the tracer's time inside ``scene.run`` calls over its total thread time.
+
+Agreement: both renderers are also run to near convergence on a smaller image, and the relMSE
+of ours against Mitsuba's is shown next to the relMSE of two Mitsuba renders with different
+seeds (the noise floor at that spp). Writes studies/results/bench_tracer.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tracer
+from tracer.mitsuba_ref import mitsuba_cornell
+
+
+def relmse(x: np.ndarray, ref: np.ndarray) -> float:
+    """mean((x - ref)^2 / (ref^2 + 0.01)), the project's relMSE."""
+    return float(np.mean((x - ref) ** 2 / (ref ** 2 + 0.01)))
+
+
+def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> dict:
+    """Median seconds of ours and Mitsuba's, alternating the two so that load hits both."""
+    kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5)
+    tracer.render("cornell", threads=threads, seed=99, **kw)  # warm-up
+    mitsuba_cornell(threads=threads, seed=99, **kw)
+    ours, theirs, embree = [], [], []
+    for r in range(repeats):
+        res = tracer.render("cornell", threads=threads, seed=r, **kw)
+        ours.append(res.stats["seconds"])
+        embree.append(res.stats["embree_share"])
+        theirs.append(mitsuba_cornell(threads=threads, seed=r, **kw)[1])
+    samples = size * size * spp
+    t_ours, t_theirs = float(np.median(ours)), float(np.median(theirs))
+    return {"tracer_samples_per_s": samples / t_ours, "mitsuba_samples_per_s": samples / t_theirs,
+            "ratio": t_theirs / t_ours, "embree_time_share": float(np.median(embree)),
+            "tracer_seconds": ours, "mitsuba_seconds": theirs}
+
+
+def agreement(size: int, spp: int, max_depth: int, threads: int) -> dict:
+    kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5)
+    ours = tracer.render("cornell", threads=threads, seed=1, **kw).frame.color
+    ref, _ = mitsuba_cornell(threads=threads, seed=2, **kw)
+    ref2, _ = mitsuba_cornell(threads=threads, seed=3, **kw)
+    return {"relmse_vs_mitsuba": relmse(ours, ref), "relmse_mitsuba_vs_mitsuba": relmse(ref2, ref),
+            "mean_rgb_ours": ours.mean(axis=(0, 1)).tolist(),
+            "mean_rgb_mitsuba": ref.mean(axis=(0, 1)).tolist()}
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="reduced sizes (under a minute)")
+    p.add_argument("--json", help="write the figures as one flat JSON object to this file")
+    p.add_argument("--repeats", type=int, default=None, help="timed runs per renderer")
+    p.add_argument("--threads", type=int, default=2, help="threads for both renderers")
+    p.add_argument("--max-depth", type=int, default=5)
+    args = p.parse_args(argv)
+    size, spp, conv_size, conv_spp = (128, 8, 32, 1024) if args.quick else (256, 16, 64, 1024)
+    repeats = args.repeats or (3 if args.quick else 5)
+    t0 = time.perf_counter()
+    out = {"size": size, "spp": spp, "max_depth": args.max_depth, "threads": args.threads,
+           "repeats": repeats}
+    out |= measure(size, spp, args.max_depth, repeats, args.threads)
+    out |= {"agreement_size": conv_size, "agreement_spp": conv_spp}
+    out |= agreement(conv_size, conv_spp, args.max_depth, args.threads)
+    out["wall_seconds"] = time.perf_counter() - t0
+    flat = {k: v for k, v in out.items() if not isinstance(v, list)}
+    if args.json:
+        Path(args.json).write_text(json.dumps(flat, indent=1))
+    lines = [
+        "# Tracer throughput vs Mitsuba 3 (scalar_rgb), cornell",
+        "",
+        f"Command: `python -m studies.bench_tracer{' --quick' if args.quick else ''}`; "
+        f"{platform.processor() or platform.machine()}, {args.threads} threads each, "
+        f"{size}x{size}, {spp} spp, max_depth {args.max_depth}, rr_depth 5, box filter; "
+        f"median of {repeats} runs after one warm-up.",
+        "",
+        "| renderer | samples/s | seconds per run |",
+        "|---|---|---|",
+        f"| tracer (numpy + embreex) | {out['tracer_samples_per_s'] / 1e6:.3f} M | "
+        + ", ".join(f"{s:.2f}" for s in out["tracer_seconds"]) + " |",
+        f"| Mitsuba 3 scalar_rgb | {out['mitsuba_samples_per_s'] / 1e6:.3f} M | "
+        + ", ".join(f"{s:.2f}" for s in out["mitsuba_seconds"]) + " |",
+        "",
+        f"Ratio (tracer / Mitsuba throughput): **{out['ratio']:.2f}x**; share of the tracer's "
+        f"thread time inside Embree: {100 * out['embree_time_share']:.0f}%.",
+        "",
+        f"Agreement at {conv_size}x{conv_size}, {conv_spp} spp: relMSE(tracer, Mitsuba) = "
+        f"{out['relmse_vs_mitsuba']:.2e}; relMSE(Mitsuba seed 3, Mitsuba seed 2) = "
+        f"{out['relmse_mitsuba_vs_mitsuba']:.2e} (the noise floor). Mean RGB: tracer "
+        f"{np.round(out['mean_rgb_ours'], 4).tolist()}, Mitsuba "
+        f"{np.round(out['mean_rgb_mitsuba'], 4).tolist()}.",
+        "",
+        "Timings are wall clock on a machine shared with other jobs; the ratio is the figure to "
+        "read, since both renderers ran interleaved in the same process.",
+    ]
+    results = Path(__file__).parent / "results"
+    results.mkdir(exist_ok=True)
+    name = "bench_tracer_quick.md" if args.quick else "bench_tracer.md"
+    (results / name).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return flat
+
+
+if __name__ == "__main__":
+    main()
