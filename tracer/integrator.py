@@ -52,6 +52,12 @@ class PathBatch(NamedTuple):
     embree_s: float
 
 
+def _scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
+    """dst[:, idx] += src for unique idx, row by row (2-D fancy indexing is ~20x slower)."""
+    for c in range(len(dst)):
+        dst[c, idx] += src[c]
+
+
 def _rows(v: np.ndarray) -> np.ndarray:
     """(3, n) -> contiguous (n, 3) float32, the layout Embree reads."""
     return np.stack((v[0], v[1], v[2]), axis=1)
@@ -77,7 +83,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     jx, jy = uniform2(keys, 0)
     o_rows, d_rows = camera.rays((pixels % width) + jx, (pixels // width) + jy, width, height)
     o, d = np.ascontiguousarray(o_rows.T), np.ascontiguousarray(d_rows.T)
-    slot = np.arange(n_paths)
+    slot = np.arange(n_paths)  # path index of each live ray
     beta = np.ones((3, n_paths), np.float32)
     prev_pdf = np.zeros(n_paths, np.float32)
     direct = np.zeros((3, n_paths), np.float32)
@@ -88,49 +94,49 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     rough = np.zeros((1, n_paths), np.float32)
     embree_s = 0.0
 
+    tmax = None  # per-ray max distance: -1 marks paths that ended at the last vertex
     b = 0
-    while len(slot):
+    while True:
         t0 = time.perf_counter()
-        hit = emb.run(o_rows, d_rows, output=1)
+        hit = emb.run(o_rows, d_rows, dists=tmax, output=1)
         embree_s += time.perf_counter() - t0
-        h = np.flatnonzero(hit["primID"] >= 0)
-        tri, t = hit["primID"].take(h), hit["tfar"].take(h)
-        o, d, beta = o.take(h, axis=1), d.take(h, axis=1), beta.take(h, axis=1)
-        slot, keys, prev_pdf = slot.take(h), keys.take(h), prev_pdf.take(h)
-        g = scene.table.take(tri, axis=1)
-        n, pdf_area = g[0:3], g[8]
-        p = o + t * d
+        prim, t = hit["primID"], hit["tfar"]
+        g = scene.table.take(np.maximum(prim, 0), axis=1)  # (9, n); rows of misses unused
+        n = g[0:3]
         cos_i = -dot(d, n)
-        front = cos_i > 0
-        emitted = front & (pdf_area > 0)
+        hits = prim >= 0
+        front = hits & (cos_i > 0)
+        emitted = front & (g[8] > 0)
+        p = o + np.where(hits, t, np.float32(0)) * d  # misses have t = inf
         sink = direct if b <= 1 else indirect
 
         if emitted.any():
             e = np.flatnonzero(emitted)
-            le = scene.emission.take(tri[e], axis=0).T * beta[:, e]
+            le = scene.emission.take(prim[e], axis=0).T * beta[:, e]
             if b > 0:  # a BSDF-sampled hit: MIS against the light sampler (ray dirs are unit)
-                le *= power_heuristic(prev_pdf[e], light_pdf(lights, tri[e], t[e], cos_i[e]))
+                le *= power_heuristic(prev_pdf[e], light_pdf(lights, prim[e], t[e], cos_i[e]))
             if b == 1 and direct0 is not None:
                 le[:] = 0  # the first vertex's direct light is direct0
-            sink[:, slot[e]] += le
-        if b == 0:
-            alb0 = g[3:6].copy()
-            second = scene.second_colour(tri, p[0], p[2])
-            alb0[:, second] = scene.albedo2.take(tri[second], axis=0).T
-            albedo[:, slot] = np.where(emitted, np.float32(1), alb0)
-            normal[:, slot] = n
-            depth[0, slot] = camera.depth(p)
-            rough[0, slot] = g[6]
+            _scatter_add(sink, slot[e], le)
+        if b == 0:  # first-hit AOVs; here slot is arange(n_paths)
+            alb = g[3:6].copy()
+            scene.apply_texture(alb, prim, p)
+            albedo[:] = np.where(emitted | ~hits, np.float32(1), alb)
+            normal[:] = n * hits
+            depth[0] = np.where(hits, camera.depth(p), np.float32(MISS_DEPTH))
+            rough[0] = g[6] * hits
         if 0 <= max_depth <= b + 1:
             break
 
-        # one-sided surfaces: a path that meets a back face ends (Mitsuba's diffuse does too)
-        f = np.flatnonzero(front)
-        tri, p, g, d, beta = tri.take(f), p.take(f, axis=1), g.take(f, axis=1), d.take(f, axis=1), beta.take(f, axis=1)
-        slot, keys = slot.take(f), keys.take(f)
+        # the one compaction per vertex: misses, back faces (one-sided surfaces end a path,
+        # as Mitsuba's diffuse does) and paths ended by the last vertex's roulette leave
+        k = np.flatnonzero(front)
+        if len(k) == 0:
+            break
+        tri, p, g, d, beta = prim.take(k), p.take(k, axis=1), g.take(k, axis=1), d.take(k, axis=1), beta.take(k, axis=1)
+        slot, keys = slot.take(k), keys.take(k)
         n, alb, alpha, glossy = g[0:3], g[3:6], g[6], g[7] > 0
-        second = scene.second_colour(tri, p[0], p[2])
-        alb[:, second] = scene.albedo2.take(tri[second], axis=0).T
+        scene.apply_texture(alb, tri, p)
         wi = -d
         origin = p + EPS * n
 
@@ -143,17 +149,17 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         needed = contrib.max(axis=0) > 0
         if b == 0 and direct0 is not None:
             needed[:] = False
-            direct[:, slot] += direct0.T[:, slot]
+            _scatter_add(direct, slot, direct0.take(slot, axis=0).T)
         t0 = time.perf_counter()
         occluded = emb.run(_rows(origin), _rows(ls.point - origin), query="OCCLUDED",
                            dists=np.where(needed, _SHADOW_T, _SKIP))
         embree_s += time.perf_counter() - t0
         seen = np.flatnonzero(needed & (occluded < 0))
-        (direct if b == 0 else indirect)[:, slot[seen]] += contrib[:, seen]
+        _scatter_add(direct if b == 0 else indirect, slot[seen], contrib.take(seen, axis=1))
 
         # BSDF sampling for the next vertex, then Russian roulette (Mitsuba's rule)
         v1, v2, u_rr = uniform3(keys, 2 + 2 * b)
-        wo, weight, pdf = sample_bsdf(wi, n, alb, alpha, glossy, v1, v2)
+        wo, weight, prev_pdf = sample_bsdf(wi, n, alb, alpha, glossy, v1, v2)
         beta *= weight
         bmax = beta.max(axis=0)
         alive = bmax > 0
@@ -161,9 +167,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             q = np.minimum(bmax, np.float32(0.95))
             alive &= u_rr < q
             beta /= np.where(alive, q, np.float32(1))
-        a = np.flatnonzero(alive)
-        o, d, beta = origin.take(a, axis=1), wo.take(a, axis=1), beta.take(a, axis=1)
-        slot, keys, prev_pdf = slot.take(a), keys.take(a), pdf.take(a)
+        o, d = origin, wo
         o_rows, d_rows = _rows(o), _rows(d)
+        tmax = np.where(alive, np.float32(np.inf), _SKIP)
         b += 1
     return PathBatch(direct, indirect, albedo, normal, depth, rough, embree_s)

@@ -46,7 +46,9 @@ def eval_bsdf(wi, wo, n, albedo, alpha, glossy):
     if glossy.any():
         g = np.flatnonzero(glossy)
         take = lambda x: x.take(g, axis=-1)  # noqa: E731
-        value[:, g], pdf[g] = _ggx(take(wi), take(wo), take(n), take(albedo), take(alpha))
+        vg, pdf[g] = _ggx(take(wi), take(wo), take(n), take(albedo), take(alpha))
+        for c in range(3):  # row by row: 2-D fancy assignment is slow
+            value[c, g] = vg[c]
     return value, pdf
 
 
@@ -56,7 +58,7 @@ def sample_bsdf(wi, n, albedo, alpha, glossy, u1, u2):
     weight = albedo * (pdf > 0)
     if glossy.any():
         g = np.flatnonzero(glossy)
-        wig, ng, a, f0 = wi[:, g], n[:, g], alpha[g], albedo[:, g]
+        wig, ng, a, f0 = wi.take(g, axis=1), n.take(g, axis=1), alpha[g], albedo.take(g, axis=1)
         h, _ = ggx_half_vector(ng, a, u1[g], u2[g])
         cos_d = dot(wig, h)
         wog = 2.0 * cos_d * h - wig
@@ -64,8 +66,9 @@ def sample_bsdf(wi, n, albedo, alpha, glossy, u1, u2):
         ok = (cos_i > 0) & (cos_o > 0) & (cos_d > 0)
         # value / pdf of the D(h) cos(theta_h) strategy: F G (wi.h) / (cos_i cos_h)
         gw = ggx_g1(cos_i, a) * ggx_g1(cos_o, a) * cos_d / np.maximum(cos_i * cos_h, _TINY)
-        wo[:, g] = wog
-        weight[:, g] = _schlick(f0, cos_d) * (gw * ok)
+        wg = _schlick(f0, cos_d) * (gw * ok)
+        for c in range(3):
+            wo[c, g], weight[c, g] = wog[c], wg[c]
         pdf[g] = ggx_d(cos_h, a) * cos_h / (4.0 * np.maximum(cos_d, _TINY)) * ok
     return wo, weight, pdf
 

@@ -26,7 +26,7 @@ from .scene import Scene
 from .scenes import get_scene, scene_names
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709 Y
-BATCH_PATHS = 1 << 16
+BATCH_PATHS = 1 << 14  # 16K paths: arrays stay in cache (25% faster than 64K here)
 MAX_SPP = 1 << 20
 MAX_PIXELS = 1 << 24
 
@@ -67,41 +67,34 @@ class _Stats:
         self.sums = {k: np.zeros((c, npix)) for k, c in
                      (("direct", 3), ("indirect", 3), ("albedo", 3), ("normal", 3), ("depth", 1),
                       ("roughness", 1))}
-        self.mean = np.zeros((npix, 3))  # luminance of colour, direct, indirect
-        self.m2 = np.zeros((npix, 3))
+        self.mean = np.zeros((3, npix))  # luminance of colour, direct, indirect
+        self.m2 = np.zeros((3, npix))
 
-    def add(self, pix: np.ndarray, m: int, values: dict) -> None:
-        """Add m samples of each of the P pixels ``pix``; values[k] is (C, m * P), sample-major."""
+    def add(self, p0: int, count: int, m: int, values: dict) -> None:
+        """Add m samples of pixels p0 .. p0 + count - 1; values[k] is (C, m * count), sample-major."""
+        sl = slice(p0, p0 + count)
         for k, s in self.sums.items():
-            s[:, pix] += values[k].reshape(len(s), m, len(pix)).sum(axis=1)
+            s[:, sl] += values[k].reshape(len(s), m, count).sum(axis=1)
         lum = LUMINANCE.astype(np.float64)
-        d = lum @ values["direct"].reshape(3, m * len(pix))
-        i = lum @ values["indirect"].reshape(3, m * len(pix))
-        y = np.stack([d + i, d, i], axis=-1).reshape(m, len(pix), 3)
-        mb = y.mean(axis=0)
-        m2b = ((y - mb) ** 2).sum(axis=0)
-        self.merge(pix, m, mb, m2b)
+        d = lum @ values["direct"]
+        i = lum @ values["indirect"]
+        y = np.stack([d + i, d, i]).reshape(3, m, count)
+        mb = y.mean(axis=1)
+        self._merge(sl, m, mb, ((y - mb[:, None]) ** 2).sum(axis=1))
 
-    def merge(self, pix, nb, mb, m2b) -> None:
-        na = self.n[pix][:, None].astype(np.float64)
-        n = na + nb
-        delta = mb - self.mean[pix]
-        self.mean[pix] += delta * (nb / n)
-        self.m2[pix] += m2b + delta ** 2 * (na * nb / n)
-        self.n[pix] += nb
+    def _merge(self, sl, nb, mb, m2b) -> None:
+        na = self.n[sl]
+        n = np.maximum(na + nb, 1)
+        delta = mb - self.mean[:, sl]
+        self.mean[:, sl] += delta * (nb / n)
+        self.m2[:, sl] += m2b + delta ** 2 * (na * nb / n)
+        self.n[sl] = na + nb
 
     def absorb(self, other: "_Stats") -> None:
+        """Merge another pipeline's statistics into these."""
         for k in self.sums:
             self.sums[k] += other.sums[k]
-        pix = np.nonzero(other.n)[0]
-        if len(pix):
-            nb = other.n[pix][:, None].astype(np.float64)
-            na = self.n[pix][:, None].astype(np.float64)
-            n = na + nb
-            delta = other.mean[pix] - self.mean[pix]
-            self.mean[pix] += delta * (nb / n)
-            self.m2[pix] += other.m2[pix] + delta ** 2 * (na * nb / n)
-            self.n[pix] += other.n[pix]
+        self._merge(slice(None), other.n, other.mean, other.m2)
 
 
 def _batches(npix: int, spp: int) -> list[tuple[int, int, int, int]]:
@@ -189,7 +182,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                             rr_depth=rr_depth, lights=table,
                             direct0=None if direct0 is None
                             else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
-                stats[k].add(pix, m, res._asdict())
+                stats[k].add(p0, count, m, res._asdict())
                 embree_s[k] += res.embree_s
                 bar.update(1)
 
@@ -226,7 +219,7 @@ def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int) -> 
     direct, indirect = hw(s["direct"] / spp), hw(s["indirect"] / spp)
     nrm = s["normal"]
     nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
-    var = total.m2 / max(spp - 1, 1) / spp if spp > 1 else np.zeros_like(total.m2)
+    var = (total.m2 / max(spp - 1, 1) / spp if spp > 1 else np.zeros_like(total.m2)).T
     objectid, motion = _centre_pass(sc, width, height, frame)
     return Frame(color=direct + indirect, albedo=hw(s["albedo"] / spp), normal=hw(nrm),
                  depth=hw(s["depth"] / spp), variance=hw(var[:, 0]), direct=direct,

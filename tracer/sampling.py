@@ -46,7 +46,12 @@ def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray):
     z = 1.0 - 2.0 * u1
     r = np.sqrt(np.maximum(np.float32(0), 1.0 - z * z))
     phi = TWO_PI * u2
-    wo = normalize(n + np.stack([r * np.cos(phi), r * np.sin(phi), z]))
+    wo = np.empty_like(n)
+    np.multiply(r, np.cos(phi), out=wo[0])
+    np.multiply(r, np.sin(phi), out=wo[1])
+    wo[2] = z
+    wo += n
+    wo *= 1.0 / np.maximum(np.sqrt(dot(wo, wo)), np.float32(1e-30))
     return wo, np.maximum(dot(wo, n), np.float32(0)) * INV_PI
 
 

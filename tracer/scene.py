@@ -156,6 +156,14 @@ class Scene:
         odd = (np.floor(x[t] / s) + np.floor(z[t] / s)) % 2 == 1
         return t[odd]
 
+    def apply_texture(self, albedo: np.ndarray, tri: np.ndarray, p: np.ndarray) -> None:
+        """Put the checker's second colour into ``albedo`` (3, n) in place, p (3, n) hits."""
+        i = self.second_colour(tri, p[0], p[2])
+        if len(i):
+            second = self.albedo2.take(tri[i], axis=0)
+            for c in range(3):
+                albedo[c, i] = second[:, c]
+
     def albedo_at(self, tri: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Albedo (n, 3) at hit points p (n, 3) on triangles tri (n,), checker applied."""
         alb = self.albedo[tri]
