@@ -20,7 +20,8 @@ from .frame import FrameError
 from .io import ExrError
 from .readers import ReadError
 
-__all__ = ["main", "CliError", "available_methods", "choose_method", "params_summary"]
+__all__ = ["main", "CliError", "available_methods", "choose_method", "load_method_params",
+           "params_summary"]
 
 # "Best available" order, most preferred first; methods missing from the registry are skipped.
 PREFERENCE = ("kpcn", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian")
@@ -30,11 +31,21 @@ class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
+# Modules that add methods to the registry when imported (skipped when absent).
+PROVIDERS = ("jaxdenoise.mlp", "jaxdenoise.kpcn")
+
+
 def _registry():
+    import importlib
+    import importlib.util
+
     try:
         from . import methods
     except ImportError as exc:
         raise CliError(f"the method registry jaxdenoise.methods is unavailable ({exc})") from None
+    for name in PROVIDERS:
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name)
     return methods
 
 
@@ -78,7 +89,7 @@ def params_summary(params: dict) -> dict:
     return out
 
 
-def _load_params(path, method_name: str | None):
+def load_method_params(path, method_name: str | None):
     """(method name, params) from a ``jaxdenoise fit`` file, checked against ``--method``."""
     try:
         from .fit import load_params
@@ -179,7 +190,7 @@ def _denoise(args) -> int:
         _check_output(Path(args.preview), (args.input,), args.force)
     name, file_params = args.method, None
     if args.params:
-        name, file_params = _load_params(args.params, args.method)
+        name, file_params = load_method_params(args.params, args.method)
     loaded = read_frame(args.input, albedo=args.albedo, normal=args.normal, layer=args.layer,
                         sanitize=args.sanitize)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a))
@@ -254,10 +265,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def use_compilation_cache() -> None:
+    """Keep XLA compilations on disk between runs (the filters compile for seconds, run in
+    milliseconds). Uses $JAX_COMPILATION_CACHE_DIR when set, else ~/.cache/jaxdenoise/xla;
+    JAXDENOISE_NO_CACHE=1 turns it off."""
+    import jax
+
+    if os.environ.get("JAXDENOISE_NO_CACHE") or jax.config.jax_compilation_cache_dir:
+        return
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    jax.config.update("jax_compilation_cache_dir", str(base / "jaxdenoise" / "xla"))
+
+
 def main(argv=None) -> int:
     """Run the command line; returns the exit status (0 ok, 2 user error)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command in ("demo", "denoise"):
+        use_compilation_cache()
     run = getattr(args, "run", None) or getattr(args, "func", None)
     if run is None:
         parser.print_help()

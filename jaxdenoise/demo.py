@@ -89,8 +89,17 @@ def _reference(scene, spp, seed, size, out: Path, quiet):
     return render.frame, cache, False
 
 
+def shipped_params() -> list[Path]:
+    """Fitted parameter files that ship with the package: ``jaxdenoise/models/fitted_*``."""
+    import importlib.resources
+
+    models = Path(str(importlib.resources.files("jaxdenoise") / "models"))
+    return sorted(p for p in models.glob("fitted_*") if p.suffix in (".json", ".npz"))
+
+
 def run_demo(*, scene="cornell", spp=4, ref_spp=256, size=(64, 64), methods=None,
-             out="out/demo", seed=0, repeats=3, quiet=False, stream=None) -> list[Row]:
+             params=None, out="out/demo", seed=0, repeats=3, quiet=False,
+             stream=None) -> list[Row]:
     """Render, denoise with every method, write files; returns the table's rows.
 
     Args:
@@ -100,14 +109,16 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=256, size=(64, 64), methods=None
       methods: method names to run (default: every registered one the frame allows, plus
         ``oidn`` when pyoidn is installed).
       out: output folder (created).
+      params: parameter files from ``jaxdenoise fit``, each run as a row ``fitted:METHOD``
+        (default: the shipped ones, ``shipped_params()``, when ``methods`` is None).
       repeats: timed calls after the first, per method.
     """
     import jax
 
     import tracer
 
-    from .cli import (CliError, available_methods, choose_method, jitted_apply, preview_u8,
-                      to_jax_frame)
+    from .cli import (CliError, available_methods, choose_method, jitted_apply,
+                      load_method_params, preview_u8, to_jax_frame)
     from .compose import compose
     from .io import write_exr, write_png
     from .progress import Progress
@@ -138,21 +149,28 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=256, size=(64, 64), methods=None
     jframe = to_jax_frame(frame)
     rows = [Row(f"noisy {spp}spp", *_metrics(frame.color, ref.color))]
     tiles = [([f"noisy {spp} spp", f"relMSE {rows[0].relmse:.4f}"], preview_u8(frame.color))]
-    runs = [(m.name, m) for m in chosen] + ([("oidn", None)] if oidn is not None else [])
+    runs = [(m.name, m, m.default_params()) for m in chosen]
+    for path in (shipped_params() if params is None and methods is None else params or []):
+        name, fitted = load_method_params(path, None)
+        m = choose_method(name, frame, f"the {scene} render")
+        runs.append((f"fitted:{name}", m, {**m.default_params(), **fitted}))
+    if oidn is not None:
+        runs.append(("oidn", None, None))
+    say(f"denoising with {', '.join(r[0] for r in runs)} (each first call compiles)")
     with Progress(len(runs), "denoising", quiet=quiet, delay=0.0) as bar:
-        for name, m in runs:
+        for name, m, m_params in runs:
             if m is None:
                 fn = oidn
             else:  # one jit per method, reused by its timed calls
-                jitted, params = jitted_apply(m), m.default_params()
-                fn = lambda: jax.block_until_ready(jitted(jframe, params))  # noqa: E731
+                jitted = jitted_apply(m)
+                fn = lambda: jax.block_until_ready(jitted(jframe, m_params))  # noqa: E731
             image, comp, steady = _timed(fn, repeats)
             rows.append(Row(name, *_metrics(image, ref.color), steady,
                             comp if name != "oidn" else None))
             header = {**noisy.header, "jaxdenoise.method": name}
-            write_exr(out / f"{name}.exr", {c: image[..., i] for i, c in enumerate("RGB")}, header)
+            write_exr(out / f"{name.replace(':', '_')}.exr", {c: image[..., i] for i, c in enumerate("RGB")}, header)
             tiles.append(([name, f"relMSE {rows[-1].relmse:.4f}"], preview_u8(image)))
-            bar.update(1, method=name)
+            bar.update(1, done=name)
     tiles.append(([f"reference {ref_spp} spp"], preview_u8(ref.color)))
     write_png(out / "compare.png", compose(tiles))
     say(format_table(rows))
@@ -200,6 +218,8 @@ def add_parser(sub) -> None:
                    "when pyoidn is installed)")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--params", action="append", metavar="FILE", help="parameters from "
+                   "`jaxdenoise fit`, shown as fitted:METHOD (repeatable; default: the shipped ones)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per method after the first")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=_run)
@@ -207,5 +227,6 @@ def add_parser(sub) -> None:
 
 def _run(a) -> int:
     run_demo(scene=a.scene, spp=a.spp, ref_spp=a.ref_spp, size=a.size, methods=a.methods,
+             params=a.params,
              out=a.out, seed=a.seed, repeats=a.repeats, quiet=a.quiet)
     return 0
