@@ -38,11 +38,13 @@ def test_render_rejects_bad_arguments_before_tracing(no_tracing, kwargs, message
     (["render", "nope", "--out", "{tmp}/a.exr"], "known scenes: cornell"),
     (["render", "cornell", "--spp", "0", "--out", "{tmp}/a.exr"], "spp must be"),
     (["render", "cornell", "--max-depth", "-2", "--out", "{tmp}/a.exr"], "max_depth"),
-    (["render", "cornell", "--out", "{tmp}/missing/a.exr"], "does not exist"),
+    (["render", "cornell", "--out", "{tmp}/file.txt/a.exr"], "cannot create output directory"),
+    (["render", "cornell", "--out", "{tmp}"], "must end in .exr"),
     (["render", "cornell", "--out", "{tmp}/a.png"], "must end in .exr"),
     (["render", "cornell", "--frames", "0", "--out", "{tmp}/a.exr"], "--frames must be >= 1"),
 ])
 def test_cli_errors_are_clear_and_early(no_tracing, tmp_path, capsys, argv, message):
+    (tmp_path / "file.txt").write_text("a file, not a directory")
     assert main([a.replace("{tmp}", str(tmp_path)) for a in argv]) == 2
     assert message in capsys.readouterr().err
 
@@ -61,12 +63,12 @@ def test_cli_renders_a_sequence_and_lists_scenes(tmp_path, capsys):
     assert main(["scenes"]) == 0
     listed = capsys.readouterr().out
     assert all(name in listed for name in tracer.scenes())
-    out = tmp_path / "seq.exr"
+    out = tmp_path / "new" / "dir" / "seq.exr"  # missing directories are created
     assert main(["render", "cornell", "--spp", "2", "--width", "16", "--height", "12",
                  "--frames", "2", "--out", str(out), "--quiet"]) == 0
     assert capsys.readouterr().err == ""  # --quiet: no progress bar
-    ch0, h0 = read_exr(tmp_path / "seq_0000.exr")
-    ch1, h1 = read_exr(tmp_path / "seq_0001.exr")
+    ch0, h0 = read_exr(out.parent / "seq_0000.exr")
+    ch1, h1 = read_exr(out.parent / "seq_0001.exr")
     assert ch0["R"].shape == (12, 16) and h0["frame"] == 0 and h1["frame"] == 1
     assert np.all(ch0["motion.X"] == 0) and np.any(ch1["motion.X"] != 0)
 

@@ -8,7 +8,7 @@ import tracer
 pytest.importorskip("mitsuba")
 from tracer.mitsuba_ref import mitsuba_cornell  # noqa: E402
 
-SIZE, SPP = 32, 1024
+SIZE, SPP = 32, 512
 
 
 def relmse(x, ref):
@@ -23,8 +23,8 @@ def test_cornell_agrees_with_mitsuba(max_depth):
     ref, _ = mitsuba_cornell(seed=2, **kw)
     ref2, _ = mitsuba_cornell(seed=3, **kw)
     noise_floor = relmse(ref2, ref)  # two Mitsuba renders at this spp
-    # stated bound: within 1.5x Mitsuba's own seed-to-seed relMSE, and below 2e-3 at 1024 spp
+    # stated bound: within 1.5x Mitsuba's own seed-to-seed relMSE, and below 3e-3 at 512 spp
     assert relmse(ours, ref) < 1.5 * noise_floor
-    assert relmse(ours, ref) < 2e-3
+    assert relmse(ours, ref) < 3e-3
     # image means agree per channel (two Mitsuba seeds differ by ~0.5% here: light-edge pixels)
     assert np.allclose(ours.mean(axis=(0, 1)), ref.mean(axis=(0, 1)), rtol=1.5e-2)

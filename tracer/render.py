@@ -130,15 +130,20 @@ def validate_args(scene: str, spp: int, width: int, height: int, max_depth: int,
 
 
 def check_writable(path) -> None:
-    """Raise ValueError if an output file cannot be created at ``path``."""
+    """Make sure an EXR can be written at ``path`` (creating missing parent directories), or
+    raise ValueError saying why not."""
     path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise ValueError(f"output directory {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise ValueError(f"output path {path} is not writable")
     if path.suffix.lower() != ".exr":
         raise ValueError(f"output path {path} must end in .exr")
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create output directory {parent}: {exc.strerror}") from exc
+    if path.is_dir():
+        raise ValueError(f"output path {path} is a directory")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ValueError(f"output path {path} is not writable")
 
 
 def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
