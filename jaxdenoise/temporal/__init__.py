@@ -1,0 +1,1 @@
+"""Temporal filtering: reprojection, SVGF accumulation, TAA, whole sequences as one scan."""

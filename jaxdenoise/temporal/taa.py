@@ -1,0 +1,146 @@
+"""Temporal anti-aliasing of the final image (Karis 2014; Salvi 2016; Yang et al. 2020).
+
+Each frame (rendered with the camera's sub-pixel jitter) is blended into the reprojected
+history: ``out = lerp(clip(history), current, a)`` with ``a = max(alpha, 1/(history_len+1))``
+(so the first frames converge as a plain average) and ``a = 1`` where reprojection fails. The
+history is first clipped towards the current 3x3 neighbourhood, which rejects stale history
+(ghosting) at the price of some flicker: either the min/max box (Karis 2014, "clip" towards the
+box centre rather than clamp per channel) or the variance box ``mean +- gamma * std`` (Salvi
+2016). Clipping and blending happen on Reinhard-weighted colour ``x / (1 + lum(x))`` (Karis
+2014), so one HDR firefly does not dominate the average. An unsharp mask on the output
+(against the neighbourhood mean) is available and off by default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .reproject import Geometry, ReprojectConfig, reproject
+
+__all__ = ["TAAConfig", "TAAState", "taa_init", "taa_step", "taa_default_params",
+           "neighbourhood_stats", "clip_to_box"]
+
+_LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class TAAConfig:
+    """Static TAA settings.
+
+    clip: "variance" (Salvi 2016), "minmax" (Karis 2014) or "none" (plain exponential average).
+    tonemap: clip and blend on ``x / (1 + lum(x))`` (Karis 2014) instead of linear HDR.
+    sharpen: apply the unsharp mask ``out + s (out - mean3x3(out))``, s = params["taa_sharpen"].
+    history_cap: cap of the history length (so that alpha = max(alpha, 1/h) stays defined).
+    reproject: consistency tests of the reprojection.
+    """
+
+    clip: str = "variance"
+    tonemap: bool = True
+    sharpen: bool = False
+    history_cap: float = 64.0
+    reproject: ReprojectConfig = ReprojectConfig()
+
+    def __post_init__(self):
+        if self.clip not in ("variance", "minmax", "none"):
+            raise ValueError(f"clip must be 'variance', 'minmax' or 'none', got {self.clip!r}")
+
+
+class TAAState(NamedTuple):
+    """color: (H, W, 3) history; history_len: (H, W); geom: Geometry of the previous frame."""
+
+    color: jax.Array
+    history_len: jax.Array
+    geom: Geometry
+
+
+def taa_default_params() -> dict:
+    """alpha (blend weight of the new frame), gamma (variance box width), sharpen strength."""
+    return {"taa_alpha": jnp.float32(0.1), "taa_gamma": jnp.float32(1.0),
+            "taa_sharpen": jnp.float32(0.25)}
+
+
+def taa_init(color: jax.Array, geom: Geometry) -> TAAState:
+    """An empty history (length 0 everywhere) of the shape of ``color`` (H, W, 3)."""
+    h, w = color.shape[:2]
+    return TAAState(jnp.zeros_like(color), jnp.zeros((h, w), color.dtype), geom)
+
+
+def neighbourhood_stats(x: jax.Array):
+    """(H, W, C) -> mean, std, min, max over each pixel's 3x3 neighbourhood (edge-clamped)."""
+    h, w = x.shape[:2]
+    xp = jnp.pad(x, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    taps = jnp.stack([xp[i:i + h, j:j + w] for i in range(3) for j in range(3)])
+    mean = jnp.mean(taps, axis=0)
+    var = jnp.mean((taps - mean) ** 2, axis=0)  # two-pass: exactly 0 on flat neighbourhoods
+    # sqrt has an infinite derivative at 0: flat neighbourhoods get std 0 with gradient 0
+    std = jnp.where(var > 0, jnp.sqrt(jnp.where(var > 0, var, 1.0)), 0.0)
+    return mean, std, jnp.min(taps, axis=0), jnp.max(taps, axis=0)
+
+
+def clip_to_box(history, centre, lo, hi):
+    """Move ``history`` along the line to ``centre`` until it is inside [lo, hi] (Karis 2014).
+
+    All (H, W, C); ``centre`` must lie in the box. Points already inside are unchanged.
+    """
+    half = 0.5 * (hi - lo)
+    r = history - centre
+    # per-channel ratio |r| / half; a channel with an empty extent is outside as soon as r != 0
+    ratio = jnp.where(half > 0, jnp.abs(r) / jnp.where(half > 0, half, 1.0),
+                      jnp.where(r != 0, jnp.inf, 0.0))
+    m = jnp.max(ratio, axis=-1, keepdims=True)
+    scale = jnp.where(m > 1, 1.0 / jnp.where(m > 1, m, 1.0), 1.0)
+    return centre + r * scale
+
+
+def _per_pixel(p):
+    """A scalar or (H, W) parameter, shaped to broadcast against (H, W, C)."""
+    p = jnp.asarray(p)
+    return p[..., None] if p.ndim == 2 else p
+
+
+def _to_blend(x, on):
+    return x / (1.0 + jnp.maximum(x @ _LUMA, 0.0))[..., None] if on else x
+
+
+def _from_blend(x, on):
+    if not on:
+        return x
+    lum = jnp.clip(x @ _LUMA, 0.0, 1.0 - 1e-6)
+    return x / (1.0 - lum)[..., None]
+
+
+def taa_step(state: TAAState, color: jax.Array, geom: Geometry, motion: jax.Array,
+             params: dict, cfg: TAAConfig = TAAConfig()):
+    """One TAA frame.
+
+    Args:
+      state: previous TAAState.
+      color: (H, W, 3) this frame's (jittered, possibly denoised) colour.
+      geom: this frame's Geometry; motion: (H, W, 2) motion vectors (see reproject).
+      params: taa_alpha, taa_gamma, taa_sharpen (scalars or (H, W) maps).
+      cfg: static settings.
+
+    Returns:
+      (new_state, out) with out the (H, W, 3) anti-aliased colour.
+    """
+    rep = reproject(state.color, state.history_len, state.geom, geom, motion, cfg.reproject)
+    cur = _to_blend(color, cfg.tonemap)
+    hist = _to_blend(rep.values, cfg.tonemap)
+    mean, std, lo, hi = neighbourhood_stats(cur)
+    if cfg.clip == "minmax":
+        hist = clip_to_box(hist, mean, lo, hi)
+    elif cfg.clip == "variance":
+        g = _per_pixel(params["taa_gamma"])
+        hist = clip_to_box(hist, mean, mean - g * std, mean + g * std)
+    h = jnp.where(rep.valid, jnp.minimum(rep.history_len + 1.0, cfg.history_cap), 1.0)
+    a = jnp.where(rep.valid, jnp.maximum(params["taa_alpha"], 1.0 / h), 1.0)[..., None]  # (H, W, 1)
+    out = a * cur + (1 - a) * hist
+    new_state = TAAState(_from_blend(out, cfg.tonemap), h, geom)
+    if cfg.sharpen:
+        s = _per_pixel(params["taa_sharpen"])
+        out = jnp.maximum(out + s * (out - neighbourhood_stats(out)[0]), 0.0)
+    return new_state, _from_blend(out, cfg.tonemap)
