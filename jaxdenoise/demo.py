@@ -171,8 +171,9 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=256, size=(64, 64), methods=None
             write_exr(out / f"{name.replace(':', '_')}.exr", {c: image[..., i] for i, c in enumerate("RGB")}, header)
             tiles.append(([name, f"relMSE {rows[-1].relmse:.4f}"], preview_u8(image)))
             bar.update(1, done=name)
-    tiles.append(([f"reference {ref_spp} spp"], preview_u8(ref.color)))
-    write_png(out / "compare.png", compose(tiles))
+    tiles.append((["reference", f"{ref_spp} spp"], preview_u8(ref.color)))
+    rows_needed = -(-len(tiles) // 6)
+    write_png(out / "compare.png", compose(tiles, columns=-(-len(tiles) // rows_needed)))
     say(format_table(rows))
     say(f"wrote {out}/noisy.exr, {out}/<method>.exr, {ref_path} and {out}/compare.png")
     return rows
