@@ -1,0 +1,269 @@
+"""The one filtering mechanism: a normalised weighted sum over a static set of taps.
+
+For every pixel p and tap offset o (q = p + o):
+
+    w(p, q) = exp(log s(o) + sum_f L_f(p, q)),      out(p) = sum_q w x_q / sum_q w,
+
+where s(o) is a static spatial weight relative to the centre tap and each enabled edge-stopping
+factor f (``factors.py``) adds a log-weight L_f <= 0 that is zero at q = p. The centre tap's
+log-weight is set to exactly 0 (weight 1), so the normaliser is >= 1 and any sigma -> 0 gives
+the identity instead of 0/0. Taps that fall outside the image get weight 0 (zero-padded "valid"
+plane), so borders are renormalised rather than reflected.
+
+Optionally a variance image v is filtered with squared weights (Schied et al. 2017, SVGF, eq. 5
+of the variance update): vout(p) = sum_q w^2 v_q / (sum_q w)^2.
+
+Everything here works on planes (C, H, W) and slices of zero-padded planes, the fast layout on
+CPU (see issue 3's feasibility notes). Taps are visited row by row: rows that share one pattern of dx
+(all rows of a square stencil, the centre included) go through a ``lax.scan`` over dy whose
+body unrolls one row with static slices along x; other taps are unrolled. Unrolling every tap compiled in minutes at
+radius 5 (superlinear in the number of taps); the scan keeps compile time near that of two rows.
+The reverse pass is a ``jax.custom_vjp`` that
+recomputes each tap's weight instead of storing it, so gradient memory does not grow with the
+number of taps:
+
+    d out / d x_q   = w / W,
+    d out / d L     = w (x_q - out) / W,
+    d vout / d v_q  = w^2 / W^2,
+    d vout / d L    = 2 (w^2 v_q / W^2 - vout w / W),
+
+and the cotangent of L is pulled back to the factor coefficients and guide features with
+``jax.vjp`` of the single tap's log-weight.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+
+
+class Tap(NamedTuple):
+    """One tap: integer pixel offset and the log spatial weight relative to the centre.
+
+    Inside the scanned rows ``dy`` and ``logw`` are traced scalars; ``dx`` is always static."""
+
+    dy: int
+    dx: int
+    logw: float = 0.0
+
+
+class Plan(NamedTuple):
+    """Static configuration of one weighted sum (hashable: it is a custom_vjp static argument).
+
+    Attributes:
+      taps: the non-centre taps (the centre, weight 1, is implicit).
+      logw: hashable callable ``(tap, coefs, pf, fp, fq) -> log-weight`` ((H, W) or scalar),
+        ``coefs`` per-factor coefficients, ``pf`` p-only features (C, H, W), ``fp`` and ``fq``
+        the shared features at p and at q = p + (dy, dx).
+      pad: (py, px) zero padding, at least the largest |dy|, |dx|.
+      custom_grad: use the recomputing custom VJP (reverse mode only); False uses plain
+        autodiff through the loop (supports forward mode, stores every tap's residuals).
+    """
+
+    taps: tuple[Tap, ...]
+    logw: Callable
+    pad: tuple[int, int]
+    custom_grad: bool = True
+
+
+_CENTRE = Tap(0, 0)
+
+
+def _window(a, tap: Tap, pad, hw):
+    """The (.., H, W) window of a padded plane stack at a static offset: x_{p+o} for all p."""
+    (py, px), (h, w) = pad, hw
+    return a[..., py + tap.dy:py + tap.dy + h, px + tap.dx:px + tap.dx + w]
+
+
+def _pad(a, pad):
+    py, px = pad
+    return jnp.pad(a, [(0, 0)] * (a.ndim - 2) + [(py, py), (px, px)])
+
+
+def _split_rows(taps):
+    """(unrolled taps, scanned dys, their common dxs, (rows, len(dxs)) log-weights).
+
+    The centre tap is added to its row (its log-weight is forced to 0 in ``_tap_logw``), so
+    that a square stencil is rows of one pattern; rows sharing the most common dx pattern are
+    scanned, the rest is unrolled."""
+    taps = tuple(sorted(set(taps) | {_CENTRE}, key=lambda t: (t.dy, t.dx)))
+    rows = {}
+    for t in taps:
+        rows.setdefault(t.dy, []).append(t)
+    patterns = {}
+    for dy, row in rows.items():
+        patterns.setdefault(tuple(t.dx for t in row), []).append(dy)
+    dxs, dys = max(patterns.items(), key=lambda kv: len(kv[1]))
+    if len(dys) < 2:
+        return taps, (), (), None
+    unrolled = tuple(t for t in taps if t.dy not in dys)
+    logw = np.array([[t.logw for t in rows[dy]] for dy in dys])
+    return unrolled, tuple(dys), dxs, logw
+
+
+def _tap_logw(plan, tap, coefs, pf, fp, fq):
+    """The tap's log-weight, exactly 0 at the centre (also when dy is a traced row index)."""
+    if tap.dx != 0:
+        return plan.logw(tap, coefs, pf, fp, fq)
+    if isinstance(tap.dy, int):
+        return 0.0 if tap.dy == 0 else plan.logw(tap, coefs, pf, fp, fq)
+    return jnp.where(tap.dy == 0, 0.0, plan.logw(tap, coefs, pf, fp, fq))
+
+
+def _tap_loop(plan, hw, padded, fn, carry, scat):
+    """Visit every tap and the centre: ``carry, contrib = fn(carry, tap, windows)``.
+
+    ``windows`` maps each name of ``padded`` to its window at the tap; ``contrib`` maps names
+    of ``scat`` (padded accumulators) to (.., H, W) values added at the tap's window (the
+    transpose of taking the window). Returns (carry, scat)."""
+    (py, px), (h, w) = plan.pad, hw
+    unrolled, dys, dxs, logw = _split_rows(plan.taps)
+    for tap in unrolled:
+        carry, contrib = fn(carry, tap, {n: _window(a, tap, plan.pad, hw)
+                                         for n, a in padded.items()})
+        for n, c in contrib.items():
+            sl = (Ellipsis, slice(py + tap.dy, py + tap.dy + h), slice(px + tap.dx, px + tap.dx + w))
+            scat[n] = scat[n].at[sl].add(c)
+    if not dys:
+        return carry, scat
+
+    def body(state, xs):
+        carry, scat = state
+        dy, lw = xs
+        rows = {n: lax.dynamic_slice_in_dim(a, py + dy, h, axis=a.ndim - 2)
+                for n, a in padded.items()}
+        row_acc = {n: jnp.zeros(a.shape[:-2] + (h, a.shape[-1]), a.dtype) for n, a in scat.items()}
+        for j, dx in enumerate(dxs):
+            tap = Tap(dy, dx, lw[j])
+            carry, contrib = fn(carry, tap, {n: r[..., px + dx:px + dx + w]
+                                             for n, r in rows.items()})
+            for n, c in contrib.items():
+                row_acc[n] = row_acc[n].at[..., px + dx:px + dx + w].add(c)
+        for n, r in row_acc.items():
+            a = scat[n]
+            cur = lax.dynamic_slice_in_dim(a, py + dy, h, axis=a.ndim - 2)
+            scat[n] = lax.dynamic_update_slice_in_dim(a, cur + r, py + dy, axis=a.ndim - 2)
+        return (carry, scat), None
+
+    dtype = jnp.result_type(float)
+    xs = (jnp.asarray(dys, jnp.int32), jnp.asarray(logw, dtype))
+    (carry, scat), _ = lax.scan(body, (carry, scat), xs)
+    return carry, scat
+
+
+def _forward(plan, x, v, coefs, pf, qf):
+    """Weighted sums of x (and w^2-weighted of v). Returns ((out, vout), W)."""
+    c, h, w = x.shape
+    hw = (h, w)
+    xe = jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)])  # last plane sums the weights
+    fp = {n: _window(a, _CENTRE, plan.pad, hw) for n, a in qf.items()}
+    padded = {"_x": _pad(xe, plan.pad), **qf}
+    if v is not None:
+        padded["_v"] = _pad(v, plan.pad)
+
+    def tap_fn(carry, tap, win):
+        acc, vacc = carry
+        wt = jnp.exp(_tap_logw(plan, tap, coefs, pf, fp, win))
+        acc = acc + wt * win["_x"]
+        if v is not None:
+            vacc = vacc + (wt * wt) * win["_v"]
+        return (acc, vacc), {}
+
+    init = (jnp.zeros_like(xe), None if v is None else jnp.zeros_like(v))
+    (acc, vacc), _ = _tap_loop(plan, hw, padded, tap_fn, init, {})
+    wsum = acc[c]
+    out = acc[:c] / wsum
+    vout = vacc / (wsum * wsum) if v is not None else None
+    return (out, vout), wsum
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _weighted_sum_vjp(plan, x, v, coefs, pf, qf):
+    return _forward(plan, x, v, coefs, pf, qf)[0]
+
+
+def _fwd(plan, x, v, coefs, pf, qf):
+    (out, vout), wsum = _forward(plan, x, v, coefs, pf, qf)
+    return (out, vout), (x, v, coefs, pf, qf, out, vout, wsum)
+
+
+def _reduce_to(ct, like):
+    """Sum an (H, W) cotangent back to the shape of the coefficient (scalar or (H, W))."""
+    return ct if ct.shape == jnp.shape(like) else ct.sum()
+
+
+def _bwd(plan, res, cts):
+    x, v, coefs, pf, qf, out, vout, wsum = res
+    g, gv = cts
+    c, h, w = x.shape
+    hw = (h, w)
+    inv_w = 1.0 / wsum
+    # Coefficients broadcast to planes so that per-tap cotangents are planes, reduced once.
+    coefs_b = jax.tree.map(lambda a: jnp.broadcast_to(a, hw), coefs)
+    fp = {n: _window(a, _CENTRE, plan.pad, hw) for n, a in qf.items()}
+    g_out = jnp.sum(g * out, axis=0)
+    padded = {"_x": _pad(x, plan.pad), "_m": _pad(jnp.ones((1, h, w), x.dtype), plan.pad), **qf}
+    scat = {"_x": jnp.zeros_like(padded["_x"]), **{"q_" + n: jnp.zeros_like(a) for n, a in qf.items()}}
+    if v is not None:
+        padded["_v"] = _pad(v, plan.pad)
+        scat["_v"] = jnp.zeros_like(padded["_v"])
+        gv_vout = jnp.sum(gv * vout, axis=0)
+
+    def tap_fn(carry, tap, win):
+        fq = {n: win[n] for n in qf}
+        logw, pull = jax.vjp(
+            lambda cb, p, a, b: jnp.broadcast_to(_tap_logw(plan, tap, cb, p, a, b), hw),
+            coefs_b, pf, fp, fq)
+        a = jnp.exp(logw) * win["_m"][0] * inv_w
+        g_logw = a * (jnp.sum(g * win["_x"], axis=0) - g_out)
+        contrib = {"_x": g * a}
+        if v is not None:
+            a2 = a * a
+            contrib["_v"] = gv * a2
+            g_logw = g_logw + 2.0 * (a2 * jnp.sum(gv * win["_v"], axis=0) - gv_vout * a)
+        dc, dp, dfp, dfq = pull(g_logw)
+        contrib.update({"q_" + n: d for n, d in dfq.items()})
+        carry = jax.tree.map(jnp.add, carry, (dc, dp, dfp))
+        return carry, contrib
+
+    zeros = jax.tree.map(jnp.zeros_like, (coefs_b, pf, fp))
+    (g_coefs, g_pf, g_fp), scat = _tap_loop(plan, hw, padded, tap_fn, zeros, scat)
+    centre = lambda a: _window(a, _CENTRE, plan.pad, hw)
+    gx = centre(scat["_x"])
+    gvv = centre(scat["_v"]) if v is not None else None
+    g_qf = {}
+    for n in qf:
+        py, px = plan.pad
+        sl = (Ellipsis, slice(py, py + h), slice(px, px + w))
+        g_qf[n] = scat["q_" + n].at[sl].add(g_fp[n])
+    g_coefs = jax.tree.map(_reduce_to, g_coefs, coefs)
+    return gx, gvv, g_coefs, g_pf, g_qf
+
+
+_weighted_sum_vjp.defvjp(_fwd, _bwd)
+
+
+def weighted_sum(plan: Plan, x, v, coefs, pf, qf):
+    """Run one weighted sum.
+
+    Args:
+      plan: static ``Plan``.
+      x: (C, H, W) image planes.
+      v: (Cv, H, W) variance planes filtered with squared weights, or None.
+      coefs: pytree of per-factor coefficients, each scalar or (H, W).
+      pf: dict of p-only feature planes (C', H, W) (read at the centre pixel only).
+      qf: dict of shared feature planes (C', H, W), read at p and at q (zero-padded here).
+
+    Returns:
+      (out, vout): (C, H, W) and (Cv, H, W) or None.
+    """
+    qf_pad = {n: _pad(a, plan.pad) for n, a in qf.items()}
+    if plan.custom_grad:
+        return _weighted_sum_vjp(plan, x, v, coefs, pf, qf_pad)
+    return _forward(plan, x, v, coefs, pf, qf_pad)[0]

@@ -1,0 +1,258 @@
+"""Edge-stopping factors of the cross filter, each a log-weight L(p, q) <= 0 with L(p, p) = 0.
+
+A factor has two halves:
+  ``prepare(params, guides) -> (coefs, pf, qf)`` runs once per weighted sum: it turns the
+  user's parameters (scalar or (H, W)) and guide planes (C, H, W) into coefficients and
+  features (so that each tap costs no division by a sigma and no repeated work);
+  ``logw(coefs, pf, fp, fq, tap) -> (H, W)`` runs once per tap, from features at p (``fp``,
+  ``pf``) and at q = p + (tap.dy, tap.dx) (``fq``).
+
+Gaussians are exp(-d^2 / (2 sigma^2)) throughout; a sigma -> 0 gives weight 0 to every q != p
+with d > 0 (the identity) and sigma -> inf gives weight 1 (the factor disappears).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax.numpy as jnp
+
+# Rec. 709 luminance weights (SVGF works on luminance).
+LUMA = (0.2126, 0.7152, 0.0722)
+VAR_EPS = 1e-10    # Rousselle et al. 2012's epsilon in the variance-normalised distance
+SVGF_L_EPS = 1e-10  # Schied et al. 2017: sigma_l sqrt(g(Var)) + eps
+SVGF_Z_EPS = 1e-6   # Schied et al. 2017: sigma_z |grad z . (p - q)| + eps (scene units)
+DOT_TINY = 1.8e-35  # smallest normal dot product kept, about e^-80 (a normal float32)
+
+
+class FilterError(ValueError):
+    """A filter call with a missing guide or parameter, or a shape that does not fit."""
+
+
+class Factor(NamedTuple):
+    params: tuple[str, ...]   # parameter names it reads
+    guides: tuple[str, ...]   # guide names it reads
+    prepare: Callable
+    logw: Callable
+    doc: str
+
+
+def _half_inv_sq(sigma):
+    return 0.5 / (sigma * sigma)
+
+
+def luminance(c):
+    """(3, H, W) -> (1, H, W) Rec. 709 luminance."""
+    return LUMA[0] * c[0:1] + LUMA[1] * c[1:2] + LUMA[2] * c[2:3]
+
+
+def _sqdist(a, b):
+    d = a - b
+    return jnp.sum(d * d, axis=0)
+
+
+def gauss3x3(v):
+    """3x3 binomial blur [1, 2, 1] x [1, 2, 1] / 16 with edge clamping, (C, H, W) -> (C, H, W).
+
+    Schied et al. 2017 (SVGF), Sec. 4.4: the variance driving the luminance edge-stopping
+    function is prefiltered with a 3x3 Gaussian to make it robust.
+    """
+    p = jnp.pad(v, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    h, w = v.shape[-2:]
+    rows = 0.25 * p[:, :, 0:w] + 0.5 * p[:, :, 1:w + 1] + 0.25 * p[:, :, 2:w + 2]
+    return 0.25 * rows[:, 0:h] + 0.5 * rows[:, 1:h + 1] + 0.25 * rows[:, 2:h + 2]
+
+
+def depth_gradient(z):
+    """(1, H, W) depth -> (2, H, W) [dz/dy, dz/dx] in units per pixel, robust at silhouettes.
+
+    Of the forward and backward differences the one of smaller magnitude is kept, so a pixel on
+    a silhouette takes the slope of its own surface rather than the jump to the background.
+    """
+    def along(axis):
+        n = z.shape[axis]
+        if n == 1:
+            return jnp.zeros_like(z)
+        d = jnp.diff(z, axis=axis)
+        first = jnp.take(d, jnp.array([0]), axis=axis)
+        last = jnp.take(d, jnp.array([n - 2]), axis=axis)
+        fwd = jnp.concatenate([d, last], axis=axis)
+        bwd = jnp.concatenate([first, d], axis=axis)
+        return jnp.where(jnp.abs(fwd) < jnp.abs(bwd), fwd, bwd)
+
+    return jnp.concatenate([along(1), along(2)])
+
+
+# --- spatial -----------------------------------------------------------------------------------
+
+def _spatial_prepare(p, g):
+    return (_half_inv_sq(p["sigma_s"]),), {}, {}
+
+
+def _spatial_logw(c, pf, fp, fq, tap):
+    """exp(-|o|^2 / (2 sigma_s^2)): the spatial Gaussian (Tomasi & Manduchi 1998)."""
+    return -c[0] * (tap.dy * tap.dy + tap.dx * tap.dx)
+
+
+# --- colour, three forms -------------------------------------------------------------------------
+
+def _color_prepare(p, g):
+    return (_half_inv_sq(p["sigma_color"]),), {}, {"color": g["color"]}
+
+
+def _color_logw(c, pf, fp, fq, tap):
+    """exp(-|I_p - I_q|^2 / (2 sigma_color^2)), |.| the Euclidean norm over channels."""
+    return -c[0] * _sqdist(fp["color"], fq["color"])
+
+
+def _color_var_uniform_prepare(p, g):
+    two_s2 = 2.0 * p["noise_std"] * p["noise_std"]
+    return (two_s2, 1.0 / (VAR_EPS + p["color_k"] ** 2 * two_s2)), {}, {"color": g["color"]}
+
+
+def _color_var_uniform_logw(c, pf, fp, fq, tap):
+    """Rousselle et al. 2012, eq. 5 with uniform variance s^2 (noise_std = s, k = color_k):
+    d^2 = max(0, dI^2 - 2 s^2) / (eps + k^2 2 s^2), weight exp(-d^2); dI^2 is the mean over
+    channels of the squared difference."""
+    n = fp["color"].shape[0]
+    return -jnp.maximum(0.0, _sqdist(fp["color"], fq["color"]) / n - c[0]) * c[1]
+
+
+def _color_var_prepare(p, g):
+    return (p["color_k"] ** 2,), {}, {"color": g["color"], "variance": g["variance"]}
+
+
+def _color_var_logw(c, pf, fp, fq, tap):
+    """Rousselle et al. 2012, eq. 5 with per-pixel variance:
+    d^2 = max(0, dI^2 - (Var_p + min(Var_p, Var_q))) / (eps + k^2 (Var_p + Var_q)),
+    weight exp(-d^2); dI^2 the mean over channels of the squared difference."""
+    n = fp["color"].shape[0]
+    vp, vq = fp["variance"][0], fq["variance"][0]
+    num = jnp.maximum(0.0, _sqdist(fp["color"], fq["color"]) / n - (vp + jnp.minimum(vp, vq)))
+    return -num / (VAR_EPS + c[0] * (vp + vq))
+
+
+def _luminance_svgf_prepare(p, g):
+    sd = jnp.sqrt(gauss3x3(g["variance"])[0] + VAR_EPS)
+    return (1.0 / (p["sigma_l"] * sd + SVGF_L_EPS),), {}, {"luminance": luminance(g["color"])}
+
+
+def _luminance_svgf_logw(c, pf, fp, fq, tap):
+    """Schied et al. 2017 (SVGF), eq. 3: exp(-|l_p - l_q| / (sigma_l sqrt(g3x3(Var(l_p))) + eps))."""
+    return -jnp.abs(fp["luminance"][0] - fq["luminance"][0]) * c[0]
+
+
+# --- geometry ----------------------------------------------------------------------------------
+
+def _normal_prepare(p, g):
+    return (p["sigma_n"],), {}, {"normal": g["normal"]}
+
+
+def _normal_logw(c, pf, fp, fq, tap):
+    """max(0, n_p . n_q)^sigma_n (SVGF eq. 4), in log space: sigma_n log(clip(n_p . n_q)).
+
+    The dot product is clipped to [e^-80, 1] so the log and its gradient stay finite (zero
+    normals, which mark misses, give weight ~0 for sigma_n >= 1; sigma_n = 0 gives weight 1)."""
+    dot = jnp.sum(fp["normal"] * fq["normal"], axis=0)
+    return c[0] * jnp.log(jnp.clip(dot, DOT_TINY, 1.0))
+
+
+def _depth_prepare(p, g):
+    z = g["depth"]
+    zp = jnp.maximum(jnp.abs(z[0]), 1e-6)
+    return (_half_inv_sq(p["sigma_depth"] * zp),), {"depth_grad": depth_gradient(z)}, {"depth": z}
+
+
+def _depth_logw(c, pf, fp, fq, tap):
+    """Gaussian of the distance of z_q from the plane through p with slopes dz/dy, dz/dx,
+    relative to z_p: exp(-((z_q - z_p - dy dz/dy - dx dz/dx) / z_p)^2 / (2 sigma_depth^2))
+    (the planar-surface depth test of the joint bilateral lecture; relative so that
+    sigma_depth does not depend on the scene's units)."""
+    gy, gx = pf["depth_grad"][0], pf["depth_grad"][1]
+    d = fq["depth"][0] - fp["depth"][0] - tap.dy * gy - tap.dx * gx
+    return -c[0] * d * d
+
+
+def _depth_svgf_prepare(p, g):
+    z = g["depth"]
+    return (p["sigma_z"],), {"depth_grad": depth_gradient(z)}, {"depth": z}
+
+
+def _depth_svgf_logw(c, pf, fp, fq, tap):
+    """Schied et al. 2017 (SVGF), eq. 2: exp(-|z_p - z_q| / (sigma_z |grad z(p) . (p - q)| + eps))."""
+    gy, gx = pf["depth_grad"][0], pf["depth_grad"][1]
+    scale = c[0] * jnp.abs(tap.dy * gy + tap.dx * gx) + SVGF_Z_EPS
+    return -jnp.abs(fp["depth"][0] - fq["depth"][0]) / scale
+
+
+# --- material ------------------------------------------------------------------------------------
+
+def _albedo_prepare(p, g):
+    return (_half_inv_sq(p["sigma_albedo"]),), {}, {"albedo": g["albedo"]}
+
+
+def _albedo_logw(c, pf, fp, fq, tap):
+    """exp(-|a_p - a_q|^2 / (2 sigma_albedo^2))."""
+    return -c[0] * _sqdist(fp["albedo"], fq["albedo"])
+
+
+def _roughness_prepare(p, g):
+    return (_half_inv_sq(p["sigma_roughness"]),), {}, {"roughness": g["roughness"]}
+
+
+def _roughness_logw(c, pf, fp, fq, tap):
+    """exp(-(r_p - r_q)^2 / (2 sigma_roughness^2))."""
+    return -c[0] * _sqdist(fp["roughness"], fq["roughness"])
+
+
+def objectid_planes(ids):
+    """(1, H, W) uint32 ids -> (2, H, W) float planes (high and low 16 bits), exact in float32."""
+    ids = jnp.asarray(ids).astype(jnp.uint32)
+    return jnp.concatenate([(ids >> 16).astype(jnp.float32), (ids & 0xFFFF).astype(jnp.float32)])
+
+
+def _objectid_prepare(p, g):
+    return (), {}, {"objectid": g["objectid"]}
+
+
+def _objectid_logw(c, pf, fp, fq, tap):
+    """Hard object-id test: weight 1 for the same id, 0 otherwise."""
+    same = jnp.all(fp["objectid"] == fq["objectid"], axis=0)
+    return jnp.where(same, 0.0, -jnp.inf)
+
+
+FACTORS: dict[str, Factor] = {
+    "spatial": Factor(("sigma_s",), (), _spatial_prepare, _spatial_logw, _spatial_logw.__doc__),
+    "color": Factor(("sigma_color",), ("color",), _color_prepare, _color_logw,
+                    _color_logw.__doc__),
+    "color_var_uniform": Factor(("color_k", "noise_std"), ("color",), _color_var_uniform_prepare,
+                                _color_var_uniform_logw, _color_var_uniform_logw.__doc__),
+    "color_var": Factor(("color_k",), ("color", "variance"), _color_var_prepare, _color_var_logw,
+                        _color_var_logw.__doc__),
+    "luminance_svgf": Factor(("sigma_l",), ("color", "variance"), _luminance_svgf_prepare,
+                             _luminance_svgf_logw, _luminance_svgf_logw.__doc__),
+    "normal": Factor(("sigma_n",), ("normal",), _normal_prepare, _normal_logw,
+                     _normal_logw.__doc__),
+    "depth": Factor(("sigma_depth",), ("depth",), _depth_prepare, _depth_logw,
+                    _depth_logw.__doc__),
+    "depth_svgf": Factor(("sigma_z",), ("depth",), _depth_svgf_prepare, _depth_svgf_logw,
+                         _depth_svgf_logw.__doc__),
+    "albedo": Factor(("sigma_albedo",), ("albedo",), _albedo_prepare, _albedo_logw,
+                     _albedo_logw.__doc__),
+    "roughness": Factor(("sigma_roughness",), ("roughness",), _roughness_prepare,
+                        _roughness_logw, _roughness_logw.__doc__),
+    "objectid": Factor((), ("objectid",), _objectid_prepare, _objectid_logw,
+                       _objectid_logw.__doc__),
+}
+
+
+class LogWeight(NamedTuple):
+    """The summed log-weight of a fixed tuple of factors: hashable, so usable in a static Plan."""
+
+    factors: tuple[str, ...]
+
+    def __call__(self, tap, coefs, pf, fp, fq):
+        total = tap.logw
+        for name in self.factors:
+            total = total + FACTORS[name].logw(coefs[name], pf, fp, fq, tap)
+        return total

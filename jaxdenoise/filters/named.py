@@ -1,0 +1,242 @@
+"""The cross filter and its named configurations (Gaussian, bilateral, joint bilateral, a-trous,
+SVGF's spatial filter). Images and guides are (H, W, C) arrays; every parameter is a scalar or an
+(H, W) map (a-trous: also (L,) or (L, H, W), one per level). All functions are pure, jittable,
+vmappable over a leading batch axis, and differentiable w.r.t. image, guides and parameters.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+from .core import Plan, Tap, weighted_sum
+from .factors import FACTORS, FilterError, LogWeight, objectid_planes
+
+# B3 cubic spline [1, 4, 6, 4, 1] / 16, the a-trous kernel of Dammertz et al. 2010, Sec. 3.
+B3 = (1 / 16, 1 / 4, 3 / 8, 1 / 4, 1 / 16)
+
+# Parameter name -> the factor it enables, when ``factors`` is not given.
+PARAM_FACTOR = {
+    "sigma_s": "spatial", "sigma_color": "color", "color_k": "color_var",
+    "sigma_l": "luminance_svgf", "sigma_n": "normal", "sigma_depth": "depth",
+    "sigma_z": "depth_svgf", "sigma_albedo": "albedo", "sigma_roughness": "roughness",
+}
+
+
+def dense_taps(radius: int, dilation: int = 1) -> tuple[Tap, ...]:
+    """All non-centre offsets of the (2r+1)^2 square, scaled by ``dilation``; no static weight."""
+    r = range(-radius, radius + 1)
+    return tuple(Tap(dy * dilation, dx * dilation) for dy in r for dx in r if (dy, dx) != (0, 0))
+
+
+def line_taps(radius: int, axis: int) -> tuple[Tap, ...]:
+    """Non-centre offsets of a 1-D line along ``axis`` (0: vertical, 1: horizontal)."""
+    return tuple(Tap(d, 0) if axis == 0 else Tap(0, d) for d in range(-radius, radius + 1) if d)
+
+
+def b3_taps(level: int) -> tuple[Tap, ...]:
+    """Dammertz et al. 2010: the 5x5 B3-spline stencil dilated by 2^level, weights relative to
+    the centre (h_i h_j / h_0^2) stored as static log-weights."""
+    step = 2 ** level
+    h0 = B3[2] * B3[2]
+    return tuple(Tap((i - 2) * step, (j - 2) * step, math.log(B3[i] * B3[j] / h0))
+                 for i in range(5) for j in range(5) if (i, j) != (2, 2))
+
+
+def _planes(a, name, hw=None):
+    a = jnp.asarray(a)
+    if a.ndim != 3:
+        raise FilterError(f"{name} must be (H, W, C), got shape {a.shape}")
+    if hw is not None and a.shape[:2] != hw:
+        raise FilterError(f"{name} is {a.shape[0]}x{a.shape[1]} but the image is {hw[0]}x{hw[1]}")
+    return jnp.moveaxis(a, -1, 0)
+
+
+def _param(params, name, hw, dtype):
+    if name not in params:
+        raise FilterError(f"missing parameter {name!r}; given: {sorted(params)}")
+    p = jnp.asarray(params[name], dtype=dtype)
+    if p.shape not in ((), hw):
+        raise FilterError(f"parameter {name!r} must be a scalar or an {hw[0]}x{hw[1]} map, "
+                          f"got shape {p.shape}")
+    return p
+
+
+def infer_factors(params, guides=()) -> tuple[str, ...]:
+    """Factors enabled by the given parameter names (and 'objectid' when that guide is given)."""
+    names = []
+    for k in params:
+        if k == "noise_std":
+            continue
+        if k not in PARAM_FACTOR:
+            raise FilterError(f"unknown parameter {k!r}; known: {sorted(PARAM_FACTOR)}")
+        f = "color_var_uniform" if k == "color_k" and "noise_std" in params else PARAM_FACTOR[k]
+        names.append(f)
+    if "objectid" in guides:
+        names.append("objectid")
+    return tuple(names)
+
+
+def _guide_planes(guides, hw):
+    out = {}
+    for k, g in guides.items():
+        out[k] = objectid_planes(_planes(g, k, hw)) if k == "objectid" else _planes(g, k, hw)
+    return out
+
+
+def _cross_chw(x, v, guides, params, taps, factors, custom_grad):
+    """cross_filter on planes: x (C, H, W), v (Cv, H, W) or None, guides name -> (C', H, W)."""
+    hw = x.shape[1:]
+    coefs, pf, qf = {}, {}, {}
+    for name in factors:
+        if name not in FACTORS:
+            raise FilterError(f"unknown factor {name!r}; known: {sorted(FACTORS)}")
+        fac = FACTORS[name]
+        missing = [g for g in fac.guides if g not in guides]
+        if missing:
+            raise FilterError(f"factor {name!r} needs guide(s) {missing}; given: {sorted(guides)}")
+        ps = {k: _param(params, k, hw, x.dtype) for k in fac.params}
+        coefs[name], p_feat, q_feat = fac.prepare(ps, guides)
+        pf.update(p_feat)
+        qf.update(q_feat)
+    pad = (max([abs(t.dy) for t in taps], default=0), max([abs(t.dx) for t in taps], default=0))
+    plan = Plan(tuple(taps), LogWeight(tuple(factors)), pad, custom_grad)
+    return weighted_sum(plan, x, v, coefs, pf, qf)
+
+
+def cross_filter(image, guides=None, params=None, *, taps, factors=None, variance=None,
+                 custom_grad=True):
+    """The one mechanism: out(p) = sum_q w(p,q) x_q / sum_q w(p,q) over ``taps``.
+
+    Args:
+      image: (H, W, C) image to filter.
+      guides: name -> (H, W, C') guide buffers ('color', 'variance', 'normal', 'depth',
+        'albedo', 'objectid', 'roughness'); 'color' defaults to the image itself.
+      params: name -> scalar or (H, W) parameter, see ``PARAM_FACTOR``.
+      taps: static tuple of ``Tap`` (``dense_taps``, ``b3_taps``, ``line_taps``).
+      factors: static tuple of factor names (``factors.FACTORS``); default from ``params``.
+      variance: optional (H, W, Cv) variance filtered with squared weights.
+      custom_grad: True (default) for the recomputing reverse pass; False for plain autodiff
+        (needed for forward-mode ``jax.jvp``).
+
+    Returns:
+      (H, W, C) filtered image, or (image, variance) when ``variance`` is given.
+    """
+    x = _planes(image, "image")
+    hw = x.shape[1:]
+    guides = dict(guides or {})
+    params = dict(params or {})
+    factors = infer_factors(params, guides) if factors is None else tuple(factors)
+    g = _guide_planes(guides, hw)
+    g.setdefault("color", x)
+    v = None if variance is None else _planes(variance, "variance", hw)
+    if v is not None:
+        g.setdefault("variance", v)
+    out, vout = _cross_chw(x, v, g, params, taps, factors, custom_grad)
+    out = jnp.moveaxis(out, 0, -1)
+    return out if v is None else (out, jnp.moveaxis(vout, 0, -1))
+
+
+def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True):
+    """Gaussian blur as two 1-D normalised passes (exact for a scalar sigma; with an (H, W) map
+    each pass uses the sigma of the pixel it writes). (H, W, C) -> (H, W, C)."""
+    x = _planes(image, "image")
+    p = {"sigma_s": sigma_s}
+    for axis in (1, 0):
+        x, _ = _cross_chw(x, None, {}, p, line_taps(radius, axis), ("spatial",), custom_grad)
+    return jnp.moveaxis(x, 0, -1)
+
+
+def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, custom_grad=True):
+    """Bilateral filter (Tomasi & Manduchi 1998): spatial Gaussian x colour Gaussian of the image
+    itself over a (2r+1)^2 window. (H, W, C) -> (H, W, C)."""
+    return cross_filter(image, {}, {"sigma_s": sigma_s, "sigma_color": sigma_color},
+                        taps=dense_taps(radius), factors=("spatial", "color"),
+                        custom_grad=custom_grad)
+
+
+def joint_bilateral(image, guides, params, *, radius: int = 3, factors=None, variance=None,
+                    custom_grad=True):
+    """Joint (cross) bilateral filter: spatial Gaussian (``params['sigma_s']``) x any subset of
+    edge-stopping factors over a (2r+1)^2 window (Eisemann & Durand 2004, Petschnigg et al.
+    2004). The factors follow from the parameters given unless ``factors`` names them.
+    (H, W, C) -> (H, W, C) (or (image, variance) when ``variance`` is given)."""
+    return cross_filter(image, guides, params, taps=dense_taps(radius), factors=factors,
+                        variance=variance, custom_grad=custom_grad)
+
+
+def _level_params(params, i, levels):
+    out = {}
+    for k, v in params.items():
+        v = jnp.asarray(v)
+        if v.ndim in (1, 3):
+            if v.shape[0] != levels:
+                raise FilterError(f"per-level parameter {k!r} has {v.shape[0]} levels, "
+                                  f"expected {levels}")
+            v = v[i]
+        out[k] = v
+    return out
+
+
+def _atrous_chw(x, v, g, params, levels, factors, custom_grad):
+    """The a-trous passes on planes; returns [(x, v) after level i for i < levels]."""
+    outs = []
+    for i in range(levels):
+        gi = dict(g, color=x)
+        if v is not None:
+            gi["variance"] = v
+        x, v = _cross_chw(x, v, gi, _level_params(params, i, levels), b3_taps(i), factors,
+                          custom_grad)
+        outs.append((x, v))
+    return outs
+
+
+def atrous(image, guides, params, *, levels: int = 5, factors=None, variance=None,
+           custom_grad=True, return_levels=False):
+    """Edge-avoiding a-trous wavelet filter (Dammertz et al. 2010, Sec. 3-4): ``levels``
+    passes of the 5x5 B3 stencil dilated by 2^i, each edge-stopped against the current level's
+    colour and the given guides. Parameters are scalars, (H, W) maps, or per level (L,) /
+    (L, H, W) (Dammertz halve sigma_color each level; see ``atrous_schedule``). Frames carry
+    depth, not world position, so the depth-plane factor stands in for the position term.
+    (H, W, C) -> (H, W, C) (or (image, variance)). With ``return_levels`` (for SVGF's history
+    feedback, ``jaxdenoise.temporal``): the list of every level's output, each as above."""
+    x = _planes(image, "image")
+    hw = x.shape[1:]
+    params = dict(params)
+    factors = infer_factors({k: 0 for k in params}, guides) if factors is None else tuple(factors)
+    g = _guide_planes(dict(guides or {}), hw)
+    v = None if variance is None else _planes(variance, "variance", hw)
+    outs = [(x, v)] + _atrous_chw(x, v, g, params, levels, factors, custom_grad)
+    outs = [jnp.moveaxis(x, 0, -1) if v is None else (jnp.moveaxis(x, 0, -1),
+                                                     jnp.moveaxis(v, 0, -1)) for x, v in outs]
+    return outs[1:] if return_levels else outs[-1]
+
+
+def atrous_schedule(sigma, levels: int = 5, ratio: float = 0.5):
+    """Per-level sigmas sigma * ratio^i, shape (L,) (Dammertz et al. 2010 halve sigma_rt)."""
+    return jnp.asarray(sigma, jnp.float32) * ratio ** jnp.arange(levels, dtype=jnp.float32)
+
+
+SVGF_DEFAULTS = {"sigma_l": 4.0, "sigma_n": 128.0, "sigma_z": 1.0}
+
+
+def svgf_spatial(image, variance, guides, params=None, *, levels: int = 5, custom_grad=True,
+                 return_levels=False):
+    """SVGF's spatial filter (Schied et al. 2017, Sec. 4.4): ``levels`` a-trous passes of the
+    5x5 B3 stencil with the weights of eqs. 2-4 (depth, normal, luminance against the 3x3
+    Gaussian-prefiltered variance), the variance filtered with squared weights (eq. 5) and fed
+    to the next level. Defaults sigma_z 1, sigma_n 128, sigma_l 4, 5 levels.
+
+    Args:
+      image: (H, W, 3) (demodulated) colour; variance: (H, W, 1) luminance variance.
+      guides: must hold 'normal' (H, W, 3) and 'depth' (H, W, 1).
+    Returns:
+      (image, variance) after the last level; with ``return_levels`` the list of the
+      (image, variance) after every level (SVGF feeds an early level back as its history).
+    """
+    params = dict(SVGF_DEFAULTS, **(params or {}))
+    factors = ("luminance_svgf", "normal", "depth_svgf")
+    return atrous(image, guides, params, levels=levels, factors=factors, variance=variance,
+                  custom_grad=custom_grad, return_levels=return_levels)

@@ -1,0 +1,76 @@
+"""Demodulate -> filter -> remodulate, the frame-level wrapper every classical method uses.
+
+Filtering the illumination (colour divided by the first-hit albedo) instead of the colour keeps
+texture detail out of the filter's reach (Zimmer et al. 2015; Schied et al. 2017, Sec. 4).
+Where the albedo is (nearly) zero, on emitters, misses and black surfaces, the colour is left
+undivided, and the same mask is used to remodulate, so the round trip is exact there too.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import jax.numpy as jnp
+
+from .filters.factors import LUMA
+from .frame import Frame
+
+ALBEDO_EPS = 1e-3  # albedo below this (per channel) is treated as "no albedo"
+
+
+def _safe_albedo(albedo):
+    ok = albedo > ALBEDO_EPS
+    return ok, jnp.where(ok, albedo, 1.0)
+
+
+def demodulate(color, albedo, variance=None):
+    """Colour / albedo where albedo > ALBEDO_EPS, else colour, (H, W, 3) -> (H, W, 3).
+
+    The luminance variance (H, W, 1), when given, is divided by the squared luminance of the
+    divisor (an approximation: the buffers carry luminance variance only). Returns
+    (illumination, variance or None)."""
+    _, a = _safe_albedo(albedo)
+    illum = color / a
+    if variance is None:
+        return illum, None
+    lum = sum(LUMA[i] * a[..., i:i + 1] for i in range(3))
+    return illum, variance / (lum * lum)
+
+
+def remodulate(illum, albedo):
+    """The inverse of ``demodulate``: illumination x albedo where albedo > ALBEDO_EPS."""
+    _, a = _safe_albedo(albedo)
+    return illum * a
+
+
+FilterFn = Callable[[jnp.ndarray, Optional[jnp.ndarray], Frame], jnp.ndarray]
+
+
+def denoise(frame: Frame, filter_fn: FilterFn, *, demod: bool = True, split: bool = True,
+            need_variance: bool = False):
+    """Denoise one frame with ``filter_fn(image, variance, frame) -> image`` ((H, W, 3) each).
+
+    When the frame has both ``direct`` and ``indirect`` (and ``split``), each is filtered on its
+    own (with ``direct_variance`` / ``indirect_variance``) and the results summed; otherwise the
+    colour is filtered with ``variance``. With ``need_variance`` the split also requires both
+    split variances (else the colour and its variance are filtered). With ``demod`` and an albedo buffer, each image is
+    demodulated first and remodulated after. Returns (H, W, 3) colour.
+    """
+    have_split = frame.direct is not None and frame.indirect is not None
+    if need_variance:
+        have_split = (have_split and frame.direct_variance is not None
+                      and frame.indirect_variance is not None)
+    if split and have_split:
+        parts = [(frame.direct, frame.direct_variance), (frame.indirect, frame.indirect_variance)]
+    else:
+        parts = [(frame.color, frame.variance)]
+    out = 0.0
+    for image, var in parts:
+        image = jnp.asarray(image)
+        if demod and frame.albedo is not None:
+            albedo = jnp.asarray(frame.albedo)
+            illum, var = demodulate(image, albedo, var)
+            out = out + remodulate(filter_fn(illum, var, frame), albedo)
+        else:
+            out = out + filter_fn(image, var, frame)
+    return out
