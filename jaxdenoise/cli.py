@@ -121,6 +121,20 @@ def _check_params(method, params: dict, defaults: dict, shape, path) -> dict:
     return {**defaults, **params}
 
 
+def carried_header(header: dict) -> tuple[dict, list[str]]:
+    """The input header attributes an EXR writer can store again (strings, numbers, numeric
+    vectors and matrices), and the names of those dropped (tile layouts, chromaticities...)."""
+    keep, dropped = {}, []
+    for k, v in header.items():
+        ok = isinstance(v, (str, int, float, np.number)) or (
+            isinstance(v, np.ndarray) and v.dtype.kind in "fiu" and v.ndim <= 2)
+        if ok and k != "tiles":
+            keep[k] = v
+        else:
+            dropped.append(k)
+    return keep, dropped
+
+
 def _check_output(out: Path, inputs, force: bool) -> None:
     for src in inputs:
         if src is not None and Path(src).exists() and out.exists() and out.samefile(src):
@@ -212,7 +226,10 @@ def _denoise(args) -> int:
                        f"non-finite values on {args.input} (a bug: please report it)")
     channels = dict(loaded.channels)
     channels.update({c: result[..., i].astype(np.float32) for i, c in enumerate("RGB")})
-    header = {**loaded.header, "jaxdenoise.method": method.name,
+    kept, dropped = carried_header(loaded.header)
+    if dropped:
+        say(f"note: header attribute(s) {', '.join(dropped)} not carried (no writable type)")
+    header = {**kept, "jaxdenoise.method": method.name,
               "jaxdenoise.params": json.dumps(params_summary(params)),
               "jaxdenoise.input": os.path.basename(str(args.input))}
     from .io import write_exr, write_png

@@ -127,6 +127,11 @@ def test_params_file_round_trip_and_wrong_filter(tmp_path, capsys):
     _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"), "--method", "gaussian",
                     "--params", str(tmp_path / "bilateral.json")],
            "is for method 'bilateral', not 'gaussian'")
+    # a per-pixel map fitted on another image size
+    maps = {k: np.full((5, 7), float(v)) for k, v in m.default_params().items()}
+    save_params(tmp_path / "maps.npz", "bilateral", maps)
+    _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"),
+                    "--params", str(tmp_path / "maps.npz")], "is 7x5 but the image is 32x24")
     (tmp_path / "junk.json").write_text("{not json")
     _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"),
                     "--params", str(tmp_path / "junk.json")], "junk.json")
@@ -181,3 +186,10 @@ def test_error_never_overwrites(tmp_path, capsys):
     assert read_exr(tmp_path / "o.exr")[0]["R"].shape == (16, 16)
     _error(capsys, ["denoise", str(tmp_path / "in.exr"), "-o", str(tmp_path / "no" / "o.exr")],
            "does not exist")
+
+
+def test_carried_header_drops_unwritable_attributes():
+    from jaxdenoise.cli import carried_header
+    keep, dropped = carried_header({"spp": 4, "name": "x", "m": np.eye(4, dtype=np.float32),
+                                    "tiles": object(), "chroma": object()})
+    assert set(keep) == {"spp", "name", "m"} and dropped == ["tiles", "chroma"]
