@@ -101,7 +101,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         hit = emb.run(o_rows, d_rows, dists=tmax, output=1)
         embree_s += time.perf_counter() - t0
         prim, t = hit["primID"], hit["tfar"]
-        g = scene.table.take(np.maximum(prim, 0), axis=1)  # (9, n); rows of misses unused
+        tri = np.maximum(prim, 0)  # misses (-1) read triangle 0's rows, which are masked out
+        g = scene.table.take(tri, axis=1)  # (9, n)
         n = g[0:3]
         cos_i = -dot(d, n)
         hits = prim >= 0
@@ -120,7 +121,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             _scatter_add(sink, slot[e], le)
         if b == 0:  # first-hit AOVs; here slot is arange(n_paths)
             alb = g[3:6].copy()
-            scene.apply_texture(alb, prim, p)
+            scene.apply_texture(alb, tri, p)
             albedo[:] = np.where(emitted | ~hits, np.float32(1), alb)
             normal[:] = n * hits
             depth[0] = np.where(hits, camera.depth(p), np.float32(MISS_DEPTH))
@@ -133,8 +134,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         k = np.flatnonzero(front)
         if len(k) == 0:
             break
-        tri, p, g, d, beta = prim.take(k), p.take(k, axis=1), g.take(k, axis=1), d.take(k, axis=1), beta.take(k, axis=1)
-        slot, keys = slot.take(k), keys.take(k)
+        tri, slot, keys = tri.take(k), slot.take(k), keys.take(k)
+        p, g, d, beta = p.take(k, axis=1), g.take(k, axis=1), d.take(k, axis=1), beta.take(k, axis=1)
         n, alb, alpha, glossy = g[0:3], g[3:6], g[6], g[7] > 0
         scene.apply_texture(alb, tri, p)
         wi = -d
