@@ -37,16 +37,23 @@ def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> 
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5)
     tracer.render("cornell", threads=threads, seed=99, **kw)  # warm-up
     mitsuba_cornell(threads=threads, seed=99, **kw)
-    ours, theirs, embree = [], [], []
+    ours, theirs, embree, cpu_ours, cpu_theirs = [], [], [], [], []
     for r in range(repeats):
+        c0 = time.process_time()  # CPU seconds of all threads of this process
         res = tracer.render("cornell", threads=threads, seed=r, **kw)
+        c1 = time.process_time()
+        theirs.append(mitsuba_cornell(threads=threads, seed=r, **kw)[1])
+        cpu_theirs.append(time.process_time() - c1)
+        cpu_ours.append(c1 - c0)
         ours.append(res.stats["seconds"])
         embree.append(res.stats["embree_share"])
-        theirs.append(mitsuba_cornell(threads=threads, seed=r, **kw)[1])
     samples = size * size * spp
     t_ours, t_theirs = float(np.median(ours)), float(np.median(theirs))
+    c_ours, c_theirs = float(np.median(cpu_ours)), float(np.median(cpu_theirs))
     return {"tracer_samples_per_s": samples / t_ours, "mitsuba_samples_per_s": samples / t_theirs,
             "ratio": t_theirs / t_ours, "embree_time_share": float(np.median(embree)),
+            "tracer_samples_per_cpu_s": samples / c_ours,
+            "mitsuba_samples_per_cpu_s": samples / c_theirs, "cpu_ratio": c_theirs / c_ours,
             "tracer_seconds": ours, "mitsuba_seconds": theirs}
 
 
@@ -97,6 +104,10 @@ def main(argv=None) -> dict:
         "",
         f"Ratio (tracer / Mitsuba throughput): **{out['ratio']:.2f}x**; share of the tracer's "
         f"thread time inside Embree: {100 * out['embree_time_share']:.0f}%.",
+        "",
+        f"Per CPU second (process CPU time of all threads, less sensitive to other jobs on the "
+        f"machine): tracer {out['tracer_samples_per_cpu_s'] / 1e6:.3f} M, Mitsuba "
+        f"{out['mitsuba_samples_per_cpu_s'] / 1e6:.3f} M samples, ratio {out['cpu_ratio']:.2f}x.",
         "",
         f"Agreement at {conv_size}x{conv_size}, {conv_spp} spp: relMSE(tracer, Mitsuba) = "
         f"{out['relmse_vs_mitsuba']:.2e}; relMSE(Mitsuba seed 3, Mitsuba seed 2) = "
