@@ -97,7 +97,7 @@ def shipped_params() -> list[Path]:
     return sorted(p for p in models.glob("fitted_*") if p.suffix in (".json", ".npz"))
 
 
-def run_demo(*, scene="cornell", spp=4, ref_spp=256, size=(64, 64), methods=None,
+def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=None,
              params=None, out="out/demo", seed=0, repeats=3, quiet=False,
              stream=None) -> list[Row]:
     """Render, denoise with every method, write files; returns the table's rows.
@@ -211,7 +211,7 @@ def add_parser(sub) -> None:
     p.add_argument("--scene", default="cornell", help="built-in scene (default cornell; "
                    "see `tracer scenes`)")
     p.add_argument("--spp", type=int, default=4, help="samples per pixel of the noisy image")
-    p.add_argument("--ref-spp", type=int, default=256, help="samples per pixel of the reference")
+    p.add_argument("--ref-spp", type=int, default=1024, help="samples per pixel of the reference")
     p.add_argument("--size", type=_size, default=(64, 64), metavar="WxH",
                    help="image size (default 64x64)")
     p.add_argument("--methods", type=lambda s: [m.strip() for m in s.split(",") if m.strip()],

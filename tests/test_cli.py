@@ -193,3 +193,19 @@ def test_carried_header_drops_unwritable_attributes():
     keep, dropped = carried_header({"spp": 4, "name": "x", "m": np.eye(4, dtype=np.float32),
                                     "tiles": object(), "chroma": object()})
     assert set(keep) == {"spp", "name", "m"} and dropped == ["tiles", "chroma"]
+
+
+def test_denoise_tracer_exr(render_small, tmp_path, capsys):
+    r = render_small(spp=2, size=(24, 32))
+    write_exr(tmp_path / "t.exr", r.channels(), r.header)
+    assert main(["denoise", str(tmp_path / "t.exr"), "-o", str(tmp_path / "o.exr"),
+                 "--method", "gaussian"]) == 0
+    text = capsys.readouterr().out
+    assert "jaxdenoise tracer EXR, 32x24" in text and "variance.Y" in text
+    out, header = read_exr(tmp_path / "o.exr")
+    src = r.channels()
+    assert header["spp"] == 2 and header["jaxdenoise.method"] == "gaussian"
+    for k in src:
+        if k not in "RGB":
+            assert np.array_equal(out[k], src[k]), k      # every AOV carried untouched
+    assert not np.array_equal(out["G"], src["G"])
