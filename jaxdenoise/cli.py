@@ -215,9 +215,9 @@ def _denoise(args) -> int:
     params = method.default_params()
     if file_params is not None:
         params = _check_params(method, file_params, params, frame.shape, args.params)
-    uses = [b for b in getattr(method, "uses", method.needs) if getattr(frame, b) is not None]
-    say(f"method {method.name} ({'params from ' + args.params if args.params else 'default params'})"
-        f" uses color{''.join(', ' + b for b in uses if b != 'color')}")
+    say(f"method {method.name} ({'params from ' + args.params if args.params else 'default params'}"
+        f"; needs {', '.join(method.needs) or 'colour only'}; given "
+        f"{', '.join(frame.present())})")
     t0 = time.perf_counter()
     result = np.asarray(jax.block_until_ready(jitted_apply(method)(to_jax_frame(frame), params)))
     seconds = time.perf_counter() - t0
