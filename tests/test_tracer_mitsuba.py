@@ -8,7 +8,7 @@ import tracer
 pytest.importorskip("mitsuba")
 from tracer.mitsuba_ref import mitsuba_cornell  # noqa: E402
 
-SIZE, SPP = 32, 512
+SPP = 512
 
 
 def relmse(x, ref):
@@ -16,9 +16,10 @@ def relmse(x, ref):
 
 
 @pytest.mark.peers
-@pytest.mark.parametrize("max_depth", [2, 5])
-def test_cornell_agrees_with_mitsuba(max_depth):
-    kw = dict(width=SIZE, height=SIZE, spp=SPP, max_depth=max_depth, rr_depth=5)
+@pytest.mark.parametrize("max_depth, width, height", [(2, 32, 32), (5, 40, 24)])
+def test_cornell_agrees_with_mitsuba(max_depth, width, height):
+    # a non-square image also checks the field of view on the smaller axis and orientation
+    kw = dict(width=width, height=height, spp=SPP, max_depth=max_depth, rr_depth=5)
     ours = tracer.render("cornell", seed=1, **kw).frame.color
     ref, _ = mitsuba_cornell(seed=2, **kw)
     ref2, _ = mitsuba_cornell(seed=3, **kw)
