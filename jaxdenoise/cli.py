@@ -253,8 +253,8 @@ def _add_denoise(sub) -> None:
                    "see --list-methods)")
     p.add_argument("--params", metavar="FILE", help="parameters saved by `jaxdenoise fit`")
     p.add_argument("--preview", metavar="OUT.png", help="also write a tone-mapped PNG")
-    p.add_argument("--albedo", metavar="FILE", help="albedo in a separate EXR (as oidnDenoise)")
-    p.add_argument("--normal", metavar="FILE", help="normals in a separate EXR (as oidnDenoise)")
+    p.add_argument("--albedo", metavar="FILE", help="albedo in a separate EXR or PFM (as oidnDenoise)")
+    p.add_argument("--normal", metavar="FILE", help="normals in a separate EXR or PFM (as oidnDenoise)")
     p.add_argument("--layer", help="view layer of a multilayer EXR (default: the first)")
     p.add_argument("--list-methods", action="store_true",
                    help="list the methods (with IN.exr: those that work on it)")

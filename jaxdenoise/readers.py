@@ -9,7 +9,8 @@ Understood layouts (names compared case-insensitively; a name is ``[layer.]pass.
   preferred over ``Combined`` because Combined is already denoised when it exists;
 - Mitsuba 3 ``aov`` integrator output: ``R,G,B``, AOVs named ``albedo``, ``normal`` or ``nn``
   (``.X/Y/Z`` or ``.R/G/B``), ``depth`` or ``dd.y`` (``.T``, ``.Z`` or ``.Y``), ``variance``;
-- plain RGB(A) EXRs (colour only).
+- plain RGB(A) EXRs (colour only), and PFM images (the format of Intel OIDN's
+  ``oidnDenoise``), read as plain RGB.
 
 Guide buffers are made safe to filter with, on copies (the caller's arrays are never changed):
 albedo is clamped to [0, 1] (Cycles writes radiance into its denoising albedo where a specular
@@ -21,6 +22,7 @@ error unless ``sanitize=True`` replaces them with 0. Each such change is counted
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +30,7 @@ import numpy as np
 from .frame import CHANNELS, Frame, FrameError, validate_frame
 from .io import ExrError, read_exr
 
-__all__ = ["Loaded", "ReadError", "read_frame", "find_fields"]
+__all__ = ["Loaded", "ReadError", "read_frame", "read_pfm", "find_fields"]
 
 
 class ReadError(ValueError):
@@ -155,7 +157,29 @@ def _renderer(names, header, layer) -> str:
     return "plain RGB" if layer is None else "multilayer"
 
 
+_PFM_HEADER = re.compile(rb"(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s")
+
+
+def read_pfm(path) -> np.ndarray:
+    """A PFM image as (H, W, 3) or (H, W, 1) float32, top row first (PFM stores bottom first;
+    a negative scale means little-endian)."""
+    data = Path(path).read_bytes()
+    m = _PFM_HEADER.match(data)
+    if m is None:
+        raise ReadError(f"{path}: not a readable PFM file")
+    c = 3 if m.group(1) == b"PF" else 1
+    w, h, scale = int(m.group(2)), int(m.group(3)), float(m.group(4))
+    pixels = np.frombuffer(data, "<f4" if scale < 0 else ">f4", count=-1, offset=m.end())
+    if pixels.size < w * h * c:
+        raise ReadError(f"{path}: PFM file truncated ({pixels.size} of {w * h * c} values)")
+    return pixels[:w * h * c].reshape(h, w, c)[::-1].astype(np.float32)
+
+
 def _read(path, what: str) -> tuple[dict, dict]:
+    if str(path).lower().endswith(".pfm") and Path(path).is_file():
+        img = read_pfm(path)
+        names = ("R", "G", "B") if img.shape[-1] == 3 else ("Y",)
+        return {n: img[..., i] for i, n in enumerate(names)}, {}
     try:
         return read_exr(path)
     except ExrError as exc:

@@ -127,3 +127,23 @@ def test_reader_errors(tmp_path):
     _tracer_like(tmp_path / "neg.exr", **{"variance.Y": -np.ones((6, 5), np.float32)})
     with pytest.raises(ReadError, match="variance has negative values"):
         read_frame(tmp_path / "neg.exr")
+
+
+def test_pfm_guides_and_colour(tmp_path):
+    """PFM (oidnDenoise's format): header, then little-endian floats, bottom row first."""
+    h, w = 6, 5
+    rng = np.random.default_rng(3)
+    top_first = rng.random((h, w, 3)).astype(np.float32)
+
+    def pfm(path, img, kind=b"PF"):
+        path.write_bytes(kind + b"\n%d %d\n-1.0\n" % (w, h) + img[::-1].astype("<f4").tobytes())
+
+    pfm(tmp_path / "color.pfm", top_first)
+    pfm(tmp_path / "albedo.pfm", top_first * 0.5)
+    got = read_frame(tmp_path / "color.pfm", albedo=tmp_path / "albedo.pfm")
+    assert np.array_equal(got.frame.color, top_first)
+    assert np.allclose(got.frame.albedo, top_first * 0.5)
+    assert got.renderer == "plain RGB"
+    (tmp_path / "bad.pfm").write_bytes(b"PF\n5 6\n-1.0\n" + b"\0" * 12)
+    with pytest.raises(ReadError, match="truncated"):
+        read_frame(tmp_path / "bad.pfm")
