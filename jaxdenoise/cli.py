@@ -138,7 +138,8 @@ def carried_header(header: dict) -> tuple[dict, list[str]]:
 def _check_output(out: Path, inputs, force: bool) -> None:
     for src in inputs:
         if src is not None and Path(src).exists() and out.exists() and out.samefile(src):
-            raise CliError(f"output {out} is the input {src}; jaxdenoise never overwrites its input")
+            raise CliError(f"output {out} is the input {src}; "
+                           "jaxdenoise never overwrites its input")
     if out.exists() and not force:
         raise CliError(f"output {out} exists; pass --force to overwrite it")
     if not out.parent.is_dir():
@@ -253,8 +254,10 @@ def _add_denoise(sub) -> None:
                    "see --list-methods)")
     p.add_argument("--params", metavar="FILE", help="parameters saved by `jaxdenoise fit`")
     p.add_argument("--preview", metavar="OUT.png", help="also write a tone-mapped PNG")
-    p.add_argument("--albedo", metavar="FILE", help="albedo in a separate EXR or PFM (as oidnDenoise)")
-    p.add_argument("--normal", metavar="FILE", help="normals in a separate EXR or PFM (as oidnDenoise)")
+    p.add_argument("--albedo", metavar="FILE",
+                   help="albedo in a separate EXR or PFM (as oidnDenoise)")
+    p.add_argument("--normal", metavar="FILE",
+                   help="normals in a separate EXR or PFM (as oidnDenoise)")
     p.add_argument("--layer", help="view layer of a multilayer EXR (default: the first)")
     p.add_argument("--list-methods", action="store_true",
                    help="list the methods (with IN.exr: those that work on it)")

@@ -168,7 +168,8 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
             rows.append(Row(name, *_metrics(image, ref.color), steady,
                             comp if name != "oidn" else None))
             header = {**noisy.header, "jaxdenoise.method": name}
-            write_exr(out / f"{name.replace(':', '_')}.exr", {c: image[..., i] for i, c in enumerate("RGB")}, header)
+            rgb = {c: image[..., i] for i, c in enumerate("RGB")}
+            write_exr(out / f"{name.replace(':', '_')}.exr", rgb, header)
             tiles.append(([name, f"relMSE {rows[-1].relmse:.4f}"], preview_u8(image)))
             bar.update(1, done=name)
     tiles.append((["reference", f"{ref_spp} spp"], preview_u8(ref.color)))
@@ -220,7 +221,8 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--params", action="append", metavar="FILE", help="parameters from "
-                   "`jaxdenoise fit`, shown as fitted:METHOD (repeatable; default: the shipped ones)")
+                   "`jaxdenoise fit`, shown as fitted:METHOD (repeatable; default: the shipped "
+                   "ones)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per method after the first")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=_run)
