@@ -18,6 +18,7 @@ Random numbers: ``tracer.rng`` keys of (seed, pixel, sample + frame * 2^32), cou
 from __future__ import annotations
 
 import functools
+import math
 from typing import Optional
 
 import numpy as np
@@ -48,7 +49,7 @@ class KeyedRNG:
         shape = (shape,) if np.isscalar(shape) else tuple(shape)
         if shape[0] != len(self.keys):
             raise ValueError(f"KeyedRNG has {len(self.keys)} keys, asked for shape {shape}")
-        k = int(np.prod(shape[1:], dtype=np.int64))
+        k = math.prod(shape[1:])
         cols = []
         for _ in range((k + 1) // 2):
             cols.extend(uniform2(self.keys, self.dim))
@@ -103,11 +104,11 @@ def gbuffer(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarra
     is_light = ok & (scene.lights.pdf_area[tri] > 0)
     emitted = np.where((front & is_light)[:, None], scene.emission[tri], 0.0)
     albedo = scene.albedo_at(tri, p)
-    pts = rs.ShadingPoints(p.astype(np.float64), n, -d, albedo, camera.depth(p), front,
+    pts = rs.ShadingPoints(p.astype(np.float64), n, -d, albedo, camera.depth(p.T), front,
                            {"alpha": scene.alpha[tri], "glossy": scene.glossy[tri] & front},
                            _tracer_bsdf)
     aux = {"albedo": np.where((ok & ~is_light)[:, None], albedo, 1.0), "normal": n,
-           "depth": np.where(ok, camera.depth(p), MISS_DEPTH),
+           "depth": np.where(ok, camera.depth(p.T), MISS_DEPTH),
            "roughness": np.where(ok, scene.alpha[tri], 0.0)}
     return pts, emitted, aux
 
@@ -179,3 +180,17 @@ def new_restir(width: int, height: int, spp: int, **config) -> rs.ReSTIR:
     """A fresh ReSTIR state for (height, width) images with ``spp`` chains; ``config``:
     fields of ``restir.ReSTIRConfig`` (M, k, radius, iterations, unbiased, ...)."""
     return rs.ReSTIR(rs.ReSTIRConfig(**config), (height, width), spp)
+
+
+def emitter_free_mask(scene: Scene, frame: int, width: int, height: int,
+                      samples: int = 64) -> np.ndarray:
+    """(H, W) bool: True where none of ``samples`` jittered camera rays sees an emitter.
+
+    Errors of light sampling are measured there: a lamp seen directly is the same in every
+    strategy, and its anti-aliasing noise (pixel jitter over its edge) is no light sampling.
+    """
+    n = width * height
+    pix, smp = np.tile(np.arange(n), samples), np.repeat(np.arange(samples), n)
+    _, em, _ = gbuffer(scene, scene.camera(frame), pix, smp, seed=777, width=width,
+                       height=height)
+    return ~(em.max(axis=1).reshape(samples, n) > 0).any(axis=0).reshape(height, width)

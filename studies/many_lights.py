@@ -1,0 +1,287 @@
+"""Many-light sampling study: NEE, RIS and ReSTIR DI on the 1,040-light gallery.
+
+``python -m studies.many_lights`` renders direct light only (max_depth 2) on ``manylights``
+(still camera) and ``manylights-pan`` (moving camera) and writes studies/results/many_lights.md
+and PNGs:
+
+1. MSE against a reference at equal samples (1 sample per pixel per frame) and at equal time
+   (each method gets round(T / t) samples or reservoir chains, T = the frame time of unbiased
+   ReSTIR with temporal and spatial reuse), for uniform and power light selection (NEE with
+   MIS), RIS with M = 1, 4, 16, 32, and ReSTIR DI (temporal, spatial, both; biased and
+   unbiased). Temporal methods run ``--frames`` frames; errors are averaged over the last
+   ``--eval`` frames.
+2. The lecture's claim that k neighbours over n spatial iterations act like k^n M candidates:
+   effective candidate counts measured on the unshadowed luminance (V = 1), where the RIS
+   error is exactly a / M, so M_eff = a / MSE.
+3. ReSTIR + denoiser against NEE + denoiser (relMSE, jaxdenoise's registered methods with
+   default parameters).
+
+MSE is over the pixels that see no emitter directly: the lamps themselves are identical in
+every method and their anti-aliasing noise (pixel jitter over a lamp edge) is not light
+sampling. Times are wall-clock seconds of ``tracer.render`` per frame on this machine (2 shared
+cores), medians over the evaluated frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tracer
+from jaxdenoise.io import write_png
+from jaxdenoise.progress import Progress
+from jaxdenoise.tonemap import to_png8
+from tracer import many_lights as ml
+from tracer import restir as rs
+from tracer.light_select import luminance
+from tracer.scenes import get_scene
+
+OUT = Path(__file__).parent / "results"
+SCENES = ("manylights", "manylights-pan")
+EXPOSURE = -1.0
+
+METHODS = [  # name, render options, ReSTIR config (None: no reuse)
+    ("uniform", {"lights": "uniform"}, None),
+    ("power", {"lights": "power"}, None),
+    ("RIS M=1", {"lights": "ris", "ris_m": 1}, None),
+    ("RIS M=4", {"lights": "ris", "ris_m": 4}, None),
+    ("RIS M=16", {"lights": "ris", "ris_m": 16}, None),
+    ("RIS M=32", {"lights": "ris", "ris_m": 32}, None),
+    ("ReSTIR biased temporal", {"lights": "restir"}, {"spatial": False}),
+    ("ReSTIR biased spatial", {"lights": "restir"}, {"temporal": False}),
+    ("ReSTIR biased both", {"lights": "restir"}, {}),
+    ("ReSTIR unbiased temporal", {"lights": "restir"}, {"spatial": False, "unbiased": True}),
+    ("ReSTIR unbiased spatial", {"lights": "restir"}, {"temporal": False, "unbiased": True}),
+    ("ReSTIR unbiased both", {"lights": "restir"}, {"unbiased": True}),
+]
+BUDGET = "ReSTIR unbiased both"
+
+
+class Study:
+    def __init__(self, width, height, frames, n_eval, ref_spp, radius):
+        self.w, self.h, self.frames, self.n_eval, self.ref_spp = width, height, frames, n_eval, ref_spp
+        self.radius = radius
+        self._refs, self._masks = {}, {}
+
+    @property
+    def eval_frames(self):
+        return list(range(self.frames - self.n_eval, self.frames))
+
+    def render(self, scene, frame, spp, opts, state=None):
+        return tracer.render(scene, spp=spp, seed=1 + frame, width=self.w, height=self.h,
+                             max_depth=2, frame=frame, restir=state, **opts)
+
+    def reference(self, scene, frame):
+        key = (scene, frame)
+        if key not in self._refs:
+            r = tracer.render(scene, spp=self.ref_spp, seed=10 ** 6 + frame, width=self.w,
+                              height=self.h, max_depth=2, frame=frame, lights="power")
+            self._refs[key] = r.frame.color.astype(np.float64)
+        return self._refs[key]
+
+    def mask(self, scene, frame):
+        """(H, W) True where no camera ray of the pixel sees an emitter directly."""
+        if (scene, frame) not in self._masks:
+            self._masks[scene, frame] = ml.emitter_free_mask(get_scene(scene), frame, self.w, self.h)
+        return self._masks[scene, frame]
+
+    def mse(self, scene, frame, img):
+        m = self.mask(scene, frame)
+        return float(np.mean((img[m] - self.reference(scene, frame)[m]) ** 2))
+
+    def run(self, scene, opts, cfg, spp):
+        """Render a method's sequence; (mean MSE over eval frames, median s/frame, last img)."""
+        state = None if cfg is None else ml.new_restir(self.w, self.h, spp,
+                                                        **{"radius": self.radius, **cfg})
+        temporal = cfg is not None and cfg.get("temporal", True)
+        frames = range(self.frames) if temporal else self.eval_frames
+        errs, secs, img = [], [], None
+        for f in frames:
+            r = self.render(scene, f, spp, opts, state)
+            if f in self.eval_frames:
+                img = r.frame.color.astype(np.float64)
+                errs.append(self.mse(scene, f, img))
+                secs.append(r.stats["seconds"])
+        return float(np.mean(errs)), float(np.median(secs)), img, r
+
+
+def sampling_tables(st: Study, scene: str, bar) -> tuple[list, dict]:
+    rows, imgs = {}, {}
+    for name, opts, cfg in METHODS:
+        rows[name] = st.run(scene, opts, cfg, 1)[:2]
+        bar.update(1)
+    t_budget = rows[BUDGET][1]
+    table = []
+    for name, opts, cfg in METHODS:
+        err1, t1 = rows[name]
+        n = max(1, int(round(t_budget / t1)))
+        err_t, t_n, img, _ = st.run(scene, opts, cfg, n)
+        imgs[name] = img
+        table.append((name, t1, err1, n, t_n, err_t))
+        bar.update(1)
+    return table, imgs
+
+
+def effective_counts(st: Study, seeds=2, m_ref=4096, same_point=False) -> list:
+    """M_eff of spatial reuse on the unshadowed luminance of still frame 0.
+
+    ``same_point``: the control case, every pixel shades the same point (the image centre's
+    first hit), so all neighbours share one target and only overlap limits M_eff.
+    """
+    sc = get_scene("manylights")
+    n = st.w * st.h
+    pix = np.arange(n)
+    pts, _, _ = ml.gbuffer(sc, sc.camera(0), pix, np.zeros(n, np.int64), seed=5, width=st.w,
+                           height=st.h)
+    if same_point:
+        pts = pts.take(np.full(n, (st.h // 2) * st.w + st.w // 2 + st.w * st.h // 4))
+    lights = ml.light_set(sc)
+    # reference: the mean of m_ref power-sampled candidates; RIS's error is a / M with
+    # a = per-pixel variance of one candidate's weight p_hat / p
+    reps = 64
+    tiled = pts.take(np.tile(pix, reps))
+    rng = np.random.default_rng(11)
+    acc, acc2 = np.zeros(n), np.zeros(n)
+    for _ in range(m_ref // reps):
+        w = luminance(rs.nee(tiled, lights, "power", rng, None)).reshape(reps, n)
+        acc += w.sum(0)
+        acc2 += (w ** 2).sum(0)
+    ref = acc / m_ref
+    a = float(np.mean(acc2 / m_ref - ref ** 2))  # mean per-pixel variance of one candidate
+    mask = pts.valid & (ref > 0)
+
+    def err(est):
+        return float(np.mean((est[mask] - ref[mask]) ** 2)) - a / m_ref  # minus the ref's noise
+
+    rows = []
+    for m in (32, 128):
+        e = np.mean([err(luminance(rs.shade(pts, rs.ris(pts, lights, m, "power", np.random.default_rng(s)),
+                                            None))) for s in range(seeds)])
+        rows.append((f"RIS M={m}", m, m, m, a / e))
+    for radius in ((st.radius, 30.0) if not same_point else (st.radius,)):
+        for k, iters in ((5, 1), (5, 2), (5, 3)):
+            cfg = rs.ReSTIRConfig(temporal=False, unbiased=True, k=k, iterations=iters,
+                                  radius=radius)
+            es, ms = [], []
+            for s in range(seeds):
+                r = rs.ReSTIR(cfg, (st.h, st.w), 1)
+                es.append(err(luminance(r.frame(pts, lights, np.random.default_rng(100 + s),
+                                                None))))
+                ms.append(np.median(r.prev[0].M))
+            rows.append((f"spatial k={k} n={iters} radius {radius:g} px", (k + 1) ** iters * 32,
+                         k ** iters * 32, np.mean(ms), a / np.mean(es)))
+    return rows
+
+
+def denoised(st: Study, scene: str) -> tuple[list, dict]:
+    """relMSE of NEE (power) and ReSTIR (2 chains) frames through jaxdenoise's methods."""
+    from jaxdenoise.methods import get_method
+    from jaxdenoise.metrics import relmse
+
+    f = st.eval_frames[-1]
+    m = st.mask(scene, f)
+    ref = st.reference(scene, f)
+    runs = {"power 2 spp": st.run(scene, {"lights": "power"}, None, 2)}
+    runs["ReSTIR unbiased 2 chains"] = st.run(scene, {"lights": "restir"}, {"unbiased": True}, 2)
+    runs["ReSTIR biased 2 chains"] = st.run(scene, {"lights": "restir"}, {}, 2)
+    t_nee = runs["power 2 spp"][1] / 2
+    n_eq = max(2, int(round(runs["ReSTIR unbiased 2 chains"][1] / t_nee)))
+    runs[f"power {n_eq} spp (equal time)"] = st.run(scene, {"lights": "power"}, None, n_eq)
+    rows = []
+    for name, (_, secs, _, r) in runs.items():
+        fr = r.frame
+        row = [name, secs, float(relmse(fr.color[m], ref[m]))]
+        for meth in ("joint_bilateral", "atrous", "svgf_spatial"):
+            out = np.asarray(get_method(meth).apply(fr))
+            row.append(float(relmse(out[m], ref[m])))
+        rows.append(row)
+    return rows, runs
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--width", type=int, default=96)
+    p.add_argument("--height", type=int, default=64)
+    p.add_argument("--frames", type=int, default=6, help="frames per sequence (default 6)")
+    p.add_argument("--eval", type=int, default=3, help="last frames evaluated (default 3)")
+    p.add_argument("--ref-spp", type=int, default=1024, help="reference spp (default 1024)")
+    p.add_argument("--radius", type=float, default=6.0,
+                   help="spatial reuse radius in pixels (default 6: ReSTIR's 30 px is for "
+                   "~1080p; at 96x64 it spans a third of the image)")
+    args = p.parse_args(argv)
+    OUT.mkdir(parents=True, exist_ok=True)
+    st = Study(args.width, args.height, args.frames, args.eval, args.ref_spp, args.radius)
+    t0 = time.perf_counter()
+    md = [f"# Many-light sampling: NEE, RIS, ReSTIR DI\n",
+          f"Command: `python -m studies.many_lights --width {args.width} --height {args.height} "
+          f"--frames {args.frames} --eval {args.eval} --ref-spp {args.ref_spp} "
+          f"--radius {args.radius:g}`. ReSTIR: M = 32, k = 5, n = 2, temporal M clamp 20x, "
+          f"spatial radius {args.radius:g} px. Direct light "
+          f"only (max_depth 2), {args.width}x{args.height}; reference: power NEE at "
+          f"{args.ref_spp} spp per evaluated frame. MSE over pixels that see no emitter "
+          f"directly, averaged over frames {st.eval_frames}. Times: s/frame (median) of "
+          f"`tracer.render` on a shared 2-core CPU.\n"]
+    tables = {}
+    with Progress(2 * 2 * len(METHODS), "many-light study", quiet=False) as bar:
+        for scene in SCENES:
+            tables[scene] = sampling_tables(st, scene, bar)
+    for scene in SCENES:
+        table, imgs = tables[scene]
+        tb = next(r for r in table if r[0] == BUDGET)
+        nee = next(r for r in table if r[0] == "power")
+        md += [f"\n## {scene}: MSE at equal samples and at equal time\n",
+               f"Equal time: every method gets round(T / t) samples (chains for ReSTIR), "
+               f"T = {tb[1]:.3f} s/frame of {BUDGET}.\n",
+               "| method | s/frame (1 spp) | MSE at 1 spp | equal-time spp | s/frame | MSE at equal time | MSE / ReSTIR unbiased both (equal time) |",
+               "|---|---|---|---|---|---|---|"]
+        for name, t1, e1, n, tn, et in table:
+            md.append(f"| {name} | {t1:.3f} | {e1:.4g} | {n} | {tn:.3f} | {et:.4g} | {et / tb[5]:.2f} |")
+        md.append(f"\nHeadline ({scene}): power NEE / ReSTIR unbiased both MSE = "
+                  f"{nee[2] / tb[2]:.1f}x at equal samples, {nee[5] / tb[5]:.1f}x at equal time.\n")
+        tiles = [(["reference"], to_png8(st.reference(scene, st.eval_frames[-1]), EXPOSURE))]
+        for name in ("uniform", "power", "RIS M=32", "ReSTIR biased both", "ReSTIR unbiased both"):
+            tiles.append(([name, "equal time"], to_png8(imgs[name], EXPOSURE)))
+        from jaxdenoise.compose import compose
+        png = OUT / f"many_lights_{scene}.png"
+        write_png(png, compose(tiles, columns=3))
+        md.append(f"![{scene}]({png.name})\n")
+
+    md += ["\n## Effective candidate counts of spatial reuse (k^n M claim)\n",
+           "Unshadowed luminance (V = 1) at the still camera's frame 0, 1 chain, unbiased reuse, "
+           "M = 32 initial candidates. For RIS the error is a / M exactly (a: variance of one "
+           "candidate's weight, measured), so M_eff = a / MSE; the reference's own noise "
+           "a / 8192 is subtracted.\n",
+           "| estimator | nominal (k+1)^n M | k^n M | median M after reuse | measured M_eff |",
+           "|---|---|---|---|---|"]
+    for name, nom, knm, mm, meff in effective_counts(st):
+        md.append(f"| {name} | {nom} | {knm} | {mm:.0f} | {meff:.0f} |")
+    md += ["\nControl: every pixel shades the same point (one shared target):\n",
+           "| estimator | nominal (k+1)^n M | k^n M | median M after reuse | measured M_eff |",
+           "|---|---|---|---|---|"]
+    for name, nom, knm, mm, meff in effective_counts(st, same_point=True):
+        md.append(f"| {name} | {nom} | {knm} | {mm:.0f} | {meff:.0f} |")
+
+    md += ["\n## ReSTIR + denoiser vs NEE + denoiser (relMSE)\n",
+           "Last evaluated frame, default parameters of each registered method; variance from "
+           "the 2 samples / chains per pixel.\n"]
+    for scene in SCENES:
+        rows, runs = denoised(st, scene)
+        md += [f"\n### {scene}\n", "| input | s/frame | noisy | joint_bilateral | atrous | svgf_spatial |",
+               "|---|---|---|---|---|---|"]
+        for row in rows:
+            md.append(f"| {row[0]} | {row[1]:.3f} | " + " | ".join(f"{v:.4g}" for v in row[2:]) + " |")
+        eq = rows[-1]
+        ub = rows[1]
+        md.append(f"\nHeadline ({scene}): relMSE power NEE + atrous / ReSTIR unbiased + atrous = "
+                  f"{rows[0][4] / ub[4]:.1f}x at equal samples, {eq[4] / ub[4]:.1f}x at equal time.\n")
+    md.append(f"\nTotal study time {time.perf_counter() - t0:.0f} s.\n")
+    (OUT / "many_lights.md").write_text("\n".join(md))
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
