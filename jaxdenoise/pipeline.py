@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Callable, Optional
 
+import jax
 import jax.numpy as jnp
 
 from .filters.factors import LUMA
@@ -60,17 +61,20 @@ def denoise(frame: Frame, filter_fn: FilterFn, *, demod: bool = True, split: boo
     if need_variance:
         have_split = (have_split and frame.direct_variance is not None
                       and frame.indirect_variance is not None)
-    if split and have_split:
-        parts = [(frame.direct, frame.direct_variance), (frame.indirect, frame.indirect_variance)]
-    else:
-        parts = [(frame.color, frame.variance)]
-    out = 0.0
-    for image, var in parts:
-        image = jnp.asarray(image)
-        if demod and frame.albedo is not None:
-            albedo = jnp.asarray(frame.albedo)
-            illum, var = demodulate(image, albedo, var)
-            out = out + remodulate(filter_fn(illum, var, frame), albedo)
-        else:
-            out = out + filter_fn(image, var, frame)
-    return out
+    albedo = jnp.asarray(frame.albedo) if demod and frame.albedo is not None else None
+
+    def one(image, var):
+        if albedo is None:
+            return filter_fn(image, var, frame)
+        illum, var = demodulate(image, albedo, var)
+        return remodulate(filter_fn(illum, var, frame), albedo)
+
+    if not (split and have_split):
+        return one(jnp.asarray(frame.color), frame.variance)
+    # Direct and indirect through one vmapped filter: one compiled filter body, not two.
+    images = jnp.stack([jnp.asarray(frame.direct), jnp.asarray(frame.indirect)])
+    variances = None
+    if frame.direct_variance is not None and frame.indirect_variance is not None:
+        variances = jnp.stack([jnp.asarray(frame.direct_variance),
+                               jnp.asarray(frame.indirect_variance)])
+    return jax.vmap(one)(images, variances).sum(axis=0)

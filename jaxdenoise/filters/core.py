@@ -107,57 +107,68 @@ def _split_rows(taps):
     return unrolled, tuple(dys), dxs, logw
 
 
-def _tap_logw(plan, tap, coefs, pf, fp, fq):
-    """The tap's log-weight, exactly 0 at the centre (also when dy is a traced row index)."""
-    if tap.dx != 0:
-        return plan.logw(tap, coefs, pf, fp, fq)
-    if isinstance(tap.dy, int):
-        return 0.0 if tap.dy == 0 else plan.logw(tap, coefs, pf, fp, fq)
-    return jnp.where(tap.dy == 0, 0.0, plan.logw(tap, coefs, pf, fp, fq))
+def _tap_logw(plan, tap, centre, coefs, pf, fp, fq):
+    """The tap's log-weight, exactly 0 at the centre (``centre``: a bool, or traced)."""
+    if centre is True:
+        return 0.0
+    logw = plan.logw(tap, coefs, pf, fp, fq)
+    return logw if centre is False else jnp.where(centre, 0.0, logw)
 
 
-def _tap_loop(plan, hw, padded, fn, carry, scat):
-    """Visit every tap and the centre: ``carry, contrib = fn(carry, tap, windows)``.
+def _slice(a, start, size, axis):
+    if isinstance(start, int):
+        return lax.slice_in_dim(a, start, start + size, axis=axis)
+    return lax.dynamic_slice_in_dim(a, start, size, axis=axis)
+
+
+def _slice_add(a, start, val, axis):
+    """a with val added at [start, start + len) along axis (the transpose of _slice)."""
+    cur = _slice(a, start, val.shape[axis], axis)
+    return lax.dynamic_update_slice_in_dim(a, cur + val, start, axis)
+
+
+def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
+    """Visit every tap and the centre: ``carry, contrib = fn(carry, tap, windows, centre)``.
 
     ``windows`` maps each name of ``padded`` to its window at the tap; ``contrib`` maps names
     of ``scat`` (padded accumulators) to (.., H, W) values added at the tap's window (the
-    transpose of taking the window). Returns (carry, scat)."""
+    transpose of taking the window). ``step`` (a traced int, or None for 1) dilates every
+    offset, so that all a-trous levels share one compiled loop. Returns (carry, scat)."""
     (py, px), (h, w) = plan.pad, hw
+    scale = (lambda d: d) if step is None else (lambda d: d * step)
+
+    def one_row(carry, scat, dy, row):
+        oy = py + scale(dy)
+        rows = {n: _slice(a, oy, h, a.ndim - 2) for n, a in padded.items()}
+        row_acc = {n: jnp.zeros(a.shape[:-2] + (h, a.shape[-1]), a.dtype) for n, a in scat.items()}
+        for dx, lw, centre in row:
+            ox = px + scale(dx)
+            win = {n: _slice(r, ox, w, r.ndim - 1) for n, r in rows.items()}
+            carry, contrib = fn(carry, Tap(scale(dy), scale(dx), lw), win, centre)
+            for n, c in contrib.items():
+                row_acc[n] = _slice_add(row_acc[n], ox, c, c.ndim - 1)
+        for n, r in row_acc.items():
+            scat[n] = _slice_add(scat[n], oy, r, r.ndim - 2)
+        return carry, scat
+
     unrolled, dys, dxs, logw = _split_rows(plan.taps)
-    for tap in unrolled:
-        carry, contrib = fn(carry, tap, {n: _window(a, tap, plan.pad, hw)
-                                         for n, a in padded.items()})
-        for n, c in contrib.items():
-            sl = (Ellipsis, slice(py + tap.dy, py + tap.dy + h), slice(px + tap.dx, px + tap.dx + w))
-            scat[n] = scat[n].at[sl].add(c)
+    for dy in sorted({t.dy for t in unrolled}):
+        row = [(t.dx, t.logw, t.dy == 0 and t.dx == 0) for t in unrolled if t.dy == dy]
+        carry, scat = one_row(carry, scat, dy, row)
     if not dys:
         return carry, scat
 
     def body(state, xs):
-        carry, scat = state
         dy, lw = xs
-        rows = {n: lax.dynamic_slice_in_dim(a, py + dy, h, axis=a.ndim - 2)
-                for n, a in padded.items()}
-        row_acc = {n: jnp.zeros(a.shape[:-2] + (h, a.shape[-1]), a.dtype) for n, a in scat.items()}
-        for j, dx in enumerate(dxs):
-            tap = Tap(dy, dx, lw[j])
-            carry, contrib = fn(carry, tap, {n: r[..., px + dx:px + dx + w]
-                                             for n, r in rows.items()})
-            for n, c in contrib.items():
-                row_acc[n] = row_acc[n].at[..., px + dx:px + dx + w].add(c)
-        for n, r in row_acc.items():
-            a = scat[n]
-            cur = lax.dynamic_slice_in_dim(a, py + dy, h, axis=a.ndim - 2)
-            scat[n] = lax.dynamic_update_slice_in_dim(a, cur + r, py + dy, axis=a.ndim - 2)
-        return (carry, scat), None
+        row = [(dx, lw[j], (dy == 0) if dx == 0 else False) for j, dx in enumerate(dxs)]
+        return one_row(*state, dy, row), None
 
-    dtype = jnp.result_type(float)
-    xs = (jnp.asarray(dys, jnp.int32), jnp.asarray(logw, dtype))
-    (carry, scat), _ = lax.scan(body, (carry, scat), xs)
+    xs = (jnp.asarray(dys, jnp.int32), jnp.asarray(logw, jnp.result_type(float)))
+    (carry, scat), _ = lax.scan(body, (carry, dict(scat)), xs)
     return carry, scat
 
 
-def _forward(plan, x, v, coefs, pf, qf):
+def _forward(plan, x, v, coefs, pf, qf, step):
     """Weighted sums of x (and w^2-weighted of v). Returns ((out, vout), W)."""
     c, h, w = x.shape
     hw = (h, w)
@@ -167,16 +178,16 @@ def _forward(plan, x, v, coefs, pf, qf):
     if v is not None:
         padded["_v"] = _pad(v, plan.pad)
 
-    def tap_fn(carry, tap, win):
+    def tap_fn(carry, tap, win, centre):
         acc, vacc = carry
-        wt = jnp.exp(_tap_logw(plan, tap, coefs, pf, fp, win))
+        wt = jnp.exp(_tap_logw(plan, tap, centre, coefs, pf, fp, win))
         acc = acc + wt * win["_x"]
         if v is not None:
             vacc = vacc + (wt * wt) * win["_v"]
         return (acc, vacc), {}
 
     init = (jnp.zeros_like(xe), None if v is None else jnp.zeros_like(v))
-    (acc, vacc), _ = _tap_loop(plan, hw, padded, tap_fn, init, {})
+    (acc, vacc), _ = _tap_loop(plan, hw, padded, tap_fn, init, {}, step)
     wsum = acc[c]
     out = acc[:c] / wsum
     vout = vacc / (wsum * wsum) if v is not None else None
@@ -184,13 +195,13 @@ def _forward(plan, x, v, coefs, pf, qf):
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _weighted_sum_vjp(plan, x, v, coefs, pf, qf):
-    return _forward(plan, x, v, coefs, pf, qf)[0]
+def _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step):
+    return _forward(plan, x, v, coefs, pf, qf, step)[0]
 
 
-def _fwd(plan, x, v, coefs, pf, qf):
-    (out, vout), wsum = _forward(plan, x, v, coefs, pf, qf)
-    return (out, vout), (x, v, coefs, pf, qf, out, vout, wsum)
+def _fwd(plan, x, v, coefs, pf, qf, step):
+    (out, vout), wsum = _forward(plan, x, v, coefs, pf, qf, step)
+    return (out, vout), (x, v, coefs, pf, qf, step, out, vout, wsum)
 
 
 def _reduce_to(ct, like):
@@ -199,7 +210,7 @@ def _reduce_to(ct, like):
 
 
 def _bwd(plan, res, cts):
-    x, v, coefs, pf, qf, out, vout, wsum = res
+    x, v, coefs, pf, qf, step, out, vout, wsum = res
     g, gv = cts
     c, h, w = x.shape
     hw = (h, w)
@@ -215,10 +226,10 @@ def _bwd(plan, res, cts):
         scat["_v"] = jnp.zeros_like(padded["_v"])
         gv_vout = jnp.sum(gv * vout, axis=0)
 
-    def tap_fn(carry, tap, win):
+    def tap_fn(carry, tap, win, centre):
         fq = {n: win[n] for n in qf}
         logw, pull = jax.vjp(
-            lambda cb, p, a, b: jnp.broadcast_to(_tap_logw(plan, tap, cb, p, a, b), hw),
+            lambda cb, p, a, b: jnp.broadcast_to(_tap_logw(plan, tap, centre, cb, p, a, b), hw),
             coefs_b, pf, fp, fq)
         a = jnp.exp(logw) * win["_m"][0] * inv_w
         g_logw = a * (jnp.sum(g * win["_x"], axis=0) - g_out)
@@ -233,7 +244,7 @@ def _bwd(plan, res, cts):
         return carry, contrib
 
     zeros = jax.tree.map(jnp.zeros_like, (coefs_b, pf, fp))
-    (g_coefs, g_pf, g_fp), scat = _tap_loop(plan, hw, padded, tap_fn, zeros, scat)
+    (g_coefs, g_pf, g_fp), scat = _tap_loop(plan, hw, padded, tap_fn, zeros, scat, step)
     centre = lambda a: _window(a, _CENTRE, plan.pad, hw)
     gx = centre(scat["_x"])
     gvv = centre(scat["_v"]) if v is not None else None
@@ -243,13 +254,13 @@ def _bwd(plan, res, cts):
         sl = (Ellipsis, slice(py, py + h), slice(px, px + w))
         g_qf[n] = scat["q_" + n].at[sl].add(g_fp[n])
     g_coefs = jax.tree.map(_reduce_to, g_coefs, coefs)
-    return gx, gvv, g_coefs, g_pf, g_qf
+    return gx, gvv, g_coefs, g_pf, g_qf, None
 
 
 _weighted_sum_vjp.defvjp(_fwd, _bwd)
 
 
-def weighted_sum(plan: Plan, x, v, coefs, pf, qf):
+def weighted_sum(plan: Plan, x, v, coefs, pf, qf, step=None):
     """Run one weighted sum.
 
     Args:
@@ -259,11 +270,13 @@ def weighted_sum(plan: Plan, x, v, coefs, pf, qf):
       coefs: pytree of per-factor coefficients, each scalar or (H, W).
       pf: dict of p-only feature planes (C', H, W) (read at the centre pixel only).
       qf: dict of shared feature planes (C', H, W), read at p and at q (zero-padded here).
+      step: None, or a (traced) int32 dilation of every offset; ``plan.pad`` must cover the
+        largest dilated offset.
 
     Returns:
       (out, vout): (C, H, W) and (Cv, H, W) or None.
     """
     qf_pad = {n: _pad(a, plan.pad) for n, a in qf.items()}
     if plan.custom_grad:
-        return _weighted_sum_vjp(plan, x, v, coefs, pf, qf_pad)
-    return _forward(plan, x, v, coefs, pf, qf_pad)[0]
+        return _weighted_sum_vjp(plan, x, v, coefs, pf, qf_pad, step)
+    return _forward(plan, x, v, coefs, pf, qf_pad, step)[0]

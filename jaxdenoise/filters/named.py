@@ -86,8 +86,9 @@ def _guide_planes(guides, hw):
     return out
 
 
-def _cross_chw(x, v, guides, params, taps, factors, custom_grad):
-    """cross_filter on planes: x (C, H, W), v (Cv, H, W) or None, guides name -> (C', H, W)."""
+def _cross_chw(x, v, guides, params, taps, factors, custom_grad, step=None, pad=None):
+    """cross_filter on planes: x (C, H, W), v (Cv, H, W) or None, guides name -> (C', H, W);
+    ``step``/``pad``: traced dilation of the taps and the static padding that covers it."""
     hw = x.shape[1:]
     coefs, pf, qf = {}, {}, {}
     for name in factors:
@@ -101,9 +102,11 @@ def _cross_chw(x, v, guides, params, taps, factors, custom_grad):
         coefs[name], p_feat, q_feat = fac.prepare(ps, guides)
         pf.update(p_feat)
         qf.update(q_feat)
-    pad = (max([abs(t.dy) for t in taps], default=0), max([abs(t.dx) for t in taps], default=0))
+    if pad is None:
+        pad = (max([abs(t.dy) for t in taps], default=0),
+               max([abs(t.dx) for t in taps], default=0))
     plan = Plan(tuple(taps), LogWeight(tuple(factors)), pad, custom_grad)
-    return weighted_sum(plan, x, v, coefs, pf, qf)
+    return weighted_sum(plan, x, v, coefs, pf, qf, step)
 
 
 def cross_filter(image, guides=None, params=None, *, taps, factors=None, variance=None,
@@ -167,30 +170,46 @@ def joint_bilateral(image, guides, params, *, radius: int = 3, factors=None, var
                         variance=variance, custom_grad=custom_grad)
 
 
-def _level_params(params, i, levels):
+def _per_level(params, levels, hw, dtype):
+    """Every parameter as (L,) or (L, H, W): scalars and (H, W) maps repeat over the levels."""
     out = {}
     for k, v in params.items():
-        v = jnp.asarray(v)
+        v = jnp.asarray(v, dtype)
         if v.ndim in (1, 3):
             if v.shape[0] != levels:
                 raise FilterError(f"per-level parameter {k!r} has {v.shape[0]} levels, "
                                   f"expected {levels}")
-            v = v[i]
+        elif v.ndim in (0, 2):
+            v = jnp.broadcast_to(v, (levels,) + v.shape)
+        else:
+            raise FilterError(f"parameter {k!r} must be (), (L,), (H, W) or (L, H, W), "
+                              f"got shape {v.shape}")
+        if v.shape[1:] not in ((), hw):
+            raise FilterError(f"parameter {k!r} has per-pixel shape {v.shape[1:]}, image is {hw}")
         out[k] = v
     return out
 
 
 def _atrous_chw(x, v, g, params, levels, factors, custom_grad):
-    """The a-trous passes on planes; returns [(x, v) after level i for i < levels]."""
-    outs = []
-    for i in range(levels):
+    """Levels as one ``lax.scan`` (one compiled body): level i dilates the B3 taps by 2^i.
+    Returns [(x, v) after level i for i < levels]."""
+    hw = x.shape[1:]
+    per_level = _per_level(params, levels, hw, x.dtype)
+    reach = 2 * 2 ** (levels - 1)
+
+    def level(carry, xs):
+        x, v = carry
+        step, p = xs
         gi = dict(g, color=x)
         if v is not None:
             gi["variance"] = v
-        x, v = _cross_chw(x, v, gi, _level_params(params, i, levels), b3_taps(i), factors,
-                          custom_grad)
-        outs.append((x, v))
-    return outs
+        out = _cross_chw(x, v, gi, p, b3_taps(0), factors, custom_grad, step=step,
+                         pad=(reach, reach))
+        return out, out
+
+    steps = jnp.asarray([2 ** i for i in range(levels)], jnp.int32)
+    _, (xs, vs) = jax.lax.scan(level, (x, v), (steps, per_level))
+    return [(xs[i], None if vs is None else vs[i]) for i in range(levels)]
 
 
 def atrous(image, guides, params, *, levels: int = 5, factors=None, variance=None,
