@@ -250,12 +250,16 @@ def svgf_spatial(image, variance, guides, params=None, *, levels: int = 5, custo
 
     Args:
       image: (H, W, 3) (demodulated) colour; variance: (H, W, 1) luminance variance.
-      guides: must hold 'normal' (H, W, 3) and 'depth' (H, W, 1).
+      guides: must hold 'normal' (H, W, 3) and 'depth' (H, W, 1); an 'objectid' guide
+        (H, W, 1), when given, adds the hard object-id test (an extension: it keeps emitters,
+        whose noisy radiance the luminance test lets through next to them, from bleeding
+        onto their neighbours; Schied et al. subtract emission before filtering instead).
     Returns:
       (image, variance) after the last level; with ``return_levels`` the list of the
       (image, variance) after every level (SVGF feeds an early level back as its history).
     """
     params = dict(SVGF_DEFAULTS, **(params or {}))
-    factors = ("luminance_svgf", "normal", "depth_svgf")
+    factors = ("luminance_svgf", "normal", "depth_svgf") + (
+        ("objectid",) if "objectid" in (guides or {}) else ())
     return atrous(image, guides, params, levels=levels, factors=factors, variance=variance,
                   custom_grad=custom_grad, return_levels=return_levels)

@@ -41,6 +41,11 @@ class SVGFConfig:
     spatial_frames: history lengths below this use the 7x7 spatial variance estimate.
     variance_boost: scale the spatial estimate by spatial_frames / history (the reference
       implementation's boost for young pixels).
+    objectid: also stop the spatial filters (7x7 estimate and a-trous) at object-id changes
+      when the frame has object ids. An extension of the paper, which filters illumination
+      with the emission subtracted; frames here carry no emission buffer, and without this
+      an emitter's noisy radiance bleeds onto its neighbours and the history feedback
+      accumulates the bleeding frame after frame.
     reproject: consistency tests and history-length mode of the reprojection.
     """
 
@@ -49,6 +54,7 @@ class SVGFConfig:
     history_cap: float = 32.0
     spatial_frames: int = 4
     variance_boost: bool = True
+    objectid: bool = True
     reproject: ReprojectConfig = ReprojectConfig()
 
     def __post_init__(self):
@@ -130,7 +136,7 @@ def svgf_step(state: SVGFState, frame, params: dict, cfg: SVGFConfig = SVGFConfi
                                               params["alpha"], params["alpha_moments"], cfg)
     var_t = temporal_variance(moments)
     if cfg.spatial_frames > 0:
-        var_s = temporal_variance(_spatial_moments(moments, illum_acc, frame, params))
+        var_s = temporal_variance(_spatial_moments(moments, illum_acc, frame, params, cfg))
         if cfg.variance_boost:
             var_s = var_s * (cfg.spatial_frames / h)[..., None]
         var = jnp.where((h < cfg.spatial_frames)[..., None], var_s, var_t)
@@ -165,23 +171,27 @@ def _atrous_default_params() -> dict:
     return {k: jnp.float32(v) for k, v in F.SVGF_DEFAULTS.items()}
 
 
-def _guides(frame):
+def _guides(frame, cfg):
     frame.require("normal", "depth")
-    return {"normal": frame.normal, "depth": frame.depth}
+    g = {"normal": frame.normal, "depth": frame.depth}
+    if cfg.objectid and frame.objectid is not None:
+        g["objectid"] = frame.objectid
+    return g
 
 
-def _spatial_moments(moments, illum, frame, params):
+def _spatial_moments(moments, illum, frame, params, cfg):
     """(H, W, 2) moments averaged over 7x7 with the filter's normal and depth weights."""
     p = {k: params[k] for k in ("sigma_n", "sigma_z")}
     p = {k: v[0] if jnp.ndim(v) in (1, 3) else v for k, v in p.items()}  # per-level: level 0
-    return F.cross_filter(moments, _guides(frame), p, taps=F.dense_taps(_SPATIAL_RADIUS),
-                          factors=_FACTORS)
+    guides = _guides(frame, cfg)
+    return F.cross_filter(moments, guides, p, taps=F.dense_taps(_SPATIAL_RADIUS),
+                          factors=_FACTORS + (("objectid",) if "objectid" in guides else ()))
 
 
 def _atrous(illum, variance, frame, params, cfg):
     """(filtered illumination, the output of level ``cfg.feedback_level``)."""
     p = {k: params[k] for k in F.SVGF_DEFAULTS}
-    levels = F.svgf_spatial(illum, variance, _guides(frame), p, levels=cfg.levels,
+    levels = F.svgf_spatial(illum, variance, _guides(frame, cfg), p, levels=cfg.levels,
                             return_levels=True)
     fb = levels[cfg.feedback_level if cfg.feedback_level is not None else -1][0]
     return levels[-1][0], fb
