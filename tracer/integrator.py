@@ -11,8 +11,9 @@ Humphreys, PBR 4th ed., sec. 13.4).
 Depth convention (Mitsuba's): vertex b = 0 is the camera ray's hit; ``max_depth`` counts
 vertices, so 1 = emitters seen directly, 2 = direct light only, -1 = unbounded.
 
-Random-number dimensions of path key k: 0 = pixel jitter (``uniform2``), then per vertex b:
-1 + 2b = (light choice, light point), 2 + 2b = (BSDF direction, roulette) (``uniform3``).
+Random-number dimensions of path key k (``uniform2``, two numbers each): 0 = pixel jitter,
+then per vertex b: 1 + 3b = light point, 2 + 3b = BSDF direction, 3 + 3b = (light choice,
+roulette).
 
 Path state is component-first (3, n) float32 (see ``sampling``); Embree gets (n, 3) copies.
 Compaction uses ``np.take``, which is an order of magnitude faster than fancy indexing here.
@@ -28,7 +29,7 @@ import numpy as np
 from .camera import Camera
 from .lights import light_pdf, sample_light
 from .materials import eval_bsdf, sample_bsdf
-from .rng import path_keys, uniform2, uniform3
+from .rng import path_keys, uniform2
 from .sampling import dot, power_heuristic
 from .scene import Scene
 
@@ -142,7 +143,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         origin = p + EPS * n
 
         # next-event estimation, MIS-weighted against BSDF sampling
-        u_sel, u1, u2 = uniform3(keys, 1 + 2 * b)
+        u1, u2 = uniform2(keys, 1 + 3 * b)
+        u_sel, u_rr = uniform2(keys, 3 + 3 * b)
         ls = sample_light(lights, p, u_sel, u1, u2)
         value, pdf_b = eval_bsdf(wi, ls.wi, n, alb, alpha, glossy)
         w = power_heuristic(ls.pdf, pdf_b) / np.where(ls.pdf > 0, ls.pdf, np.float32(np.inf))
@@ -159,7 +161,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         _scatter_add(direct if b == 0 else indirect, slot[seen], contrib.take(seen, axis=1))
 
         # BSDF sampling for the next vertex, then Russian roulette (Mitsuba's rule)
-        v1, v2, u_rr = uniform3(keys, 2 + 2 * b)
+        v1, v2 = uniform2(keys, 2 + 3 * b)
         wo, weight, prev_pdf = sample_bsdf(wi, n, alb, alpha, glossy, v1, v2)
         beta *= weight
         bmax = beta.max(axis=0)
