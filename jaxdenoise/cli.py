@@ -24,6 +24,9 @@ __all__ = ["main", "CliError", "available_methods", "choose_method", "load_metho
            "params_summary"]
 
 # "Best available" order, most preferred first; methods missing from the registry are skipped.
+# Classical order from `jaxdenoise demo --scene S` (64x64, 4 spp, default params), relMSE of
+# svgf_spatial / atrous / joint_bilateral / bilateral: cornell .013/.035/.012/.031,
+# whiteroom .045/.078/.109/.109, thin .039/.040/.041/.035: SVGF is best or close everywhere.
 PREFERENCE = ("kpcn", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian")
 
 
