@@ -16,6 +16,13 @@ from jaxdenoise.cli import main
 from jaxdenoise.io import read_exr, write_exr
 
 FIX = Path(__file__).parent / "fixtures"
+
+
+@pytest.fixture(autouse=True)
+def _no_disk_cache(monkeypatch):
+    """Keep the suite hermetic: main() would otherwise turn on JAX's on-disk compilation cache
+    for the whole test process."""
+    monkeypatch.setenv("JAXDENOISE_NO_CACHE", "1")
 CYCLES = FIX / "cycles_32x24.exr"
 MITSUBA = FIX / "mitsuba_short_names_16x16.exr"   # colour, normal, depth; no albedo
 
@@ -39,8 +46,10 @@ def cycles_out(tmp_path_factory):
     """Denoise the Cycles file once with the default method and a preview."""
     d = tmp_path_factory.mktemp("cycles")
     before = _digest(CYCLES)
-    assert main(["denoise", str(CYCLES), "-o", str(d / "out.exr"), "--method", "bilateral",
-                 "--preview", str(d / "out.png"), "-q"]) == 0
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("JAXDENOISE_NO_CACHE", "1")
+        assert main(["denoise", str(CYCLES), "-o", str(d / "out.exr"), "--method", "bilateral",
+                     "--preview", str(d / "out.png"), "-q"]) == 0
     assert _digest(CYCLES) == before            # never modifies its input
     return d
 

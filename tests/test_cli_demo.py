@@ -6,6 +6,13 @@ from jaxdenoise.cli import available_methods, main
 from jaxdenoise.io import read_exr
 
 
+@pytest.fixture(autouse=True)
+def _no_disk_cache(monkeypatch):
+    """Keep the suite hermetic: main() would otherwise turn on JAX's on-disk compilation cache
+    for the whole test process."""
+    monkeypatch.setenv("JAXDENOISE_NO_CACHE", "1")
+
+
 def test_demo_writes_table_exrs_and_png(tmp_path, capsys):
     out = tmp_path / "demo"
     argv = ["demo", "--size", "16x12", "--spp", "2", "--ref-spp", "16", "--repeats", "1",
