@@ -274,6 +274,9 @@ def _add_denoise(sub) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxdenoise", description="Differentiable Monte Carlo "
                                      "denoising in JAX: try `jaxdenoise demo`.")
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"jaxdenoise {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     from . import demo
 

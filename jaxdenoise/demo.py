@@ -208,22 +208,24 @@ def _size(text: str) -> tuple[int, int]:
 
 def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="render a built-in scene, denoise it with every method, "
-                       "compare", description=__doc__.split("\n\n")[0])
+                       "compare", description="Render a built-in scene noisy and converged, denoise "
+                       "it with every available method, print relMSE, MSE, PSNR, SSIM and time "
+                       "(compile time apart), and write the EXRs and one labelled PNG.")
     p.add_argument("--scene", default="cornell", help="built-in scene (default cornell; "
                    "see `tracer scenes`)")
-    p.add_argument("--spp", type=int, default=4, help="samples per pixel of the noisy image")
-    p.add_argument("--ref-spp", type=int, default=1024, help="samples per pixel of the reference")
+    p.add_argument("--spp", type=int, default=4, help="samples per pixel of the noisy image (default 4)")
+    p.add_argument("--ref-spp", type=int, default=1024, help="samples per pixel of the reference (default 1024)")
     p.add_argument("--size", type=_size, default=(64, 64), metavar="WxH",
                    help="image size (default 64x64)")
     p.add_argument("--methods", type=lambda s: [m.strip() for m in s.split(",") if m.strip()],
                    help="comma-separated method names (default: all available, oidn included "
                    "when pyoidn is installed)")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the noisy render")
     p.add_argument("--params", action="append", metavar="FILE", help="parameters from "
                    "`jaxdenoise fit`, shown as fitted:METHOD (repeatable; default: the shipped "
                    "ones)")
-    p.add_argument("--repeats", type=int, default=3, help="timed calls per method after the first")
+    p.add_argument("--repeats", type=int, default=3, help="timed calls per method after the first (default 3)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=_run)
 
