@@ -1,0 +1,264 @@
+"""Train the per-pixel parameter network end to end through the filter (Kalantari et al. 2015,
+Sec. 4.3: the loss is the error of the *filtered* image, back-propagated through the filter).
+
+Loss: relMSE of the filtered patch interior against the reference. Optimiser: ``jaxopt.LBFGS``
+run for a few iterations on each mini-batch of patches in turn, warm-started from the previous
+weights (patches are drawn with a seeded numpy generator, so a run is deterministic for a seed).
+After every round the held-out loss decides early stopping; the best weights so far are
+checkpointed.
+
+The shipped model ``jaxdenoise/models/mlp.npz`` is trained by::
+
+    nice -n 10 python -m jaxdenoise.mlp.train --out jaxdenoise/models/mlp.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import sys
+import time
+from typing import NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import jaxopt
+import numpy as np
+
+from jaxdenoise.frame import Frame
+from jaxdenoise.mlp import features as F
+from jaxdenoise.mlp import model as M
+from jaxdenoise.progress import Progress
+
+__all__ = ["Example", "Batch", "render_examples", "make_batch", "loss", "train", "main"]
+
+
+class Example(NamedTuple):
+    """One training image: a noisy frame, its reference colour (H, W, 3), and its spp."""
+    frame: Frame
+    reference: np.ndarray
+    spp: int
+    name: str
+
+
+class Batch(NamedTuple):
+    """B patches: stacked frames (B, P, P, C) per field, raw features (B, P, P, F), references
+    (B, P, P, 3). The loss counts only the interior, ``margin`` pixels in from each side."""
+    frames: Frame
+    features: jax.Array
+    references: jax.Array
+
+
+def _method(name):
+    from jaxdenoise.methods import get_method
+    return get_method(name)
+
+
+# -- data -------------------------------------------------------------------------------------
+
+def _render_cached(scene, spp, seed, size, cache_dir):
+    """tracer.render, cached as EXR under ``cache_dir`` (None: no cache). Returns a Frame."""
+    from jaxdenoise.frame import frame_from_channels
+    from jaxdenoise.io import read_exr, write_exr
+    path = None
+    if cache_dir:
+        path = os.path.join(cache_dir, f"{scene}_{size}px_{spp}spp_seed{seed}.exr")
+        if os.path.exists(path):
+            return frame_from_channels(read_exr(path)[0])
+    import tracer
+    r = tracer.render(scene, spp=spp, seed=seed, width=size, height=size, quiet=True)
+    if path:
+        os.makedirs(cache_dir, exist_ok=True)
+        write_exr(path, r.channels(), r.header)
+    return r.frame
+
+
+def render_examples(scenes: Sequence[str], spps: Sequence[int], seeds: Sequence[int], *,
+                    size: int, ref_spp: int, cache_dir: Optional[str] = None,
+                    quiet: bool = False) -> list[Example]:
+    """Noisy renders of every (scene, spp, seed) and one reference per scene (seed 10**6)."""
+    jobs = [(s, p, k) for s in scenes for p in spps for k in seeds]
+    out = []
+    with Progress(len(jobs) + len(scenes), "render", quiet=quiet) as bar:
+        refs = {}
+        for s in scenes:
+            refs[s] = np.asarray(_render_cached(s, ref_spp, 10**6, size, cache_dir).color)
+            bar.update(1, scene=s)
+        for s, p, k in jobs:
+            out.append(Example(_render_cached(s, p, k, size, cache_dir), refs[s], p,
+                               f"{s}/{p}spp/seed{k}"))
+            bar.update(1, scene=s)
+    return out
+
+
+def make_batch(examples: Sequence[Example], feats: Sequence[jax.Array], rng: np.random.Generator,
+               n: int, patch: int) -> Batch:
+    """``n`` random ``patch`` x ``patch`` crops, each from a random example (features of the
+    whole image were computed beforehand, so crops see their true neighbourhood)."""
+    idx = rng.integers(0, len(examples), n)
+    crops, fs, rs = [], [], []
+    for i in idx:
+        h, w = examples[i].frame.shape
+        y, x = rng.integers(0, h - patch + 1), rng.integers(0, w - patch + 1)
+        sl = (slice(y, y + patch), slice(x, x + patch))
+        crops.append(examples[i].frame)
+        fs.append(feats[i][sl])
+        rs.append(examples[i].reference[sl])
+        crops[-1] = Frame(*[None if b is None else np.asarray(b)[sl] for b in crops[-1]])
+    frames = Frame(*[None if bufs[0] is None else jnp.stack(bufs) for bufs in zip(*crops)])
+    return Batch(frames, jnp.stack(fs), jnp.asarray(np.stack(rs), jnp.float32))
+
+
+# -- loss and optimisation ---------------------------------------------------------------------
+
+def loss(weights: dict, model: M.MLPModel, batch: Batch, margin: int) -> jax.Array:
+    """Mean over patches of the relMSE of the filtered interior against the reference."""
+    from jaxdenoise.metrics import relmse
+    method = _method(model.config.method)
+    m = model.replace(weights=weights)
+
+    def one(frame, feats, ref):
+        out = method.apply(frame, M.params_from_features(m, feats))
+        inner = (slice(margin, out.shape[0] - margin), slice(margin, out.shape[1] - margin))
+        return relmse(out[inner], ref[inner])
+
+    return jnp.mean(jax.vmap(one)(batch.frames, batch.features, batch.references))
+
+
+@dataclasses.dataclass
+class History:
+    train: list = dataclasses.field(default_factory=list)
+    val: list = dataclasses.field(default_factory=list)
+    best_round: int = -1
+    seconds: float = 0.0
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(iters: int, margin: int):
+    """(jitted L-BFGS run, jitted loss) for one setting, shared by every ``train`` call so that
+    shapes seen before are not compiled again. The backtracking line search traces the filter
+    three times; the zoom line search would trace it eight times (minutes of compile)."""
+    fun = lambda w, mdl, b: loss(w, mdl, b, margin)
+    solver = jaxopt.LBFGS(fun=jax.value_and_grad(fun), value_and_grad=True, maxiter=iters,
+                          tol=1e-9, history_size=10, linesearch="backtracking")
+    return jax.jit(solver.run), jax.jit(fun)
+
+
+def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence[Example], *,
+          rounds: int = 40, iters: int = 8, batch: int = 16, patch: int = 32, margin: int = 6,
+          val_batches: int = 2, patience: int = 8, seed: int = 0,
+          checkpoint: Optional[str] = None, quiet: bool = False) -> tuple[M.MLPModel, History]:
+    """Train ``model``'s weights; returns the model with the best held-out weights.
+
+    Each round runs ``iters`` L-BFGS iterations on a fresh mini-batch of ``batch`` patches.
+    The held-out loss is the mean over ``val_batches`` fixed batches of patches of
+    ``val_examples``; training stops after ``patience`` rounds without improvement.
+    ``checkpoint``: path of an ``.npz`` rewritten with the best model whenever it improves.
+    """
+    t0 = time.perf_counter()
+    names, spp_feat = model.config.features, "spp" in model.config.features
+    feats = lambda ex: [F.compute_features(e.frame, names, e.spp if spp_feat else None)
+                        for e in ex]
+    tr_feats, va_feats = feats(examples), feats(val_examples)
+    rng, vrng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
+    val = [make_batch(val_examples, va_feats, vrng, batch, patch) for _ in range(val_batches)]
+    run, fun = _compiled(iters, margin)
+    val_loss = lambda w: float(np.mean([fun(w, model, b) for b in val]))
+    hist = History()
+    weights, best = model.weights, (val_loss(model.weights), model.weights)
+    hist.val.append(best[0])
+    with Progress(rounds, "train mlp", quiet=quiet) as bar:
+        for r in range(rounds):
+            b = make_batch(examples, tr_feats, rng, batch, patch)
+            weights, state = run(weights, model, b)
+            v = val_loss(weights)
+            hist.train.append(float(state.value))
+            hist.val.append(v)
+            if np.isfinite(v) and v < best[0]:
+                best, hist.best_round = (v, weights), r
+                if checkpoint:
+                    M.save(checkpoint, model.replace(weights=weights),
+                           {"round": r, "val_relmse": v})
+            bar.update(1, loss=float(state.value), val=v, best=best[0])
+            if r - hist.best_round >= patience:
+                break
+    hist.seconds = time.perf_counter() - t0
+    return model.replace(weights=best[1]), hist
+
+
+# -- command line ------------------------------------------------------------------------------
+
+def _ints(s):
+    return [int(v) for v in s.split(",") if v]
+
+
+def _parser():
+    p = argparse.ArgumentParser(
+        prog="python -m jaxdenoise.mlp.train",
+        description="Train the Kalantari-style per-pixel filter-parameter MLP through the filter "
+                    "on tracer renders of built-in scenes, and save it as a versioned .npz.")
+    p.add_argument("--out", default="jaxdenoise/models/mlp.npz", help="model file to write")
+    p.add_argument("--method", default="joint_bilateral",
+                   help="registered filter whose parameters the MLP predicts (joint_bilateral "
+                        "or atrous)")
+    p.add_argument("--params", default="", help="comma list of parameters to predict "
+                   "(default: all of the method's parameters)")
+    p.add_argument("--hidden", default="10", help="hidden layer sizes, comma list (default 10)")
+    p.add_argument("--scenes", default="cornell,whiteroom", help="training scenes")
+    p.add_argument("--spp", default="1,2,4,8,16,32,64", help="sample counts of noisy renders")
+    p.add_argument("--seeds", default="1,2", help="render seeds for training")
+    p.add_argument("--val-seeds", default="3", help="render seeds held out for early stopping")
+    p.add_argument("--size", type=int, default=64, help="render width = height in pixels")
+    p.add_argument("--ref-spp", type=int, default=1024, help="samples of the references")
+    p.add_argument("--cache", default="out/mlp_data", help="EXR cache of renders ('' for none)")
+    p.add_argument("--rounds", type=int, default=40, help="mini-batch rounds at most")
+    p.add_argument("--iters", type=int, default=8, help="L-BFGS iterations per mini-batch")
+    p.add_argument("--batch", type=int, default=16, help="patches per mini-batch")
+    p.add_argument("--patch", type=int, default=32, help="patch side in pixels")
+    p.add_argument("--margin", type=int, default=6, help="patch border left out of the loss")
+    p.add_argument("--val-batches", type=int, default=2, help="held-out batches of patches")
+    p.add_argument("--patience", type=int, default=8, help="early-stopping patience (rounds)")
+    p.add_argument("--seed", type=int, default=0, help="seed of initialisation and patches")
+    p.add_argument("--checkpoint", default="", help="checkpoint .npz (default: OUT.ckpt.npz)")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv=None) -> int:
+    a = _parser().parse_args(argv)
+    t0 = time.perf_counter()
+    scenes = [s for s in a.scenes.split(",") if s]
+    kw = dict(size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache or None, quiet=a.quiet)
+    tr = render_examples(scenes, _ints(a.spp), _ints(a.seeds), **kw)
+    va = render_examples(scenes, _ints(a.spp), _ints(a.val_seeds), **kw)
+    t_render = time.perf_counter() - t0
+    names = F.available_features(tr[0].frame)
+    names = tuple(n for n in names if all(n in F.available_features(e.frame) for e in tr))
+    stats = F.feature_stats([F.compute_features(e.frame, names) for e in tr])
+    defaults = _method(a.method).default_params()
+    params = tuple(p for p in a.params.split(",") if p) or tuple(defaults)
+    cfg = M.MLPConfig(a.method, names, params, tuple(_ints(a.hidden)))
+    model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *stats, defaults)
+    ckpt = a.checkpoint or a.out.removesuffix(".npz") + ".ckpt.npz"
+    model, hist = train(model, tr, va, rounds=a.rounds, iters=a.iters, batch=a.batch,
+                        patch=a.patch, margin=a.margin, val_batches=a.val_batches,
+                        patience=a.patience, seed=a.seed,
+                        checkpoint=ckpt, quiet=a.quiet)
+    meta = {"command": "python -m jaxdenoise.mlp.train " + " ".join(argv or sys.argv[1:]),
+            "scenes": scenes, "spp": _ints(a.spp), "seeds": _ints(a.seeds),
+            "val_seeds": _ints(a.val_seeds), "size": a.size, "ref_spp": a.ref_spp,
+            "seed": a.seed, "rounds_run": len(hist.train), "best_round": hist.best_round,
+            "val_relmse_initial": hist.val[0], "val_relmse_best": min(hist.val),
+            "train_seconds": round(hist.seconds, 1), "render_seconds": round(t_render, 1)}
+    M.save(a.out, model, meta)
+    if os.path.exists(ckpt):
+        os.remove(ckpt)
+    print(json.dumps(meta, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

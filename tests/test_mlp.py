@@ -1,0 +1,177 @@
+"""The per-pixel filter-parameter MLP (jaxdenoise.mlp): features, network, training, model file.
+
+Kept small: 16x16 frames, one (float32) training shape shared by the overfit, reproducibility
+and round-trip tests, and a radius-2 joint bilateral registered here (the registry's filter
+mechanism, with a support small enough to compile in seconds).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdenoise import methods, pipeline
+from jaxdenoise.filters import joint_bilateral
+from jaxdenoise.frame import Frame, FrameError
+from jaxdenoise.mlp import features as F
+from jaxdenoise.mlp import model as M
+from jaxdenoise.mlp import network, train as T
+
+SMALL = "test_mlp_jbf_r2"
+PARAMS = ("sigma_s", "sigma_color", "sigma_n", "sigma_depth")
+
+
+def _small_jbf(frame, p):
+    guides = {"normal": frame.normal, "depth": frame.depth}
+    return pipeline.denoise(frame, lambda x, v, f: joint_bilateral(
+        x, guides, p, radius=2, factors=("spatial", "color", "normal", "depth")))
+
+
+if SMALL not in methods.METHODS:
+    methods.register(methods.Method(
+        SMALL, ("albedo", "normal", "depth"), "radius-2 joint bilateral (tests only)",
+        lambda: {"sigma_s": 1.0, "sigma_color": 0.5, "sigma_n": 32.0, "sigma_depth": 0.05},
+        _small_jbf))
+
+
+def _frame(seed=0, spp=2, h=16, w=16):
+    """A synthetic frame with two objects (an edge in albedo, normal and depth) and its
+    reference; noise of std reference/sqrt(spp)."""
+    yy, xx = np.mgrid[:h, :w]
+    obj = (xx >= w // 2)[..., None]
+    albedo = np.where(obj, [0.7, 0.3, 0.2], [0.2, 0.5, 0.8]).astype(np.float32)
+    normal = np.where(obj, [0.0, 0.0, 1.0], [0.6, 0.0, 0.8]).astype(np.float32)
+    depth = np.where(obj, 2.0, 1.0 + 0.02 * yy[..., None]).astype(np.float32)
+    ref = (albedo * (0.5 + xx[..., None] / w)).astype(np.float32)
+    noise = np.random.default_rng(seed).normal(size=ref.shape).astype(np.float32)
+    color = np.maximum(ref * (1 + noise / np.sqrt(spp)), 0).astype(np.float32)
+    var = (ref.mean(-1, keepdims=True) ** 2 / spp).astype(np.float32)
+    return Frame(color=color, albedo=albedo, normal=normal, depth=depth, variance=var), ref
+
+
+def _model(example_frames, method=SMALL, seed=0, defaults=None):
+    names = F.available_features(example_frames[0])
+    stats = F.feature_stats([F.compute_features(f, names) for f in example_frames])
+    cfg = M.MLPConfig(method, names, PARAMS, (10,))
+    return M.new_model(jax.random.PRNGKey(seed), cfg, *stats, defaults)
+
+
+# -- features ---------------------------------------------------------------------------------
+
+def test_features_cover_the_frame_and_stay_finite_on_extreme_input():
+    frame, _ = _frame()
+    hdr = frame._replace(color=frame.color * 1e6, albedo=np.zeros_like(frame.albedo),
+                         variance=np.zeros_like(frame.variance))
+    before = np.array(hdr.color)
+    names = F.available_features(hdr)
+    assert len(names) == 25 and "spp" not in names
+    assert F.available_features(hdr, spp=4)[-1] == "spp"
+    f = F.compute_features(hdr, names)
+    assert f.shape == (16, 16, 25) and bool(jnp.isfinite(f).all())
+    assert np.array_equal(hdr.color, before)  # the caller's frame is untouched
+    one = Frame(color=np.full((1, 3, 3), 2.0, np.float32))  # 1x3, non-square
+    g = F.compute_features(one, F.available_features(one))
+    assert g.shape == (1, 3, 6) and bool(jnp.isfinite(g).all())
+    # a constant image: zero deviations and gradient (up to the sqrt's epsilon)
+    assert np.allclose(np.asarray(g[..., 2:]), 0.0, atol=1e-5)
+
+
+def test_feature_statistics_match_numpy():
+    frame, _ = _frame(h=9, w=11)
+    names = ("depth.mean7", "depth.std7", "depth.meandev3", "depth.mediandev3")
+    f = np.asarray(F.compute_features(frame, names))
+    z = np.log1p(np.pad(frame.depth[..., 0], 3, mode="edge"))
+    y, x = 4, 5  # an interior pixel: the numpy reference of each statistic
+    b7 = z[y:y + 7, x:x + 7]
+    b3 = z[y + 2:y + 5, x + 2:x + 5]
+    expect = [b7.mean(), b7.std(), np.abs(b3 - b3.mean()).mean(),
+              np.median(np.abs(b3 - np.median(b3)))]
+    assert np.allclose(f[y, x], expect, atol=1e-5)
+
+
+def test_missing_buffer_is_a_clear_error():
+    frame, _ = _frame()
+    with pytest.raises(FrameError, match="normal"):
+        F.compute_features(frame._replace(normal=None), ("color.mean1", "normal.grad"))
+    with pytest.raises(FrameError, match="spp"):
+        F.compute_features(frame, ("spp",))
+    model = _model([frame])
+    with pytest.raises(FrameError, match="albedo"):
+        M.predict_params(model, frame._replace(albedo=None))
+
+
+def test_zero_output_gives_the_defaults_and_levels_become_maps():
+    z = jnp.zeros((4, 5, 1 + 3))
+    p = network.to_params(z, ("a", "b"), {"a": 2.0, "b": jnp.array([1.0, 2.0, 4.0])})
+    assert p["a"].shape == (4, 5) and np.allclose(p["a"], 2.0)
+    assert p["b"].shape == (3, 4, 5) and np.allclose(p["b"][:, 0, 0], [1, 2, 4])
+    with pytest.raises(ValueError, match="outputs"):
+        network.to_params(z, ("a",), {"a": 2.0})
+
+
+# -- gradient, training, file -----------------------------------------------------------------
+
+def test_gradient_through_features_mlp_and_filter_matches_finite_differences():
+    frame, ref = _frame(h=12, w=12)
+    with jax.enable_x64(True):
+        f64 = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), t)
+        model = f64(_model([frame]))
+        # random non-zero last layer, so that every weight matters
+        w = dict(model.weights, w1=0.3 * jax.random.normal(jax.random.PRNGKey(1), (10, 4)))
+        fr, rf = f64(frame), jnp.asarray(ref, jnp.float64)
+
+        def loss(w, color):
+            m = model.replace(weights=w)
+            from jaxdenoise.metrics import relmse
+            return relmse(M.denoise(m, fr._replace(color=color)), rf)
+
+        gw, gc = jax.grad(loss, argnums=(0, 1))(w, fr.color)
+        rng = np.random.default_rng(0)
+        dw = jax.tree_util.tree_map(lambda a: jnp.asarray(rng.normal(size=a.shape)), w)
+        dc = jnp.asarray(rng.normal(size=fr.color.shape)) * fr.color
+        eps = 1e-6
+        fd = (loss(jax.tree_util.tree_map(lambda a, d: a + eps * d, w, dw), fr.color + eps * dc)
+              - loss(jax.tree_util.tree_map(lambda a, d: a - eps * d, w, dw), fr.color - eps * dc)
+              ) / (2 * eps)
+        an = sum(jnp.vdot(gw[k], dw[k]) for k in w) + jnp.vdot(gc, dc)
+        assert abs(float(fd)) > 1e-6
+        assert float(an) == pytest.approx(float(fd), rel=1e-5)
+
+
+@pytest.fixture(scope="module")
+def overfit():
+    """Train on one noisy patch from a near-identity start (sigma_s = 0.3: the nearest taps
+    weigh 0.4 %, so the loss starts at about the noisy one, yet has a gradient):
+    (model0, trained model, history, examples)."""
+    frame, ref = _frame(seed=3, spp=1)
+    ex = [T.Example(frame, ref, 1, "synthetic")]
+    defaults = {"sigma_s": 0.3, "sigma_color": 0.5, "sigma_n": 32.0, "sigma_depth": 0.05}
+    m0 = _model([frame], defaults=defaults)
+    m, hist = T.train(m0, ex, ex, rounds=6, iters=20, batch=2, patch=16, margin=1,
+                      val_batches=1, patience=6, seed=0, quiet=True)
+    return m0, m, hist, ex
+
+
+def test_overfitting_a_patch_lowers_the_loss_tenfold(overfit):
+    _, _, hist, _ = overfit
+    assert min(hist.val) <= 0.1 * hist.val[0], hist.val
+
+
+def test_training_is_reproducible_for_a_seed(overfit):
+    m0, m, _, ex = overfit
+    again, _ = T.train(m0, ex, ex, rounds=6, iters=20, batch=2, patch=16, margin=1,
+                       val_batches=1, patience=6, seed=0, quiet=True)
+    for k in m.weights:
+        assert np.array_equal(np.asarray(m.weights[k]), np.asarray(again.weights[k])), k
+
+
+def test_save_load_round_trip_is_identical(overfit, tmp_path):
+    _, m, _, ex = overfit
+    M.save(tmp_path / "m.npz", m, {"note": "test"})
+    back, meta = M.load(tmp_path / "m.npz")
+    assert meta == {"note": "test"} and back.config == m.config
+    frame = ex[0].frame
+    assert np.array_equal(np.asarray(M.denoise(m, frame)), np.asarray(M.denoise(back, frame)))
+    (tmp_path / "bad.npz").write_bytes(b"not a model")
+    with pytest.raises(M.ModelFormatError, match="bad.npz"):
+        M.load(tmp_path / "bad.npz")
