@@ -175,7 +175,7 @@ def read_pfm(path) -> np.ndarray:
     return pixels[:w * h * c].reshape(h, w, c)[::-1].astype(np.float32)
 
 
-def _read(path, what: str) -> tuple[dict, dict]:
+def _read(path, what: str | None) -> tuple[dict, dict]:
     if str(path).lower().endswith(".pfm") and Path(path).is_file():
         img = read_pfm(path)
         names = ("R", "G", "B") if img.shape[-1] == 3 else ("Y",)
@@ -183,7 +183,7 @@ def _read(path, what: str) -> tuple[dict, dict]:
     try:
         return read_exr(path)
     except ExrError as exc:
-        raise ReadError(f"{what}: {exc}") from None
+        raise ReadError(f"{what}: {exc}" if what else str(exc)) from None
 
 
 def _aux_from_file(path, field: str, shape) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -209,7 +209,7 @@ def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
       ReadError: unreadable file, no colour channels, guide files of another size, NaN/Inf
         without ``sanitize``, or any problem ``validate_frame`` finds (negative variance...).
     """
-    channels, header = _read(path, "input")
+    channels, header = _read(path, None)
     found, layer = find_fields(channels, layer=layer)
     if "color" not in found:
         raise ReadError(f"{path}: no colour channels (R,G,B or <layer>.Combined.R/G/B) among "

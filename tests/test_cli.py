@@ -218,3 +218,17 @@ def test_denoise_tracer_exr(render_small, tmp_path, capsys):
         if k not in "RGB":
             assert np.array_equal(out[k], src[k]), k      # every AOV carried untouched
     assert not np.array_equal(out["G"], src["G"])
+
+
+def test_console_script_and_exit_status(tmp_path):
+    import subprocess
+    import sys
+    from importlib.metadata import entry_points
+    (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "jaxdenoise"]
+    assert ep.value == "jaxdenoise.cli:main"
+    proc = subprocess.run([sys.executable, "-m", "jaxdenoise.cli", "denoise",
+                           str(tmp_path / "nope.exr"), "-o", str(tmp_path / "o.exr")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"jaxdenoise: error: {tmp_path / 'nope.exr'}: no such file"]
