@@ -30,6 +30,7 @@ class Row:
     ssim: float
     seconds: float | None = None
     compile_seconds: float | None = None
+    error: str | None = None
 
 
 def _timed(fn, repeats: int):
@@ -164,7 +165,16 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
             else:  # one jit per method, reused by its timed calls
                 jitted = jitted_apply(m)
                 fn = lambda: jax.block_until_ready(jitted(jframe, m_params))  # noqa: E731
-            image, comp, steady = _timed(fn, repeats)
+            try:
+                image, comp, steady = _timed(fn, repeats)
+                if not np.isfinite(image).all():
+                    raise FloatingPointError(f"{int((~np.isfinite(image)).sum())} non-finite "
+                                             "values in the result")
+            except Exception as exc:  # one broken method must not hide the others' results
+                msg = (str(exc).strip().splitlines() or [""])[0]
+                rows.append(Row(name, *[float("nan")] * 4, error=f"{type(exc).__name__}: {msg}"))
+                bar.update(1, failed=name)
+                continue
             rows.append(Row(name, *_metrics(image, ref.color), steady,
                             comp if name != "oidn" else None))
             header = {**noisy.header, "jaxdenoise.method": name}
@@ -188,6 +198,9 @@ def format_table(rows) -> str:
     lines = [f"{'method':<18} {'relMSE':>9} {'MSE':>10} {'PSNR dB':>8} {'SSIM':>6} "
              f"{'time ms':>9} {'compile ms':>11}"]
     for r in rows:
+        if r.error:
+            lines.append(f"{r.name:<18} FAILED {r.error}")
+            continue
         lines.append(f"{r.name:<18} {r.relmse:>9.5f} {r.mse:>10.4g} {r.psnr:>8.2f} {r.ssim:>6.3f} "
                      f"{ms(r.seconds):>9} {ms(r.compile_seconds):>11}")
     return "\n".join(lines)
@@ -225,13 +238,18 @@ def add_parser(sub) -> None:
     p.add_argument("--params", action="append", metavar="FILE", help="parameters from "
                    "`jaxdenoise fit`, shown as fitted:METHOD (repeatable; default: the shipped "
                    "ones)")
-    p.add_argument("--repeats", type=int, default=3, help="timed calls per method after the first (default 3)")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="timed calls per method after the first (default 3)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=_run)
 
 
 def _run(a) -> int:
-    run_demo(scene=a.scene, spp=a.spp, ref_spp=a.ref_spp, size=a.size, methods=a.methods,
-             params=a.params,
-             out=a.out, seed=a.seed, repeats=a.repeats, quiet=a.quiet)
-    return 0
+    rows = run_demo(scene=a.scene, spp=a.spp, ref_spp=a.ref_spp, size=a.size,
+                    methods=a.methods, params=a.params, out=a.out, seed=a.seed,
+                    repeats=a.repeats, quiet=a.quiet)
+    failed = [r.name for r in rows if r.error]
+    if failed:
+        print(f"jaxdenoise: error: method(s) {', '.join(failed)} failed (see the table)",
+              file=sys.stderr)
+    return 1 if failed else 0

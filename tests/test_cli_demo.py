@@ -58,3 +58,21 @@ def test_demo_errors(tmp_path, capsys, argv, message):
                  str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
+
+
+def test_demo_reports_a_failing_method_and_goes_on(tmp_path, capsys, monkeypatch):
+    from jaxdenoise import methods
+
+    def broken(frame, params):
+        raise RuntimeError("deliberately broken\nsecond line")
+
+    m = methods.Method("broken", (), "always fails", lambda: {}, broken)
+    monkeypatch.setitem(methods.METHODS, "broken", m)
+    assert main(["demo", "--size", "16x12", "--spp", "2", "--ref-spp", "16", "--repeats", "1",
+                 "--methods", "broken,gaussian", "--out", str(tmp_path)]) == 1
+    captured = capsys.readouterr()
+    assert "broken             FAILED RuntimeError: deliberately broken" in captured.out
+    assert "second line" not in captured.out
+    assert any(line.startswith("gaussian ") for line in captured.out.splitlines())
+    assert (tmp_path / "gaussian.exr").exists() and (tmp_path / "compare.png").exists()
+    assert "method(s) broken failed" in captured.err
