@@ -56,6 +56,8 @@ METHODS = [  # name, render options, ReSTIR config (None: no reuse)
     ("ReSTIR unbiased temporal", {"lights": "restir"}, {"spatial": False, "unbiased": True}),
     ("ReSTIR unbiased spatial", {"lights": "restir"}, {"temporal": False, "unbiased": True}),
     ("ReSTIR unbiased both", {"lights": "restir"}, {"unbiased": True}),
+    ("ReSTIR biased both M=4", {"lights": "restir"}, {"M": 4}),
+    ("ReSTIR unbiased both M=4", {"lights": "restir"}, {"M": 4, "unbiased": True}),
 ]
 BUDGET = "ReSTIR unbiased both"
 
@@ -75,7 +77,7 @@ class Study:
                              max_depth=2, frame=frame, restir=state, **opts)
 
     def reference(self, scene, frame):
-        key = (scene, frame)
+        key = (scene, get_scene(scene).camera(frame))  # a still camera shares one reference
         if key not in self._refs:
             r = tracer.render(scene, spp=self.ref_spp, seed=10 ** 6 + frame, width=self.w,
                               height=self.h, max_depth=2, frame=frame, lights="power")
@@ -84,43 +86,48 @@ class Study:
 
     def mask(self, scene, frame):
         """(H, W) True where no camera ray of the pixel sees an emitter directly."""
-        if (scene, frame) not in self._masks:
-            self._masks[scene, frame] = ml.emitter_free_mask(get_scene(scene), frame, self.w, self.h)
-        return self._masks[scene, frame]
+        key = (scene, get_scene(scene).camera(frame))
+        if key not in self._masks:
+            self._masks[key] = ml.emitter_free_mask(get_scene(scene), frame, self.w, self.h)
+        return self._masks[key]
 
     def mse(self, scene, frame, img):
         m = self.mask(scene, frame)
         return float(np.mean((img[m] - self.reference(scene, frame)[m]) ** 2))
 
     def run(self, scene, opts, cfg, spp):
-        """Render a method's sequence; (mean MSE over eval frames, median s/frame, last img)."""
+        """Render a method's sequence: (mean MSE over the eval frames, median s/frame, last
+        image, last Render, mean relative bias of the lamp-free image mean)."""
         state = None if cfg is None else ml.new_restir(self.w, self.h, spp,
                                                         **{"radius": self.radius, **cfg})
         temporal = cfg is not None and cfg.get("temporal", True)
         frames = range(self.frames) if temporal else self.eval_frames
-        errs, secs, img = [], [], None
+        errs, secs, bias, img = [], [], [], None
         for f in frames:
             r = self.render(scene, f, spp, opts, state)
             if f in self.eval_frames:
                 img = r.frame.color.astype(np.float64)
                 errs.append(self.mse(scene, f, img))
                 secs.append(r.stats["seconds"])
-        return float(np.mean(errs)), float(np.median(secs)), img, r
+                m = self.mask(scene, f)
+                bias.append(img[m].mean() / self.reference(scene, f)[m].mean() - 1)
+        return float(np.mean(errs)), float(np.median(secs)), img, r, float(np.mean(bias))
 
 
 def sampling_tables(st: Study, scene: str, bar) -> tuple[list, dict]:
     rows, imgs = {}, {}
     for name, opts, cfg in METHODS:
-        rows[name] = st.run(scene, opts, cfg, 1)[:2]
+        out = st.run(scene, opts, cfg, 1)
+        rows[name] = out[0], out[1], out[4]
         bar.update(1)
     t_budget = rows[BUDGET][1]
     table = []
     for name, opts, cfg in METHODS:
-        err1, t1 = rows[name]
+        err1, t1, bias1 = rows[name]
         n = max(1, int(round(t_budget / t1)))
-        err_t, t_n, img, _ = st.run(scene, opts, cfg, n)
+        err_t, t_n, img, _, bias_t = st.run(scene, opts, cfg, n)
         imgs[name] = img
-        table.append((name, t1, err1, n, t_n, err_t))
+        table.append((name, t1, err1, n, t_n, err_t, bias1, bias_t))
         bar.update(1)
     return table, imgs
 
@@ -191,7 +198,7 @@ def denoised(st: Study, scene: str) -> tuple[list, dict]:
     n_eq = max(2, int(round(runs["ReSTIR unbiased 2 chains"][1] / t_nee)))
     runs[f"power {n_eq} spp (equal time)"] = st.run(scene, {"lights": "power"}, None, n_eq)
     rows = []
-    for name, (_, secs, _, r) in runs.items():
+    for name, (_, secs, _, r, _) in runs.items():
         fr = r.frame
         row = [name, secs, float(relmse(fr.color[m], ref[m]))]
         for meth in ("joint_bilateral", "atrous", "svgf_spatial"):
@@ -235,10 +242,16 @@ def main(argv=None) -> int:
         md += [f"\n## {scene}: MSE at equal samples and at equal time\n",
                f"Equal time: every method gets round(T / t) samples (chains for ReSTIR), "
                f"T = {tb[1]:.3f} s/frame of {BUDGET}.\n",
-               "| method | s/frame (1 spp) | MSE at 1 spp | equal-time spp | s/frame | MSE at equal time | MSE / ReSTIR unbiased both (equal time) |",
-               "|---|---|---|---|---|---|---|"]
-        for name, t1, e1, n, tn, et in table:
-            md.append(f"| {name} | {t1:.3f} | {e1:.4g} | {n} | {tn:.3f} | {et:.4g} | {et / tb[5]:.2f} |")
+               "Bias: relative error of the lamp-free image mean against the reference "
+               "(noise for the unbiased methods, at the level of the MSE's square root over "
+               "the image; the biased forms' systematic darkening shows at equal time).\n",
+               "| method | s/frame (1 spp) | MSE at 1 spp | equal-time spp | s/frame | "
+               "MSE at equal time | MSE / ReSTIR unbiased both (equal time) | bias 1 spp | "
+               "bias equal time |",
+               "|---|---|---|---|---|---|---|---|---|"]
+        for name, t1, e1, n, tn, et, b1, bt in table:
+            md.append(f"| {name} | {t1:.3f} | {e1:.4g} | {n} | {tn:.3f} | {et:.4g} | "
+                      f"{et / tb[5]:.2f} | {b1:+.3f} | {bt:+.3f} |")
         md.append(f"\nHeadline ({scene}): power NEE / ReSTIR unbiased both MSE = "
                   f"{nee[2] / tb[2]:.1f}x at equal samples, {nee[5] / tb[5]:.1f}x at equal time.\n")
         tiles = [(["reference"], to_png8(st.reference(scene, st.eval_frames[-1]), EXPOSURE))]
@@ -253,7 +266,7 @@ def main(argv=None) -> int:
            "Unshadowed luminance (V = 1) at the still camera's frame 0, 1 chain, unbiased reuse, "
            "M = 32 initial candidates. For RIS the error is a / M exactly (a: variance of one "
            "candidate's weight, measured), so M_eff = a / MSE; the reference's own noise "
-           "a / 8192 is subtracted.\n",
+           "a / 4096 is subtracted.\n",
            "| estimator | nominal (k+1)^n M | k^n M | median M after reuse | measured M_eff |",
            "|---|---|---|---|---|"]
     for name, nom, knm, mm, meff in effective_counts(st):

@@ -183,14 +183,23 @@ def new_restir(width: int, height: int, spp: int, **config) -> rs.ReSTIR:
 
 
 def emitter_free_mask(scene: Scene, frame: int, width: int, height: int,
-                      samples: int = 64) -> np.ndarray:
-    """(H, W) bool: True where none of ``samples`` jittered camera rays sees an emitter.
+                      grid: int = 16) -> np.ndarray:
+    """(H, W) bool: True where none of a grid x grid stratified set of camera rays through
+    the pixel sees the front of an emitter.
 
     Errors of light sampling are measured there: a lamp seen directly is the same in every
     strategy, and its anti-aliasing noise (pixel jitter over its edge) is no light sampling.
+    The grid (not random jitter) also catches lamps covering a few percent of a pixel.
     """
     n = width * height
-    pix, smp = np.tile(np.arange(n), samples), np.repeat(np.arange(samples), n)
-    _, em, _ = gbuffer(scene, scene.camera(frame), pix, smp, seed=777, width=width,
-                       height=height)
-    return ~(em.max(axis=1).reshape(samples, n) > 0).any(axis=0).reshape(height, width)
+    off = (np.arange(grid) + 0.5) / grid
+    gx, gy = np.meshgrid(off, off)
+    pix = np.repeat(np.arange(n), grid * grid)
+    x = pix % width + np.tile(gx.ravel(), n)
+    y = pix // width + np.tile(gy.ravel(), n)
+    o, d = scene.camera(frame).rays(x, y, width, height)
+    tri = scene.embree().run(o, d)  # primID, -1 for misses
+    ok = tri >= 0
+    t = np.maximum(tri, 0)
+    lit = ok & (scene.lights.pdf_area[t] > 0) & (np.einsum("ij,ij->i", d, scene.normals[t]) < 0)
+    return ~lit.reshape(n, grid * grid).any(axis=1).reshape(height, width)
