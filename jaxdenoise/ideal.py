@@ -6,10 +6,12 @@ linear filter y_n(p) = sum_k w_pk X_n(p + o_k) (one weight per tap, shared by th
 that minimise
 
     sum_{n,c} (sum_k w_pk X_n(p + o_k, c) - R_n(p, c))^2 + lam_p |w_p|^2,
-    lam_p = ridge * trace(A_p^T A_p) / K        (A_p: the (N C, K) design matrix at p),
+    lam_p = max(ridge, RIDGE_MIN) trace(A_p^T A_p) / K    (A_p: the (N C, K) design matrix at p),
 
 i.e. w_p = (A_p^T A_p + lam_p I)^-1 A_p^T b_p: ridge regression (Hoerl & Kennard 1970) per pixel,
-the ridge relative to the data's scale so that it means the same at any brightness. On the
+the ridge relative to the data's scale so that it means the same at any brightness. The floor
+RIDGE_MIN keeps pixels solvable where taps coincide (the borders, where edge pixels repeat) or
+the data are zero, instead of returning NaN. On the
 images it was solved on, no linear filter of that support with per-pixel weights does better
 (up to the ridge): it is the lower bound of linear filters, and its weight maps show what an
 ideal filter does near edges. Weights may be negative and need not sum to one.
@@ -29,6 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise.progress import Progress
+
+
+RIDGE_MIN = 1e-6
 
 
 class IdealResult(NamedTuple):
@@ -65,7 +70,7 @@ def _solve_rows(padded, refs, y0, ridge, *, rows: int, radius: int):
     ata = jnp.einsum("nywck,nywcl->ywkl", a, a)
     atb = jnp.einsum("nywck,nywc->ywk", a, b)
     k = ata.shape[-1]
-    lam = ridge * jnp.trace(ata, axis1=-2, axis2=-1) / k + 1e-30
+    lam = jnp.maximum(ridge, RIDGE_MIN) * jnp.trace(ata, axis1=-2, axis2=-1) / k + 1e-30
     eye = jnp.eye(k, dtype=ata.dtype)
 
     def solve(m, v, l):
@@ -82,7 +87,7 @@ def ideal_linear_filter(noisy, reference, *, radius: int = 2, ridge: float = 1e-
       noisy: (N, H, W, C) independent noisy images of one scene (e.g. the tracer's seeds).
       reference: (H, W, C) shared reference, or (N, H, W, C) one target per image.
       radius: support (2 radius + 1)^2.
-      ridge: relative ridge (see the module docstring); 0 is plain least squares.
+      ridge: relative ridge (see the module docstring; at least RIDGE_MIN).
       chunk_rows: rows solved per jitted call (memory bound).
     """
     x = np.asarray(noisy, np.float32)
