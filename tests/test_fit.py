@@ -16,7 +16,6 @@ from jaxdenoise import fit as F
 from jaxdenoise import metrics
 from jaxdenoise.fit import losses
 from jaxdenoise.fit import parameterisation as pz
-from jaxdenoise.frame import Frame
 from jaxdenoise.methods import get_method
 
 SIZE = (16, 16)

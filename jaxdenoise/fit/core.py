@@ -277,7 +277,8 @@ def fit(method, frames, references, *, params0: dict | None = None,
             value = float(objective(z_new, data))
             step_times.append(time.perf_counter() - ts)
             if not (math.isfinite(value) and bool(jnp.all(jnp.isfinite(z_new)))):
-                message, it = f"stopped: non-finite loss at iteration {it}; kept iteration {it - 1}", it - 1
+                message = f"stopped: non-finite loss at iteration {it}; kept iteration {it - 1}"
+                it -= 1
                 break
             z, state = z_new, state_new
             history.append(value)
