@@ -232,3 +232,21 @@ def test_console_script_and_exit_status(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         f"jaxdenoise: error: {tmp_path / 'nope.exr'}: no such file"]
+
+
+def test_fit_subcommand_then_denoise_with_its_params(render_small, tmp_path, capsys):
+    """`jaxdenoise fit` (jaxdenoise.cli_fit) writes a file that `denoise --params` applies."""
+    for name, r in (("n", render_small(spp=2, size=(24, 32))),
+                    ("r", render_small(spp=32, seed=9, size=(24, 32)))):
+        write_exr(tmp_path / f"{name}.exr", r.channels(), r.header)
+    assert main(["fit", "--pair", str(tmp_path / "n.exr"), str(tmp_path / "r.exr"),
+                 "--method", "gaussian", "--max-steps", "3", "-q",
+                 "-o", str(tmp_path / "p.json")]) == 0
+    fitted = json.loads((tmp_path / "p.json").read_text())
+    assert fitted["method"] == "gaussian"
+    assert main(["denoise", str(tmp_path / "n.exr"), "-o", str(tmp_path / "d.exr"), "-q",
+                 "--params", str(tmp_path / "p.json")]) == 0
+    _, header = read_exr(tmp_path / "d.exr")
+    assert header["jaxdenoise.method"] == "gaussian"
+    used = json.loads(header["jaxdenoise.params"])
+    assert used["sigma_s"] == pytest.approx(fitted["params"]["sigma_s"], rel=1e-6)
