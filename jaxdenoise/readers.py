@@ -108,6 +108,26 @@ def _pick(group: dict[str, str], count: int) -> tuple[str, ...] | None:
     return None
 
 
+def _groups(names) -> dict[tuple[str, str], dict[str, str]]:
+    """(layer, lower-case pass) -> {lower-case component: channel name}; a pass is the last
+    segment of the name's prefix (layer = the rest) or the whole prefix (no layer)."""
+    groups: dict[tuple[str, str], dict[str, str]] = {}
+    for name in names:
+        prefix, comp = _split(name)
+        candidates = {("", prefix.lower())}
+        if "." in prefix:
+            lay, _, pas = prefix.rpartition(".")
+            candidates.add((lay, pas.lower()))
+        for key in candidates:
+            groups.setdefault(key, {})[comp.lower()] = name
+    return groups
+
+
+def colour_layers(names) -> list[str]:
+    """The view layers of a multilayer file that hold a colour pass, sorted by name."""
+    return sorted({lay for (lay, pas) in _groups(names) if lay and pas in _ALIASES["color"]})
+
+
 def find_fields(names, *, layer: str | None = None) -> tuple[dict[str, tuple[str, ...]], str | None]:
     """Map channel names onto Frame fields.
 
@@ -120,17 +140,8 @@ def find_fields(names, *, layer: str | None = None) -> tuple[dict[str, tuple[str
     """
     names = list(names)
     found = {f: c for f, c in CHANNELS.items() if all(n in names for n in c)}
-    # Group the rest by (layer, pass): a pass is the last prefix segment, or the whole prefix.
-    groups: dict[tuple[str, str], dict[str, str]] = {}
-    for name in names:
-        prefix, comp = _split(name)
-        candidates = {("", prefix.lower())}
-        if "." in prefix:
-            lay, _, pas = prefix.rpartition(".")
-            candidates.add((lay, pas.lower()))
-        for key in candidates:
-            groups.setdefault(key, {})[comp.lower()] = name
-    layers = sorted({lay for (lay, pas) in groups if lay and pas in _ALIASES["color"]})
+    groups = _groups(names)
+    layers = colour_layers(names)
     if layer is None:
         layer = "" if "color" in found or not layers else layers[0]
     elif layer not in layers:
@@ -210,11 +221,15 @@ def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
         without ``sanitize``, or any problem ``validate_frame`` finds (negative variance...).
     """
     channels, header = _read(path, None)
+    notes = []
     found, layer = find_fields(channels, layer=layer)
+    others = [name for name in colour_layers(channels) if name != layer]
+    if layer and others:
+        notes.append(f"view layer {layer!r} used (others: {', '.join(others)}; see --layer)")
     if "color" not in found:
         raise ReadError(f"{path}: no colour channels (R,G,B or <layer>.Combined.R/G/B) among "
                         f"{', '.join(sorted(channels)) or 'no channels'}")
-    fields, notes = {}, []
+    fields = {}
     for field, names in found.items():
         dtype = np.uint32 if field == "objectid" else np.float32
         fields[field] = np.stack([np.asarray(channels[n], dtype) for n in names], axis=-1)

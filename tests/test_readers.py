@@ -48,6 +48,15 @@ def test_cycles_any_view_layer_name():
         read_frame(FIX / "cycles_view_layer_16x16.exr", layer="Other")
 
 
+def test_cycles_two_view_layers():
+    got = read_frame(FIX / "cycles_two_layers_16x16.exr")
+    assert got.sources["color"][0] == "Back.Combined.R"     # the first by name
+    assert any("view layer 'Back' used (others: Front" in n for n in got.notes)
+    front = read_frame(FIX / "cycles_two_layers_16x16.exr", layer="Front")
+    assert all(c.startswith("Front.") for names in front.sources.values() for c in names)
+    assert front.frame.present() == ("color", "albedo", "normal", "depth")
+
+
 @pytest.mark.parametrize("name, fields", [
     ("mitsuba_aov_24x24.exr", ("color", "albedo", "normal", "depth")),
     ("mitsuba_short_names_16x16.exr", ("color", "normal", "depth")),
