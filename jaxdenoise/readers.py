@@ -128,7 +128,8 @@ def colour_layers(names) -> list[str]:
     return sorted({lay for (lay, pas) in _groups(names) if lay and pas in _ALIASES["color"]})
 
 
-def find_fields(names, *, layer: str | None = None) -> tuple[dict[str, tuple[str, ...]], str | None]:
+def find_fields(names, *, layer: str | None = None
+                ) -> tuple[dict[str, tuple[str, ...]], str | None]:
     """Map channel names onto Frame fields.
 
     Args:
@@ -145,7 +146,8 @@ def find_fields(names, *, layer: str | None = None) -> tuple[dict[str, tuple[str
     if layer is None:
         layer = "" if "color" in found or not layers else layers[0]
     elif layer not in layers:
-        raise ReadError(f"no view layer {layer!r} with colour; layers: {', '.join(layers) or 'none'}")
+        raise ReadError(f"no view layer {layer!r} with colour; "
+                        f"layers: {', '.join(layers) or 'none'}")
     for field, aliases in _ALIASES.items():
         if field in found and not (field == "color" and layer):
             continue
