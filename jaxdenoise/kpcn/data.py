@@ -1,0 +1,113 @@
+"""Training pairs for KPCN: procedural scenes (``tracer.procedural``) rendered at 1 to 64 spp,
+each with a high-spp reference, cached as EXR under a git-ignored directory (``out/kpcn_data``).
+
+A pair is (noisy Frame, reference colour (H, W, 3), spp). Noisy renders of scene s use render
+seeds 1000 s + log2(spp), its reference seed 10^6 + s, so no two images share samples.
+Rendering goes scene by scene (reference first), so an interrupted run leaves usable scenes.
+
+Render the data set (the shipped model used this command)::
+
+    nice -n 10 python -m jaxdenoise.kpcn.data --scenes 0-55 --size 80 --ref-spp 512
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from typing import NamedTuple, Optional, Sequence
+
+import numpy as np
+
+from jaxdenoise.frame import Frame, frame_from_channels
+from jaxdenoise.io import read_exr, write_exr
+from jaxdenoise.progress import Progress
+
+__all__ = ["Pair", "SPPS", "CACHE", "render_cached", "load_pairs", "main"]
+
+SPPS = (1, 2, 4, 8, 16, 32, 64)
+CACHE = "out/kpcn_data"
+
+
+class Pair(NamedTuple):
+    frame: Frame            # noisy render, every AOV
+    reference: np.ndarray   # (H, W, 3) reference colour
+    spp: int
+    name: str
+
+
+def _path(cache_dir, scene, spp, seed, size):
+    return os.path.join(cache_dir, f"proc{scene:04d}_{size}px_{spp}spp_seed{seed}.exr")
+
+
+def render_cached(scene: int, spp: int, seed: int, size: int,
+                  cache_dir: Optional[str] = CACHE, render: bool = True) -> Optional[Frame]:
+    """Frame of procedural scene ``scene`` at ``spp`` (read from the cache when there).
+
+    With ``render=False`` a missing cache entry gives None instead of a render."""
+    path = _path(cache_dir, scene, spp, seed, size) if cache_dir else None
+    if path and os.path.exists(path):
+        return frame_from_channels(read_exr(path)[0])
+    if not render:
+        return None
+    import tracer
+    from tracer.procedural import random_scene
+    r = tracer.render(random_scene(scene), spp=spp, seed=seed, width=size, height=size)
+    if path:
+        os.makedirs(cache_dir, exist_ok=True)
+        write_exr(path, r.channels(), r.header)
+    return r.frame
+
+
+def _seed(scene, spp):
+    return 1000 * scene + int(np.log2(spp))
+
+
+def load_pairs(scenes: Sequence[int], *, size: int = 80, ref_spp: int = 512,
+               spps: Sequence[int] = SPPS, cache_dir: Optional[str] = CACHE,
+               render: bool = True, quiet: bool = False) -> list[Pair]:
+    """Pairs of every scene and spp (rendered and cached as needed). With ``render=False``
+    only cached scenes (reference and every spp) are returned."""
+    out = []
+    with Progress(len(scenes) * (len(spps) + 1), "kpcn data", quiet=quiet) as bar:
+        for s in scenes:
+            ref = render_cached(s, ref_spp, 10**6 + s, size, cache_dir, render)
+            noisy = [render_cached(s, p, _seed(s, p), size, cache_dir, render)
+                     if ref is not None else None for p in spps]
+            bar.update(len(spps) + 1, scene=s)
+            if ref is None or any(f is None for f in noisy):
+                continue
+            if not np.all(np.isfinite(ref.color)):
+                continue  # a render with a NaN or Inf is no training target
+            out += [Pair(f, np.asarray(ref.color), p, f"proc{s}/{p}spp")
+                    for f, p in zip(noisy, spps)]
+    return out
+
+
+def parse_range(text: str) -> list[int]:
+    """'0-3,7' -> [0, 1, 2, 3, 7]."""
+    out = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += range(int(a), int(b) + 1)
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m jaxdenoise.kpcn.data",
+                                description="Render (and cache as EXR) KPCN training pairs of "
+                                            "procedural scenes.")
+    p.add_argument("--scenes", default="0-55", help="scene numbers, e.g. 0-47,50")
+    p.add_argument("--size", type=int, default=80, help="image width = height")
+    p.add_argument("--ref-spp", type=int, default=512, help="samples of the references")
+    p.add_argument("--cache", default=CACHE, help="cache directory")
+    a = p.parse_args(argv)
+    pairs = load_pairs(parse_range(a.scenes), size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache)
+    print(f"{len(pairs)} pairs in {a.cache}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,216 @@
+"""Training KPCN on procedural scenes (``data.py``): mini-batches of random crops, hand-written
+Adam, held-out early stopping, checkpoints; deterministic for a seed.
+
+Loss: relMSE (``metrics.relmse``: mean (x - r)^2 / (r^2 + 0.01)) of the *remodulated* colour
+(direct + indirect, after the predicted kernels), on the crop's interior (``margin`` pixels in
+from each side, where the net and the kernels saw the crop's true neighbourhood less often).
+relMSE is the metric the project reports, so the net is trained on what it is judged by.
+
+Optimiser: Adam (Kingma and Ba 2015, Algorithm 1), written out in ``adam_step``.
+
+The shipped model ``jaxdenoise/models/kpcn.npz`` was trained by::
+
+    nice -n 10 python -m jaxdenoise.kpcn.data --scenes 0-55
+    nice -n 10 python -m jaxdenoise.kpcn.train --minutes 40
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import sys
+import time
+from typing import NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdenoise.metrics import relmse
+from jaxdenoise.progress import Progress
+
+from . import data, inputs
+from . import model as M
+from .network import KPCNConfig
+
+__all__ = ["Arrays", "prepare", "crops", "loss", "adam_step", "train", "main"]
+
+
+class Arrays(NamedTuple):
+    """Stacked per-image arrays: feats (N, H, W, F), images (N, 2, H, W, 3), albedo and
+    reference (N, H, W, 3)."""
+    feats: np.ndarray
+    images: np.ndarray
+    albedo: np.ndarray
+    reference: np.ndarray
+
+
+@jax.jit
+def _prepare_one(frame):
+    images, variances = inputs.split_images(frame)
+    return inputs.features(frame, images, variances), images
+
+
+def prepare(pairs: Sequence[data.Pair]) -> Arrays:
+    """Network inputs of every pair, computed on whole images (so crops see true gradients)."""
+    out = [_prepare_one(p.frame._replace(objectid=None, motion=None)) for p in pairs]
+    return Arrays(np.stack([np.asarray(f) for f, _ in out]),
+                  np.stack([np.asarray(i) for _, i in out]),
+                  np.stack([np.asarray(p.frame.albedo, np.float32) for p in pairs]),
+                  np.stack([p.reference.astype(np.float32) for p in pairs]))
+
+
+def crops(arr: Arrays, rng: np.random.Generator, n: int, size: int) -> Arrays:
+    """``n`` random size x size crops, each of a random image."""
+    idx = rng.integers(0, len(arr.feats), n)
+    h, w = arr.feats.shape[1:3]
+    ys, xs = rng.integers(0, h - size + 1, n), rng.integers(0, w - size + 1, n)
+    cut = lambda a, i, y, x: a[i, ..., y:y + size, x:x + size, :]  # noqa: E731
+    return Arrays(*[np.stack([cut(a, i, y, x) for i, y, x in zip(idx, ys, xs)]) for a in arr])
+
+
+def loss(weights, model: M.KPCNModel, batch: Arrays, margin: int):
+    """relMSE of the denoised crops' interiors against their references."""
+    out = M.denoise_parts(model.replace(weights=weights), batch.feats, batch.images, batch.albedo)
+    inner = (slice(None), slice(margin, out.shape[1] - margin), slice(margin, out.shape[2] - margin))
+    return relmse(out[inner], batch.reference[inner])
+
+
+def adam_step(params, grads, state, lr, b1=0.9, b2=0.999, eps=1e-8):
+    """One Adam update (Kingma and Ba 2015, Algorithm 1); state = (m, v, t)."""
+    m, v, t = state
+    t = t + 1
+    m = jax.tree.map(lambda a, g: b1 * a + (1 - b1) * g, m, grads)
+    v = jax.tree.map(lambda a, g: b2 * a + (1 - b2) * g * g, v, grads)
+    c1, c2 = 1 - b1 ** t, 1 - b2 ** t
+    params = jax.tree.map(lambda p, a, b: p - lr * (a / c1) / (jnp.sqrt(b / c2) + eps),
+                          params, m, v)
+    return params, (m, v, t)
+
+
+@functools.partial(jax.jit, static_argnames=("margin",))
+def _step(weights, state, model, batch, lr, margin):
+    value, grads = jax.value_and_grad(loss)(weights, model, batch, margin)
+    # A non-finite gradient (an extreme crop) skips the update instead of poisoning the weights.
+    ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
+    new_w, new_s = adam_step(weights, grads, state, lr)
+    pick = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
+    return jax.tree.map(pick, new_w, weights), jax.tree.map(pick, new_s, state), value
+
+
+_val_loss = jax.jit(loss, static_argnames=("margin",))
+
+
+def norm_stats(arr: Arrays):
+    """Per-channel mean and std of the inputs (std floored at 1e-3)."""
+    f = arr.feats.reshape(-1, arr.feats.shape[-1]).astype(np.float64)
+    return f.mean(0).astype(np.float32), np.maximum(f.std(0), 1e-3).astype(np.float32)
+
+
+def train(model: M.KPCNModel, tr: Arrays, va: Arrays, *, steps: int = 100000,
+          minutes: float = 60.0, batch: int = 8, size: int = 48, margin: int = 8,
+          lr: float = 1e-3, val_crops: int = 64, eval_every: int = 100, patience: int = 10,
+          seed: int = 0, checkpoint: Optional[str] = None, quiet: bool = False):
+    """Train ``model``; returns (model with the best held-out weights, history dict).
+
+    Stops after ``steps`` steps, ``minutes`` of training, or ``patience`` evaluations without a
+    better held-out loss (the mean over ``val_crops`` fixed crops of ``va``)."""
+    rng, vrng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
+    val = crops(va, vrng, val_crops, size)
+    val_b = [Arrays(*[a[i:i + batch] for a in val]) for i in range(0, val_crops, batch)]
+    val_loss = lambda w: float(np.mean([_val_loss(w, model, b, margin) for b in val_b]))  # noqa
+    weights = model.weights
+    state = (jax.tree.map(jnp.zeros_like, weights), jax.tree.map(jnp.zeros_like, weights),
+             jnp.zeros((), jnp.int32))
+    hist = {"step": [0], "val": [val_loss(weights)], "train": [], "best_step": 0}
+    best, since, t0, recent = (hist["val"][0], weights), 0, time.perf_counter(), []
+    with Progress(steps, "train kpcn", quiet=quiet) as bar:
+        for s in range(1, steps + 1):
+            weights, state, value = _step(weights, state, model, crops(tr, rng, batch, size),
+                                          lr, margin)
+            recent.append(float(value))
+            done = time.perf_counter() - t0 > 60 * minutes
+            if s % eval_every == 0 or done or s == steps:
+                v = val_loss(weights)
+                hist["step"].append(s)
+                hist["val"].append(v)
+                hist["train"].append(float(np.mean(recent)))
+                recent = []
+                if np.isfinite(v) and v < best[0]:
+                    best, since, hist["best_step"] = (v, weights), 0, s
+                    if checkpoint:
+                        M.save(checkpoint, model.replace(weights=weights), {"step": s, "val": v})
+                else:
+                    since += 1
+                bar.update(0, train=hist["train"][-1], val=v, best=best[0])
+                if since >= patience or done:
+                    break
+            bar.update(1, loss=float(value))
+    hist["seconds"] = time.perf_counter() - t0
+    hist["steps"] = s
+    return model.replace(weights=best[1]), hist
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="python -m jaxdenoise.kpcn.train",
+                                description="Train the kernel-predicting CNN on cached "
+                                            "procedural-scene renders (python -m "
+                                            "jaxdenoise.kpcn.data) and save it as .npz.")
+    p.add_argument("--out", default="jaxdenoise/models/kpcn.npz", help="model file to write")
+    p.add_argument("--scenes", default="4-55", help="training scene numbers")
+    p.add_argument("--val-scenes", default="0-3", help="held-out scenes (early stopping)")
+    p.add_argument("--size", type=int, default=80, help="image size of the cached renders")
+    p.add_argument("--ref-spp", type=int, default=512, help="reference spp of the cache")
+    p.add_argument("--cache", default=data.CACHE, help="cache directory")
+    p.add_argument("--render", action="store_true", help="render missing scenes (default: "
+                   "use the cached ones only)")
+    p.add_argument("--width", type=int, default=32, help="hidden channels")
+    p.add_argument("--k", type=int, default=5, help="kernel side")
+    p.add_argument("--levels", type=int, default=3, help="a-trous levels of the kernels")
+    p.add_argument("--steps", type=int, default=100000, help="training steps at most")
+    p.add_argument("--minutes", type=float, default=60.0, help="training time at most")
+    p.add_argument("--batch", type=int, default=8, help="crops per step")
+    p.add_argument("--crop", type=int, default=48, help="crop side")
+    p.add_argument("--margin", type=int, default=8, help="crop border left out of the loss")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam step size")
+    p.add_argument("--eval-every", type=int, default=100, help="steps between held-out checks")
+    p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv=None) -> int:
+    a = _parser().parse_args(argv)
+    kw = dict(size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache, render=a.render, quiet=a.quiet)
+    tr_pairs = data.load_pairs(data.parse_range(a.scenes), **kw)
+    va_pairs = data.load_pairs(data.parse_range(a.val_scenes), **kw)
+    if not tr_pairs or not va_pairs:
+        raise SystemExit(f"no cached training or held-out pairs under {a.cache}; render them "
+                         "with python -m jaxdenoise.kpcn.data")
+    tr, va = prepare(tr_pairs), prepare(va_pairs)
+    cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels)
+    model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
+    ckpt = a.out.removesuffix(".npz") + ".ckpt.npz"
+    model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
+                        size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
+                        patience=a.patience, seed=a.seed, checkpoint=ckpt, quiet=a.quiet)
+    scenes = sorted({p.name.split("/")[0] for p in tr_pairs})
+    meta = {"command": "python -m jaxdenoise.kpcn.train " + " ".join(sys.argv[1:] if argv is None
+                                                                      else argv),
+            "train_scenes": len(scenes), "train_pairs": len(tr_pairs),
+            "val_pairs": len(va_pairs), "size": a.size, "ref_spp": a.ref_spp,
+            "steps_run": hist["steps"], "best_step": hist["best_step"],
+            "val_relmse_initial": hist["val"][0], "val_relmse_best": min(hist["val"]),
+            "train_seconds": round(hist["seconds"], 1), "history": hist}
+    M.save(a.out, model, meta)
+    if os.path.exists(ckpt):
+        os.remove(ckpt)
+    print(json.dumps({k: v for k, v in meta.items() if k != "history"}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,231 @@
+"""KPCN: procedural scenes, kernel application, network gradient, training, model file,
+inference sizes. Tiny nets and images; one shared configuration to limit compilations."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdenoise.frame import Frame
+from jaxdenoise.kpcn import apply as A
+from jaxdenoise.kpcn import data as D
+from jaxdenoise.kpcn import inputs as I
+from jaxdenoise.kpcn import model as M
+from jaxdenoise.kpcn import train as T
+from jaxdenoise.kpcn.network import KPCNConfig
+from jaxdenoise.metrics import relmse
+
+TINY = KPCNConfig(I.N_FEATURES, width=6, dilations=(1, 2), k=3, levels=2)
+
+
+def _random_model(seed=0, scale=1.0, cfg=TINY):
+    """A tiny model whose last layer is not small, so kernels are far from uniform."""
+    m = M.new_model(jax.random.PRNGKey(seed), cfg)
+    n = len(cfg.dilations)
+    w = dict(m.weights)
+    w[f"w{n}"] = scale * jax.random.normal(jax.random.PRNGKey(seed + 1), w[f"w{n}"].shape)
+    return m.replace(weights=w)
+
+
+def _synthetic(h=16, w=16, seed=0):
+    """(noisy Frame, reference) of a two-level image with an edge that the normals mark."""
+    rng = np.random.default_rng(seed)
+    left = (np.arange(w) < w // 2)[None, :, None]
+    ref_illum = np.where(left, 1.0, 0.05) * np.ones((h, w, 3))
+    albedo = np.full((h, w, 3), 0.5)
+    normal = np.where(left, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]) * np.ones((h, w, 3))
+    noise = rng.gamma(2.0, 0.5, (h, w, 3))
+    direct = ref_illum * albedo * noise
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    var = f32(np.full((h, w, 1), 0.1))
+    frame = Frame(color=f32(direct), albedo=f32(albedo), normal=f32(normal),
+                  depth=f32(np.full((h, w, 1), 2.0)), variance=var, direct=f32(direct),
+                  indirect=f32(np.zeros((h, w, 3))), direct_variance=var,
+                  indirect_variance=f32(np.zeros((h, w, 1))))
+    return frame, f32(ref_illum * albedo)
+
+
+# -- procedural scenes and data -----------------------------------------------------------------
+
+def test_procedural_scenes_are_seeded_and_render():
+    import tracer
+    from tracer.procedural import random_scene
+    a, b, c = random_scene(3), random_scene(3), random_scene(4)
+    assert np.array_equal(a.tris, b.tris) and np.array_equal(a.albedo, b.albedo)
+    assert a.camera() == b.camera()
+    assert a.tris.shape != c.tris.shape or not np.array_equal(a.tris, c.tris)
+    kinds = {random_scene(s).description.split()[1] for s in range(8)}
+    assert kinds == {"room", "open"}
+    assert any(random_scene(s).has_glossy for s in range(8))
+    assert any(random_scene(s).has_texture for s in range(8))
+    r = tracer.render(a, spp=1, width=8, height=6)
+    assert r.frame.color.shape == (6, 8, 3) and np.all(np.isfinite(r.frame.color))
+
+
+def test_data_pairs_are_cached_and_read_back(tmp_path):
+    pairs = D.load_pairs([1], size=8, ref_spp=4, spps=(1, 2), cache_dir=str(tmp_path),
+                         quiet=True)
+    assert [p.spp for p in pairs] == [1, 2] and len(list(tmp_path.iterdir())) == 3
+    again = D.load_pairs([1], size=8, ref_spp=4, spps=(1, 2), cache_dir=str(tmp_path),
+                         render=False, quiet=True)
+    for p, q in zip(pairs, again):
+        assert np.array_equal(p.frame.color, q.frame.color)
+        assert np.array_equal(p.reference, q.reference)
+    assert D.load_pairs([2], size=8, ref_spp=4, spps=(1,), cache_dir=str(tmp_path),
+                        render=False, quiet=True) == []
+
+
+# -- kernel application ----------------------------------------------------------------------
+
+def test_kernel_matches_explicit_softmax_sum():
+    rng = np.random.default_rng(0)
+    h, w, k = 5, 6, 3
+    x = rng.normal(size=(h, w, 2)).astype(np.float32)
+    z = (3 * rng.normal(size=(1, k * k, h, w))).astype(np.float32)
+    out = np.asarray(A.apply_kernels(jnp.asarray(x), jnp.asarray(z), k))
+    ref = np.zeros_like(x)
+    for y in range(h):
+        for c in range(w):
+            taps = [((dy + 1) * k + dx + 1, y + dy, c + dx) for dy in (-1, 0, 1)
+                    for dx in (-1, 0, 1) if 0 <= y + dy < h and 0 <= c + dx < w]
+            wt = np.array([np.exp(z[0, i, y, c]) for i, _, _ in taps])
+            ref[y, c] = sum(wi * x[q, r] for wi, (_, q, r) in zip(wt / wt.sum(), taps))
+    np.testing.assert_allclose(out, ref, atol=1e-5)
+
+
+def test_whole_multilevel_kernel_is_non_negative_and_sums_to_one():
+    """The filter is linear in the image: its matrix, from one-hot images, has rows that are
+    non-negative and sum to one (at borders too), for extreme logits as well."""
+    h, w, k, levels = 6, 7, 3, 2
+    z = 30 * jax.random.normal(jax.random.PRNGKey(0), (levels, k * k, h, w))
+    z = A.bound_logits(z)
+    basis = jnp.eye(h * w).reshape(h * w, h, w, 1)
+    mat = jax.vmap(lambda e: A.apply_kernels(e, z, k))(basis).reshape(h * w, h * w).T
+    mat = np.asarray(mat)
+    assert np.all(mat >= 0) and np.all(np.isfinite(mat))
+    np.testing.assert_allclose(mat.sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_constant_image_stays_constant():
+    frame, _ = _synthetic()
+    c = np.full_like(frame.direct, 0.37)
+    frame = frame._replace(color=c, direct=c, albedo=np.full_like(c, 0.5))
+    out = np.asarray(M.denoise(_random_model(scale=3.0), frame))
+    np.testing.assert_allclose(out, 0.37, rtol=1e-5)
+
+
+def test_kernel_size_checks():
+    with pytest.raises(ValueError, match="odd"):
+        A.kernel_plan(4)
+    with pytest.raises(ValueError, match="logits must be"):
+        A.apply_kernels(jnp.zeros((4, 4, 3)), jnp.zeros((1, 9, 4, 5)), 3)
+
+
+# -- gradient and training -----------------------------------------------------------------------
+
+def test_gradient_through_net_and_kernels_matches_finite_differences():
+    frame, ref = _synthetic(h=8, w=8)
+    with jax.enable_x64(True):
+        f64 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), t)  # noqa: E731
+        model = f64(_random_model(scale=0.5))
+        fr, rf = f64(frame), jnp.asarray(ref, jnp.float64)
+
+        def loss(w, direct):
+            out = M.denoise(model.replace(weights=w), fr._replace(direct=direct, color=direct))
+            return relmse(out, rf)
+
+        gw, gd = jax.jit(jax.grad(loss, argnums=(0, 1)))(model.weights, fr.direct)
+        rng = np.random.default_rng(0)
+        dw = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=a.shape)), model.weights)
+        dd = jnp.asarray(rng.normal(size=fr.direct.shape)) * fr.direct
+        eps, lossj = 1e-6, jax.jit(loss)
+        step = lambda s: lossj(jax.tree.map(lambda a, d: a + s * d, model.weights, dw),  # noqa
+                               fr.direct + s * dd)
+        fd = (step(eps) - step(-eps)) / (2 * eps)
+        an = sum(jnp.vdot(gw[k], dw[k]) for k in gw) + jnp.vdot(gd, dd)
+        assert abs(float(fd)) > 1e-6
+        assert float(an) == pytest.approx(float(fd), rel=1e-5)
+
+
+def _arrays(frames_refs):
+    pairs = [D.Pair(f, r, 1, "synthetic") for f, r in frames_refs]
+    return T.prepare(pairs)
+
+
+def test_overfitting_one_crop_lowers_the_loss_tenfold():
+    arr = _arrays([_synthetic(seed=1)])
+    model = M.new_model(jax.random.PRNGKey(0), TINY, *T.norm_stats(arr))
+    trained, hist = T.train(model, arr, arr, steps=300, batch=1, size=16, margin=0, lr=1e-2,
+                            val_crops=1, eval_every=50, patience=100, quiet=True)
+    assert hist["val"][0] / min(hist["val"]) > 10, hist["val"]
+    assert T.loss(trained.weights, trained, arr, 0) == pytest.approx(min(hist["val"]), rel=1e-4)
+
+
+def test_training_is_deterministic_for_a_seed():
+    arr = _arrays([_synthetic(seed=2), _synthetic(seed=3)])
+    model = M.new_model(jax.random.PRNGKey(0), TINY, *T.norm_stats(arr))
+    run = lambda: T.train(model, arr, arr, steps=4, batch=1, size=16, margin=0, lr=1e-2,  # noqa
+                          val_crops=1, eval_every=2, quiet=True, seed=5)[1]["val"]
+    assert run() == run()
+
+
+# -- model file and inference ---------------------------------------------------------------------
+
+def test_save_load_round_trip(tmp_path):
+    frame, _ = _synthetic()
+    model = _random_model(seed=3)
+    model = model.replace(norm_mean=jnp.arange(I.N_FEATURES, dtype=jnp.float32))
+    path = tmp_path / "k.npz"
+    M.save(path, model, {"note": "x"})
+    back, meta = M.load(path)
+    assert meta == {"note": "x"} and back.config == model.config
+    for k in model.weights:
+        assert np.array_equal(back.weights[k], model.weights[k])
+    assert np.array_equal(M.denoise(back, frame), M.denoise(model, frame))
+    (tmp_path / "bad.npz").write_bytes(b"not a model")
+    with pytest.raises(M.ModelFormatError):
+        M.load(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize("hw", [(1, 1), (5, 9)])
+def test_inference_on_tiny_and_non_square_frames(hw):
+    frame, _ = _synthetic(*hw)
+    out = np.asarray(M.denoise(_random_model(), frame))
+    assert out.shape == hw + (3,) and np.all(np.isfinite(out))
+
+
+def test_frame_without_split_or_aovs():
+    frame, _ = _synthetic()
+    plain = frame._replace(direct=None, indirect=None, direct_variance=None,
+                           indirect_variance=None)
+    assert np.all(np.isfinite(M.denoise(_random_model(), plain)))
+    from jaxdenoise.frame import FrameError
+    with pytest.raises(FrameError, match="normal"):
+        M.denoise(_random_model(), frame._replace(normal=None))
+
+
+def test_registered_method_denoises_a_render(render_small):
+    from jaxdenoise.kpcn import method
+    if not method.SHIPPED.exists():
+        pytest.skip("no shipped kpcn model")
+    from jaxdenoise.methods import get_method
+    frame = render_small(size=(16, 24)).frame
+    out = np.asarray(get_method("kpcn").apply(frame))
+    assert out.shape == (16, 24, 3) and np.all(np.isfinite(out))
+
+
+@pytest.mark.slow
+def test_1024_inference_within_bounded_memory():
+    from jaxdenoise.kpcn.network import KPCNConfig as C
+    cfg = C(I.N_FEATURES)  # the shipped configuration
+    model = _random_model(cfg=cfg)
+    frame, _ = _synthetic(1024, 1024)
+    fn = jax.jit(M.denoise)
+    compiled = fn.lower(model, frame).compile()
+    temp = compiled.memory_analysis().temp_size_in_bytes
+    # activations of two conv layers (32 channels) plus the inputs, with headroom
+    assert temp < 1024 * 1024 * 4 * 2 * (2 * cfg.width + I.N_FEATURES + cfg.n_out), temp
+    out = np.asarray(compiled(model, frame))
+    assert out.shape == (1024, 1024, 3) and np.all(np.isfinite(out))
