@@ -109,6 +109,19 @@ def test_zero_output_gives_the_defaults_and_levels_become_maps():
         network.to_params(z, ("a",), {"a": 2.0})
 
 
+def test_atrous_configuration_predicts_one_map_per_level():
+    frame, _ = _frame()
+    names = F.available_features(frame)
+    defaults = methods.get_method("atrous").default_params()
+    cfg = M.MLPConfig("atrous", names, tuple(defaults), (10,))
+    model = M.new_model(jax.random.PRNGKey(0), cfg, *F.feature_stats(
+        [F.compute_features(frame, names)]))
+    p = M.predict_params(model, frame)
+    for k, d in defaults.items():
+        assert p[k].shape == (d.shape[0], 16, 16)
+        assert np.allclose(p[k], d[:, None, None], rtol=1e-6)  # zero last layer: the defaults
+
+
 # -- gradient, training, file -----------------------------------------------------------------
 
 def test_gradient_through_features_mlp_and_filter_matches_finite_differences():
@@ -125,7 +138,8 @@ def test_gradient_through_features_mlp_and_filter_matches_finite_differences():
             from jaxdenoise.metrics import relmse
             return relmse(M.denoise(m, fr._replace(color=color)), rf)
 
-        gw, gc = jax.grad(loss, argnums=(0, 1))(w, fr.color)
+        gw, gc = jax.jit(jax.grad(loss, argnums=(0, 1)))(w, fr.color)
+        loss = jax.jit(loss)
         rng = np.random.default_rng(0)
         dw = jax.tree_util.tree_map(lambda a: jnp.asarray(rng.normal(size=a.shape)), w)
         dc = jnp.asarray(rng.normal(size=fr.color.shape)) * fr.color
@@ -175,3 +189,15 @@ def test_save_load_round_trip_is_identical(overfit, tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a model")
     with pytest.raises(M.ModelFormatError, match="bad.npz"):
         M.load(tmp_path / "bad.npz")
+
+
+def test_shipped_model_is_registered_and_denoises(render_small):
+    from jaxdenoise.mlp.method import SHIPPED
+    assert SHIPPED.exists(), "the pretrained model must ship inside the package"
+    method = methods.get_method("mlp")
+    frame = render_small("cornell", spp=2, seed=0, size=(16, 16)).frame
+    assert set(method.needs) <= set(frame.present()) and method.default_params() == {}
+    out = np.asarray(jax.jit(method.apply)(frame, {}))
+    assert out.shape == (16, 16, 3) and np.isfinite(out).all()
+    with pytest.raises(FrameError, match="normal"):
+        method.apply(frame._replace(normal=None), {})

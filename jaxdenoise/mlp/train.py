@@ -148,8 +148,8 @@ def _compiled(iters: int, margin: int):
 
 
 def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence[Example], *,
-          rounds: int = 40, iters: int = 8, batch: int = 16, patch: int = 32, margin: int = 6,
-          val_batches: int = 2, patience: int = 8, seed: int = 0,
+          rounds: int = 30, iters: int = 4, batch: int = 8, patch: int = 32, margin: int = 6,
+          val_batches: int = 2, patience: int = 6, seed: int = 0,
           checkpoint: Optional[str] = None, quiet: bool = False) -> tuple[M.MLPModel, History]:
     """Train ``model``'s weights; returns the model with the best held-out weights.
 
@@ -207,20 +207,20 @@ def _parser():
     p.add_argument("--params", default="", help="comma list of parameters to predict "
                    "(default: all of the method's parameters)")
     p.add_argument("--hidden", default="10", help="hidden layer sizes, comma list (default 10)")
-    p.add_argument("--scenes", default="cornell,whiteroom", help="training scenes")
+    p.add_argument("--scenes", default="cornell,whiteroom,manylights", help="training scenes")
     p.add_argument("--spp", default="1,2,4,8,16,32,64", help="sample counts of noisy renders")
     p.add_argument("--seeds", default="1,2", help="render seeds for training")
     p.add_argument("--val-seeds", default="3", help="render seeds held out for early stopping")
     p.add_argument("--size", type=int, default=64, help="render width = height in pixels")
     p.add_argument("--ref-spp", type=int, default=1024, help="samples of the references")
     p.add_argument("--cache", default="out/mlp_data", help="EXR cache of renders ('' for none)")
-    p.add_argument("--rounds", type=int, default=40, help="mini-batch rounds at most")
-    p.add_argument("--iters", type=int, default=8, help="L-BFGS iterations per mini-batch")
-    p.add_argument("--batch", type=int, default=16, help="patches per mini-batch")
+    p.add_argument("--rounds", type=int, default=30, help="mini-batch rounds at most")
+    p.add_argument("--iters", type=int, default=4, help="L-BFGS iterations per mini-batch")
+    p.add_argument("--batch", type=int, default=8, help="patches per mini-batch")
     p.add_argument("--patch", type=int, default=32, help="patch side in pixels")
     p.add_argument("--margin", type=int, default=6, help="patch border left out of the loss")
     p.add_argument("--val-batches", type=int, default=2, help="held-out batches of patches")
-    p.add_argument("--patience", type=int, default=8, help="early-stopping patience (rounds)")
+    p.add_argument("--patience", type=int, default=6, help="early-stopping patience (rounds)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialisation and patches")
     p.add_argument("--checkpoint", default="", help="checkpoint .npz (default: OUT.ckpt.npz)")
     p.add_argument("--quiet", action="store_true")

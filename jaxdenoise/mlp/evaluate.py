@@ -1,0 +1,119 @@
+"""Score a trained model on a scene and seeds it was not trained on, against the noisy input,
+the filter at its default parameters and the same filter with globally fitted parameters
+(``jaxdenoise.fit``, fitted on the model's own training renders); time it at 512x512.
+
+    nice -n 10 python -m jaxdenoise.mlp.evaluate --scene thin --spp 1,4,16 --seeds 7,8
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import numpy as np
+
+from jaxdenoise.mlp import model as M
+from jaxdenoise.mlp.train import _ints, _method, render_examples
+
+__all__ = ["score", "time_inference", "main"]
+
+
+def score(model: M.MLPModel, fitted: dict, examples) -> dict:
+    """{spp: {"noisy", "default", "fitted", "mlp": mean relMSE over the examples of that spp}}."""
+    from jaxdenoise.metrics import relmse
+    method = _method(model.config.method)
+    plain = jax.jit(method.apply)
+    mlp = jax.jit(lambda f: M.denoise(model, f))
+    rows: dict = {}
+    for e in examples:
+        out = {"noisy": e.frame.color, "default": plain(e.frame, method.default_params()),
+               "fitted": plain(e.frame, fitted), "mlp": mlp(e.frame)}
+        for k, v in out.items():
+            rows.setdefault(e.spp, {}).setdefault(k, []).append(float(relmse(v, e.reference)))
+    return {p: {k: float(np.mean(v)) for k, v in r.items()} for p, r in sorted(rows.items())}
+
+
+def _timed(fn, *args, repeats=5):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        runs.append(time.perf_counter() - t0)
+    return first, float(np.median(runs))
+
+
+def time_inference(model: M.MLPModel, frame, repeats: int = 5) -> dict:
+    """Seconds of the plain filter (default parameters) and of the MLP filter (features, network
+    and filter) on ``frame``: first call (compile + run) and median of ``repeats`` runs."""
+    method = _method(model.config.method)
+    plain = jax.jit(lambda f: method.apply(f, method.default_params()))
+    mlp = jax.jit(lambda f: M.denoise(model, f))
+    (pc, pr), (mc, mr) = _timed(plain, frame, repeats=repeats), _timed(mlp, frame, repeats=repeats)
+    return {"plain_first_s": pc, "plain_median_s": pr, "mlp_first_s": mc, "mlp_median_s": mr,
+            "ratio_mlp_over_plain": mr / pr}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m jaxdenoise.mlp.evaluate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", default="jaxdenoise/models/mlp.npz")
+    p.add_argument("--scene", default="thin", help="a scene the model was not trained on")
+    p.add_argument("--spp", default="1,4,16")
+    p.add_argument("--seeds", default="7,8", help="render seeds (not the training seeds)")
+    p.add_argument("--fit-steps", type=int, default=40, help="L-BFGS steps of the global fit")
+    p.add_argument("--time-size", type=int, default=512, help="side of the timing frame (0: skip)")
+    p.add_argument("--out", default="out/mlp_eval", help="folder for the table, JSON and PNG")
+    p.add_argument("--cache", default="out/mlp_data")
+    a = p.parse_args(argv)
+    from jaxdenoise.fit import fit
+    from jaxdenoise.mlp.visualise import write_parameter_png
+
+    model, meta = M.load(a.model)
+    if a.scene in meta.get("scenes", []):
+        raise SystemExit(f"{a.scene!r} is one of the model's training scenes {meta['scenes']}")
+    size, ref_spp = meta["size"], meta["ref_spp"]
+    train = render_examples(meta["scenes"], meta["spp"], meta["seeds"], size=size,
+                            ref_spp=ref_spp, cache_dir=a.cache)
+    t0 = time.perf_counter()
+    fitted = fit(model.config.method, [e.frame for e in train], [e.reference for e in train],
+                 parameterisation="global", max_steps=a.fit_steps, quiet=False)
+    fit_s = time.perf_counter() - t0
+    test = render_examples([a.scene], _ints(a.spp), _ints(a.seeds), size=size, ref_spp=ref_spp,
+                           cache_dir=a.cache)
+    table = score(model, fitted.params, test)
+    os.makedirs(a.out, exist_ok=True)
+    mid = [e for e in test if e.spp == sorted(table)[len(table) // 2]][0]
+    caps = write_parameter_png(os.path.join(a.out, f"sigmas_{a.scene}_{mid.spp}spp.png"),
+                               model, mid.frame)
+    result = {"scene": a.scene, "seeds": _ints(a.seeds), "size": size, "ref_spp": ref_spp,
+              "relmse": table, "fitted_params": {k: np.asarray(v).tolist()
+                                                 for k, v in fitted.params.items()},
+              "fit_seconds": round(fit_s, 1), "train_meta": meta, "png_tiles": caps}
+    if a.time_size:
+        import tracer
+        big = tracer.render(a.scene, spp=1, seed=0, width=a.time_size, height=a.time_size).frame
+        result["timing"] = {"size": a.time_size, **time_inference(model, big)}
+    lines = [f"held-out relMSE, scene {a.scene}, seeds {a.seeds}, {size}x{size}, "
+             f"reference {ref_spp} spp", "", "| spp | noisy | default | fitted (global) | mlp |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {s} | {r['noisy']:.4f} | {r['default']:.4f} | {r['fitted']:.4f} | "
+              f"{r['mlp']:.4f} |" for s, r in table.items()]
+    text = "\n".join(lines)
+    print(text)
+    print(json.dumps({k: result[k] for k in ("fitted_params", "fit_seconds", "timing")
+                      if k in result}, indent=1))
+    with open(os.path.join(a.out, "result.md"), "w") as f:
+        f.write(text + "\n")
+    with open(os.path.join(a.out, "result.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
