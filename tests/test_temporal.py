@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from jaxdenoise.frame import Frame, FrameError
-from jaxdenoise.temporal.reproject import Geometry, ReprojectConfig, reproject
+from jaxdenoise.temporal.reproject import (Geometry, ReprojectConfig, reproject,
+                                          resample_catmull_rom)
 from jaxdenoise.temporal.sequence import (SequenceConfig, default_params, filter_sequence,
                                           run_sequence, stack_frames)
 from jaxdenoise.temporal.svgf import SVGFConfig
@@ -231,3 +232,27 @@ def test_svgf_with_atrous_is_finite_beats_accumulation_and_is_differentiable(mov
         assert np.isfinite(g[k]), k
     for k in ("alpha", "sigma_l", "taa_alpha", "taa_gamma"):
         assert g[k] != 0, k
+
+
+def test_catmull_rom_history_is_exact_for_quadratics_and_stops_at_edges():
+    ii, jj = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+
+    def f(y, x):
+        return 0.3 * x + 0.1 * y + 0.02 * x * x - 0.01 * y * y + 0.005 * x * y
+
+    prev = jnp.asarray(np.repeat(f(ii, jj)[..., None], 3, -1), jnp.float32)
+    motion = jnp.broadcast_to(jnp.array([0.3, -0.45], jnp.float32), (H, W, 2))
+    depth = np.ones((H, W, 1), np.float32)
+    geom = Geometry(depth=jnp.asarray(depth))
+    fallback = jnp.full((H, W, 3), -1.0)
+    out = np.asarray(resample_catmull_rom(prev, motion, fallback, geom, geom))
+    inside = (ii >= 2) & (ii < H - 1) & (jj >= 1) & (jj < W - 2)  # all 16 taps on screen
+    np.testing.assert_allclose(out[inside, 0], f(ii - 0.45, jj + 0.3)[inside], atol=1e-4)
+    np.testing.assert_array_equal(out[~inside], -1.0)
+    # a depth edge inside the 4x4 footprint: the bilinear fallback is kept
+    depth[:, 12:] = 5.0
+    far = Geometry(depth=jnp.asarray(depth))
+    out = np.asarray(resample_catmull_rom(prev, motion, fallback, far, geom))
+    np.testing.assert_array_equal(out[:, 10:], -1.0)  # taps j-1..j+2 reach column 12
+    np.testing.assert_allclose(out[inside & (jj < 10), 0], f(ii - 0.45, jj + 0.3)[inside & (jj < 10)],
+                               atol=1e-4)

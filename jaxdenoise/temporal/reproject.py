@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from ..filters import depth_gradient
 
 __all__ = ["Geometry", "ReprojectConfig", "Reprojected", "reproject", "depth_fwidth",
-           "geometry_of"]
+           "geometry_of", "resample_catmull_rom"]
 
 
 class Geometry(NamedTuple):
@@ -197,3 +197,40 @@ def reproject(history, history_len: jax.Array, prev: Geometry, cur: Geometry,
     values = jax.tree_util.tree_map(lambda v: jnp.where(valid[..., None], v, 0.0), values)
     h_rep = jnp.where(valid, h_rep, 0.0)
     return Reprojected(values, h_rep, valid)
+
+
+def _catmull_rom_weights(t):
+    """(..,) fractional positions -> (4, ..) weights of the taps at -1, 0, 1, 2 (sum 1)."""
+    t2, t3 = t * t, t * t * t
+    return jnp.stack([0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2),
+                      0.5 * (-3 * t3 + 4 * t2 + t), 0.5 * (t3 - t2)])
+
+
+def resample_catmull_rom(buf: jax.Array, motion: jax.Array, fallback: jax.Array,
+                         prev: Geometry, cur: Geometry,
+                         cfg: ReprojectConfig = ReprojectConfig()) -> jax.Array:
+    """Catmull-Rom (4x4) resampling of ``buf`` (H, W, C) at each pixel's previous position.
+
+    The sharper history fetch of TAA (Karis 2014): bilinear fetches blur the history a little
+    at every frame of sub-pixel motion, and the blur accumulates. Used only where all 16 taps
+    are inside the image and pass the consistency tests of ``reproject`` (its wider footprint
+    would otherwise pull the other side of a silhouette in); elsewhere the pixel keeps
+    ``fallback`` (H, W, C), its bilinear fetch. Negative lobes can overshoot, which the
+    neighbourhood clipping that follows bounds.
+    """
+    h, w = motion.shape[:2]
+    y = jnp.arange(h, dtype=motion.dtype)[:, None] + motion[..., 1]
+    x = jnp.arange(w, dtype=motion.dtype)[None, :] + motion[..., 0]
+    y0, x0 = jnp.floor(y), jnp.floor(x)
+    wy, wx = _catmull_rom_weights(y - y0), _catmull_rom_weights(x - x0)
+    y0, x0 = y0.astype(jnp.int32), x0.astype(jnp.int32)
+    d = jnp.arange(-1, 3)
+    iy = y0[None] + jnp.repeat(d, 4)[:, None, None]  # (16, H, W)
+    ix = x0[None] + jnp.tile(d, 4)[:, None, None]
+    inside = (iy >= 0) & (iy < h) & (ix >= 0) & (ix < w)
+    iy, ix = jnp.clip(iy, 0, h - 1), jnp.clip(ix, 0, w - 1)
+    fw = depth_fwidth(cur.depth) if cur.depth is not None else None
+    ok = jnp.all(inside & _consistent(cur, prev, fw, iy, ix, cfg), axis=0)
+    wts = (wy[:, None] * wx[None, :]).reshape(16, h, w)
+    out = jnp.einsum("thw,thwc->hwc", wts, buf[iy, ix])
+    return jnp.where(ok[..., None], out, fallback)

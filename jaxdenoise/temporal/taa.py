@@ -7,7 +7,8 @@ history is first clipped towards the current 3x3 neighbourhood, which rejects st
 (ghosting) at the price of some flicker: either the min/max box (Karis 2014, "clip" towards the
 box centre rather than clamp per channel) or the variance box ``mean +- gamma * std`` (Salvi
 2016). Clipping and blending happen on Reinhard-weighted colour ``x / (1 + lum(x))`` (Karis
-2014), so one HDR firefly does not dominate the average. An unsharp mask on the output
+2014), so one HDR firefly does not dominate the average. The history is fetched with a
+Catmull-Rom filter (or bilinear taps) at the reprojected position. An unsharp mask on the output
 (against the neighbourhood mean) is available and off by default.
 """
 
@@ -19,7 +20,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .reproject import Geometry, ReprojectConfig, reproject
+from .reproject import Geometry, ReprojectConfig, reproject, resample_catmull_rom
 
 __all__ = ["TAAConfig", "TAAState", "taa_init", "taa_step", "taa_default_params",
            "neighbourhood_stats", "clip_to_box"]
@@ -35,6 +36,8 @@ class TAAConfig:
     tonemap: clip and blend on ``x / (1 + lum(x))`` (Karis 2014) instead of linear HDR.
     sharpen: apply the unsharp mask ``out + s (out - mean3x3(out))``, s = params["taa_sharpen"].
     history_cap: cap of the history length (so that alpha = max(alpha, 1/h) stays defined).
+    history_filter: "catmull-rom" (sharper, Karis 2014) or "bilinear" fetch of the history;
+      validity and history length come from the bilinear reprojection either way.
     reproject: consistency tests of the reprojection.
     """
 
@@ -42,11 +45,15 @@ class TAAConfig:
     tonemap: bool = True
     sharpen: bool = False
     history_cap: float = 64.0
+    history_filter: str = "catmull-rom"
     reproject: ReprojectConfig = ReprojectConfig()
 
     def __post_init__(self):
         if self.clip not in ("variance", "minmax", "none"):
             raise ValueError(f"clip must be 'variance', 'minmax' or 'none', got {self.clip!r}")
+        if self.history_filter not in ("catmull-rom", "bilinear"):
+            raise ValueError(f"history_filter must be 'catmull-rom' or 'bilinear', "
+                             f"got {self.history_filter!r}")
 
 
 class TAAState(NamedTuple):
@@ -129,7 +136,12 @@ def taa_step(state: TAAState, color: jax.Array, geom: Geometry, motion: jax.Arra
     """
     rep = reproject(state.color, state.history_len, state.geom, geom, motion, cfg.reproject)
     cur = _to_blend(color, cfg.tonemap)
-    hist = _to_blend(rep.values, cfg.tonemap)
+    hist = rep.values
+    if cfg.history_filter == "catmull-rom":
+        hist = jnp.where(rep.valid[..., None],
+                         resample_catmull_rom(state.color, motion, hist, state.geom, geom,
+                                              cfg.reproject), hist)
+    hist = _to_blend(hist, cfg.tonemap)
     mean, std, lo, hi = neighbourhood_stats(cur)
     if cfg.clip == "minmax":
         hist = clip_to_box(hist, mean, lo, hi)
