@@ -24,10 +24,13 @@ __all__ = ["main", "CliError", "available_methods", "choose_method", "load_metho
            "params_summary"]
 
 # "Best available" order, most preferred first; methods missing from the registry are skipped.
-# Classical order from `jaxdenoise demo --scene S` (64x64, 4 spp, default params), relMSE of
-# svgf_spatial / atrous / joint_bilateral / bilateral: cornell .013/.035/.012/.031,
-# whiteroom .045/.078/.109/.109, thin .039/.040/.041/.035: SVGF is best or close everywhere.
-PREFERENCE = ("kpcn", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian")
+# From `jaxdenoise demo --scene S` (64x64, 4 spp, default params, 1024 spp reference), relMSE of
+# svgf_spatial / mlp / atrous / joint_bilateral / bilateral:
+#   cornell   .0115 / .0161 / .035 / .0117 / .031
+#   whiteroom .0439 / .0469 / .078 / .107  / .109
+#   thin      .0387 / .0362 / .040 / .041  / .035
+# SVGF is best or close everywhere, the MLP a close second (and ~10x slower).
+PREFERENCE = ("svgf_spatial", "mlp", "kpcn", "atrous", "joint_bilateral", "bilateral", "gaussian")
 
 
 class CliError(Exception):

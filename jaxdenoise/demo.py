@@ -180,7 +180,7 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
             header = {**noisy.header, "jaxdenoise.method": name}
             rgb = {c: image[..., i] for i, c in enumerate("RGB")}
             write_exr(out / f"{name.replace(':', '_')}.exr", rgb, header)
-            tiles.append(([name, f"relMSE {rows[-1].relmse:.4f}"], preview_u8(image)))
+            tiles.append(([*name.split(":"), f"relMSE {rows[-1].relmse:.4f}"], preview_u8(image)))
             bar.update(1, done=name)
     tiles.append((["reference", f"{ref_spp} spp"], preview_u8(ref.color)))
     rows_needed = -(-len(tiles) // 6)
@@ -195,13 +195,14 @@ def format_table(rows) -> str:
     def ms(s):
         return "" if s is None else f"{1e3 * s:.1f}"
 
-    lines = [f"{'method':<18} {'relMSE':>9} {'MSE':>10} {'PSNR dB':>8} {'SSIM':>6} "
+    w = max([18] + [len(r.name) for r in rows])
+    lines = [f"{'method':<{w}} {'relMSE':>9} {'MSE':>10} {'PSNR dB':>8} {'SSIM':>6} "
              f"{'time ms':>9} {'compile ms':>11}"]
     for r in rows:
         if r.error:
-            lines.append(f"{r.name:<18} FAILED {r.error}")
+            lines.append(f"{r.name:<{w}} FAILED {r.error}")
             continue
-        lines.append(f"{r.name:<18} {r.relmse:>9.5f} {r.mse:>10.4g} {r.psnr:>8.2f} {r.ssim:>6.3f} "
+        lines.append(f"{r.name:<{w}} {r.relmse:>9.5f} {r.mse:>10.4g} {r.psnr:>8.2f} {r.ssim:>6.3f} "
                      f"{ms(r.seconds):>9} {ms(r.compile_seconds):>11}")
     return "\n".join(lines)
 
