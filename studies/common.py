@@ -202,7 +202,7 @@ def render_cached(scene: str, *, spp: int, size: tuple[int, int], seed: int = 0,
                       quiet=spp * w * h < 4_000_000, **opts)
     cache.mkdir(parents=True, exist_ok=True)
     header = {k: v for k, v in r.header.items() if isinstance(v, (str, int, float))}
-    header["render_seconds"] = float(r.stats["seconds"])
+    header["render_seconds"] = repr(float(r.stats["seconds"]))  # a str: EXR floats are 32-bit
     tmp = path.with_suffix(".tmp.exr")
     write_exr(tmp, r.channels(), header)
     tmp.replace(path)
@@ -221,7 +221,8 @@ def time_call(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dict:
 
     For a jitted function the compile time is measured apart (``lower(...).compile()``) and the
     compiled executable is timed; then ``warmup`` untimed calls and ``repeats`` timed ones.
-    Returns {compile_s, median_s, min_s, runs, result}."""
+    Returns {compile_s, median_s, min_s, runs, result, compiled} (compiled: the executable,
+    or ``fn`` itself when it is not jitted, to time again without recompiling)."""
     compile_s = 0.0
     call = fn
     if hasattr(fn, "lower"):
@@ -237,7 +238,7 @@ def time_call(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dict:
         result = _block(call(*args))
         runs.append(time.perf_counter() - t)
     return {"compile_s": compile_s, "median_s": float(np.median(runs)), "min_s": float(min(runs)),
-            "runs": runs, "result": result}
+            "runs": runs, "result": result, "compiled": call}
 
 
 # -- command line -----------------------------------------------------------------------------

@@ -44,6 +44,8 @@ def _shift(a, dy, dx):
     h, w = a.shape[:2]
     out = np.zeros_like(a)
     ok = np.zeros((h, w), bool)
+    if abs(dy) >= h or abs(dx) >= w:
+        return out, ok
     ys, xs = slice(max(0, -dy), min(h, h - dy)), slice(max(0, -dx), min(w, w - dx))
     yq, xq = slice(max(0, dy), min(h, h + dy)), slice(max(0, dx), min(w, w + dx))
     out[ys, xs] = a[yq, xq]
@@ -243,7 +245,7 @@ def cases(size):
     }
 
 
-QUICK_CASES = ("typical", "sigma_1e-6", "hdr_1e6", "1x1")
+QUICK_CASES = ("sigma_1e-6", "1x1")
 
 
 def _scaled(f, s):
@@ -303,7 +305,7 @@ def main(argv=None):
     args.size = 8 if args.quick else 16
     all_cases = cases(args.size)
     names = QUICK_CASES if args.quick else tuple(all_cases)
-    methods = METHODS[:2] + METHODS[-1:] if args.quick else METHODS
+    methods = METHODS[:2] if args.quick else METHODS
     rep = common.Report("extremes", args.out, {"image size": f"{args.size}x{args.size}",
                                                "cases": len(names), "methods": len(methods)},
                         title="Numerical extremes")

@@ -1,0 +1,115 @@
+"""Feature ablation: which guides matter, per scene, as held-out relMSE per added feature.
+
+    nice -n 10 python -m studies.ablation [--scenes cornell whiteroom thin] [--size 64]
+
+One filter, the edge-avoiding a-trous (``jaxdenoise.filters.atrous``, ``--levels`` levels,
+global parameters shared by the levels), with guides added one at a time:
+
+    colour only -> + normal -> + depth -> + albedo demodulation -> + variance
+    -> + object id -> + roughness
+
+("+ variance" replaces the colour distance by Rousselle et al. 2012's variance-normalised one,
+the ``color_var`` factor.) Direct and indirect light are not split (one image filtered), so
+that only the listed guides change. For every scene and configuration the free parameters are
+fitted (``jaxdenoise.fit``, jaxopt Levenberg-Marquardt, relMSE) on ``--spp`` renders of
+training seeds 21 and 22 and scored on seed 0 (held out). The gain column is the held-out
+relMSE of the previous row over this row's: above 1, the feature helped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from studies import common
+
+STEPS = ("colour", "normal", "depth", "demodulation", "variance", "objectid", "roughness")
+START = {"sigma_color": 1.0, "color_k": 1.0, "sigma_n": 32.0, "sigma_depth": 0.05,
+         "sigma_roughness": 0.1}
+
+
+def config(upto: int, levels: int):
+    """(apply(frame, params), params0, needs) of the configuration with STEPS[:upto + 1]."""
+    from jaxdenoise import filters as F
+    from jaxdenoise.pipeline import denoise
+
+    on = set(STEPS[:upto + 1])
+    factors = ["color_var" if "variance" in on else "color"]
+    factors += [f for f in ("normal", "depth", "objectid", "roughness") if f in on]
+    names = [n for f in factors for n in F.FACTORS[f].params]
+    params0 = {n: START[n] for n in names}
+    guides = [g for g in ("normal", "depth", "objectid", "roughness") if g in on]
+
+    def apply(frame, params):
+        def filt(x, v, f):
+            g = {n: getattr(f, n) for n in guides}
+            if "variance" in on:
+                return F.atrous(x, g, params, levels=levels, factors=tuple(factors),
+                                variance=v)[0]
+            return F.atrous(x, g, params, levels=levels, factors=tuple(factors))
+
+        return denoise(frame, filt, demod="demodulation" in on, split=False,
+                       need_variance="variance" in on)
+
+    return apply, params0
+
+
+def main(argv=None):
+    from jaxdenoise.fit import evaluate, fit
+    from jaxdenoise.progress import Progress
+
+    p = common.parser(__doc__)
+    p.add_argument("--scenes", nargs="+", default=["cornell", "whiteroom", "thin"])
+    p.add_argument("--size", type=int, default=64)
+    p.add_argument("--spp", type=int, default=4)
+    p.add_argument("--ref-spp", type=int, default=1024)
+    p.add_argument("--levels", type=int, default=4)
+    p.add_argument("--steps", type=int, default=15, help="LM iterations per fit")
+    a = p.parse_args(argv)
+    if a.quick:
+        a.scenes, a.size, a.ref_spp, a.levels, a.steps = ["cornell"], 16, 16, 2, 2
+    hw = (a.size, a.size)
+    rep = common.Report("ablation", a.out, {
+        "scenes": " ".join(a.scenes), "size": f"{a.size}x{a.size}", "spp": a.spp,
+        "reference spp": a.ref_spp, "filter": f"a-trous, {a.levels} levels",
+        "fit": f"jaxopt LM, {a.steps} steps, train seeds 21-22, held-out seed 0"},
+        title="Feature ablation: which guides matter")
+    rep.text(__doc__.split("\n\n", 2)[2].strip())
+    steps = STEPS[:2] if a.quick else STEPS
+    configs = [config(i, a.levels) for i in range(len(steps))]
+    rows = []
+    with Progress(len(a.scenes) * len(steps), "ablation") as bar:
+        for scene in a.scenes:
+            ref = common.render_cached(scene, spp=a.ref_spp, size=hw, seed=1000,
+                                       cache=a.cache)[0].color
+            train = [common.render_cached(scene, spp=a.spp, size=hw, seed=s, cache=a.cache)[0]
+                     for s in (21, 22)]
+            test = common.render_cached(scene, spp=a.spp, size=hw, seed=0, cache=a.cache)[0]
+            prev = None
+            for step, (apply, params0) in zip(steps, configs):
+                res = fit(apply, train, [ref, ref], params0=params0, solver="lm",
+                          max_steps=a.steps)
+                held = evaluate(apply, res.params, [test], [ref])
+                rows.append({"scene": scene, "added": step, "n_params": len(params0),
+                             "train_relmse": res.report["train_loss"],
+                             "held_out_relmse": held,
+                             "gain": (prev / held) if prev else float("nan"),
+                             "fit_s": res.report["time_s"],
+                             "params": " ".join(f"{k}={float(np.mean(v)):.3g}"
+                                                for k, v in res.params.items())})
+                prev = held
+                bar.update(1)
+    for scene in a.scenes:
+        sub = [r for r in rows if r["scene"] == scene]
+        helped = [r["added"] for r in sub[1:] if r["gain"] > 1.02]
+        best = min(sub, key=lambda r: r["held_out_relmse"])
+        rep.text(f"- {scene}: best held-out relMSE {best['held_out_relmse']:.4g} with guides "
+                 f"up to *{best['added']}*; features that improved it by more than 2%: "
+                 f"{', '.join(helped) or 'none'}.")
+    rep.table(rows, ["scene", "added", "n_params", "train_relmse", "held_out_relmse", "gain",
+                     "fit_s", "params"])
+    print(rep.write().read_text())
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,247 @@
+"""The speed-versus-accuracy frontier: render time + denoise time against relMSE, every method,
+every sample count, and the equal-time question.
+
+    nice -n 10 python -m studies.frontier [--size 128] [--scenes cornell whiteroom thin]
+                                          [--spp 1 2 4 8 16 32 64] [--quick]
+
+For each scene and spp the tracer renders one noisy frame (seed 0, cached under studies/cache/)
+and every method denoises it: none, gaussian, bilateral, joint bilateral at radii 2, 3 and 5,
+a-trous at 1 to 5 levels, SVGF's spatial filter, the fitted a-trous (``jaxdenoise.fit``, LM on
+independent seeds), the MLP when a model ships, OIDN and OpenCV's joint bilateral when the
+``peers`` extra is installed. Denoise time is the median of ``--repeats`` runs after a warm-up,
+compile time apart (paid once per image size, listed in its own table); render time is the
+tracer's wall time for that frame. relMSE is against a ``--ref-spp`` render (seed 1000).
+
+Plots: time against relMSE per scene with the Pareto front (``frontier_SCENE.png``, and all
+scenes in ``frontier.png``). Equal time: for budgets equal to the time of an unfiltered render
+of N spp, the configuration (spp, method) of least relMSE whose render + denoise time fits.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from studies import common
+from studies import peers as P
+
+SPP = (1, 2, 4, 8, 16, 32, 64)
+SCENES = ("cornell", "whiteroom", "thin")
+
+
+def _variants():
+    """name -> (family, Method-like fn(frame, params), params): our methods and their radius /
+    level variants, all built from the library's filters and pipeline."""
+    import jax.numpy as jnp
+
+    from jaxdenoise import filters as F
+    from jaxdenoise.methods import METHODS
+    from jaxdenoise.pipeline import denoise
+
+    def guides(f):
+        return {n: getattr(f, n) for n in ("normal", "depth")}
+
+    def jbf(radius):
+        return lambda f, p: denoise(f, lambda x, v, fr: F.joint_bilateral(
+            x, guides(fr), p, radius=radius, factors=("spatial", "color", "normal", "depth")))
+
+    def atrous(levels):
+        return lambda f, p: denoise(f, lambda x, v, fr: F.atrous(
+            x, guides(fr), p, levels=levels, factors=("color", "normal", "depth")))
+
+    out = {"none": ("none", lambda f, p: jnp.asarray(f.color), {})}
+    for n in ("gaussian", "bilateral"):
+        out[n] = (n, METHODS[n].apply, METHODS[n].default_params())
+    jp = METHODS["joint_bilateral"].default_params()
+    for r in (2, 3, 5):
+        out[f"jbf_r{r}"] = ("joint_bilateral", jbf(r), jp)
+    ap = METHODS["atrous"].default_params()
+    for lv in range(1, 6):
+        out[f"atrous_L{lv}"] = ("atrous", atrous(lv), {k: v[:lv] for k, v in ap.items()})
+    out["svgf_spatial"] = ("svgf_spatial", METHODS["svgf_spatial"].apply,
+                           METHODS["svgf_spatial"].default_params())
+    try:
+        import jaxdenoise.mlp  # noqa: F401  (registers "mlp" when a model ships)
+        if "mlp" in METHODS:
+            out["mlp"] = ("mlp", METHODS["mlp"].apply, {})
+    except Exception as e:  # an optional model that fails to load is reported, not fatal
+        print(f"mlp unavailable: {e}")
+    return out
+
+
+def fit_atrous(scenes, size, spp, *, ref_spp, steps, cache, seeds=(11,)):
+    """Global a-trous parameters fitted with jaxopt LM (``jaxdenoise.fit``) on noisy renders of
+    independent seeds (not the evaluated seed 0) against the references, at ``size`` (global
+    parameters do not depend on the image size). Returns (params, report)."""
+    from jaxdenoise.fit import fit
+
+    frames, refs = [], []
+    for s in scenes:
+        ref, _ = common.render_cached(s, spp=ref_spp, size=size, seed=1000, cache=cache)
+        for seed in seeds:
+            frames.append(common.render_cached(s, spp=spp, size=size, seed=seed, cache=cache)[0])
+            refs.append(ref.color)
+    res = fit("atrous", frames, refs, solver="lm", max_steps=steps)
+    return res.params, res.report
+
+
+def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_size,
+        methods=None, quiet=False):
+    """All measurements: (rows, compile rows, fit report or None); ``methods``: names to keep
+    (default all)."""
+    import jax
+
+    from jaxdenoise import metrics
+    from jaxdenoise.methods import METHODS
+    from jaxdenoise.progress import Progress
+
+    hw = (size, size)
+    variants = {n: v for n, v in _variants().items() if methods is None or n in methods}
+    fit_report = None
+    if fit_steps > 0:
+        params, fit_report = fit_atrous(scenes, (fit_size, fit_size), fit_spp, ref_spp=ref_spp,
+                                        steps=fit_steps,
+                                        cache=cache)
+        variants["fitted_atrous"] = ("fitted", METHODS["atrous"].apply, params)
+    jitted = {n: jax.jit(functools.partial(lambda f, p, fn: fn(f, p), fn=fn))
+              for n, (_, fn, _) in variants.items()}
+    compiled, compile_rows, rows = {}, [], []
+    peer_names = [n for n in P.available() if n in ("oidn", "oidn_aux", "opencv_jbf")
+                  and (methods is None or n in methods)]
+    jobs = [(s, spp) for s in scenes for spp in spps]
+    with Progress(len(jobs), "frontier", quiet=quiet) as bar:
+        for scene, spp in jobs:
+            ref = np.asarray(common.render_cached(scene, spp=ref_spp, size=hw, seed=1000,
+                                                  cache=cache)[0].color)
+            frame, render_s = common.render_cached(scene, spp=spp, size=hw, seed=0, cache=cache)
+            fj = jax.device_put(frame)
+            for name, (family, _, params) in variants.items():
+                if name not in compiled:
+                    t = common.time_call(jitted[name], fj, params, repeats=repeats)
+                    compiled[name] = t["compiled"]
+                    compile_rows.append({"method": name, "compile_s": t["compile_s"]})
+                else:
+                    t = common.time_call(compiled[name], fj, params, repeats=repeats)
+                rows.append(_row(scene, spp, name, family, render_s, t, ref, metrics))
+            for name in peer_names:
+                t = common.time_call(P.runner(name, frame), repeats=repeats)
+                rows.append(_row(scene, spp, name, "peer", render_s, t, ref, metrics))
+            bar.update(1)
+    return rows, compile_rows, fit_report
+
+
+def _row(scene, spp, name, family, render_s, t, ref, metrics):
+    out = np.asarray(t["result"], np.float32)
+    return {"scene": scene, "spp": spp, "method": name, "family": family,
+            "render_s": render_s, "denoise_s": t["median_s"],
+            "total_s": render_s + t["median_s"], "relmse": float(metrics.relmse(out, ref)),
+            "psnr_db": float(metrics.psnr(out, ref))}
+
+
+def equal_time(rows, scene):
+    """For budgets = the time of an unfiltered render of N spp: the best (spp, method)."""
+    sub = [r for r in rows if r["scene"] == scene]
+    out = []
+    for b in (r for r in sub if r["method"] == "none"):
+        fits = [r for r in sub if r["total_s"] <= b["total_s"] * 1.0000001]
+        best = min(fits, key=lambda r: r["relmse"])
+        out.append({"scene": scene, "budget_s": b["total_s"], "budget": f"{b['spp']} spp render",
+                    "unfiltered_relmse": b["relmse"], "best_spp": best["spp"],
+                    "best_method": best["method"], "best_relmse": best["relmse"],
+                    "gain": b["relmse"] / best["relmse"]})
+    return out
+
+
+FAMILY_STYLE = {"none": ("k", "o"), "gaussian": ("tab:gray", "v"), "bilateral": ("tab:brown", "^"),
+                "joint_bilateral": ("tab:blue", "s"), "atrous": ("tab:green", "D"),
+                "svgf_spatial": ("tab:red", "P"), "fitted": ("tab:purple", "*"),
+                "mlp": ("tab:pink", "X"), "peer": ("tab:orange", "h")}
+
+
+def plot(rows, scene, ax):
+    sub = [r for r in rows if r["scene"] == scene]
+    for fam, (col, mk) in FAMILY_STYLE.items():
+        pts = [r for r in sub if r["family"] == fam]
+        if pts:
+            ax.scatter([r["total_s"] for r in pts], [r["relmse"] for r in pts], c=col, marker=mk,
+                       s=22, label=fam, alpha=0.8)
+    front = [sub[i] for i in common.pareto([(r["total_s"], r["relmse"]) for r in sub])]
+    ax.step([r["total_s"] for r in front], [r["relmse"] for r in front], "k-", where="post",
+            lw=1, alpha=0.6, label="Pareto front")
+    for r in front:
+        ax.annotate(f"{r['method']}@{r['spp']}", (r["total_s"], r["relmse"]), fontsize=6,
+                    xytext=(3, 3), textcoords="offset points")
+    ax.set(xscale="log", yscale="log", xlabel="render + denoise time (s)", ylabel="relMSE",
+           title=scene)
+    ax.grid(True, which="both", alpha=0.3)
+    return front
+
+
+def main(argv=None):
+    p = common.parser(__doc__)
+    p.add_argument("--scenes", nargs="+", default=list(SCENES))
+    p.add_argument("--size", type=int, default=128, help="image side (default %(default)s; "
+                   "the issue's 256 and 512 take ~4x and ~16x longer)")
+    p.add_argument("--spp", type=int, nargs="+", default=list(SPP))
+    p.add_argument("--ref-spp", type=int, default=1024)
+    p.add_argument("--fit-steps", type=int, default=10, help="LM steps of the fitted a-trous "
+                   "(0: no fitted row)")
+    p.add_argument("--fit-spp", type=int, default=4)
+    p.add_argument("--fit-size", type=int, default=64, help="image side of the fit's renders")
+    p.add_argument("--methods", nargs="+", default=None, help="only these methods (default: all)")
+    a = p.parse_args(argv)
+    if a.quick:
+        a.scenes, a.size, a.spp, a.ref_spp, a.repeats, a.fit_steps = \
+            ["cornell"], 16, [1, 4], 16, 1, 0
+    rep = common.Report("frontier", a.out, {
+        "scenes": " ".join(a.scenes), "size": f"{a.size}x{a.size}", "spp": a.spp,
+        "reference spp": a.ref_spp, "timed runs": a.repeats,
+        "fitted": f"a-trous, jaxopt LM, {a.fit_steps} steps, {a.fit_spp} spp, "
+                  f"{a.fit_size}x{a.fit_size}, seed 11"},
+        title="Speed against accuracy: the frontier")
+    if a.size < 256 and not a.quick:
+        rep.text(f"**Reduced configuration.** The issue asks for 256x256 and 512x512; this run "
+                 f"is {a.size}x{a.size} so that it finishes in minutes on 2 shared cores. "
+                 f"Denoise time scales with the pixel count; `--size 256` / `--size 512` run the "
+                 f"full sizes.")
+    rows, compile_rows, fit_report = run(a.scenes, a.size, a.spp, repeats=a.repeats,
+                                         ref_spp=a.ref_spp, cache=a.cache,
+                                         fit_steps=a.fit_steps, fit_spp=a.fit_spp,
+                                         fit_size=a.fit_size,
+                                         methods=a.methods)
+    fig, axes = common.figure(1, len(a.scenes), figsize=(5.2 * len(a.scenes), 4.4), squeeze=False)
+    fronts = {}
+    for ax, s in zip(axes[0], a.scenes):
+        fronts[s] = plot(rows, s, ax)
+        f1, ax1 = common.figure(figsize=(6, 4.6))
+        plot(rows, s, ax1)
+        ax1.legend(fontsize=7)
+        common.save_figure(f1, a.out / f"frontier_{s}.png")
+    axes[0][0].legend(fontsize=7)
+    common.save_figure(fig, a.out / "frontier.png")
+    rep.image(a.out / "frontier.png", "time against relMSE, Pareto front")
+    rep.text("## Pareto fronts", "Configurations not beaten in both time and relMSE by another.")
+    rep.table([dict(r) for s in a.scenes for r in fronts[s]],
+              ["scene", "spp", "method", "render_s", "denoise_s", "total_s", "relmse"],
+              stem="frontier_pareto")
+    rep.text("## Equal time", "Budget = the time of an unfiltered render of N spp; best = the "
+             "(spp, method) of least relMSE within that budget; gain = unfiltered relMSE / best.")
+    rep.table([r for s in a.scenes for r in equal_time(rows, s)],
+              ["scene", "budget", "budget_s", "unfiltered_relmse", "best_spp", "best_method",
+               "best_relmse", "gain"], stem="frontier_equal_time")
+    rep.text("## Compile time (once per image size)")
+    rep.table(compile_rows, ["method", "compile_s"], stem="frontier_compile")
+    if fit_report:
+        rep.text(f"Fitted a-trous: {fit_report['iterations']} LM iterations, train loss "
+                 f"{fit_report['initial_loss']:.4g} -> {fit_report['train_loss']:.4g}, "
+                 f"{fit_report['time_s']:.1f} s.")
+    rep.text("## All measurements")
+    rep.table(rows, ["scene", "spp", "method", "family", "render_s", "denoise_s", "total_s",
+                     "relmse", "psnr_db"])
+    print(rep.write().read_text())
+    return rows
+
+
+if __name__ == "__main__":
+    main()
