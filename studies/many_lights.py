@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import tracer
+from jaxdenoise.compose import compose
 from jaxdenoise.io import write_png
 from jaxdenoise.progress import Progress
 from jaxdenoise.tonemap import to_png8
@@ -41,7 +42,7 @@ from tracer.scenes import get_scene
 
 OUT = Path(__file__).parent / "results"
 SCENES = ("manylights", "manylights-pan")
-EXPOSURE = -1.0
+EXPOSURE = 0.0
 
 METHODS = [  # name, render options, ReSTIR config (None: no reuse)
     ("uniform", {"lights": "uniform"}, None),
@@ -197,15 +198,24 @@ def denoised(st: Study, scene: str) -> tuple[list, dict]:
     t_nee = runs["power 2 spp"][1] / 2
     n_eq = max(2, int(round(runs["ReSTIR unbiased 2 chains"][1] / t_nee)))
     runs[f"power {n_eq} spp (equal time)"] = st.run(scene, {"lights": "power"}, None, n_eq)
-    rows = []
+    rows, tiles = [], [(["reference"], to_png8(ref, EXPOSURE))]
     for name, (_, secs, _, r, _) in runs.items():
         fr = r.frame
         row = [name, secs, float(relmse(fr.color[m], ref[m]))]
         for meth in ("joint_bilateral", "atrous", "svgf_spatial"):
             out = np.asarray(get_method(meth).apply(fr))
             row.append(float(relmse(out[m], ref[m])))
+            if meth == "joint_bilateral":
+                tiles.append((_label(name.replace(" (equal time)", "")) + ["+ joint bilateral"],
+                              to_png8(out, EXPOSURE)))
         rows.append(row)
+    write_png(OUT / f"many_lights_denoised_{scene}.png", compose(tiles, columns=3))
     return rows, runs
+
+
+def _label(name: str) -> list[str]:
+    """Tile label lines short enough for compose's font."""
+    return name.replace("ReSTIR ", "ReSTIR|").split("|")
 
 
 def main(argv=None) -> int:
@@ -252,12 +262,15 @@ def main(argv=None) -> int:
         for name, t1, e1, n, tn, et, b1, bt in table:
             md.append(f"| {name} | {t1:.3f} | {e1:.4g} | {n} | {tn:.3f} | {et:.4g} | "
                       f"{et / tb[5]:.2f} | {b1:+.3f} | {bt:+.3f} |")
+        best = min((r for r in table if r[0].startswith("ReSTIR")), key=lambda r: r[5])
         md.append(f"\nHeadline ({scene}): power NEE / ReSTIR unbiased both MSE = "
-                  f"{nee[2] / tb[2]:.1f}x at equal samples, {nee[5] / tb[5]:.1f}x at equal time.\n")
+                  f"{nee[2] / tb[2]:.1f}x at equal samples, {nee[5] / tb[5]:.2f}x at equal time; "
+                  f"best ReSTIR variant at equal time: {best[0]}, power NEE / it = "
+                  f"{nee[5] / best[5]:.2f}x.\n")
         tiles = [(["reference"], to_png8(st.reference(scene, st.eval_frames[-1]), EXPOSURE))]
-        for name in ("uniform", "power", "RIS M=32", "ReSTIR biased both", "ReSTIR unbiased both"):
-            tiles.append(([name, "equal time"], to_png8(imgs[name], EXPOSURE)))
-        from jaxdenoise.compose import compose
+        for name in ("uniform", "power", "RIS M=32", "ReSTIR unbiased temporal",
+                     "ReSTIR biased both", "ReSTIR unbiased both"):
+            tiles.append((_label(name) + ["equal time"], to_png8(imgs[name], EXPOSURE)))
         png = OUT / f"many_lights_{scene}.png"
         write_png(png, compose(tiles, columns=3))
         md.append(f"![{scene}]({png.name})\n")
@@ -286,10 +299,12 @@ def main(argv=None) -> int:
                "|---|---|---|---|---|---|"]
         for row in rows:
             md.append(f"| {row[0]} | {row[1]:.3f} | " + " | ".join(f"{v:.4g}" for v in row[2:]) + " |")
-        eq = rows[-1]
-        ub = rows[1]
-        md.append(f"\nHeadline ({scene}): relMSE power NEE + atrous / ReSTIR unbiased + atrous = "
-                  f"{rows[0][4] / ub[4]:.1f}x at equal samples, {eq[4] / ub[4]:.1f}x at equal time.\n")
+        eq, ub = rows[-1], rows[1]
+        for col, meth in ((3, "joint_bilateral"), (4, "atrous"), (5, "svgf_spatial")):
+            md.append(f"- {meth}: relMSE power NEE + filter / ReSTIR unbiased + filter = "
+                      f"{rows[0][col] / ub[col]:.1f}x at equal samples, "
+                      f"{eq[col] / ub[col]:.2f}x at equal time.")
+        md.append(f"\n![denoised {scene}](many_lights_denoised_{scene}.png)\n")
     md.append(f"\nTotal study time {time.perf_counter() - t0:.0f} s.\n")
     (OUT / "many_lights.md").write_text("\n".join(md))
     print("\n".join(md))

@@ -173,7 +173,7 @@ class ReSTIR:
 
     # -- helpers -------------------------------------------------------------------------
     def _similar(self, a: ShadingPoints, b: ShadingPoints) -> np.ndarray:
-        """The biased form's neighbour test: depth within 10%, normals within 25 degrees."""
+        """Neighbour test (both forms): depth within 10%, normals within 25 degrees."""
         c = self.config
         dz = np.abs(a.depth - b.depth) <= c.depth_tol * np.abs(a.depth)
         dn = np.einsum("ij,ij->i", a.n, b.n) >= np.cos(np.radians(c.normal_tol_deg))
