@@ -112,11 +112,14 @@ def norm_stats(arr: Arrays):
 def train(model: M.KPCNModel, tr: Arrays, va: Arrays, *, steps: int = 100000,
           minutes: float = 60.0, batch: int = 8, size: int = 48, margin: int = 8,
           lr: float = 1e-3, val_crops: int = 64, eval_every: int = 100, patience: int = 10,
-          seed: int = 0, checkpoint: Optional[str] = None, quiet: bool = False):
+          seed: int = 0, checkpoint: Optional[str] = None, quiet: bool = False,
+          refresh=None, refresh_every: int = 500):
     """Train ``model``; returns (model with the best held-out weights, history dict).
 
     Stops after ``steps`` steps, ``minutes`` of training, or ``patience`` evaluations without a
-    better held-out loss (the mean over ``val_crops`` fixed crops of ``va``)."""
+    better held-out loss (the mean over ``val_crops`` fixed crops of ``va``). ``refresh``: an
+    optional () -> Arrays called every ``refresh_every`` steps to take in training images
+    rendered meanwhile (a run is deterministic for a seed when the data do not change)."""
     rng, vrng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
     val = crops(va, vrng, val_crops, size)
     val_b = [Arrays(*[a[i:i + batch] for a in val]) for i in range(0, val_crops, batch)]
@@ -128,6 +131,9 @@ def train(model: M.KPCNModel, tr: Arrays, va: Arrays, *, steps: int = 100000,
     best, since, t0, recent = (hist["val"][0], weights), 0, time.perf_counter(), []
     with Progress(steps, "train kpcn", quiet=quiet) as bar:
         for s in range(1, steps + 1):
+            if refresh is not None and s % refresh_every == 0:
+                tr = refresh()
+                hist.setdefault("refreshed", []).append((s, len(tr.feats)))
             weights, state, value = _step(weights, state, model, crops(tr, rng, batch, size),
                                           lr, margin)
             recent.append(float(value))
@@ -177,6 +183,8 @@ def _parser():
     p.add_argument("--lr", type=float, default=1e-3, help="Adam step size")
     p.add_argument("--eval-every", type=int, default=100, help="steps between held-out checks")
     p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
+    p.add_argument("--refresh-every", type=int, default=0, help="re-read the cache every N "
+                   "steps to train on scenes rendered meanwhile (0: never)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     return p
@@ -191,12 +199,20 @@ def main(argv=None) -> int:
         raise SystemExit(f"no cached training or held-out pairs under {a.cache}; render them "
                          "with python -m jaxdenoise.kpcn.data")
     tr, va = prepare(tr_pairs), prepare(va_pairs)
+    refresh = None
+    if a.refresh_every:
+        refresh = lambda: prepare(data.load_pairs(data.parse_range(a.scenes),  # noqa: E731
+                                                  **dict(kw, render=False, quiet=True)))
     cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels)
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     ckpt = a.out.removesuffix(".npz") + ".ckpt.npz"
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
-                        patience=a.patience, seed=a.seed, checkpoint=ckpt, quiet=a.quiet)
+                        patience=a.patience, seed=a.seed, checkpoint=ckpt, quiet=a.quiet,
+                        refresh=refresh, refresh_every=a.refresh_every or 1)
+    if refresh is not None:
+        tr_pairs = data.load_pairs(data.parse_range(a.scenes), **dict(kw, render=False,
+                                                                      quiet=True))
     scenes = sorted({p.name.split("/")[0] for p in tr_pairs})
     meta = {"command": "python -m jaxdenoise.kpcn.train " + " ".join(sys.argv[1:] if argv is None
                                                                       else argv),
