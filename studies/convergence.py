@@ -98,9 +98,11 @@ def main(argv=None):
         e, x = equivalent_spp(spps, curves["none"], curves[n][at4])
         lines.append(f"{n} at {spps[at4]} spp: relMSE {curves[n][at4]:.4g}, equivalent to "
                      f"{e:.0f} noisy spp" + (" (extrapolated)" if x else "") + ".")
-    still = [n for n in curves if n != "none" and curves[n][0] == curves["none"][0]]
+    still = [n for n in curves if n != "none"
+             and abs(curves[n][0] / curves["none"][0] - 1) < 1e-3]
     if still:
-        lines.append(f"{', '.join(still)} leave(s) the {spps[0]} spp frame unchanged: the "
+        lines.append(f"{', '.join(still)} leave(s) the {spps[0]} spp frame (nearly) unchanged "
+                     f"(relMSE within 0.1% of the noisy one): the "
                      "tracer's variance of a single sample is 0, and variance-guided weights "
                      "then stop every tap.")
     rep.text(*lines)
