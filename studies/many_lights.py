@@ -184,7 +184,7 @@ def effective_counts(st: Study, seeds=2, m_ref=4096, same_point=False) -> list:
     return rows
 
 
-def denoised(st: Study, scene: str) -> tuple[list, dict]:
+def denoised(st: Study, scene: str, out: Path = OUT) -> tuple[list, dict]:
     """relMSE of NEE (power) and ReSTIR (2 chains) frames through jaxdenoise's methods."""
     from jaxdenoise.methods import get_method
     from jaxdenoise.metrics import relmse
@@ -203,13 +203,13 @@ def denoised(st: Study, scene: str) -> tuple[list, dict]:
         fr = r.frame
         row = [name, secs, float(relmse(fr.color[m], ref[m]))]
         for meth in ("joint_bilateral", "atrous", "svgf_spatial"):
-            out = np.asarray(get_method(meth).apply(fr))
-            row.append(float(relmse(out[m], ref[m])))
+            img = np.asarray(get_method(meth).apply(fr))
+            row.append(float(relmse(img[m], ref[m])))
             if meth == "joint_bilateral":
                 tiles.append((_label(name.replace(" (equal time)", "")) + ["+ joint bilateral"],
-                              to_png8(out, EXPOSURE)))
+                              to_png8(img, EXPOSURE)))
         rows.append(row)
-    write_png(OUT / f"many_lights_denoised_{scene}.png", compose(tiles, columns=3))
+    write_png(out / f"many_lights_denoised_{scene}.png", compose(tiles, columns=3))
     return rows, runs
 
 
@@ -228,8 +228,15 @@ def main(argv=None) -> int:
     p.add_argument("--radius", type=float, default=6.0,
                    help="spatial reuse radius in pixels (default 6: ReSTIR's 30 px is for "
                    "~1080p; at 96x64 it spans a third of the image)")
+    p.add_argument("--out", type=Path, default=OUT, help="results folder (default studies/results)")
+    p.add_argument("--quick", action="store_true",
+                   help="a tiny smoke run: 24x16, 2 frames, 1 evaluated, 32 reference spp")
     args = p.parse_args(argv)
-    OUT.mkdir(parents=True, exist_ok=True)
+    if args.quick:
+        args.width, args.height, args.frames, args.eval, args.ref_spp, args.radius = \
+            24, 16, 2, 1, 32, 3.0
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
     st = Study(args.width, args.height, args.frames, args.eval, args.ref_spp, args.radius)
     t0 = time.perf_counter()
     md = [f"# Many-light sampling: NEE, RIS, ReSTIR DI\n",
@@ -271,7 +278,7 @@ def main(argv=None) -> int:
         for name in ("uniform", "power", "RIS M=32", "ReSTIR unbiased temporal",
                      "ReSTIR biased both", "ReSTIR unbiased both"):
             tiles.append((_label(name) + ["equal time"], to_png8(imgs[name], EXPOSURE)))
-        png = OUT / f"many_lights_{scene}.png"
+        png = out / f"many_lights_{scene}.png"
         write_png(png, compose(tiles, columns=3))
         md.append(f"![{scene}]({png.name})\n")
 
@@ -294,7 +301,7 @@ def main(argv=None) -> int:
            "Last evaluated frame, default parameters of each registered method; variance from "
            "the 2 samples / chains per pixel.\n"]
     for scene in SCENES:
-        rows, runs = denoised(st, scene)
+        rows, runs = denoised(st, scene, out)
         md += [f"\n### {scene}\n", "| input | s/frame | noisy | joint_bilateral | atrous | svgf_spatial |",
                "|---|---|---|---|---|---|"]
         for row in rows:
@@ -306,7 +313,7 @@ def main(argv=None) -> int:
                       f"{eq[col] / ub[col]:.2f}x at equal time.")
         md.append(f"\n![denoised {scene}](many_lights_denoised_{scene}.png)\n")
     md.append(f"\nTotal study time {time.perf_counter() - t0:.0f} s.\n")
-    (OUT / "many_lights.md").write_text("\n".join(md))
+    (out / "many_lights.md").write_text("\n".join(md))
     print("\n".join(md))
     return 0
 
