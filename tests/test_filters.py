@@ -263,3 +263,22 @@ def test_clear_errors(data):
         F.gaussian(x[..., 0], 1.0)
     with pytest.raises(F.FilterError, match="has 2 levels, expected 5"):
         F.atrous(x, g, {"sigma_color": np.ones(2)})
+
+
+def test_unrolled_forward_matches_reference(data):
+    """scan=False (static slices, the fast forward pass) computes the same sums."""
+    x, g = data
+    p = {k: SCALAR_PARAMS[k] for k in ("sigma_s", "sigma_color", "sigma_n", "sigma_depth")}
+    fs = ("spatial", "color", "normal", "depth")
+    got = F.joint_bilateral(x, g, p, radius=1, factors=fs, scan=False)
+    np.testing.assert_allclose(got, ref.cross_filter(x, g, p, ref.dense(1), fs),
+                               rtol=RTOL, atol=ATOL)
+    ap = {"sigma_color": np.array([0.6, 0.3]), "sigma_n": 8.0, "sigma_depth": 0.08}
+    got = F.atrous(x, g, ap, levels=2, factors=("color", "normal", "depth"), scan=False)
+    want = ref.atrous(x, g, ap, ("color", "normal", "depth"), 2)
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL)
+    grad = jax.grad(lambda x: jnp.sum(F.atrous(x, g, ap, levels=2, scan=False,
+                                               factors=("color", "normal", "depth")) ** 2))
+    grad_scan = jax.grad(lambda x: jnp.sum(F.atrous(x, g, ap, levels=2,
+                                                    factors=("color", "normal", "depth")) ** 2))
+    np.testing.assert_allclose(jax.jit(grad)(x), jax.jit(grad_scan)(x), rtol=1e-4, atol=1e-6)

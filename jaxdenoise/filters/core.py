@@ -41,6 +41,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .factors import chsum
+
 
 
 class Tap(NamedTuple):
@@ -64,12 +66,17 @@ class Plan(NamedTuple):
       pad: (py, px) zero padding, at least the largest |dy|, |dx|.
       custom_grad: use the recomputing custom VJP (reverse mode only); False uses plain
         autodiff through the loop (supports forward mode, stores every tap's residuals).
+      scan: visit rows of taps with ``lax.scan`` (compile time of one row, but the loop body
+        runs 5-30x slower on CPU); False unrolls every tap with static slices (the fast
+        forward pass; compile time grows with the number of taps). The custom reverse pass
+        always scans: unrolled, it took minutes to compile at radius 5.
     """
 
     taps: tuple[Tap, ...]
     logw: Callable
     pad: tuple[int, int]
     custom_grad: bool = True
+    scan: bool = True
 
 
 _CENTRE = Tap(0, 0)
@@ -151,7 +158,8 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
             scat[n] = _slice_add(scat[n], oy, r, r.ndim - 2)
         return carry, scat
 
-    unrolled, dys, dxs, logw = _split_rows(plan.taps)
+    unrolled, dys, dxs, logw = _split_rows(plan.taps) if plan.scan else (
+        tuple(sorted(set(plan.taps) | {_CENTRE})), (), (), None)
     for dy in sorted({t.dy for t in unrolled}):
         row = [(t.dx, t.logw, t.dy == 0 and t.dx == 0) for t in unrolled if t.dy == dy]
         carry, scat = one_row(carry, scat, dy, row)
@@ -218,13 +226,13 @@ def _bwd(plan, res, cts):
     # Coefficients broadcast to planes so that per-tap cotangents are planes, reduced once.
     coefs_b = jax.tree.map(lambda a: jnp.broadcast_to(a, hw), coefs)
     fp = {n: _window(a, _CENTRE, plan.pad, hw) for n, a in qf.items()}
-    g_out = jnp.sum(g * out, axis=0)
+    g_out = chsum(g * out)
     padded = {"_x": _pad(x, plan.pad), "_m": _pad(jnp.ones((1, h, w), x.dtype), plan.pad), **qf}
     scat = {"_x": jnp.zeros_like(padded["_x"]), **{"q_" + n: jnp.zeros_like(a) for n, a in qf.items()}}
     if v is not None:
         padded["_v"] = _pad(v, plan.pad)
         scat["_v"] = jnp.zeros_like(padded["_v"])
-        gv_vout = jnp.sum(gv * vout, axis=0)
+        gv_vout = chsum(gv * vout)
 
     def tap_fn(carry, tap, win, centre):
         fq = {n: win[n] for n in qf}
@@ -232,19 +240,20 @@ def _bwd(plan, res, cts):
             lambda cb, p, a, b: jnp.broadcast_to(_tap_logw(plan, tap, centre, cb, p, a, b), hw),
             coefs_b, pf, fp, fq)
         a = jnp.exp(logw) * win["_m"][0] * inv_w
-        g_logw = a * (jnp.sum(g * win["_x"], axis=0) - g_out)
+        g_logw = a * (chsum(g * win["_x"]) - g_out)
         contrib = {"_x": g * a}
         if v is not None:
             a2 = a * a
             contrib["_v"] = gv * a2
-            g_logw = g_logw + 2.0 * (a2 * jnp.sum(gv * win["_v"], axis=0) - gv_vout * a)
+            g_logw = g_logw + 2.0 * (a2 * chsum(gv * win["_v"]) - gv_vout * a)
         dc, dp, dfp, dfq = pull(g_logw)
         contrib.update({"q_" + n: d for n, d in dfq.items()})
         carry = jax.tree.map(jnp.add, carry, (dc, dp, dfp))
         return carry, contrib
 
     zeros = jax.tree.map(jnp.zeros_like, (coefs_b, pf, fp))
-    (g_coefs, g_pf, g_fp), scat = _tap_loop(plan, hw, padded, tap_fn, zeros, scat, step)
+    (g_coefs, g_pf, g_fp), scat = _tap_loop(plan._replace(scan=True), hw, padded, tap_fn,
+                                            zeros, scat, step)
     centre = lambda a: _window(a, _CENTRE, plan.pad, hw)
     gx = centre(scat["_x"])
     gvv = centre(scat["_v"]) if v is not None else None

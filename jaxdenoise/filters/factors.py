@@ -46,9 +46,18 @@ def luminance(c):
     return LUMA[0] * c[0:1] + LUMA[1] * c[1:2] + LUMA[2] * c[2:3]
 
 
+def chsum(a):
+    """Sum over the leading (channel) axis as plane additions: XLA fuses these into the tap's
+    elementwise loop, where a reduce over axis 0 ran ~10x slower on CPU."""
+    out = a[0]
+    for i in range(1, a.shape[0]):
+        out = out + a[i]
+    return out
+
+
 def _sqdist(a, b):
     d = a - b
-    return jnp.sum(d * d, axis=0)
+    return chsum(d * d)
 
 
 def gauss3x3(v):
@@ -153,7 +162,7 @@ def _normal_logw(c, pf, fp, fq, tap):
 
     The dot product is clipped to [e^-80, 1] so the log and its gradient stay finite (zero
     normals, which mark misses, give weight ~0 for sigma_n >= 1; sigma_n = 0 gives weight 1)."""
-    dot = jnp.sum(fp["normal"] * fq["normal"], axis=0)
+    dot = chsum(fp["normal"] * fq["normal"])
     return c[0] * jnp.log(jnp.clip(dot, DOT_TINY, 1.0))
 
 
@@ -217,7 +226,7 @@ def _objectid_prepare(p, g):
 
 def _objectid_logw(c, pf, fp, fq, tap):
     """Hard object-id test: weight 1 for the same id, 0 otherwise."""
-    same = jnp.all(fp["objectid"] == fq["objectid"], axis=0)
+    same = (fp["objectid"][0] == fq["objectid"][0]) & (fp["objectid"][1] == fq["objectid"][1])
     return jnp.where(same, 0.0, -jnp.inf)
 
 

@@ -86,7 +86,8 @@ def _guide_planes(guides, hw):
     return out
 
 
-def _cross_chw(x, v, guides, params, taps, factors, custom_grad, step=None, pad=None):
+def _cross_chw(x, v, guides, params, taps, factors, custom_grad, step=None, pad=None,
+               scan=True):
     """cross_filter on planes: x (C, H, W), v (Cv, H, W) or None, guides name -> (C', H, W);
     ``step``/``pad``: traced dilation of the taps and the static padding that covers it."""
     hw = x.shape[1:]
@@ -105,12 +106,12 @@ def _cross_chw(x, v, guides, params, taps, factors, custom_grad, step=None, pad=
     if pad is None:
         pad = (max([abs(t.dy) for t in taps], default=0),
                max([abs(t.dx) for t in taps], default=0))
-    plan = Plan(tuple(taps), LogWeight(tuple(factors)), pad, custom_grad)
+    plan = Plan(tuple(taps), LogWeight(tuple(factors)), pad, custom_grad, scan)
     return weighted_sum(plan, x, v, coefs, pf, qf, step)
 
 
 def cross_filter(image, guides=None, params=None, *, taps, factors=None, variance=None,
-                 custom_grad=True):
+                 custom_grad=True, scan=True):
     """The one mechanism: out(p) = sum_q w(p,q) x_q / sum_q w(p,q) over ``taps``.
 
     Args:
@@ -123,6 +124,9 @@ def cross_filter(image, guides=None, params=None, *, taps, factors=None, varianc
       variance: optional (H, W, Cv) variance filtered with squared weights.
       custom_grad: True (default) for the recomputing reverse pass; False for plain autodiff
         (needed for forward-mode ``jax.jvp``).
+      scan: True (default) scans over rows of taps: compiles in seconds at any radius.
+        False unrolls the forward pass over static slices: several times faster to run,
+        slower to compile (``core.Plan``); the benchmark's choice.
 
     Returns:
       (H, W, C) filtered image, or (image, variance) when ``variance`` is given.
@@ -137,37 +141,38 @@ def cross_filter(image, guides=None, params=None, *, taps, factors=None, varianc
     v = None if variance is None else _planes(variance, "variance", hw)
     if v is not None:
         g.setdefault("variance", v)
-    out, vout = _cross_chw(x, v, g, params, taps, factors, custom_grad)
+    out, vout = _cross_chw(x, v, g, params, taps, factors, custom_grad, scan=scan)
     out = jnp.moveaxis(out, 0, -1)
     return out if v is None else (out, jnp.moveaxis(vout, 0, -1))
 
 
-def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True):
+def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True, scan=True):
     """Gaussian blur as two 1-D normalised passes (exact for a scalar sigma; with an (H, W) map
     each pass uses the sigma of the pixel it writes). (H, W, C) -> (H, W, C)."""
     x = _planes(image, "image")
     p = {"sigma_s": sigma_s}
     for axis in (1, 0):
-        x, _ = _cross_chw(x, None, {}, p, line_taps(radius, axis), ("spatial",), custom_grad)
+        x, _ = _cross_chw(x, None, {}, p, line_taps(radius, axis), ("spatial",), custom_grad,
+                          scan=scan)
     return jnp.moveaxis(x, 0, -1)
 
 
-def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, custom_grad=True):
+def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, custom_grad=True, scan=True):
     """Bilateral filter (Tomasi & Manduchi 1998): spatial Gaussian x colour Gaussian of the image
     itself over a (2r+1)^2 window. (H, W, C) -> (H, W, C)."""
     return cross_filter(image, {}, {"sigma_s": sigma_s, "sigma_color": sigma_color},
                         taps=dense_taps(radius), factors=("spatial", "color"),
-                        custom_grad=custom_grad)
+                        custom_grad=custom_grad, scan=scan)
 
 
 def joint_bilateral(image, guides, params, *, radius: int = 3, factors=None, variance=None,
-                    custom_grad=True):
+                    custom_grad=True, scan=True):
     """Joint (cross) bilateral filter: spatial Gaussian (``params['sigma_s']``) x any subset of
     edge-stopping factors over a (2r+1)^2 window (Eisemann & Durand 2004, Petschnigg et al.
     2004). The factors follow from the parameters given unless ``factors`` names them.
     (H, W, C) -> (H, W, C) (or (image, variance) when ``variance`` is given)."""
     return cross_filter(image, guides, params, taps=dense_taps(radius), factors=factors,
-                        variance=variance, custom_grad=custom_grad)
+                        variance=variance, custom_grad=custom_grad, scan=scan)
 
 
 def _per_level(params, levels, hw, dtype):
@@ -190,30 +195,42 @@ def _per_level(params, levels, hw, dtype):
     return out
 
 
-def _atrous_chw(x, v, g, params, levels, factors, custom_grad):
-    """Levels as one ``lax.scan`` (one compiled body): level i dilates the B3 taps by 2^i.
-    Returns [(x, v) after level i for i < levels]."""
+def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
+    """The a-trous levels; returns [(x, v) after level i for i < levels].
+
+    ``scan``: the levels are one ``lax.scan`` (one compiled body, the B3 taps dilated by a
+    traced 2^i); False: a Python loop of static, unrolled levels (faster to run)."""
     hw = x.shape[1:]
     per_level = _per_level(params, levels, hw, x.dtype)
     reach = 2 * 2 ** (levels - 1)
 
-    def level(carry, xs):
-        x, v = carry
-        step, p = xs
+    def level(x, v, p, i, step):
         gi = dict(g, color=x)
         if v is not None:
             gi["variance"] = v
-        out = _cross_chw(x, v, gi, p, b3_taps(0), factors, custom_grad, step=step,
-                         pad=(reach, reach))
+        if step is None:
+            return _cross_chw(x, v, gi, p, b3_taps(i), factors, custom_grad, scan=False)
+        return _cross_chw(x, v, gi, p, b3_taps(0), factors, custom_grad, step=step,
+                          pad=(reach, reach))
+
+    if not scan:
+        outs = []
+        for i in range(levels):
+            x, v = level(x, v, {k: a[i] for k, a in per_level.items()}, i, None)
+            outs.append((x, v))
+        return outs
+
+    def body(carry, xs):
+        out = level(*carry, xs[1], None, xs[0])
         return out, out
 
     steps = jnp.asarray([2 ** i for i in range(levels)], jnp.int32)
-    _, (xs, vs) = jax.lax.scan(level, (x, v), (steps, per_level))
+    _, (xs, vs) = jax.lax.scan(body, (x, v), (steps, per_level))
     return [(xs[i], None if vs is None else vs[i]) for i in range(levels)]
 
 
 def atrous(image, guides, params, *, levels: int = 5, factors=None, variance=None,
-           custom_grad=True, return_levels=False):
+           custom_grad=True, return_levels=False, scan=True):
     """Edge-avoiding a-trous wavelet filter (Dammertz et al. 2010, Sec. 3-4): ``levels``
     passes of the 5x5 B3 stencil dilated by 2^i, each edge-stopped against the current level's
     colour and the given guides. Parameters are scalars, (H, W) maps, or per level (L,) /
@@ -227,7 +244,7 @@ def atrous(image, guides, params, *, levels: int = 5, factors=None, variance=Non
     factors = infer_factors({k: 0 for k in params}, guides) if factors is None else tuple(factors)
     g = _guide_planes(dict(guides or {}), hw)
     v = None if variance is None else _planes(variance, "variance", hw)
-    outs = [(x, v)] + _atrous_chw(x, v, g, params, levels, factors, custom_grad)
+    outs = [(x, v)] + _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan)
     outs = [jnp.moveaxis(x, 0, -1) if v is None else (jnp.moveaxis(x, 0, -1),
                                                      jnp.moveaxis(v, 0, -1)) for x, v in outs]
     return outs[1:] if return_levels else outs[-1]
@@ -242,7 +259,7 @@ SVGF_DEFAULTS = {"sigma_l": 4.0, "sigma_n": 128.0, "sigma_z": 1.0}
 
 
 def svgf_spatial(image, variance, guides, params=None, *, levels: int = 5, custom_grad=True,
-                 return_levels=False):
+                 return_levels=False, scan=True):
     """SVGF's spatial filter (Schied et al. 2017, Sec. 4.4): ``levels`` a-trous passes of the
     5x5 B3 stencil with the weights of eqs. 2-4 (depth, normal, luminance against the 3x3
     Gaussian-prefiltered variance), the variance filtered with squared weights (eq. 5) and fed
@@ -262,4 +279,4 @@ def svgf_spatial(image, variance, guides, params=None, *, levels: int = 5, custo
     factors = ("luminance_svgf", "normal", "depth_svgf") + (
         ("objectid",) if "objectid" in (guides or {}) else ())
     return atrous(image, guides, params, levels=levels, factors=factors, variance=variance,
-                  custom_grad=custom_grad, return_levels=return_levels)
+                  custom_grad=custom_grad, return_levels=return_levels, scan=scan)

@@ -1,0 +1,247 @@
+"""Benchmark of jaxdenoise.filters against OpenCV's joint bilateral filter, in the same run.
+
+    python -m studies.bench_filters [--quick] [--json FILE] [--repeats N]
+
+For 512x512 and 1024x1024 (``--quick``: 512x512, fewer configurations): forward and
+forward+backward megapixels per second (median of ``--repeats`` runs after a warm-up; compile
+time reported separately) and peak memory of ``joint_bilateral`` (colour + normal + depth
+guides) at radius 2, 5 and 10 and of ``atrous`` / ``svgf_spatial`` with 5 levels, against
+``cv2.ximgproc.jointBilateralFilter`` at d = 2r + 1 with a 3-channel guide.
+
+Peak memory is the rise of the process's resident-set high-water mark (VmHWM, reset through
+/proc/self/clear_refs) over the resident set before the call, for one call after warm-up; the
+compiler's own estimate (XLA buffer assignment: temporaries + arguments + outputs) is reported
+next to it as ``*_xla_mib``.
+
+XLA_FLAGS: unless ``--no-vector-flag`` (or XLA_FLAGS already set), this script sets
+``--xla_cpu_prefer_vector_width=512`` before importing JAX: it made these compute-bound
+filters 1.7x faster on the benchmark machine (issue 3). The library itself never sets it.
+Writes studies/results/bench_filters.md (and ``--json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+VECTOR_FLAG = "--xla_cpu_prefer_vector_width=512"
+
+
+def _set_flags(argv):
+    if "--no-vector-flag" not in argv and "XLA_FLAGS" not in os.environ:
+        os.environ["XLA_FLAGS"] = VECTOR_FLAG
+
+
+_set_flags(sys.argv)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxdenoise import filters as F  # noqa: E402
+from jaxdenoise.progress import Progress  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"
+JBF_PARAMS = {"sigma_s": 3.0, "sigma_color": 0.3, "sigma_n": 32.0, "sigma_depth": 0.05}
+JBF_FACTORS = ("spatial", "color", "normal", "depth")
+SCAN = False  # the unrolled forward pass (fast to run); ``--scan`` measures the scanned one
+
+
+def scene(size, seed=0):
+    """A synthetic noisy frame: smooth shapes, normals, depth with edges, noise, (H, W, C)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:size, 0:size] / size
+    clean = np.stack([0.5 + 0.4 * np.sin(6 * xx), 0.5 + 0.4 * np.cos(5 * yy),
+                      0.5 + 0.3 * np.sin(4 * (xx + yy))], -1)
+    disc = (xx - 0.5) ** 2 + (yy - 0.5) ** 2 < 0.1
+    clean[disc] *= 0.4
+    color = clean + 0.1 * rng.normal(size=clean.shape)
+    n = np.stack([np.where(disc, 0.3, 0.0) + 0 * xx, 0 * xx, np.ones_like(xx)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    depth = (2.0 + xx + np.where(disc, -0.5, 0.0))[..., None]
+    var = np.full(depth.shape, 0.01)
+    f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)
+    return f32(color), {"normal": f32(n), "depth": f32(depth)}, f32(var)
+
+
+def _rss_kib(field):
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    return 0
+
+
+def peak_mib(fn, *args):
+    """Rise of the resident high-water mark over the current resident set during fn(*args)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+    except OSError:
+        return float("nan")
+    base = _rss_kib("VmRSS")
+    jax.block_until_ready(fn(*args))
+    return (_rss_kib("VmHWM") - base) / 1024.0
+
+
+def timed(fn, args, repeats):
+    """(compile seconds, median run seconds, XLA's memory estimate in MiB)."""
+    t = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    mem = compiled.memory_analysis()
+    xla_mib = float("nan")
+    if mem is not None:
+        xla_mib = (mem.temp_size_in_bytes + mem.argument_size_in_bytes
+                   + mem.output_size_in_bytes) / 2 ** 20
+    jax.block_until_ready(compiled(*args))  # warm-up
+    runs = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - t)
+    return compile_s, statistics.median(runs), xla_mib, compiled
+
+
+def _loss_grad(filter_fn):
+    """jit(grad) of a weighted sum of the output w.r.t. (params, image): a full backward pass."""
+    def loss(params, x, *rest):
+        out = filter_fn(x, params, *rest)
+        out = out[0] if isinstance(out, tuple) else out
+        return jnp.sum(out * jnp.array([0.3, 0.5, 0.2]))
+    return jax.jit(jax.grad(loss, argnums=(0, 1)))
+
+
+def bench_config(name, size, filter_fn, args, repeats, out):
+    """Forward and forward+backward of filter_fn(x, params, *rest) -> image."""
+    mp = size * size / 1e6
+    fwd = jax.jit(filter_fn)
+    c, t, xla, compiled = timed(fwd, args, repeats)
+    out[f"{name}_{size}_fwd_mps"] = mp / t
+    out[f"{name}_{size}_fwd_compile_s"] = c
+    out[f"{name}_{size}_fwd_peak_mib"] = peak_mib(compiled, *args)
+    out[f"{name}_{size}_fwd_xla_mib"] = xla
+    grad = _loss_grad(filter_fn)
+    gargs = (args[1], args[0]) + tuple(args[2:])
+    c, tg, xla, compiled = timed(grad, gargs, repeats)
+    out[f"{name}_{size}_grad_mps"] = mp / tg
+    out[f"{name}_{size}_grad_compile_s"] = c
+    out[f"{name}_{size}_grad_over_fwd"] = tg / t
+    out[f"{name}_{size}_grad_peak_mib"] = peak_mib(compiled, *gargs)
+    out[f"{name}_{size}_grad_xla_mib"] = xla
+
+
+def bench_opencv(size, radius, color, guide, repeats, out):
+    try:
+        import cv2
+        cv2.ximgproc  # noqa: B018
+    except (ImportError, AttributeError):
+        out[f"opencv_jbf_r{radius}_{size}_mps"] = float("nan")
+        return
+    cv2.setNumThreads(os.cpu_count() or 1)
+    d = 2 * radius + 1
+    run = lambda: cv2.ximgproc.jointBilateralFilter(guide, color, d, JBF_PARAMS["sigma_color"],
+                                                    JBF_PARAMS["sigma_s"])
+    run()
+    runs = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        run()
+        runs.append(time.perf_counter() - t)
+    out[f"opencv_jbf_r{radius}_{size}_mps"] = size * size / 1e6 / statistics.median(runs)
+
+
+def run(quick=False, repeats=3, sizes=None):
+    sizes = sizes or ((512,) if quick else (512, 1024))
+    radii = (2, 10) if quick else (2, 5, 10)
+    out = {"xla_flags": os.environ.get("XLA_FLAGS", ""), "cpu_count": os.cpu_count(),
+           "jax_version": jax.__version__, "repeats": repeats}
+    params = {k: jnp.float32(v) for k, v in JBF_PARAMS.items()}
+    configs = [(s, r) for s in sizes for r in radii] + [(s, "atrous") for s in sizes] + \
+              [(s, "svgf") for s in sizes]
+    with Progress(len(configs), "bench_filters") as bar:
+        for size, what in configs:
+            color, guides, var = scene(size)
+            if isinstance(what, int):
+                r = what
+                fn = lambda x, p, r=r, g=guides: F.joint_bilateral(
+                    x, g, p, radius=r, factors=JBF_FACTORS, scan=SCAN)
+                bench_config(f"jbf_r{r}", size, fn, (color, params), repeats, out)
+                bench_opencv(size, r, color, np.ascontiguousarray(guides["normal"]), repeats, out)
+                out[f"jbf_r{r}_{size}_over_opencv"] = (out[f"jbf_r{r}_{size}_fwd_mps"]
+                                                       / out[f"opencv_jbf_r{r}_{size}_mps"])
+            elif what == "atrous":
+                ap = {"sigma_color": F.atrous_schedule(0.6), "sigma_n": jnp.float32(32.0),
+                      "sigma_depth": jnp.float32(0.05)}
+                fn = lambda x, p, g=guides: F.atrous(x, g, p, levels=5, scan=SCAN,
+                                                     factors=("color", "normal", "depth"))
+                bench_config("atrous5", size, fn, (color, ap), repeats, out)
+            else:
+                sp = {k: jnp.float32(v) for k, v in F.SVGF_DEFAULTS.items()}
+                fn = lambda x, p, v, g=guides: F.svgf_spatial(x, v, g, p, levels=5, scan=SCAN)
+                bench_config("svgf5", size, fn, (color, sp, var), repeats, out)
+            bar.update(1, config=f"{what}@{size}")
+    for s in sizes if 10 in radii else ():
+        out[f"jbf_r10_over_r2_{s}_grad_peak"] = (out[f"jbf_r10_{s}_grad_peak_mib"]
+                                                 / out[f"jbf_r2_{s}_grad_peak_mib"])
+    return out
+
+
+TARGETS = [
+    ("jbf_r2_512_over_opencv", ">=", 1.0, "joint bilateral r2 vs OpenCV"),
+    ("jbf_r10_512_over_opencv", ">=", 0.5, "joint bilateral r10 vs OpenCV"),
+    ("atrous5_512_fwd_mps", ">=", 10.0, "a-trous 5 levels, MP/s"),
+    ("svgf5_512_fwd_mps", ">=", 10.0, "SVGF spatial 5 levels, MP/s"),
+    ("jbf_r10_512_grad_over_fwd", "<=", 4.0, "fwd+bwd / fwd at r10"),
+    ("jbf_r2_512_grad_over_fwd", "<=", 4.0, "fwd+bwd / fwd at r2"),
+    ("jbf_r10_over_r2_512_grad_peak", "<=", 3.0, "grad peak memory r10 / r2"),
+]
+
+
+def report(out):
+    lines = ["# bench_filters", "", f"`python -m studies.bench_filters` — XLA_FLAGS="
+             f"`{out['xla_flags']}`, {out['cpu_count']} CPUs, jax {out['jax_version']}, "
+             f"median of {out['repeats']} runs after warm-up.", "",
+             "| figure | value |", "|---|---|"]
+    lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
+              for k, v in out.items()]
+    lines += ["", "## Targets (issue 3)", "", "| target | value | goal | met |", "|---|---|---|---|"]
+    for key, op, goal, label in TARGETS:
+        v = out.get(key, float("nan"))
+        met = (v >= goal) if op == ">=" else (v <= goal)
+        lines.append(f"| {label} (`{key}`) | {v:.3g} | {op} {goal} | {'yes' if met else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="512x512 only, radii 2 and 10")
+    ap.add_argument("--json", metavar="FILE", help="write every figure as one flat JSON object")
+    ap.add_argument("--repeats", type=int, default=None, help="timed runs per figure")
+    ap.add_argument("--scan", action="store_true",
+                    help="measure the scanned forward pass (the library default) instead")
+    ap.add_argument("--sizes", type=int, nargs="+", help="override the image sizes")
+    ap.add_argument("--no-vector-flag", action="store_true",
+                    help=f"do not set XLA_FLAGS={VECTOR_FLAG} (must be decided before JAX loads)")
+    args = ap.parse_args(argv)
+    global SCAN
+    SCAN = args.scan
+    out = run(quick=args.quick, repeats=args.repeats or (2 if args.quick else 3),
+              sizes=args.sizes)
+    out["scan"] = SCAN
+    text = report(out)
+    print(text)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "bench_filters.md").write_text(text)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, sort_keys=True))
+
+
+if __name__ == "__main__":
+    main()
