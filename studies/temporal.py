@@ -106,9 +106,10 @@ def measures(out, refs, ages, bands) -> dict:
 
 
 def run_methods(noisy, quiet=False) -> dict:
-    """name -> (T, H, W, 3) output, and name -> seconds (compile included)."""
+    """name -> (T, H, W, 3) output, name -> seconds (compile included), and name -> (T, H, W)
+    history lengths of the SVGF runs."""
     frames = stack_frames(noisy)
-    outs, secs = {"noisy input": np.asarray(frames.color)}, {}
+    outs, secs, hist = {"noisy input": np.asarray(frames.color)}, {}, {}
     spatial = get_method("svgf_spatial")
     p_spatial = spatial.default_params()
     fn = jax.jit(jax.vmap(lambda f: spatial.apply(f, p_spatial)))
@@ -124,7 +125,8 @@ def run_methods(noisy, quiet=False) -> dict:
         bar.update(1)
         for name, cfg in configs.items():
             t = time.perf_counter()
-            outs[name] = np.asarray(run_sequence(frames, default_params(cfg), cfg)["color"])
+            o = run_sequence(frames, default_params(cfg), cfg)
+            outs[name], hist[name] = np.asarray(o["color"]), np.asarray(o["history_len"])
             secs[name] = time.perf_counter() - t
             bar.update(1)
         # TAA as its own scan over SVGF's output: the same as SVGF + TAA in one scan, one
@@ -136,7 +138,7 @@ def run_methods(noisy, quiet=False) -> dict:
                                                  default_params(taa), taa)["color"])
             secs[name] = time.perf_counter() - t + (secs["SVGF"] if name == "SVGF + TAA" else 0)
             bar.update(1)
-    return outs, secs
+    return outs, secs, hist
 
 
 def sequences(scene, args):
@@ -154,6 +156,7 @@ def sequences(scene, args):
 
 NAMES = ["noisy input", "spatial only (svgf_spatial)", "SVGF", "SVGF, max history (before fix)",
          "SVGF + TAA", "TAA only"]
+SHORT = dict(zip(NAMES, ["noisy", "spatial", "SVGF", "SVGF max-h", "SVGF+TAA", "TAA"]))
 
 
 def study_scene(scene, args, report):
@@ -162,7 +165,7 @@ def study_scene(scene, args, report):
     # samples, so edge pixels do not count as new every frame the way noisy AOVs make them
     ages = pixel_ages(refs)
     bands = np.stack([edge_band(f) for f in refs])
-    outs, secs = run_methods(noisy)
+    outs, secs, hist = run_methods(noisy)
     ms = {name: measures(o, refs, ages, bands) for name, o in outs.items()}
     steady = slice(min(8, args.frames - 1), None)
     rows = []
@@ -188,6 +191,14 @@ def study_scene(scene, args, report):
               zip([c for c in cols if c.startswith("age")], AGE_BUCKETS)]
     report.text("Pixels per age bucket (pooled over frames 1..): "
                 + ", ".join(f"{k}: {v}" for k, v in counts) + ".")
+    h_w, h_m = hist["SVGF"], hist["SVGF, max history (before fix)"]
+    differ = np.abs(h_w - h_m) > 0.5
+    report.text(
+        f"Weighted vs max history: the two runs' history lengths differ (by > 0.5 frame) at "
+        f"{100 * differ.mean():.2f}% of the pixel-frames, and at {100 * (differ & (np.minimum(h_w, h_m) < 5)).mean():.2f}% "
+        f"one of them is below 5, the only range where the length changes anything: "
+        f"alpha = max(0.2, 1/h) is 0.2 from h = 5 on, and the 7x7 variance estimate is used "
+        f"below h = 4.")
     per_frame_rows = [{"frame": t, **{n: ms[n]["per_frame"][t] for n in NAMES},
                        **{f"flicker {n}": ms[n]["flicker"][t] for n in NAMES}}
                       for t in range(args.frames)]
@@ -206,16 +217,16 @@ def study_scene(scene, args, report):
 
     t_show = int(np.argmax([(a == 1).sum() for a in ages[1:]])) + 1  # most new pixels
     ref = refs[t_show].color
-    tiles = [(f"{n} {float(relmse(outs[n][t_show], ref)):.4f}", to_png8(outs[n][t_show]))
+    tiles = [(f"{SHORT[n]} {float(relmse(outs[n][t_show], ref)):.4f}", to_png8(outs[n][t_show]))
              for n in NAMES] + [("reference", to_png8(ref))]
 
     def err(n):
         return np.mean((outs[n][t_show] - ref) ** 2 / (ref ** 2 + 0.01), -1)
 
     scale = max(float(np.percentile(err("spatial only (svgf_spatial)"), 99)), 1e-6)
-    tiles += [(f"err {n}", to_png8(np.repeat(np.clip(err(n) / scale, 0, 1)[..., None], 3, -1)))
-              for n in NAMES[1:]]
-    tiles += [("new pixels (age 1)", to_png8(np.repeat((ages[t_show] == 1)[..., None] * 1.0, 3, -1)))]
+    tiles += [(f"err {SHORT[n]}", to_png8(np.repeat(np.clip(err(n) / scale, 0, 1)[..., None], 3, -1)))
+              for n in NAMES]
+    tiles += [("new (age 1)", to_png8(np.repeat((ages[t_show] == 1)[..., None] * 1.0, 3, -1)))]
     path = report.out / f"{stem}_frames.png"
     write_png(path, compose(tiles, columns=7))
     report.image(path, f"{scene}, frame {t_show}: outputs, relMSE maps (one scale), new pixels")

@@ -55,7 +55,10 @@ class ReprojectConfig:
 
     depth_sigma: a tap is consistent when |z_prev - z| <= depth_sigma * (fwidth(z) +
       depth_rel * z), fwidth the one-sided screen-space depth gradient of this pixel.
-    normal_cos: minimal dot product of the current and previous normals.
+    normal_cos: minimal dot product of the current and previous normals. Loose (60 degrees)
+      because low-spp normals are averages over the pixel's samples: at silhouettes and
+      creases they swing from frame to frame although the surface is the same (0.9 rejected
+      8% of the pixels of the `thin` scene's sequence, 0.5 rejects 3.5%).
     fallback: try the 3x3 neighbourhood when no bilinear tap is consistent.
     history: "weighted" (tap-weighted mean of history lengths) or "max" (maximum over taps).
     min_weight: bilinear taps whose consistent weights sum below this count as failed.
@@ -63,7 +66,7 @@ class ReprojectConfig:
 
     depth_sigma: float = 4.0
     depth_rel: float = 0.01
-    normal_cos: float = 0.9
+    normal_cos: float = 0.5
     fallback: bool = True
     history: str = "weighted"
     min_weight: float = 0.01

@@ -136,7 +136,7 @@ def svgf_step(state: SVGFState, frame, params: dict, cfg: SVGFConfig = SVGFConfi
                                               params["alpha"], params["alpha_moments"], cfg)
     var_t = temporal_variance(moments)
     if cfg.spatial_frames > 0:
-        var_s = temporal_variance(_spatial_moments(moments, illum_acc, frame, params, cfg))
+        var_s = temporal_variance(_spatial_moments(moments, frame, params, cfg))
         if cfg.variance_boost:
             var_s = var_s * (cfg.spatial_frames / h)[..., None]
         var = jnp.where((h < cfg.spatial_frames)[..., None], var_s, var_t)
@@ -179,7 +179,7 @@ def _guides(frame, cfg):
     return g
 
 
-def _spatial_moments(moments, illum, frame, params, cfg):
+def _spatial_moments(moments, frame, params, cfg):
     """(H, W, 2) moments averaged over 7x7 with the filter's normal and depth weights."""
     p = {k: params[k] for k in ("sigma_n", "sigma_z")}
     p = {k: v[0] if jnp.ndim(v) in (1, 3) else v for k, v in p.items()}  # per-level: level 0
