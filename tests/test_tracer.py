@@ -159,3 +159,13 @@ def test_exr_has_every_channel_and_header_attribute(render_small, tmp_path):
     assert header["spp"] == 4 and header["scene"] == "cornell"
     f = frame_from_channels(channels)
     assert np.array_equal(f.color, r.frame.color) and np.array_equal(f.objectid, r.frame.objectid)
+
+
+def test_frames_of_a_sequence_have_independent_noise():
+    """The RNG keys include the frame: two frames of one seed are not the same noise."""
+    a, b = (tracer.render("cornell", spp=2, seed=3, width=16, height=16, frame=f).frame.color
+            for f in (1, 2))
+    c = tracer.render("cornell", spp=2, seed=3, width=16, height=16, frame=1).frame.color
+    assert np.array_equal(a, c)
+    # the camera moves little between frames, so identical keys would give near-identical noise
+    assert np.mean(np.abs(a - b)) > 0.2 * np.mean(np.abs(a))

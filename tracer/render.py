@@ -20,6 +20,7 @@ from jaxdenoise.frame import CHANNELS, Frame
 from jaxdenoise.progress import Progress
 
 from .integrator import MISS_DEPTH, trace
+from .rng import frame_seed
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .scene import Scene
@@ -164,6 +165,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
         raise ValueError(f"unknown lights {lights!r}; known: {', '.join(LIGHT_STRATEGIES)}")
     sc = scene if isinstance(scene, Scene) else get_scene(scene)
     cam = sc.camera(frame)
+    stream = frame_seed(seed, frame)  # independent noise in every frame of a sequence
     npix = width * height
     batches = _batches(npix, spp)
     threads = max(1, min(threads, len(batches)))
@@ -175,7 +177,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     if lights in ("ris", "restir"):
         if lights == "restir" and restir is None:
             restir = new_restir(width, height, spp)
-        direct0 = first_vertex_direct(sc, frame, spp=spp, seed=seed, width=width, height=height,
+        direct0 = first_vertex_direct(sc, frame, spp=spp, seed=stream, width=width, height=height,
                                       strategy=lights, ris_m=ris_m, restir=restir)
 
     with Progress(len(batches), f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
@@ -183,7 +185,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
             for p0, count, s0, m in batches[k::threads]:
                 pix = np.arange(p0, p0 + count)
                 res = trace(sc, cam, np.tile(pix, m), np.repeat(np.arange(s0, s0 + m), count),
-                            seed=seed, width=width, height=height, max_depth=max_depth,
+                            seed=stream, width=width, height=height, max_depth=max_depth,
                             rr_depth=rr_depth, lights=table,
                             direct0=None if direct0 is None
                             else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))

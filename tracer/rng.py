@@ -45,6 +45,16 @@ def path_keys(seed: int, pixel: np.ndarray, sample: np.ndarray) -> np.ndarray:
     return mix64(k ^ (sample.astype(np.uint64) * _M1 + _GOLDEN))
 
 
+def frame_seed(seed: int, frame: int) -> int:
+    """The seed of frame ``frame`` of a sequence: frame 0 keeps ``seed``; every later frame gets
+    its own stream, so the frames of a ``--frames`` sequence have independent noise (temporal
+    accumulation needs that) while a still render keeps the keys of its seed."""
+    if frame == 0:
+        return seed
+    f = mix64(np.array([frame], np.uint64) * _M2 + _GOLDEN)
+    return int(mix64(np.array([seed], np.uint64) ^ f)[0])
+
+
 def uniform2(keys: np.ndarray, dim: int) -> tuple[np.ndarray, np.ndarray]:
     """Two float32 uniforms in [0, 1) for counter ``dim`` of each key: ((n,), (n,))."""
     words = mix64(keys + np.uint64((dim + 1) * 0x9E3779B97F4A7C15 % (1 << 64))).view(np.uint32)
