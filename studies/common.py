@@ -230,7 +230,15 @@ def time_call(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dict:
         call = fn.lower(*args).compile()
         compile_s = time.perf_counter() - t
     result = None
-    for _ in range(warmup):
+    try:
+        result = _block(call(*args))
+    except TypeError:
+        # An executable whose function closes over arrays (a network's weights) can refuse
+        # its own arguments when called ahead-of-time; the jit wrapper then times the same
+        # computation (compiled once more, untimed).
+        call = fn
+        result = _block(call(*args))
+    for _ in range(warmup - 1):
         result = _block(call(*args))
     runs = []
     for _ in range(repeats):
