@@ -263,7 +263,12 @@ def main(argv=None):
         "history cap 32, object-id stops; TAA alpha 0.1, variance clipping gamma 1, blending "
         "on Reinhard-weighted colour, no sharpening). The spatial-only row is the registry's "
         "`svgf_spatial` method with the tracer's per-pixel variance. Every method filters the "
-        "combined colour (the direct/indirect split is dropped).")
+        "combined colour (the direct/indirect split is dropped).",
+        "The tracer jitters every sample uniformly inside its pixel (box filter) rather than "
+        "shifting the camera by a sub-pixel sequence, so each frame is already anti-aliased "
+        "on average: TAA here works as a temporal stabiliser and accumulator, not as an "
+        "anti-aliasing filter. Frame f uses seed `seed + f`: with one seed for all frames "
+        "every pixel would repeat its random numbers and the noise would not average out.")
     summary = {}
     for scene in args.scenes:
         summary[scene] = study_scene(scene, args, report)
