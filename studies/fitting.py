@@ -24,18 +24,20 @@ def _relmse(x, ref):
     return float(np.mean((np.asarray(x) - ref) ** 2 / (ref ** 2 + 0.01)))
 
 
-def timing(rep, size, ref_spp, max_steps, cache):
+def timing(rep, size, ref_spp, max_steps, cache, solvers=tuple(F.SOLVERS)):
     train, _ = render_cached("cornell", spp=4, size=size, seed=0, cache=cache)
     held, _ = render_cached("cornell", spp=4, size=size, seed=1, cache=cache)
     ref, secs = render_cached("cornell", spp=ref_spp, size=size, seed=1000, cache=cache)
     rows = []
     for method in ("joint_bilateral", "atrous"):
-        for solver in F.SOLVERS:
+        for solver in solvers:
             r = F.fit(method, [train], [ref.color], solver=solver, max_steps=max_steps,
                       held_out=([held], [ref.color])).report
             rows.append(dict(method=method, solver=f"{solver} ({r['solver']})",
                              params=r["n_params"], iterations=r["iterations"],
-                             time_s=r["time_s"], first_step_s=r["first_step_s"],
+                             time_s=r["time_s"], cpu_s=r["cpu_s"],
+                             after_first_s=r["time_s"] - r["first_step_s"],
+                             first_step_s=r["first_step_s"],
                              step_s=r["step_s"], stop=r["message"], train=r["train_loss"],
                              held_out_default=r["held_out_initial_loss"],
                              held_out_fitted=r["held_out_loss"]))
@@ -43,9 +45,11 @@ def timing(rep, size, ref_spp, max_steps, cache):
     rep.text(f"## Solver cost: global parameters, one {size[1]}x{size[0]} frame, 4 spp",
              f"Cornell, train seed 0, held-out seed 1, reference {ref_spp} spp (render "
              f"{secs:.0f} s). relMSE. time_s is the whole solve; first_step_s is the first "
-             "iteration, which compiles the solver's step (the filter itself compiles in the "
-             "first solver of each method); step_s the median later iteration. The target is "
-             "under 60 s.")
+             "iteration, which compiles the solver's step and, on the first use of each "
+             "derivative kind, the filter; after_first_s the solve without that first "
+             "iteration; step_s the median later iteration; cpu_s the CPU time of all threads "
+             "(on a loaded shared machine a better measure of the 2-core cost than wall time). "
+             "The target is under 60 s.")
     rep.table(rows, stem="fitting_timing")
 
 
@@ -111,12 +115,16 @@ def main(argv=None):
     p = parser(__doc__)
     p.add_argument("--parts", nargs="+", default=["timing", "quality", "selection"])
     p.add_argument("--max-steps", type=int, default=50)
+    p.add_argument("--timing-size", type=int, default=256, help="timing frame size (square)")
+    p.add_argument("--solvers", nargs="+", default=list(F.SOLVERS), help="solvers timed")
     a = p.parse_args(argv)
     big, small, crop = ((64, 64), (32, 32), 16) if a.quick else ((256, 256), (128, 128), 64)
-    rep = Report("fitting", a.out, dict(parts=a.parts, max_steps=a.max_steps, quick=a.quick),
+    big = big if a.quick else (a.timing_size, a.timing_size)
+    rep = Report("fitting", a.out, dict(parts=a.parts, max_steps=a.max_steps, quick=a.quick,
+                                        timing_size=big[0], solvers=a.solvers),
                  title="Fitting filter parameters (jaxopt, optimistix) and the ideal linear filter")
     if "timing" in a.parts:
-        timing(rep, big, 16 if a.quick else 256, a.max_steps, a.cache)
+        timing(rep, big, 16 if a.quick else 256, a.max_steps, a.cache, tuple(a.solvers))
     if "quality" in a.parts:
         quality(rep, small, a.cache, a.max_steps, 4 if a.quick else 8)
     if "selection" in a.parts:

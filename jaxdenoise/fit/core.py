@@ -37,8 +37,8 @@ class FitResult:
     """Fitted parameters (a dict ``Method.apply`` takes: fitted and fixed ones) and a report.
 
     ``report`` keys: method, solver, parameterisation, loss, n_params, bounds, iterations,
-    converged, message, time_s (whole solve, compilation included), first_step_s (first
-    iteration, which compiles), step_s (median later iteration), loss_history (train objective
+    converged, message, time_s (whole solve, compilation included), cpu_s (its CPU time, all
+    threads), first_step_s (first iteration, which compiles), step_s (median later iteration), loss_history (train objective
     before each iteration and after the last), initial_loss, train_loss, held_out_loss (or
     None), held_out_initial_loss.
     """
@@ -264,7 +264,7 @@ def fit(method, frames, references, *, params0: dict | None = None,
     prob, stepper = _build(apply, param, loss, solver, tol)
     objective = prob.objective
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     state = stepper.init(z, data) if max_steps else None
     history = [float(objective(z, data))]
     if not math.isfinite(history[0]):
@@ -287,12 +287,12 @@ def fit(method, frames, references, *, params0: dict | None = None,
             if done:
                 converged, message = why == "converged", why
                 break
-    total = time.perf_counter() - t0
+    total, cpu = time.perf_counter() - t0, time.process_time() - c0
     params = {**fixed_all, **param.params(z)}
     report = dict(
         method=name, solver=stepper.name, parameterisation=parameterisation, loss=loss,
         n_params=param.size, bounds=dict(zip(param.names, param.bounds)), iterations=it,
-        converged=converged, message=message, time_s=total,
+        converged=converged, message=message, time_s=total, cpu_s=cpu,
         first_step_s=step_times[0] if step_times else 0.0,
         step_s=float(np.median(step_times[1:])) if len(step_times) > 1 else None,
         loss_history=history, initial_loss=float(prob.loss_value(param.init(start), data)),
