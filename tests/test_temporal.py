@@ -256,3 +256,13 @@ def test_catmull_rom_history_is_exact_for_quadratics_and_stops_at_edges():
     np.testing.assert_array_equal(out[:, 10:], -1.0)  # taps j-1..j+2 reach column 12
     np.testing.assert_allclose(out[inside & (jj < 10), 0], f(ii - 0.45, jj + 0.3)[inside & (jj < 10)],
                                atol=1e-4)
+
+
+@pytest.mark.slow
+def test_study_quick_runs(tmp_path):
+    """python -m studies.temporal --quick on the synthetic sequence writes its report."""
+    from studies import temporal
+
+    temporal.main(["--quick", "--scenes", "synthetic", "--out", str(tmp_path)])
+    text = (tmp_path / "temporal_quick.md").read_text()
+    assert "SVGF + TAA" in text and (tmp_path / "temporal_quick_synthetic_frames.png").exists()
