@@ -283,21 +283,44 @@ def _jitted(method_name):
     return jax.jit(lambda frame, p: m.apply(frame, p)), jax.jit(jax.grad(loss, argnums=(0, 1)))
 
 
+def _failure(e: Exception) -> str:
+    return f"{type(e).__name__}: {str(e).strip().splitlines()[0][:120]}"
+
+
 def measure(method_name, frame, params):
-    """{finite, grad_finite, error, dtype} of one method on one case."""
+    """{finite, grad_finite, error, dtype, note} of one method on one case; an exception
+    raised by the library is recorded in ``note`` (finite: no), not propagated."""
     fwd, grad = _jitted(method_name)
-    out = np.asarray(fwd(frame, params))
+    row = {"finite": False, "grad_finite": False, "error": float("nan"), "dtype": "-",
+           "note": ""}
+    try:
+        out = np.asarray(fwd(frame, params))
+    except Exception as e:  # the study reports failures, it does not stop at them
+        row["note"] = "forward raised " + _failure(e)
+        return row
+    row.update(finite=bool(np.all(np.isfinite(out))), dtype=str(out.dtype))
     ct = np.random.default_rng(3).standard_normal(out.shape).astype(np.float32)
-    gp, gc = grad(params, jnp.asarray(frame.color), frame, ct)
-    grads = [np.asarray(g, np.float64) for g in jax.tree.leaves((gp, gc))]
+    try:
+        gp, gc = grad(params, jnp.asarray(frame.color), frame, ct)
+        grads = [np.asarray(g, np.float64) for g in jax.tree.leaves((gp, gc))]
+        row["grad_finite"] = bool(all(np.all(np.isfinite(g)) for g in grads))
+    except Exception as e:
+        row["note"] = "gradient raised " + _failure(e)
     ref = oracle_method(method_name, frame, params)
     scale = np.max(np.abs(ref))
-    err = np.max(np.abs(out.astype(np.float64) - ref)) / scale if scale > 0 else \
-        float(np.max(np.abs(out)))
-    return {"finite": bool(np.all(np.isfinite(out))),
-            "grad_finite": bool(all(np.all(np.isfinite(g)) for g in grads)),
-            "error": float(err) if np.all(np.isfinite(out)) else float("nan"),
-            "dtype": str(out.dtype)}
+    if row["finite"]:
+        row["error"] = float(np.max(np.abs(out.astype(np.float64) - ref)) / scale) \
+            if scale > 0 else float(np.max(np.abs(out)))
+    return row
+
+
+def summary(rows, raised, bad, worst) -> str:
+    ok = len(rows) - len(raised) - len(bad)
+    name = lambda rs: ", ".join(f"{r['case']}/{r['method']}" for r in rs)
+    return (f"Summary: {ok} of {len(rows)} (case, method) pairs have finite output and gradient;"
+            f" largest error against the float64 oracle {worst['error']:.3g} ({worst['case']}, "
+            f"{worst['method']})." + (f" Non-finite: {name(bad)}." if bad else "")
+            + (f" The library raised an error (see note) on: {name(raised)}." if raised else ""))
 
 
 def main(argv=None):
@@ -327,14 +350,11 @@ def main(argv=None):
                 bar.update(1)
     rep.text("| case | input |\n|---|---|\n" + "\n".join(
         f"| {c} | {all_cases[c][0]} |" for c in names))
-    rep.table(rows, ["case", "method", "finite", "grad_finite", "error", "dtype"])
-    bad = [r for r in rows if not (r["finite"] and r["grad_finite"])]
+    rep.table(rows, ["case", "method", "finite", "grad_finite", "error", "dtype", "note"])
+    raised = [r for r in rows if r["note"]]
+    bad = [r for r in rows if not (r["finite"] and r["grad_finite"]) and not r["note"]]
     worst = max(rows, key=lambda r: -1 if math.isnan(r["error"]) else r["error"])
-    rep.text(f"Summary: {len(rows) - len(bad)} of {len(rows)} (case, method) pairs have finite "
-             f"output and gradient; largest error against the float64 oracle "
-             f"{worst['error']:.3g} ({worst['case']}, {worst['method']})."
-             + ("" if not bad else " Not finite: " + ", ".join(
-                 f"{r['case']}/{r['method']}" for r in bad) + "."))
+    rep.text(summary(rows, raised, bad, worst))
     path = rep.write()
     print(path.read_text())
     return rows
