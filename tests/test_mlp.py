@@ -186,6 +186,9 @@ def test_save_load_round_trip_is_identical(overfit, tmp_path):
     assert meta == {"note": "test"} and back.config == m.config
     frame = ex[0].frame
     assert np.array_equal(np.asarray(M.denoise(m, frame)), np.asarray(M.denoise(back, frame)))
+    from jaxdenoise.mlp.visualise import write_parameter_png
+    caps = write_parameter_png(tmp_path / "sigmas.png", back, frame)
+    assert len(caps) == 2 + len(PARAMS) and (tmp_path / "sigmas.png").stat().st_size > 100
     (tmp_path / "bad.npz").write_bytes(b"not a model")
     with pytest.raises(M.ModelFormatError, match="bad.npz"):
         M.load(tmp_path / "bad.npz")

@@ -67,6 +67,8 @@ def main(argv=None) -> int:
     p.add_argument("--spp", default="1,4,16")
     p.add_argument("--seeds", default="7,8", help="render seeds (not the training seeds)")
     p.add_argument("--fit-steps", type=int, default=40, help="L-BFGS steps of the global fit")
+    p.add_argument("--fitted", default="", help="result.json of an earlier run on the same "
+                   "training renders: reuse its globally fitted parameters instead of fitting")
     p.add_argument("--time-size", type=int, default=512, help="side of the timing frame (0: skip)")
     p.add_argument("--out", default="out/mlp_eval", help="folder for the table, JSON and PNG")
     p.add_argument("--cache", default="out/mlp_data")
@@ -78,22 +80,26 @@ def main(argv=None) -> int:
     if a.scene in meta.get("scenes", []):
         raise SystemExit(f"{a.scene!r} is one of the model's training scenes {meta['scenes']}")
     size, ref_spp = meta["size"], meta["ref_spp"]
-    train = render_examples(meta["scenes"], meta["spp"], meta["seeds"], size=size,
-                            ref_spp=ref_spp, cache_dir=a.cache)
     t0 = time.perf_counter()
-    fitted = fit(model.config.method, [e.frame for e in train], [e.reference for e in train],
-                 parameterisation="global", max_steps=a.fit_steps, quiet=False)
+    if a.fitted:  # the global fit depends only on the training renders: reuse an earlier one
+        with open(a.fitted) as f:
+            fitted = {k: np.asarray(v, np.float32) for k, v in json.load(f)["fitted_params"].items()}
+    else:
+        train = render_examples(meta["scenes"], meta["spp"], meta["seeds"], size=size,
+                                ref_spp=ref_spp, cache_dir=a.cache)
+        fitted = fit(model.config.method, [e.frame for e in train], [e.reference for e in train],
+                     parameterisation="global", max_steps=a.fit_steps, quiet=False).params
     fit_s = time.perf_counter() - t0
     test = render_examples([a.scene], _ints(a.spp), _ints(a.seeds), size=size, ref_spp=ref_spp,
                            cache_dir=a.cache)
-    table = score(model, fitted.params, test)
+    table = score(model, fitted, test)
     os.makedirs(a.out, exist_ok=True)
     mid = [e for e in test if e.spp == sorted(table)[len(table) // 2]][0]
     caps = write_parameter_png(os.path.join(a.out, f"sigmas_{a.scene}_{mid.spp}spp.png"),
                                model, mid.frame)
     result = {"scene": a.scene, "seeds": _ints(a.seeds), "size": size, "ref_spp": ref_spp,
               "relmse": table, "fitted_params": {k: np.asarray(v).tolist()
-                                                 for k, v in fitted.params.items()},
+                                                 for k, v in fitted.items()},
               "fit_seconds": round(fit_s, 1), "train_meta": meta, "png_tiles": caps}
     if a.time_size:
         import tracer

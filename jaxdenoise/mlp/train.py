@@ -104,10 +104,10 @@ def make_batch(examples: Sequence[Example], feats: Sequence[jax.Array], rng: np.
         h, w = examples[i].frame.shape
         y, x = rng.integers(0, h - patch + 1), rng.integers(0, w - patch + 1)
         sl = (slice(y, y + patch), slice(x, x + patch))
-        crops.append(examples[i].frame)
+        crops.append(Frame(*[None if b is None else np.asarray(b)[sl]
+                             for b in examples[i].frame]))
         fs.append(feats[i][sl])
         rs.append(examples[i].reference[sl])
-        crops[-1] = Frame(*[None if b is None else np.asarray(b)[sl] for b in crops[-1]])
     frames = Frame(*[None if bufs[0] is None else jnp.stack(bufs) for bufs in zip(*crops)])
     return Batch(frames, jnp.stack(fs), jnp.asarray(np.stack(rs), jnp.float32))
 
@@ -149,14 +149,16 @@ def _compiled(iters: int, margin: int):
 
 def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence[Example], *,
           rounds: int = 30, iters: int = 4, batch: int = 8, patch: int = 32, margin: int = 6,
-          val_batches: int = 2, patience: int = 6, seed: int = 0,
+          val_batches: int = 2, patience: int = 6, seed: int = 0, diverged: float = 2.0,
           checkpoint: Optional[str] = None, quiet: bool = False) -> tuple[M.MLPModel, History]:
     """Train ``model``'s weights; returns the model with the best held-out weights.
 
     Each round runs ``iters`` L-BFGS iterations on a fresh mini-batch of ``batch`` patches.
     The held-out loss is the mean over ``val_batches`` fixed batches of patches of
     ``val_examples``; training stops after ``patience`` rounds without improvement.
-    ``checkpoint``: path of an ``.npz`` rewritten with the best model whenever it improves.
+    A round whose held-out loss exceeds ``diverged`` times the best is undone (training goes on
+    from the best weights). ``checkpoint``: an ``.npz`` rewritten with the best model whenever
+    it improves.
     """
     t0 = time.perf_counter()
     names, spp_feat = model.config.features, "spp" in model.config.features
@@ -182,6 +184,8 @@ def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence
                 if checkpoint:
                     M.save(checkpoint, model.replace(weights=weights),
                            {"round": r, "val_relmse": v})
+            elif not np.isfinite(v) or v > diverged * best[0]:
+                weights = best[1]  # one outlier batch threw the weights off: go back
             bar.update(1, loss=float(state.value), val=v, best=best[0])
             if r - hist.best_round >= patience:
                 break
@@ -214,15 +218,16 @@ def _parser():
     p.add_argument("--size", type=int, default=64, help="render width = height in pixels")
     p.add_argument("--ref-spp", type=int, default=1024, help="samples of the references")
     p.add_argument("--cache", default="out/mlp_data", help="EXR cache of renders ('' for none)")
-    p.add_argument("--rounds", type=int, default=30, help="mini-batch rounds at most")
+    p.add_argument("--rounds", type=int, default=40, help="mini-batch rounds at most")
     p.add_argument("--iters", type=int, default=4, help="L-BFGS iterations per mini-batch")
     p.add_argument("--batch", type=int, default=8, help="patches per mini-batch")
     p.add_argument("--patch", type=int, default=32, help="patch side in pixels")
     p.add_argument("--margin", type=int, default=6, help="patch border left out of the loss")
     p.add_argument("--val-batches", type=int, default=2, help="held-out batches of patches")
-    p.add_argument("--patience", type=int, default=6, help="early-stopping patience (rounds)")
+    p.add_argument("--patience", type=int, default=10, help="early-stopping patience (rounds)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialisation and patches")
     p.add_argument("--checkpoint", default="", help="checkpoint .npz (default: OUT.ckpt.npz)")
+    p.add_argument("--resume", default="", help="start from this model or checkpoint .npz")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -242,6 +247,8 @@ def main(argv=None) -> int:
     params = tuple(p for p in a.params.split(",") if p) or tuple(defaults)
     cfg = M.MLPConfig(a.method, names, params, tuple(_ints(a.hidden)))
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *stats, defaults)
+    if a.resume:  # continue from a checkpoint (its features, normalisation and weights)
+        model = M.load(a.resume)[0]
     ckpt = a.checkpoint or a.out.removesuffix(".npz") + ".ckpt.npz"
     model, hist = train(model, tr, va, rounds=a.rounds, iters=a.iters, batch=a.batch,
                         patch=a.patch, margin=a.margin, val_batches=a.val_batches,

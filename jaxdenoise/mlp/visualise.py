@@ -40,13 +40,13 @@ def parameter_tiles(model: M.MLPModel, frame: Frame, spp: Optional[float] = None
     return tiles, caps
 
 
-def write_parameter_png(path, model: M.MLPModel, frame: Frame, spp: Optional[float] = None,
-                        gap: int = 2) -> list[str]:
-    """Write the tiles side by side to ``path``; returns the captions (left to right)."""
+def write_parameter_png(path, model: M.MLPModel, frame: Frame, spp: Optional[float] = None
+                        ) -> list[str]:
+    """Write the labelled tiles (``jaxdenoise.compose``) to ``path``; returns the captions."""
+    from jaxdenoise.compose import compose
     from jaxdenoise.io import write_png
     tiles, caps = parameter_tiles(model, frame, spp)
-    h = tiles[0].shape[0]
-    sep = np.full((h, gap, 3), 255, np.uint8)
-    row = [t for tile in tiles for t in (tile, sep)][:-1]
-    write_png(path, np.concatenate(row, axis=1))
+    labels = [[c.split(": ")[0], c.split(": ")[1].split(" ")[0]] if ": " in c else [c]
+              for c in caps]
+    write_png(path, compose(list(zip(labels, tiles)), columns=3))
     return caps
