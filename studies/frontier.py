@@ -139,6 +139,32 @@ def _row(scene, spp, name, family, render_s, t, ref, metrics):
             "psnr_db": float(metrics.psnr(out, ref))}
 
 
+def smooth_times(rows):
+    """Replace load noise by models of the costs, in place; the measured times stay in
+    ``render_s`` and ``denoise_s``.
+
+    Render time is linear in spp, so ``render_model_s`` = a + b spp, least squares over the
+    scene's measured renders. A filter's cost does not depend on spp or on the image content,
+    so ``denoise_model_s`` is the median of the method's denoise times over every scene and spp
+    of the run (the image size is one). ``total_s`` is the sum of the two models."""
+    for scene in {r["scene"] for r in rows}:
+        pts = {r["spp"]: r["render_s"] for r in rows if r["scene"] == scene}
+        spp = np.array(sorted(pts), float)
+        a, b = np.linalg.lstsq(np.stack([np.ones_like(spp), spp], 1),
+                               np.array([pts[k] for k in sorted(pts)]), rcond=None)[0]
+        for r in rows:
+            if r["scene"] == scene:
+                r["render_model_s"] = float(max(a + b * r["spp"], 1e-6))
+    for m in {r["method"] for r in rows}:
+        med = float(np.median([r["denoise_s"] for r in rows if r["method"] == m]))
+        for r in rows:
+            if r["method"] == m:
+                r["denoise_model_s"] = med
+    for r in rows:
+        r["total_s"] = r["render_model_s"] + r["denoise_model_s"]
+    return rows
+
+
 def equal_time(rows, scene):
     """For budgets = the time of an unfiltered render of N spp: the best (spp, method)."""
     sub = [r for r in rows if r["scene"] == scene]
@@ -178,6 +204,59 @@ def plot(rows, scene, ax):
     return front
 
 
+COLUMNS = ["scene", "spp", "method", "family", "render_s", "denoise_s", "render_model_s",
+           "denoise_model_s", "total_s", "relmse", "psnr_db"]
+
+
+def _load(out):
+    import csv
+    with open(out / "frontier.csv") as fh:
+        rows = [{k: (v if k in ("scene", "method", "family") else
+                     int(v) if k == "spp" else float(v)) for k, v in r.items()}
+                for r in csv.DictReader(fh)]
+    with open(out / "frontier_compile.csv") as fh:
+        compile_rows = [{"method": r["method"], "compile_s": float(r["compile_s"])}
+                        for r in csv.DictReader(fh)]
+    old = (out / "frontier.md").read_text() if (out / "frontier.md").exists() else ""
+    fit_line = next((ln for ln in old.splitlines() if ln.startswith("Fitted a-trous:")), "")
+    return rows, compile_rows, fit_line
+
+
+def report(rep, rows, compile_rows, fit_line, scenes, out):
+    """Plots and tables of the measurements ``rows`` (after ``smooth_times``)."""
+    fig, axes = common.figure(1, len(scenes), figsize=(5.2 * len(scenes), 4.4), squeeze=False)
+    fronts = {}
+    for ax, s in zip(axes[0], scenes):
+        fronts[s] = plot(rows, s, ax)
+        f1, ax1 = common.figure(figsize=(6, 4.6))
+        plot(rows, s, ax1)
+        ax1.legend(fontsize=7)
+        common.save_figure(f1, out / f"frontier_{s}.png")
+    axes[0][0].legend(fontsize=7)
+    common.save_figure(fig, out / "frontier.png")
+    rep.text("Times: the cores are shared with other work, so single timings are noisy. The "
+             "plots and tables use models of the two costs (`smooth_times`): render time = "
+             "a + b spp fitted per scene over its measured renders, denoise time = the "
+             "method's median over every scene and spp of the run (a filter's cost does not "
+             "depend on either). The raw times are in the CSV (`render_s`, `denoise_s`).")
+    rep.image(out / "frontier.png", "time against relMSE, Pareto front")
+    rep.text("## Pareto fronts", "Configurations not beaten in both time and relMSE by another.")
+    rep.table([dict(r) for s in scenes for r in fronts[s]],
+              ["scene", "spp", "method", "render_model_s", "denoise_model_s", "total_s",
+               "relmse"], stem="frontier_pareto")
+    rep.text("## Equal time", "Budget = the time of an unfiltered render of N spp; best = the "
+             "(spp, method) of least relMSE within that budget; gain = unfiltered relMSE / best.")
+    rep.table([r for s in scenes for r in equal_time(rows, s)],
+              ["scene", "budget", "budget_s", "unfiltered_relmse", "best_spp", "best_method",
+               "best_relmse", "gain"], stem="frontier_equal_time")
+    rep.text("## Compile time (once per image size)")
+    rep.table(compile_rows, ["method", "compile_s"], stem="frontier_compile")
+    if fit_line:
+        rep.text(fit_line)
+    rep.text("## All measurements")
+    rep.table(rows, COLUMNS)
+
+
 def main(argv=None):
     p = common.parser(__doc__)
     p.add_argument("--scenes", nargs="+", default=list(SCENES))
@@ -190,6 +269,8 @@ def main(argv=None):
     p.add_argument("--fit-spp", type=int, default=4)
     p.add_argument("--fit-size", type=int, default=64, help="image side of the fit's renders")
     p.add_argument("--methods", nargs="+", default=None, help="only these methods (default: all)")
+    p.add_argument("--from-csv", action="store_true", help="measure nothing: rebuild the report "
+                   "and plots from OUT/frontier.csv and frontier_compile.csv of an earlier run")
     a = p.parse_args(argv)
     if a.quick:
         a.scenes, a.size, a.spp, a.ref_spp, a.repeats, a.fit_steps = \
@@ -205,40 +286,26 @@ def main(argv=None):
                  f"is {a.size}x{a.size} so that it finishes in minutes on 2 shared cores. "
                  f"Denoise time scales with the pixel count; `--size 256` / `--size 512` run the "
                  f"full sizes.")
-    rows, compile_rows, fit_report = run(a.scenes, a.size, a.spp, repeats=a.repeats,
-                                         ref_spp=a.ref_spp, cache=a.cache,
-                                         fit_steps=a.fit_steps, fit_spp=a.fit_spp,
-                                         fit_size=a.fit_size,
-                                         methods=a.methods)
-    fig, axes = common.figure(1, len(a.scenes), figsize=(5.2 * len(a.scenes), 4.4), squeeze=False)
-    fronts = {}
-    for ax, s in zip(axes[0], a.scenes):
-        fronts[s] = plot(rows, s, ax)
-        f1, ax1 = common.figure(figsize=(6, 4.6))
-        plot(rows, s, ax1)
-        ax1.legend(fontsize=7)
-        common.save_figure(f1, a.out / f"frontier_{s}.png")
-    axes[0][0].legend(fontsize=7)
-    common.save_figure(fig, a.out / "frontier.png")
-    rep.image(a.out / "frontier.png", "time against relMSE, Pareto front")
-    rep.text("## Pareto fronts", "Configurations not beaten in both time and relMSE by another.")
-    rep.table([dict(r) for s in a.scenes for r in fronts[s]],
-              ["scene", "spp", "method", "render_s", "denoise_s", "total_s", "relmse"],
-              stem="frontier_pareto")
-    rep.text("## Equal time", "Budget = the time of an unfiltered render of N spp; best = the "
-             "(spp, method) of least relMSE within that budget; gain = unfiltered relMSE / best.")
-    rep.table([r for s in a.scenes for r in equal_time(rows, s)],
-              ["scene", "budget", "budget_s", "unfiltered_relmse", "best_spp", "best_method",
-               "best_relmse", "gain"], stem="frontier_equal_time")
-    rep.text("## Compile time (once per image size)")
-    rep.table(compile_rows, ["method", "compile_s"], stem="frontier_compile")
-    if fit_report:
-        rep.text(f"Fitted a-trous: {fit_report['iterations']} LM iterations, train loss "
-                 f"{fit_report['initial_loss']:.4g} -> {fit_report['train_loss']:.4g}, "
-                 f"{fit_report['time_s']:.1f} s.")
-    rep.text("## All measurements")
-    rep.table(rows, ["scene", "spp", "method", "family", "render_s", "denoise_s", "total_s",
-                     "relmse", "psnr_db"])
+    if a.from_csv:
+        rows, compile_rows, fit_line = _load(a.out)
+        old = (a.out / "frontier.md").read_text().splitlines()
+        keep = ("- machine:", "- versions:", "- date:", "Command:")
+        for i, part in enumerate(rep.parts):
+            for ln in old:
+                if part.startswith(keep) and ln.startswith(part.split(":")[0] + ":"):
+                    rep.parts[i] = ln
+        rep.text("(Tables and plots rebuilt with `--from-csv` from the measurements of the run "
+                 "named above, the machine and date being those of that run.)")
+    else:
+        rows, compile_rows, fit_report = run(a.scenes, a.size, a.spp, repeats=a.repeats,
+                                             ref_spp=a.ref_spp, cache=a.cache,
+                                             fit_steps=a.fit_steps, fit_spp=a.fit_spp,
+                                             fit_size=a.fit_size, methods=a.methods)
+        fit_line = "" if not fit_report else (
+            f"Fitted a-trous: {fit_report['iterations']} LM iterations, train loss "
+            f"{fit_report['initial_loss']:.4g} -> {fit_report['train_loss']:.4g}, "
+            f"{fit_report['time_s']:.1f} s.")
+    report(rep, smooth_times(rows), compile_rows, fit_line, a.scenes, a.out)
     print(rep.write().read_text())
     return rows
 

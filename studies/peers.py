@@ -100,6 +100,9 @@ def ours(frame, names=None):
     from jaxdenoise.methods import METHODS
     try:
         import jaxdenoise.mlp  # noqa: F401  (registers "mlp" when a model ships)
+        from jaxdenoise.mlp.method import shipped_model
+        if "mlp" in METHODS:
+            shipped_model()  # load the weights outside any trace (the loader caches them)
     except Exception:  # a broken optional model must not stop the peers table
         pass
     return {n: jax.jit(lambda f, m=m: m.apply(f)) for n, m in METHODS.items()
