@@ -94,6 +94,8 @@ def main(argv=None):
                              "held_out_relmse": held,
                              "gain": (prev / held) if prev else float("nan"),
                              "fit_s": res.report["time_s"],
+                             "iterations": res.report["iterations"],
+                             "message": res.report["message"],
                              "params": " ".join(f"{k}={float(np.mean(v)):.3g}"
                                                 for k, v in res.params.items())})
                 prev = held
@@ -106,7 +108,7 @@ def main(argv=None):
                  f"up to *{best['added']}*; features that improved it by more than 2%: "
                  f"{', '.join(helped) or 'none'}.")
     rep.table(rows, ["scene", "added", "n_params", "train_relmse", "held_out_relmse", "gain",
-                     "fit_s", "params"])
+                     "fit_s", "iterations", "message", "params"])
     print(rep.write().read_text())
     return rows
 
