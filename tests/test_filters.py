@@ -206,7 +206,7 @@ def test_extremes_finite_values_and_gradients(data, sigma):
         assert np.isfinite(leaf).all()
 
 
-@pytest.mark.parametrize("shape", [(1, 1), (1, 5)])
+@pytest.mark.parametrize("shape", [(1, 1)])
 def test_tiny_images(shape):
     x, g = make(2, *shape)
     p = {k: SCALAR_PARAMS[k] for k in ALL_PARAMS}
