@@ -1,6 +1,6 @@
 """Numerical extremes: every classical method on stress inputs, against a float64 NumPy oracle.
 
-    nice -n 10 python -m studies.extremes [--size 16] [--quick]
+    nice -n 10 python -m studies.extremes [--quick]   (16x16 images; --quick: 8x8, 2 cases)
 
 For each case (sigmas 1e-6 and 1e6, HDR 1e4 and 1e6, fireflies, zero albedo, zero variance,
 1x1, 1xN and non-square images, float16 and float64 inputs, per-pixel parameter maps spanning
