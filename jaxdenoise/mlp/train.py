@@ -226,7 +226,7 @@ def _parser():
     p.add_argument("--val-batches", type=int, default=2, help="held-out batches of patches")
     p.add_argument("--patience", type=int, default=10, help="early-stopping patience (rounds)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialisation and patches")
-    p.add_argument("--checkpoint", default="", help="checkpoint .npz (default: OUT.ckpt.npz)")
+    p.add_argument("--checkpoint", default="", help="checkpoint .npz, removed at the end (default: out/NAME.ckpt.npz)")
     p.add_argument("--resume", default="", help="start from this model or checkpoint .npz")
     p.add_argument("--quiet", action="store_true")
     return p
@@ -249,7 +249,9 @@ def main(argv=None) -> int:
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *stats, defaults)
     if a.resume:  # continue from a checkpoint (its features, normalisation and weights)
         model = M.load(a.resume)[0]
-    ckpt = a.checkpoint or a.out.removesuffix(".npz") + ".ckpt.npz"
+    # not next to OUT: inside the package a stray checkpoint would ship as package data
+    ckpt = a.checkpoint or os.path.join("out", os.path.basename(a.out).removesuffix(".npz")
+                                        + ".ckpt.npz")
     model, hist = train(model, tr, va, rounds=a.rounds, iters=a.iters, batch=a.batch,
                         patch=a.patch, margin=a.margin, val_batches=a.val_batches,
                         patience=a.patience, seed=a.seed,
