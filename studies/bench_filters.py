@@ -156,14 +156,17 @@ def bench_opencv(size, radius, color, guide, repeats, out):
     out[f"opencv_jbf_r{radius}_{size}_mps"] = size * size / 1e6 / statistics.median(runs)
 
 
-def run(quick=False, repeats=3, sizes=None):
+def run(quick=False, repeats=3, sizes=None, radii=None, what=("jbf", "atrous", "svgf"),
+        partial=None):
+    """Every figure in one flat dict; ``partial``: a path rewritten after each configuration
+    (so that a long run interrupted still leaves what it measured)."""
     sizes = sizes or ((512,) if quick else (512, 1024))
-    radii = (2, 10) if quick else (2, 5, 10)
+    radii = radii or ((2, 10) if quick else (2, 5, 10))
     out = {"xla_flags": os.environ.get("XLA_FLAGS", ""), "cpu_count": os.cpu_count(),
            "jax_version": jax.__version__, "repeats": repeats}
     params = {k: jnp.float32(v) for k, v in JBF_PARAMS.items()}
-    configs = [(s, r) for s in sizes for r in radii] + [(s, "atrous") for s in sizes] + \
-              [(s, "svgf") for s in sizes]
+    configs = ([(s, r) for s in sizes for r in radii] if "jbf" in what else []) + \
+              [(s, w) for w in ("atrous", "svgf") if w in what for s in sizes]
     with Progress(len(configs), "bench_filters") as bar:
         for size, what in configs:
             color, guides, var = scene(size)
@@ -186,7 +189,9 @@ def run(quick=False, repeats=3, sizes=None):
                 fn = lambda x, p, v, g=guides: F.svgf_spatial(x, v, g, p, levels=5, scan=SCAN)
                 bench_config("svgf5", size, fn, (color, sp, var), repeats, out)
             bar.update(1, config=f"{what}@{size}")
-    for s in sizes if 10 in radii else ():
+            if partial:
+                Path(partial).write_text(json.dumps(out, indent=1, sort_keys=True))
+    for s in sizes if {2, 10} <= set(radii) and "jbf" in what else ():
         out[f"jbf_r10_over_r2_{s}_grad_peak"] = (out[f"jbf_r10_{s}_grad_peak_mib"]
                                                  / out[f"jbf_r2_{s}_grad_peak_mib"])
     return out
@@ -213,6 +218,8 @@ def report(out):
     lines += ["", "## Targets (issue 3)", "", "| target | value | goal | met |", "|---|---|---|---|"]
     for key, op, goal, label in TARGETS:
         v = out.get(key, float("nan"))
+        if v != v:
+            continue
         met = (v >= goal) if op == ">=" else (v <= goal)
         lines.append(f"| {label} (`{key}`) | {v:.3g} | {op} {goal} | {'yes' if met else 'no'} |")
     return "\n".join(lines) + "\n"
@@ -227,13 +234,16 @@ def main(argv=None):
     ap.add_argument("--scan", action="store_true",
                     help="measure the scanned forward pass (the library default) instead")
     ap.add_argument("--sizes", type=int, nargs="+", help="override the image sizes")
+    ap.add_argument("--radii", type=int, nargs="+", help="override the joint bilateral radii")
+    ap.add_argument("--only", nargs="+", choices=("jbf", "atrous", "svgf"),
+                    default=("jbf", "atrous", "svgf"), help="which filters to measure")
     ap.add_argument("--no-vector-flag", action="store_true",
                     help=f"do not set XLA_FLAGS={VECTOR_FLAG} (must be decided before JAX loads)")
     args = ap.parse_args(argv)
     global SCAN
     SCAN = args.scan
     out = run(quick=args.quick, repeats=args.repeats or (2 if args.quick else 3),
-              sizes=args.sizes)
+              sizes=args.sizes, radii=args.radii, what=tuple(args.only), partial=args.json)
     out["scan"] = SCAN
     text = report(out)
     print(text)
