@@ -224,6 +224,7 @@ def _build(apply, param, loss, solver, tol):
 
 
 _TOKENS = itertools.count()
+MAX_JACOBIAN_PARAMS = 1024
 
 
 def fit(method, frames, references, *, params0: dict | None = None,
@@ -261,6 +262,9 @@ def fit(method, frames, references, *, params0: dict | None = None,
     z = param.init(start)
     if param.size == 0:  # nothing free (e.g. every guide switched off): score, do not solve
         max_steps, solver = 0, "lbfgs"
+    if form_of(solver) == "residual" and param.size > MAX_JACOBIAN_PARAMS:
+        raise ValueError(f"{param.size} parameters: residual solvers materialise the Jacobian "
+                         f"(at most {MAX_JACOBIAN_PARAMS}); use lbfgs or optx_bfgs, or fewer tiles")
     prob, stepper = _build(apply, param, loss, solver, tol)
     objective = prob.objective
 
