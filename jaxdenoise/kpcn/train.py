@@ -11,7 +11,13 @@ Optimiser: Adam (Kingma and Ba 2015, Algorithm 1), written out in ``adam_step``.
 The shipped model ``jaxdenoise/models/kpcn.npz`` was trained by::
 
     nice -n 10 python -m jaxdenoise.kpcn.data --scenes 0-55
-    nice -n 10 python -m jaxdenoise.kpcn.train --minutes 40
+    nice -n 10 python -m jaxdenoise.kpcn.train --minutes 48 --refresh-every 300 --lr 5e-4 \
+        --patience 15 --out out/kpcn_logs/kpcn_48min.npz
+    nice -n 10 python -m jaxdenoise.kpcn.train --init out/kpcn_logs/kpcn_48min.npz \
+        --minutes 11 --lr 3e-4 --patience 15 --seed 1 --out jaxdenoise/models/kpcn.npz
+
+(the first run started while the data were still rendering and took them in every 300
+steps; 48 + 11 minutes on 2 cores shared with other jobs, 1700 + 1082 Adam steps).
 """
 
 from __future__ import annotations
