@@ -156,7 +156,7 @@ def bench_opencv(size, radius, color, guide, repeats, out):
     out[f"opencv_jbf_r{radius}_{size}_mps"] = size * size / 1e6 / statistics.median(runs)
 
 
-def run(quick=False, repeats=3, sizes=None, radii=None, what=("jbf", "atrous", "svgf"),
+def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "atrous", "svgf"),
         partial=None):
     """Every figure in one flat dict; ``partial``: a path rewritten after each configuration
     (so that a long run interrupted still leaves what it measured)."""
@@ -165,8 +165,8 @@ def run(quick=False, repeats=3, sizes=None, radii=None, what=("jbf", "atrous", "
     out = {"xla_flags": os.environ.get("XLA_FLAGS", ""), "cpu_count": os.cpu_count(),
            "jax_version": jax.__version__, "repeats": repeats}
     params = {k: jnp.float32(v) for k, v in JBF_PARAMS.items()}
-    configs = ([(s, r) for s in sizes for r in radii] if "jbf" in what else []) + \
-              [(s, w) for w in ("atrous", "svgf") if w in what for s in sizes]
+    configs = ([(s, r) for s in sizes for r in radii] if "jbf" in kinds else []) + \
+              [(s, w) for w in ("atrous", "svgf") if w in kinds for s in sizes]
     with Progress(len(configs), "bench_filters") as bar:
         for size, what in configs:
             color, guides, var = scene(size)
@@ -191,7 +191,7 @@ def run(quick=False, repeats=3, sizes=None, radii=None, what=("jbf", "atrous", "
             bar.update(1, config=f"{what}@{size}")
             if partial:
                 Path(partial).write_text(json.dumps(out, indent=1, sort_keys=True))
-    for s in sizes if {2, 10} <= set(radii) and "jbf" in what else ():
+    for s in sizes if {2, 10} <= set(radii) and "jbf" in kinds else ():
         out[f"jbf_r10_over_r2_{s}_grad_peak"] = (out[f"jbf_r10_{s}_grad_peak_mib"]
                                                  / out[f"jbf_r2_{s}_grad_peak_mib"])
     return out
@@ -243,7 +243,7 @@ def main(argv=None):
     global SCAN
     SCAN = args.scan
     out = run(quick=args.quick, repeats=args.repeats or (2 if args.quick else 3),
-              sizes=args.sizes, radii=args.radii, what=tuple(args.only), partial=args.json)
+              sizes=args.sizes, radii=args.radii, kinds=tuple(args.only), partial=args.json)
     out["scan"] = SCAN
     text = report(out)
     print(text)
