@@ -29,8 +29,10 @@ __all__ = ["main", "CliError", "available_methods", "choose_method", "load_metho
 #   cornell   .0115 / .0161 / .035 / .0117 / .031
 #   whiteroom .0439 / .0469 / .078 / .107  / .109
 #   thin      .0387 / .0362 / .040 / .041  / .035
-# SVGF is best or close everywhere, the MLP a close second (and ~10x slower).
-PREFERENCE = ("svgf_spatial", "mlp", "kpcn", "atrous", "joint_bilateral", "bilateral", "gaussian")
+# SVGF is best or close everywhere, the MLP a close second (and ~10x slower). The shipped KPCN
+# is undertrained: at 4 spp, 128x128 (`python -m jaxdenoise.kpcn.evaluate`) its relMSE is
+# .0229 / .0297 / .0229 against the best classical .0054 / .0260 / .0222, so it comes last.
+PREFERENCE = ("svgf_spatial", "mlp", "atrous", "joint_bilateral", "bilateral", "kpcn", "gaussian")
 
 
 class CliError(Exception):

@@ -195,12 +195,14 @@ def test_save_load_round_trip_is_identical(overfit, tmp_path):
 
 
 def test_shipped_model_is_registered_and_denoises(render_small):
-    from jaxdenoise.mlp.method import SHIPPED
+    from jaxdenoise.mlp.method import SHIPPED, shipped_model
     assert SHIPPED.exists(), "the pretrained model must ship inside the package"
     method = methods.get_method("mlp")
     frame = render_small("cornell", spp=2, seed=0, size=(16, 16)).frame
     assert set(method.needs) <= set(frame.present()) and method.default_params() == {}
+    shipped_model.cache_clear()  # first load inside a jit trace must not cache tracers
     out = np.asarray(jax.jit(method.apply)(frame, {}))
     assert out.shape == (16, 16, 3) and np.isfinite(out).all()
+    np.testing.assert_allclose(np.asarray(method.apply(frame, {})), out, rtol=1e-5, atol=1e-6)
     with pytest.raises(FrameError, match="normal"):
         method.apply(frame._replace(normal=None), {})

@@ -11,6 +11,8 @@ import functools
 import importlib.resources
 from pathlib import Path
 
+import jax
+
 from jaxdenoise.mlp import model as M
 
 __all__ = ["SHIPPED", "shipped_model", "make_method", "register_shipped"]
@@ -20,8 +22,12 @@ SHIPPED = Path(str(importlib.resources.files("jaxdenoise") / "models" / "mlp.npz
 
 @functools.lru_cache(maxsize=None)
 def shipped_model() -> M.MLPModel:
-    """The pretrained model that ships with the package (loaded once)."""
-    return M.load(SHIPPED)[0]
+    """The pretrained model that ships with the package (loaded once).
+
+    The first call may come from inside a ``jax.jit`` trace (``Method.apply``); loading
+    eagerly keeps tracers out of the cache."""
+    with jax.ensure_compile_time_eval():
+        return M.load(SHIPPED)[0]
 
 
 def _needs(config: M.MLPConfig) -> tuple[str, ...]:
