@@ -282,3 +282,17 @@ def test_unrolled_forward_matches_reference(data):
     grad_scan = jax.grad(lambda x: jnp.sum(F.atrous(x, g, ap, levels=2,
                                                     factors=("color", "normal", "depth")) ** 2))
     np.testing.assert_allclose(jax.jit(grad)(x), jax.jit(grad_scan)(x), rtol=1e-4, atol=1e-6)
+
+
+def test_half_precision_input_is_filtered_in_float32():
+    """float16 buffers (an EXR's HALF channels) are promoted, not a dtype error in the tap loop;
+    values above float16's range in the weights stay finite."""
+    rng = np.random.default_rng(5)
+    img = (rng.random((6, 5, 3)) * 6e4).astype(np.float16)
+    nrm = np.tile(np.array([0, 0, 1], np.float16), (6, 5, 1))
+    params = {"sigma_s": 1.0, "sigma_color": 0.5, "sigma_n": 64.0}
+    out = F.joint_bilateral(img, {"normal": nrm}, params, radius=1)
+    want = F.joint_bilateral(img.astype(np.float32), {"normal": nrm.astype(np.float32)}, params,
+                             radius=1)
+    assert out.dtype == jnp.float32 and np.isfinite(np.asarray(out)).all()
+    np.testing.assert_allclose(np.asarray(out), np.asarray(want), rtol=1e-6)

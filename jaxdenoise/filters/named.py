@@ -46,7 +46,11 @@ def b3_taps(level: int) -> tuple[Tap, ...]:
 
 
 def _planes(a, name, hw=None):
+    """(H, W, C) -> (C, H, W); half-precision floats are promoted to float32, since the
+    weights' exponentials and normalisers need its range (float16 overflows above 65504)."""
     a = jnp.asarray(a)
+    if jnp.issubdtype(a.dtype, jnp.floating) and jnp.finfo(a.dtype).bits < 32:
+        a = a.astype(jnp.float32)
     if a.ndim != 3:
         raise FilterError(f"{name} must be (H, W, C), got shape {a.shape}")
     if hw is not None and a.shape[:2] != hw:
