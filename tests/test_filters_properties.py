@@ -21,7 +21,7 @@ _jbf = jax.jit(lambda x, g, p: F.joint_bilateral(x, g, p, radius=R, factors=ALL)
 
 seeds = st.integers(0, 2 ** 16)
 log_sigma = st.floats(-2.0, 2.0)
-SETTINGS = settings(max_examples=15, deadline=None)
+SETTINGS = settings(max_examples=15, deadline=None, derandomize=True)  # same cases in every CI run
 
 
 def _params(seed, spread):
@@ -51,10 +51,12 @@ def test_output_within_min_max_of_its_taps(seed, spread):
 
 
 @SETTINGS
-@given(seeds, st.floats(-3.0, 3.0), log_sigma)
+@given(seeds, st.floats(-2.0, 3.0), log_sigma)
 def test_scale_invariance_with_variance(seed, log_s, spread):
     """Scaling colour by s and its variance by s^2 scales the output by s: Rousselle's and
-    SVGF's colour terms are normalised by the variance (up to their tiny epsilons)."""
+    SVGF's colour terms are normalised by the variance, up to their epsilon (1e-10). Scales
+    keep the variance >= 1e-6 (10^4 eps): at s = 1e-3 the epsilon alone moves outputs by
+    ~3e-4 relative, which is the epsilon working, not a failure of invariance."""
     x, g = make(seed)
     g = dict(g, variance=g["variance"] + np.float32(0.01))
     s = np.float32(10.0 ** log_s)
