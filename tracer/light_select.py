@@ -18,7 +18,7 @@ import numpy as np
 __all__ = ["LightSet", "luminance", "STRATEGIES"]
 
 STRATEGIES = ("uniform", "area", "power")
-_LUM = np.array([0.2126, 0.7152, 0.0722])
+REC709_Y = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 
 
 def _alias_table(pmf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -41,7 +41,7 @@ def _alias_table(pmf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def luminance(rgb: np.ndarray) -> np.ndarray:
     """Rec. 709 luminance of (..., 3) linear RGB -> (...)."""
-    return np.asarray(rgb) @ _LUM
+    return np.asarray(rgb) @ REC709_Y
 
 
 class LightSet:

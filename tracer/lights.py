@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .light_select import luminance
 from .sampling import dot, uniform_triangle
 
 
@@ -37,7 +38,7 @@ def build_lights(tris: np.ndarray, normals: np.ndarray, area: np.ndarray,
     idx = np.nonzero(emission.max(axis=1) > 0)[0]
     if idx.size == 0:
         raise ValueError("scene has no emissive triangle")
-    lum = emission[idx] @ np.array([0.2126, 0.7152, 0.0722])
+    lum = luminance(emission[idx])
     power = area[idx] * np.maximum(lum, 1e-12)
     p = power / power.sum()
     pdf_area = np.zeros(len(tris), np.float32)

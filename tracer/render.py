@@ -20,13 +20,13 @@ from jaxdenoise.frame import CHANNELS, Frame
 from jaxdenoise.progress import Progress
 
 from .integrator import MISS_DEPTH, trace
+from .light_select import REC709_Y
 from .rng import frame_seed
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .scene import Scene
 from .scenes import get_scene, scene_names
 
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709 Y
 BATCH_PATHS = 1 << 14  # 16K paths: arrays stay in cache (25% faster than 64K here)
 MAX_SPP = 1 << 20
 MAX_PIXELS = 1 << 24
@@ -76,7 +76,7 @@ class _Stats:
         sl = slice(p0, p0 + count)
         for k, s in self.sums.items():
             s[:, sl] += values[k].reshape(len(s), m, count).sum(axis=1)
-        lum = LUMINANCE.astype(np.float64)
+        lum = REC709_Y
         d = lum @ values["direct"]
         i = lum @ values["indirect"]
         y = np.stack([d + i, d, i]).reshape(3, m, count)
