@@ -37,6 +37,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="light sampling at the first vertex: uniform or power selection (NEE "
                    "with MIS), ris (32 candidates, resampled) or restir (ReSTIR DI, reservoirs "
                    "reused across pixels and across the frames of --frames) (default power)")
+    r.add_argument("--jitter", action="store_true",
+                   help="offset frame k's camera by the sub-pixel Halton (2, 3) jitter of index "
+                   "k + 1, centred, for temporal anti-aliasing; written to the header as "
+                   "jitter_x, jitter_y (pixels); motion vectors stay un-jittered (default off)")
     r.add_argument("--out", "-o", required=True, help="output .exr path")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
     sub.add_parser("scenes", help="list the built-in scenes")
@@ -71,7 +75,8 @@ def main(argv=None) -> int:
     for i, path in enumerate(outputs):
         r = render(args.scene, spp=args.spp, seed=args.seed, width=args.width,
                    height=args.height, max_depth=args.max_depth, rr_depth=args.rr_depth,
-                   frame=args.frame + i, quiet=args.quiet, lights=args.lights, restir=restir)
+                   frame=args.frame + i, quiet=args.quiet, lights=args.lights, restir=restir,
+                   jitter=args.jitter)
         r.write(path)
         if not args.quiet:
             print(f"wrote {path} ({args.width}x{args.height}, {args.spp} spp, "

@@ -153,22 +153,23 @@ def uniform_lights(lights):
 
 def first_vertex_direct(scene: Scene, frame: int, *, spp: int, seed: int, width: int,
                         height: int, strategy: str, ris_m: int = 32,
-                        restir: Optional[rs.ReSTIR] = None) -> np.ndarray:
+                        restir: Optional[rs.ReSTIR] = None, jitter: bool = False) -> np.ndarray:
     """Direct light reflected at the first vertex of every path of a frame, (spp, H*W, 3).
 
     Path (pixel, sample) here is the integrator's path (pixel, sample): same key, same jitter,
     same first hit. For "restir" the spp samples of a pixel are its ``spp`` reservoir chains
     and ``restir`` (shape (H, W), ``spp`` chains) carries the reservoirs to the next frame;
     temporal reuse reprojects each path's first hit into the previous frame's camera.
+    ``jitter``: the cameras carry their frames' sub-pixel jitter (as ``render(jitter=True)``).
     """
     npix = width * height
     pix = np.tile(np.arange(npix), spp)
     smp = np.repeat(np.arange(spp), npix)
-    cam = scene.camera(frame)
+    cam = scene.camera(frame, jitter)
     pts, _, _ = gbuffer(scene, cam, pix, smp, seed=seed, width=width, height=height)
     motion = None
     if strategy == "restir" and frame > 0:
-        prev = scene.camera(frame - 1).project(pts.p, width, height)
+        prev = scene.camera(frame - 1, jitter).project(pts.p, width, height)
         centre = np.stack([pix % width + 0.5, pix // width + 0.5], axis=1)
         motion = prev - centre
     out = direct_light(scene, pts, pix, smp, strategy=strategy, seed=seed, frame=frame,

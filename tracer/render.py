@@ -35,11 +35,14 @@ MAX_PIXELS = 1 << 24
 @dataclasses.dataclass
 class Render:
     """A rendered frame: ``frame`` (Frame of float32 HWC arrays, objectid uint32), ``header``
-    (EXR attributes) and ``stats`` (timings: seconds, embree_seconds, samples_per_s)."""
+    (EXR attributes) and ``stats`` (timings: seconds, embree_seconds, samples_per_s);
+    ``jitter``: the camera's sub-pixel offset (jx, jy) in pixels, (0, 0) when off: pixel (i, j)
+    covers [i + jx, i + 1 + jx) x [j + jy, j + 1 + jy) of the un-jittered image."""
 
     frame: Frame
     header: dict
     stats: dict
+    jitter: tuple[float, float] = (0.0, 0.0)
 
     def channels(self) -> dict[str, np.ndarray]:
         """EXR channel name (DESIGN.md) -> (H, W) array."""
@@ -149,7 +152,7 @@ def check_writable(path) -> None:
 
 def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
            rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2,
-           lights: str = "power", ris_m: int = 32, restir=None) -> Render:
+           lights: str = "power", ris_m: int = 32, restir=None, jitter: bool = False) -> Render:
     """Render ``scene`` (a built-in name or a Scene) at ``spp`` samples per pixel.
 
     ``lights`` is the light-sampling strategy of the first vertex (``tracer.many_lights``):
@@ -157,14 +160,21 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     candidates) or "restir" (ReSTIR DI; ``restir``, a ``tracer.restir.ReSTIR`` for (height,
     width) and spp chains, carries reservoirs across the frames of a sequence).
 
+    ``jitter``: offset every sample of frame k by the sub-pixel jitter ``halton_jitter(k)``
+    (Halton 2, 3, centred on 0, in pixels; ``tracer.camera``), for temporal anti-aliasing; it is
+    in ``Render.jitter`` and the header (``jitter_x``, ``jitter_y``). Off by default.
+
     Returns a Render whose frame holds every AOV of DESIGN.md; ``motion`` is the offset to the
-    previous frame of the scene's camera path (zero for frame 0).
+    previous frame of the scene's camera path (zero for frame 0), always of the un-jittered
+    cameras (Karis 2014: reprojection uses un-jittered motion).
     """
     validate_args(scene, spp, width, height, max_depth, rr_depth, frame, seed)
+    if not isinstance(jitter, (bool, np.bool_)):
+        raise ValueError(f"jitter must be True or False, got {jitter!r}")
     if lights not in LIGHT_STRATEGIES:
         raise ValueError(f"unknown lights {lights!r}; known: {', '.join(LIGHT_STRATEGIES)}")
     sc = scene if isinstance(scene, Scene) else get_scene(scene)
-    cam = sc.camera(frame)
+    cam = sc.camera(frame, jitter)
     stream = frame_seed(seed, frame)  # independent noise in every frame of a sequence
     npix = width * height
     batches = _batches(npix, spp)
@@ -178,7 +188,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
         if lights == "restir" and restir is None:
             restir = new_restir(width, height, spp)
         direct0 = first_vertex_direct(sc, frame, spp=spp, seed=stream, width=width, height=height,
-                                      strategy=lights, ris_m=ris_m, restir=restir)
+                                      strategy=lights, ris_m=ris_m, restir=restir, jitter=jitter)
 
     with Progress(len(batches), f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
         def pipeline(k: int) -> None:
@@ -203,7 +213,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     for s in stats[1:]:
         total.absorb(s)
 
-    img = _frame(sc, total, width, height, spp, frame)
+    img = _frame(sc, total, width, height, spp, frame, cam)
     header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
               "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights,
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
@@ -212,14 +222,18 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
               "diffuse_roughness": 1.0, "objectid_names": ",".join(sc.object_names),
               "variance": "of the pixel mean of luminance Y (Rec. 709); 0 when spp = 1",
               "objectid_motion": "from one ray through the pixel centre",
+              "jitter": "halton(2,3) of frame + 1, centred" if jitter else "none",
+              "jitter_convention": "pixel (i, j) covers [i + jitter_x, i + 1 + jitter_x) x "
+                                   "[j + jitter_y, j + 1 + jitter_y) of the un-jittered image; "
+                                   "motion is of the un-jittered cameras",
               **cam.header()}
     run_stats = {"seconds": seconds, "embree_seconds": sum(embree_s),
                  "embree_share": sum(embree_s) / max(seconds * threads, 1e-12),
                  "samples_per_s": npix * spp / max(seconds, 1e-12)}
-    return Render(img, header, run_stats)
+    return Render(img, header, run_stats, tuple(cam.jitter))
 
 
-def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int) -> Frame:
+def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int, cam) -> Frame:
     """Turn accumulated sums into the HWC Frame (plus the pixel-centre objectid/motion pass)."""
     hw = lambda a: np.ascontiguousarray(a.reshape(height, width, -1), dtype=np.float32)  # noqa
     s = {k: v.T for k, v in total.sums.items()}  # (npix, C)
@@ -227,7 +241,7 @@ def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int) -> 
     nrm = s["normal"]
     nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
     var = (total.m2 / max(spp - 1, 1) / spp if spp > 1 else np.zeros_like(total.m2)).T
-    objectid, motion = _centre_pass(sc, width, height, frame)
+    objectid, motion = _centre_pass(sc, width, height, frame, cam)
     return Frame(color=direct + indirect, albedo=hw(s["albedo"] / spp), normal=hw(nrm),
                  depth=hw(s["depth"] / spp), variance=hw(var[:, 0]), direct=direct,
                  indirect=indirect, direct_variance=hw(var[:, 1]),
@@ -235,13 +249,13 @@ def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int) -> 
                  roughness=hw(s["roughness"] / spp))
 
 
-def _centre_pass(sc, width: int, height: int, frame: int):
+def _centre_pass(sc, width: int, height: int, frame: int, cam):
     """objectid (H, W, 1) uint32 and motion (H, W, 2) from rays through the pixel centres.
 
-    Motion is where the centre ray's first hit (or, for a miss, the point MISS_DEPTH along it)
-    projects in the previous frame's camera, minus the pixel centre; zero for frame 0.
+    objectid: centre rays of ``cam`` (jittered, like the samples). Motion: of the un-jittered
+    cameras, where the un-jittered centre ray's first hit (or, for a miss, the point MISS_DEPTH
+    along it) projects in the previous frame's camera, minus the pixel centre; zero for frame 0.
     """
-    cam = sc.camera(frame)
     y, x = np.divmod(np.arange(width * height), width)
     o, d = cam.rays(x + 0.5, y + 0.5, width, height)
     hit = sc.embree().run(o, d, output=1)
@@ -249,6 +263,10 @@ def _centre_pass(sc, width: int, height: int, frame: int):
     objectid = np.where(tri >= 0, sc.object_id[np.maximum(tri, 0)], 0).astype(np.uint32)
     motion = np.zeros((width * height, 2), np.float32)
     if frame > 0:
+        if cam != sc.camera(frame):
+            o, d = sc.camera(frame).rays(x + 0.5, y + 0.5, width, height)
+            hit = sc.embree().run(o, d, output=1)
+            tri = hit["primID"]
         t = np.where(tri >= 0, hit["tfar"], MISS_DEPTH)
         p = o + t[:, None] * d
         prev = sc.camera(frame - 1).project(p.astype(np.float64), width, height)
@@ -257,7 +275,8 @@ def _centre_pass(sc, width: int, height: int, frame: int):
 
 
 def render_sequence(scene: str, *, frames: int, first: int = 0, **kwargs) -> list[Render]:
-    """Frames first .. first + frames - 1 of the scene's camera path (motion vectors filled)."""
+    """Frames first .. first + frames - 1 of the scene's camera path (motion vectors filled);
+    ``kwargs`` go to ``render`` (``jitter=True``: frame k gets ``halton_jitter(k)``)."""
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     if kwargs.get("lights") == "restir" and kwargs.get("restir") is None:  # one state for all

@@ -144,8 +144,11 @@ class Scene:
     has_glossy: bool
     has_texture: bool
 
-    def camera(self, frame: int = 0) -> Camera:
-        return self.camera_path(frame)
+    def camera(self, frame: int = 0, jitter: bool = False) -> Camera:
+        """The camera of frame ``frame`` of the path; ``jitter``: with that frame's sub-pixel
+        jitter (``camera.halton_jitter``) for temporal anti-aliasing."""
+        cam = self.camera_path(frame)
+        return cam.jittered(frame) if jitter else cam
 
     def second_colour(self, tri: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Indices into tri (n,) of hits at world (x, z) that get the checker's second colour."""
