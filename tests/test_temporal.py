@@ -172,11 +172,31 @@ def test_taa_clipping_rejects_stale_history():
     after = [Frame(color=np.full((H, W, 3), 1.0, np.float32),
                    motion=np.zeros((H, W, 2), np.float32))] * 4
     errs = {}
-    for clip in ("none", "minmax", "variance"):
-        cfg = SequenceConfig(None, TAAConfig(clip=clip))
-        errs[clip] = abs(filter_sequence(before + after, None, cfg)["color"][4, 0, 0, 0] - 1.0)
-    assert errs["none"] > 0.2
-    assert errs["minmax"] < 1e-5 and errs["variance"] < 1e-5
+    for clip, space in (("none", "rgb"), ("minmax", "rgb"), ("variance", "rgb"),
+                        ("variance", "ycocg")):
+        cfg = SequenceConfig(None, TAAConfig(clip=clip, color_space=space))
+        errs[clip, space] = abs(filter_sequence(before + after, None, cfg)["color"][4, 0, 0, 0] - 1.0)
+    assert errs["none", "rgb"] > 0.2
+    assert max(errs["minmax", "rgb"], errs["variance", "rgb"], errs["variance", "ycocg"]) < 1e-5
+
+
+def test_ycocg_clip_box_is_tighter_for_correlated_colours():
+    """A neighbourhood whose colours vary only in brightness (a grey ramp): its YCoCg box is
+    flat in chroma, so a history of another hue is clipped onto the grey axis; the RGB box of
+    the same neighbourhood lets part of the hue through."""
+    from jaxdenoise.temporal.taa import _from_space, _to_space, neighbourhood_stats
+
+    ramp = jnp.linspace(0.2, 0.8, 9).reshape(3, 3, 1) * jnp.ones((1, 1, 3))
+    hist = jnp.full((3, 3, 3), 0.5).at[..., 0].set(0.7)  # reddish
+    out = {}
+    for space in ("rgb", "ycocg"):
+        x, hsp = _to_space(ramp, space), _to_space(hist, space)
+        mean, _, lo, hi = neighbourhood_stats(x)
+        out[space] = np.asarray(_from_space(clip_to_box(hsp, mean, lo, hi), space))[1, 1]
+    np.testing.assert_allclose(np.asarray(_from_space(_to_space(hist, "ycocg"), "ycocg")), hist,
+                               atol=1e-6)
+    chroma = {k: np.ptp(v) for k, v in out.items()}  # 0 on the grey axis
+    assert chroma["ycocg"] < 1e-6 < 0.05 < chroma["rgb"]
 
 
 # --- errors, gradients, degenerate sizes --------------------------------------------------

@@ -7,7 +7,9 @@ history is first clipped towards the current 3x3 neighbourhood, which rejects st
 (ghosting) at the price of some flicker: either the min/max box (Karis 2014, "clip" towards the
 box centre rather than clamp per channel) or the variance box ``mean +- gamma * std`` (Salvi
 2016). Clipping and blending happen on Reinhard-weighted colour ``x / (1 + lum(x))`` (Karis
-2014), so one HDR firefly does not dominate the average. The history is fetched with a
+2014), so one HDR firefly does not dominate the average, and optionally in YCoCg (Karis 2014;
+Salvi 2016): its axes separate luma from chroma, so the box hugs the neighbourhood's colours
+more tightly than an RGB box aligned with no particular direction of the colour distribution. The history is fetched with a
 Catmull-Rom filter (or bilinear taps) at the reprojected position. An unsharp mask on the output
 (against the neighbourhood mean) is available and off by default.
 """
@@ -26,6 +28,9 @@ __all__ = ["TAAConfig", "TAAState", "taa_init", "taa_step", "taa_default_params"
            "neighbourhood_stats", "clip_to_box"]
 
 _LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)
+# RGB -> YCoCg (Malvar and Sullivan 2003), rows Y, Co, Cg, and its exact inverse
+_YCOCG = jnp.array([[0.25, 0.5, 0.25], [0.5, 0.0, -0.5], [-0.25, 0.5, -0.25]], jnp.float32)
+_YCOCG_INV = jnp.array([[1.0, 1.0, -1.0], [1.0, 0.0, 1.0], [1.0, -1.0, -1.0]], jnp.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +43,8 @@ class TAAConfig:
     history_cap: cap of the history length (so that alpha = max(alpha, 1/h) stays defined).
     history_filter: "catmull-rom" (sharper, Karis 2014) or "bilinear" fetch of the history;
       validity and history length come from the bilinear reprojection either way.
+    color_space: "rgb" or "ycocg", the space of the neighbourhood box and the clip (the blend
+      is linear, so its space does not matter).
     reproject: consistency tests of the reprojection.
     """
 
@@ -46,6 +53,7 @@ class TAAConfig:
     sharpen: bool = False
     history_cap: float = 64.0
     history_filter: str = "catmull-rom"
+    color_space: str = "rgb"
     reproject: ReprojectConfig = ReprojectConfig()
 
     def __post_init__(self):
@@ -54,6 +62,8 @@ class TAAConfig:
         if self.history_filter not in ("catmull-rom", "bilinear"):
             raise ValueError(f"history_filter must be 'catmull-rom' or 'bilinear', "
                              f"got {self.history_filter!r}")
+        if self.color_space not in ("rgb", "ycocg"):
+            raise ValueError(f"color_space must be 'rgb' or 'ycocg', got {self.color_space!r}")
 
 
 class TAAState(NamedTuple):
@@ -120,6 +130,14 @@ def _from_blend(x, on):
     return x / (1.0 - lum)[..., None]
 
 
+def _to_space(x, space):
+    return x @ _YCOCG.T if space == "ycocg" else x
+
+
+def _from_space(x, space):
+    return x @ _YCOCG_INV.T if space == "ycocg" else x
+
+
 def taa_step(state: TAAState, color: jax.Array, geom: Geometry, motion: jax.Array,
              params: dict, cfg: TAAConfig = TAAConfig()):
     """One TAA frame.
@@ -141,7 +159,9 @@ def taa_step(state: TAAState, color: jax.Array, geom: Geometry, motion: jax.Arra
         hist = jnp.where(rep.valid[..., None],
                          resample_catmull_rom(state.color, motion, hist, state.geom, geom,
                                               cfg.reproject), hist)
-    hist = _to_blend(hist, cfg.tonemap)
+    cs = cfg.color_space
+    cur = _to_space(cur, cs)
+    hist = _to_space(_to_blend(hist, cfg.tonemap), cs)
     mean, std, lo, hi = neighbourhood_stats(cur)
     if cfg.clip == "minmax":
         hist = clip_to_box(hist, mean, lo, hi)
@@ -150,7 +170,7 @@ def taa_step(state: TAAState, color: jax.Array, geom: Geometry, motion: jax.Arra
         hist = clip_to_box(hist, mean, mean - g * std, mean + g * std)
     h = jnp.where(rep.valid, jnp.minimum(rep.history_len + 1.0, cfg.history_cap), 1.0)
     a = jnp.where(rep.valid, jnp.maximum(params["taa_alpha"], 1.0 / h), 1.0)[..., None]  # (H, W, 1)
-    out = a * cur + (1 - a) * hist
+    out = _from_space(a * cur + (1 - a) * hist, cs)
     new_state = TAAState(_from_blend(out, cfg.tonemap), h, geom)
     if cfg.sharpen:
         s = _per_pixel(params["taa_sharpen"])
