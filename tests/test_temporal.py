@@ -286,3 +286,37 @@ def test_study_quick_runs(tmp_path):
     temporal.main(["--quick", "--scenes", "synthetic", "--out", str(tmp_path)])
     text = (tmp_path / "temporal_quick.md").read_text()
     assert "SVGF + TAA" in text and (tmp_path / "temporal_quick_synthetic_frames.png").exists()
+
+
+def test_taa_unjitter_puts_jittered_frames_back_on_the_pixel_grid():
+    """A static linear ramp rendered with the Halton jitter (pixel q sees the image at
+    q + jitter): un-jittered TAA returns the ramp at the pixel centres in every frame, the
+    plain blend of the jittered frames is off by the mean jitter so far."""
+    from jaxdenoise.temporal.taa import unjitter
+    from tracer import halton_jitter
+
+    ii, jj = np.meshgrid(np.arange(H, dtype=np.float32), np.arange(W, dtype=np.float32),
+                         indexing="ij")
+
+    def ramp(dx, dy):
+        x, y = jj + dx, ii + dy
+        return np.stack([0.02 * x + 0.01 * y + 0.1, 0.3 + 0.01 * y, 0.2 + 0.005 * x], -1)
+
+    jitter = np.array([halton_jitter(k) for k in range(T)], np.float32)
+    frames = [Frame(color=ramp(*j).astype(np.float32), motion=np.zeros((H, W, 2), np.float32))
+              for j in jitter]
+    inner = (slice(1, -1), slice(1, -1))  # the edge clamp breaks linearity at the border
+    np.testing.assert_allclose(np.asarray(unjitter(jnp.asarray(frames[0].color),
+                                                   jnp.zeros(2)))[inner], frames[0].color[inner])
+    np.testing.assert_allclose(np.asarray(unjitter(jnp.asarray(frames[3].color),
+                                                   jnp.asarray(jitter[3])))[inner],
+                               ramp(0, 0)[inner], atol=1e-5)
+    outs = {}
+    for mode in ("bilinear", "none"):
+        cfg = SequenceConfig(None, TAAConfig(clip="none", tonemap=False, unjitter=mode))
+        outs[mode] = filter_sequence(frames, None, cfg, jitter=jitter)["color"]
+    np.testing.assert_allclose(outs["bilinear"][:, 1:-1, 1:-1], np.broadcast_to(
+        ramp(0, 0)[inner], (T, H - 2, W - 2, 3)), atol=1e-5)
+    assert np.abs(outs["none"][0] - ramp(0, 0))[inner].max() > 1e-3
+    with pytest.raises(ValueError, match="jitter must be"):
+        filter_sequence(frames, None, SequenceConfig(None, TAAConfig()), jitter=jitter[:3])

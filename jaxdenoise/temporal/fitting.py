@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..frame import Frame, FrameError, validate_frame
-from .sequence import SequenceConfig, default_params, run_sequence
+from .sequence import SequenceConfig, check_jitter, default_params, run_sequence
 
 __all__ = ["SequenceMethod", "pack", "unpack", "fit_sequence", "evaluate_sequence",
            "SEQUENCE_BOUNDS"]
@@ -76,11 +76,14 @@ def _pack_array(a):
 class SequenceMethod:
     """``run_sequence`` as a fit method over time strips of ``frames`` frames (hashable, so the
     fitting code's compiled problems are reused). ``output``: the key of run_sequence's result
-    that is scored ("color" the final output, "svgf" SVGF's output before TAA)."""
+    that is scored ("color" the final output, "svgf" SVGF's output before TAA); ``jitter``:
+    None or per frame the camera jitter (x, y) in pixels, a tuple of pairs (static: the same
+    for every sequence of the fit, as the tracer's Halton jitter is)."""
 
     frames: int
     cfg: SequenceConfig = SequenceConfig()
     output: str = "color"
+    jitter: tuple | None = None
 
     @property
     def name(self) -> str:
@@ -93,7 +96,9 @@ class SequenceMethod:
 
     def apply(self, strip: Frame, params: dict):
         """(H, T * W, C) strip Frame -> (H, T * W, 3) strip of the filtered sequence."""
-        return _pack_array(run_sequence(unpack(strip, self.frames), params, self.cfg)[self.output])
+        jitter = None if self.jitter is None else jnp.asarray(self.jitter, jnp.float32)
+        out = run_sequence(unpack(strip, self.frames), params, self.cfg, jitter)
+        return _pack_array(out[self.output])
 
 
 def _strips(sequences, references):
@@ -122,8 +127,8 @@ def _strips(sequences, references):
 
 def fit_sequence(sequences, references, *, cfg: SequenceConfig = SequenceConfig(),
                  free=("alpha",), params0: dict | None = None, bounds: dict | None = None,
-                 parameterisation: str = "global", output: str = "color", held_out=None,
-                 **fit_kwargs):
+                 parameterisation: str = "global", output: str = "color", jitter=None,
+                 held_out=None, **fit_kwargs):
     """Fit ``run_sequence``'s parameters to per-frame references with ``jaxdenoise.fit.fit``.
 
     Args:
@@ -135,6 +140,7 @@ def fit_sequence(sequences, references, *, cfg: SequenceConfig = SequenceConfig(
       bounds: name -> (lo, hi), over ``SEQUENCE_BOUNDS`` and the fitting code's defaults.
       parameterisation: "global" or "per_level".
       output: "color" or "svgf" (the scored output).
+      jitter: None or (T, 2) camera jitter of the frames (the same for every sequence).
       held_out: optional (sequences, references) of the same length T, scored after the fit.
       fit_kwargs: passed to ``jaxdenoise.fit.fit`` (solver, max_steps, loss, quiet, ...).
 
@@ -154,7 +160,7 @@ def fit_sequence(sequences, references, *, cfg: SequenceConfig = SequenceConfig(
         if th != t:
             raise ValueError(f"held-out sequences have {th} frames, the training ones {t}")
         held = (h_strips, h_refs)
-    method = SequenceMethod(t, cfg, output)
+    method = SequenceMethod(t, cfg, output, _static_jitter(jitter, t))
     start = {**method.default_params(), **(params0 or {})}
     unknown = [n for n in free if n not in start]
     if unknown:
@@ -166,9 +172,15 @@ def fit_sequence(sequences, references, *, cfg: SequenceConfig = SequenceConfig(
 
 def evaluate_sequence(sequences, references, params: dict, *,
                       cfg: SequenceConfig = SequenceConfig(), loss: str = "relmse",
-                      output: str = "color") -> float:
+                      output: str = "color", jitter=None) -> float:
     """Mean per-frame ``loss`` of ``run_sequence(params)`` over the sequences."""
     from ..fit import evaluate
 
     strips, refs, t = _strips(sequences, references)
-    return evaluate(SequenceMethod(t, cfg, output), params, strips, refs, loss=loss)
+    method = SequenceMethod(t, cfg, output, _static_jitter(jitter, t))
+    return evaluate(method, params, strips, refs, loss=loss)
+
+
+def _static_jitter(jitter, frames):
+    j = check_jitter(jitter, frames)
+    return None if j is None else tuple(map(tuple, np.asarray(j).tolist()))

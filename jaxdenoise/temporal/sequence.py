@@ -66,7 +66,8 @@ def _first(frames: Frame) -> Frame:
 
 
 @partial(jax.jit, static_argnames="cfg")
-def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConfig()) -> dict:
+def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConfig(),
+                 jitter: jax.Array | None = None) -> dict:
     """Filter a sequence.
 
     Args:
@@ -74,6 +75,9 @@ def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConf
         and for SVGF albedo and the guides its filter uses.
       params: ``default_params(cfg)``-shaped dict (scalars or (H, W) maps).
       cfg: static config.
+      jitter: None, or (T, 2) the camera's sub-pixel jitter (x, y) of each frame in pixels
+        (the tracer's ``Render.jitter``, |jitter| < 1), which TAA undoes (``taa.unjitter``);
+        the motion vectors must be those of the un-jittered cameras.
 
     Returns:
       dict of (T, ...) arrays: ``color`` (T, H, W, 3) the final output; with SVGF also
@@ -86,7 +90,8 @@ def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConf
     carry0 = (svgf_init(f0) if cfg.svgf is not None else None,
               taa_init(f0.color, geometry_of(f0)) if cfg.taa is not None else None)
 
-    def step(carry, frame):
+    def step(carry, xs):
+        frame, jit = xs
         s_svgf, s_taa = carry
         out = {}
         color = frame.color
@@ -97,17 +102,31 @@ def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConf
                        valid=o["valid"])
         if cfg.taa is not None:
             s_taa, color = taa_step(s_taa, color, geometry_of(frame), frame.motion, params,
-                                    cfg.taa)
+                                    cfg.taa, jit)
         out["color"] = color
         return (s_svgf, s_taa), out
 
-    _, outs = jax.lax.scan(step, carry0, frames)
+    _, outs = jax.lax.scan(step, carry0, (frames, jitter))
     return outs
 
 
+def check_jitter(jitter, frames: int):
+    """None, or the (frames, 2) float32 jitter array; a ValueError names a bad shape or value."""
+    if jitter is None:
+        return None
+    j = np.asarray(jitter, np.float32)
+    if j.shape != (frames, 2):
+        raise ValueError(f"jitter must be ({frames}, 2) (x, y per frame), got shape {j.shape}")
+    if not np.all(np.isfinite(j)) or np.abs(j).max() >= 1:
+        raise ValueError(f"jitter must be finite and below 1 pixel in magnitude, got max "
+                         f"{np.abs(j).max()}")
+    return jnp.asarray(j)
+
+
 def filter_sequence(frames: Sequence[Frame], params: dict | None = None,
-                    cfg: SequenceConfig = SequenceConfig()) -> dict:
-    """Validate a list of Frames (clear errors on NaN/Inf, bad shapes), stack and run.
+                    cfg: SequenceConfig = SequenceConfig(), jitter=None) -> dict:
+    """Validate a list of Frames (clear errors on NaN/Inf, bad shapes) and the optional
+    (T, 2) jitter, stack and run.
 
     Returns ``run_sequence``'s dict as numpy arrays.
     """
@@ -117,5 +136,5 @@ def filter_sequence(frames: Sequence[Frame], params: dict | None = None,
         except FrameError as e:
             raise FrameError(f"frame {t}: {e}") from None
     params = default_params(cfg) if params is None else params
-    outs = run_sequence(stack_frames(frames), params, cfg)
+    outs = run_sequence(stack_frames(frames), params, cfg, check_jitter(jitter, len(frames)))
     return {k: np.asarray(v) for k, v in outs.items()}

@@ -12,6 +12,15 @@ Salvi 2016): its axes separate luma from chroma, so the box hugs the neighbourho
 more tightly than an RGB box aligned with no particular direction of the colour distribution. The history is fetched with a
 Catmull-Rom filter (or bilinear taps) at the reprojected position. An unsharp mask on the output
 (against the neighbourhood mean) is available and off by default.
+
+Jitter: a frame rendered with the camera's sub-pixel offset j (pixels; the tracer's
+``jitter=True``: its pixel q sees the un-jittered image around q + j) comes with motion vectors
+of the un-jittered cameras, so the history lives on the un-jittered pixel grid (Karis 2014).
+``unjitter`` resamples the current frame onto that grid before it is blended: each output pixel
+p takes the 3x3 jittered samples q = p + o, whose positions are o + j away, weighted by a
+reconstruction kernel of that distance (``unjitter_weights``). Successive frames then add
+samples at different sub-pixel positions of the same grid: the accumulated image is
+supersampled instead of shifted back and forth.
 """
 
 from __future__ import annotations
@@ -45,6 +54,10 @@ class TAAConfig:
       validity and history length come from the bilinear reprojection either way.
     color_space: "rgb" or "ycocg", the space of the neighbourhood box and the clip (the blend
       is linear, so its space does not matter).
+    unjitter: reconstruction kernel of the current frame on the un-jittered grid when a jitter
+      is given: "bilinear" (tent of radius 1: the identity at zero jitter), "gaussian" (Karis
+      2014's fit of a Blackman-Harris window, std 0.47 px; it also blurs at zero jitter) or
+      "none" (blend the jittered frame as it is).
     reproject: consistency tests of the reprojection.
     """
 
@@ -54,6 +67,7 @@ class TAAConfig:
     history_cap: float = 64.0
     history_filter: str = "catmull-rom"
     color_space: str = "rgb"
+    unjitter: str = "bilinear"
     reproject: ReprojectConfig = ReprojectConfig()
 
     def __post_init__(self):
@@ -64,6 +78,9 @@ class TAAConfig:
                              f"got {self.history_filter!r}")
         if self.color_space not in ("rgb", "ycocg"):
             raise ValueError(f"color_space must be 'rgb' or 'ycocg', got {self.color_space!r}")
+        if self.unjitter not in ("bilinear", "gaussian", "none"):
+            raise ValueError(f"unjitter must be 'bilinear', 'gaussian' or 'none', "
+                             f"got {self.unjitter!r}")
 
 
 class TAAState(NamedTuple):
@@ -86,16 +103,45 @@ def taa_init(color: jax.Array, geom: Geometry) -> TAAState:
     return TAAState(jnp.zeros_like(color), jnp.zeros((h, w), color.dtype), geom)
 
 
-def neighbourhood_stats(x: jax.Array):
-    """(H, W, C) -> mean, std, min, max over each pixel's 3x3 neighbourhood (edge-clamped)."""
+def _taps3x3(x: jax.Array) -> jax.Array:
+    """(H, W, C) -> (9, H, W, C): the 3x3 neighbours (row-major, dy outer), edges clamped."""
     h, w = x.shape[:2]
     xp = jnp.pad(x, ((1, 1), (1, 1), (0, 0)), mode="edge")
-    taps = jnp.stack([xp[i:i + h, j:j + w] for i in range(3) for j in range(3)])
+    return jnp.stack([xp[i:i + h, j:j + w] for i in range(3) for j in range(3)])
+
+
+def neighbourhood_stats(x: jax.Array):
+    """(H, W, C) -> mean, std, min, max over each pixel's 3x3 neighbourhood (edge-clamped)."""
+    taps = _taps3x3(x)
     mean = jnp.mean(taps, axis=0)
     var = jnp.mean((taps - mean) ** 2, axis=0)  # two-pass: exactly 0 on flat neighbourhoods
     # sqrt has an infinite derivative at 0: flat neighbourhoods get std 0 with gradient 0
     std = jnp.where(var > 0, jnp.sqrt(jnp.where(var > 0, var, 1.0)), 0.0)
     return mean, std, jnp.min(taps, axis=0), jnp.max(taps, axis=0)
+
+
+def unjitter_weights(jitter: jax.Array, kernel: str) -> jax.Array:
+    """(2,) jitter (x, y) in pixels -> (9,) normalised weights of the 3x3 offsets o (row-major,
+    dy outer) for the sample at distance o + jitter from the output pixel centre.
+
+    "bilinear": (1 - |dx|)+ (1 - |dy|)+, linear interpolation at the pixel centre;
+    "gaussian": exp(-|d|^2 / (2 * 0.47^2)) (Karis 2014, a Gaussian fit to Blackman-Harris).
+    """
+    o = jnp.arange(-1, 2, dtype=jnp.float32)
+    dy = jnp.repeat(o, 3) + jitter[1]
+    dx = jnp.tile(o, 3) + jitter[0]
+    if kernel == "bilinear":
+        w = jnp.maximum(1 - jnp.abs(dx), 0) * jnp.maximum(1 - jnp.abs(dy), 0)
+    else:
+        w = jnp.exp(-(dx * dx + dy * dy) / (2 * 0.47 ** 2))
+    return w / jnp.sum(w)
+
+
+def unjitter(color: jax.Array, jitter: jax.Array, kernel: str = "bilinear") -> jax.Array:
+    """(H, W, C) jittered frame -> (H, W, C) estimate on the un-jittered pixel grid (edges
+    clamped), with the weights of ``unjitter_weights``; |jitter| < 1 per axis (so that the
+    3x3 taps hold the samples around each pixel centre)."""
+    return jnp.einsum("t,thwc->hwc", unjitter_weights(jitter, kernel), _taps3x3(color))
 
 
 def clip_to_box(history, centre, lo, hi):
@@ -139,28 +185,31 @@ def _from_space(x, space):
 
 
 def taa_step(state: TAAState, color: jax.Array, geom: Geometry, motion: jax.Array,
-             params: dict, cfg: TAAConfig = TAAConfig()):
+             params: dict, cfg: TAAConfig = TAAConfig(), jitter: jax.Array | None = None):
     """One TAA frame.
 
     Args:
       state: previous TAAState.
       color: (H, W, 3) this frame's (jittered, possibly denoised) colour.
-      geom: this frame's Geometry; motion: (H, W, 2) motion vectors (see reproject).
+      geom: this frame's Geometry; motion: (H, W, 2) un-jittered motion vectors (reproject).
       params: taa_alpha, taa_gamma, taa_sharpen (scalars or (H, W) maps).
       cfg: static settings.
+      jitter: (2,) this frame's camera jitter (x, y) in pixels, or None (not jittered).
 
     Returns:
       (new_state, out) with out the (H, W, 3) anti-aliased colour.
     """
     rep = reproject(state.color, state.history_len, state.geom, geom, motion, cfg.reproject)
     cur = _to_blend(color, cfg.tonemap)
+    # the box stays the one of the raw samples (Karis 2014); only the blended value is resampled
+    cur_grid = cur if jitter is None or cfg.unjitter == "none" else unjitter(cur, jitter, cfg.unjitter)
     hist = rep.values
     if cfg.history_filter == "catmull-rom":
         hist = jnp.where(rep.valid[..., None],
                          resample_catmull_rom(state.color, motion, hist, state.geom, geom,
                                               cfg.reproject), hist)
     cs = cfg.color_space
-    cur = _to_space(cur, cs)
+    cur, cur_grid = _to_space(cur, cs), _to_space(cur_grid, cs)
     hist = _to_space(_to_blend(hist, cfg.tonemap), cs)
     mean, std, lo, hi = neighbourhood_stats(cur)
     if cfg.clip == "minmax":
@@ -170,7 +219,7 @@ def taa_step(state: TAAState, color: jax.Array, geom: Geometry, motion: jax.Arra
         hist = clip_to_box(hist, mean, mean - g * std, mean + g * std)
     h = jnp.where(rep.valid, jnp.minimum(rep.history_len + 1.0, cfg.history_cap), 1.0)
     a = jnp.where(rep.valid, jnp.maximum(params["taa_alpha"], 1.0 / h), 1.0)[..., None]  # (H, W, 1)
-    out = _from_space(a * cur + (1 - a) * hist, cs)
+    out = _from_space(a * cur_grid + (1 - a) * hist, cs)
     new_state = TAAState(_from_blend(out, cfg.tonemap), h, geom)
     if cfg.sharpen:
         s = _per_pixel(params["taa_sharpen"])
