@@ -92,6 +92,19 @@ def test_jaxopt_and_optimistix_reach_the_same_optimum(cornell):
             float(out[b].params["sigma_s"]), rel=0.05)
 
 
+def test_lbfgs_line_search_reaches_the_atrous_optimum(render_small):
+    """jaxopt's default unit step cap made the zoom line search fail early on a-trous
+    (gradients ~1e-2; at 32x32 it stopped at relMSE 0.0532 after 7 iterations): L-BFGS must now
+    converge to the optimistix BFGS optimum."""
+    noisy = render_small("cornell", spp=4, seed=0, size=(32, 32)).frame
+    ref = render_small("cornell", spp=64, seed=99, size=(32, 32)).frame.color
+    out = {s: F.fit("atrous", [noisy], [ref], solver=s, max_steps=60, tol=1e-7)
+           for s in ("lbfgs", "optx_bfgs")}
+    assert "line search failed" not in out["lbfgs"].report["message"]
+    lb, bf = (out[s].report["train_loss"] for s in ("lbfgs", "optx_bfgs"))
+    assert lb <= bf * (1 + 1e-3), (lb, bf)
+
+
 def test_fitted_beats_defaults_on_held_out_seed_and_other_scene(render_small, cornell):
     noisy, ref = cornell
     other = render_small("whiteroom", spp=4, seed=5, size=SIZE).frame

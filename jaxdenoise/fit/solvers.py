@@ -6,7 +6,7 @@ per-pixel residual vector, the scalar form feeds minimisers its sum of squares (
 - ``lm``: ``jaxopt.LevenbergMarquardt`` (residual; Jacobian materialised by forward mode for at
   most ``MATERIALIZE_MAX`` parameters, Cholesky solve, else matrix-free CG);
 - ``gauss_newton``: ``jaxopt.GaussNewton`` (residual; CG on J^T J);
-- ``lbfgs``: ``jaxopt.LBFGS`` (scalar; zoom line search);
+- ``lbfgs``: ``jaxopt.LBFGS`` (scalar; zoom line search, step cap ``LBFGS_MAX_STEPSIZE``);
 - ``optx_lm``, ``optx_dogleg``: ``optimistix.LevenbergMarquardt`` / ``optimistix.Dogleg`` through
   the least-squares interface (residual);
 - ``optx_bfgs``: ``optimistix.BFGS`` through the minimisation interface (scalar).
@@ -36,6 +36,12 @@ SOLVERS = {
     "optx_bfgs": ("optimistix", "scalar"),
 }
 MATERIALIZE_MAX = 256
+# jaxopt's LBFGS caps the line-search step at 1 by default. Its first direction is -grad, and a
+# relMSE of ~1e-2 has gradients of ~1e-2 in z, so the unit step moves z by ~1e-2: Armijo holds
+# but the strong-Wolfe curvature condition cannot, the zoom search fails at iteration 1-2 and
+# the fit stops far from the optimum (seen on a-trous). A larger cap lets the first step reach
+# the curvature it needs; later quasi-Newton directions are scaled and take steps near 1.
+LBFGS_MAX_STEPSIZE = 1e3
 
 
 def form_of(solver) -> str:
@@ -65,7 +71,7 @@ def make_stepper(solver, fn, *, tol: float, n_params: int):
                 jaxopt.LevenbergMarquardt, materialize_jac=n_params <= MATERIALIZE_MAX,
                 solver="cholesky" if n_params <= MATERIALIZE_MAX else "cg"),
             "gauss_newton": lambda: jaxopt.GaussNewton,
-            "lbfgs": lambda: jaxopt.LBFGS,
+            "lbfgs": lambda: functools.partial(jaxopt.LBFGS, max_stepsize=LBFGS_MAX_STEPSIZE),
             "optx_lm": lambda: optx.LevenbergMarquardt(rtol=tol, atol=tol),
             "optx_dogleg": lambda: optx.Dogleg(rtol=tol, atol=tol),
             "optx_bfgs": lambda: optx.BFGS(rtol=tol, atol=tol),
