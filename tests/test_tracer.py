@@ -66,6 +66,7 @@ def test_bsdf_pdf_integrates_to_one_and_matches_its_sampler(alpha):
         assert ok.mean() > 0.999
     # (2) the sampler's density is its stated pdf: E[1 / pdf] = solid angle of its support
     assert np.mean(np.where(ok, 1 / np.where(ok, spdf, 1), 0)) == pytest.approx(2 * np.pi, rel=0.02)
+    wo = wo / np.linalg.norm(wo, axis=0)  # diffuse samples are unnormalised directions
     value, epdf = eval_bsdf(wi[:, ok], wo[:, ok], normal[:, ok], alb[:, ok], a[ok], glossy[ok])
     assert np.allclose(epdf, spdf[ok], rtol=1e-3)
     assert np.allclose(value / epdf, weight[:, ok], rtol=2e-3)
@@ -83,9 +84,11 @@ def _triangle_solid_angle(p, a, b, c):
     return 2 * np.arctan2(num, den)
 
 
-def test_light_pdf_matches_the_solid_angle_of_the_light():
-    lights = get_scene("cornell").lights
-    p = np.float64([0.2, -1.0, 0.3])
+@pytest.mark.parametrize("scene, point", [("cornell", [0.2, -1.0, 0.3]),  # one parallelogram
+                                          ("furnace", [0.3, -0.5, 1.1])])  # 12 triangles, 4 pi
+def test_light_pdf_matches_the_solid_angle_of_the_light(scene, point):
+    lights = (furnace() if scene == "furnace" else get_scene(scene)).lights
+    p = np.float64(point)
     omega = sum(_triangle_solid_angle(p, lights.a[i], lights.b[i], lights.c[i])
                 for i in range(len(lights.tri)))
     n = 200_000

@@ -46,19 +46,27 @@ class Camera:
     jitter: tuple[float, float] = (0.0, 0.0)
 
     def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Unit (forward, right, up) vectors, float64 (3,) each."""
-        f = np.subtract(self.target, self.origin).astype(np.float64)
-        f /= np.linalg.norm(f)
-        r = np.cross(f, self.up)
-        r /= np.linalg.norm(r)
-        return f, r, np.cross(r, f)
+        """Unit (forward, right, up) vectors, float64 (3,) each (read-only; computed once,
+        since every batch of every render asks for them)."""
+        cached = self.__dict__.get("_basis")
+        if cached is None:
+            f = np.subtract(self.target, self.origin).astype(np.float64)
+            f /= np.linalg.norm(f)
+            r = np.cross(f, self.up)
+            r /= np.linalg.norm(r)
+            cached = (f, r, np.cross(r, f))
+            for v in cached:
+                v.setflags(write=False)
+            object.__setattr__(self, "_basis", cached)
+        return cached
 
     def _scale(self, width: int, height: int) -> float:
         """World units per pixel on the image plane at distance 1."""
         return 2.0 * np.tan(np.radians(self.fov) / 2.0) / min(width, height)
 
-    def rays(self, x: np.ndarray, y: np.ndarray, width: int, height: int):
-        """Primary rays through pixel positions (x, y) (n,): (origins (n, 3), unit dirs (n, 3))."""
+    def directions(self, x: np.ndarray, y: np.ndarray, width: int, height: int) -> np.ndarray:
+        """Unit directions (3, n) float32 of the primary rays through pixel positions (x, y) (n,)
+        (component-first, the integrator's layout; the rays start at ``origin``)."""
         f, r, u = (v.astype(np.float32) for v in self.basis())
         s = np.float32(self._scale(width, height))
         x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
@@ -66,11 +74,20 @@ class Camera:
             x, y = x + np.float32(self.jitter[0]), y + np.float32(self.jitter[1])
         sx = (x - np.float32(0.5 * width)) * s
         sy = (np.float32(0.5 * height) - y) * s
-        d = np.stack([f[i] + sx * r[i] + sy * u[i] for i in range(3)], axis=1)
-        d *= (1.0 / np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2))[:, None]
-        o = np.empty_like(d)
+        d = np.empty((3, len(sx)), np.float32)
+        for i in range(3):
+            np.multiply(sx, r[i], out=d[i])
+            d[i] += sy * u[i]
+            d[i] += f[i]
+        d *= 1.0 / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        return d
+
+    def rays(self, x: np.ndarray, y: np.ndarray, width: int, height: int):
+        """Primary rays through pixel positions (x, y) (n,): (origins (n, 3), unit dirs (n, 3))."""
+        d = self.directions(x, y, width, height)
+        o = np.empty((d.shape[1], 3), np.float32)
         o[:] = np.asarray(self.origin, np.float32)
-        return o, d
+        return o, np.stack((d[0], d[1], d[2]), axis=1)
 
     def depth(self, points: np.ndarray) -> np.ndarray:
         """Camera-space z (distance along the view axis) of world points (3, n) -> (n,)."""

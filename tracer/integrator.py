@@ -17,6 +17,9 @@ roulette).
 
 Path state is component-first (3, n) float32 (see ``sampling``); Embree gets (n, 3) copies.
 Compaction uses ``np.take``, which is an order of magnitude faster than fancy indexing here.
+Diffuse sample directions stay unnormalised (``sampling.cosine_hemisphere``): Embree needs
+only a direction, and the few quantities that need the unit vector (MIS at an emitter hit,
+glossy lobes) normalise their own subset.
 """
 
 from __future__ import annotations
@@ -34,14 +37,21 @@ from .sampling import dot, power_heuristic
 from .scene import Scene
 
 EPS = np.float32(2e-4)     # ray-origin offset along the normal, scene units
-MISS_DEPTH = 1.0e4         # depth AOV of camera rays that hit nothing
+MISS_DEPTH = 1.0e4         # depth AOV of camera rays that hit nothing (and of hits beyond it)
 _SHADOW_T = np.float32(1 - 1e-3)  # shadow rays stop just short of the light point
-_SKIP = np.float32(-1)             # a negative length: Embree skips the shadow ray
+_BIG = np.float32(1e30)           # the length of an unbounded ray (finite: it is a product)
+_TINY = np.float32(1e-30)
+
+
+# the per-path outputs of ``trace``: name, rows; stacked in this order in PathBatch.channels
+PATH_CHANNELS = (("direct", 3), ("indirect", 3), ("albedo", 3), ("normal", 3), ("depth", 1),
+                 ("roughness", 1))
 
 
 class PathBatch(NamedTuple):
     """Per-path results of ``trace`` (N paths), component-first: direct, indirect: (3, N)
-    radiance; albedo, normal: (3, N) at the first hit; depth, roughness: (1, N);
+    radiance; albedo, normal: (3, N) at the first hit; depth, roughness: (1, N), all views
+    of ``channels`` (14, N) (rows in PATH_CHANNELS order, summed per pixel in one pass);
     embree_s: seconds spent inside Embree."""
 
     direct: np.ndarray
@@ -51,17 +61,36 @@ class PathBatch(NamedTuple):
     depth: np.ndarray
     roughness: np.ndarray
     embree_s: float
+    channels: np.ndarray
 
 
 def _scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
-    """dst[:, idx] += src for unique idx, row by row (2-D fancy indexing is ~20x slower)."""
+    """dst[:, idx] += src, row by row (``ufunc.at`` is 3x faster than fancy ``+=`` here)."""
     for c in range(len(dst)):
-        dst[c, idx] += src[c]
+        np.add.at(dst[c], idx, src[c])
 
 
 def _rows(v: np.ndarray) -> np.ndarray:
     """(3, n) -> contiguous (n, 3) float32, the layout Embree reads."""
     return np.stack((v[0], v[1], v[2]), axis=1)
+
+
+def _skip_unless(mask: np.ndarray, length: np.float32) -> np.ndarray:
+    """Ray lengths (n,) float32: ``length`` where mask, else -1 (Embree skips the ray); a
+    product, since ``np.where`` on random masks is ~20x slower than arithmetic here."""
+    out = mask * (length + np.float32(1))
+    out -= np.float32(1)
+    return out
+
+
+def primary_directions(camera: Camera, keys: np.ndarray, pixels: np.ndarray, width: int,
+                       height: int) -> np.ndarray:
+    """Unit directions (3, N) of the camera rays of path keys ``keys``: each at a uniform
+    position in its pixel (dimension 0 of the key), the box pixel filter."""
+    jx, jy = uniform2(keys, 0)
+    y = pixels // width  # a division by a scalar is 4x faster than divmod
+    x = pixels - y * width
+    return camera.directions(x.astype(np.float32) + jx, y.astype(np.float32) + jy, width, height)
 
 
 def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *, seed: int,
@@ -79,20 +108,19 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     """
     emb = scene.embree()
     lights = scene.lights if lights is None else lights
+    normals, surface = scene.table[0:3], scene.table[3:8]  # (3, T), (5, T): albedo, alpha, glossy
+    is_emitter, emission = scene.table[8] > 0, np.ascontiguousarray(scene.emission.T)  # (3, T)
     n_paths = len(pixels)
     keys = path_keys(seed, pixels, samples)
-    jx, jy = uniform2(keys, 0)
-    o_rows, d_rows = camera.rays((pixels % width) + jx, (pixels // width) + jy, width, height)
-    o, d = np.ascontiguousarray(o_rows.T), np.ascontiguousarray(d_rows.T)
+    d = primary_directions(camera, keys, pixels, width, height)
+    o = np.asarray(camera.origin, np.float32)[:, None]  # (3, 1): every camera ray starts there
+    o_rows, d_rows = np.broadcast_to(o.T, (n_paths, 3)).copy(), _rows(d)
     slot = np.arange(n_paths)  # path index of each live ray
     beta = np.ones((3, n_paths), np.float32)
-    prev_pdf = np.zeros(n_paths, np.float32)
-    direct = np.zeros((3, n_paths), np.float32)
-    indirect = np.zeros((3, n_paths), np.float32)
-    albedo = np.ones((3, n_paths), np.float32)
-    normal = np.zeros((3, n_paths), np.float32)
-    depth = np.full((1, n_paths), MISS_DEPTH, np.float32)
-    rough = np.zeros((1, n_paths), np.float32)
+    prev_pdf = None  # solid-angle pdf of the BSDF sample that made each live ray
+    out = np.zeros((14, n_paths), np.float32)
+    rows = np.cumsum([0] + [c for _, c in PATH_CHANNELS])
+    direct, indirect, albedo, normal, depth, rough = (out[a:b] for a, b in zip(rows, rows[1:]))
     embree_s = 0.0
 
     tmax = None  # per-ray max distance: -1 marks paths that ended at the last vertex
@@ -103,30 +131,36 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         embree_s += time.perf_counter() - t0
         prim, t = hit["primID"], hit["tfar"]
         tri = np.maximum(prim, 0)  # misses (-1) read triangle 0's rows, which are masked out
-        g = scene.table.take(tri, axis=1)  # (9, n)
-        n = g[0:3]
-        cos_i = -dot(d, n)
+        n = normals.take(tri, axis=1)
+        cos_i = -dot(d, n)  # for b > 0, d is unnormalised (a diffuse sample): |d| cos_i
         hits = prim >= 0
         front = hits & (cos_i > 0)
-        emitted = front & (g[8] > 0)
-        p = o + np.where(hits, t, np.float32(0)) * d  # misses have t = inf
+        emitted = front & is_emitter.take(tri)
         sink = direct if b <= 1 else indirect
 
         if emitted.any():
             e = np.flatnonzero(emitted)
-            le = scene.emission.take(prim[e], axis=0).T * beta[:, e]
-            if b > 0:  # a BSDF-sampled hit: MIS against the light sampler (ray dirs are unit)
-                le *= power_heuristic(prev_pdf[e], light_pdf(lights, prim[e], t[e], cos_i[e]))
+            pe = prim.take(e)
+            le = emission.take(pe, axis=1) * beta.take(e, axis=1)
+            if b > 0:  # a BSDF-sampled hit: MIS against the light sampler
+                de = d.take(e, axis=1)
+                length = np.sqrt(dot(de, de))
+                pdf_l = light_pdf(lights, pe, t.take(e) * length, cos_i.take(e) / length)
+                le *= power_heuristic(prev_pdf.take(e), pdf_l)
             if b == 1 and direct0 is not None:
                 le[:] = 0  # the first vertex's direct light is direct0
-            _scatter_add(sink, slot[e], le)
-        if b == 0:  # first-hit AOVs; here slot is arange(n_paths)
-            alb = g[3:6].copy()
-            scene.apply_texture(alb, tri, p)
-            albedo[:] = np.where(emitted | ~hits, np.float32(1), alb)
-            normal[:] = n * hits
-            depth[0] = np.where(hits, camera.depth(p), np.float32(MISS_DEPTH))
-            rough[0] = g[6] * hits
+            _scatter_add(sink, slot.take(e), le)
+        if b == 0:  # first-hit AOVs; here slot is arange(n_paths) and d is unit
+            p = o + np.minimum(t, np.float32(MISS_DEPTH)) * d  # misses have t = inf
+            albedo[:] = surface[0:3].take(tri, axis=1)
+            scene.apply_texture(albedo, tri, p)
+            plain = emitted | ~hits  # albedo 1 (a product: np.where is slow on random masks)
+            albedo -= plain * albedo
+            albedo += plain
+            np.multiply(n, hits, out=normal)
+            depth[0] = camera.depth(p)
+            depth[0, ~hits] = MISS_DEPTH
+            np.multiply(surface[3].take(tri), hits, out=rough[0])
         if 0 <= max_depth <= b + 1:
             break
 
@@ -135,11 +169,13 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         k = np.flatnonzero(front)
         if len(k) == 0:
             break
-        tri, slot, keys = tri.take(k), slot.take(k), keys.take(k)
-        p, g, d, beta = p.take(k, axis=1), g.take(k, axis=1), d.take(k, axis=1), beta.take(k, axis=1)
-        n, alb, alpha, glossy = g[0:3], g[3:6], g[6], g[7] > 0
+        tri, slot, keys, t = tri.take(k), slot.take(k), keys.take(k), t.take(k)
+        d, n, beta = d.take(k, axis=1), n.take(k, axis=1), beta.take(k, axis=1)
+        p = (o if b == 0 else o.take(k, axis=1)) + t * d
+        g = surface.take(tri, axis=1)
+        alb, alpha, glossy = g[0:3], g[3], g[4] > 0
         scene.apply_texture(alb, tri, p)
-        wi = -d
+        wi = -d  # towards the viewer, any length
         origin = p + EPS * n
 
         # next-event estimation, MIS-weighted against BSDF sampling
@@ -147,31 +183,36 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         u_sel, u_rr = uniform2(keys, 3 + 3 * b)
         ls = sample_light(lights, p, u_sel, u1, u2)
         value, pdf_b = eval_bsdf(wi, ls.wi, n, alb, alpha, glossy)
-        w = power_heuristic(ls.pdf, pdf_b) / np.where(ls.pdf > 0, ls.pdf, np.float32(np.inf))
-        contrib = beta * value * ls.radiance * w
-        needed = contrib.max(axis=0) > 0
+        # the power heuristic over the light pdf in one expression: pdf_l / (pdf_l^2 + pdf_b^2)
+        w = ls.pdf / np.maximum(ls.pdf * ls.pdf + pdf_b * pdf_b, _TINY)
+        contrib = beta * value
+        contrib *= ls.radiance
+        contrib *= w
+        needed = np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0
         if b == 0 and direct0 is not None:
             needed[:] = False
             _scatter_add(direct, slot, direct0.take(slot, axis=0).T)
+        shadow = ls.point - origin  # unnormalised: length 1 reaches the light point
         t0 = time.perf_counter()
-        occluded = emb.run(_rows(origin), _rows(ls.point - origin), query="OCCLUDED",
-                           dists=np.where(needed, _SHADOW_T, _SKIP))
+        o_rows = _rows(origin)  # also the next vertex's ray origins
+        occluded = emb.run(o_rows, _rows(shadow), query="OCCLUDED",
+                           dists=_skip_unless(needed, _SHADOW_T))
         embree_s += time.perf_counter() - t0
         seen = np.flatnonzero(needed & (occluded < 0))
-        _scatter_add(direct if b == 0 else indirect, slot[seen], contrib.take(seen, axis=1))
+        _scatter_add(direct if b == 0 else indirect, slot.take(seen), contrib.take(seen, axis=1))
 
         # BSDF sampling for the next vertex, then Russian roulette (Mitsuba's rule)
         v1, v2 = uniform2(keys, 2 + 3 * b)
         wo, weight, prev_pdf = sample_bsdf(wi, n, alb, alpha, glossy, v1, v2)
         beta *= weight
-        bmax = beta.max(axis=0)
+        bmax = np.maximum(np.maximum(beta[0], beta[1]), beta[2])
         alive = bmax > 0
         if b >= rr_depth:
             q = np.minimum(bmax, np.float32(0.95))
             alive &= u_rr < q
-            beta /= np.where(alive, q, np.float32(1))
+            beta *= 1.0 / np.maximum(q, _TINY)  # dead paths' beta is never read again
         o, d = origin, wo
-        o_rows, d_rows = _rows(o), _rows(d)
-        tmax = np.where(alive, np.float32(np.inf), _SKIP)
+        d_rows = _rows(d)
+        tmax = _skip_unless(alive, _BIG)
         b += 1
-    return PathBatch(direct, indirect, albedo, normal, depth, rough, embree_s)
+    return PathBatch(direct, indirect, albedo, normal, depth, rough, embree_s, out)

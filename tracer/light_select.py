@@ -21,7 +21,7 @@ STRATEGIES = ("uniform", "area", "power")
 REC709_Y = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 
 
-def _alias_table(pmf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def alias_table(pmf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Walker/Vose alias table of a pmf (T,): (prob (T,), alias (T,) int32).
 
     Sample: i uniform in [0, T), keep i with probability prob[i], else take alias[i].
@@ -78,7 +78,7 @@ class LightSet:
             "area": self.area / self.area.sum(),
             "power": self.power / self.power.sum(),
         }
-        self._alias = {k: _alias_table(v) for k, v in self._pmf.items()}
+        self._alias = {k: alias_table(v) for k, v in self._pmf.items()}
         # one row per triangle, gathered once per sample: v0, e1, e2, normal, Le
         self._rows = np.hstack([self.v0, self.e1, self.e2, self.normal, self.Le])
 

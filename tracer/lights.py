@@ -1,9 +1,16 @@
 """Area lights: the emissive triangles of a scene, and the one place where lights are sampled.
 
-``sample_light`` is the light-sampling strategy of the integrator (today: pick a triangle with
+``sample_light`` is the light-sampling strategy of the integrator (today: pick an emitter with
 probability proportional to its power, then a uniform point on it); a new strategy (many-light
 sampling, ReSTIR) goes in here behind the same signature, and ``light_pdf`` must stay its pdf so
 that MIS against BSDF sampling remains correct.
+
+Emitters are sampled as parallelograms where two emissive triangles form one (every
+``rectangle`` light of the scenes: half the emitters, and no square root), else as triangles.
+A point on either is a + s1 e1 + s2 e2 with (s1, s2) uniform in the unit square; a triangle
+folds the half s1 + s2 > 1 back onto itself, which keeps the density uniform (Pharr et al., PBR
+4th ed., sec. A.5.5 gives the equivalent square-root map). A point is uniform on its emitter
+either way, so the area pdf on each of its triangles is pmf / (emitter area).
 """
 
 from __future__ import annotations
@@ -12,14 +19,22 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .light_select import luminance
-from .sampling import dot, uniform_triangle
+from .light_select import alias_table, luminance
+from .sampling import dot
+
+_TINY = np.float32(1e-12)
 
 
 class Lights(NamedTuple):
-    """Emissive triangles. tri: (L,) scene triangle index; a, b, c, normal, radiance: (L, 3);
-    cdf: (L,) of the selection probability; pdf_area: (T,) selection pdf / area for every scene
-    triangle (0 for non-emitters), the area pdf of a light sample landing on that triangle."""
+    """Emissive triangles and the emitters made of them.
+
+    Per emissive triangle (L of them): tri (L,) scene triangle index; a, b, c, normal,
+    radiance (L, 3). Per emitter (E <= L, a parallelogram or a triangle): rows (E, 16) float32
+    a, e1, e2, normal, radiance, pmf / area (and transposed, ``columns`` (16, E)); fold (E,)
+    bool, True for a triangle; owner (L,) the emitter of each emissive triangle; pmf (E,)
+    selection probability, drawn in O(1) by the alias table prob, alias (E,). pdf_area: (T,)
+    for every scene triangle, pmf / area of its emitter (0 for non-emitters), the area pdf of a
+    light sample landing on that triangle."""
 
     tri: np.ndarray
     a: np.ndarray
@@ -27,35 +42,79 @@ class Lights(NamedTuple):
     c: np.ndarray
     normal: np.ndarray
     radiance: np.ndarray
-    cdf: np.ndarray
+    rows: np.ndarray
+    fold: np.ndarray
+    owner: np.ndarray
+    pmf: np.ndarray
+    prob: np.ndarray
+    alias: np.ndarray
     pdf_area: np.ndarray
-    geometry: np.ndarray  # (15, L): a, b - a, c - a, normal, radiance; gathered at once
+    columns: np.ndarray  # (16, E): rows transposed, for per-sample gathers
+
+
+def _emitters(tris: np.ndarray, emission: np.ndarray) -> tuple[list, np.ndarray]:
+    """Group emissive triangles (L, 3, 3) into emitters: ([(a, e1, e2, fold)], owner (L,)).
+
+    Triangles i, i+1 form the parallelogram (a, b, c, a + c - b) when the second is (a, c, d)
+    with d = a + c - b and both emit the same radiance (``scene.rectangle``'s two halves)."""
+    out, owner, i = [], np.zeros(len(tris), np.int64), 0
+    while i < len(tris):
+        a, b, c = tris[i]
+        if (i + 1 < len(tris) and np.allclose(tris[i + 1], [a, c, a + c - b], atol=1e-9)
+                and np.array_equal(emission[i], emission[i + 1])):
+            out.append((a, b - a, a + c - b - a, False))
+            owner[i:i + 2] = len(out) - 1
+            i += 2
+        else:
+            out.append((a, b - a, c - a, True))
+            owner[i] = len(out) - 1
+            i += 1
+    return out, owner
 
 
 def build_lights(tris: np.ndarray, normals: np.ndarray, area: np.ndarray,
                  emission: np.ndarray) -> Lights:
-    """Lights from scene triangles (T, 3, 3), unit normals (T, 3), areas (T,), emission (T, 3)."""
+    """Lights from scene triangles (T, 3, 3), unit normals (T, 3), areas (T,), emission (T, 3);
+    selection proportional to power (area times luminance)."""
     idx = np.nonzero(emission.max(axis=1) > 0)[0]
     if idx.size == 0:
         raise ValueError("scene has no emissive triangle")
-    lum = luminance(emission[idx])
-    power = area[idx] * np.maximum(lum, 1e-12)
-    p = power / power.sum()
-    pdf_area = np.zeros(len(tris), np.float32)
-    pdf_area[idx] = p / area[idx]
-    cdf = np.cumsum(p)
-    cdf[-1] = 1.0
+    emitters, owner = _emitters(tris[idx], emission[idx])
+    first = np.array([np.flatnonzero(owner == k)[0] for k in range(len(emitters))])
+    a, e1, e2 = (np.array([em[j] for em in emitters]) for j in range(3))
+    fold = np.array([em[3] for em in emitters])
+    em_area = np.linalg.norm(np.cross(e1, e2), axis=1) * np.where(fold, 0.5, 1.0)
+    radiance = emission[idx][first]
+    rows = np.concatenate([a, e1, e2, normals[idx][first], radiance, np.zeros((len(a), 1))],
+                          axis=1)
     f32 = lambda x: np.ascontiguousarray(x, dtype=np.float32)  # noqa: E731
-    a, b, c = tris[idx, 0], tris[idx, 1], tris[idx, 2]
-    geometry = np.concatenate([a, b - a, c - a, normals[idx], emission[idx]], axis=1).T
-    return Lights(idx.astype(np.int32), f32(a), f32(b), f32(c), f32(normals[idx]),
-                  f32(emission[idx]), cdf, pdf_area, f32(geometry))
+    t = tris[idx]
+    lights = Lights(idx.astype(np.int32), f32(t[:, 0]), f32(t[:, 1]), f32(t[:, 2]),
+                    f32(normals[idx]), f32(emission[idx]), rows, fold, owner,
+                    None, None, None, np.zeros(len(tris), np.float32), None)
+    return with_selection(lights, em_area * np.maximum(luminance(radiance), 1e-12))
+
+
+def with_selection(lights: Lights, weight: np.ndarray) -> Lights:
+    """``lights`` with emitters selected with probability proportional to ``weight`` (E,)
+    (uniform: ones); the alias table, pdf_area and rows change together, so ``light_pdf``
+    stays the pdf of ``sample_light``."""
+    rows = np.array(lights.rows, np.float64)
+    area = np.linalg.norm(np.cross(rows[:, 3:6], rows[:, 6:9]), axis=1) * np.where(lights.fold, 0.5, 1.0)
+    pmf = np.asarray(weight, np.float64) / np.sum(weight)
+    prob, alias = alias_table(pmf)
+    rows[:, 15] = pmf / area
+    pdf_area = np.zeros_like(lights.pdf_area)
+    pdf_area[lights.tri] = rows[lights.owner, 15]
+    return lights._replace(rows=rows.astype(np.float32), pmf=pmf, prob=prob.astype(np.float32),
+                           alias=alias.astype(np.intp), pdf_area=pdf_area,
+                           columns=np.ascontiguousarray(rows.T, dtype=np.float32))
 
 
 class LightSample(NamedTuple):
     """point: (3, n) on the light; wi: (3, n) unit direction to it; dist: (n,); radiance:
     (3, n) emitted towards the shading point (0 where it sees the back of the light); pdf: (n,)
-    per steradian (0 likewise)."""
+    per steradian (finite and positive, also where the radiance is 0)."""
 
     point: np.ndarray
     wi: np.ndarray
@@ -64,29 +123,57 @@ class LightSample(NamedTuple):
     pdf: np.ndarray
 
 
+def select_light(lights: Lights, u: np.ndarray) -> np.ndarray:
+    """Emitter indices (n,) drawn with probability ``lights.pmf`` from uniforms u (n,):
+    Walker's alias method (Vose 1991), u * E giving the column (integer part) and the coin
+    (fraction). The selection probabilities are exact to 2^-24, the uniforms' resolution, as
+    with an inverted cdf."""
+    x = u * np.float32(len(lights.prob))
+    column = np.floor(x)
+    i = np.minimum(column.astype(np.intp), len(lights.prob) - 1)
+    other = lights.alias.take(i)
+    return other + (i - other) * (x - column < lights.prob.take(i))
+
+
 def sample_light(lights: Lights, p: np.ndarray, u_sel: np.ndarray, u1: np.ndarray,
                  u2: np.ndarray) -> LightSample:
     """Sample a point on the lights as seen from shading points p (3, n): value and pdf.
 
-    The one light-sampling strategy of the integrator: a triangle by ``lights.cdf``, then a
-    uniform point on it. The pdf is converted from area to solid angle,
-    pdf_area * dist^2 / cos(theta_light) (Veach 1997, eq. 8.10).
+    The one light-sampling strategy of the integrator: an emitter by ``select_light`` (u_sel),
+    then a uniform point on it from (u1, u2).
+    The pdf is converted from area to solid angle, pdf_area * dist^2 / cos(theta_light)
+    (Veach 1997, eq. 8.10); the cosine is clamped to 1e-12 where the light faces away.
     """
-    k = np.minimum(np.searchsorted(lights.cdf, u_sel, side="right"), len(lights.cdf) - 1)
-    g = np.take(lights.geometry, k, axis=1)  # (15, n)
-    q = uniform_triangle(g[0:3], g[3:6], g[6:9], u1, u2)
+    if len(lights.prob) == 1:  # one emitter: its row broadcasts, nothing to gather
+        g = lights.rows[0][:, None]
+        fold = bool(lights.fold[0])
+    else:
+        k = select_light(lights, u_sel)
+        g = [column.take(k) for column in lights.columns]
+        fold = lights.fold.take(k) if lights.fold.any() else False
+    if fold is not False:
+        over = (u1 + u2 > 1) & fold  # fold the far half of the square onto the triangle
+        u1 = u1 + over * (1 - 2 * u1)
+        u2 = u2 + over * (1 - 2 * u2)
+    q = np.empty_like(p)
+    for c in range(3):  # q = a + u1 e1 + u2 e2
+        np.multiply(u1, g[3 + c], out=q[c])
+        q[c] += g[c]
+        q[c] += u2 * g[6 + c]
     d = q - p
     dist2 = dot(d, d)
-    dist = np.sqrt(dist2)
-    wi = d * (1.0 / np.maximum(dist, np.float32(1e-30)))
-    cos_l = -dot(wi, g[9:12])
+    inv = 1.0 / np.sqrt(dist2)
+    d *= inv
+    cos_l = -(d[0] * g[9] + d[1] * g[10] + d[2] * g[11])
     front = cos_l > 0
-    pdf = np.take(lights.pdf_area, np.take(lights.tri, k)) * dist2 / np.where(front, cos_l, np.float32(np.inf))
-    return LightSample(q, wi, dist, g[12:15] * front, pdf)
-
+    radiance = np.empty_like(p)
+    for c in range(3):
+        np.multiply(g[12 + c], front, out=radiance[c])
+    pdf = g[15] * dist2 / np.maximum(cos_l, _TINY)
+    return LightSample(q, d, dist2 * inv, radiance, pdf)
 
 
 def light_pdf(lights: Lights, tri: np.ndarray, dist: np.ndarray, cos_l: np.ndarray) -> np.ndarray:
     """Solid-angle pdf with which ``sample_light`` would have produced a hit on emitter triangle
     ``tri`` (n,) at distance dist (n,) and cosine cos_l (n,) > 0 at the light."""
-    return np.take(lights.pdf_area, tri) * dist * dist / np.maximum(cos_l, np.float32(1e-12))
+    return np.take(lights.pdf_area, tri) * dist * dist / np.maximum(cos_l, _TINY)

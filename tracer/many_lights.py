@@ -25,8 +25,9 @@ import numpy as np
 
 from . import restir as rs
 from .camera import Camera
-from .integrator import EPS, MISS_DEPTH
+from .integrator import EPS, MISS_DEPTH, primary_directions
 from .light_select import LightSet
+from .lights import with_selection
 from .materials import bsdf_eval
 from .rng import path_keys, uniform2
 from .scene import Scene
@@ -91,9 +92,9 @@ def gbuffer(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarra
     albedo, normal, depth, roughness with the integrator's conventions for misses/emitters).
     Back faces end a path there (one-sided surfaces, as in the integrator): not valid.
     """
-    keys = path_keys(seed, pixels, samples)
-    jx, jy = uniform2(keys, 0)
-    o, d = camera.rays((pixels % width) + jx, (pixels // width) + jy, width, height)
+    d = np.ascontiguousarray(primary_directions(camera, path_keys(seed, pixels, samples), pixels,
+                                                width, height).T)
+    o = np.broadcast_to(np.asarray(camera.origin, np.float32), d.shape).copy()
     hit = scene.embree().run(o, d, output=1)
     tri = np.maximum(hit["primID"], 0)
     ok = hit["primID"] >= 0
@@ -139,16 +140,11 @@ def direct_light(scene: Scene, pts: rs.ShadingPoints, pixels: np.ndarray,
 
 
 def uniform_lights(lights):
-    """The scene's ``Lights`` with uniform instead of power selection (same triangles).
-
-    ``cdf`` and ``pdf_area`` change together, so the integrator's ``light_pdf`` (its MIS
-    against BSDF sampling) stays the pdf of ``sample_light``.
-    """
-    k = len(lights.tri)
-    pdf_area = np.zeros_like(lights.pdf_area)
-    area = 0.5 * np.linalg.norm(np.cross(lights.b - lights.a, lights.c - lights.a), axis=1)
-    pdf_area[lights.tri] = 1.0 / (k * area)
-    return lights._replace(cdf=np.arange(1, k + 1) / k, pdf_area=pdf_area)
+    """The scene's ``Lights`` with uniform instead of power selection of its emitters; the
+    selection and ``pdf_area`` change together (``lights.with_selection``), so the
+    integrator's ``light_pdf`` (its MIS against BSDF sampling) stays the pdf of
+    ``sample_light``."""
+    return with_selection(lights, np.ones(len(lights.pmf)))
 
 
 def first_vertex_direct(scene: Scene, frame: int, *, spp: int, seed: int, width: int,

@@ -38,27 +38,32 @@ def _ggx(wi, wo, n, f0, alpha):
 
 
 def eval_bsdf(wi, wo, n, albedo, alpha, glossy):
-    """(value (3, n), pdf (n,)) of reflecting light arriving from wo towards wi."""
+    """(value (3, n), pdf (n,)) of reflecting light arriving from unit wo towards wi (wi may
+    have any length: only its direction matters)."""
     cos_o = dot(wo, n)
-    ok = (cos_o > 0) & (dot(wi, n) > 0)
-    pdf = np.where(ok, cos_o * INV_PI, np.float32(0))
+    pdf = np.maximum(cos_o, np.float32(0)) * INV_PI
+    pdf *= dot(wi, n) > 0
     value = albedo * pdf
     if glossy.any():
         g = np.flatnonzero(glossy)
         take = lambda x: x.take(g, axis=-1)  # noqa: E731
-        vg, pdf[g] = _ggx(take(wi), take(wo), take(n), take(albedo), take(alpha))
+        vg, pdf[g] = _ggx(normalize(take(wi)), take(wo), take(n), take(albedo), take(alpha))
         for c in range(3):  # row by row: 2-D fancy assignment is slow
             value[c, g] = vg[c]
     return value, pdf
 
 
 def sample_bsdf(wi, n, albedo, alpha, glossy, u1, u2):
-    """Sample wo: (wo (3, n), weight (3, n), pdf (n,)); weight and pdf are 0 where it fails."""
+    """Sample wo: (wo (3, n), weight (3, n), pdf (n,)); weight and pdf are 0 where it fails.
+
+    wi may have any length. Diffuse directions are unnormalised (``cosine_hemisphere``: they
+    never fail), glossy ones are unit vectors.
+    """
     wo, pdf = cosine_hemisphere(n, u1, u2)
-    weight = albedo * (pdf > 0)
+    weight = albedo.copy()
     if glossy.any():
         g = np.flatnonzero(glossy)
-        wig, ng, a, f0 = wi.take(g, axis=1), n.take(g, axis=1), alpha[g], albedo.take(g, axis=1)
+        wig, ng, a, f0 = normalize(wi.take(g, axis=1)), n.take(g, axis=1), alpha[g], albedo.take(g, axis=1)
         h, _ = ggx_half_vector(ng, a, u1[g], u2[g])
         cos_d = dot(wig, h)
         wog = 2.0 * cos_d * h - wig

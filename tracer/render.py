@@ -19,7 +19,7 @@ import numpy as np
 from jaxdenoise.frame import CHANNELS, Frame
 from jaxdenoise.progress import Progress
 
-from .integrator import MISS_DEPTH, trace
+from .integrator import MISS_DEPTH, PATH_CHANNELS, trace
 from .light_select import REC709_Y
 from .rng import frame_seed
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
@@ -27,8 +27,10 @@ from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .scene import Scene
 from .scenes import get_scene, scene_names
 
-BATCH_PATHS = 1 << 14  # 16K paths: arrays stay in cache (25% faster than 64K here)
+BATCH_PATHS = 1 << 13  # 8K paths: arrays stay in cache and below malloc's mmap threshold
+SAMPLES_PER_BATCH = 8  # a batch holds up to 8 samples of each of its pixels: 8x fewer merges
 MAX_SPP = 1 << 20
+_Y32 = REC709_Y.astype(np.float32)
 MAX_PIXELS = 1 << 24
 
 
@@ -68,20 +70,16 @@ class _Stats:
 
     def __init__(self, npix: int):
         self.n = np.zeros(npix, np.int64)
-        self.sums = {k: np.zeros((c, npix)) for k, c in
-                     (("direct", 3), ("indirect", 3), ("albedo", 3), ("normal", 3), ("depth", 1),
-                      ("roughness", 1))}
+        self.sums = np.zeros((14, npix))  # the rows of PATH_CHANNELS
         self.mean = np.zeros((3, npix))  # luminance of colour, direct, indirect
         self.m2 = np.zeros((3, npix))
 
-    def add(self, p0: int, count: int, m: int, values: dict) -> None:
-        """Add m samples of pixels p0 .. p0 + count - 1; values[k] is (C, m * count), sample-major."""
+    def add(self, p0: int, count: int, m: int, batch) -> None:
+        """Add a PathBatch of m samples of pixels p0 .. p0 + count - 1 (sample-major)."""
         sl = slice(p0, p0 + count)
-        for k, s in self.sums.items():
-            s[:, sl] += values[k].reshape(len(s), m, count).sum(axis=1)
-        lum = REC709_Y
-        d = lum @ values["direct"]
-        i = lum @ values["indirect"]
+        self.sums[:, sl] += batch.channels.reshape(14, m, count).sum(axis=1)
+        d = _Y32 @ batch.direct  # float32 per sample; the merge below is float64
+        i = _Y32 @ batch.indirect
         y = np.stack([d + i, d, i]).reshape(3, m, count)
         mb = y.mean(axis=1)
         self._merge(sl, m, mb, ((y - mb[:, None]) ** 2).sum(axis=1))
@@ -96,15 +94,16 @@ class _Stats:
 
     def absorb(self, other: "_Stats") -> None:
         """Merge another pipeline's statistics into these."""
-        for k in self.sums:
-            self.sums[k] += other.sums[k]
+        self.sums += other.sums
         self._merge(slice(None), other.n, other.mean, other.m2)
 
 
 def _batches(npix: int, spp: int) -> list[tuple[int, int, int, int]]:
     """(first pixel, pixel count, first sample, sample count) blocks of <= BATCH_PATHS paths."""
-    block = min(npix, BATCH_PATHS)
-    per = max(1, min(spp, BATCH_PATHS // block))
+    per = min(spp, SAMPLES_PER_BATCH)
+    block = min(npix, max(1, BATCH_PATHS // per))
+    if block == npix:  # a small image: more of its samples per batch
+        per = max(1, min(spp, BATCH_PATHS // npix))
     return [(p0, min(block, npix - p0), s0, min(per, spp - s0))
             for s0 in range(0, spp, per) for p0 in range(0, npix, block)]
 
@@ -199,7 +198,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                             rr_depth=rr_depth, lights=table,
                             direct0=None if direct0 is None
                             else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
-                stats[k].add(p0, count, m, res._asdict())
+                stats[k].add(p0, count, m, res)
                 embree_s[k] += res.embree_s
                 bar.update(1)
 
@@ -236,7 +235,8 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
 def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int, cam) -> Frame:
     """Turn accumulated sums into the HWC Frame (plus the pixel-centre objectid/motion pass)."""
     hw = lambda a: np.ascontiguousarray(a.reshape(height, width, -1), dtype=np.float32)  # noqa
-    s = {k: v.T for k, v in total.sums.items()}  # (npix, C)
+    rows = np.cumsum([0] + [c for _, c in PATH_CHANNELS])
+    s = {k: total.sums[a:b].T for (k, _), a, b in zip(PATH_CHANNELS, rows, rows[1:])}  # (npix, C)
     direct, indirect = hw(s["direct"] / spp), hw(s["indirect"] / spp)
     nrm = s["normal"]
     nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)

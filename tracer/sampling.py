@@ -39,20 +39,21 @@ def onb(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray):
     """Cosine-weighted directions about unit normals n (3, n): (wo (3, n), pdf (n,) per sr).
 
-    n + (a uniform point on the unit sphere), normalised, is cosine-distributed about n
-    (the construction of Shirley's "Ray Tracing in One Weekend"); it needs no tangent frame.
-    pdf = cos(theta) / pi.
+    n + (a uniform point s on the unit sphere) is cosine-distributed about n (the construction
+    of Shirley's "Ray Tracing in One Weekend"); it needs no tangent frame. ``wo`` is left
+    unnormalised (rays need only a direction): |wo|^2 = 2 (1 + n.s) and cos(theta) =
+    (1 + n.s) / |wo| = |wo| / 2, so pdf = cos(theta) / pi = |wo| / (2 pi). A zero ``wo``
+    (s = -n, probability ~0) has pdf 0.
     """
     z = 1.0 - 2.0 * u1
-    r = np.sqrt(np.maximum(np.float32(0), 1.0 - z * z))
+    r = 2.0 * np.sqrt(u1 * (1.0 - u1))  # sqrt(1 - z^2)
     phi = TWO_PI * u2
     wo = np.empty_like(n)
     np.multiply(r, np.cos(phi), out=wo[0])
     np.multiply(r, np.sin(phi), out=wo[1])
     wo[2] = z
     wo += n
-    wo *= 1.0 / np.maximum(np.sqrt(dot(wo, wo)), np.float32(1e-30))
-    return wo, np.maximum(dot(wo, n), np.float32(0)) * INV_PI
+    return wo, np.sqrt(dot(wo, wo)) * np.float32(0.5 / np.pi)
 
 
 def uniform_triangle(a: np.ndarray, e1: np.ndarray, e2: np.ndarray, u1: np.ndarray,
