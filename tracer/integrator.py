@@ -78,7 +78,8 @@ def _rows(v: np.ndarray) -> np.ndarray:
 def _skip_unless(mask: np.ndarray, length: np.float32) -> np.ndarray:
     """Ray lengths (n,) float32: ``length`` where mask, else -1 (Embree skips the ray); a
     product, since ``np.where`` on random masks is ~20x slower than arithmetic here."""
-    out = mask * (length + np.float32(1))
+    out = mask.astype(np.float32)
+    out *= length + np.float32(1)
     out -= np.float32(1)
     return out
 
@@ -180,7 +181,9 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
 
         # next-event estimation, MIS-weighted against BSDF sampling
         u1, u2 = uniform2(keys, 1 + 3 * b)
-        u_sel, u_rr = uniform2(keys, 3 + 3 * b)
+        u_sel = u_rr = None  # drawn only where used: several emitters, or roulette
+        if len(lights.prob) > 1 or b >= rr_depth:
+            u_sel, u_rr = uniform2(keys, 3 + 3 * b)
         ls = sample_light(lights, p, u_sel, u1, u2)
         value, pdf_b = eval_bsdf(wi, ls.wi, n, alb, alpha, glossy)
         # the power heuristic over the light pdf in one expression: pdf_l / (pdf_l^2 + pdf_b^2)

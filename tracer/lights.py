@@ -139,36 +139,30 @@ def sample_light(lights: Lights, p: np.ndarray, u_sel: np.ndarray, u1: np.ndarra
                  u2: np.ndarray) -> LightSample:
     """Sample a point on the lights as seen from shading points p (3, n): value and pdf.
 
-    The one light-sampling strategy of the integrator: an emitter by ``select_light`` (u_sel),
-    then a uniform point on it from (u1, u2).
+    The one light-sampling strategy of the integrator: an emitter by ``select_light`` (u_sel;
+    unused, may be None, when there is one emitter), then a uniform point on it from (u1, u2).
     The pdf is converted from area to solid angle, pdf_area * dist^2 / cos(theta_light)
     (Veach 1997, eq. 8.10); the cosine is clamped to 1e-12 where the light faces away.
     """
     if len(lights.prob) == 1:  # one emitter: its row broadcasts, nothing to gather
-        g = lights.rows[0][:, None]
+        g = lights.columns  # (16, 1)
         fold = bool(lights.fold[0])
     else:
         k = select_light(lights, u_sel)
-        g = [column.take(k) for column in lights.columns]
+        g = lights.columns.take(k, axis=1)  # (16, n)
         fold = lights.fold.take(k) if lights.fold.any() else False
     if fold is not False:
         over = (u1 + u2 > 1) & fold  # fold the far half of the square onto the triangle
         u1 = u1 + over * (1 - 2 * u1)
         u2 = u2 + over * (1 - 2 * u2)
-    q = np.empty_like(p)
-    for c in range(3):  # q = a + u1 e1 + u2 e2
-        np.multiply(u1, g[3 + c], out=q[c])
-        q[c] += g[c]
-        q[c] += u2 * g[6 + c]
+    q = g[0:3] + u1 * g[3:6]
+    q += u2 * g[6:9]
     d = q - p
     dist2 = dot(d, d)
     inv = 1.0 / np.sqrt(dist2)
     d *= inv
-    cos_l = -(d[0] * g[9] + d[1] * g[10] + d[2] * g[11])
-    front = cos_l > 0
-    radiance = np.empty_like(p)
-    for c in range(3):
-        np.multiply(g[12 + c], front, out=radiance[c])
+    cos_l = -dot(d, g[9:12])
+    radiance = g[12:15] * (cos_l > 0)
     pdf = g[15] * dist2 / np.maximum(cos_l, _TINY)
     return LightSample(q, d, dist2 * inv, radiance, pdf)
 

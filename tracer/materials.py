@@ -54,14 +54,16 @@ def eval_bsdf(wi, wo, n, albedo, alpha, glossy):
 
 
 def sample_bsdf(wi, n, albedo, alpha, glossy, u1, u2):
-    """Sample wo: (wo (3, n), weight (3, n), pdf (n,)); weight and pdf are 0 where it fails.
+    """Sample wo: (wo (3, n), weight (3, n), pdf (n,)); weight and pdf are 0 where it fails
+    (weight may be ``albedo`` itself: read it, do not write it).
 
     wi may have any length. Diffuse directions are unnormalised (``cosine_hemisphere``: they
     never fail), glossy ones are unit vectors.
     """
     wo, pdf = cosine_hemisphere(n, u1, u2)
-    weight = albedo.copy()
+    weight = albedo  # f cos / pdf of cosine sampling; a copy only where glossy rows change
     if glossy.any():
+        weight = albedo.copy()
         g = np.flatnonzero(glossy)
         wig, ng, a, f0 = normalize(wi.take(g, axis=1)), n.take(g, axis=1), alpha[g], albedo.take(g, axis=1)
         h, _ = ggx_half_vector(ng, a, u1[g], u2[g])
