@@ -82,6 +82,18 @@ def pixel_ages(frames) -> np.ndarray:
     return np.stack(ages)
 
 
+def dilate(mask: np.ndarray, radius: int = 1) -> np.ndarray:
+    """(H, W) bool grown by ``radius`` pixels (4-neighbour steps)."""
+    for _ in range(radius):
+        b = mask.copy()
+        b[1:] |= mask[:-1]
+        b[:-1] |= mask[1:]
+        b[:, 1:] |= mask[:, :-1]
+        b[:, :-1] |= mask[:, 1:]
+        mask = b
+    return mask
+
+
 def edge_band(frame, radius: int = 1) -> np.ndarray:
     """(H, W) pixels within ``radius`` of an object-id change: silhouettes and creases."""
     oid = frame.objectid[..., 0].astype(np.int64)
@@ -90,15 +102,17 @@ def edge_band(frame, radius: int = 1) -> np.ndarray:
     edge[:, :-1] |= oid[:, 1:] != oid[:, :-1]
     edge[1:] |= oid[1:] != oid[:-1]
     edge[:-1] |= oid[1:] != oid[:-1]
-    band = edge.copy()
-    for _ in range(radius):
-        b = band.copy()
-        b[1:] |= band[:-1]
-        b[:-1] |= band[1:]
-        b[:, 1:] |= band[:, :-1]
-        b[:, :-1] |= band[:, 1:]
-        band = b
-    return band
+    return dilate(edge, radius)
+
+
+EMITTER_RADIANCE = 2.0  # reference pixels above this mean radiance: the light sources
+
+
+def near_emitters(frame) -> np.ndarray:
+    """(H, W) the light sources of a reference frame (mean radiance > EMITTER_RADIANCE) and
+    the pixels next to them, where the relMSE of an edge shifted by a sub-pixel jitter is
+    dominated by the dark side's small denominator."""
+    return dilate(np.mean(frame.color, -1) > EMITTER_RADIANCE, 1)
 
 
 def relmse_map(out, ref) -> np.ndarray:
@@ -130,9 +144,9 @@ SVGF_CONFIGS = {
         reproject=ReprojectConfig(history="max"))),
 }
 TAA_CONFIGS = {  # name -> (source, TAA config); TAA runs as its own scan over its source
-    "SVGF + TAA": ("SVGF", TAAConfig(color_space="rgb")),
-    "SVGF + TAA, YCoCg clip": ("SVGF", TAAConfig(color_space="ycocg")),
-    "TAA only": ("noisy input", TAAConfig(color_space="rgb")),
+    "SVGF + TAA": ("SVGF", TAAConfig()),
+    "SVGF + TAA, RGB clip": ("SVGF", TAAConfig(color_space="rgb")),
+    "TAA only": ("noisy input", TAAConfig()),
 }
 
 
@@ -198,8 +212,8 @@ def sequences(scene, args, seed=None, jitter=False):
 
 
 NAMES = ["noisy input", "spatial only (svgf_spatial)", "SVGF", "SVGF, max history (before fix)",
-         "SVGF + TAA", "SVGF + TAA, YCoCg clip", "TAA only"]
-SHORT = dict(zip(NAMES, ["noisy", "spatial", "SVGF", "SVGF max-h", "SVGF+TAA", "SVGF+TAA ycocg",
+         "SVGF + TAA", "SVGF + TAA, RGB clip", "TAA only"]
+SHORT = dict(zip(NAMES, ["noisy", "spatial", "SVGF", "SVGF max-h", "SVGF+TAA", "SVGF+TAA rgb",
                          "TAA"]))
 
 
@@ -280,6 +294,7 @@ def study_jitter(scene, args, report):
     _, refs, _ = sequences(scene, args, jitter=True)  # un-jittered (synthetic: box-filtered)
     ref = np.stack([r.color for r in refs])
     bands = np.stack([edge_band(f) for f in refs])
+    lights = np.stack([near_emitters(f) for f in refs])
     for jittered in (False, True):
         noisy, _, jit = sequences(scene, args, jitter=jittered)
         taa = {k: v for k, v in JITTER_TAA.items() if jittered or k.endswith("bilinear")}
@@ -292,8 +307,14 @@ def study_jitter(scene, args, report):
             rows.append({"camera": "jittered" if jittered else "fixed", "method": label,
                          "relMSE (all frames)": float(err.mean()),
                          "edge band relMSE": float(err[bands].mean()),
-                         "interior relMSE": float(err[~bands].mean()), "flicker": flicker})
-    report.text(f"### {scene}: camera jitter")
+                         "interior relMSE": float(err[~bands].mean()),
+                         "edge band relMSE, away from lights": float(err[bands & ~lights].mean()),
+                         "share of the error next to lights": float(err[lights].sum() / err.sum()),
+                         "flicker": flicker})
+    report.text(f"### {scene}: camera jitter",
+                f"*Next to lights*: the light sources of the reference (mean radiance > "
+                f"{EMITTER_RADIANCE}) and their 4-neighbours, {100 * lights.mean():.2f}% of the "
+                f"pixel-frames.")
     report.table(rows, list(rows[0].keys()), stem=f"{report.name}_{scene}_jitter")
     return rows
 
@@ -390,8 +411,8 @@ def main(argv=None):
         "are reused across scenes), on a shared machine at nice 15.",
         "SVGF and TAA use their defaults (alpha 0.2, 5 a-trous levels, level-0 feedback, "
         "history cap 32, object-id stops; TAA alpha 0.1, variance clipping gamma 1, blending "
-        "on Reinhard-weighted colour, no sharpening; clip box in RGB unless the row says "
-        f"YCoCg, in the jitter sections in the default space, {TAAConfig().color_space}). "
+        "on Reinhard-weighted colour, no sharpening, clip box in "
+        f"{TAAConfig().color_space.replace('ycocg', 'YCoCg')} unless the row says RGB). "
         "The spatial-only row is the registry's `svgf_spatial` method with the "
         "tracer's per-pixel variance. Every method filters the combined colour (the "
         "direct/indirect split is dropped).",
@@ -405,6 +426,15 @@ def main(argv=None):
         summary[scene] = study_scene(scene, args, report)
         if "jitter" not in args.skip:
             summary[scene + " jitter"] = study_jitter(scene, args, report)
+    heads = [{"scene": scene, "method": r["method"],
+              **{k: r[k] for k in ("relMSE (all frames)", "flicker", "edge band relMSE",
+                                   "age 1-1", "age 2-2")}}
+             for scene in args.scenes for r in summary[scene]
+             if r["method"] in ("spatial only (svgf_spatial)", "SVGF", "SVGF + TAA")]
+    report.text("## Headlines", "From the scene tables above: spatial-only filtering, SVGF and "
+                "SVGF + TAA (defaults), fixed camera. `age 1-1` / `age 2-2`: the first / second "
+                "frame after a pixel's surface appears (lag after disocclusion).")
+    report.table(heads, list(heads[0].keys()), stem=f"{report.name}_headlines")
     if "history" not in args.skip:
         summary["history"] = study_history(args, report)
     if "fit" not in args.skip:

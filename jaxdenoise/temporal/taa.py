@@ -7,7 +7,7 @@ history is first clipped towards the current 3x3 neighbourhood, which rejects st
 (ghosting) at the price of some flicker: either the min/max box (Karis 2014, "clip" towards the
 box centre rather than clamp per channel) or the variance box ``mean +- gamma * std`` (Salvi
 2016). Clipping and blending happen on Reinhard-weighted colour ``x / (1 + lum(x))`` (Karis
-2014), so one HDR firefly does not dominate the average, and optionally in YCoCg (Karis 2014;
+2014), so one HDR firefly does not dominate the average, and by default in YCoCg (Karis 2014;
 Salvi 2016): its axes separate luma from chroma, so the box hugs the neighbourhood's colours
 more tightly than an RGB box aligned with no particular direction of the colour distribution. The history is fetched with a
 Catmull-Rom filter (or bilinear taps) at the reprojected position. An unsharp mask on the output
@@ -52,8 +52,10 @@ class TAAConfig:
     history_cap: cap of the history length (so that alpha = max(alpha, 1/h) stays defined).
     history_filter: "catmull-rom" (sharper, Karis 2014) or "bilinear" fetch of the history;
       validity and history length come from the bilinear reprojection either way.
-    color_space: "rgb" or "ycocg", the space of the neighbourhood box and the clip (the blend
-      is linear, so its space does not matter).
+    color_space: "ycocg" or "rgb", the space of the neighbourhood box and the clip (the blend
+      is linear, so its space does not matter). YCoCg by measurement (studies.temporal, 48x48
+      sequences of 30 frames, SVGF + TAA): relMSE -5.5% on synthetic, -1.1% on thin, +2.2% on
+      cornell against RGB, flicker lower on all three.
     unjitter: reconstruction kernel of the current frame on the un-jittered grid when a jitter
       is given: "bilinear" (tent of radius 1: the identity at zero jitter), "gaussian" (Karis
       2014's fit of a Blackman-Harris window, std 0.47 px; it also blurs at zero jitter) or
@@ -66,7 +68,7 @@ class TAAConfig:
     sharpen: bool = False
     history_cap: float = 64.0
     history_filter: str = "catmull-rom"
-    color_space: str = "rgb"
+    color_space: str = "ycocg"
     unjitter: str = "bilinear"
     reproject: ReprojectConfig = ReprojectConfig()
 
