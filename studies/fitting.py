@@ -3,8 +3,10 @@ the ideal linear filter at 4 spp, and what model selection keeps per scene.
 
 Parts (``--parts``): ``timing`` (every solver on global joint-bilateral and a-trous parameters,
 one 256x256 4-spp cornell frame, reference 256 spp), ``quality`` (cornell, whiteroom, thin at
-128x128: train seed 11, held-out seed 12, reference 1024 spp; the ideal linear filter solved on
-8 other seeds), ``selection`` (a-trous guides and parameterisations on the central 64x64 crop).
+128x128: train seed 11, held-out seed 12, reference 1024 spp; global, per-level, tile and
+per-pixel fits, global fits on the *other* scenes (held-out scene), the shipped MLP, and the
+ideal linear filter solved on 8 other seeds), ``selection`` (a-trous guides and
+parameterisations on 64x64 renders, every built-in scene).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from jaxdenoise.methods import get_method
 from .common import Report, parser, render_cached
 
 SCENES = ("cornell", "whiteroom", "thin")
+SELECTION_SCENES = ("cornell", "whiteroom", "thin", "manylights", "manylights-pan")
 
 
 def _relmse(x, ref):
@@ -50,65 +53,105 @@ def timing(rep, size, ref_spp, max_steps, cache, solvers=tuple(F.SOLVERS)):
              "iteration; step_s the median later iteration; cpu_s the CPU time of all threads "
              "(on a loaded shared machine a better measure of the 2-core cost than wall time). "
              "The target is under 60 s.")
-    rep.table(rows, stem="fitting_timing")
+    rep.table(rows, stem=f"{rep.name}_timing")
 
 
-def _crop(frame, c):
-    if c is None:
-        return frame
-    h, w = frame.shape
-    y, x = (h - c) // 2, (w - c) // 2
-    return frame._replace(**{k: v[y:y + c, x:x + c] for k, v in frame._asdict().items()
-                             if v is not None})
-
-
-def _data(scene, size, cache, crop=None):
-    train = _crop(render_cached(scene, spp=4, size=size, seed=11, cache=cache)[0], crop)
-    held = _crop(render_cached(scene, spp=4, size=size, seed=12, cache=cache)[0], crop)
-    ref = _crop(render_cached(scene, spp=1024, size=size, seed=1000, cache=cache)[0], crop)
+def _data(scene, size, cache):
+    """(train frame seed 11, held-out frame seed 12, reference colour) at 4 spp."""
+    train = render_cached(scene, spp=4, size=size, seed=11, cache=cache)[0]
+    held = render_cached(scene, spp=4, size=size, seed=12, cache=cache)[0]
+    ref = render_cached(scene, spp=1024, size=size, seed=1000, cache=cache)[0]
     return train, held, ref.color
 
 
 def quality(rep, size, cache, max_steps, n_ideal):
+    """One row per (scene, filter, parameterisation, training data): held-out relMSE at 4 spp."""
+    from jaxdenoise.mlp import model as M
+    from jaxdenoise.mlp.method import shipped_model
+    data = {scene: _data(scene, size, cache) for scene in SCENES}
     rows = []
+
+    def row(scene, filt, kind, trained_on, n_params, loss):
+        rows.append(dict(scene=scene, filter=filt, parameterisation=kind, trained_on=trained_on,
+                         params=n_params, held_out_relmse=loss))
+        print(rows[-1], flush=True)
+
+    mlp = shipped_model()
     for scene in SCENES:
-        train, held, ref = _data(scene, size, cache)
-        row = dict(scene=scene, noisy=_relmse(held.color, ref))
-        for method, kind in (("joint_bilateral", "global"), ("atrous", "per_level")):
+        train, held, ref = data[scene]
+        others = [s for s in SCENES if s != scene]
+        row(scene, "noisy", "-", "-", 0, _relmse(held.color, ref))
+        for method, kinds in (("joint_bilateral", ("global", "tiles", "pixel")),
+                              ("atrous", ("per_level", "tiles"))):
             m = get_method(method)
-            row[f"{method} default"] = F.evaluate(m, m.default_params(), [held], [ref])
-            r = F.fit(m, [train], [ref], parameterisation=kind, max_steps=max_steps,
-                      held_out=([held], [ref]))
-            row[f"{method} fitted ({kind})"] = r.report["held_out_loss"]
+            row(scene, method, "default", "-", 0,
+                F.evaluate(m, m.default_params(), [held], [ref]))
+            for kind in kinds:
+                r = F.fit(m, [train], [ref], parameterisation=kind, max_steps=max_steps,
+                          held_out=([held], [ref])).report
+                row(scene, method, kind, f"{scene} seed 11", r["n_params"], r["held_out_loss"])
+            kind = kinds[0]  # the held-out scene: fitted on the other scenes only
+            r = F.fit(m, [data[s][0] for s in others], [data[s][2] for s in others],
+                      parameterisation=kind, max_steps=max_steps, held_out=([held], [ref])).report
+            row(scene, method, kind, " + ".join(others), r["n_params"], r["held_out_loss"])
+        trained = ", ".join(_mlp_scenes())
+        row(scene, "mlp (shipped)", "per pixel, predicted", trained,
+            sum(int(np.size(w)) for w in mlp.weights.values()),
+            _relmse(M.denoise(mlp, held), ref))
         seeds = [render_cached(scene, spp=4, size=size, seed=100 + i, cache=cache)[0].color
                  for i in range(n_ideal)]
         for radius in (2, 5):
             ideal = ideal_linear_filter(np.stack(seeds), ref, radius=radius, ridge=1e-3)
-            row[f"ideal r={radius} in-sample"] = _relmse(ideal.filtered, ref[None])
-            row[f"ideal r={radius} held-out"] = _relmse(
-                apply_linear(held.color, ideal.weights, radius), ref)
-        rows.append(row)
-        print(row, flush=True)
+            n = int(np.size(ideal.weights))
+            row(scene, f"ideal linear r={radius}", "per pixel weights", "in-sample", n,
+                _relmse(ideal.filtered, ref[None]))
+            row(scene, f"ideal linear r={radius}", "per pixel weights",
+                f"{scene} {n_ideal} other seeds", n,
+                _relmse(apply_linear(held.color, ideal.weights, radius), ref))
     rep.text(f"## Held-out relMSE at 4 spp, {size[1]}x{size[0]}",
-             "Train seed 11, held-out seed 12, reference 1024 spp; lbfgs, relMSE loss. The ideal "
-             f"linear filter (per-pixel ridge least squares, ridge 1e-3) is solved on {n_ideal} "
-             "other 4-spp seeds against the reference: 'in-sample' is its error on those seeds "
-             "(the lower bound of any linear filter of that support, r=5 being joint bilateral's "
-             "11x11), 'held-out' its weights applied to seed 12.")
-    rep.table(rows, stem="fitting_quality")
+             "Train seed 11, held-out seed 12, reference 1024 spp; lbfgs, relMSE loss, "
+             f"{max_steps} steps at most. 'trained_on' names the fit's data: the scene's own "
+             "seed 11, or the other two scenes (the held-out-scene rows). 'tiles' is a 4x4 grid "
+             "per parameter, 'pixel' a map per parameter with the smoothness penalty (1e-2), "
+             "both fitted on seed 11 and scored on seed 12 of the same view. The MLP is the "
+             "shipped model (trained on 64x64 renders of the scenes it names and procedural "
+             "scenes); 'params' counts its weights. The ideal linear filter (per-pixel ridge "
+             f"least squares, ridge 1e-3) is solved on {n_ideal} other 4-spp seeds against the "
+             "reference: 'in-sample' is its error on those seeds (the lower bound of any linear "
+             "filter of that support, r=5 being joint bilateral's 11x11), the other row its "
+             "weights applied to seed 12.")
+    rep.table(rows, stem=f"{rep.name}_quality")
 
 
-def selection(rep, size, cache, crop, max_steps):
-    for scene in SCENES:
-        train, held, ref = _data(scene, size, cache, crop)
+def _mlp_scenes():
+    from jaxdenoise.mlp import model as M
+    from jaxdenoise.mlp.method import SHIPPED
+    meta = M.load(SHIPPED)[1]
+    extra = [f"procedural {meta['procedural']}"] if meta.get("procedural") else []
+    return list(meta.get("scenes", [])) + extra
+
+
+def selection(rep, cache, side, max_steps):
+    kept = []
+    for scene in SELECTION_SCENES:
+        train, held, ref = _data(scene, (side, side), cache)
         sel = F.select_model("atrous", [train], [ref], [held], [ref],
                              kinds=("global", "per_level", "tiles"), max_steps=max_steps)
         k = sel.kept
-        rep.text(f"## Model selection, atrous, {scene} (central {crop}x{crop})",
+        rep.text(f"## Model selection, atrous, {scene} ({side}x{side})",
                  f"Kept: guides {', '.join(k['guides']) or '(none)'}, {k['kind']}, "
                  f"{k['n_params']} parameters, held-out relMSE {k['held_out_loss']:.5g} "
                  f"(tolerance {sel.tol:.0%} of the best).", sel.table())
         print(scene, k["guides"], k["kind"], k["n_params"], flush=True)
+        best = min(c["held_out_loss"] for c in sel.candidates)
+        kept.append(dict(scene=scene, guides=", ".join(k["guides"]) or "(none)",
+                         parameterisation=k["kind"], params=k["n_params"],
+                         held_out_relmse=k["held_out_loss"], best_candidate_relmse=best,
+                         candidates=len(sel.candidates)))
+    rep.text("## What model selection kept, per scene",
+             f"a-trous, 4 spp, {side}x{side}, train seed 11, held-out seed 12, reference 1024 "
+             f"spp; kept: the fewest parameters within {sel.tol:.0%} of the best held-out relMSE.")
+    rep.table(kept, stem=f"{rep.name}_selection")
 
 
 def main(argv=None):
@@ -117,10 +160,12 @@ def main(argv=None):
     p.add_argument("--max-steps", type=int, default=50)
     p.add_argument("--timing-size", type=int, default=256, help="timing frame size (square)")
     p.add_argument("--solvers", nargs="+", default=list(F.SOLVERS), help="solvers timed")
+    p.add_argument("--name", default="fitting", help="report name (NAME.md), e.g. when "
+                   "running one part apart")
     a = p.parse_args(argv)
-    big, small, crop = ((64, 64), (32, 32), 16) if a.quick else ((256, 256), (128, 128), 64)
+    big, small, side = ((64, 64), (32, 32), 16) if a.quick else ((256, 256), (128, 128), 64)
     big = big if a.quick else (a.timing_size, a.timing_size)
-    rep = Report("fitting", a.out, dict(parts=a.parts, max_steps=a.max_steps, quick=a.quick,
+    rep = Report(a.name, a.out, dict(parts=a.parts, max_steps=a.max_steps, quick=a.quick,
                                         timing_size=big[0], solvers=a.solvers),
                  title="Fitting filter parameters (jaxopt, optimistix) and the ideal linear filter")
     if "timing" in a.parts:
@@ -128,7 +173,7 @@ def main(argv=None):
     if "quality" in a.parts:
         quality(rep, small, a.cache, a.max_steps, 4 if a.quick else 8)
     if "selection" in a.parts:
-        selection(rep, small, a.cache, crop, a.max_steps)
+        selection(rep, a.cache, side, a.max_steps)
     print(f"wrote {rep.write()}")
 
 

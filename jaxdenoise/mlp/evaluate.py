@@ -1,6 +1,7 @@
 """Score a trained model on a scene and seeds it was not trained on, against the noisy input,
 the filter at its default parameters and the same filter with globally fitted parameters
-(``jaxdenoise.fit``, fitted on the model's own training renders); time it at 512x512.
+(``jaxdenoise.fit``, fitted on the model's own training renders: the one stored in the model's
+meta by training, else fitted here on its built-in scenes); time it at 512x512.
 
     nice -n 10 python -m jaxdenoise.mlp.evaluate --scene thin --spp 1,4,16 --seeds 7,8
 """
@@ -84,6 +85,8 @@ def main(argv=None) -> int:
     if a.fitted:  # the global fit depends only on the training renders: reuse an earlier one
         with open(a.fitted) as f:
             fitted = {k: np.asarray(v, np.float32) for k, v in json.load(f)["fitted_params"].items()}
+    elif meta.get("global_fit"):  # fitted by training on all its renders (the model's start)
+        fitted = {k: np.asarray(v, np.float32) for k, v in meta["global_fit"].items()}
     else:
         train = render_examples(meta["scenes"], meta["spp"], meta["seeds"], size=size,
                                 ref_spp=ref_spp, cache_dir=a.cache)

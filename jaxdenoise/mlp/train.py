@@ -7,6 +7,16 @@ weights (patches are drawn with a seeded numpy generator, so a run is determinis
 After every round the held-out loss decides early stopping; the best weights so far are
 checkpointed.
 
+Start: the filter's parameters are first fitted globally on the training renders
+(``jaxdenoise.fit``, the least-squares issue's fit) and become the model's ``defaults``; with its
+output layer at zero the network then predicts exactly that global fit everywhere, so training
+starts from the baseline it has to beat and early stopping can only keep something better on
+the held-out set.
+
+Data: the built-in training scenes at several spp and seeds, plus procedural scenes
+(``tracer.procedural``, rendered and cached by ``jaxdenoise.kpcn.data``, centre-cropped to
+``--size``); the held-out set is other seeds of the built-in scenes and other procedural scenes.
+
 The shipped model ``jaxdenoise/models/mlp.npz`` is trained by::
 
     nice -n 10 python -m jaxdenoise.mlp.train --out jaxdenoise/models/mlp.npz
@@ -94,6 +104,34 @@ def render_examples(scenes: Sequence[str], spps: Sequence[int], seeds: Sequence[
     return out
 
 
+def procedural_examples(scenes: Sequence[int], *, size: int, source_size: int, ref_spp: int,
+                        spps: Sequence[int], cache_dir: Optional[str],
+                        quiet: bool = False) -> list[Example]:
+    """Renders of procedural scenes (``jaxdenoise.kpcn.data.load_pairs``: rendered at
+    ``source_size`` and cached there), centre-cropped to ``size`` x ``size``."""
+    from jaxdenoise.kpcn.data import load_pairs
+    if size > source_size:
+        raise ValueError(f"procedural renders of {source_size} px cannot be cropped to {size}")
+    o = (source_size - size) // 2
+    sl = (slice(o, o + size), slice(o, o + size))
+    crop = lambda f: Frame(*[None if b is None else np.asarray(b)[sl] for b in f])
+    pairs = load_pairs(scenes, size=source_size, ref_spp=ref_spp, spps=spps,
+                       cache_dir=cache_dir, quiet=quiet)
+    return [Example(crop(p.frame), p.reference[sl], p.spp, p.name) for p in pairs]
+
+
+def global_fit(method: str, examples: Sequence[Example], steps: int, frames: int = 48,
+               quiet: bool = False) -> dict:
+    """The method's parameters fitted on the examples at once (L-BFGS, relMSE; one value per
+    parameter, per level for per-level parameters): the baseline the MLP starts from.
+    At most ``frames`` examples, evenly strided over the list (so over scenes, spp and seeds):
+    the fit's cost grows with the pixels, its 4-8 parameters need far fewer."""
+    from jaxdenoise.fit import fit
+    ex = list(examples)[::max(1, -(-len(examples) // frames))]
+    return fit(method, [e.frame for e in ex], [e.reference for e in ex],
+               parameterisation="per_level", max_steps=steps, quiet=quiet).params
+
+
 def make_batch(examples: Sequence[Example], feats: Sequence[jax.Array], rng: np.random.Generator,
                n: int, patch: int) -> Batch:
     """``n`` random ``patch`` x ``patch`` crops, each from a random example (features of the
@@ -162,8 +200,8 @@ def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence
     """
     t0 = time.perf_counter()
     names, spp_feat = model.config.features, "spp" in model.config.features
-    feats = lambda ex: [F.compute_features(e.frame, names, e.spp if spp_feat else None)
-                        for e in ex]
+    compute = jax.jit(F.compute_features, static_argnums=1)
+    feats = lambda ex: [compute(e.frame, names, e.spp if spp_feat else None) for e in ex]
     tr_feats, va_feats = feats(examples), feats(val_examples)
     rng, vrng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
     val = [make_batch(val_examples, va_feats, vrng, batch, patch) for _ in range(val_batches)]
@@ -215,10 +253,25 @@ def _parser():
     p.add_argument("--spp", default="1,2,4,8,16,32,64", help="sample counts of noisy renders")
     p.add_argument("--seeds", default="1,2", help="render seeds for training")
     p.add_argument("--val-seeds", default="3", help="render seeds held out for early stopping")
+    p.add_argument("--procedural", default="0-23", help="procedural training scenes, e.g. 0-23 "
+                   "('' for none; rendered into --procedural-cache when missing)")
+    p.add_argument("--val-procedural", default="48-51",
+                   help="procedural scenes held out for early stopping")
+    p.add_argument("--procedural-cache", default="out/kpcn_data",
+                   help="EXR cache of procedural renders (shared with KPCN)")
+    p.add_argument("--procedural-size", type=int, default=80,
+                   help="render size of procedural scenes (cropped to --size)")
+    p.add_argument("--procedural-ref-spp", type=int, default=512)
+    p.add_argument("--init", choices=("global", "default"), default="global",
+                   help="start from the global least-squares fit on the training renders "
+                        "(default) or from the method's default parameters")
+    p.add_argument("--init-steps", type=int, default=30, help="L-BFGS steps of the global fit")
+    p.add_argument("--init-frames", type=int, default=48,
+                   help="training renders the global fit uses at most (evenly strided)")
     p.add_argument("--size", type=int, default=64, help="render width = height in pixels")
     p.add_argument("--ref-spp", type=int, default=1024, help="samples of the references")
     p.add_argument("--cache", default="out/mlp_data", help="EXR cache of renders ('' for none)")
-    p.add_argument("--rounds", type=int, default=40, help="mini-batch rounds at most")
+    p.add_argument("--rounds", type=int, default=60, help="mini-batch rounds at most")
     p.add_argument("--iters", type=int, default=4, help="L-BFGS iterations per mini-batch")
     p.add_argument("--batch", type=int, default=8, help="patches per mini-batch")
     p.add_argument("--patch", type=int, default=32, help="patch side in pixels")
@@ -239,11 +292,22 @@ def main(argv=None) -> int:
     kw = dict(size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache or None, quiet=a.quiet)
     tr = render_examples(scenes, _ints(a.spp), _ints(a.seeds), **kw)
     va = render_examples(scenes, _ints(a.spp), _ints(a.val_seeds), **kw)
+    from jaxdenoise.kpcn.data import parse_range
+    pkw = dict(size=a.size, source_size=a.procedural_size, ref_spp=a.procedural_ref_spp,
+               spps=_ints(a.spp), cache_dir=a.procedural_cache or None, quiet=a.quiet)
+    tr += procedural_examples(parse_range(a.procedural), **pkw)
+    va += procedural_examples(parse_range(a.val_procedural), **pkw)
     t_render = time.perf_counter() - t0
     names = F.available_features(tr[0].frame)
     names = tuple(n for n in names if all(n in F.available_features(e.frame) for e in tr))
-    stats = F.feature_stats([F.compute_features(e.frame, names) for e in tr])
+    compute = jax.jit(F.compute_features, static_argnums=1)
+    stats = F.feature_stats([compute(e.frame, names) for e in tr])
     defaults = _method(a.method).default_params()
+    t1 = time.perf_counter()
+    if a.init == "global" and not a.resume:
+        defaults = {**defaults, **global_fit(a.method, tr, a.init_steps, a.init_frames,
+                                             a.quiet)}
+    t_fit = time.perf_counter() - t1
     params = tuple(p for p in a.params.split(",") if p) or tuple(defaults)
     cfg = M.MLPConfig(a.method, names, params, tuple(_ints(a.hidden)))
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *stats, defaults)
@@ -258,10 +322,16 @@ def main(argv=None) -> int:
                         checkpoint=ckpt, quiet=a.quiet)
     meta = {"command": "python -m jaxdenoise.mlp.train " + " ".join(argv or sys.argv[1:]),
             "scenes": scenes, "spp": _ints(a.spp), "seeds": _ints(a.seeds),
-            "val_seeds": _ints(a.val_seeds), "size": a.size, "ref_spp": a.ref_spp,
+            "val_seeds": _ints(a.val_seeds), "procedural": a.procedural,
+            "val_procedural": a.val_procedural, "n_train": len(tr), "n_val": len(va),
+            "size": a.size, "ref_spp": a.ref_spp, "init": a.init,
+            "global_fit": ({k: np.asarray(v).tolist() for k, v in model.defaults.items()}
+                           if a.init == "global" else None),
             "seed": a.seed, "rounds_run": len(hist.train), "best_round": hist.best_round,
             "val_relmse_initial": hist.val[0], "val_relmse_best": min(hist.val),
-            "train_seconds": round(hist.seconds, 1), "render_seconds": round(t_render, 1)}
+            "train_seconds": round(hist.seconds, 1), "render_seconds": round(t_render, 1),
+            "global_fit_seconds": round(t_fit, 1),
+            "total_seconds": round(time.perf_counter() - t0, 1)}
     M.save(a.out, model, meta)
     if os.path.exists(ckpt):
         os.remove(ckpt)
