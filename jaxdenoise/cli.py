@@ -159,11 +159,11 @@ _JITTED: dict = {}
 
 def jitted_apply(method):
     """``jax.jit(method.apply)``, one per method, so repeated calls reuse its compilations."""
-    import jax
+    from jaxdenoise.xla import jit
 
     hit = _JITTED.get(method.name)
     if hit is None or hit[0] is not method:
-        hit = _JITTED[method.name] = (method, jax.jit(method.apply))
+        hit = _JITTED[method.name] = (method, jit(method.apply))
     return hit[1]
 
 

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise.progress import Progress
+from jaxdenoise.xla import jit
 
 
 RIDGE_MIN = 1e-6
@@ -60,7 +61,7 @@ def _pad(images, radius: int):
     return jnp.pad(images, ((0, 0), (radius, radius), (radius, radius), (0, 0)), mode="edge")
 
 
-@functools.partial(jax.jit, static_argnames=("rows", "radius"))
+@functools.partial(jit, static_argnames=("rows", "radius"))
 def _solve_rows(padded, refs, y0, ridge, *, rows: int, radius: int):
     n, _, wp, c = padded.shape
     w = wp - 2 * radius
@@ -118,7 +119,7 @@ def ideal_linear_filter(noisy, reference, *, radius: int = 2, ridge: float = 1e-
     return IdealResult(weights, apply_linear(x, weights, radius), radius, ridge)
 
 
-@functools.partial(jax.jit, static_argnames=("radius",))
+@functools.partial(jit, static_argnames=("radius",))
 def _apply(images, weights, radius: int):
     n, h, w, c = images.shape
     a = neighbourhoods(_pad(images, radius), 0, h, w, radius)          # (N, H, W, C, K)

@@ -30,6 +30,7 @@ from jaxdenoise.methods import (BILATERAL_RADIUS, GAUSSIAN_RADIUS, JBF_RADIUS, L
                                 get_method)
 from jaxdenoise.pipeline import ALBEDO_EPS
 from jaxdenoise.progress import Progress
+from jaxdenoise.xla import jit
 
 from studies import common
 
@@ -280,7 +281,7 @@ def _jitted(method_name):
     def loss(p, color, frame, ct):
         return jnp.sum(m.apply(frame._replace(color=color), p).astype(jnp.float32) * ct)
 
-    return jax.jit(lambda frame, p: m.apply(frame, p)), jax.jit(jax.grad(loss, argnums=(0, 1)))
+    return jit(lambda frame, p: m.apply(frame, p)), jit(jax.grad(loss, argnums=(0, 1)))
 
 
 def _failure(e: Exception) -> str:

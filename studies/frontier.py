@@ -91,6 +91,7 @@ def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_
     """All measurements: (rows, compile rows, fit report or None); ``methods``: names to keep
     (default all)."""
     import jax
+    from jaxdenoise.xla import jit
 
     from jaxdenoise import metrics
     from jaxdenoise.methods import METHODS
@@ -104,7 +105,7 @@ def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_
                                         steps=fit_steps,
                                         cache=cache)
         variants["fitted_atrous"] = ("fitted", METHODS["atrous"].apply, params)
-    jitted = {n: jax.jit(functools.partial(lambda f, p, fn: fn(f, p), fn=fn))
+    jitted = {n: jit(functools.partial(lambda f, p, fn: fn(f, p), fn=fn))
               for n, (_, fn, _) in variants.items()}
     compiled, compile_rows, rows = {}, [], []
     peer_names = [n for n in P.available() if n in ("oidn", "oidn_aux", "opencv_jbf")

@@ -95,7 +95,7 @@ QUICK_OURS = ("gaussian", "bilateral")
 def ours(frame, names=None):
     """name -> jitted fn(frame) -> image of our registry methods (mlp, kpcn, ... when their
     models ship) that ``frame`` has the buffers for; ``names`` keeps only those."""
-    import jax
+    from jaxdenoise.xla import jit
 
     from jaxdenoise.methods import METHODS
     try:
@@ -105,7 +105,7 @@ def ours(frame, names=None):
             shipped_model()  # load the weights outside any trace (the loader caches them)
     except Exception:  # a broken optional model must not stop the peers table
         pass
-    return {n: jax.jit(lambda f, m=m: m.apply(f)) for n, m in METHODS.items()
+    return {n: jit(lambda f, m=m: m.apply(f)) for n, m in METHODS.items()
             if all(getattr(frame, k) is not None for k in m.needs)
             and (names is None or n in names)}
 

@@ -70,6 +70,8 @@ class Plan(NamedTuple):
         runs 5-30x slower on CPU); False unrolls every tap with static slices (the fast
         forward pass; compile time grows with the number of taps). The custom reverse pass
         always scans: unrolled, it took minutes to compile at radius 5.
+      band: forward pass over bands of this many rows (``lax.map``), so that one band's
+        planes stay in cache while every tap reads them; None: the whole image at once.
     """
 
     taps: tuple[Tap, ...]
@@ -77,6 +79,7 @@ class Plan(NamedTuple):
     pad: tuple[int, int]
     custom_grad: bool = True
     scan: bool = True
+    band: int | None = None
 
 
 _CENTRE = Tap(0, 0)
@@ -134,6 +137,12 @@ def _slice_add(a, start, val, axis):
     return lax.dynamic_update_slice_in_dim(a, cur + val, start, axis)
 
 
+def _spatial_axes(name, a):
+    """(row axis, column axis) of a padded array: names starting with ``_hwc`` are (H, W, C)
+    (the accumulated image), all others planes (.., H, W)."""
+    return (0, 1) if name.startswith("_hwc") else (a.ndim - 2, a.ndim - 1)
+
+
 def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
     """Visit every tap and the centre: ``carry, contrib = fn(carry, tap, windows, centre)``.
 
@@ -146,11 +155,11 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
 
     def one_row(carry, scat, dy, row):
         oy = py + scale(dy)
-        rows = {n: _slice(a, oy, h, a.ndim - 2) for n, a in padded.items()}
+        rows = {n: _slice(a, oy, h, _spatial_axes(n, a)[0]) for n, a in padded.items()}
         row_acc = {n: jnp.zeros(a.shape[:-2] + (h, a.shape[-1]), a.dtype) for n, a in scat.items()}
         for dx, lw, centre in row:
             ox = px + scale(dx)
-            win = {n: _slice(r, ox, w, r.ndim - 1) for n, r in rows.items()}
+            win = {n: _slice(r, ox, w, _spatial_axes(n, r)[1]) for n, r in rows.items()}
             carry, contrib = fn(carry, Tap(scale(dy), scale(dx), lw), win, centre)
             for n, c in contrib.items():
                 row_acc[n] = _slice_add(row_acc[n], ox, c, c.ndim - 1)
@@ -177,28 +186,69 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
 
 
 def _forward(plan, x, v, coefs, pf, qf, step):
-    """Weighted sums of x (and w^2-weighted of v). Returns ((out, vout), W)."""
+    """``_forward_all`` over bands of ``plan.band`` rows (zero rows pad the last band; they
+    have weight 0 as taps, like the border, and their outputs are dropped)."""
     c, h, w = x.shape
+    b = plan.band
+    if b is None or h <= b:
+        return _forward_all(plan, x, v, coefs, pf, qf, step)
+    nb = -(-h // b)
+    extra = nb * b - h
+    py = plan.pad[0]
+    rows = lambda a, n: jnp.pad(a, [(0, 0)] * (a.ndim - 2) + [(0, n), (0, 0)])
+    x, v = rows(x, extra), None if v is None else rows(v, extra)
+    pf = {k: rows(a, extra) for k, a in pf.items()}
+    qf = {k: rows(a, extra) for k, a in qf.items()}
+    coefs = jax.tree.map(lambda a: rows(a, extra) if jnp.ndim(a) == 2 else a, coefs)
+    xe = _pad(jnp.concatenate([x, rows(jnp.ones((1, h, w), x.dtype), extra)]), plan.pad)
+    vp = None if v is None else _pad(v, plan.pad)
+
+    def band(i):
+        y0 = i * b
+        cut = lambda a, n: lax.dynamic_slice_in_dim(a, y0, n, a.ndim - 2)
+        cb = jax.tree.map(lambda a: cut(a, b) if jnp.ndim(a) == 2 else a, coefs)
+        (out, vout), wsum = _forward_all(
+            plan, None, None if vp is None else cut(vp, b + 2 * py), cb,
+            {k: cut(a, b) for k, a in pf.items()}, {k: cut(a, b + 2 * py) for k, a in qf.items()},
+            step, xe=cut(xe, b + 2 * py))
+        return out, vout, wsum
+
+    out, vout, wsum = lax.map(band, jnp.arange(nb))
+    merge = lambda a: None if a is None else a.reshape((nb * b,) + a.shape[2:])[:h]
+    return (merge(out), merge(vout)), merge(wsum)
+
+
+def _forward_all(plan, x, v, coefs, pf, qf, step, xe=None):
+    """Weighted sums of x (and w^2-weighted of v). Returns ((out, vout), W), out (H, W, C).
+
+    Weights are computed on planes, but the sums accumulate in (H, W, C): XLA then reads each
+    tap's weight plane once for all channels, and the result needs no transpose (a transpose
+    fused into the final sum made it 2x slower on CPU)."""
+    if xe is None:  # last channel sums the weights
+        xe = _pad(jnp.concatenate([x, jnp.ones((1,) + x.shape[1:], x.dtype)]), plan.pad)
+        v = None if v is None else _pad(v, plan.pad)
+    (py, px) = plan.pad
+    c, h, w = xe.shape[0] - 1, xe.shape[1] - 2 * py, xe.shape[2] - 2 * px
     hw = (h, w)
-    xe = jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)])  # last plane sums the weights
     fp = {n: _window(a, _CENTRE, plan.pad, hw) for n, a in qf.items()}
-    padded = {"_x": _pad(xe, plan.pad), **qf}
+    padded = {"_hwc_x": jnp.moveaxis(xe, 0, -1), **qf}
     if v is not None:
-        padded["_v"] = _pad(v, plan.pad)
+        padded["_hwc_v"] = jnp.moveaxis(v, 0, -1)
 
     def tap_fn(carry, tap, win, centre):
         acc, vacc = carry
         wt = jnp.exp(_tap_logw(plan, tap, centre, coefs, pf, fp, win))
-        acc = acc + wt * win["_x"]
+        acc = acc + wt[..., None] * win["_hwc_x"]
         if v is not None:
-            vacc = vacc + (wt * wt) * win["_v"]
+            vacc = vacc + (wt * wt)[..., None] * win["_hwc_v"]
         return (acc, vacc), {}
 
-    init = (jnp.zeros_like(xe), None if v is None else jnp.zeros_like(v))
+    init = (jnp.zeros((h, w, c + 1), xe.dtype),
+            None if v is None else jnp.zeros((h, w, v.shape[0]), v.dtype))
     (acc, vacc), _ = _tap_loop(plan, hw, padded, tap_fn, init, {}, step)
-    wsum = acc[c]
-    out = acc[:c] / wsum
-    vout = vacc / (wsum * wsum) if v is not None else None
+    wsum = acc[..., c]
+    out = acc[..., :c] / wsum[..., None]
+    vout = vacc / (wsum * wsum)[..., None] if v is not None else None
     return (out, vout), wsum
 
 
@@ -220,6 +270,9 @@ def _reduce_to(ct, like):
 def _bwd(plan, res, cts):
     x, v, coefs, pf, qf, step, out, vout, wsum = res
     g, gv = cts
+    # The outputs and their cotangents are (H, W, C); the reverse pass works on planes.
+    planes = lambda a: None if a is None else jnp.moveaxis(a, -1, 0)
+    g, gv, out, vout = planes(g), planes(gv), planes(out), planes(vout)
     c, h, w = x.shape
     hw = (h, w)
     inv_w = 1.0 / wsum
@@ -283,7 +336,7 @@ def weighted_sum(plan: Plan, x, v, coefs, pf, qf, step=None):
         largest dilated offset.
 
     Returns:
-      (out, vout): (C, H, W) and (Cv, H, W) or None.
+      (out, vout): (H, W, C) and (H, W, Cv) or None (channels last, unlike the inputs).
     """
     qf_pad = {n: _pad(a, plan.pad) for n, a in qf.items()}
     if plan.custom_grad:

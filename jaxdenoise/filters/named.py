@@ -58,6 +58,23 @@ def _planes(a, name, hw=None):
     return jnp.moveaxis(a, -1, 0)
 
 
+def _materialise(fn, *args):
+    """``fn(*args)``, computed once into buffers. XLA otherwise fuses an a-trous level's weighted
+    sum (cheap multiply-adds) into every tap of the next level, recomputing it for each of the
+    25 taps (4x the multiply-adds of the whole filter, 3x its time). A conditional's results are
+    buffers, so it is a fusion barrier (``lax.optimization_barrier`` is not, on CPU). Its
+    predicate is always true but is data, so it is not folded; the other branch never runs."""
+    probe = jax.tree.leaves(args)[0].ravel()[0]
+    always = jnp.isnan(probe) | ~jnp.isnan(probe)
+    zeros = lambda *a: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *a))
+    return jax.lax.cond(always, fn, zeros, *args)
+
+
+def _to_planes(a):
+    """(H, W, C) -> (C, H, W), or None."""
+    return None if a is None else jnp.moveaxis(a, -1, 0)
+
+
 def _param(params, name, hw, dtype):
     if name not in params:
         raise FilterError(f"missing parameter {name!r}; given: {sorted(params)}")
@@ -93,7 +110,8 @@ def _guide_planes(guides, hw):
 def _cross_chw(x, v, guides, params, taps, factors, custom_grad, step=None, pad=None,
                scan=True):
     """cross_filter on planes: x (C, H, W), v (Cv, H, W) or None, guides name -> (C', H, W);
-    ``step``/``pad``: traced dilation of the taps and the static padding that covers it."""
+    ``step``/``pad``: traced dilation of the taps and the static padding that covers it.
+    Returns (out, vout) channels last: (H, W, C), (H, W, Cv) or None."""
     hw = x.shape[1:]
     coefs, pf, qf = {}, {}, {}
     for name in factors:
@@ -146,8 +164,7 @@ def cross_filter(image, guides=None, params=None, *, taps, factors=None, varianc
     if v is not None:
         g.setdefault("variance", v)
     out, vout = _cross_chw(x, v, g, params, taps, factors, custom_grad, scan=scan)
-    out = jnp.moveaxis(out, 0, -1)
-    return out if v is None else (out, jnp.moveaxis(vout, 0, -1))
+    return out if v is None else (out, vout)
 
 
 def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True, scan=True):
@@ -155,10 +172,10 @@ def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True, scan=True):
     each pass uses the sigma of the pixel it writes). (H, W, C) -> (H, W, C)."""
     x = _planes(image, "image")
     p = {"sigma_s": sigma_s}
-    for axis in (1, 0):
-        x, _ = _cross_chw(x, None, {}, p, line_taps(radius, axis), ("spatial",), custom_grad,
-                          scan=scan)
-    return jnp.moveaxis(x, 0, -1)
+    x, _ = _cross_chw(x, None, {}, p, line_taps(radius, 1), ("spatial",), custom_grad, scan=scan)
+    x, _ = _cross_chw(_to_planes(x), None, {}, p, line_taps(radius, 0), ("spatial",),
+                      custom_grad, scan=scan)
+    return x
 
 
 def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, custom_grad=True, scan=True):
@@ -200,7 +217,8 @@ def _per_level(params, levels, hw, dtype):
 
 
 def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
-    """The a-trous levels; returns [(x, v) after level i for i < levels].
+    """The a-trous levels on planes; returns [(x, v) after level i for i < levels], each
+    channels last ((H, W, C), (H, W, Cv) or None).
 
     ``scan``: the levels are one ``lax.scan`` (one compiled body, the B3 taps dilated by a
     traced 2^i); False: a Python loop of static, unrolled levels (faster to run)."""
@@ -219,14 +237,16 @@ def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
 
     if not scan:
         outs = []
+        both = lambda out: (out, tuple(map(_to_planes, out)))
         for i in range(levels):
-            x, v = level(x, v, {k: a[i] for k, a in per_level.items()}, i, None)
-            outs.append((x, v))
+            out, (x, v) = _materialise(both, level(x, v, {k: a[i] for k, a in per_level.items()},
+                                                   i, None))
+            outs.append(out)
         return outs
 
     def body(carry, xs):
         out = level(*carry, xs[1], None, xs[0])
-        return out, out
+        return tuple(map(_to_planes, out)), out
 
     steps = jnp.asarray([2 ** i for i in range(levels)], jnp.int32)
     _, (xs, vs) = jax.lax.scan(body, (x, v), (steps, per_level))
@@ -248,9 +268,9 @@ def atrous(image, guides, params, *, levels: int = 5, factors=None, variance=Non
     factors = infer_factors({k: 0 for k in params}, guides) if factors is None else tuple(factors)
     g = _guide_planes(dict(guides or {}), hw)
     v = None if variance is None else _planes(variance, "variance", hw)
-    outs = [(x, v)] + _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan)
-    outs = [jnp.moveaxis(x, 0, -1) if v is None else (jnp.moveaxis(x, 0, -1),
-                                                     jnp.moveaxis(v, 0, -1)) for x, v in outs]
+    outs = [(jnp.moveaxis(x, 0, -1), None if v is None else jnp.moveaxis(v, 0, -1))]
+    outs += _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan)
+    outs = [x if v is None else (x, v) for x, v in outs]
     return outs[1:] if return_levels else outs[-1]
 
 

@@ -72,7 +72,9 @@ def apply_kernels(image, logits, k: int, custom_grad: bool = True):
     if logits.ndim != 4 or logits.shape[1] != k * k or logits.shape[2:] != x.shape[1:]:
         raise ValueError(f"logits must be (L, {k * k}, {x.shape[1]}, {x.shape[2]}), "
                          f"got {logits.shape}")
+    out = image
     for level in range(logits.shape[0]):
-        x, _ = weighted_sum(kernel_plan(k, 2 ** level, custom_grad), x, None, {},
-                            {"logits": logits[level]}, {})
-    return jnp.moveaxis(x, 0, -1)
+        out, _ = weighted_sum(kernel_plan(k, 2 ** level, custom_grad), x, None, {},
+                              {"logits": logits[level]}, {})
+        x = jnp.moveaxis(out, -1, 0)
+    return out

@@ -16,10 +16,10 @@ import argparse
 import importlib.util
 import json
 
-import jax
 import numpy as np
 
 from jaxdenoise.metrics import relmse
+from jaxdenoise.xla import jit
 
 CLASSICAL = ("gaussian", "bilateral", "joint_bilateral", "atrous", "svgf_spatial")
 
@@ -38,12 +38,12 @@ def evaluate(model_path, scenes=("cornell", "whiteroom", "thin"), spps=(1, 4, 16
     from jaxdenoise import methods
     import jaxdenoise.mlp  # noqa: F401  registers "mlp" when shipped
     from jaxdenoise.kpcn import model as M
-    kpcn = jax.jit(M.denoise)
+    kpcn = jit(M.denoise)
     kmodel = M.load(model_path)[0]
     have_oidn = importlib.util.find_spec("pyoidn") is not None
-    fns = {n: jax.jit(methods.get_method(n).apply) for n in CLASSICAL}
+    fns = {n: jit(methods.get_method(n).apply) for n in CLASSICAL}
     if "mlp" in methods.METHODS:
-        fns["mlp"] = jax.jit(methods.get_method("mlp").apply)
+        fns["mlp"] = jit(methods.get_method("mlp").apply)
     rows = []
     for scene in scenes:
         ref = np.asarray(common.render_cached(scene, spp=ref_spp, size=(size, size),
@@ -72,7 +72,7 @@ def timing(model_path, size=512):
     frame = frame._replace(objectid=None, motion=None)
     kmodel = M.load(model_path)[0]
     out = {"size": size}
-    t = common.time_call(jax.jit(M.denoise), kmodel, frame, repeats=5)
+    t = common.time_call(jit(M.denoise), kmodel, frame, repeats=5)
     out["kpcn_compile_s"], out["kpcn_median_s"] = t["compile_s"], t["median_s"]
     if importlib.util.find_spec("pyoidn") is not None:
         out["oidn_median_s"] = common.time_call(_oidn(frame), repeats=5)["median_s"]

@@ -36,6 +36,7 @@ import numpy as np
 
 from jaxdenoise.metrics import relmse
 from jaxdenoise.progress import Progress
+from jaxdenoise.xla import jit
 
 from . import data, inputs
 from . import model as M
@@ -53,7 +54,7 @@ class Arrays(NamedTuple):
     reference: np.ndarray
 
 
-@jax.jit
+@jit
 def _prepare_one(frame):
     images, variances = inputs.split_images(frame)
     return inputs.features(frame, images, variances), images
@@ -96,7 +97,7 @@ def adam_step(params, grads, state, lr, b1=0.9, b2=0.999, eps=1e-8):
     return params, (m, v, t)
 
 
-@functools.partial(jax.jit, static_argnames=("margin",))
+@functools.partial(jit, static_argnames=("margin",))
 def _step(weights, state, model, batch, lr, margin):
     value, grads = jax.value_and_grad(loss)(weights, model, batch, margin)
     # A non-finite gradient (an extreme crop) skips the update instead of poisoning the weights.
@@ -106,7 +107,7 @@ def _step(weights, state, model, batch, lr, margin):
     return jax.tree.map(pick, new_w, weights), jax.tree.map(pick, new_s, state), value
 
 
-_val_loss = jax.jit(loss, static_argnames=("margin",))
+_val_loss = jit(loss, static_argnames=("margin",))
 
 
 def norm_stats(arr: Arrays):

@@ -1,0 +1,31 @@
+"""``jit`` with the XLA options under which the filters run fast on CPU.
+
+jaxdenoise's filters are long chains of elementwise work over shifted image planes, and loops
+over taps (``lax.scan``). On jax 0.10's XLA:CPU, the default fusion emitters compile loop bodies
+with dynamic slices into code 5-11x slower than the older loop emitters, which also compile 1.5-2x
+faster (``python -m studies.bench_filters`` measures both). The option is a per-compilation
+``compiler_options`` entry, so nothing global is changed: this ``jit`` is ``jax.jit`` with it, and
+on other backends the option is ignored.
+
+    from jaxdenoise.xla import jit
+    fast = jit(lambda img, g, p: joint_bilateral(img, g, p))
+
+Users who call ``jax.jit`` themselves can pass ``compiler_options=COMPILER_OPTIONS``.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+
+COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+def jit(fun=None, /, **kwargs):
+    """``jax.jit(fun, **kwargs)`` with ``COMPILER_OPTIONS`` merged under the caller's own
+    ``compiler_options``. Usable as ``jit(f)``, ``@jit`` and ``functools.partial(jit, ...)``."""
+    if fun is None:
+        return functools.partial(jit, **kwargs)
+    options = {**COMPILER_OPTIONS, **(kwargs.pop("compiler_options", None) or {})}
+    return jax.jit(fun, compiler_options=options, **kwargs)
