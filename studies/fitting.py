@@ -11,6 +11,8 @@ parameterisations on 64x64 renders, every built-in scene).
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from jaxdenoise import fit as F
@@ -166,8 +168,9 @@ def main(argv=None):
     big, small, side = ((64, 64), (32, 32), 16) if a.quick else ((256, 256), (128, 128), 64)
     big = big if a.quick else (a.timing_size, a.timing_size)
     rep = Report(a.name, a.out, dict(parts=a.parts, max_steps=a.max_steps, quick=a.quick,
-                                        timing_size=big[0], solvers=a.solvers),
-                 title="Fitting filter parameters (jaxopt, optimistix) and the ideal linear filter")
+                                     timing_size=big[0], solvers=a.solvers),
+                 title="Fitting filter parameters (jaxopt, optimistix) and the ideal linear filter",
+                 command=" ".join(["python -m studies.fitting", *(argv or sys.argv[1:])]))
     if "timing" in a.parts:
         timing(rep, big, 16 if a.quick else 256, a.max_steps, a.cache, tuple(a.solvers))
     if "quality" in a.parts:
