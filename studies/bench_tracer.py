@@ -6,7 +6,9 @@ Both render the same scene (ours reproduces ``mitsuba.cornell_box()``) at the sa
 max depth and rr depth, with a box pixel filter, on the same thread count (2 by default). After
 one warm-up render each (scene build, BVH, first allocations), each renderer is timed
 ``--repeats`` times and the median is reported; samples/s = width * height * spp / seconds.
-The Embree share is the tracer's time inside ``scene.run`` calls over its total thread time.
+The Embree share is the tracer's time inside ``scene.run`` calls over its total thread time
+(wall clock); the integrator is also timed alone on one thread in CPU time, which other jobs on
+a shared machine disturb less, with its Embree calls' share of it.
 
 Agreement: both renderers are also run to near convergence on a smaller image, and the relMSE
 of ours against Mitsuba's is shown next to the relMSE of two Mitsuba renders with different
@@ -57,6 +59,45 @@ def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> 
             "tracer_seconds": ours, "mitsuba_seconds": theirs}
 
 
+class _TimedEmbree:
+    """An Embree scene whose ``run`` calls add their thread CPU time to ``seconds``."""
+
+    def __init__(self, emb):
+        self.emb, self.seconds = emb, 0.0
+
+    def run(self, *args, **kwargs):
+        t0 = time.thread_time()
+        out = self.emb.run(*args, **kwargs)
+        self.seconds += time.thread_time() - t0
+        return out
+
+
+def cpu_per_path(max_depth: int, batches: int = 64) -> dict:
+    """Thread CPU ns per path of the integrator alone (one thread, 8K-path batches of a
+    256x256 cornell image) and of its Embree calls: CPU time is what other jobs on a shared
+    machine disturb least. Median of 5 runs of ``batches`` batches."""
+    from tracer.integrator import trace
+    from tracer.render import BATCH_PATHS
+    from tracer.scenes import cornell
+
+    sc = cornell()  # a fresh scene: its Embree object is wrapped, the cached one is not
+    timed = _TimedEmbree(sc.embree())
+    object.__setattr__(sc, "_embree", timed)
+    pix = np.arange(BATCH_PATHS) % (256 * 256)
+    kw = dict(seed=0, width=256, height=256, max_depth=max_depth, rr_depth=5)
+    trace(sc, sc.camera(0), pix, pix // (256 * 256), **kw)  # warm-up
+    total, inside = [], []
+    for _ in range(5):
+        timed.seconds, t0 = 0.0, time.thread_time()
+        for i in range(batches):
+            trace(sc, sc.camera(0), pix, pix // (256 * 256) + i, **kw)
+        total.append((time.thread_time() - t0) / (batches * BATCH_PATHS) * 1e9)
+        inside.append(timed.seconds / (batches * BATCH_PATHS) * 1e9)
+    return {"trace_cpu_ns_per_path": float(np.median(total)),
+            "embree_cpu_ns_per_path": float(np.median(inside)),
+            "embree_cpu_share": float(np.median(np.divide(inside, total)))}
+
+
 def agreement(size: int, spp: int, max_depth: int, threads: int) -> dict:
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5)
     ours = tracer.render("cornell", threads=threads, seed=1, **kw).frame.color
@@ -81,6 +122,7 @@ def main(argv=None) -> dict:
     out = {"size": size, "spp": spp, "max_depth": args.max_depth, "threads": args.threads,
            "repeats": repeats}
     out |= measure(size, spp, args.max_depth, repeats, args.threads)
+    out |= cpu_per_path(args.max_depth, 16 if args.quick else 64)
     out |= {"agreement_size": conv_size, "agreement_spp": conv_spp}
     out |= agreement(conv_size, conv_spp, args.max_depth, args.threads)
     out["wall_seconds"] = time.perf_counter() - t0
@@ -108,6 +150,10 @@ def main(argv=None) -> dict:
         f"Per CPU second (process CPU time of all threads, less sensitive to other jobs on the "
         f"machine): tracer {out['tracer_samples_per_cpu_s'] / 1e6:.3f} M, Mitsuba "
         f"{out['mitsuba_samples_per_cpu_s'] / 1e6:.3f} M samples, ratio {out['cpu_ratio']:.2f}x.",
+        "",
+        f"Integrator alone, one thread, thread CPU time (8K-path batches of cornell 256x256): "
+        f"{out['trace_cpu_ns_per_path']:.0f} ns per path, of which Embree "
+        f"{out['embree_cpu_ns_per_path']:.0f} ns ({100 * out['embree_cpu_share']:.0f}%).",
         "",
         f"Agreement at {conv_size}x{conv_size}, {conv_spp} spp: relMSE(tracer, Mitsuba) = "
         f"{out['relmse_vs_mitsuba']:.2e}; relMSE(Mitsuba seed 3, Mitsuba seed 2) = "
