@@ -132,7 +132,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         embree_s += time.perf_counter() - t0
         prim, t = hit["primID"], hit["tfar"]
         tri = np.maximum(prim, 0)  # misses (-1) read triangle 0's rows, which are masked out
-        n = normals.take(tri, axis=1)
+        n = normals.take(tri, axis=1, mode="clip")  # tri is in range: skip the check
         cos_i = -dot(d, n)  # for b > 0, d is unnormalised (a diffuse sample): |d| cos_i
         hits = prim >= 0
         front = hits & (cos_i > 0)
@@ -173,7 +173,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         tri, slot, keys, t = tri.take(k), slot.take(k), keys.take(k), t.take(k)
         d, n, beta = d.take(k, axis=1), n.take(k, axis=1), beta.take(k, axis=1)
         p = (o if b == 0 else o.take(k, axis=1)) + t * d
-        g = surface.take(tri, axis=1)
+        g = surface.take(tri, axis=1, mode="clip")
         alb, alpha, glossy = g[0:3], g[3], g[4] > 0
         scene.apply_texture(alb, tri, p)
         wi = -d  # towards the viewer, any length

@@ -149,7 +149,7 @@ def sample_light(lights: Lights, p: np.ndarray, u_sel: np.ndarray, u1: np.ndarra
         fold = bool(lights.fold[0])
     else:
         k = select_light(lights, u_sel)
-        g = lights.columns.take(k, axis=1)  # (16, n)
+        g = lights.columns.take(k, axis=1, mode="clip")  # (16, n); k is in range: no check
         fold = lights.fold.take(k) if lights.fold.any() else False
     if fold is not False:
         over = (u1 + u2 > 1) & fold  # fold the far half of the square onto the triangle

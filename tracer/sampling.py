@@ -30,7 +30,7 @@ def onb(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Duff et al., "Building an orthonormal basis, revisited", JCGT 6(1), 2017, listing 2.
     """
-    sign = np.where(n[2] >= 0, np.float32(1), np.float32(-1))
+    sign = np.copysign(np.float32(1), n[2])  # the listing's copysignf
     a = -1.0 / (sign + n[2])
     b = n[0] * n[1] * a
     t = np.stack([1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]])
@@ -81,7 +81,7 @@ def ggx_d(cos_h: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     """GGX (Trowbridge-Reitz) normal distribution D(h) (Walter et al. 2007, eq. 33)."""
     a2 = alpha * alpha
     t = cos_h * cos_h * (a2 - 1.0) + 1.0
-    return np.where(cos_h > 0, a2 / (np.float32(np.pi) * t * t), np.float32(0))
+    return a2 / (np.float32(np.pi) * t * t) * (cos_h > 0)  # t >= min(1, a2) > 0
 
 
 def ggx_g1(cos_v: np.ndarray, alpha: np.ndarray) -> np.ndarray:
