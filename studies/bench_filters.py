@@ -45,11 +45,13 @@ import numpy as np  # noqa: E402
 
 from jaxdenoise import filters as F  # noqa: E402
 from jaxdenoise.progress import Progress  # noqa: E402
+from jaxdenoise.xla import COMPILER_OPTIONS, jit  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 JBF_PARAMS = {"sigma_s": 3.0, "sigma_color": 0.3, "sigma_n": 32.0, "sigma_depth": 0.05}
 JBF_FACTORS = ("spatial", "color", "normal", "depth")
-SCAN = False  # the unrolled forward pass (fast to run); ``--scan`` measures the scanned one
+SCAN = True  # the library default (rows of taps in lax.scan); ``--unrolled`` measures the other
+JIT = jit  # jaxdenoise.xla.jit; ``--default-emitters`` measures plain jax.jit
 
 
 def scene(size, seed=0):
@@ -114,13 +116,13 @@ def _loss_grad(filter_fn):
         out = filter_fn(x, params, *rest)
         out = out[0] if isinstance(out, tuple) else out
         return jnp.sum(out * jnp.array([0.3, 0.5, 0.2]))
-    return jax.jit(jax.grad(loss, argnums=(0, 1)))
+    return JIT(jax.grad(loss, argnums=(0, 1)))
 
 
 def bench_config(name, size, filter_fn, args, repeats, out):
     """Forward and forward+backward of filter_fn(x, params, *rest) -> image."""
     mp = size * size / 1e6
-    fwd = jax.jit(filter_fn)
+    fwd = JIT(filter_fn)
     c, t, xla, compiled = timed(fwd, args, repeats)
     out[f"{name}_{size}_fwd_mps"] = mp / t
     out[f"{name}_{size}_fwd_compile_s"] = c
@@ -172,22 +174,22 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "atrous", 
             color, guides, var = scene(size)
             if isinstance(what, int):
                 r = what
-                fn = lambda x, p, r=r, g=guides: F.joint_bilateral(
+                fn = lambda x, p, g, r=r: F.joint_bilateral(
                     x, g, p, radius=r, factors=JBF_FACTORS, scan=SCAN)
-                bench_config(f"jbf_r{r}", size, fn, (color, params), repeats, out)
+                bench_config(f"jbf_r{r}", size, fn, (color, params, guides), repeats, out)
                 bench_opencv(size, r, color, np.ascontiguousarray(guides["normal"]), repeats, out)
                 out[f"jbf_r{r}_{size}_over_opencv"] = (out[f"jbf_r{r}_{size}_fwd_mps"]
                                                        / out[f"opencv_jbf_r{r}_{size}_mps"])
             elif what == "atrous":
                 ap = {"sigma_color": F.atrous_schedule(0.6), "sigma_n": jnp.float32(32.0),
                       "sigma_depth": jnp.float32(0.05)}
-                fn = lambda x, p, g=guides: F.atrous(x, g, p, levels=5, scan=SCAN,
-                                                     factors=("color", "normal", "depth"))
-                bench_config("atrous5", size, fn, (color, ap), repeats, out)
+                fn = lambda x, p, g: F.atrous(x, g, p, levels=5, scan=SCAN,
+                                              factors=("color", "normal", "depth"))
+                bench_config("atrous5", size, fn, (color, ap, guides), repeats, out)
             else:
                 sp = {k: jnp.float32(v) for k, v in F.SVGF_DEFAULTS.items()}
-                fn = lambda x, p, v, g=guides: F.svgf_spatial(x, v, g, p, levels=5, scan=SCAN)
-                bench_config("svgf5", size, fn, (color, sp, var), repeats, out)
+                fn = lambda x, p, v, g: F.svgf_spatial(x, v, g, p, levels=5, scan=SCAN)
+                bench_config("svgf5", size, fn, (color, sp, var, guides), repeats, out)
             bar.update(1, config=f"{what}@{size}")
             if partial:
                 Path(partial).write_text(json.dumps(out, indent=1, sort_keys=True))
@@ -231,8 +233,11 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="512x512 only, radii 2 and 10")
     ap.add_argument("--json", metavar="FILE", help="write every figure as one flat JSON object")
     ap.add_argument("--repeats", type=int, default=None, help="timed runs per figure")
-    ap.add_argument("--scan", action="store_true",
-                    help="measure the scanned forward pass (the library default) instead")
+    ap.add_argument("--unrolled", action="store_true",
+                    help="measure the unrolled forward pass (scan=False) instead of the scanned "
+                         "default")
+    ap.add_argument("--default-emitters", action="store_true",
+                    help=f"plain jax.jit instead of jaxdenoise.xla.jit ({COMPILER_OPTIONS})")
     ap.add_argument("--sizes", type=int, nargs="+", help="override the image sizes")
     ap.add_argument("--radii", type=int, nargs="+", help="override the joint bilateral radii")
     ap.add_argument("--only", nargs="+", choices=("jbf", "atrous", "svgf"),
@@ -240,11 +245,13 @@ def main(argv=None):
     ap.add_argument("--no-vector-flag", action="store_true",
                     help=f"do not set XLA_FLAGS={VECTOR_FLAG} (must be decided before JAX loads)")
     args = ap.parse_args(argv)
-    global SCAN
-    SCAN = args.scan
+    global SCAN, JIT
+    SCAN = not args.unrolled
+    JIT = jax.jit if args.default_emitters else jit
     out = run(quick=args.quick, repeats=args.repeats or (2 if args.quick else 3),
               sizes=args.sizes, radii=args.radii, kinds=tuple(args.only), partial=args.json)
     out["scan"] = SCAN
+    out["compiler_options"] = "default" if JIT is jax.jit else str(COMPILER_OPTIONS)
     text = report(out)
     print(text)
     RESULTS.mkdir(exist_ok=True)
