@@ -52,13 +52,14 @@ def test_alpha_gradient_matches_finite_differences(train):
     base = {**default_params(CFG), "alpha": jnp.float32(0.37)}
 
     @jax.jit
-    def loss(alpha):
+    @jax.value_and_grad
+    def loss(alpha):  # one compilation for the gradient and the three values
         x = method.apply(strip, {**base, "alpha": alpha})
         return jnp.mean((x - ref) ** 2 / (ref ** 2 + 0.01))
 
     a, eps = 0.37, 3e-3
-    g = float(jax.grad(loss)(jnp.float32(a)))
-    fd = (float(loss(jnp.float32(a + eps))) - float(loss(jnp.float32(a - eps)))) / (2 * eps)
+    g = float(loss(jnp.float32(a))[1])
+    fd = (float(loss(jnp.float32(a + eps))[0]) - float(loss(jnp.float32(a - eps))[0])) / (2 * eps)
     assert abs(g) > 1e-4
     assert g == pytest.approx(fd, rel=0.01)
 
@@ -68,7 +69,7 @@ def test_fit_lowers_held_out_per_frame_relmse(train, held_out):
     (different noise seed) below the defaults'."""
     noisy, refs = train
     r = fit_sequence(noisy, refs, cfg=CFG, free=("alpha", "sigma_l"), held_out=held_out,
-                     max_steps=6)
+                     max_steps=4)
     rep = r.report
     assert rep["train_loss"] < 0.97 * rep["initial_loss"]
     assert rep["held_out_loss"] < 0.97 * rep["held_out_initial_loss"]
