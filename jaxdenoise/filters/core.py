@@ -66,12 +66,11 @@ class Plan(NamedTuple):
       pad: (py, px) zero padding, at least the largest |dy|, |dx|.
       custom_grad: use the recomputing custom VJP (reverse mode only); False uses plain
         autodiff through the loop (supports forward mode, stores every tap's residuals).
-      scan: visit rows of taps with ``lax.scan`` (compile time of one row, but the loop body
-        runs 5-30x slower on CPU); False unrolls every tap with static slices (the fast
-        forward pass; compile time grows with the number of taps). The custom reverse pass
-        always scans: unrolled, it took minutes to compile at radius 5.
-      band: forward pass over bands of this many rows (``lax.map``), so that one band's
-        planes stay in cache while every tap reads them; None: the whole image at once.
+      scan: visit rows of taps with ``lax.scan`` (compile time of one row); False unrolls
+        every tap with static slices (compile time grows with the number of taps). Compiled
+        with ``jaxdenoise.xla.jit`` both run at about the same speed; under plain ``jax.jit``
+        (XLA:CPU's default fusion emitters) the scanned loop runs 5-11x slower. The custom
+        reverse pass always scans: unrolled, it took minutes to compile at radius 5.
     """
 
     taps: tuple[Tap, ...]
@@ -79,7 +78,6 @@ class Plan(NamedTuple):
     pad: tuple[int, int]
     custom_grad: bool = True
     scan: bool = True
-    band: int | None = None
 
 
 _CENTRE = Tap(0, 0)
@@ -206,50 +204,15 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
 
 
 def _forward(plan, x, v, coefs, pf, qf, step):
-    """``_forward_all`` over bands of ``plan.band`` rows (zero rows pad the last band; they
-    have weight 0 as taps, like the border, and their outputs are dropped)."""
-    c, h, w = x.shape
-    b = plan.band
-    if b is None or h <= b:
-        return _forward_all(plan, x, v, coefs, pf, qf, step)
-    nb = -(-h // b)
-    extra = nb * b - h
-    py = plan.pad[0]
-    rows = lambda a, n: jnp.pad(a, [(0, 0)] * (a.ndim - 2) + [(0, n), (0, 0)])
-    x, v = rows(x, extra), None if v is None else rows(v, extra)
-    pf = {k: rows(a, extra) for k, a in pf.items()}
-    qf = {k: rows(a, extra) for k, a in qf.items()}
-    coefs = jax.tree.map(lambda a: rows(a, extra) if jnp.ndim(a) == 2 else a, coefs)
-    xe = _pad(jnp.concatenate([x, rows(jnp.ones((1, h, w), x.dtype), extra)]), plan.pad)
-    vp = None if v is None else _pad(v, plan.pad)
-
-    def band(i):
-        y0 = i * b
-        cut = lambda a, n: lax.dynamic_slice_in_dim(a, y0, n, a.ndim - 2)
-        cb = jax.tree.map(lambda a: cut(a, b) if jnp.ndim(a) == 2 else a, coefs)
-        (out, vout), wsum = _forward_all(
-            plan, None, None if vp is None else cut(vp, b + 2 * py), cb,
-            {k: cut(a, b) for k, a in pf.items()}, {k: cut(a, b + 2 * py) for k, a in qf.items()},
-            step, xe=cut(xe, b + 2 * py))
-        return out, vout, wsum
-
-    out, vout, wsum = lax.map(band, jnp.arange(nb))
-    merge = lambda a: None if a is None else a.reshape((nb * b,) + a.shape[2:])[:h]
-    return (merge(out), merge(vout)), merge(wsum)
-
-
-def _forward_all(plan, x, v, coefs, pf, qf, step, xe=None):
     """Weighted sums of x (and w^2-weighted of v). Returns ((out, vout), W), out (H, W, C).
 
     Weights are computed on planes, but the sums accumulate in (H, W, C): XLA then reads each
     tap's weight plane once for all channels, and the result needs no transpose (a transpose
     fused into the final sum made it 2x slower on CPU)."""
-    if xe is None:  # last channel sums the weights
-        xe = _pad(jnp.concatenate([x, jnp.ones((1,) + x.shape[1:], x.dtype)]), plan.pad)
-        v = None if v is None else _pad(v, plan.pad)
-    (py, px) = plan.pad
-    c, h, w = xe.shape[0] - 1, xe.shape[1] - 2 * py, xe.shape[2] - 2 * px
+    c, h, w = x.shape
     hw = (h, w)
+    xe = _pad(jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)]), plan.pad)  # + weight sum
+    v = None if v is None else _pad(v, plan.pad)
     fp = {n: _window(a, _CENTRE, plan.pad, hw) for n, a in qf.items()}
     padded = {"_hwc_x": jnp.moveaxis(xe, 0, -1), **qf}
     if v is not None:
@@ -263,7 +226,7 @@ def _forward_all(plan, x, v, coefs, pf, qf, step, xe=None):
             vacc = vacc + (wt * wt)[..., None] * win["_hwc_v"]
         return (acc, vacc), {}
 
-    init = (jnp.zeros((h, w, c + 1), xe.dtype),
+    init = (jnp.zeros((h, w, c + 1), x.dtype),
             None if v is None else jnp.zeros((h, w, v.shape[0]), v.dtype))
     (acc, vacc), _ = _tap_loop(plan, hw, padded, tap_fn, init, {}, step)
     wsum = acc[..., c]

@@ -147,8 +147,8 @@ def cross_filter(image, guides=None, params=None, *, taps, factors=None, varianc
       custom_grad: True (default) for the recomputing reverse pass; False for plain autodiff
         (needed for forward-mode ``jax.jvp``).
       scan: True (default) scans over rows of taps: compiles in seconds at any radius.
-        False unrolls the forward pass over static slices: several times faster to run,
-        slower to compile (``core.Plan``); the benchmark's choice.
+        False unrolls the forward pass over static slices: slower to compile, and faster
+        to run only under plain ``jax.jit`` (``core.Plan``; use ``jaxdenoise.xla.jit``).
 
     Returns:
       (H, W, C) filtered image, or (image, variance) when ``variance`` is given.
