@@ -106,10 +106,12 @@ def _strips(sequences, references):
     if sequences and isinstance(sequences[0], Frame):
         sequences, references = [sequences], [references]
     if len(sequences) != len(references):
-        raise ValueError(f"{len(sequences)} sequence(s) but {len(references)} reference sequence(s)")
+        raise ValueError(f"{len(sequences)} sequence(s) but {len(references)} reference "
+                         "sequence(s)")
     lengths = {len(s) for s in sequences}
     if len(lengths) != 1 or min(lengths) < 1:
-        raise ValueError(f"sequences must be non-empty and of one length, got lengths {sorted(lengths)}")
+        raise ValueError(f"sequences must be non-empty and of one length, got lengths "
+                         f"{sorted(lengths)}")
     strips, refs = [], []
     for s, (seq, ref) in enumerate(zip(sequences, references)):
         if len(ref) != len(seq):
@@ -148,7 +150,7 @@ def fit_sequence(sequences, references, *, cfg: SequenceConfig = SequenceConfig(
       the FitResult; its params are a ``run_sequence`` params dict, its report the fit's
       (train and held-out losses are means over frames of the per-frame loss).
     """
-    from ..fit import fit
+    from ..fit import fit  # lazy: jaxdenoise.fit imports jaxopt and optimistix
 
     if parameterisation not in ("global", "per_level"):
         raise ValueError(f"sequences fit 'global' or 'per_level' parameters, not {parameterisation!r}"

@@ -4,8 +4,10 @@ A 2.5D scene: a textured background plane at depth ``z_bg`` and a textured foreg
 ``z_fg`` (a disc, or a fence of vertical bars), seen by a camera translating sideways, at a
 constant speed or swaying back and forth. A layer at depth z moves on screen by (camera
 displacement) / z pixels (parallax), so the foreground slides over the background and uncovers
-it behind itself (disocclusions at its trailing edges; a fence makes one per bar). Everything is evaluated analytically at the pixel
-centres: motion vectors are exact and the noise-free image is the per-frame reference.
+it behind itself (disocclusions at its trailing edges; a fence makes one per bar). Everything
+is evaluated analytically at the pixel centres (or, for a supersampled reference, on a grid
+inside each pixel): motion vectors are exact and the noise-free image is the per-frame
+reference.
 
 Noise imitates Monte Carlo noise on the illumination: ``color = albedo * illum * (1 + s n)``
 with one standard normal ``n`` per pixel and frame, so ``variance.Y = (s * luminance)^2``.

@@ -9,9 +9,10 @@ box centre rather than clamp per channel) or the variance box ``mean +- gamma * 
 2016). Clipping and blending happen on Reinhard-weighted colour ``x / (1 + lum(x))`` (Karis
 2014), so one HDR firefly does not dominate the average, and by default in YCoCg (Karis 2014;
 Salvi 2016): its axes separate luma from chroma, so the box hugs the neighbourhood's colours
-more tightly than an RGB box aligned with no particular direction of the colour distribution. The history is fetched with a
-Catmull-Rom filter (or bilinear taps) at the reprojected position. An unsharp mask on the output
-(against the neighbourhood mean) is available and off by default.
+more tightly than an RGB box aligned with no particular direction of the colour distribution.
+The history is fetched with a Catmull-Rom filter (or bilinear taps) at the reprojected
+position. An unsharp mask on the output (against the neighbourhood mean) is available and off
+by default.
 
 Jitter: a frame rendered with the camera's sub-pixel offset j (pixels; the tracer's
 ``jitter=True``: its pixel q sees the un-jittered image around q + j) comes with motion vectors
