@@ -14,9 +14,19 @@ that only the listed guides change. For every scene and configuration the free p
 fitted (``jaxdenoise.fit``, jaxopt Levenberg-Marquardt, relMSE) on ``--spp`` renders of
 training seeds 21 and 22 and scored on seed 0 (held out). The gain column is the held-out
 relMSE of the previous row over this row's: above 1, the feature helped.
+
+The relMSE of these filters is not convex in their parameters: from a start on a plateau
+Levenberg-Marquardt may not move at all. Each fit therefore starts from the best (by training
+loss) of a few candidates (``starts``): the start values scaled by 0.1 to 10 together, and the
+previous configuration's fitted values for the parameters it shares. The table shows the
+training loss at that start and after the fit, so that a row whose solver did not move is
+visible (``moved`` = the fitted parameters differ from the start by more than 1%).
 """
 
 from __future__ import annotations
+
+import copy
+import os
 
 import numpy as np
 
@@ -53,6 +63,23 @@ def config(upto: int, levels: int):
     return apply, params0
 
 
+SCALES = (0.1, 0.3, 1.0, 3.0, 10.0)
+
+
+def starts(params0: dict, prev: dict | None) -> list[tuple[str, dict]]:
+    """(label, start) candidates: ``params0`` scaled by SCALES, and ``params0`` overridden by
+    the previous configuration's fitted ``prev`` where the names match."""
+    out = [(f"x{s:g}", {k: v * s for k, v in params0.items()}) for s in SCALES]
+    shared = {k: float(np.mean(v)) for k, v in (prev or {}).items() if k in params0}
+    if shared:
+        out.append(("previous fit", {**params0, **shared}))
+    return out
+
+
+def moved(a: dict, b: dict, rtol: float = 0.01) -> bool:
+    return any(abs(float(np.mean(b[k])) / float(np.mean(a[k])) - 1) > rtol for k in a)
+
+
 def main(argv=None):
     from jaxdenoise.fit import evaluate, fit
     from jaxdenoise.progress import Progress
@@ -71,7 +98,8 @@ def main(argv=None):
     rep = common.Report("ablation", a.out, {
         "scenes": " ".join(a.scenes), "size": f"{a.size}x{a.size}", "spp": a.spp,
         "reference spp": a.ref_spp, "filter": f"a-trous, {a.levels} levels",
-        "fit": f"jaxopt LM, {a.steps} steps, train seeds 21-22, held-out seed 0"},
+        "fit": f"jaxopt LM, {a.steps} steps, train seeds 21-22, held-out seed 0",
+        "XLA_FLAGS": os.environ.get("XLA_FLAGS", "(none)")},
         title="Feature ablation: which guides matter")
     rep.text(__doc__.split("\n\n", 2)[2].strip())
     steps = STEPS[:2] if a.quick else STEPS
@@ -84,13 +112,19 @@ def main(argv=None):
             train = [common.render_cached(scene, spp=a.spp, size=hw, seed=s, cache=a.cache)[0]
                      for s in (21, 22)]
             test = common.render_cached(scene, spp=a.spp, size=hw, seed=0, cache=a.cache)[0]
-            prev = None
+            prev, prev_params = None, None
             for step, (apply, params0) in zip(steps, configs):
-                res = fit(apply, train, [ref, ref], params0=params0, solver="lm",
+                cands = [(lab, c, evaluate(apply, c, train, [ref, ref]))
+                         for lab, c in starts(params0, prev_params)]
+                label, start, start_loss = min(cands, key=lambda c: c[2])
+                res = fit(apply, train, [ref, ref], params0=start, solver="lm",
                           max_steps=a.steps)
                 held = evaluate(apply, res.params, [test], [ref])
+                prev_params = res.params
                 rows.append({"scene": scene, "added": step, "n_params": len(params0),
+                             "start": label, "start_train_relmse": start_loss,
                              "train_relmse": res.report["train_loss"],
+                             "moved": moved(start, res.params),
                              "held_out_relmse": held,
                              "gain": (prev / held) if prev else float("nan"),
                              "fit_s": res.report["time_s"],
@@ -100,17 +134,31 @@ def main(argv=None):
                                                 for k, v in res.params.items())})
                 prev = held
                 bar.update(1)
-    for scene in a.scenes:
+            if scene != a.scenes[-1]:  # partial results of a long run
+                write(rep, rows, a.scenes[:a.scenes.index(scene) + 1], partial=True)
+    path = write(rep, rows, a.scenes)
+    print(path.read_text())
+    return rows
+
+
+def write(rep, rows, scenes, partial=False):
+    """Summary and table of ``rows`` into a copy of ``rep``; returns the written path."""
+    rep = copy.copy(rep)
+    rep.parts = list(rep.parts)
+    if partial:
+        rep.text(f"**Partial results** (the run goes on): scenes done: {' '.join(scenes)}.")
+    for scene in scenes:
         sub = [r for r in rows if r["scene"] == scene]
         helped = [r["added"] for r in sub[1:] if r["gain"] > 1.02]
         best = min(sub, key=lambda r: r["held_out_relmse"])
         rep.text(f"- {scene}: best held-out relMSE {best['held_out_relmse']:.4g} with guides "
                  f"up to *{best['added']}*; features that improved it by more than 2%: "
-                 f"{', '.join(helped) or 'none'}.")
-    rep.table(rows, ["scene", "added", "n_params", "train_relmse", "held_out_relmse", "gain",
-                     "fit_s", "iterations", "message", "params"])
-    print(rep.write().read_text())
-    return rows
+                 f"{', '.join(helped) or 'none'}; fits that did not move from their start: "
+                 f"{', '.join(r['added'] for r in sub if not r['moved']) or 'none'}.")
+    rep.table(rows, ["scene", "added", "n_params", "start", "start_train_relmse",
+                     "train_relmse", "moved", "held_out_relmse", "gain", "fit_s", "iterations",
+                     "message", "params"])
+    return rep.write()
 
 
 if __name__ == "__main__":

@@ -203,7 +203,7 @@ def render_cached(scene: str, *, spp: int, size: tuple[int, int], seed: int = 0,
     cache.mkdir(parents=True, exist_ok=True)
     header = {k: v for k, v in r.header.items() if isinstance(v, (str, int, float))}
     header["render_seconds"] = repr(float(r.stats["seconds"]))  # a str: EXR floats are 32-bit
-    tmp = path.with_suffix(".tmp.exr")
+    tmp = path.with_suffix(f".tmp{os.getpid()}.exr")  # two studies may render the same frame
     write_exr(tmp, r.channels(), header)
     tmp.replace(path)
     return r.frame, float(r.stats["seconds"])
@@ -220,7 +220,8 @@ def time_call(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dict:
     """Time ``fn(*args)`` (a jax.jit-ed function, or any callable).
 
     For a jitted function the compile time is measured apart (``lower(...).compile()``) and the
-    compiled executable is timed; then ``warmup`` untimed calls and ``repeats`` timed ones.
+    compiled executable is timed; then ``warmup`` untimed calls and ``repeats`` timed ones
+    (``warmup=0``, for an executable already run: the first call is one of the timed ones).
     Returns {compile_s, median_s, min_s, runs, result, compiled} (compiled: the executable,
     or ``fn`` itself when it is not jitted, to time again without recompiling)."""
     compile_s = 0.0
@@ -229,7 +230,8 @@ def time_call(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dict:
         t = time.perf_counter()
         call = fn.lower(*args).compile()
         compile_s = time.perf_counter() - t
-    result = None
+    runs = []
+    t = time.perf_counter()
     try:
         result = _block(call(*args))
     except TypeError:
@@ -238,10 +240,12 @@ def time_call(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dict:
         # computation (compiled once more, untimed).
         call = fn
         result = _block(call(*args))
+        t = None
+    if warmup == 0 and t is not None:  # already warm (an executable timed before): first counts
+        runs.append(time.perf_counter() - t)
     for _ in range(warmup - 1):
         result = _block(call(*args))
-    runs = []
-    for _ in range(repeats):
+    for _ in range(repeats - len(runs)):
         t = time.perf_counter()
         result = _block(call(*args))
         runs.append(time.perf_counter() - t)

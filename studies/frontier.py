@@ -19,6 +19,7 @@ of N spp, the configuration (spp, method) of least relMSE whose render + denoise
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import numpy as np
@@ -87,9 +88,10 @@ def fit_atrous(scenes, size, spp, *, ref_spp, steps, cache, seeds=(11,)):
 
 
 def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_size,
-        methods=None, quiet=False):
+        methods=None, quiet=False, on_scene=None):
     """All measurements: (rows, compile rows, fit report or None); ``methods``: names to keep
-    (default all)."""
+    (default all); ``on_scene(rows, compile_rows, fit_report, scenes_done)`` after each scene
+    (to write partial results of a long run)."""
     import jax
     from jaxdenoise.xla import jit
 
@@ -123,12 +125,14 @@ def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_
                     compiled[name] = t["compiled"]
                     compile_rows.append({"method": name, "compile_s": t["compile_s"]})
                 else:
-                    t = common.time_call(compiled[name], fj, params, repeats=repeats)
+                    t = common.time_call(compiled[name], fj, params, repeats=repeats, warmup=0)
                 rows.append(_row(scene, spp, name, family, render_s, t, ref, metrics))
             for name in peer_names:
                 t = common.time_call(P.runner(name, frame), repeats=repeats)
                 rows.append(_row(scene, spp, name, "peer", render_s, t, ref, metrics))
             bar.update(1)
+            if on_scene and spp == spps[-1]:
+                on_scene(rows, compile_rows, fit_report, scenes[:scenes.index(scene) + 1])
     return rows, compile_rows, fit_report
 
 
@@ -180,6 +184,32 @@ def equal_time(rows, scene):
     return out
 
 
+def reference_floor(rows, scenes, size, *, ref_spp, cache, check_seed=None):
+    """How much of a relMSE is the reference's own noise, per scene.
+
+    Two estimates. From the unfiltered render of S spp (the run's highest): with unbiased
+    samples the squared error adds, relMSE(none@S) ~ v/S + v/ref_spp, so the reference's part
+    is relMSE(none@S) * S / (S + ref_spp). With ``check_seed``: a second reference (that seed)
+    against the first, whose relMSE is about twice one reference's error, so half of it."""
+    from jaxdenoise import metrics
+    out = []
+    for scene in scenes:
+        none = max((r for r in rows if r["scene"] == scene and r["method"] == "none"),
+                   key=lambda r: r["spp"])
+        row = {"scene": scene, "ref_spp": ref_spp, "none_spp": none["spp"],
+               "none_relmse": none["relmse"],
+               "floor_from_none": none["relmse"] * none["spp"] / (none["spp"] + ref_spp)}
+        if check_seed is not None:
+            a = common.render_cached(scene, spp=ref_spp, size=size, seed=1000, cache=cache)[0]
+            b = common.render_cached(scene, spp=ref_spp, size=size, seed=check_seed,
+                                     cache=cache)[0]
+            row["two_refs_relmse"] = float(metrics.relmse(np.asarray(b.color),
+                                                          np.asarray(a.color)))
+            row["floor_two_refs"] = row["two_refs_relmse"] / 2
+        out.append(row)
+    return out
+
+
 FAMILY_STYLE = {"none": ("k", "o"), "gaussian": ("tab:gray", "v"), "bilateral": ("tab:brown", "^"),
                 "joint_bilateral": ("tab:blue", "s"), "atrous": ("tab:green", "D"),
                 "svgf_spatial": ("tab:red", "P"), "fitted": ("tab:purple", "*"),
@@ -209,22 +239,23 @@ COLUMNS = ["scene", "spp", "method", "family", "render_s", "denoise_s", "render_
            "denoise_model_s", "total_s", "relmse", "psnr_db"]
 
 
-def _load(out):
+def _load(out, name="frontier"):
     import csv
-    with open(out / "frontier.csv") as fh:
+    with open(out / f"{name}.csv") as fh:
         rows = [{k: (v if k in ("scene", "method", "family") else
                      int(v) if k == "spp" else float(v)) for k, v in r.items()}
                 for r in csv.DictReader(fh)]
-    with open(out / "frontier_compile.csv") as fh:
+    with open(out / f"{name}_compile.csv") as fh:
         compile_rows = [{"method": r["method"], "compile_s": float(r["compile_s"])}
                         for r in csv.DictReader(fh)]
-    old = (out / "frontier.md").read_text() if (out / "frontier.md").exists() else ""
+    old = (out / f"{name}.md").read_text() if (out / f"{name}.md").exists() else ""
     fit_line = next((ln for ln in old.splitlines() if ln.startswith("Fitted a-trous:")), "")
     return rows, compile_rows, fit_line
 
 
-def report(rep, rows, compile_rows, fit_line, scenes, out):
-    """Plots and tables of the measurements ``rows`` (after ``smooth_times``)."""
+def report(rep, rows, compile_rows, fit_line, scenes, out, *, name="frontier", floor=None):
+    """Plots and tables of the measurements ``rows`` (after ``smooth_times``); ``floor``: the
+    rows of ``reference_floor``."""
     fig, axes = common.figure(1, len(scenes), figsize=(5.2 * len(scenes), 4.4), squeeze=False)
     fronts = {}
     for ax, s in zip(axes[0], scenes):
@@ -232,26 +263,33 @@ def report(rep, rows, compile_rows, fit_line, scenes, out):
         f1, ax1 = common.figure(figsize=(6, 4.6))
         plot(rows, s, ax1)
         ax1.legend(fontsize=7)
-        common.save_figure(f1, out / f"frontier_{s}.png")
+        common.save_figure(f1, out / f"{name}_{s}.png")
     axes[0][0].legend(fontsize=7)
-    common.save_figure(fig, out / "frontier.png")
+    common.save_figure(fig, out / f"{name}.png")
     rep.text("Times: the cores are shared with other work, so single timings are noisy. The "
              "plots and tables use models of the two costs (`smooth_times`): render time = "
              "a + b spp fitted per scene over its measured renders, denoise time = the "
              "method's median over every scene and spp of the run (a filter's cost does not "
              "depend on either). The raw times are in the CSV (`render_s`, `denoise_s`).")
-    rep.image(out / "frontier.png", "time against relMSE, Pareto front")
+    rep.image(out / f"{name}.png", "time against relMSE, Pareto front")
+    if floor:
+        rep.text("## The reference's own error",
+                 "relMSE is measured against a finite-spp reference, so every relMSE carries "
+                 "the reference's error too: `floor_*` estimates that part (see "
+                 "`reference_floor`). Differences between configurations smaller than the "
+                 "floor are not resolved by this run.")
+        rep.table(floor, list(floor[0].keys()), stem=f"{name}_reference_floor")
     rep.text("## Pareto fronts", "Configurations not beaten in both time and relMSE by another.")
     rep.table([dict(r) for s in scenes for r in fronts[s]],
               ["scene", "spp", "method", "render_model_s", "denoise_model_s", "total_s",
-               "relmse"], stem="frontier_pareto")
+               "relmse"], stem=f"{name}_pareto")
     rep.text("## Equal time", "Budget = the time of an unfiltered render of N spp; best = the "
              "(spp, method) of least relMSE within that budget; gain = unfiltered relMSE / best.")
     rep.table([r for s in scenes for r in equal_time(rows, s)],
               ["scene", "budget", "budget_s", "unfiltered_relmse", "best_spp", "best_method",
-               "best_relmse", "gain"], stem="frontier_equal_time")
+               "best_relmse", "gain"], stem=f"{name}_equal_time")
     rep.text("## Compile time (once per image size)")
-    rep.table(compile_rows, ["method", "compile_s"], stem="frontier_compile")
+    rep.table(compile_rows, ["method", "compile_s"], stem=f"{name}_compile")
     if fit_line:
         rep.text(fit_line)
     rep.text("## All measurements")
@@ -272,11 +310,16 @@ def main(argv=None):
     p.add_argument("--methods", nargs="+", default=None, help="only these methods (default: all)")
     p.add_argument("--from-csv", action="store_true", help="measure nothing: rebuild the report "
                    "and plots from OUT/frontier.csv and frontier_compile.csv of an earlier run")
+    p.add_argument("--ref-check", type=int, default=None, metavar="SEED",
+                   help="also render a second reference with this seed and report the relMSE "
+                        "between the two references (the reference floor)")
+    p.add_argument("--name", default="frontier", help="stem of the result files (default "
+                   "%(default)s; e.g. frontier_512 so that a second size keeps the first)")
     a = p.parse_args(argv)
     if a.quick:
         a.scenes, a.size, a.spp, a.ref_spp, a.repeats, a.fit_steps = \
             ["cornell"], 16, [1, 4], 16, 1, 0
-    rep = common.Report("frontier", a.out, {
+    rep = common.Report(a.name, a.out, {
         "scenes": " ".join(a.scenes), "size": f"{a.size}x{a.size}", "spp": a.spp,
         "reference spp": a.ref_spp, "timed runs": a.repeats,
         "fitted": f"a-trous, jaxopt LM, {a.fit_steps} steps, {a.fit_spp} spp, "
@@ -288,8 +331,8 @@ def main(argv=None):
                  f"Denoise time scales with the pixel count; `--size 256` / `--size 512` run the "
                  f"full sizes.")
     if a.from_csv:
-        rows, compile_rows, fit_line = _load(a.out)
-        old = (a.out / "frontier.md").read_text().splitlines()
+        rows, compile_rows, fit_line = _load(a.out, a.name)
+        old = (a.out / f"{a.name}.md").read_text().splitlines()
         keep = ("- machine:", "- versions:", "- date:", "Command:")
         for i, part in enumerate(rep.parts):
             for ln in old:
@@ -297,17 +340,40 @@ def main(argv=None):
                     rep.parts[i] = ln
         rep.text("(Tables and plots rebuilt with `--from-csv` from the measurements of the run "
                  "named above, the machine and date being those of that run.)")
-    else:
-        rows, compile_rows, fit_report = run(a.scenes, a.size, a.spp, repeats=a.repeats,
-                                             ref_spp=a.ref_spp, cache=a.cache,
-                                             fit_steps=a.fit_steps, fit_spp=a.fit_spp,
-                                             fit_size=a.fit_size, methods=a.methods)
-        fit_line = "" if not fit_report else (
+    hw = (a.size, a.size)
+
+    def write(rows, compile_rows, fit_line, scenes, partial=False):
+        r = copy.copy(rep)
+        r.parts = list(rep.parts)
+        if partial:
+            r.text(f"**Partial results** (the run goes on): scenes done so far: "
+                   f"{' '.join(scenes)}.")
+        floor = reference_floor(rows, scenes, hw, ref_spp=a.ref_spp, cache=a.cache,
+                                check_seed=a.ref_check)
+        report(r, smooth_times(rows), compile_rows, fit_line, scenes, a.out, name=a.name,
+               floor=floor)
+        return r.write()
+
+    def fit_text(fit_report):
+        return "" if not fit_report else (
             f"Fitted a-trous: {fit_report['iterations']} LM iterations, train loss "
             f"{fit_report['initial_loss']:.4g} -> {fit_report['train_loss']:.4g}, "
             f"{fit_report['time_s']:.1f} s.")
-    report(rep, smooth_times(rows), compile_rows, fit_line, a.scenes, a.out)
-    print(rep.write().read_text())
+
+    if a.from_csv:
+        scenes = [s for s in a.scenes if any(r["scene"] == s for r in rows)]
+    else:
+        def on_scene(rows, compile_rows, fit_report, done):
+            if len(done) < len(a.scenes):
+                write(rows, compile_rows, fit_text(fit_report), done, partial=True)
+
+        rows, compile_rows, fit_report = run(a.scenes, a.size, a.spp, repeats=a.repeats,
+                                             ref_spp=a.ref_spp, cache=a.cache,
+                                             fit_steps=a.fit_steps, fit_spp=a.fit_spp,
+                                             fit_size=a.fit_size, methods=a.methods,
+                                             on_scene=on_scene)
+        fit_line, scenes = fit_text(fit_report), a.scenes
+    print(write(rows, compile_rows, fit_line, scenes).read_text())
     return rows
 
 
