@@ -132,7 +132,7 @@ def main(argv=None):
     missing = [f"{n} ({PEERS[n][0]})" for n in PEERS if n not in have]
     rep.text("Peers: " + "; ".join(f"**{n}**: {d}" for n, d in have.items())
              + ("." if not missing else ". Skipped (not installed): " + ", ".join(missing) + "."))
-    rows = []
+    rows, jitted, compiled = [], None, {}
     size = (a.size, a.size)
     jobs = [(s, spp) for s in a.scenes for spp in a.spp]
     with Progress(len(jobs), "peers") as bar:
@@ -142,13 +142,21 @@ def main(argv=None):
             frame, _ = common.render_cached(scene, spp=spp, size=size, seed=0, cache=a.cache)
             ref = np.asarray(ref.color)
             fj = jax.device_put(frame)
-            entries = [("ours", n, fn, True)
-                       for n, fn in ours(frame, QUICK_OURS if a.quick else None).items()]
+            # every tracer frame has the same buffers and size: compile once per method
+            jitted = jitted or ours(frame, QUICK_OURS if a.quick else None)
+            entries = [("ours", n, compiled.get(n, fn), True) for n, fn in jitted.items()]
             entries += [("peer", n, runner(n, frame), False) for n in have]
             entries.insert(0, ("-", "none", lambda: np.asarray(frame.color), False))
             for who, name, fn, is_jax in entries:
-                t = common.time_call(fn, fj, repeats=a.repeats) if is_jax else \
-                    common.time_call(fn, repeats=a.repeats)
+                if is_jax:
+                    warm = name in compiled
+                    t = common.time_call(fn, fj, repeats=a.repeats, warmup=0 if warm else 1)
+                    compiled[name] = t["compiled"]
+                    if warm:
+                        t["compile_s"] = rows[[r["method"] for r in rows].index(name)][
+                            "compile_s"]
+                else:
+                    t = common.time_call(fn, repeats=a.repeats)
                 out = np.asarray(t["result"], np.float32)
                 rows.append({"scene": scene, "spp": spp, "who": who, "method": name,
                              "relmse": float(metrics.relmse(out, ref)),

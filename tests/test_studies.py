@@ -44,6 +44,32 @@ def test_time_call_separates_compile():
     np.testing.assert_allclose(t["result"], 2 * np.sin(1.0), rtol=1e-6)
 
 
+def test_time_call_warm_executable_counts_first_call():
+    import jax
+    import jax.numpy as jnp
+    first = common.time_call(jax.jit(lambda x: x + 1), jnp.ones(4), repeats=1)
+    t = common.time_call(first["compiled"], jnp.ones(4), repeats=2, warmup=0)
+    assert t["compile_s"] == 0 and len(t["runs"]) == 2
+    np.testing.assert_array_equal(t["result"], 2.0)
+
+
+def test_reference_floor_from_spp_scaling():
+    from studies.frontier import reference_floor
+    rows = [{"scene": "a", "method": "none", "spp": s, "relmse": 1.0 / s + 1.0 / 192}
+            for s in (16, 64)]
+    (r,) = reference_floor(rows, ["a"], (8, 8), ref_spp=192, cache=None)
+    assert r["none_spp"] == 64 and r["floor_from_none"] == pytest.approx(1.0 / 192)
+
+
+def test_ablation_starts_and_moved():
+    from studies.ablation import SCALES, moved, starts
+    cands = dict(starts({"sigma_color": 1.0, "sigma_n": 32.0}, {"sigma_color": 0.2}))
+    assert len(cands) == len(SCALES) + 1
+    assert cands["x0.1"] == {"sigma_color": pytest.approx(0.1), "sigma_n": pytest.approx(3.2)}
+    assert cands["previous fit"] == {"sigma_color": 0.2, "sigma_n": 32.0}
+    assert moved({"a": 1.0}, {"a": 1.02}) and not moved({"a": 1.0}, {"a": 1.005})
+
+
 def test_render_cache_round_trip(cache):
     f1, s1 = common.render_cached("cornell", spp=1, size=(8, 12), seed=3, cache=cache)
     f2, s2 = common.render_cached("cornell", spp=1, size=(8, 12), seed=3, cache=cache)
