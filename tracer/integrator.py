@@ -13,7 +13,7 @@ vertices, so 1 = emitters seen directly, 2 = direct light only, -1 = unbounded.
 
 Random-number dimensions of path key k (``uniform2``, two numbers each): 0 = pixel jitter,
 then per vertex b: 1 + 3b = light point, 2 + 3b = BSDF direction, 3 + 3b = (light choice,
-roulette).
+roulette), drawn only where one of them is used (several emitters, or b >= rr_depth).
 
 Path state is component-first (3, n) float32 (see ``sampling``); Embree gets (n, 3) copies.
 Compaction uses ``np.take``, which is an order of magnitude faster than fancy indexing here.
