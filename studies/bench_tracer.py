@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -119,6 +120,7 @@ def main(argv=None) -> dict:
     size, spp, conv_size, conv_spp = (128, 8, 32, 1024) if args.quick else (256, 16, 64, 1024)
     repeats = args.repeats or (3 if args.quick else 5)
     t0 = time.perf_counter()
+    load = os.getloadavg()[0]  # other jobs on the machine when the run started
     out = {"size": size, "spp": spp, "max_depth": args.max_depth, "threads": args.threads,
            "repeats": repeats}
     out |= measure(size, spp, args.max_depth, repeats, args.threads)
@@ -126,6 +128,7 @@ def main(argv=None) -> dict:
     out |= {"agreement_size": conv_size, "agreement_spp": conv_spp}
     out |= agreement(conv_size, conv_spp, args.max_depth, args.threads)
     out["wall_seconds"] = time.perf_counter() - t0
+    out["load_average"] = load
     flat = {k: v for k, v in out.items() if not isinstance(v, list)}
     if args.json:
         Path(args.json).write_text(json.dumps(flat, indent=1))
@@ -161,8 +164,9 @@ def main(argv=None) -> dict:
         f"{np.round(out['mean_rgb_ours'], 4).tolist()}, Mitsuba "
         f"{np.round(out['mean_rgb_mitsuba'], 4).tolist()}.",
         "",
-        "Timings are wall clock on a machine shared with other jobs; the ratio is the figure to "
-        "read, since both renderers ran interleaved in the same process.",
+        f"Timings are wall clock on a machine shared with other jobs (1-minute load average "
+        f"{load:.1f} at the start, {os.cpu_count()} cores); the ratio is the figure to read, since "
+        "both renderers ran interleaved in the same process.",
     ]
     results = Path(__file__).parent / "results"
     results.mkdir(exist_ok=True)
