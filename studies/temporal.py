@@ -46,6 +46,7 @@ from jaxdenoise.temporal.svgf import SVGFConfig
 from jaxdenoise.temporal.synthetic import layered_sequence
 from jaxdenoise.temporal.taa import TAAConfig
 from jaxdenoise.tonemap import to_png8
+from jaxdenoise.xla import jit
 from tracer import halton_jitter
 from studies.common import Report, figure, parser, render_cached, save_figure, write_table
 
@@ -153,7 +154,7 @@ TAA_CONFIGS = {  # name -> (source, TAA config); TAA runs as its own scan over i
 def _spatial(frames):
     spatial = get_method("svgf_spatial")
     p = spatial.default_params()
-    return np.asarray(jax.jit(jax.vmap(lambda f: spatial.apply(f, p)))(frames))
+    return np.asarray(jit(jax.vmap(lambda f: spatial.apply(f, p)))(frames))
 
 
 def run_methods(noisy, quiet=False, jitter=None, taa_configs=TAA_CONFIGS) -> dict:

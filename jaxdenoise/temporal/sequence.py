@@ -65,6 +65,8 @@ def _first(frames: Frame) -> Frame:
     return jax.tree_util.tree_map(lambda a: a[0], frames)
 
 
+# plain jax.jit, not jaxdenoise.xla.jit: run_sequence is meant to be nested (fits, grad, vmap),
+# and jax accepts compiler_options only on a top-level jit
 @partial(jax.jit, static_argnames="cfg")
 def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConfig(),
                  jitter: jax.Array | None = None) -> dict:
@@ -91,7 +93,7 @@ def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConf
               taa_init(f0.color, geometry_of(f0)) if cfg.taa is not None else None)
 
     def step(carry, xs):
-        frame, jit = xs
+        frame, jitter_t = xs
         s_svgf, s_taa = carry
         out = {}
         color = frame.color
@@ -102,7 +104,7 @@ def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConf
                        valid=o["valid"])
         if cfg.taa is not None:
             s_taa, color = taa_step(s_taa, color, geometry_of(frame), frame.motion, params,
-                                    cfg.taa, jit)
+                                    cfg.taa, jitter_t)
         out["color"] = color
         return (s_svgf, s_taa), out
 
