@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import sys
 
 import numpy as np
 
@@ -319,7 +320,9 @@ def main(argv=None):
     if a.quick:
         a.scenes, a.size, a.spp, a.ref_spp, a.repeats, a.fit_steps = \
             ["cornell"], 16, [1, 4], 16, 1, 0
-    rep = common.Report(a.name, a.out, {
+    args = sys.argv[1:] if argv is None else list(argv)
+    command = " ".join(["python -m studies.frontier", *args])
+    rep = common.Report(a.name, a.out, command=command, config={
         "scenes": " ".join(a.scenes), "size": f"{a.size}x{a.size}", "spp": a.spp,
         "reference spp": a.ref_spp, "timed runs": a.repeats,
         "fitted": f"a-trous, jaxopt LM, {a.fit_steps} steps, {a.fit_spp} spp, "
