@@ -24,8 +24,23 @@ COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 def jit(fun=None, /, **kwargs):
     """``jax.jit(fun, **kwargs)`` with ``COMPILER_OPTIONS`` merged under the caller's own
-    ``compiler_options``. Usable as ``jit(f)``, ``@jit`` and ``functools.partial(jit, ...)``."""
+    ``compiler_options``. Usable as ``jit(f)``, ``@jit`` and ``functools.partial(jit, ...)``.
+
+    JAX accepts ``compiler_options`` only on a top-level jit: called with traced arguments
+    (inside another ``jit``, ``grad`` or ``vmap``) the function runs as a plain ``jax.jit``, and
+    the enclosing computation's options decide."""
     if fun is None:
         return functools.partial(jit, **kwargs)
     options = {**COMPILER_OPTIONS, **(kwargs.pop("compiler_options", None) or {})}
-    return jax.jit(fun, compiler_options=options, **kwargs)
+    fast = jax.jit(fun, compiler_options=options, **kwargs)
+    plain = jax.jit(fun, **kwargs)
+
+    @functools.wraps(fun)
+    def call(*args, **kw):
+        traced = any(isinstance(a, jax.core.Tracer) for a in jax.tree.leaves((args, kw)))
+        return (plain if traced else fast)(*args, **kw)
+
+    call.lower = fast.lower
+    call.trace = fast.trace
+    call.eval_shape = fast.eval_shape
+    return call

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..frame import Frame, FrameError, validate_frame
+from ..xla import jit
 from .reproject import geometry_of
 from .svgf import SVGFConfig, svgf_default_params, svgf_init, svgf_step
 from .taa import TAAConfig, taa_default_params, taa_init, taa_step
@@ -65,9 +66,8 @@ def _first(frames: Frame) -> Frame:
     return jax.tree_util.tree_map(lambda a: a[0], frames)
 
 
-# plain jax.jit, not jaxdenoise.xla.jit: run_sequence is meant to be nested (fits, grad, vmap),
-# and jax accepts compiler_options only on a top-level jit
-@partial(jax.jit, static_argnames="cfg")
+# jaxdenoise.xla.jit: its CPU options at top level; nested in fits, grad or vmap it is a plain jit
+@partial(jit, static_argnames="cfg")
 def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConfig(),
                  jitter: jax.Array | None = None) -> dict:
     """Filter a sequence.
