@@ -145,19 +145,30 @@ def _row(scene, spp, name, family, render_s, t, ref, metrics):
             "psnr_db": float(metrics.psnr(out, ref))}
 
 
+def render_model(spp, seconds):
+    """(a, b) of seconds ~ a + b spp by least squares in relative error, a >= 0."""
+    A = np.stack([np.ones_like(spp), spp], 1) / seconds[:, None]
+    a, b = np.linalg.lstsq(A, np.ones_like(spp), rcond=None)[0]
+    if a < 0:  # through the origin: b minimises sum (b spp / t - 1)^2
+        x = spp / seconds
+        a, b = 0.0, float(x.sum() / (x * x).sum())
+    return float(a), float(b)
+
+
 def smooth_times(rows):
     """Replace load noise by models of the costs, in place; the measured times stay in
     ``render_s`` and ``denoise_s``.
 
-    Render time is linear in spp, so ``render_model_s`` = a + b spp, least squares over the
-    scene's measured renders. A filter's cost does not depend on spp or on the image content,
-    so ``denoise_model_s`` is the median of the method's denoise times over every scene and spp
-    of the run (the image size is one). ``total_s`` is the sum of the two models."""
+    Render time is linear in spp, so ``render_model_s`` = a + b spp, fitted per scene over its
+    measured renders in relative error (each render weighs the same, so that the long 64 spp
+    render does not decide the 1 spp time alone) with a >= 0 (a negative intercept would make
+    the 1 and 2 spp renders free). A filter's cost does not depend on spp or on the image
+    content, so ``denoise_model_s`` is the median of the method's denoise times over every
+    scene and spp of the run (the image size is one). ``total_s`` is the sum of the two
+    models."""
     for scene in {r["scene"] for r in rows}:
         pts = {r["spp"]: r["render_s"] for r in rows if r["scene"] == scene}
-        spp = np.array(sorted(pts), float)
-        a, b = np.linalg.lstsq(np.stack([np.ones_like(spp), spp], 1),
-                               np.array([pts[k] for k in sorted(pts)]), rcond=None)[0]
+        a, b = render_model(np.array(sorted(pts), float), np.array([pts[k] for k in sorted(pts)]))
         for r in rows:
             if r["scene"] == scene:
                 r["render_model_s"] = float(max(a + b * r["spp"], 1e-6))
@@ -269,7 +280,8 @@ def report(rep, rows, compile_rows, fit_line, scenes, out, *, name="frontier", f
     common.save_figure(fig, out / f"{name}.png")
     rep.text("Times: the cores are shared with other work, so single timings are noisy. The "
              "plots and tables use models of the two costs (`smooth_times`): render time = "
-             "a + b spp fitted per scene over its measured renders, denoise time = the "
+             "a + b spp fitted per scene over its measured renders (relative least squares, "
+             "a >= 0), denoise time = the "
              "method's median over every scene and spp of the run (a filter's cost does not "
              "depend on either). The raw times are in the CSV (`render_s`, `denoise_s`).")
     rep.image(out / f"{name}.png", "time against relMSE, Pareto front")
