@@ -1,8 +1,9 @@
 """The speed-versus-accuracy frontier: render time + denoise time against relMSE, every method,
 every sample count, and the equal-time question.
 
-    nice -n 10 python -m studies.frontier [--size 128] [--scenes cornell whiteroom thin]
-                                          [--spp 1 2 4 8 16 32 64] [--quick]
+    nice -n 15 python -m studies.frontier [--size 128] [--scenes cornell whiteroom thin]
+                                          [--spp 1 2 4 8 16 32 64] [--ref-check SEED]
+                                          [--name frontier_512] [--from-csv] [--quick]
 
 For each scene and spp the tracer renders one noisy frame (seed 0, cached under studies/cache/)
 and every method denoises it: none, gaussian, bilateral, joint bilateral at radii 2, 3 and 5,
@@ -10,7 +11,9 @@ a-trous at 1 to 5 levels, SVGF's spatial filter, the fitted a-trous (``jaxdenois
 independent seeds), the MLP when a model ships, OIDN and OpenCV's joint bilateral when the
 ``peers`` extra is installed. Denoise time is the median of ``--repeats`` runs after a warm-up,
 compile time apart (paid once per image size, listed in its own table); render time is the
-tracer's wall time for that frame. relMSE is against a ``--ref-spp`` render (seed 1000).
+tracer's wall time for that frame. relMSE is against a ``--ref-spp`` render (seed 1000), whose
+own error is reported as a floor (``reference_floor``). Results are written after each scene,
+so an interrupted run leaves the scenes it finished.
 
 Plots: time against relMSE per scene with the Pareto front (``frontier_SCENE.png``, and all
 scenes in ``frontier.png``). Equal time: for budgets equal to the time of an unfiltered render
