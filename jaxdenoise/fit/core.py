@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise.xla import jit
 from jaxdenoise.frame import Frame, FrameError, validate_frame
 from jaxdenoise.progress import Progress
 
@@ -139,11 +140,11 @@ class Problem:
 
     def __init__(self, apply: Callable, param: pz.Parameterisation, loss: str):
         self.apply, self.param, self.loss = apply, param, loss
-        self.loss_value = jax.jit(self._loss)
+        self.loss_value = jit(self._loss)
         # without a penalty the objective is the loss: one compilation, not two
-        self.objective = jax.jit(self._scalar) if param.kind == "pixel" else self.loss_value
-        self._vg = jax.jit(jax.value_and_grad(self._scalar))
-        self._res = jax.jit(self._residual)
+        self.objective = jit(self._scalar) if param.kind == "pixel" else self.loss_value
+        self._vg = jit(jax.value_and_grad(self._scalar))
+        self._res = jit(self._residual)
         self._rj = None
         self._memo: dict = {}
         self.scalar_fn = self._with_callbacks(self.objective, self._value_grad_host, "scalar")
@@ -179,7 +180,7 @@ class Problem:
         if self._rj is None:
             fwd = _forward_capable(self._residual, jnp.asarray(z), data)
             r = self._residual if fwd else jvp_via_vjp(self._residual)
-            self._rj = jax.jit(lambda z, d: (r(z, d), jax.jacfwd(r)(z, d)))
+            self._rj = jit(lambda z, d: (r(z, d), jax.jacfwd(r)(z, d)))
         return self._memoised("rj", z, data, self._rj)
 
     @staticmethod
@@ -314,7 +315,7 @@ def fit(method, frames, references, *, params0: dict | None = None,
 
 @functools.lru_cache(maxsize=64)
 def _evaluator(apply, loss):
-    return jax.jit(lambda params, frames, refs: losses.value(
+    return jit(lambda params, frames, refs: losses.value(
         jax.vmap(apply, in_axes=(0, None))(frames, params), refs, loss))
 
 

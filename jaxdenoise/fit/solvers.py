@@ -27,6 +27,8 @@ import jaxopt
 import jaxopt.base
 import optimistix as optx
 
+from jaxdenoise.xla import jit
+
 SOLVERS = {
     "lm": ("jaxopt", "residual"),
     "gauss_newton": ("jaxopt", "residual"),
@@ -88,8 +90,8 @@ class JaxoptStepper:
     def __init__(self, solver):
         self.solver = solver
         self.name = type(solver).__name__
-        self.init = jax.jit(solver.init_state)
-        self.step = jax.jit(lambda z, state, data: tuple(solver.update(z, state, data))[:2])
+        self.init = jit(solver.init_state)
+        self.step = jit(lambda z, state, data: tuple(solver.update(z, state, data))[:2])
 
     def done(self, z, state, data) -> tuple[bool, str]:
         if bool(getattr(state, "failed_linesearch", False)):

@@ -16,6 +16,7 @@ import time
 import jax
 import numpy as np
 
+from jaxdenoise.xla import jit
 from jaxdenoise.mlp import model as M
 from jaxdenoise.mlp.train import _ints, _method, render_examples
 
@@ -26,8 +27,8 @@ def score(model: M.MLPModel, fitted: dict, examples) -> dict:
     """{spp: {"noisy", "default", "fitted", "mlp": mean relMSE over the examples of that spp}}."""
     from jaxdenoise.metrics import relmse
     method = _method(model.config.method)
-    plain = jax.jit(method.apply)
-    mlp = jax.jit(lambda f: M.denoise(model, f))
+    plain = jit(method.apply)
+    mlp = jit(lambda f: M.denoise(model, f))
     rows: dict = {}
     for e in examples:
         out = {"noisy": e.frame.color, "default": plain(e.frame, method.default_params()),
@@ -53,8 +54,8 @@ def time_inference(model: M.MLPModel, frame, repeats: int = 5) -> dict:
     """Seconds of the plain filter (default parameters) and of the MLP filter (features, network
     and filter) on ``frame``: first call (compile + run) and median of ``repeats`` runs."""
     method = _method(model.config.method)
-    plain = jax.jit(lambda f: method.apply(f, method.default_params()))
-    mlp = jax.jit(lambda f: M.denoise(model, f))
+    plain = jit(lambda f: method.apply(f, method.default_params()))
+    mlp = jit(lambda f: M.denoise(model, f))
     (pc, pr), (mc, mr) = _timed(plain, frame, repeats=repeats), _timed(mlp, frame, repeats=repeats)
     return {"plain_first_s": pc, "plain_median_s": pr, "mlp_first_s": mc, "mlp_median_s": mr,
             "ratio_mlp_over_plain": mr / pr}

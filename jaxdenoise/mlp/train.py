@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import jaxopt
 import numpy as np
 
+from jaxdenoise.xla import jit
 from jaxdenoise.frame import Frame
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
@@ -182,7 +183,7 @@ def _compiled(iters: int, margin: int):
     fun = lambda w, mdl, b: loss(w, mdl, b, margin)
     solver = jaxopt.LBFGS(fun=jax.value_and_grad(fun), value_and_grad=True, maxiter=iters,
                           tol=1e-9, history_size=10, linesearch="backtracking")
-    return jax.jit(solver.run), jax.jit(fun)
+    return jit(solver.run), jit(fun)
 
 
 def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence[Example], *,
@@ -200,7 +201,7 @@ def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence
     """
     t0 = time.perf_counter()
     names, spp_feat = model.config.features, "spp" in model.config.features
-    compute = jax.jit(F.compute_features, static_argnums=1)
+    compute = jit(F.compute_features, static_argnums=1)
     feats = lambda ex: [compute(e.frame, names, e.spp if spp_feat else None) for e in ex]
     tr_feats, va_feats = feats(examples), feats(val_examples)
     rng, vrng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
@@ -300,7 +301,7 @@ def main(argv=None) -> int:
     t_render = time.perf_counter() - t0
     names = F.available_features(tr[0].frame)
     names = tuple(n for n in names if all(n in F.available_features(e.frame) for e in tr))
-    compute = jax.jit(F.compute_features, static_argnums=1)
+    compute = jit(F.compute_features, static_argnums=1)
     stats = F.feature_stats([compute(e.frame, names) for e in tr])
     defaults = _method(a.method).default_params()
     t1 = time.perf_counter()
