@@ -221,7 +221,8 @@ def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
     channels last ((H, W, C), (H, W, Cv) or None).
 
     ``scan``: the levels are one ``lax.scan`` (one compiled body, the B3 taps dilated by a
-    traced 2^i); False: a Python loop of static, unrolled levels (faster to run)."""
+    traced 2^i); False: a Python loop of static, unrolled levels (slower to compile; faster
+    to run only under plain ``jax.jit``)."""
     hw = x.shape[1:]
     per_level = _per_level(params, levels, hw, x.dtype)
     reach = 2 * 2 ** (levels - 1)
