@@ -135,25 +135,6 @@ def _slice_add(a, start, val, axis):
     return lax.dynamic_update_slice_in_dim(a, cur + val, start, axis)
 
 
-def _row_sum(parts, width, w):
-    """Sum of (.., h, w) contributions placed at columns [ox, ox + w) of a (.., h, width) row.
-
-    With static offsets it is one sum of zero-padded planes, which XLA fuses into a single
-    pass; updating the row in place tap by tap made XLA write the whole row for every tap."""
-    if all(isinstance(ox, int) for ox, _ in parts):
-        lead = [(0, 0)] * (parts[0][1].ndim - 1)
-        total = None
-        for ox, c in parts:
-            placed = jnp.pad(c, lead + [(ox, width - ox - w)])
-            total = placed if total is None else total + placed
-        return total
-    c0 = parts[0][1]
-    total = jnp.zeros(c0.shape[:-1] + (width,), c0.dtype)
-    for ox, c in parts:
-        total = _slice_add(total, ox, c, c.ndim - 1)
-    return total
-
-
 def _spatial_axes(name, a):
     """(row axis, column axis) of a padded array: names starting with ``_hwc`` are (H, W, C)
     (the accumulated image), all others planes (.., H, W)."""
@@ -173,16 +154,15 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
     def one_row(carry, scat, dy, row):
         oy = py + scale(dy)
         rows = {n: _slice(a, oy, h, _spatial_axes(n, a)[0]) for n, a in padded.items()}
-        parts = {n: [] for n in scat}
+        row_acc = {n: jnp.zeros(a.shape[:-2] + (h, a.shape[-1]), a.dtype) for n, a in scat.items()}
         for dx, lw, centre in row:
             ox = px + scale(dx)
             win = {n: _slice(r, ox, w, _spatial_axes(n, r)[1]) for n, r in rows.items()}
             carry, contrib = fn(carry, Tap(scale(dy), scale(dx), lw), win, centre)
             for n, c in contrib.items():
-                parts[n].append((ox, c))
-        for n, row_parts in parts.items():
-            scat[n] = _slice_add(scat[n], oy, _row_sum(row_parts, scat[n].shape[-1], w),
-                                 scat[n].ndim - 2)
+                row_acc[n] = _slice_add(row_acc[n], ox, c, c.ndim - 1)
+        for n, r in row_acc.items():
+            scat[n] = _slice_add(scat[n], oy, r, r.ndim - 2)
         return carry, scat
 
     unrolled, dys, dxs, logw = _split_rows(plan.taps) if plan.scan else (
