@@ -6,7 +6,7 @@ render cache and a timing helper.
   ``Report.table(rows, columns, stem)`` renders a Markdown table and writes ``stem.csv``.
 - ``render_cached(scene, spp=, size=, seed=)``: a tracer render cached as EXR under
   ``studies/cache/`` (git-ignored) together with its render time, so reference renders are paid
-  for once.
+  for once; the file name carries ``tracer_key()``, a hash of the tracer's code.
 - ``time_call(fn, *args)``: compile time apart, then the median of several runs after a warm-up.
 - ``figure()`` / ``save_figure``: matplotlib (Agg) figures written as PNG.
 """
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import functools
 import importlib.metadata
 import os
 import platform
@@ -181,11 +182,59 @@ def pareto(points: Sequence[tuple[float, float]]) -> list[int]:
 
 # -- renders ----------------------------------------------------------------------------------
 
+CACHE_FORMAT = 2  # bump when what a cached file holds changes (2: keyed by tracer code)
+TRACER = ROOT.parent / "tracer"
+
+
+def _strip_docstrings(tree):
+    import ast
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(
+                    getattr(body[0], "value", None), ast.Constant) and isinstance(
+                    body[0].value.value, str):
+                node.body = body[1:] or [ast.Pass()]
+    return tree
+
+
+@functools.lru_cache(maxsize=None)  # once per process: the key names the code it imported
+def tracer_key(source: Path | None = None) -> str:
+    """12 hex digits naming the tracer's code and the cache format, part of a cached render's
+    file name.
+
+    The hash is over the syntax trees of ``tracer/**/*.py`` without docstrings (comments and
+    line numbers are not in a tree), so an edit of the documentation keeps the cache while any
+    change of the code, even one that keeps the expectation but changes the noise, renews it."""
+    import ast
+    import hashlib
+    source = Path(source or TRACER)
+    h = hashlib.sha256(f"cache format {CACHE_FORMAT}".encode())
+    for f in sorted(source.rglob("*.py")):
+        h.update(str(f.relative_to(source)).encode())
+        h.update(ast.dump(_strip_docstrings(ast.parse(f.read_text()))).encode())
+    return h.hexdigest()[:12]
+
+
+def _adopt_legacy(legacy: Path, keyed: Path, source: Path) -> bool:
+    """Rename a render cached before the key existed (format 1, no key in its name) to its
+    keyed name when it is newer than every tracer source file, i.e. was written by the code as
+    it is now; an older one is left alone (and rendered again under the key)."""
+    if not legacy.exists():
+        return False
+    newest = max(f.stat().st_mtime for f in Path(source).rglob("*.py"))
+    if legacy.stat().st_mtime <= newest:
+        return False
+    os.replace(legacy, keyed)
+    return True
+
+
 def render_cached(scene: str, *, spp: int, size: tuple[int, int], seed: int = 0,
                   cache: Path | None = None, **opts):
     """(Frame, render seconds) of ``tracer.render``, cached as EXR under ``cache``.
 
-    size is (height, width). The render time is stored as the header attribute
+    size is (height, width). The file name carries ``tracer_key()``, so a render made by other
+    tracer code is never reused. The render time is stored as the header attribute
     ``render_seconds`` so that a cached render still reports what it cost."""
     from jaxdenoise.frame import frame_from_channels
     from jaxdenoise.io import read_exr, write_exr
@@ -193,8 +242,10 @@ def render_cached(scene: str, *, spp: int, size: tuple[int, int], seed: int = 0,
     cache = Path(cache or CACHE)
     h, w = size
     extra = "".join(f"_{k}-{v}" for k, v in sorted(opts.items()))
-    path = cache / f"{scene}_{w}x{h}_{spp}spp_seed{seed}{extra}.exr"
-    if path.exists():
+    stem = f"{scene}_{w}x{h}_{spp}spp_seed{seed}{extra}"
+    key = tracer_key()
+    path = cache / f"{stem}_t{key}.exr"
+    if path.exists() or _adopt_legacy(cache / f"{stem}.exr", path, TRACER):
         channels, header = read_exr(path)
         return frame_from_channels(channels), float(header["render_seconds"])
     import tracer
@@ -203,6 +254,7 @@ def render_cached(scene: str, *, spp: int, size: tuple[int, int], seed: int = 0,
     cache.mkdir(parents=True, exist_ok=True)
     header = {k: v for k, v in r.header.items() if isinstance(v, (str, int, float))}
     header["render_seconds"] = repr(float(r.stats["seconds"]))  # a str: EXR floats are 32-bit
+    header["tracer_key"] = key
     tmp = path.with_suffix(f".tmp{os.getpid()}.exr")  # two studies may render the same frame
     write_exr(tmp, r.channels(), header)
     tmp.replace(path)
