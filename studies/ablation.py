@@ -1,6 +1,6 @@
 """Feature ablation: which guides matter, per scene, as held-out relMSE per added feature.
 
-    nice -n 10 python -m studies.ablation [--scenes cornell whiteroom thin] [--size 64]
+    nice -n 15 python -m studies.ablation [--scenes cornell whiteroom thin] [--size 64]
 
 One filter, the edge-avoiding a-trous (``jaxdenoise.filters.atrous``, ``--levels`` levels,
 global parameters shared by the levels), with guides added one at a time:
@@ -21,6 +21,12 @@ loss) of a few candidates (``starts``): the start values scaled by 0.1 to 10 tog
 previous configuration's fitted values for the parameters it shares. The table shows the
 training loss at that start and after the fit, so that a row whose solver did not move is
 visible (``moved`` = the fitted parameters differ from the start by more than 1%).
+
+Each fit runs to a plateau (``fit_to_plateau``): Levenberg-Marquardt in chunks of ``--chunk``
+iterations, each chunk starting from the last one's parameters, until a chunk lowers the
+training loss by less than ``--rtol`` (relative), jaxopt's own gradient criterion is met, or
+``--steps`` iterations are spent. ``last_drop`` is the relative decrease over the last chunk:
+how far from converged a fit that hit the cap still was.
 """
 
 from __future__ import annotations
@@ -80,8 +86,30 @@ def moved(a: dict, b: dict, rtol: float = 0.01) -> bool:
     return any(abs(float(np.mean(b[k])) / float(np.mean(a[k])) - 1) > rtol for k in a)
 
 
+def fit_to_plateau(apply, frames, refs, start: dict, *, chunk: int, max_steps: int,
+                   rtol: float) -> dict:
+    """Levenberg-Marquardt (``jaxdenoise.fit``, jaxopt LM) in chunks of ``chunk`` iterations
+    from ``start`` until a chunk's relative loss decrease is below ``rtol``, the solver reports
+    convergence or ``max_steps`` iterations are done (the damping restarts with each chunk).
+    Returns {params, iterations, train_loss, last_drop, plateau, time_s, message}."""
+    from jaxdenoise.fit import fit
+
+    params, its, secs, drop, plateau, msg = start, 0, 0.0, float("inf"), False, ""
+    while its < max_steps and not plateau:
+        res = fit(apply, frames, refs, params0=params, solver="lm",
+                  max_steps=min(chunk, max_steps - its))
+        r = res.report
+        its, secs, params, msg = its + r["iterations"], secs + r["time_s"], res.params, r["message"]
+        drop = (r["initial_loss"] - r["train_loss"]) / r["train_loss"]
+        plateau = r["converged"] or drop < rtol
+    return {"params": params, "iterations": its, "train_loss": r["train_loss"],
+            "last_drop": drop, "plateau": plateau, "time_s": secs,
+            "message": msg if r["converged"] else
+            f"plateau (chunk drop < {rtol:g})" if plateau else "reached --steps"}
+
+
 def main(argv=None):
-    from jaxdenoise.fit import evaluate, fit
+    from jaxdenoise.fit import evaluate
     from jaxdenoise.progress import Progress
 
     p = common.parser(__doc__)
@@ -90,15 +118,19 @@ def main(argv=None):
     p.add_argument("--spp", type=int, default=4)
     p.add_argument("--ref-spp", type=int, default=1024)
     p.add_argument("--levels", type=int, default=4)
-    p.add_argument("--steps", type=int, default=15, help="LM iterations per fit")
+    p.add_argument("--steps", type=int, default=80, help="most LM iterations per fit")
+    p.add_argument("--chunk", type=int, default=10, help="LM iterations per chunk")
+    p.add_argument("--rtol", type=float, default=1e-4, help="plateau: a chunk lowers the "
+                   "training loss by less than this (relative)")
     a = p.parse_args(argv)
     if a.quick:
-        a.scenes, a.size, a.ref_spp, a.levels, a.steps = ["cornell"], 16, 16, 2, 2
+        a.scenes, a.size, a.ref_spp, a.levels, a.steps, a.chunk = ["cornell"], 16, 16, 2, 2, 1
     hw = (a.size, a.size)
     rep = common.Report("ablation", a.out, {
         "scenes": " ".join(a.scenes), "size": f"{a.size}x{a.size}", "spp": a.spp,
         "reference spp": a.ref_spp, "filter": f"a-trous, {a.levels} levels",
-        "fit": f"jaxopt LM, {a.steps} steps, train seeds 21-22, held-out seed 0",
+        "fit": f"jaxopt LM to a plateau (chunks of {a.chunk}, rtol {a.rtol:g}, at most "
+               f"{a.steps} iterations), train seeds 21-22, held-out seed 0",
         "XLA_FLAGS": os.environ.get("XLA_FLAGS", "(none)")},
         title="Feature ablation: which guides matter")
     rep.text(__doc__.split("\n\n", 2)[2].strip())
@@ -117,21 +149,21 @@ def main(argv=None):
                 cands = [(lab, c, evaluate(apply, c, train, [ref, ref]))
                          for lab, c in starts(params0, prev_params)]
                 label, start, start_loss = min(cands, key=lambda c: c[2])
-                res = fit(apply, train, [ref, ref], params0=start, solver="lm",
-                          max_steps=a.steps)
-                held = evaluate(apply, res.params, [test], [ref])
-                prev_params = res.params
+                res = fit_to_plateau(apply, train, [ref, ref], start, chunk=a.chunk,
+                                     max_steps=a.steps, rtol=a.rtol)
+                held = evaluate(apply, res["params"], [test], [ref])
+                prev_params = res["params"]
                 rows.append({"scene": scene, "added": step, "n_params": len(params0),
                              "start": label, "start_train_relmse": start_loss,
-                             "train_relmse": res.report["train_loss"],
-                             "moved": moved(start, res.params),
+                             "train_relmse": res["train_loss"],
+                             "moved": moved(start, res["params"]),
                              "held_out_relmse": held,
                              "gain": (prev / held) if prev else float("nan"),
-                             "fit_s": res.report["time_s"],
-                             "iterations": res.report["iterations"],
-                             "message": res.report["message"],
+                             "fit_s": res["time_s"], "iterations": res["iterations"],
+                             "plateau": res["plateau"], "last_drop": res["last_drop"],
+                             "message": res["message"],
                              "params": " ".join(f"{k}={float(np.mean(v)):.3g}"
-                                                for k, v in res.params.items())})
+                                                for k, v in res["params"].items())})
                 prev = held
                 bar.update(1)
             if scene != a.scenes[-1]:  # partial results of a long run
@@ -154,10 +186,13 @@ def write(rep, rows, scenes, partial=False):
         rep.text(f"- {scene}: best held-out relMSE {best['held_out_relmse']:.4g} with guides "
                  f"up to *{best['added']}*; features that improved it by more than 2%: "
                  f"{', '.join(helped) or 'none'}; fits that did not move from their start: "
-                 f"{', '.join(r['added'] for r in sub if not r['moved']) or 'none'}.")
+                 f"{', '.join(r['added'] for r in sub if not r['moved']) or 'none'}; fits "
+                 f"that reached the iteration cap before a plateau: "
+                 f"{', '.join(r['added'] for r in sub if not r['plateau']) or 'none'} "
+                 f"(largest last-chunk drop {max(r['last_drop'] for r in sub):.2g}).")
     rep.table(rows, ["scene", "added", "n_params", "start", "start_train_relmse",
                      "train_relmse", "moved", "held_out_relmse", "gain", "fit_s", "iterations",
-                     "message", "params"])
+                     "plateau", "last_drop", "message", "params"])
     return rep.write()
 
 

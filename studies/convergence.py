@@ -1,6 +1,7 @@
 """Convergence: the "White Room" progression, noisy against denoised from 1 to 1024 spp.
 
-    nice -n 10 python -m studies.convergence [--scene whiteroom] [--size 64] [--ref-spp 4096]
+    nice -n 15 python -m studies.convergence [--scene whiteroom] [--size 64] [--ref-spp 4096]
+                                              [--ref-seeds 1000 1001 ...]
 
 Renders the scene at 1, 2, 4, ..., ``--max-spp`` samples per pixel (seed 0, cached), denoises
 each with every registered method (and OIDN when installed), and plots relMSE against spp on
@@ -8,8 +9,11 @@ log axes: the noisy render, every method faintly, and the best method at 4 spp i
 (``convergence.png``), with images of the noisy and the denoised frames next to the reference
 (``convergence_images.png``). The equivalence: the spp at which the noisy render reaches the
 denoised 4 spp relMSE, interpolated on the log-log curve (extrapolated with the measured slope
-beyond ``--max-spp``, and then said so). The reference itself has ``--ref-spp`` samples, so
-relMSE near the noisy curve's end carries about max-spp/ref-spp of reference noise.
+beyond ``--max-spp``, and then said so). The reference is the mean of ``--ref-seeds``
+independent ``--ref-spp`` renders (with box-filtered pixels, the mean of N independent renders
+of S spp is a render of N x S spp), so that references cached by other studies add up; relMSE
+near the noisy curve's end carries about max-spp / (N x ref-spp) of reference noise, estimated
+in the report from the two halves of the reference when N >= 2.
 """
 
 from __future__ import annotations
@@ -48,23 +52,38 @@ def main(argv=None):
     p.add_argument("--scene", default="whiteroom")
     p.add_argument("--size", type=int, default=64, help="image side (default %(default)s)")
     p.add_argument("--max-spp", type=int, default=1024)
-    p.add_argument("--ref-spp", type=int, default=4096)
+    p.add_argument("--ref-spp", type=int, default=4096, help="spp of each reference render")
+    p.add_argument("--ref-seeds", type=int, nargs="+", default=[1000],
+                   help="seeds of the reference renders averaged (default %(default)s)")
     a = p.parse_args(argv)
     if a.quick:
         a.size, a.max_spp, a.ref_spp, a.repeats = 16, 8, 32, 1
     hw = (a.size, a.size)
     spps = [2 ** i for i in range(int(math.log2(a.max_spp)) + 1)]
+    ref_total = a.ref_spp * len(a.ref_seeds)
     rep = common.Report("convergence", a.out, {
         "scene": a.scene, "size": f"{a.size}x{a.size}", "spp": f"1..{a.max_spp}",
-        "reference spp": a.ref_spp}, title=f"Convergence: {a.scene}, noisy against denoised")
-    if not a.quick and (a.size < 256 or a.ref_spp < 8 * a.max_spp):
-        rep.text(f"**Reduced configuration.** {a.size}x{a.size} pixels and a {a.ref_spp} spp "
-                 f"reference so that the 1..{a.max_spp} spp progression renders in minutes on 2 "
-                 "shared cores; relMSE is per pixel, so the size changes the noise little, but "
-                 f"the reference's own noise (about {a.max_spp / a.ref_spp:.2g} of the "
-                 f"{a.max_spp} spp noisy error) flattens the end of the noisy curve.")
-    ref = np.asarray(common.render_cached(a.scene, spp=a.ref_spp, size=hw, seed=1000,
-                                          cache=a.cache)[0].color)
+        "reference spp": f"{ref_total} (mean of {len(a.ref_seeds)} x {a.ref_spp} spp, seeds "
+                         f"{' '.join(map(str, a.ref_seeds))})"},
+        title=f"Convergence: {a.scene}, noisy against denoised")
+    if not a.quick and (a.size < 256 or ref_total < 8 * a.max_spp):
+        rep.text(f"**Reduced configuration.** {a.size}x{a.size} pixels and a {ref_total} spp "
+                 f"reference for a 1..{a.max_spp} spp progression: the reference's own noise "
+                 f"(about {a.max_spp / ref_total:.2g} of the noisy error at {a.max_spp} spp) "
+                 "flattens the end of the noisy curve.")
+    parts = [np.asarray(common.render_cached(a.scene, spp=a.ref_spp, size=hw, seed=s,
+                                             cache=a.cache)[0].color, np.float64)
+             for s in a.ref_seeds]
+    ref = np.mean(parts, axis=0).astype(np.float32)
+    if len(parts) >= 2:
+        half = len(parts) // 2
+        halves = [np.mean(parts[:half], 0), np.mean(parts[half:2 * half], 0)]
+        # two independent means of `half` renders differ by twice the error of one, which is
+        # N / half times the full reference's own error
+        floor = float(metrics.relmse(halves[0], halves[1])) * half / (2 * len(parts))
+        rep.text(f"Reference floor: relMSE between two independent halves of the reference "
+                 f"({half * a.ref_spp} spp each) x {half}/{2 * len(parts)} = **{floor:.3g}**, "
+                 "the reference's own share of every relMSE below.")
     curves, images, methods = {"none": []}, {}, None
     with Progress(len(spps), "convergence") as bar:
         for spp in spps:
@@ -118,7 +137,7 @@ def main(argv=None):
         ax.annotate(f"noisy = {best}@{spps[at4]} at {eq:.0f} spp", (eq, target), fontsize=7,
                     xytext=(4, 6), textcoords="offset points")
     ax.set(xscale="log", yscale="log", xlabel="samples per pixel", ylabel="relMSE",
-           title=f"{a.scene} {a.size}x{a.size}, reference {a.ref_spp} spp")
+           title=f"{a.scene} {a.size}x{a.size}, reference {ref_total} spp")
     ax.set_xscale("log", base=2)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
@@ -135,7 +154,7 @@ def main(argv=None):
             ax.set_title(f"{'noisy' if n == 'none' else n} {s} spp", fontsize=7)
     for i in range(2):
         axes[i][-1].imshow(to_png8(ref), interpolation="nearest")
-        axes[i][-1].set_title(f"reference {a.ref_spp} spp", fontsize=7)
+        axes[i][-1].set_title(f"reference {ref_total} spp", fontsize=7)
     for ax in axes.ravel():
         ax.axis("off")
     common.save_figure(fig, a.out / "convergence_images.png")

@@ -11,9 +11,9 @@ a-trous at 1 to 5 levels, SVGF's spatial filter, the fitted a-trous (``jaxdenois
 independent seeds), the MLP when a model ships, OIDN and OpenCV's joint bilateral when the
 ``peers`` extra is installed. Denoise time is the median of ``--repeats`` runs after a warm-up,
 compile time apart (paid once per image size, listed in its own table); render time is the
-tracer's wall time for that frame. relMSE is against a ``--ref-spp`` render (seed 1000), whose
-own error is reported as a floor (``reference_floor``). Results are written after each scene,
-so an interrupted run leaves the scenes it finished.
+tracer's wall time for that frame. relMSE is against a ``--ref-spp`` render (seed 1000; one
+value, or one per scene), whose own error is reported as a floor (``reference_floor``).
+Results are written after each scene, so an interrupted run leaves the scenes it finished.
 
 Plots: time against relMSE per scene with the Pareto front (``frontier_SCENE.png``, and all
 scenes in ``frontier.png``). Equal time: for budgets equal to the time of an unfiltered render
@@ -78,12 +78,13 @@ def _variants():
 def fit_atrous(scenes, size, spp, *, ref_spp, steps, cache, seeds=(11,)):
     """Global a-trous parameters fitted with jaxopt LM (``jaxdenoise.fit``) on noisy renders of
     independent seeds (not the evaluated seed 0) against the references, at ``size`` (global
-    parameters do not depend on the image size). Returns (params, report)."""
+    parameters do not depend on the image size); ``ref_spp``: scene -> reference spp.
+    Returns (params, report)."""
     from jaxdenoise.fit import fit
 
     frames, refs = [], []
     for s in scenes:
-        ref, _ = common.render_cached(s, spp=ref_spp, size=size, seed=1000, cache=cache)
+        ref, _ = common.render_cached(s, spp=ref_spp[s], size=size, seed=1000, cache=cache)
         for seed in seeds:
             frames.append(common.render_cached(s, spp=spp, size=size, seed=seed, cache=cache)[0])
             refs.append(ref.color)
@@ -93,9 +94,9 @@ def fit_atrous(scenes, size, spp, *, ref_spp, steps, cache, seeds=(11,)):
 
 def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_size,
         methods=None, quiet=False, on_scene=None):
-    """All measurements: (rows, compile rows, fit report or None); ``methods``: names to keep
-    (default all); ``on_scene(rows, compile_rows, fit_report, scenes_done)`` after each scene
-    (to write partial results of a long run)."""
+    """All measurements: (rows, compile rows, fit report or None); ``ref_spp``: scene ->
+    reference spp; ``methods``: names to keep (default all); ``on_scene(rows, compile_rows,
+    fit_report, scenes_done)`` after each scene (to write partial results of a long run)."""
     import jax
     from jaxdenoise.xla import jit
 
@@ -119,7 +120,7 @@ def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_
     jobs = [(s, spp) for s in scenes for spp in spps]
     with Progress(len(jobs), "frontier", quiet=quiet) as bar:
         for scene, spp in jobs:
-            ref = np.asarray(common.render_cached(scene, spp=ref_spp, size=hw, seed=1000,
+            ref = np.asarray(common.render_cached(scene, spp=ref_spp[scene], size=hw, seed=1000,
                                                   cache=cache)[0].color)
             frame, render_s = common.render_cached(scene, spp=spp, size=hw, seed=0, cache=cache)
             fj = jax.device_put(frame)
@@ -204,19 +205,21 @@ def reference_floor(rows, scenes, size, *, ref_spp, cache, check_seed=None):
 
     Two estimates. From the unfiltered render of S spp (the run's highest): with unbiased
     samples the squared error adds, relMSE(none@S) ~ v/S + v/ref_spp, so the reference's part
-    is relMSE(none@S) * S / (S + ref_spp). With ``check_seed``: a second reference (that seed)
-    against the first, whose relMSE is about twice one reference's error, so half of it."""
+    is relMSE(none@S) * S / (S + ref_spp) (``ref_spp``: scene -> spp). With ``check_seed``: a
+    second reference (that seed) against the first, whose relMSE is about twice one
+    reference's error, so half of it."""
     from jaxdenoise import metrics
     out = []
     for scene in scenes:
         none = max((r for r in rows if r["scene"] == scene and r["method"] == "none"),
                    key=lambda r: r["spp"])
-        row = {"scene": scene, "ref_spp": ref_spp, "none_spp": none["spp"],
+        n = ref_spp[scene]
+        row = {"scene": scene, "ref_spp": n, "none_spp": none["spp"],
                "none_relmse": none["relmse"],
-               "floor_from_none": none["relmse"] * none["spp"] / (none["spp"] + ref_spp)}
+               "floor_from_none": none["relmse"] * none["spp"] / (none["spp"] + n)}
         if check_seed is not None:
-            a = common.render_cached(scene, spp=ref_spp, size=size, seed=1000, cache=cache)[0]
-            b = common.render_cached(scene, spp=ref_spp, size=size, seed=check_seed,
+            a = common.render_cached(scene, spp=n, size=size, seed=1000, cache=cache)[0]
+            b = common.render_cached(scene, spp=n, size=size, seed=check_seed,
                                      cache=cache)[0]
             row["two_refs_relmse"] = float(metrics.relmse(np.asarray(b.color),
                                                           np.asarray(a.color)))
@@ -318,7 +321,8 @@ def main(argv=None):
     p.add_argument("--size", type=int, default=128, help="image side (default %(default)s; "
                    "the issue's 256 and 512 take ~4x and ~16x longer)")
     p.add_argument("--spp", type=int, nargs="+", default=list(SPP))
-    p.add_argument("--ref-spp", type=int, default=1024)
+    p.add_argument("--ref-spp", type=int, nargs="+", default=[1024], help="reference spp: one "
+                   "value, or one per scene (default %(default)s)")
     p.add_argument("--fit-steps", type=int, default=10, help="LM steps of the fitted a-trous "
                    "(0: no fitted row)")
     p.add_argument("--fit-spp", type=int, default=4)
@@ -334,12 +338,17 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.quick:
         a.scenes, a.size, a.spp, a.ref_spp, a.repeats, a.fit_steps = \
-            ["cornell"], 16, [1, 4], 16, 1, 0
+            ["cornell"], 16, [1, 4], [16], 1, 0
+    if len(a.ref_spp) not in (1, len(a.scenes)):
+        p.error(f"--ref-spp: one value or one per scene ({len(a.scenes)}), got {a.ref_spp}")
+    ref_spp = dict(zip(a.scenes, a.ref_spp * len(a.scenes) if len(a.ref_spp) == 1
+                       else a.ref_spp))
     args = sys.argv[1:] if argv is None else list(argv)
     command = " ".join(["python -m studies.frontier", *args])
     rep = common.Report(a.name, a.out, command=command, config={
         "scenes": " ".join(a.scenes), "size": f"{a.size}x{a.size}", "spp": a.spp,
-        "reference spp": a.ref_spp, "timed runs": a.repeats,
+        "reference spp": " ".join(f"{s} {n}" for s, n in ref_spp.items()),
+        "timed runs": a.repeats,
         "fitted": f"a-trous, jaxopt LM, {a.fit_steps} steps, {a.fit_spp} spp, "
                   f"{a.fit_size}x{a.fit_size}, seed 11"},
         title="Speed against accuracy: the frontier")
@@ -366,7 +375,7 @@ def main(argv=None):
         if partial:
             r.text(f"**Partial results** (the run goes on): scenes done so far: "
                    f"{' '.join(scenes)}.")
-        floor = reference_floor(rows, scenes, hw, ref_spp=a.ref_spp, cache=a.cache,
+        floor = reference_floor(rows, scenes, hw, ref_spp=ref_spp, cache=a.cache,
                                 check_seed=a.ref_check)
         report(r, smooth_times(rows), compile_rows, fit_line, scenes, a.out, name=a.name,
                floor=floor)
@@ -386,7 +395,7 @@ def main(argv=None):
                 write(rows, compile_rows, fit_text(fit_report), done, partial=True)
 
         rows, compile_rows, fit_report = run(a.scenes, a.size, a.spp, repeats=a.repeats,
-                                             ref_spp=a.ref_spp, cache=a.cache,
+                                             ref_spp=ref_spp, cache=a.cache,
                                              fit_steps=a.fit_steps, fit_spp=a.fit_spp,
                                              fit_size=a.fit_size, methods=a.methods,
                                              on_scene=on_scene)

@@ -57,7 +57,7 @@ def test_reference_floor_from_spp_scaling():
     from studies.frontier import reference_floor
     rows = [{"scene": "a", "method": "none", "spp": s, "relmse": 1.0 / s + 1.0 / 192}
             for s in (16, 64)]
-    (r,) = reference_floor(rows, ["a"], (8, 8), ref_spp=192, cache=None)
+    (r,) = reference_floor(rows, ["a"], (8, 8), ref_spp={"a": 192}, cache=None)
     assert r["none_spp"] == 64 and r["floor_from_none"] == pytest.approx(1.0 / 192)
 
 
