@@ -18,6 +18,7 @@ from jaxdenoise.kpcn.network import KPCNConfig
 from jaxdenoise.metrics import relmse
 
 TINY = KPCNConfig(I.N_FEATURES, width=6, dilations=(1, 2), k=3, levels=2)
+TINY_GUIDED = dataclasses.replace(TINY, guided=True)
 
 
 def _random_model(seed=0, scale=1.0, cfg=TINY):
@@ -64,6 +65,18 @@ def test_procedural_scenes_are_seeded_and_render():
     assert r.frame.color.shape == (6, 8, 3) and np.all(np.isfinite(r.frame.color))
 
 
+def test_coloured_rooms_are_a_separate_seeded_family():
+    import tracer
+    from tracer.procedural import COLOURED_ROOMS, random_scene
+    a, b = random_scene(COLOURED_ROOMS + 3), random_scene(COLOURED_ROOMS + 3)
+    assert np.array_equal(a.tris, b.tris) and "coloured room" in a.description
+    assert "coloured" not in random_scene(COLOURED_ROOMS - 1).description
+    assert np.max(a.albedo.max(1) / (a.albedo.min(1) + 1e-6)) > 3  # saturated walls
+    r = tracer.render(a, spp=2, width=12, height=10)
+    c = np.asarray(r.frame.color)
+    assert np.all(np.isfinite(c)) and c.max() > 1.0  # the light is seen directly
+
+
 def test_data_pairs_are_cached_and_read_back(tmp_path):
     pairs = D.load_pairs([1], size=8, ref_spp=4, spps=(1, 2), cache_dir=str(tmp_path),
                          quiet=True)
@@ -95,24 +108,42 @@ def test_kernel_matches_explicit_softmax_sum():
     np.testing.assert_allclose(out, ref, atol=1e-5)
 
 
-def test_whole_multilevel_kernel_is_non_negative_and_sums_to_one():
-    """The filter is linear in the image: its matrix, from one-hot images, has rows that are
-    non-negative and sum to one (at borders too), for extreme logits as well."""
+def _guides(h, w, seed=0):
+    """Random guides and extreme bandwidths (1e-6..1e6) for guided kernels."""
+    ks = jax.random.split(jax.random.PRNGKey(seed), 4)
+    g = {"normal": jax.random.normal(ks[0], (h, w, 3)), "depth": jax.random.uniform(ks[1], (h, w, 1)),
+         "albedo": jax.random.uniform(ks[2], (h, w, 3))}
+    return g, 10.0 ** jax.random.uniform(ks[3], (2, len(A.GUIDES), h, w), minval=-6, maxval=6)
+
+
+@pytest.mark.parametrize("guided", [False, True])
+def test_whole_multilevel_kernel_is_non_negative_and_sums_to_one(guided):
+    """The filter is linear in the image (guided: for fixed bandwidths and guides, the log
+    luminance guide of a one-hot image aside): its matrix, from one-hot images, has rows
+    that are non-negative and sum to one (at borders too), for extreme logits as well."""
     h, w, k, levels = 6, 7, 3, 2
     z = 30 * jax.random.normal(jax.random.PRNGKey(0), (levels, k * k, h, w))
     z = A.bound_logits(z)
+    g, bw = _guides(h, w) if guided else (None, None)
     basis = jnp.eye(h * w).reshape(h * w, h, w, 1)
-    mat = jax.vmap(lambda e: A.apply_kernels(e, z, k))(basis).reshape(h * w, h * w).T
-    mat = np.asarray(mat)
+    if guided:  # a 3-channel image so the luminance guide is defined; rows still sum to 1
+        basis = jnp.repeat(basis, 3, axis=-1)
+    out = jax.vmap(lambda e: A.apply_kernels(e, z, k, bandwidths=bw, guides=g))(basis)
+    mat = np.asarray(out[..., 0]).reshape(h * w, h * w).T
     assert np.all(mat >= 0) and np.all(np.isfinite(mat))
-    np.testing.assert_allclose(mat.sum(axis=1), 1.0, atol=1e-5)
+    if not guided:
+        np.testing.assert_allclose(mat.sum(axis=1), 1.0, atol=1e-5)
+    # a constant image stays constant: the weights of every pixel sum to one
+    ones = A.apply_kernels(jnp.full((h, w, 3), 2.5), z, k, bandwidths=bw, guides=g)
+    np.testing.assert_allclose(np.asarray(ones), 2.5, rtol=1e-5)
 
 
-def test_constant_image_stays_constant():
+@pytest.mark.parametrize("cfg", [TINY, TINY_GUIDED], ids=["plain", "guided"])
+def test_constant_image_stays_constant(cfg):
     frame, _ = _synthetic()
     c = np.full_like(frame.direct, 0.37)
     frame = frame._replace(color=c, direct=c, albedo=np.full_like(c, 0.5))
-    out = np.asarray(M.denoise(_random_model(scale=3.0), frame))
+    out = np.asarray(M.denoise(_random_model(scale=3.0, cfg=cfg), frame))
     np.testing.assert_allclose(out, 0.37, rtol=1e-5)
 
 
@@ -125,11 +156,12 @@ def test_kernel_size_checks():
 
 # -- gradient and training -----------------------------------------------------------------------
 
-def test_gradient_through_net_and_kernels_matches_finite_differences():
+@pytest.mark.parametrize("cfg", [TINY, TINY_GUIDED], ids=["plain", "guided"])
+def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
     frame, ref = _synthetic(h=8, w=8)
     with jax.enable_x64(True):
         f64 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), t)  # noqa: E731
-        model = f64(_random_model(scale=0.5))
+        model = f64(_random_model(scale=0.5, cfg=cfg))
         fr, rf = f64(frame), jnp.asarray(ref, jnp.float64)
 
         def loss(w, direct):
@@ -175,7 +207,7 @@ def test_training_is_deterministic_for_a_seed():
 
 def test_save_load_round_trip(tmp_path):
     frame, _ = _synthetic()
-    model = _random_model(seed=3)
+    model = _random_model(seed=3, cfg=TINY_GUIDED)
     model = model.replace(norm_mean=jnp.arange(I.N_FEATURES, dtype=jnp.float32))
     path = tmp_path / "k.npz"
     M.save(path, model, {"note": "x"})
@@ -219,7 +251,7 @@ def test_registered_method_denoises_a_render(render_small):
 @pytest.mark.slow
 def test_1024_inference_within_bounded_memory():
     from jaxdenoise.kpcn.network import KPCNConfig as C
-    cfg = C(I.N_FEATURES)  # the shipped configuration
+    cfg = C(I.N_FEATURES, guided=True)  # the shipped configuration
     model = _random_model(cfg=cfg)
     frame, _ = _synthetic(1024, 1024)
     fn = jax.jit(M.denoise)

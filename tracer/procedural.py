@@ -7,6 +7,12 @@ and wires down to 5 mm); diffuse or GGX-glossy materials with random reflectance
 a checker texture; 1 to 12 rectangular area lights of random size, colour and power; a camera
 at a random position looking at a random point near the objects with a random field of view.
 The built-in scenes (``tracer.scenes``) are not drawn from here, so they stay a test set.
+
+Numbers from ``COLOURED_ROOMS`` on draw a second family (``coloured_room``): an open-fronted
+box seen from outside, with two saturated side walls of random hues, neutral floor, ceiling
+and back, 1 to 4 boxes or spheres, one small bright light under the ceiling and a narrow field
+of view: strong colour bleeding, a directly seen light and misses around the box, which the
+first family rarely shows. Lower numbers draw exactly what they drew before.
 """
 
 from __future__ import annotations
@@ -19,7 +25,9 @@ from .camera import Camera
 from .scene import Material, Scene, SceneBuilder, cube, rectangle, rotate, scale, translate
 from .scenes import _box, _room
 
-__all__ = ["random_scene", "uv_sphere"]
+__all__ = ["random_scene", "coloured_room", "uv_sphere", "COLOURED_ROOMS"]
+
+COLOURED_ROOMS = 1000  # random_scene(n) for n >= this is coloured_room(n)
 
 
 def uv_sphere(to_world: np.ndarray = np.eye(4), n: int = 12) -> np.ndarray:
@@ -101,8 +109,61 @@ def _still(frame: int, camera: Camera) -> Camera:
     return camera
 
 
+def _saturated(rng: np.random.Generator) -> Material:
+    """A diffuse wall of a random hue, saturated (one channel high, the others 5-30% of it)."""
+    c = rng.uniform(0.05, 0.3, 3)
+    c[rng.integers(3)] = 1.0
+    if rng.random() < 0.3:  # a secondary hue (yellow, cyan, magenta...)
+        c[rng.integers(3)] = rng.uniform(0.5, 1.0)
+    return Material(tuple(float(v) for v in rng.uniform(0.3, 0.8) * c))
+
+
+def coloured_room(seed: int) -> Scene:
+    """Coloured room number ``seed`` (see the module note), drawn from its own seeded RNG."""
+    rng = np.random.default_rng([20172, int(seed)])
+    w, h, d = rng.uniform(0.8, 1.5), rng.uniform(0.8, 1.5), rng.uniform(0.8, 1.5)
+    neutral = Material(tuple(float(v) for v in rng.uniform(0.5, 0.9) * rng.uniform(0.75, 1, 3)))
+    walls = [neutral if rng.random() < 0.7 else _material(rng) for _ in range(3)]
+    b = SceneBuilder()
+    b.add("floor", rectangle(rotate((1, 0, 0), -90) @ scale(w, d, 1)), walls[0])
+    b.add("ceiling", rectangle(translate(0, 2 * h, 0) @ rotate((1, 0, 0), 90) @ scale(w, d, 1)),
+          walls[1])
+    b.add("back-wall", rectangle(translate(0, h, -d) @ scale(w, h, 1)), walls[2])
+    b.add("left-wall", rectangle(translate(-w, h, 0) @ rotate((0, 1, 0), 90) @ scale(d, h, 1)),
+          _saturated(rng))
+    b.add("right-wall", rectangle(translate(w, h, 0) @ rotate((0, 1, 0), -90) @ scale(d, h, 1)),
+          _saturated(rng))
+    for i in range(int(rng.integers(1, 5))):
+        x, z = rng.uniform(-0.6 * w, 0.6 * w), rng.uniform(-0.6 * d, 0.6 * d)
+        m = neutral if rng.random() < 0.5 else _material(rng)
+        if rng.random() < 0.7:
+            e = rng.uniform(0.1, 0.35, 3) * [w, h, d]
+            e[1] *= rng.uniform(1.0, 3.0)
+            _box(b, f"box-{i}", (x - e[0], 0.0, z - e[2]), (x + e[0], min(2 * e[1], 1.6 * h),
+                                                               z + e[2]), m,
+                 turn=float(rng.uniform(-40, 40)))
+        else:
+            r = rng.uniform(0.1, 0.35) * min(w, d)
+            b.add(f"sphere-{i}", uv_sphere(translate(x, r, z) @ scale(r), n=16), m)
+    sx, sz = rng.uniform(0.08, 0.3) * w, rng.uniform(0.08, 0.3) * d
+    radiance = rng.uniform(0.3, 1.2) * (1.0 - 0.6 * rng.random(3)) * 10 / (sx * sz) ** 0.5
+    b.add("light", rectangle(translate(rng.uniform(-0.3, 0.3) * w, 2 * h - 0.01 * h,
+                                       rng.uniform(-0.3, 0.3) * d) @ rotate((1, 0, 0), 90)
+                             @ scale(sx, sz, 1)), Material((0.8, 0.8, 0.8)),
+          emission=tuple(float(v) for v in radiance))
+    fov = float(rng.uniform(30, 55))
+    dist = (d + 1.1 * max(w, h) / np.tan(np.radians(fov) / 2)) * rng.uniform(0.9, 1.2)
+    origin = (float(rng.uniform(-0.4, 0.4) * w), float(h * rng.uniform(0.7, 1.3)), float(dist))
+    target = (float(rng.normal(0, 0.1) * w), float(h * rng.uniform(0.8, 1.1)), 0.0)
+    cam = Camera(origin, target, fov=fov)
+    return b.build(f"procedural-{seed}", functools.partial(_still, camera=cam),
+                   f"random coloured room number {seed} ({len(b.objects)} objects)")
+
+
 def random_scene(seed: int) -> Scene:
     """The random scene number ``seed`` (the same scene for the same seed, on every machine)."""
+    if seed >= COLOURED_ROOMS:
+        return coloured_room(seed)
     rng = np.random.default_rng([20171, int(seed)])
     room = rng.random() < 0.6
     w, d, h = rng.uniform(1.5, 4.0), rng.uniform(1.5, 4.0), rng.uniform(2.0, 3.5)

@@ -12,6 +12,14 @@ Multi-scale variant (à-trous style): level i applies its k x k kernel dilated b
 output of level i - 1, so L levels of 5 x 5 taps reach a (4 (2^L - 1) + 1)^2 footprint (29 x 29
 for L = 3) with 25 L weights per pixel instead of 841. Every level is a convex combination, so
 the whole filter is one too (non-negative weights summing to 1 at every pixel).
+
+Guided kernels (``guides`` given): the logits gain a cross-bilateral term,
+z_pq - sum_g a_g(p) s_g |f_g(q) - f_g(p)|^2, with per-pixel bandwidths a_g >= 0 that the net
+predicts next to the logits, for the guides normal, relative depth, albedo and the log
+luminance of the level's input (the last one re-read after every level, as in a-trous/SVGF;
+Bako et al. 2017 feed such features to the net only). A small net cannot learn from scratch
+where each of its 25 taps crosses a silhouette; with the guide term it only learns how much
+to trust each guide, and the softmax stays a softmax (still Eq. 5, normalised and >= 0).
 """
 
 from __future__ import annotations
@@ -22,11 +30,16 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxdenoise.filters.core import Plan, weighted_sum
+from jaxdenoise.filters.factors import LUMA
 from jaxdenoise.filters.named import dense_taps
 
-__all__ = ["apply_kernels", "kernel_plan", "LOGIT_BOUND"]
+__all__ = ["apply_kernels", "kernel_plan", "LOGIT_BOUND", "GUIDES", "GUIDE_SCALES"]
 
 LOGIT_BOUND = 10.0  # |logit| <= this (soft clamp): weight ratios stay below e^20, no overflow
+GUIDES = ("normal", "depth", "albedo", "lum")
+# s_g: a squared difference of one "typical edge" (normals 90 degrees apart: 2; depth 10%;
+# albedo 0.3; log luminance 1) times s_g is about 1-2, so bandwidths a_g start at one scale.
+GUIDE_SCALES = (1.0, 100.0, 10.0, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,13 +55,25 @@ class _KernelLogW:
         return zi - z[(self.k * self.k) // 2]
 
 
-def kernel_plan(k: int, dilation: int = 1, custom_grad: bool = True) -> Plan:
+@dataclasses.dataclass(frozen=True)
+class _GuidedLogW(_KernelLogW):
+    """The tap's logit minus the centre's, minus the bandwidth-weighted guide distances."""
+
+    def __call__(self, tap, coefs, pf, fp, fq):
+        z = super().__call__(tap, coefs, pf, fp, fq)
+        for i, (g, s) in enumerate(zip(GUIDES, GUIDE_SCALES)):
+            z = z - s * pf["bandwidth"][i] * jnp.sum((fq[g] - fp[g]) ** 2, axis=0)
+        return z
+
+
+def kernel_plan(k: int, dilation: int = 1, custom_grad: bool = True,
+                guided: bool = False) -> Plan:
     """The weighted-sum plan of a k x k kernel (k odd) dilated by ``dilation``."""
     if k < 1 or k % 2 == 0:
         raise ValueError(f"kernel size must be odd and positive, got {k}")
     r = k // 2
-    return Plan(dense_taps(r, dilation), _KernelLogW(k, dilation), (r * dilation, r * dilation),
-                custom_grad)
+    logw = (_GuidedLogW if guided else _KernelLogW)(k, dilation)
+    return Plan(dense_taps(r, dilation), logw, (r * dilation, r * dilation), custom_grad)
 
 
 def bound_logits(z):
@@ -56,7 +81,13 @@ def bound_logits(z):
     return LOGIT_BOUND * jnp.tanh(z / LOGIT_BOUND)
 
 
-def apply_kernels(image, logits, k: int, custom_grad: bool = True):
+def _log_luminance(x):
+    """(1, H, W) log(1 + luminance) of non-negative planes (3, H, W)."""
+    return jnp.log1p(sum(LUMA[i] * jnp.maximum(x[i], 0.0) for i in range(3)))[None]
+
+
+def apply_kernels(image, logits, k: int, custom_grad: bool = True, bandwidths=None,
+                  guides=None):
     """Filter ``image`` (H, W, C) with per-pixel kernels.
 
     Args:
@@ -64,6 +95,9 @@ def apply_kernels(image, logits, k: int, custom_grad: bool = True):
       logits: (L, k*k, H, W) kernel logits of L levels (row-major taps, dy then dx); level i
         is dilated by 2^i and applied to the output of level i - 1.
       k: kernel side (odd).
+      bandwidths: None, or (L, len(GUIDES), H, W) non-negative guide bandwidths a_g.
+      guides: with ``bandwidths``, a dict of (H, W, C_g) planes "normal", "depth" and
+        "albedo"; "lum" is computed from each level's input.
 
     Returns:
       (H, W, C) filtered image.
@@ -72,9 +106,15 @@ def apply_kernels(image, logits, k: int, custom_grad: bool = True):
     if logits.ndim != 4 or logits.shape[1] != k * k or logits.shape[2:] != x.shape[1:]:
         raise ValueError(f"logits must be (L, {k * k}, {x.shape[1]}, {x.shape[2]}), "
                          f"got {logits.shape}")
+    guided = bandwidths is not None
+    if guided:
+        qf = {g: jnp.moveaxis(guides[g], -1, 0) for g in GUIDES[:-1]}
     out = image
     for level in range(logits.shape[0]):
-        out, _ = weighted_sum(kernel_plan(k, 2 ** level, custom_grad), x, None, {},
-                              {"logits": logits[level]}, {})
+        pf, q = {"logits": logits[level]}, {}
+        if guided:
+            pf["bandwidth"], q = bandwidths[level], {**qf, "lum": _log_luminance(x)}
+        out, _ = weighted_sum(kernel_plan(k, 2 ** level, custom_grad, guided), x, None, {},
+                              pf, q)
         x = jnp.moveaxis(out, -1, 0)
     return out

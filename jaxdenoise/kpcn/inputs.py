@@ -23,7 +23,7 @@ from jaxdenoise.filters.factors import LUMA
 from jaxdenoise.frame import Frame
 from jaxdenoise.pipeline import demodulate
 
-__all__ = ["N_FEATURES", "MISS_FRACTION", "split_images", "features"]
+__all__ = ["N_FEATURES", "MISS_FRACTION", "split_images", "features", "guides"]
 
 N_FEATURES = 33
 MISS_FRACTION = 0.99  # depth at or above this fraction of the frame's maximum counts as a miss
@@ -75,3 +75,9 @@ def features(frame: Frame, images=None, variances=None):
     grads = _gradients(jnp.concatenate([loglum, albedo, normal, depth], -1))
     return jnp.concatenate([logs[0], logs[1], albedo, normal, depth,
                             jnp.moveaxis(logvar, 0, -1), grads], -1)
+
+
+def guides(feats):
+    """The guides of guided kernels (``apply``), sliced from raw ``features`` (.., H, W, F):
+    normal (3), relative depth (1), albedo (3)."""
+    return {"normal": feats[..., 9:12], "depth": feats[..., 12:13], "albedo": feats[..., 6:9]}

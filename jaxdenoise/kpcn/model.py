@@ -54,8 +54,8 @@ def denoise_parts(model: KPCNModel, feats, images, albedo, custom_grad: bool = T
     indirect, albedo (B, H, W, 3) -> (B, H, W, 3) remodulated colour, direct + indirect."""
     x = (feats - model.norm_mean) / model.norm_std
     raw = network.forward(model.weights, x, model.config)
-    filt = jax.vmap(lambda im, r: network.filter_images(im, r, model.config, custom_grad))(
-        images, raw)
+    filt = jax.vmap(lambda im, r, f: network.filter_images(im, r, model.config, custom_grad,
+                                                           inputs.guides(f)))(images, raw, feats)
     return jax.vmap(remodulate)(filt.sum(axis=1), albedo)
 
 
@@ -91,7 +91,8 @@ def load(path) -> tuple[KPCNModel, dict]:
         raise ModelFormatError(f"{path}: format {header.get('format')!r} version "
                                f"{header.get('version')}, expected {FORMAT!r} version {VERSION}")
     c = header["config"]
-    config = KPCNConfig(c["n_in"], c["width"], tuple(c["dilations"]), c["k"], c["levels"])
+    config = KPCNConfig(c["n_in"], c["width"], tuple(c["dilations"]), c["k"], c["levels"],
+                        c.get("guided", False))
     weights = {k.split("/", 1)[1]: jnp.asarray(z[k]) for k in z.files if k.startswith("weights/")}
     return KPCNModel(weights, jnp.asarray(z["norm_mean"]), jnp.asarray(z["norm_std"]),
                      config), header["meta"]

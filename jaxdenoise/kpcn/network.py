@@ -11,6 +11,10 @@ footprint, wider than the paper's 21 x 21, at 1/6 of its per-tap cost; k = 3 wou
 levels (with gaps the net cannot fill) for the same reach, and k = 7 doubles the cost of every
 level for a footprint the 5 x 5 stack already covers.
 
+``guided``: the net also predicts, per image, level and pixel, the bandwidths of the guide
+term (``apply``: normal, depth, albedo, log luminance; a = softplus(raw)), 4 more outputs per
+level, so that kernels stop at edges the guides show without the net having to learn where.
+
 Weights: ``{"w{i}": (3, 3, C_in, C_out) HWIO, "b{i}": (C_out,)}``, He-normal initialisation;
 the last layer starts small, so training starts near uniform (box) kernels.
 """
@@ -24,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .apply import apply_kernels, bound_logits
+from .apply import GUIDES, apply_kernels, bound_logits
 
 __all__ = ["KPCNConfig", "init", "forward", "kernel_logits", "filter_images"]
 
@@ -32,16 +36,23 @@ __all__ = ["KPCNConfig", "init", "forward", "kernel_logits", "filter_images"]
 @dataclasses.dataclass(frozen=True)
 class KPCNConfig:
     """Static network configuration. n_in: input channels; width: hidden channels; dilations:
-    of the 3 x 3 layers; k: kernel side; levels: a-trous levels of the kernel application."""
+    of the 3 x 3 layers; k: kernel side; levels: a-trous levels of the kernel application;
+    guided: predict guide bandwidths too (module note)."""
     n_in: int
     width: int = 32
     dilations: tuple[int, ...] = (1, 2, 4, 8, 1)
     k: int = 5
     levels: int = 3
+    guided: bool = False
+
+    @property
+    def per_level(self) -> int:
+        """Outputs per image and level: k^2 logits (+ one bandwidth per guide)."""
+        return self.k * self.k + (len(GUIDES) if self.guided else 0)
 
     @property
     def n_out(self) -> int:
-        return 2 * self.levels * self.k * self.k
+        return 2 * self.levels * self.per_level
 
 
 def init(key: jax.Array, cfg: KPCNConfig) -> dict:
@@ -54,7 +65,8 @@ def init(key: jax.Array, cfg: KPCNConfig) -> dict:
         w[f"b{i}"] = jnp.zeros((b,), jnp.float32)
     n = len(cfg.dilations)
     w[f"w{n}"] = jax.random.normal(keys[n], (1, 1, cfg.width, cfg.n_out), jnp.float32) * 0.01
-    w[f"b{n}"] = jnp.zeros((cfg.n_out,), jnp.float32)
+    b = jnp.zeros((2, cfg.levels, cfg.per_level), jnp.float32)
+    w[f"b{n}"] = b.at[..., cfg.k * cfg.k:].set(1.0).reshape(-1)  # bandwidths start at ~1.3
     return w
 
 
@@ -69,16 +81,23 @@ def forward(weights: dict, x: jax.Array, cfg: KPCNConfig) -> jax.Array:
     return jnp.einsum("bhwc,co->bhwo", x, weights[f"w{n}"][0, 0]) + weights[f"b{n}"]
 
 
-def kernel_logits(raw: jax.Array, cfg: KPCNConfig) -> jax.Array:
-    """(H, W, n_out) raw outputs of one image -> (2, L, k^2, H, W) bounded kernel logits."""
+def kernel_logits(raw: jax.Array, cfg: KPCNConfig):
+    """(H, W, n_out) raw outputs of one image -> (2, L, k^2, H, W) bounded kernel logits and
+    (2, L, len(GUIDES), H, W) guide bandwidths (None unless ``cfg.guided``)."""
     h, w = raw.shape[:2]
-    z = bound_logits(raw).reshape(h, w, 2, cfg.levels, cfg.k * cfg.k)
-    return jnp.transpose(z, (2, 3, 4, 0, 1))
+    z = jnp.transpose(raw.reshape(h, w, 2, cfg.levels, cfg.per_level), (2, 3, 4, 0, 1))
+    kk = cfg.k * cfg.k
+    bw = jax.nn.softplus(z[:, :, kk:]) if cfg.guided else None
+    return bound_logits(z[:, :, :kk]), bw
 
 
 def filter_images(images: jax.Array, raw: jax.Array, cfg: KPCNConfig,
-                  custom_grad: bool = True) -> jax.Array:
+                  custom_grad: bool = True, guides=None) -> jax.Array:
     """Apply the predicted kernels of one image: images (2, H, W, 3) (demodulated direct and
-    indirect), raw (H, W, n_out) -> (2, H, W, 3)."""
-    z = kernel_logits(raw, cfg)
-    return jnp.stack([apply_kernels(images[i], z[i], cfg.k, custom_grad) for i in range(2)])
+    indirect), raw (H, W, n_out), guides (``apply_kernels``; needed when ``cfg.guided``)
+    -> (2, H, W, 3)."""
+    z, bw = kernel_logits(raw, cfg)
+    if cfg.guided and guides is None:
+        raise ValueError("a guided KPCN needs the guides normal, depth and albedo")
+    return jnp.stack([apply_kernels(images[i], z[i], cfg.k, custom_grad,
+                                    None if bw is None else bw[i], guides) for i in range(2)])

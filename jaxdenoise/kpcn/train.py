@@ -182,6 +182,8 @@ def _parser():
     p.add_argument("--width", type=int, default=32, help="hidden channels")
     p.add_argument("--k", type=int, default=5, help="kernel side")
     p.add_argument("--levels", type=int, default=3, help="a-trous levels of the kernels")
+    p.add_argument("--guided", action="store_true", help="guided kernels: the net also "
+                   "predicts bandwidths of normal, depth, albedo and luminance terms")
     p.add_argument("--steps", type=int, default=100000, help="training steps at most")
     p.add_argument("--minutes", type=float, default=60.0, help="training time at most")
     p.add_argument("--batch", type=int, default=8, help="crops per step")
@@ -212,7 +214,7 @@ def main(argv=None) -> int:
     if a.refresh_every:
         refresh = lambda: prepare(data.load_pairs(data.parse_range(a.scenes),  # noqa: E731
                                                   **dict(kw, render=False, quiet=True)))
-    cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels)
+    cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided)
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     if a.init:
         model = M.load(a.init)[0]
