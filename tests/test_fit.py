@@ -92,6 +92,25 @@ def test_jaxopt_and_optimistix_reach_the_same_optimum(cornell):
             float(out[b].params["sigma_s"]), rel=0.05)
 
 
+def test_forward_jacobian_through_custom_vjp_filters_is_exact(cornell):
+    """Least-squares solvers take the Jacobian by forward mode through the filters' primal code
+    (their custom VJPs are reverse-only): it must equal the reverse-mode Jacobian, rows of J^T,
+    with a-trous' custom VJP inside its level scan and joint bilateral's in its tap scan."""
+    from jaxdenoise.fit.forward import without_custom_vjp
+    frame = jax.tree.map(lambda a: a[:8, :8], cornell[0][0])
+    for name in ("atrous", "joint_bilateral"):
+        m = get_method(name)
+        p0 = m.default_params()
+        f = lambda s: m.apply(frame, {k: v * s[i % 2] for i, (k, v) in enumerate(p0.items())})
+        s = jnp.array([1.3, 0.7])
+        rev = jax.jacrev(f)(s)
+        fwd = jax.jit(jax.jacfwd(without_custom_vjp(f)))(s)
+        np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-6 * float(jnp.abs(rev).max()))
+        np.testing.assert_allclose(without_custom_vjp(f)(s), f(s), rtol=1e-6, atol=1e-7)
+        with pytest.raises(TypeError):  # what it works around: no forward mode through it
+            jax.jacfwd(f)(s)
+
+
 def test_lbfgs_line_search_reaches_the_atrous_optimum(render_small):
     """jaxopt's default unit step cap made the zoom line search fail early on a-trous
     (gradients ~1e-2; at 32x32 it stopped at relMSE 0.0532 after 7 iterations): L-BFGS must now

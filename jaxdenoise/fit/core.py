@@ -30,6 +30,7 @@ from jaxdenoise.progress import Progress
 
 from . import losses
 from . import parameterisation as pz
+from .forward import without_custom_vjp
 from .solvers import form_of, make_stepper
 
 
@@ -93,37 +94,6 @@ def stack(frames, references) -> tuple[Frame, jax.Array]:
     return batched, jnp.asarray(np.stack(refs))
 
 
-def _forward_capable(fn, z, data) -> bool:
-    """Whether forward-mode autodiff traces through fn (a jax.custom_vjp inside it does not)."""
-    try:
-        jax.eval_shape(jax.jacfwd(fn), z, data)
-        return True
-    except TypeError as e:
-        if "custom_vjp" in str(e) or "forward-mode" in str(e):
-            return False
-        raise
-
-
-def jvp_via_vjp(fn):
-    """fn with forward-mode derivatives built from its reverse mode (for custom_vjp filters).
-
-    J v is the VJP of the linear map u -> J^T u at cotangent v (the "double VJP" transposition
-    trick); it costs about two reverse passes per tangent, and reverse mode is kept exact.
-    """
-    @jax.custom_jvp
-    def g(z, data):
-        return fn(z, data)
-
-    @g.defjvp
-    def _(primals, tangents):
-        z, data = primals
-        y, vjp_fn = jax.vjp(lambda z: fn(z, data), z)
-        _, transpose = jax.vjp(lambda u: vjp_fn(u)[0], jnp.zeros_like(y))
-        return y, transpose(tangents[0])[0]
-
-    return g
-
-
 class Problem:
     """The objective of one (apply, parameterisation, loss) over data = (batched frames,
     references, fixed params, token).
@@ -133,9 +103,11 @@ class Problem:
     ``jax.pure_callback``, wrapped in ``jax.custom_jvp`` so that the solvers' forward and reverse
     derivatives stay exact: the tangent of the scalar form is g . dz, of the residual form J dz.
     The solver steps then compile only the solvers' logic, however many times they call the
-    objective, and every solver reuses the same compiled filter. The Jacobian (forward mode,
-    through ``jvp_via_vjp`` for reverse-only filters) is materialised, (m, size), and memoised
-    per (token, z), so a solver that asks for J dz repeatedly (CG in Gauss-Newton) pays once.
+    objective, and every solver reuses the same compiled filter. The Jacobian is materialised,
+    (m, size), by forward mode through the filters' primal code (``forward.without_custom_vjp``:
+    their custom VJPs are reverse-only, and transposing the reverse pass instead cost ~10x more
+    per least-squares step), and memoised per (token, z), so a solver that asks for J dz
+    repeatedly (CG in Gauss-Newton) pays once.
     """
 
     def __init__(self, apply: Callable, param: pz.Parameterisation, loss: str):
@@ -178,8 +150,7 @@ class Problem:
 
     def _res_jac_host(self, z, data):
         if self._rj is None:
-            fwd = _forward_capable(self._residual, jnp.asarray(z), data)
-            r = self._residual if fwd else jvp_via_vjp(self._residual)
+            r = without_custom_vjp(self._residual)
             self._rj = jit(lambda z, d: (r(z, d), jax.jacfwd(r)(z, d)))
         return self._memoised("rj", z, data, self._rj)
 
