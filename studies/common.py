@@ -198,19 +198,38 @@ def _strip_docstrings(tree):
     return tree
 
 
+def _imported_modules(source: Path) -> list[Path]:
+    """The files of the package ``source`` reachable from its ``__init__.py`` by relative
+    imports (``from .x import``, ``from . import x``), sorted: the code ``import tracer`` runs.
+    Modules no render reaches (procedural scene generators, the Mitsuba reference) stay out."""
+    import ast
+    seen, todo = set(), [source / "__init__.py"]
+    while todo:
+        f = todo.pop()
+        if f in seen or not f.exists():
+            continue
+        seen.add(f)
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                names = [node.module] if node.module else [a.name for a in node.names]
+                todo += [source / f"{n.split('.')[0]}.py" for n in names]
+    return sorted(seen)
+
+
 @functools.lru_cache(maxsize=None)  # once per process: the key names the code it imported
 def tracer_key(source: Path | None = None) -> str:
     """12 hex digits naming the tracer's code and the cache format, part of a cached render's
     file name.
 
-    The hash is over the syntax trees of ``tracer/**/*.py`` without docstrings (comments and
-    line numbers are not in a tree), so an edit of the documentation keeps the cache while any
-    change of the code, even one that keeps the expectation but changes the noise, renews it."""
+    The hash is over the syntax trees, without docstrings, of the tracer modules a render runs
+    (``_imported_modules``; comments and line numbers are not in a tree), so an edit of the
+    documentation or of a module no render imports keeps the cache, while any change of the
+    rendering code, even one that keeps the expectation but changes the noise, renews it."""
     import ast
     import hashlib
     source = Path(source or TRACER)
     h = hashlib.sha256(f"cache format {CACHE_FORMAT}".encode())
-    for f in sorted(source.rglob("*.py")):
+    for f in _imported_modules(source):
         h.update(str(f.relative_to(source)).encode())
         h.update(ast.dump(_strip_docstrings(ast.parse(f.read_text()))).encode())
     return h.hexdigest()[:12]
@@ -218,11 +237,12 @@ def tracer_key(source: Path | None = None) -> str:
 
 def _adopt_legacy(legacy: Path, keyed: Path, source: Path) -> bool:
     """Rename a render cached before the key existed (format 1, no key in its name) to its
-    keyed name when it is newer than every tracer source file, i.e. was written by the code as
-    it is now; an older one is left alone (and rendered again under the key)."""
+    keyed name when it is newer than every file of the rendering code (``_imported_modules``),
+    i.e. was written by the code as it is now; an older one is left alone (and rendered again
+    under the key)."""
     if not legacy.exists():
         return False
-    newest = max(f.stat().st_mtime for f in Path(source).rglob("*.py"))
+    newest = max(f.stat().st_mtime for f in _imported_modules(Path(source)))
     if legacy.stat().st_mtime <= newest:
         return False
     os.replace(legacy, keyed)
