@@ -110,10 +110,9 @@ def test_kernel_matches_explicit_softmax_sum():
 
 def _guides(h, w, seed=0):
     """Random guides and extreme bandwidths (1e-6..1e6) for guided kernels."""
-    ks = jax.random.split(jax.random.PRNGKey(seed), 4)
-    g = {"normal": jax.random.normal(ks[0], (h, w, 3)), "depth": jax.random.uniform(ks[1], (h, w, 1)),
-         "albedo": jax.random.uniform(ks[2], (h, w, 3))}
-    return g, 10.0 ** jax.random.uniform(ks[3], (2, len(A.GUIDES), h, w), minval=-6, maxval=6)
+    ks = jax.random.split(jax.random.PRNGKey(seed), 3)
+    g = {"normal": jax.random.normal(ks[0], (h, w, 3)), "depth": jax.random.uniform(ks[1], (h, w, 1))}
+    return g, 10.0 ** jax.random.uniform(ks[2], (2, len(A.GUIDES), h, w), minval=-6, maxval=6)
 
 
 @pytest.mark.parametrize("guided", [False, True])
@@ -261,3 +260,17 @@ def test_1024_inference_within_bounded_memory():
     assert temp < 1024 * 1024 * 4 * 2 * (2 * cfg.width + I.N_FEATURES + cfg.n_out), temp
     out = np.asarray(compiled(model, frame))
     assert out.shape == (1024, 1024, 3) and np.all(np.isfinite(out))
+
+
+def test_with_guides_keeps_the_net_and_starts_from_its_kernels():
+    plain = _random_model(seed=4)
+    guided = M.with_guides(plain)
+    assert guided.config == TINY_GUIDED and M.with_guides(guided) is guided
+    n = len(TINY.dilations)
+    x = jax.random.normal(jax.random.PRNGKey(1), (1, 4, 4, I.N_FEATURES))
+    from jaxdenoise.kpcn import network as N
+    z0, _ = N.kernel_logits(N.forward(plain.weights, x, TINY)[0], TINY)
+    z1, bw = N.kernel_logits(N.forward(guided.weights, x, TINY_GUIDED)[0], TINY_GUIDED)
+    np.testing.assert_allclose(z0, z1, rtol=1e-6)
+    np.testing.assert_allclose(bw, float(jax.nn.softplus(1.0)), rtol=1e-6)
+    assert guided.weights[f"w{n}"].shape[-1] == TINY_GUIDED.n_out

@@ -15,9 +15,10 @@ the whole filter is one too (non-negative weights summing to 1 at every pixel).
 
 Guided kernels (``guides`` given): the logits gain a cross-bilateral term,
 z_pq - sum_g a_g(p) s_g |f_g(q) - f_g(p)|^2, with per-pixel bandwidths a_g >= 0 that the net
-predicts next to the logits, for the guides normal, relative depth, albedo and the log
-luminance of the level's input (the last one re-read after every level, as in a-trous/SVGF;
-Bako et al. 2017 feed such features to the net only). A small net cannot learn from scratch
+predicts next to the logits, for the guides normal, relative depth and the log luminance of
+the level's input (re-read after every level, as in a-trous/SVGF; Bako et al. 2017 feed such
+features to the net only). No albedo guide: the demodulated light does not change at albedo
+edges, and each guide costs about one image channel per tap, forward and reverse. A small net cannot learn from scratch
 where each of its 25 taps crosses a silhouette; with the guide term it only learns how much
 to trust each guide, and the softmax stays a softmax (still Eq. 5, normalised and >= 0).
 """
@@ -36,10 +37,10 @@ from jaxdenoise.filters.named import dense_taps
 __all__ = ["apply_kernels", "kernel_plan", "LOGIT_BOUND", "GUIDES", "GUIDE_SCALES"]
 
 LOGIT_BOUND = 10.0  # |logit| <= this (soft clamp): weight ratios stay below e^20, no overflow
-GUIDES = ("normal", "depth", "albedo", "lum")
+GUIDES = ("normal", "depth", "lum")
 # s_g: a squared difference of one "typical edge" (normals 90 degrees apart: 2; depth 10%;
-# albedo 0.3; log luminance 1) times s_g is about 1-2, so bandwidths a_g start at one scale.
-GUIDE_SCALES = (1.0, 100.0, 10.0, 1.0)
+# log luminance 1) times s_g is about 1-2, so bandwidths a_g start at one scale.
+GUIDE_SCALES = (1.0, 100.0, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,8 +97,8 @@ def apply_kernels(image, logits, k: int, custom_grad: bool = True, bandwidths=No
         is dilated by 2^i and applied to the output of level i - 1.
       k: kernel side (odd).
       bandwidths: None, or (L, len(GUIDES), H, W) non-negative guide bandwidths a_g.
-      guides: with ``bandwidths``, a dict of (H, W, C_g) planes "normal", "depth" and
-        "albedo"; "lum" is computed from each level's input.
+      guides: with ``bandwidths``, a dict of (H, W, C_g) planes "normal" and "depth";
+        "lum" is computed from each level's input.
 
     Returns:
       (H, W, C) filtered image.

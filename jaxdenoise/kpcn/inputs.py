@@ -79,5 +79,5 @@ def features(frame: Frame, images=None, variances=None):
 
 def guides(feats):
     """The guides of guided kernels (``apply``), sliced from raw ``features`` (.., H, W, F):
-    normal (3), relative depth (1), albedo (3)."""
-    return {"normal": feats[..., 9:12], "depth": feats[..., 12:13], "albedo": feats[..., 6:9]}
+    normal (3) and relative depth (1)."""
+    return {"normal": feats[..., 9:12], "depth": feats[..., 12:13]}

@@ -18,8 +18,8 @@ from jaxdenoise.pipeline import remodulate
 from . import inputs, network
 from .network import KPCNConfig
 
-__all__ = ["KPCNModel", "ModelFormatError", "FORMAT", "VERSION", "new_model", "denoise_parts",
-           "denoise", "save", "load"]
+__all__ = ["KPCNModel", "ModelFormatError", "FORMAT", "VERSION", "new_model", "with_guides",
+           "denoise_parts", "denoise", "save", "load"]
 
 FORMAT = "jaxdenoise.kpcn"
 VERSION = 1
@@ -47,6 +47,26 @@ def new_model(key, config: KPCNConfig, norm_mean=None, norm_std=None) -> KPCNMod
     mean = jnp.zeros(n) if norm_mean is None else jnp.asarray(norm_mean, jnp.float32)
     std = jnp.ones(n) if norm_std is None else jnp.asarray(norm_std, jnp.float32)
     return KPCNModel(network.init(key, config), mean, std, config)
+
+
+def with_guides(model: KPCNModel) -> KPCNModel:
+    """The guided version of an unguided ``model`` (to warm-start training): the same net
+    and logits, bandwidth outputs with zero weights and their initial bias."""
+    cfg = model.config
+    if cfg.guided:
+        return model
+    new = dataclasses.replace(cfg, guided=True)
+    fresh = network.init(jax.random.PRNGKey(0), new)
+    n, kk = len(cfg.dilations), cfg.k * cfg.k
+    shape = (2, cfg.levels)
+    w_old = model.weights[f"w{n}"].reshape(cfg.width, *shape, kk)
+    b_old = model.weights[f"b{n}"].reshape(*shape, kk)
+    w_new = fresh[f"w{n}"].reshape(cfg.width, *shape, new.per_level)
+    b_new = fresh[f"b{n}"].reshape(*shape, new.per_level)
+    w_new = w_new.at[..., :kk].set(w_old).at[..., kk:].set(0.0)
+    weights = dict(model.weights, **{f"w{n}": w_new.reshape(1, 1, cfg.width, new.n_out),
+                                     f"b{n}": b_new.at[..., :kk].set(b_old).reshape(-1)})
+    return model.replace(weights=weights, config=new)
 
 
 def denoise_parts(model: KPCNModel, feats, images, albedo, custom_grad: bool = True):

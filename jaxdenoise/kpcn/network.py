@@ -12,8 +12,7 @@ levels (with gaps the net cannot fill) for the same reach, and k = 7 doubles the
 level for a footprint the 5 x 5 stack already covers.
 
 ``guided``: the net also predicts, per image, level and pixel, the bandwidths of the guide
-term (``apply``: normal, depth, albedo, log luminance; a = softplus(raw)), 4 more outputs per
-level, so that kernels stop at edges the guides show without the net having to learn where.
+term (``apply``: normal, depth, log luminance; a = softplus(raw)), 3 more outputs per level, so that kernels stop at edges the guides show without the net having to learn where.
 
 Weights: ``{"w{i}": (3, 3, C_in, C_out) HWIO, "b{i}": (C_out,)}``, He-normal initialisation;
 the last layer starts small, so training starts near uniform (box) kernels.
@@ -98,6 +97,6 @@ def filter_images(images: jax.Array, raw: jax.Array, cfg: KPCNConfig,
     -> (2, H, W, 3)."""
     z, bw = kernel_logits(raw, cfg)
     if cfg.guided and guides is None:
-        raise ValueError("a guided KPCN needs the guides normal, depth and albedo")
+        raise ValueError("a guided KPCN needs the guides normal and depth")
     return jnp.stack([apply_kernels(images[i], z[i], cfg.k, custom_grad,
                                     None if bw is None else bw[i], guides) for i in range(2)])

@@ -195,7 +195,8 @@ def _parser():
     p.add_argument("--refresh-every", type=int, default=0, help="re-read the cache every N "
                    "steps to train on scenes rendered meanwhile (0: never)")
     p.add_argument("--init", default="", help="continue from this model file (its "
-                   "configuration and normalisation; Adam restarts)")
+                   "configuration and normalisation; Adam restarts; with --guided an unguided "
+                   "model gains bandwidth outputs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     return p
@@ -218,6 +219,8 @@ def main(argv=None) -> int:
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     if a.init:
         model = M.load(a.init)[0]
+        if a.guided:
+            model = M.with_guides(model)
     ckpt = a.out.removesuffix(".npz") + ".ckpt.npz"
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
