@@ -5,11 +5,13 @@ reference, or one per image), for every pixel p find the (2r+1)^2 tap weights w_
 linear filter y_n(p) = sum_k w_pk X_n(p + o_k) (one weight per tap, shared by the channels)
 that minimise
 
-    sum_{n,c} (sum_k w_pk X_n(p + o_k, c) - R_n(p, c))^2 + lam_p |w_p|^2,
+    sum_{n,c} s_nc(p)^2 (sum_k w_pk X_n(p + o_k, c) - R_n(p, c))^2 + lam_p |w_p|^2,
     lam_p = max(ridge, RIDGE_MIN) trace(A_p^T A_p) / K    (A_p: the (N C, K) design matrix at p),
 
 i.e. w_p = (A_p^T A_p + lam_p I)^-1 A_p^T b_p: ridge regression (Hoerl & Kennard 1970) per pixel,
-the ridge relative to the data's scale so that it means the same at any brightness. The floor
+the ridge relative to the data's scale so that it means the same at any brightness. The row
+scale s is 1 for the MSE and 1 / sqrt(R_n(p, c)^2 + 0.01) for the relMSE (the residual of
+``jaxdenoise.fit.losses``), so the weights minimise the loss that is reported. The floor
 RIDGE_MIN keeps pixels solvable where taps coincide (the borders, where edge pixels repeat) or
 the data are zero, instead of returning NaN. On the
 images it was solved on, no linear filter of that support with per-pixel weights does better
@@ -30,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise.fit.losses import RELMSE_EPS
 from jaxdenoise.progress import Progress
 from jaxdenoise.xla import jit
 
@@ -61,13 +64,24 @@ def _pad(images, radius: int):
     return jnp.pad(images, ((0, 0), (radius, radius), (radius, radius), (0, 0)), mode="edge")
 
 
-@functools.partial(jit, static_argnames=("rows", "radius"))
-def _solve_rows(padded, refs, y0, ridge, *, rows: int, radius: int):
+def _row_scale(refs, loss: str):
+    """s of the module docstring, shaped like refs (N|1, H, W, C)."""
+    if loss == "mse":
+        return jnp.ones_like(refs)
+    if loss == "relmse":
+        return jax.lax.rsqrt(refs * refs + RELMSE_EPS)
+    raise ValueError(f"unknown loss {loss!r}; the ideal filter minimises 'mse' or 'relmse'")
+
+
+@functools.partial(jit, static_argnames=("rows", "radius", "loss"))
+def _solve_rows(padded, refs, y0, ridge, *, rows: int, radius: int, loss: str):
     n, _, wp, c = padded.shape
     w = wp - 2 * radius
     a = neighbourhoods(padded, y0, rows, w, radius)                    # (N, rows, W, C, K)
     b = jax.lax.dynamic_slice_in_dim(refs, y0, rows, axis=1)           # (N|1, rows, W, C)
-    b = jnp.broadcast_to(b, (n, rows, w, c))
+    scale = _row_scale(b, loss)
+    a = a * scale[..., None]
+    b = jnp.broadcast_to(b * scale, (n, rows, w, c))
     ata = jnp.einsum("nywck,nywcl->ywkl", a, a)
     atb = jnp.einsum("nywck,nywc->ywk", a, b)
     k = ata.shape[-1]
@@ -81,7 +95,8 @@ def _solve_rows(padded, refs, y0, ridge, *, rows: int, radius: int):
 
 
 def ideal_linear_filter(noisy, reference, *, radius: int = 2, ridge: float = 1e-4,
-                        chunk_rows: int = 16, quiet: bool = True) -> IdealResult:
+                        loss: str = "mse", chunk_rows: int = 16,
+                        quiet: bool = True) -> IdealResult:
     """Per-pixel ridge least-squares weights mapping N noisy images to the reference.
 
     Args:
@@ -89,7 +104,9 @@ def ideal_linear_filter(noisy, reference, *, radius: int = 2, ridge: float = 1e-
       reference: (H, W, C) shared reference, or (N, H, W, C) one target per image.
       radius: support (2 radius + 1)^2.
       ridge: relative ridge (see the module docstring; at least RIDGE_MIN).
-      chunk_rows: rows solved per jitted call (memory bound).
+      loss: 'mse' or 'relmse', the loss the weights minimise.
+      chunk_rows: rows solved per jitted call (memory bound: about
+        N chunk_rows W C (2 radius + 1)^2 float32 values).
     """
     x = np.asarray(noisy, np.float32)
     r = np.asarray(reference, np.float32)
@@ -104,6 +121,7 @@ def ideal_linear_filter(noisy, reference, *, radius: int = 2, ridge: float = 1e-
             raise ValueError(f"{name} has {int((~np.isfinite(a)).sum())} NaN or Inf value(s)")
     if radius < 0 or ridge < 0 or chunk_rows < 1:
         raise ValueError("need radius >= 0, ridge >= 0 and chunk_rows >= 1")
+    _row_scale(jnp.zeros(1), loss)  # an unknown loss is named before any work
     n, h, w, c = x.shape
     rows = min(chunk_rows, h)
     hp = -(-h // rows) * rows  # pad rows to whole chunks; extra rows are dropped
@@ -113,7 +131,7 @@ def ideal_linear_filter(noisy, reference, *, radius: int = 2, ridge: float = 1e-
     out = []
     with Progress(hp // rows, "ideal linear filter", quiet=quiet) as bar:
         for y0 in range(0, hp, rows):
-            out.append(_solve_rows(padded, refs, y0, ridge, rows=rows, radius=radius))
+            out.append(_solve_rows(padded, refs, y0, ridge, rows=rows, radius=radius, loss=loss))
             bar.update(1)
     weights = jnp.concatenate(out, axis=0)[:h]
     return IdealResult(weights, apply_linear(x, weights, radius), radius, ridge)

@@ -13,13 +13,16 @@ from __future__ import annotations
 
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise import fit as F
 from jaxdenoise.ideal import apply_linear, ideal_linear_filter
 from jaxdenoise.methods import get_method
+from jaxdenoise.xla import jit
 
-from .common import Report, parser, render_cached
+from .common import Report, parser, render_cached, time_call
 
 SCENES = ("cornell", "whiteroom", "thin")
 SELECTION_SCENES = ("cornell", "whiteroom", "thin", "manylights", "manylights-pan")
@@ -29,10 +32,54 @@ def _relmse(x, ref):
     return float(np.mean((np.asarray(x) - ref) ** 2 / (ref ** 2 + 0.01)))
 
 
-def timing(rep, size, ref_spp, max_steps, cache, solvers=tuple(F.SOLVERS)):
+def _transposed_jacobian(fn):
+    """J of fn(z, data) as the fit built it before: J v is the VJP of u -> J^T u at v (two
+    reverse passes per tangent through the filters' custom VJP). Kept here as the baseline."""
+    def jac(z, data):
+        y, vjp_fn = jax.vjp(lambda z: fn(z, data), z)
+        transpose = jax.vjp(lambda u: vjp_fn(u)[0], jnp.zeros_like(y))[1]
+        return jax.vmap(lambda e: transpose(e)[0], out_axes=1)(jnp.eye(z.size))
+    return jit(jac)
+
+
+def jacobian_cost(rep, train, ref, repeats):
+    """What one least-squares step pays for its Jacobian, against one gradient (one BFGS step's
+    main cost), per method: the residual, its gradient, J by forward mode through the filters'
+    primal code (what fit uses) and J by transposing the reverse pass (the earlier way)."""
+    from jaxdenoise.fit import core
+    rows = []
+    for method in ("joint_bilateral", "atrous"):
+        name, apply, start = core.resolve(method)
+        frames, refs = core.stack([train], [ref])
+        param = core.pz.make("global", start, frames.shape)
+        prob = core.Problem(apply, param, "relmse")
+        z, data = param.init(start), (frames, refs, {}, jnp.int32(0))
+        pieces = (("residual", prob._res), ("value and gradient", prob._vg),
+                  ("Jacobian, forward mode (fit)", prob.residual_and_jacobian()),
+                  ("Jacobian, transposed reverse (before)", _transposed_jacobian(prob._residual)))
+        out = {}
+        for label, fn in pieces:
+            t = time_call(fn, z, data, repeats=repeats)
+            out[label] = t["result"]
+            rows.append(dict(method=method, params=param.size, piece=label,
+                             compile_s=t["compile_s"], median_s=t["median_s"]))
+            print(rows[-1], flush=True)
+        j_fwd = out["Jacobian, forward mode (fit)"][1]
+        j_rev = out["Jacobian, transposed reverse (before)"]
+        rows[-1]["max_rel_diff"] = float(jnp.abs(j_fwd - j_rev).max() / jnp.abs(j_rev).max())
+    rep.text("## What a least-squares step pays for its Jacobian",
+             "One frame as below, global parameters, relMSE residuals; median of "
+             f"{repeats} runs after a warm-up, compilation apart. max_rel_diff: the two "
+             "Jacobians' largest difference relative to the largest entry.")
+    rep.table(rows, ["method", "params", "piece", "compile_s", "median_s", "max_rel_diff"],
+              stem=f"{rep.name}_jacobian")
+
+
+def timing(rep, size, ref_spp, max_steps, cache, solvers=tuple(F.SOLVERS), repeats=3):
     train, _ = render_cached("cornell", spp=4, size=size, seed=0, cache=cache)
     held, _ = render_cached("cornell", spp=4, size=size, seed=1, cache=cache)
     ref, secs = render_cached("cornell", spp=ref_spp, size=size, seed=1000, cache=cache)
+    jacobian_cost(rep, train, ref.color, repeats)
     rows = []
     for method in ("joint_bilateral", "atrous"):
         for solver in solvers:
@@ -172,7 +219,8 @@ def main(argv=None):
                  title="Fitting filter parameters (jaxopt, optimistix) and the ideal linear filter",
                  command=" ".join(["python -m studies.fitting", *(argv or sys.argv[1:])]))
     if "timing" in a.parts:
-        timing(rep, big, 16 if a.quick else 256, a.max_steps, a.cache, tuple(a.solvers))
+        timing(rep, big, 16 if a.quick else 256, a.max_steps, a.cache, tuple(a.solvers),
+               a.repeats)
     if "quality" in a.parts:
         quality(rep, small, a.cache, a.max_steps, 4 if a.quick else 8)
     if "selection" in a.parts:

@@ -5,7 +5,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdenoise import filters
 from jaxdenoise import fit as F
 from jaxdenoise.ideal import apply_linear, ideal_linear_filter
 
@@ -36,21 +35,28 @@ def test_chunking_does_not_change_the_answer_and_bad_input_is_named():
     assert np.all(np.isfinite(black.weights))
 
 
-def _gaussian3(frame, p):
-    return filters.gaussian(frame.color, p["sigma_s"], radius=1)
-
-
-def _bilateral3(frame, p):
-    return filters.bilateral(frame.color, p["sigma_s"], p["sigma_color"], radius=1)
+def test_relmse_weights_minimise_relmse_and_unknown_losses_are_named():
+    rng = np.random.default_rng(3)
+    ref = rng.random((6, 7, 3)).astype(np.float32) * np.array([0.05, 1.0, 4.0], np.float32)
+    x = ref[None] + rng.normal(size=(8, 6, 7, 3)).astype(np.float32) * 0.2
+    rel = lambda y: float(np.mean((np.asarray(y) - ref) ** 2 / (ref ** 2 + 0.01)))
+    by = {loss: ideal_linear_filter(x, ref, radius=1, loss=loss).filtered for loss in ("mse", "relmse")}
+    assert rel(by["relmse"]) < rel(by["mse"])
+    assert np.mean((by["mse"] - ref) ** 2) < np.mean((by["relmse"] - ref) ** 2)
+    with pytest.raises(ValueError, match="unknown loss"):
+        ideal_linear_filter(x, ref, loss="l1")
 
 
 def test_ideal_is_below_every_fitted_filter_of_the_same_support(render_small):
-    size = (16, 16)
-    noisy = [render_small("cornell", spp=4, seed=s, size=size).frame for s in range(4)]
+    """On N = 16 renders (48 equations per pixel for 9 weights, so the bound is not trivial) the
+    ideal 3x3 filter's MSE is below that of the Gaussian, bilateral and joint bilateral filters
+    of radius 1 (the study's, through the albedo-demodulating pipeline) fitted on those renders."""
+    from studies.fitting_ideal import same_support
+    size, n = (16, 16), 16
+    noisy = [render_small("cornell", spp=4, seed=s, size=size).frame for s in range(n)]
     ref = render_small("cornell", spp=64, seed=99, size=size).frame.color
     res = ideal_linear_filter(np.stack([f.color for f in noisy]), ref, radius=1, ridge=1e-4)
     ideal_mse = float(np.mean((np.asarray(res.filtered) - ref[None]) ** 2))
-    for fn, p0 in ((_gaussian3, {"sigma_s": 1.0}),
-                   (_bilateral3, {"sigma_s": 1.0, "sigma_color": 0.5})):
-        fitted = F.fit(fn, noisy, [ref] * 4, params0=p0, loss="mse", max_steps=30)
-        assert ideal_mse < fitted.report["train_loss"] < fitted.report["initial_loss"] * 1.0001
+    for name, (fn, p0) in same_support(1).items():
+        fitted = F.fit(fn, noisy, [ref] * n, params0=p0, loss="mse", max_steps=30)
+        assert ideal_mse < fitted.report["train_loss"] <= fitted.report["initial_loss"], name

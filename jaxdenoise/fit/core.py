@@ -148,11 +148,15 @@ class Problem:
     def _value_grad_host(self, z, data):
         return self._memoised("vg", z, data, self._vg)
 
-    def _res_jac_host(self, z, data):
+    def residual_and_jacobian(self):
+        """The jitted (z, data) -> (residual (m,), Jacobian (m, size)), built on first use."""
         if self._rj is None:
             r = without_custom_vjp(self._residual)
             self._rj = jit(lambda z, d: (r(z, d), jax.jacfwd(r)(z, d)))
-        return self._memoised("rj", z, data, self._rj)
+        return self._rj
+
+    def _res_jac_host(self, z, data):
+        return self._memoised("rj", z, data, self.residual_and_jacobian())
 
     @staticmethod
     def _with_callbacks(primal, with_derivative, kind):
