@@ -18,7 +18,8 @@ CPU (see issue 3's feasibility notes). Taps are visited row by row: rows that sh
 (all rows of a square stencil, the centre included) go through a ``lax.scan`` over dy whose
 body unrolls one row with static slices along x; other taps are unrolled. Unrolling every tap compiled in minutes at
 radius 5 (superlinear in the number of taps); the scan keeps compile time near that of two rows.
-The reverse pass is a ``jax.custom_vjp`` that
+Both passes run over bands of a few rows at a time (``Bands``), so that a band's planes stay
+in cache across all its taps. The reverse pass is a ``jax.custom_vjp`` that
 recomputes each tap's weight instead of storing it, so gradient memory does not grow with the
 number of taps:
 
@@ -41,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .bands import banded, slice_add, spatial_axes, take
 from .factors import chsum
 
 
@@ -71,6 +73,7 @@ class Plan(NamedTuple):
         with ``jaxdenoise.xla.jit`` both run at about the same speed; under plain ``jax.jit``
         (XLA:CPU's default fusion emitters) the scanned loop runs 5-11x slower. The custom
         reverse pass always scans: unrolled, it took minutes to compile at radius 5.
+      band_rows: rows per band (``Bands``); None picks them from the padding.
     """
 
     taps: tuple[Tap, ...]
@@ -78,6 +81,7 @@ class Plan(NamedTuple):
     pad: tuple[int, int]
     custom_grad: bool = True
     scan: bool = True
+    band_rows: int | None = None
 
 
 _CENTRE = Tap(0, 0)
@@ -123,24 +127,6 @@ def _tap_logw(plan, tap, centre, coefs, pf, fp, fq):
     return logw if centre is False else jnp.where(centre, 0.0, logw)
 
 
-def _slice(a, start, size, axis):
-    if isinstance(start, int):
-        return lax.slice_in_dim(a, start, start + size, axis=axis)
-    return lax.dynamic_slice_in_dim(a, start, size, axis=axis)
-
-
-def _slice_add(a, start, val, axis):
-    """a with val added at [start, start + len) along axis (the transpose of _slice)."""
-    cur = _slice(a, start, val.shape[axis], axis)
-    return lax.dynamic_update_slice_in_dim(a, cur + val, start, axis)
-
-
-def _spatial_axes(name, a):
-    """(row axis, column axis) of a padded array: names starting with ``_hwc`` are (H, W, C)
-    (the accumulated image), all others planes (.., H, W)."""
-    return (0, 1) if name.startswith("_hwc") else (a.ndim - 2, a.ndim - 1)
-
-
 def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
     """Visit every tap and the centre: ``carry, contrib = fn(carry, tap, windows, centre)``.
 
@@ -153,16 +139,16 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
 
     def one_row(carry, scat, dy, row):
         oy = py + scale(dy)
-        rows = {n: _slice(a, oy, h, _spatial_axes(n, a)[0]) for n, a in padded.items()}
+        rows = {n: take(a, oy, h, spatial_axes(n, a)[0]) for n, a in padded.items()}
         row_acc = {n: jnp.zeros(a.shape[:-2] + (h, a.shape[-1]), a.dtype) for n, a in scat.items()}
         for dx, lw, centre in row:
             ox = px + scale(dx)
-            win = {n: _slice(r, ox, w, _spatial_axes(n, r)[1]) for n, r in rows.items()}
+            win = {n: take(r, ox, w, spatial_axes(n, r)[1]) for n, r in rows.items()}
             carry, contrib = fn(carry, Tap(scale(dy), scale(dx), lw), win, centre)
             for n, c in contrib.items():
-                row_acc[n] = _slice_add(row_acc[n], ox, c, c.ndim - 1)
+                row_acc[n] = slice_add(row_acc[n], ox, c, c.ndim - 1)
         for n, r in row_acc.items():
-            scat[n] = _slice_add(scat[n], oy, r, r.ndim - 2)
+            scat[n] = slice_add(scat[n], oy, r, r.ndim - 2)
         return carry, scat
 
     unrolled, dys, dxs, logw = _split_rows(plan.taps) if plan.scan else (
@@ -183,35 +169,54 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
     return carry, scat
 
 
+
+def _flat(prefix, tree):
+    leaves, treedef = jax.tree.flatten(tree)
+    names = [f"{prefix}{i}" for i in range(len(leaves))]
+    return dict(zip(names, leaves)), lambda d: jax.tree.unflatten(treedef, [d[n] for n in names])
+
+
 def _forward(plan, x, v, coefs, pf, qf, step):
     """Weighted sums of x (and w^2-weighted of v). Returns ((out, vout), W), out (H, W, C).
 
     Weights are computed on planes, but the sums accumulate in (H, W, C): XLA then reads each
     tap's weight plane once for all channels, and the result needs no transpose (a transpose
-    fused into the final sum made it 2x slower on CPU)."""
+    fused into the final sum made it 2x slower on CPU). The image is processed in bands
+    (``Bands``)."""
     c, h, w = x.shape
-    hw = (h, w)
     xe = _pad(jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)]), plan.pad)  # + weight sum
-    v = None if v is None else _pad(v, plan.pad)
-    fp = {n: _window(a, _CENTRE, plan.pad, hw) for n, a in qf.items()}
-    padded = {"_hwc_x": jnp.moveaxis(xe, 0, -1), **qf}
+    halo = {"_hwc_x": jnp.moveaxis(xe, 0, -1), **qf}
     if v is not None:
-        padded["_hwc_v"] = jnp.moveaxis(v, 0, -1)
+        halo["_hwc_v"] = jnp.moveaxis(_pad(v, plan.pad), 0, -1)
+    cflat, cback = _flat("c", jax.tree.map(jnp.asarray, coefs))
+    rows = {**cflat, **{"p_" + n: a for n, a in pf.items()}}
 
-    def tap_fn(carry, tap, win, centre):
-        acc, vacc = carry
-        wt = jnp.exp(_tap_logw(plan, tap, centre, coefs, pf, fp, win))
-        acc = acc + wt[..., None] * win["_hwc_x"]
+    def band(hb, rb):
+        hw = (hb["_hwc_x"].shape[0] - 2 * plan.pad[0], w)
+        cb, pfb = cback(rb), {n: rb["p_" + n] for n in pf}
+        fp = {n: _window(hb[n], _CENTRE, plan.pad, hw) for n in qf}
+
+        def tap_fn(carry, tap, win, centre):
+            acc, vacc = carry
+            wt = jnp.exp(_tap_logw(plan, tap, centre, cb, pfb, fp, win))
+            acc = acc + wt[..., None] * win["_hwc_x"]
+            if v is not None:
+                vacc = vacc + (wt * wt)[..., None] * win["_hwc_v"]
+            return (acc, vacc), {}
+
+        init = (jnp.zeros(hw + (c + 1,), x.dtype),
+                None if v is None else jnp.zeros(hw + (v.shape[0],), v.dtype))
+        (acc, vacc), _ = _tap_loop(plan, hw, hb, tap_fn, init, {}, step)
+        outs = {"_hwc_acc": acc}
         if v is not None:
-            vacc = vacc + (wt * wt)[..., None] * win["_hwc_v"]
-        return (acc, vacc), {}
+            outs["_hwc_vacc"] = vacc
+        return outs, {}
 
-    init = (jnp.zeros((h, w, c + 1), x.dtype),
-            None if v is None else jnp.zeros((h, w, v.shape[0]), v.dtype))
-    (acc, vacc), _ = _tap_loop(plan, hw, padded, tap_fn, init, {}, step)
+    outs, _ = banded(h, plan.pad[0], plan.band_rows, halo, rows, band)
+    acc = outs["_hwc_acc"]
     wsum = acc[..., c]
     out = acc[..., :c] / wsum[..., None]
-    vout = vacc / (wsum * wsum)[..., None] if v is not None else None
+    vout = outs["_hwc_vacc"] / (wsum * wsum)[..., None] if v is not None else None
     return (out, vout), wsum
 
 
@@ -237,48 +242,58 @@ def _bwd(plan, res, cts):
     planes = lambda a: None if a is None else jnp.moveaxis(a, -1, 0)
     g, gv, out, vout = planes(g), planes(gv), planes(out), planes(vout)
     c, h, w = x.shape
-    hw = (h, w)
-    inv_w = 1.0 / wsum
     # Coefficients broadcast to planes so that per-tap cotangents are planes, reduced once.
-    coefs_b = jax.tree.map(lambda a: jnp.broadcast_to(a, hw), coefs)
-    fp = {n: _window(a, _CENTRE, plan.pad, hw) for n, a in qf.items()}
-    g_out = chsum(g * out)
-    padded = {"_x": _pad(x, plan.pad), "_m": _pad(jnp.ones((1, h, w), x.dtype), plan.pad), **qf}
-    scat = {"_x": jnp.zeros_like(padded["_x"]), **{"q_" + n: jnp.zeros_like(a) for n, a in qf.items()}}
+    cflat, cback = _flat("c", jax.tree.map(lambda a: jnp.broadcast_to(a, (h, w)), coefs))
+    rows = {**cflat, **{"p_" + n: a for n, a in pf.items()},
+            "g": g, "inv_w": 1.0 / wsum, "g_out": chsum(g * out)}
+    halo = {"_x": _pad(x, plan.pad), "_m": _pad(jnp.ones((1, h, w), x.dtype), plan.pad), **qf}
     if v is not None:
-        padded["_v"] = _pad(v, plan.pad)
-        scat["_v"] = jnp.zeros_like(padded["_v"])
-        gv_vout = chsum(gv * vout)
+        rows.update(gv=gv, gv_vout=chsum(gv * vout))
+        halo["_v"] = _pad(v, plan.pad)
 
-    def tap_fn(carry, tap, win, centre):
-        fq = {n: win[n] for n in qf}
-        logw, pull = jax.vjp(
-            lambda cb, p, a, b: jnp.broadcast_to(_tap_logw(plan, tap, centre, cb, p, a, b), hw),
-            coefs_b, pf, fp, fq)
-        a = jnp.exp(logw) * win["_m"][0] * inv_w
-        g_logw = a * (chsum(g * win["_x"]) - g_out)
-        contrib = {"_x": g * a}
+    def band(hb, rb):
+        hw = (hb["_x"].shape[-2] - 2 * plan.pad[0], w)
+        cb, pfb, gb, inv_w = cback(rb), {n: rb["p_" + n] for n in pf}, rb["g"], rb["inv_w"]
+        fp = {n: _window(hb[n], _CENTRE, plan.pad, hw) for n in qf}
+
+        def tap_fn(carry, tap, win, centre):
+            fq = {n: win[n] for n in qf}
+            logw, pull = jax.vjp(
+                lambda cb, p, a, b: jnp.broadcast_to(_tap_logw(plan, tap, centre, cb, p, a, b),
+                                                     hw),
+                cb, pfb, fp, fq)
+            a = jnp.exp(logw) * win["_m"][0] * inv_w
+            g_logw = a * (chsum(gb * win["_x"]) - rb["g_out"])
+            contrib = {"_x": gb * a}
+            if v is not None:
+                a2 = a * a
+                contrib["_v"] = rb["gv"] * a2
+                g_logw = g_logw + 2.0 * (a2 * chsum(rb["gv"] * win["_v"]) - rb["gv_vout"] * a)
+            dc, dp, dfp, dfq = pull(g_logw)
+            contrib.update({"q_" + n: d for n, d in dfq.items()})
+            carry = jax.tree.map(jnp.add, carry, (dc, dp, dfp))
+            return carry, contrib
+
+        scat = {"_x": jnp.zeros_like(hb["_x"]),
+                **{"q_" + n: jnp.zeros_like(hb[n]) for n in qf}}
         if v is not None:
-            a2 = a * a
-            contrib["_v"] = gv * a2
-            g_logw = g_logw + 2.0 * (a2 * chsum(gv * win["_v"]) - gv_vout * a)
-        dc, dp, dfp, dfq = pull(g_logw)
-        contrib.update({"q_" + n: d for n, d in dfq.items()})
-        carry = jax.tree.map(jnp.add, carry, (dc, dp, dfp))
-        return carry, contrib
-
-    zeros = jax.tree.map(jnp.zeros_like, (coefs_b, pf, fp))
-    (g_coefs, g_pf, g_fp), scat = _tap_loop(plan._replace(scan=True), hw, padded, tap_fn,
+            scat["_v"] = jnp.zeros_like(hb["_v"])
+        zeros = jax.tree.map(jnp.zeros_like, (cb, pfb, fp))
+        (g_c, g_pf, g_fp), scat = _tap_loop(plan._replace(scan=True), hw, hb, tap_fn,
                                             zeros, scat, step)
-    centre = lambda a: _window(a, _CENTRE, plan.pad, hw)
+        outs = {**_flat("gc", g_c)[0], **{"gp_" + n: a for n, a in g_pf.items()},
+                **{"gf_" + n: a for n, a in g_fp.items()}}
+        return outs, scat
+
+    outs, scat = banded(h, plan.pad[0], plan.band_rows, halo, rows, band)
+    centre = lambda a: _window(a, _CENTRE, plan.pad, (h, w))
     gx = centre(scat["_x"])
     gvv = centre(scat["_v"]) if v is not None else None
-    g_qf = {}
-    for n in qf:
-        py, px = plan.pad
-        sl = (Ellipsis, slice(py, py + h), slice(px, px + w))
-        g_qf[n] = scat["q_" + n].at[sl].add(g_fp[n])
-    g_coefs = jax.tree.map(_reduce_to, g_coefs, coefs)
+    py, px = plan.pad
+    sl = (Ellipsis, slice(py, py + h), slice(px, px + w))
+    g_qf = {n: scat["q_" + n].at[sl].add(outs["gf_" + n]) for n in qf}
+    g_pf = {n: outs["gp_" + n] for n in pf}
+    g_coefs = jax.tree.map(_reduce_to, cback({k[1:]: a for k, a in outs.items() if k.startswith("gc")}), coefs)
     return gx, gvv, g_coefs, g_pf, g_qf, None
 
 
