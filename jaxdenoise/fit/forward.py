@@ -12,8 +12,8 @@ every Levenberg-Marquardt, Dogleg or Gauss-Newton step paid for it.
 computation it wraps, so plain autodiff, forward mode included, applies to it. The primal is the
 same code, so values and derivatives are the same (up to float rounding); only the memory-saving
 reverse rule is gone, which forward mode does not use. It re-traces ``fn`` to a jaxpr and
-evaluates it, inlining custom-VJP and jit calls and rewriting the sub-jaxprs of the other
-higher-order primitives (scan, while, cond) the same way.
+evaluates it, inlining custom-derivative, jit and checkpoint calls and rewriting the sub-jaxprs
+of the other higher-order primitives (scan, while, cond) the same way.
 """
 
 from __future__ import annotations
@@ -21,10 +21,16 @@ from __future__ import annotations
 import jax
 from jax.extend.core import ClosedJaxpr, Literal
 
-_INLINED = {"custom_vjp_call": "call_jaxpr", "jit": "jaxpr", "pjit": "jaxpr"}
+# call-like primitives evaluated inline: name -> the param holding the called jaxpr. Custom JVP
+# rules go too (their primitive cannot be re-bound from a jaxpr): their primal's own derivative
+# is the same except where a rule guards a singularity (e.g. logaddexp at infinity).
+_INLINED = {"custom_vjp_call": "call_jaxpr", "custom_jvp_call": "call_jaxpr", "jit": "jaxpr",
+            "pjit": "jaxpr", "closed_call": "call_jaxpr", "checkpoint": "jaxpr", "remat": "jaxpr"}
 
 
-def _eval(closed: ClosedJaxpr, *args):
+def _eval(closed, *args):
+    if not isinstance(closed, ClosedJaxpr):  # checkpoint holds an open jaxpr without consts
+        closed = ClosedJaxpr(closed, ())
     env = dict(zip(closed.jaxpr.constvars, closed.consts))
     env.update(zip(closed.jaxpr.invars, args))
     read = lambda v: v.val if isinstance(v, Literal) else env[v]
