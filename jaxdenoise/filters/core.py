@@ -18,7 +18,7 @@ CPU (see issue 3's feasibility notes). Taps are visited row by row: rows that sh
 (all rows of a square stencil, the centre included) go through a ``lax.scan`` over dy whose
 body unrolls one row with static slices along x; other taps are unrolled. Unrolling every tap compiled in minutes at
 radius 5 (superlinear in the number of taps); the scan keeps compile time near that of two rows.
-Both passes run over bands of a few rows at a time (``Bands``), so that a band's planes stay
+Both passes run over bands of a few rows at a time (``bands.py``), so that a band's planes stay
 in cache across all its taps. The reverse pass is a ``jax.custom_vjp`` that
 recomputes each tap's weight instead of storing it, so gradient memory does not grow with the
 number of taps:
@@ -73,7 +73,7 @@ class Plan(NamedTuple):
         with ``jaxdenoise.xla.jit`` both run at about the same speed; under plain ``jax.jit``
         (XLA:CPU's default fusion emitters) the scanned loop runs 5-11x slower. The custom
         reverse pass always scans: unrolled, it took minutes to compile at radius 5.
-      band_rows: rows per band (``Bands``); None picks them from the padding.
+      band_rows: rows per band; None picks them from the padding (``bands.band_layout``).
     """
 
     taps: tuple[Tap, ...]
@@ -182,7 +182,7 @@ def _forward(plan, x, v, coefs, pf, qf, step):
     Weights are computed on planes, but the sums accumulate in (H, W, C): XLA then reads each
     tap's weight plane once for all channels, and the result needs no transpose (a transpose
     fused into the final sum made it 2x slower on CPU). The image is processed in bands
-    (``Bands``)."""
+    (``bands.py``)."""
     c, h, w = x.shape
     xe = _pad(jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)]), plan.pad)  # + weight sum
     halo = {"_hwc_x": jnp.moveaxis(xe, 0, -1), **qf}
