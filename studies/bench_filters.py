@@ -8,10 +8,13 @@ time reported separately) and peak memory of ``joint_bilateral`` (colour + norma
 guides) at radius 2, 5 and 10 and of ``atrous`` / ``svgf_spatial`` with 5 levels, against
 ``cv2.ximgproc.jointBilateralFilter`` at d = 2r + 1 with a 3-channel guide.
 
-Peak memory is the rise of the process's resident-set high-water mark (VmHWM, reset through
-/proc/self/clear_refs) over the resident set before the call, for one call after warm-up; the
-compiler's own estimate (XLA buffer assignment: temporaries + arguments + outputs) is reported
-next to it as ``*_xla_mib``.
+Peak memory: the compiler's buffer assignment for one call (XLA's memory analysis: temporaries
++ arguments + outputs, ``*_xla_mib``), which is what a call needs at its peak; the targets use
+it. Next to it, ``*_peak_mib`` is the rise of the process's resident-set high-water mark
+(VmHWM, reset through /proc/self/clear_refs) over the resident set before one call after
+warm-up. That rise under-reads small footprints, since the allocator reuses pages it already
+holds: with the banded filters it read 6 MiB for an r2 gradient whose arguments and outputs
+alone take 10 MiB.
 
 XLA_FLAGS: unless ``--no-vector-flag`` (or XLA_FLAGS already set), this script sets
 ``--xla_cpu_prefer_vector_width=512`` before importing JAX: it made these compute-bound
@@ -136,6 +139,7 @@ def bench_config(name, size, filter_fn, args, repeats, out):
     out[f"{name}_{size}_grad_over_fwd"] = tg / t
     out[f"{name}_{size}_grad_peak_mib"] = peak_mib(compiled, *gargs)
     out[f"{name}_{size}_grad_xla_mib"] = xla
+    out[f"{name}_{size}_grad_over_fwd_mem"] = xla / out[f"{name}_{size}_fwd_xla_mib"]
 
 
 def bench_opencv(size, radius, color, guide, repeats, out):
@@ -194,8 +198,10 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "atrous", 
             if partial:
                 Path(partial).write_text(json.dumps(out, indent=1, sort_keys=True))
     for s in sizes if {2, 10} <= set(radii) and "jbf" in kinds else ():
-        out[f"jbf_r10_over_r2_{s}_grad_peak"] = (out[f"jbf_r10_{s}_grad_peak_mib"]
-                                                 / out[f"jbf_r2_{s}_grad_peak_mib"])
+        out[f"jbf_r10_over_r2_{s}_grad_peak"] = (out[f"jbf_r10_{s}_grad_xla_mib"]
+                                                 / out[f"jbf_r2_{s}_grad_xla_mib"])
+        out[f"jbf_r10_over_r2_{s}_grad_rss"] = (out[f"jbf_r10_{s}_grad_peak_mib"]
+                                                / out[f"jbf_r2_{s}_grad_peak_mib"])
     return out
 
 
@@ -206,7 +212,8 @@ TARGETS = [
     ("svgf5_512_fwd_mps", ">=", 10.0, "SVGF spatial 5 levels, MP/s"),
     ("jbf_r10_512_grad_over_fwd", "<=", 4.0, "fwd+bwd / fwd at r10"),
     ("jbf_r2_512_grad_over_fwd", "<=", 4.0, "fwd+bwd / fwd at r2"),
-    ("jbf_r10_over_r2_512_grad_peak", "<=", 3.0, "grad peak memory r10 / r2"),
+    ("jbf_r10_over_r2_512_grad_peak", "<=", 3.0, "grad peak memory r10 / r2 (XLA)"),
+    ("jbf_r10_512_grad_over_fwd_mem", "<=", 4.0, "grad / fwd peak memory at r10 (XLA)"),
 ]
 
 
