@@ -1,7 +1,8 @@
 """Fitting filter parameters: solver cost at 256x256, held-out relMSE of default vs fitted vs
 the ideal linear filter at 4 spp, and what model selection keeps per scene.
 
-Parts (``--parts``): ``timing`` (every solver on global joint-bilateral and a-trous parameters,
+Parts (``--parts``): ``jacobian`` (what one least-squares step pays for its Jacobian, forward
+mode against the earlier transposed reverse pass, next to one gradient), ``timing`` (every solver on global joint-bilateral and a-trous parameters,
 one 256x256 4-spp cornell frame, reference 256 spp), ``quality`` (cornell, whiteroom, thin at
 128x128: train seed 11, held-out seed 12, reference 1024 spp; global, per-level, tile and
 per-pixel fits, global fits on the *other* scenes (held-out scene), the shipped MLP, and the
@@ -75,11 +76,16 @@ def jacobian_cost(rep, train, ref, repeats):
               stem=f"{rep.name}_jacobian")
 
 
-def timing(rep, size, ref_spp, max_steps, cache, solvers=tuple(F.SOLVERS), repeats=3):
+def _timing_data(size, ref_spp, cache):
+    """(train seed 0, held-out seed 1, reference, its render seconds): 4-spp cornell frames."""
     train, _ = render_cached("cornell", spp=4, size=size, seed=0, cache=cache)
     held, _ = render_cached("cornell", spp=4, size=size, seed=1, cache=cache)
     ref, secs = render_cached("cornell", spp=ref_spp, size=size, seed=1000, cache=cache)
-    jacobian_cost(rep, train, ref.color, repeats)
+    return train, held, ref, secs
+
+
+def timing(rep, size, ref_spp, max_steps, cache, solvers=tuple(F.SOLVERS)):
+    train, held, ref, secs = _timing_data(size, ref_spp, cache)
     rows = []
     for method in ("joint_bilateral", "atrous"):
         for solver in solvers:
@@ -205,7 +211,7 @@ def selection(rep, cache, side, max_steps):
 
 def main(argv=None):
     p = parser(__doc__)
-    p.add_argument("--parts", nargs="+", default=["timing", "quality", "selection"])
+    p.add_argument("--parts", nargs="+", default=["jacobian", "timing", "quality", "selection"])
     p.add_argument("--max-steps", type=int, default=50)
     p.add_argument("--timing-size", type=int, default=256, help="timing frame size (square)")
     p.add_argument("--solvers", nargs="+", default=list(F.SOLVERS), help="solvers timed")
@@ -218,9 +224,11 @@ def main(argv=None):
                                      timing_size=big[0], solvers=a.solvers),
                  title="Fitting filter parameters (jaxopt, optimistix) and the ideal linear filter",
                  command=" ".join(["python -m studies.fitting", *(argv or sys.argv[1:])]))
+    if "jacobian" in a.parts:
+        train, _, ref, _ = _timing_data(big, 16 if a.quick else 256, a.cache)
+        jacobian_cost(rep, train, ref.color, a.repeats)
     if "timing" in a.parts:
-        timing(rep, big, 16 if a.quick else 256, a.max_steps, a.cache, tuple(a.solvers),
-               a.repeats)
+        timing(rep, big, 16 if a.quick else 256, a.max_steps, a.cache, tuple(a.solvers))
     if "quality" in a.parts:
         quality(rep, small, a.cache, a.max_steps, 4 if a.quick else 8)
     if "selection" in a.parts:

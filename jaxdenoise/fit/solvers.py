@@ -8,7 +8,8 @@ per-pixel residual vector, the scalar form feeds minimisers its sum of squares (
 - ``gauss_newton``: ``jaxopt.GaussNewton`` (residual; CG on J^T J);
 - ``lbfgs``: ``jaxopt.LBFGS`` (scalar; zoom line search, step cap ``LBFGS_MAX_STEPSIZE``);
 - ``optx_lm``, ``optx_dogleg``: ``optimistix.LevenbergMarquardt`` / ``optimistix.Dogleg`` through
-  the least-squares interface (residual);
+  the least-squares interface (residual); LM's initial damping is set from the start's J^T J
+  (see ``OptimistixStepper``);
 - ``optx_bfgs``: ``optimistix.BFGS`` through the minimisation interface (scalar).
 
 A solver may also be passed as an object: an optimistix least-squares solver or minimiser
@@ -23,6 +24,7 @@ import functools
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import jaxopt
 import jaxopt.base
 import optimistix as optx
@@ -38,6 +40,7 @@ SOLVERS = {
     "optx_bfgs": ("optimistix", "scalar"),
 }
 MATERIALIZE_MAX = 256
+LM_TAU = 1e-3
 # jaxopt's LBFGS caps the line-search step at 1 by default. Its first direction is -grad, and a
 # relMSE of ~1e-2 has gradients of ~1e-2 in z, so the unit step moves z by ~1e-2: Armijo holds
 # but the strong-Wolfe curvature condition cannot, the zoom search fails at iteration 1-2 and
@@ -109,7 +112,16 @@ class OptimistixStepper:
         opts, tags = {}, frozenset()
 
         def init(z, data):
-            return solver.init(with_aux, z, data, opts, jax.eval_shape(fn, z, data), None, tags)
+            state = solver.init(with_aux, z, data, opts, jax.eval_shape(fn, z, data), None, tags)
+            if isinstance(solver, optx.LevenbergMarquardt):
+                # optimistix starts LM at damping 1 / step size = 1 whatever the problem's scale;
+                # our residuals are per-pixel means (J^T J ~ 1e-3..1e-2), so that is a tiny
+                # gradient step that took ~10 iterations to grow. Start at Marquardt's
+                # tau max diag(J^T J), tau = LM_TAU (Madsen, Nielsen & Tingleff 2004, eq. 3.14).
+                jtj = jnp.sum(jnp.square(jax.jacfwd(fn)(z, data)), axis=0)
+                step = 1.0 / (LM_TAU * jnp.maximum(jnp.max(jtj), 1e-30))
+                state = eqx.tree_at(lambda s: s.search_state.step_size, state, step)
+            return state
 
         def step(z, state, data):
             z, state, _ = solver.step(with_aux, z, data, opts, state, tags)
