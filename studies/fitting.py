@@ -2,11 +2,13 @@
 the ideal linear filter at 4 spp, and what model selection keeps per scene.
 
 Parts (``--parts``): ``jacobian`` (what one least-squares step pays for its Jacobian, forward
-mode against the earlier transposed reverse pass, next to one gradient), ``timing`` (every solver on global joint-bilateral and a-trous parameters,
-one 256x256 4-spp cornell frame, reference 256 spp), ``quality`` (cornell, whiteroom, thin at
+mode against the earlier transposed reverse pass, next to one gradient), ``timing`` (every
+solver on global joint-bilateral and a-trous parameters, one 256x256 4-spp cornell frame,
+reference 256 spp), ``quality`` (cornell, whiteroom, thin at
 128x128: train seed 11, held-out seed 12, reference 1024 spp; global, per-level, tile and
 per-pixel fits, global fits on the *other* scenes (held-out scene), the shipped MLP, and the
-ideal linear filter solved on 8 other seeds), ``selection`` (a-trous guides and
+ideal linear filter solved on 8 other seeds: a trivial bound, see ``studies.fitting_ideal`` for
+enough seeds), ``selection`` (a-trous guides and
 parameterisations on 64x64 renders, every built-in scene).
 """
 
