@@ -169,6 +169,38 @@ def test_check_grads_float64():
                     atol=1e-6)
 
 
+def test_several_row_bands_match_reference_and_gradients():
+    """A 21-row image is filtered in three bands of 8 rows (the last padded with 3 rows beyond
+    the image): the output matches the reference across band boundaries, and the custom reverse
+    pass (whose halo contributions of adjacent bands overlap) matches plain autodiff and, in
+    float64, finite differences, with per-pixel maps sliced per band."""
+    from jaxdenoise.filters import bands
+    assert bands.band_layout(21, 2) == (8, 3)
+    factors = ("spatial", "color", "normal", "depth")
+    x, g = make(4, 21, 6)
+    p = maps({k: SCALAR_PARAMS[k] for k in ("sigma_s", "sigma_color", "sigma_n", "sigma_depth")},
+             h=21, w=6)
+    got = F.joint_bilateral(x, g, p, radius=2, factors=factors)
+    want = ref.cross_filter(x, g, p, ref.dense(2), factors)
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL)
+
+    def loss(x, gf, p, custom):
+        out = F.joint_bilateral(x, gf, p, radius=2, factors=factors, custom_grad=custom)
+        return jnp.sum(out ** 2 * jnp.arange(3.0))
+
+    gf = {k: g[k] for k in ("normal", "depth")}
+    a = jax.jit(jax.grad(lambda *a: loss(*a, True), argnums=(0, 1, 2)))(x, gf, p)
+    b = jax.jit(jax.grad(lambda *a: loss(*a, False), argnums=(0, 1, 2)))(x, gf, p)
+    for ga, gb in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(ga, gb, rtol=1e-3, atol=1e-4 * max(1e-3, np.abs(gb).max()))
+    with jax.enable_x64(True):
+        x64 = x.astype(np.float64)
+        g64 = {k: g[k].astype(np.float64) for k in ("normal", "depth")}
+        p64 = {k: jnp.asarray(v, jnp.float64) for k, v in p.items()}
+        f = jax.jit(lambda x, p: F.joint_bilateral(x, g64, p, radius=2, factors=factors))
+        check_grads(f, (x64, p64), order=1, modes=("rev",), eps=1e-6, rtol=1e-5, atol=1e-6)
+
+
 # --- limits and extremes ------------------------------------------------------------------------
 
 def test_sigma_to_zero_is_identity_and_to_infinity_is_the_spatial_filter(data, jbf_all):
