@@ -221,8 +221,11 @@ def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
     channels last ((H, W, C), (H, W, Cv) or None).
 
     ``scan``: the levels are one ``lax.scan`` (one compiled body, the B3 taps dilated by a
-    traced 2^i); False: a Python loop of static, unrolled levels (slower to compile; faster
-    to run only under plain ``jax.jit``)."""
+    traced 2^i, every level padded for the widest); False: a Python loop of static, unrolled
+    levels, each padded only for its own reach. With the banded weighted sums (``bands.py``)
+    the unrolled levels took 0.66x the CPU time of the scanned ones (5 levels, 512x512, A/B
+    in one process on a loaded machine) but 5x the compile time (13 s against 2.6 s), so the
+    scan stays the default."""
     hw = x.shape[1:]
     per_level = _per_level(params, levels, hw, x.dtype)
     reach = 2 * 2 ** (levels - 1)
