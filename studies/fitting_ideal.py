@@ -5,12 +5,15 @@ For each scene and radius r (support (2r+1)^2, K weights per pixel), the ideal l
 (training seeds 100, 101, ...) against one 1024-spp reference (seed 1000), for several N: from
 N C < K equations per pixel (a trivial bound) to N C >> K. 'in-sample' is its relMSE on those N
 renders, the lower bound of any linear filter of that support on them (up to the ridge);
-'held-out' its weights applied to other seeds (2000, 2001, ...). Next to it, on the same renders:
+'held-out' its weights applied to other seeds (2000, 2001, ...); 'held-out, ref 2' the same
+against an independent reference (seed 1001), since per-pixel weights solved against one
+reference also fit that reference's own noise (about half the 'reference 1 vs 2' row, the two
+references' relMSE). Next to it, on the same renders:
 Gaussian, bilateral and joint bilateral (normal, depth) filters of the same radius, through the
 library's pipeline (albedo demodulation, direct and indirect apart; joint bilateral r=5 is the
 registered ``joint_bilateral`` method), with default parameters and with global parameters fitted
 (L-BFGS, relMSE) on the first ``--fit-seeds`` training seeds. A PNG shows the ideal weights at
-three pixels across the strongest edge of the reference (emitters excluded).
+three pixels across the strongest edge of the reference farther than r + 2 pixels from an emitter.
 
     python -m studies.fitting_ideal                 # cornell, 128x128, r = 2 and 5
     python -m studies.fitting_ideal --quick         # smoke test (32x32, few seeds)
@@ -58,13 +61,18 @@ def same_support(radius: int) -> dict:
 
 
 def _edge_pixels(ref, radius):
-    """Three pixels across the strongest edge of log luminance (emitters and borders excluded)."""
+    """Three pixels across the strongest edge of log luminance, away from borders and emitters."""
     lum = np.log(ref @ np.array([0.2126, 0.7152, 0.0722]) + 0.01)
     gy, gx = np.gradient(lum)
     mag = np.hypot(gy, gx)
     m = radius + 2
     mag[:m], mag[-m:], mag[:, :m], mag[:, -m:] = 0, 0, 0, 0
-    mag[ref.max(-1) > 1.0] = 0   # the light: brightest, least interesting edge
+    light = np.pad(ref.max(-1) > 1.0, m)   # the light's rim: brightest, least telling edge
+    near = np.zeros_like(mag, bool)
+    for dy in range(2 * m + 1):
+        for dx in range(2 * m + 1):
+            near |= light[dy:dy + mag.shape[0], dx:dx + mag.shape[1]]
+    mag[near] = 0
     y, x = np.unravel_index(np.argmax(mag), mag.shape)
     dy, dx = (int(np.sign(gy[y, x])), 0) if abs(gy[y, x]) >= abs(gx[y, x]) else \
         (0, int(np.sign(gx[y, x])))
@@ -102,6 +110,7 @@ def weight_figure(path, scene, ref, solved):
 
 def scene_rows(rep, scene, size, radii, counts, n_held, fit_seeds, max_steps, cache):
     ref = render_cached(scene, spp=1024, size=size, seed=1000, cache=cache)[0].color
+    ref2 = render_cached(scene, spp=1024, size=size, seed=1001, cache=cache)[0].color
     n_max = max(max(c) for c in counts.values())
     train = [render_cached(scene, spp=4, size=size, seed=100 + i, cache=cache)[0]
              for i in range(n_max)]
@@ -111,12 +120,15 @@ def scene_rows(rep, scene, size, radii, counts, n_held, fit_seeds, max_steps, ca
     x_held = np.stack([f.color for f in held])
     rows, solved = [], {}
 
-    def row(**r):
-        rows.append(dict(scene=scene, **r))
+    def row(held_ref2=None, **r):
+        rows.append(dict(scene=scene, **r, held_out_ref2=held_ref2))
         print(rows[-1], flush=True)
 
+    row(radius="-", filter="reference 1 vs 2 (1024 spp)", params="-", seeds="-",
+        held_ref2=_relmse(ref, ref2), time_s=0.0)
     row(radius="-", filter="noisy 4 spp", params="-", seeds=n_max,
-        in_sample=_relmse(x_train, ref[None]), held_out=_relmse(x_held, ref[None]), time_s=0.0)
+        in_sample=_relmse(x_train, ref[None]), held_out=_relmse(x_held, ref[None]),
+        held_ref2=_relmse(x_held, ref2[None]), time_s=0.0)
     for radius in radii:
         k = (2 * radius + 1) ** 2
         for n in counts[radius]:
@@ -124,10 +136,11 @@ def scene_rows(rep, scene, size, radii, counts, n_held, fit_seeds, max_steps, ca
             ideal = ideal_linear_filter(x_train[:n], ref, radius=radius, ridge=RIDGE,
                                         loss="relmse", chunk_rows=max(1, 2048 // n))
             secs = time.perf_counter() - t
+            y_held = np.asarray(apply_linear(x_held, ideal.weights, radius))
             row(radius=radius, filter="ideal linear", params=f"{k} per pixel", seeds=n,
                 equations_per_weight=round(3 * n / k, 2),
                 in_sample=_relmse(ideal.filtered, ref[None]),
-                held_out=_relmse(apply_linear(x_held, ideal.weights, radius), ref[None]),
+                held_out=_relmse(y_held, ref[None]), held_ref2=_relmse(y_held, ref2[None]),
                 time_s=secs)
         solved[radius] = np.asarray(ideal.weights)
         for name, (fn, p0) in same_support(radius).items():
@@ -138,6 +151,7 @@ def scene_rows(rep, scene, size, radii, counts, n_held, fit_seeds, max_steps, ca
                     params=len(p0), seeds=n_max if label == "default" else fit_seeds,
                     in_sample=F.evaluate(fn, params, train, [ref] * n_max),
                     held_out=F.evaluate(fn, params, held, [ref] * n_held),
+                    held_ref2=F.evaluate(fn, params, held, [ref2] * n_held),
                     time_s=fitted.report["time_s"] if label == "fitted" else 0.0)
     png = weight_figure(rep.out / f"{rep.name}_{scene}_weights.png", scene, ref, solved)
     return rows, (png, f"Ideal weights, {scene} (ridge {RIDGE}, {n_max} seeds), at three pixels "
@@ -175,11 +189,12 @@ def main(argv=None):
         rows, images = rows + r, images + [image]
     rep.text(f"## relMSE at 4 spp, {size}x{size}",
              "'in-sample': on the training renders (the ideal's own N seeds; the filters' "
-             f"every training seed); 'held-out': on {held} other seeds. "
+             f"every training seed); 'held-out': on {held} other seeds; 'held_out_ref2': the "
+             "same seeds against the independent reference. "
              "equations_per_weight: N C / K. A filter's 'seeds' is how many it was fitted on "
              "(defaults: not fitted). time_s: the solve or the fit, compilation included.")
     rep.table(rows, ["scene", "radius", "filter", "params", "seeds", "equations_per_weight",
-                     "in_sample", "held_out", "time_s"])
+                     "in_sample", "held_out", "held_out_ref2", "time_s"])
     for png, caption in images:
         rep.image(png, caption)
     print(f"wrote {rep.write()}")
