@@ -24,7 +24,8 @@ def make_method(load, name: str = "kpcn"):
     """A parameter-free registry Method denoising with the model ``load()`` returns."""
     from jaxdenoise.methods import Method
     return Method(name, NEEDS, "kernel-predicting CNN (Bako et al. 2017), 3 levels of 5x5 "
-                  "per-pixel kernels on demodulated direct and indirect light",
+                  "per-pixel kernels (guided by normal, depth and luminance) on demodulated "
+                  "direct and indirect light",
                   lambda: {}, lambda frame, params: M.denoise(load(), frame))
 
 

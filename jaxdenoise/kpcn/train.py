@@ -8,16 +8,25 @@ relMSE is the metric the project reports, so the net is trained on what it is ju
 
 Optimiser: Adam (Kingma and Ba 2015, Algorithm 1), written out in ``adam_step``.
 
-The shipped model ``jaxdenoise/models/kpcn.npz`` was trained by::
+The shipped model ``jaxdenoise/models/kpcn.npz`` (guided kernels) was trained by::
 
-    nice -n 10 python -m jaxdenoise.kpcn.data --scenes 0-55
+    nice -n 15 python -m jaxdenoise.kpcn.data --scenes 0-55
+    nice -n 15 python -m jaxdenoise.kpcn.data --scenes 1000-1031,56-87
+    nice -n 15 python -m jaxdenoise.kpcn.train --init out/kpcn_s3/kpcn_session2.npz --guided \
+        --scenes 4-87,1004-1031 --val-scenes 0-3,1000-1003 --minutes 72 --lr 5e-4 \
+        --patience 20 --out jaxdenoise/models/kpcn.npz
+
+(72 minutes, 4627 Adam steps, on 2 cores shared with two other helpers' jobs, load 8-11;
+held-out relMSE 0.108 -> 0.0140 on 64 crops of scenes 0-3 and coloured rooms 1000-1003;
+the run itself read the previous model as jaxdenoise/models/kpcn.npz and wrote
+out/kpcn_s3/kpcn_guided.npz, copied here: the file's meta "command" names those paths).
+It warm-starts from the unguided model of the previous session (git fb1d29f, trained by the
+two commands below; 1700 + 1082 steps on scenes 4-55), whose net and logits it keeps::
+
     nice -n 10 python -m jaxdenoise.kpcn.train --minutes 48 --refresh-every 300 --lr 5e-4 \
         --patience 15 --out out/kpcn_logs/kpcn_48min.npz
     nice -n 10 python -m jaxdenoise.kpcn.train --init out/kpcn_logs/kpcn_48min.npz \
-        --minutes 11 --lr 3e-4 --patience 15 --seed 1 --out jaxdenoise/models/kpcn.npz
-
-(the first run started while the data were still rendering and took them in every 300
-steps; 48 + 11 minutes on 2 cores shared with other jobs, 1700 + 1082 Adam steps).
+        --minutes 11 --lr 3e-4 --patience 15 --seed 1 --out out/kpcn_s3/kpcn_session2.npz
 """
 
 from __future__ import annotations
