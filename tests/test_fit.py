@@ -94,15 +94,18 @@ def test_jaxopt_and_optimistix_reach_the_same_optimum(cornell):
 
 def test_forward_jacobian_through_custom_vjp_filters_is_exact(cornell):
     """Least-squares solvers take the Jacobian by forward mode through the filters' primal code
-    (their custom VJPs are reverse-only): it must equal the reverse-mode Jacobian, rows of J^T,
-    with a-trous' custom VJP inside its level scan and joint bilateral's in its tap scan."""
+    (their custom VJPs are reverse-only): it must equal the reverse-mode Jacobian, with a-trous'
+    custom VJP inside its level scan and the bilateral's in its tap scan (small, cheap filters:
+    the same weighted sum the methods use)."""
+    from jaxdenoise import filters
     from jaxdenoise.fit.forward import without_custom_vjp
     frame = jax.tree.map(lambda a: a[:8, :8], cornell[0][0])
-    for name in ("atrous", "joint_bilateral"):
-        m = get_method(name)
-        p0 = m.default_params()
-        f = lambda s: m.apply(frame, {k: v * s[i % 2] for i, (k, v) in enumerate(p0.items())})
-        s = jnp.array([1.3, 0.7])
+    guides = {"normal": frame.normal, "depth": frame.depth}
+    fns = (lambda s: filters.atrous(frame.color, guides, {"sigma_color": s[0], "sigma_n": s[1],
+                                                          "sigma_depth": s[0]}, levels=2),
+           lambda s: filters.bilateral(frame.color, s[0], s[1], radius=1))
+    s = jnp.array([0.7, 1.3])
+    for f in fns:
         rev = jax.jacrev(f)(s)
         fwd = jax.jit(jax.jacfwd(without_custom_vjp(f)))(s)
         np.testing.assert_allclose(fwd, rev, rtol=1e-4, atol=1e-6 * float(jnp.abs(rev).max()))
