@@ -24,15 +24,16 @@ __all__ = ["main", "CliError", "available_methods", "choose_method", "load_metho
            "params_summary"]
 
 # "Best available" order, most preferred first; methods missing from the registry are skipped.
-# From `jaxdenoise demo --scene S` (64x64, 4 spp, default params, 1024 spp reference), relMSE of
-# svgf_spatial / mlp / atrous / joint_bilateral / bilateral:
-#   cornell   .0115 / .0161 / .035 / .0117 / .031
-#   whiteroom .0439 / .0469 / .078 / .107  / .109
-#   thin      .0387 / .0362 / .040 / .041  / .035
-# SVGF is best or close everywhere, the MLP a close second (and ~10x slower). The shipped KPCN
-# is undertrained: at 4 spp, 128x128 (`python -m jaxdenoise.kpcn.evaluate`) its relMSE is
-# .0229 / .0297 / .0229 against the best classical .0054 / .0260 / .0222, so it comes last.
-PREFERENCE = ("svgf_spatial", "mlp", "atrous", "joint_bilateral", "bilateral", "kpcn", "gaussian")
+# Held-out relMSE at 4 spp, 128x128, 1024 spp reference, on the built-in scenes (none of them
+# in KPCN's or the MLP's training data; `python -m jaxdenoise.kpcn.evaluate`, session 3):
+#              KPCN   MLP    best classical   OIDN (albedo + normal)
+#   cornell   .0044  .0049  .0054            .0068
+#   whiteroom .0161  .0197  .0254            .0405
+#   thin      .0191  .0211  .0223            .0135
+# KPCN is best of ours on all three (and at 1 and 16 spp but for whiteroom 16 spp, where the
+# best classical filter ties it), then the MLP; of the classical filters SVGF's spatial filter
+# is best or close on the demo's scenes (`jaxdenoise demo --scene S`).
+PREFERENCE = ("kpcn", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian")
 
 
 class CliError(Exception):

@@ -169,12 +169,14 @@ def test_check_grads_float64():
                     atol=1e-6)
 
 
-def test_several_row_bands_match_reference_and_gradients():
+def test_several_row_bands_match_reference_and_gradients(monkeypatch):
     """A 21-row image is filtered in three bands of 8 rows (the last padded with 3 rows beyond
     the image): the output matches the reference across band boundaries, and the custom reverse
     pass (whose halo contributions of adjacent bands overlap) matches plain autodiff and, in
     float64, finite differences, with per-pixel maps sliced per band."""
     from jaxdenoise.filters import bands
+    layout = bands.band_layout
+    monkeypatch.setattr(bands, "band_layout", lambda h, pad, rows=None: layout(h, pad, 8))
     assert bands.band_layout(21, 2) == (8, 3)
     factors = ("spatial", "color", "normal", "depth")
     x, g = make(4, 21, 6)

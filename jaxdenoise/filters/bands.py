@@ -34,17 +34,15 @@ def spatial_axes(name, a):
 
 def band_layout(h, pad_rows, rows=None):
     """(rows per band, number of bands) for an image of h rows whose taps reach ``pad_rows``
-    rows up and down: at least 8 rows (a smaller band's halo would be read more often than its
-    rows) and at least the halo.
+    rows up and down: 64 rows, or the halo if it is larger.
 
-    Banded, the joint bilateral filter (colour, normal, depth) took 1.3-1.7x less CPU time per
-    512x512 frame than on the whole frame (r2 forward 43 -> 31 ms, r2 gradient 407 -> 235 ms, r10
-    forward 776 -> 470 ms; A/B interleaved in one process on a loaded machine); 8 rows measured
-    best at r2 (16, 32 and 64 rows: 1.1-1.3x more CPU for the gradient). XLA:CPU still splits a
-    band's fusions over both threads: the per-thread CPU times of 40 calls were 0.62 s and
-    0.54 s. Filtering two bands at a time as one batched computation took 1.5x the CPU time and
-    more wall time, so it is not done."""
-    rows = min(rows or max(8, pad_rows), h)
+    On an idle machine (512x512, joint bilateral with colour, normal and depth, median wall
+    time, all variants interleaved in one process) 64-row bands against the whole frame: r2
+    forward 29.6 against 34.0 ms, r2 gradient 171 against 234 ms, r10 forward 325 against 433
+    ms. Smaller bands use less CPU time (8 rows: r2 forward 42.6 against 56.3 ms CPU) but XLA:CPU
+    runs their small fusions on one thread, so they took longer (38 ms); 128 rows was slower
+    than 64 at r10 (380 ms)."""
+    rows = min(rows or max(64, pad_rows), h)
     return rows, -(-h // rows)
 
 
