@@ -26,10 +26,15 @@ def slice_add(a, start, val, axis):
     return lax.dynamic_update_slice_in_dim(a, cur + val, start, axis)
 
 
+def row_axis(name, ndim):
+    return 0 if name.startswith("_hwc") else ndim - 2
+
+
 def spatial_axes(name, a):
     """(row axis, column axis) of a padded array: names starting with ``_hwc`` are (H, W, C)
     (the accumulated image), all others planes (.., H, W)."""
-    return (0, 1) if name.startswith("_hwc") else (a.ndim - 2, a.ndim - 1)
+    r = row_axis(name, a.ndim)
+    return r, r + 1
 
 
 def band_layout(h, pad_rows, rows=None):
@@ -44,10 +49,6 @@ def band_layout(h, pad_rows, rows=None):
     than 64 at r10 (380 ms)."""
     rows = min(rows or max(64, pad_rows), h)
     return rows, -(-h // rows)
-
-
-def row_axis(name, ndim):
-    return 0 if name.startswith("_hwc") else ndim - 2
 
 
 def grow_rows(name, a, extra):
