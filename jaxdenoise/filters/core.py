@@ -46,7 +46,6 @@ from .bands import banded, slice_add, spatial_axes, take
 from .factors import chsum
 
 
-
 class Tap(NamedTuple):
     """One tap: integer pixel offset and the log spatial weight relative to the centre.
 
@@ -169,8 +168,9 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
     return carry, scat
 
 
-
 def _flat(prefix, tree):
+    """(name -> leaf, and the inverse: such a dict -> the tree): a pytree as named arrays, so
+    that ``bands`` can slice its leaves by name."""
     leaves, treedef = jax.tree.flatten(tree)
     names = [f"{prefix}{i}" for i in range(len(leaves))]
     return dict(zip(names, leaves)), lambda d: jax.tree.unflatten(treedef, [d[n] for n in names])
@@ -281,7 +281,8 @@ def _bwd(plan, res, cts):
         zeros = jax.tree.map(jnp.zeros_like, (cb, pfb, fp))
         (g_c, g_pf, g_fp), scat = _tap_loop(plan._replace(scan=True), hw, hb, tap_fn,
                                             zeros, scat, step)
-        outs = {**_flat("gc", g_c)[0], **{"gp_" + n: a for n, a in g_pf.items()},
+        outs = {**{"g" + n: a for n, a in _flat("c", g_c)[0].items()},
+                **{"gp_" + n: a for n, a in g_pf.items()},
                 **{"gf_" + n: a for n, a in g_fp.items()}}
         return outs, scat
 
@@ -293,7 +294,7 @@ def _bwd(plan, res, cts):
     sl = (Ellipsis, slice(py, py + h), slice(px, px + w))
     g_qf = {n: scat["q_" + n].at[sl].add(outs["gf_" + n]) for n in qf}
     g_pf = {n: outs["gp_" + n] for n in pf}
-    g_coefs = jax.tree.map(_reduce_to, cback({k[1:]: a for k, a in outs.items() if k.startswith("gc")}), coefs)
+    g_coefs = jax.tree.map(_reduce_to, cback({n: outs["g" + n] for n in cflat}), coefs)
     return gx, gvv, g_coefs, g_pf, g_qf, None
 
 
