@@ -299,14 +299,16 @@ def test_clear_errors(data):
         F.atrous(x, g, {"sigma_color": np.ones(2)})
 
 
-def test_unrolled_forward_matches_reference(data):
-    """scan=False (static slices, the fast forward pass) computes the same sums."""
+def test_both_tap_loops_and_unrolled_levels_match_reference(data):
+    """The tap loop's two forms (rows in a scan, and static slices, the default on small
+    stencils) and the a-trous levels unrolled (scan=False) compute the same sums."""
     x, g = data
     p = {k: SCALAR_PARAMS[k] for k in ("sigma_s", "sigma_color", "sigma_n", "sigma_depth")}
     fs = ("spatial", "color", "normal", "depth")
-    got = F.joint_bilateral(x, g, p, radius=1, factors=fs, scan=False)
-    np.testing.assert_allclose(got, ref.cross_filter(x, g, p, ref.dense(1), fs),
-                               rtol=RTOL, atol=ATOL)
+    want = ref.cross_filter(x, g, p, ref.dense(1), fs)
+    for scan in (True, False):
+        got = F.joint_bilateral(x, g, p, radius=1, factors=fs, scan=scan)
+        np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL, err_msg=f"scan={scan}")
     ap = {"sigma_color": np.array([0.6, 0.3]), "sigma_n": 8.0, "sigma_depth": 0.08}
     got = F.atrous(x, g, ap, levels=2, factors=("color", "normal", "depth"), scan=False)
     want = ref.atrous(x, g, ap, ("color", "normal", "depth"), 2)

@@ -68,10 +68,11 @@ class Plan(NamedTuple):
       custom_grad: use the recomputing custom VJP (reverse mode only); False uses plain
         autodiff through the loop (supports forward mode, stores every tap's residuals).
       scan: visit rows of taps with ``lax.scan`` (compile time of one row); False unrolls
-        every tap with static slices (compile time grows with the number of taps). Compiled
-        with ``jaxdenoise.xla.jit`` both run at about the same speed; under plain ``jax.jit``
-        (XLA:CPU's default fusion emitters) the scanned loop runs 5-11x slower. The custom
-        reverse pass always scans: unrolled, it took minutes to compile at radius 5.
+        every tap with static slices (compile time grows with the number of taps); None (the
+        default) unrolls stencils of at most ``UNROLL_MAX_TAPS`` taps and scans larger ones.
+        Under plain ``jax.jit`` (XLA:CPU's default fusion emitters) the scanned loop runs
+        5-11x slower; use ``jaxdenoise.xla.jit``. The custom reverse pass always scans:
+        unrolled, it compiled 3.7x longer at radius 2 for a 1.3x faster gradient.
       band_rows: rows per band; None picks them from the padding (``bands.band_layout``).
     """
 
@@ -79,11 +80,25 @@ class Plan(NamedTuple):
     logw: Callable
     pad: tuple[int, int]
     custom_grad: bool = True
-    scan: bool = True
+    scan: bool | None = None
     band_rows: int | None = None
 
 
 _CENTRE = Tap(0, 0)
+
+# Unrolled static slices beat the row scan on small stencils and cost compile time on large
+# ones (joint bilateral with colour, normal and depth, 512x512, 64-row bands, forward, one
+# process, interleaved): radius 2 (25 taps) 22.3 against 36.5 ms, compile 1.0 against 0.5 s;
+# radius 3 (49 taps) 59 against 83 ms, 1.5 against 0.7 s; radius 5 (121 taps) 81 against
+# 84 ms, 4.6 against 0.8 s.
+UNROLL_MAX_TAPS = 49
+
+
+def scans(plan) -> bool:
+    """Whether the forward pass visits rows of taps in a scan (``Plan.scan``)."""
+    if plan.scan is None:
+        return len(set(plan.taps) | {_CENTRE}) > UNROLL_MAX_TAPS
+    return plan.scan
 
 
 def _window(a, tap: Tap, pad, hw):
@@ -150,7 +165,7 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
             scat[n] = slice_add(scat[n], oy, r, r.ndim - 2)
         return carry, scat
 
-    unrolled, dys, dxs, logw = _split_rows(plan.taps) if plan.scan else (
+    unrolled, dys, dxs, logw = _split_rows(plan.taps) if scans(plan) else (
         tuple(sorted(set(plan.taps) | {_CENTRE})), (), (), None)
     for dy in sorted({t.dy for t in unrolled}):
         row = [(t.dx, t.logw, t.dy == 0 and t.dx == 0) for t in unrolled if t.dy == dy]

@@ -108,7 +108,7 @@ def _guide_planes(guides, hw):
 
 
 def _cross_chw(x, v, guides, params, taps, factors, custom_grad, step=None, pad=None,
-               scan=True):
+               scan=None):
     """cross_filter on planes: x (C, H, W), v (Cv, H, W) or None, guides name -> (C', H, W);
     ``step``/``pad``: traced dilation of the taps and the static padding that covers it.
     Returns (out, vout) channels last: (H, W, C), (H, W, Cv) or None."""
@@ -133,7 +133,7 @@ def _cross_chw(x, v, guides, params, taps, factors, custom_grad, step=None, pad=
 
 
 def cross_filter(image, guides=None, params=None, *, taps, factors=None, variance=None,
-                 custom_grad=True, scan=True):
+                 custom_grad=True, scan=None):
     """The one mechanism: out(p) = sum_q w(p,q) x_q / sum_q w(p,q) over ``taps``.
 
     Args:
@@ -146,9 +146,9 @@ def cross_filter(image, guides=None, params=None, *, taps, factors=None, varianc
       variance: optional (H, W, Cv) variance filtered with squared weights.
       custom_grad: True (default) for the recomputing reverse pass; False for plain autodiff
         (needed for forward-mode ``jax.jvp``).
-      scan: True (default) scans over rows of taps: compiles in seconds at any radius.
-        False unrolls the forward pass over static slices: slower to compile, and faster
-        to run only under plain ``jax.jit`` (``core.Plan``; use ``jaxdenoise.xla.jit``).
+      scan: True scans over rows of taps: compiles in seconds at any radius. False unrolls
+        the forward pass over static slices: faster on small stencils, slower to compile on
+        large ones. None (default) unrolls up to ``core.UNROLL_MAX_TAPS`` taps (``core.Plan``).
 
     Returns:
       (H, W, C) filtered image, or (image, variance) when ``variance`` is given.
@@ -167,7 +167,7 @@ def cross_filter(image, guides=None, params=None, *, taps, factors=None, varianc
     return out if v is None else (out, vout)
 
 
-def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True, scan=True):
+def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True, scan=None):
     """Gaussian blur as two 1-D normalised passes (exact for a scalar sigma; with an (H, W) map
     each pass uses the sigma of the pixel it writes). (H, W, C) -> (H, W, C)."""
     x = _planes(image, "image")
@@ -178,7 +178,7 @@ def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True, scan=True):
     return x
 
 
-def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, custom_grad=True, scan=True):
+def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, custom_grad=True, scan=None):
     """Bilateral filter (Tomasi & Manduchi 1998): spatial Gaussian x colour Gaussian of the image
     itself over a (2r+1)^2 window. (H, W, C) -> (H, W, C)."""
     return cross_filter(image, {}, {"sigma_s": sigma_s, "sigma_color": sigma_color},
@@ -187,7 +187,7 @@ def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, custom_grad=True,
 
 
 def joint_bilateral(image, guides, params, *, radius: int = 3, factors=None, variance=None,
-                    custom_grad=True, scan=True):
+                    custom_grad=True, scan=None):
     """Joint (cross) bilateral filter: spatial Gaussian (``params['sigma_s']``) x any subset of
     edge-stopping factors over a (2r+1)^2 window (Eisemann & Durand 2004, Petschnigg et al.
     2004). The factors follow from the parameters given unless ``factors`` names them.
@@ -237,7 +237,7 @@ def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
         if step is None:
             return _cross_chw(x, v, gi, p, b3_taps(i), factors, custom_grad, scan=False)
         return _cross_chw(x, v, gi, p, b3_taps(0), factors, custom_grad, step=step,
-                          pad=(reach, reach))
+                          pad=(reach, reach), scan=None)
 
     if not scan:
         outs = []
