@@ -3,11 +3,12 @@
     python -m studies.bench_tracer [--quick] [--json FILE] [--repeats N]
 
 Both render the same scene (ours reproduces ``mitsuba.cornell_box()``) at the same size, spp,
-max depth and rr depth, with a box pixel filter, on the same thread count (2 by default). After
+max depth and rr depth, with a box pixel filter, on the same number of parallel pipelines (2 by
+default: Mitsuba's threads, the tracer's forked processes). After
 one warm-up render each (scene build, BVH, first allocations), each renderer is timed
 ``--repeats`` times and the median is reported; samples/s = width * height * spp / seconds.
-The Embree share is the tracer's time inside ``scene.run`` calls over its total thread time
-(wall clock); the integrator is also timed alone on one thread in CPU time, which other jobs on
+The Embree share is the tracer's time inside ``scene.run`` calls over its total pipeline time
+(wall clock); CPU time counts every thread and child process; the integrator is also timed alone on one thread in CPU time, which other jobs on
 a shared machine disturb less, with its Embree calls' share of it.
 
 Agreement: both renderers are also run to near convergence on a smaller image, and the relMSE
@@ -21,6 +22,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import time
 from pathlib import Path
 
@@ -35,6 +37,13 @@ def relmse(x: np.ndarray, ref: np.ndarray) -> float:
     return float(np.mean((x - ref) ** 2 / (ref ** 2 + 0.01)))
 
 
+def cpu_seconds() -> float:
+    """CPU seconds of this process's threads and of its awaited children (the tracer's
+    forked pipelines)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> dict:
     """Median seconds of ours and Mitsuba's, alternating the two so that load hits both."""
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5)
@@ -42,11 +51,11 @@ def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> 
     mitsuba_cornell(threads=threads, seed=99, **kw)
     ours, theirs, embree, cpu_ours, cpu_theirs = [], [], [], [], []
     for r in range(repeats):
-        c0 = time.process_time()  # CPU seconds of all threads of this process
+        c0 = cpu_seconds()
         res = tracer.render("cornell", threads=threads, seed=r, **kw)
-        c1 = time.process_time()
+        c1 = cpu_seconds()
         theirs.append(mitsuba_cornell(threads=threads, seed=r, **kw)[1])
-        cpu_theirs.append(time.process_time() - c1)
+        cpu_theirs.append(cpu_seconds() - c1)
         cpu_ours.append(c1 - c0)
         ours.append(res.stats["seconds"])
         embree.append(res.stats["embree_share"])
@@ -57,6 +66,8 @@ def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> 
             "ratio": t_theirs / t_ours, "embree_time_share": float(np.median(embree)),
             "tracer_samples_per_cpu_s": samples / c_ours,
             "mitsuba_samples_per_cpu_s": samples / c_theirs, "cpu_ratio": c_theirs / c_ours,
+            "tracer_cores_busy": float(np.median(np.divide(cpu_ours, ours))),
+            "mitsuba_cores_busy": float(np.median(np.divide(cpu_theirs, theirs))),
             "tracer_seconds": ours, "mitsuba_seconds": theirs}
 
 
@@ -74,9 +85,10 @@ class _TimedEmbree:
 
 
 def cpu_per_path(max_depth: int, batches: int = 64) -> dict:
-    """Thread CPU ns per path of the integrator alone (one thread, 8K-path batches of a
-    256x256 cornell image) and of its Embree calls: CPU time is what other jobs on a shared
-    machine disturb least. Median of 5 runs of ``batches`` batches."""
+    """Thread CPU ns per path of the integrator alone (one thread, 8K-path batches that sweep
+    a 256x256 cornell image row by row, so every region of it counts) and of its Embree
+    calls: CPU time is what other jobs on a shared machine disturb least. Median of 5 runs of
+    ``batches`` batches."""
     from tracer.integrator import trace
     from tracer.render import BATCH_PATHS
     from tracer.scenes import cornell
@@ -84,14 +96,16 @@ def cpu_per_path(max_depth: int, batches: int = 64) -> dict:
     sc = cornell()  # a fresh scene: its Embree object is wrapped, the cached one is not
     timed = _TimedEmbree(sc.embree())
     object.__setattr__(sc, "_embree", timed)
-    pix = np.arange(BATCH_PATHS) % (256 * 256)
+    npix = 256 * 256
+    path = np.arange(BATCH_PATHS)
     kw = dict(seed=0, width=256, height=256, max_depth=max_depth, rr_depth=5)
-    trace(sc, sc.camera(0), pix, pix // (256 * 256), **kw)  # warm-up
+    trace(sc, sc.camera(0), path, path, **kw)  # warm-up
     total, inside = [], []
     for _ in range(5):
         timed.seconds, t0 = 0.0, time.thread_time()
         for i in range(batches):
-            trace(sc, sc.camera(0), pix, pix // (256 * 256) + i, **kw)
+            k = path + i * BATCH_PATHS
+            trace(sc, sc.camera(0), k % npix, k // npix, **kw)
         total.append((time.thread_time() - t0) / (batches * BATCH_PATHS) * 1e9)
         inside.append(timed.seconds / (batches * BATCH_PATHS) * 1e9)
     return {"trace_cpu_ns_per_path": float(np.median(total)),
@@ -136,7 +150,7 @@ def main(argv=None) -> dict:
         "# Tracer throughput vs Mitsuba 3 (scalar_rgb), cornell",
         "",
         f"Command: `python -m studies.bench_tracer{' --quick' if args.quick else ''}`; "
-        f"{platform.processor() or platform.machine()}, {args.threads} threads each, "
+        f"{platform.processor() or platform.machine()}, {args.threads} threads (Mitsuba) / pipelines (tracer), "
         f"{size}x{size}, {spp} spp, max_depth {args.max_depth}, rr_depth 5, box filter; "
         f"median of {repeats} runs after one warm-up.",
         "",
@@ -148,13 +162,15 @@ def main(argv=None) -> dict:
         + ", ".join(f"{s:.2f}" for s in out["mitsuba_seconds"]) + " |",
         "",
         f"Ratio (tracer / Mitsuba throughput): **{out['ratio']:.2f}x**; share of the tracer's "
-        f"thread time inside Embree: {100 * out['embree_time_share']:.0f}%.",
+        f"pipeline time inside Embree: {100 * out['embree_time_share']:.0f}%.",
         "",
-        f"Per CPU second (process CPU time of all threads, less sensitive to other jobs on the "
-        f"machine): tracer {out['tracer_samples_per_cpu_s'] / 1e6:.3f} M, Mitsuba "
-        f"{out['mitsuba_samples_per_cpu_s'] / 1e6:.3f} M samples, ratio {out['cpu_ratio']:.2f}x.",
+        f"Per CPU second (CPU time of all threads and child processes, less sensitive to other "
+        f"jobs on the machine): tracer {out['tracer_samples_per_cpu_s'] / 1e6:.3f} M, Mitsuba "
+        f"{out['mitsuba_samples_per_cpu_s'] / 1e6:.3f} M samples, ratio {out['cpu_ratio']:.2f}x. "
+        f"Cores busy (CPU seconds per wall second): tracer {out['tracer_cores_busy']:.2f}, "
+        f"Mitsuba {out['mitsuba_cores_busy']:.2f}.",
         "",
-        f"Integrator alone, one thread, thread CPU time (8K-path batches of cornell 256x256): "
+        f"Integrator alone, one thread, thread CPU time (8K-path batches sweeping cornell 256x256): "
         f"{out['trace_cpu_ns_per_path']:.0f} ns per path, of which Embree "
         f"{out['embree_cpu_ns_per_path']:.0f} ns ({100 * out['embree_cpu_share']:.0f}%).",
         "",

@@ -1,16 +1,23 @@
-"""Rendering a frame: batches of paths on a 2-thread pool, per-pixel statistics, the Render.
+"""Rendering a frame: batches of paths on 2 parallel pipelines, per-pixel statistics, the Render.
 
-Work is cut into batches of about 64K paths (a block of pixels times a run of sample indices);
+Work is cut into batches of about 8K paths (a block of pixels times a run of sample indices);
 batch i goes to pipeline i % threads, each pipeline keeps its own per-pixel statistics, and the
 pipelines' statistics are merged in a fixed order at the end, so the result does not depend on
-thread timing. embreex releases the GIL, so two pipelines overlap numpy and Embree work.
+timing. Pipeline 0 runs in the calling process and the others in forked child processes that
+write their statistics into shared memory: threads would share one GIL, and numpy's per-call
+overhead on 8K-element arrays holds it so much that two threads ran no faster than one (1.0x,
+cornell 256x256; two processes keep a core each). Where ``os.fork`` is missing they are threads.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import mmap
 import os
+import signal
 import time
+import traceback
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -66,21 +73,30 @@ class _Stats:
     """Per-pixel accumulators of one pipeline: float64 sums of the averaged AOVs and, for the
     three luminances, count / mean / M2 merged batch by batch with Chan, Golub and LeVeque's
     pairwise update (the parallel form of Welford's algorithm; "Algorithms for computing the
-    sample variance", 1983, eq. 2.1)."""
+    sample variance", 1983, eq. 2.1). All of them are rows of one (21, npix) float64 block,
+    in anonymous shared memory when ``shared``, so that a forked pipeline's writes are seen by
+    its parent (counts are whole numbers, exact in float64)."""
 
-    def __init__(self, npix: int):
-        self.n = np.zeros(npix, np.int64)
-        self.sums = np.zeros((14, npix))  # the rows of PATH_CHANNELS
-        self.mean = np.zeros((3, npix))  # luminance of colour, direct, indirect
-        self.m2 = np.zeros((3, npix))
+    def __init__(self, npix: int, shared: bool = False):
+        if shared:
+            buf = np.frombuffer(mmap.mmap(-1, 21 * npix * 8), np.float64).reshape(21, npix)
+        else:
+            buf = np.zeros((21, npix))
+        self.sums = buf[0:14]  # the rows of PATH_CHANNELS
+        self.mean = buf[14:17]  # luminance of colour, direct, indirect
+        self.m2 = buf[17:20]
+        self.n = buf[20]
 
     def add(self, p0: int, count: int, m: int, batch) -> None:
         """Add a PathBatch of m samples of pixels p0 .. p0 + count - 1 (sample-major)."""
         sl = slice(p0, p0 + count)
         self.sums[:, sl] += batch.channels.reshape(14, m, count).sum(axis=1)
-        d = _Y32 @ batch.direct  # float32 per sample; the merge below is float64
-        i = _Y32 @ batch.indirect
-        y = np.stack([d + i, d, i]).reshape(3, m, count)
+        y = np.empty((3, m, count), np.float32)  # float32 per sample; the merge is float64
+        for rgb, row in ((batch.direct, y[1]), (batch.indirect, y[2])):
+            np.multiply(rgb[0].reshape(m, count), _Y32[0], out=row)  # no BLAS in a forked child
+            row += rgb[1].reshape(m, count) * _Y32[1]
+            row += rgb[2].reshape(m, count) * _Y32[2]
+        np.add(y[1], y[2], out=y[0])
         mb = y.mean(axis=1)
         self._merge(sl, m, mb, ((y - mb[:, None]) ** 2).sum(axis=1))
 
@@ -96,6 +112,50 @@ class _Stats:
         """Merge another pipeline's statistics into these."""
         self.sums += other.sums
         self._merge(slice(None), other.n, other.mean, other.m2)
+
+
+def _parallel(work, count: int) -> None:
+    """Run ``work(k)`` for k in 0 .. count - 1 at once: k = 0 here, the others in forked child
+    processes (which share nothing with this one but what ``work`` writes to shared memory) or,
+    without ``os.fork``, threads. A failure in a child is raised here with its traceback."""
+    if count == 1 or not hasattr(os, "fork"):
+        if count == 1:
+            return work(0)
+        with ThreadPoolExecutor(count) as pool:
+            return list(pool.map(work, range(count)))
+    children, ok = [], False
+    try:
+        for k in range(1, count):
+            r, w = os.pipe()
+            with warnings.catch_warnings():  # Python >= 3.12 warns of fork with threads (JAX's)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                pid = os.fork()
+            if pid == 0:  # the child: numpy and Embree only, then exit without cleanup
+                code = 1
+                try:
+                    os.close(r)
+                    work(k)
+                    code = 0
+                except BaseException:  # noqa: BLE001  (reported to the parent, never raised)
+                    os.write(w, traceback.format_exc().encode()[-60000:])
+                finally:
+                    os._exit(code)
+            os.close(w)
+            children.append((pid, r))
+        work(0)
+        ok = True
+    finally:  # on an error here (or Ctrl-C) the children are stopped, else awaited
+        errors = []
+        for pid, r in children:
+            if not ok:
+                os.kill(pid, signal.SIGKILL)
+            with os.fdopen(r, "rb") as f:
+                msg = f.read().decode(errors="replace")  # until the child exits
+            _, status = os.waitpid(pid, 0)
+            if status:
+                errors.append(msg or f"exit status {status}")
+    if errors:
+        raise RuntimeError("a render pipeline failed in its child process:\n" + errors[0])
 
 
 def _batches(npix: int, spp: int) -> list[tuple[int, int, int, int]]:
@@ -178,8 +238,9 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     npix = width * height
     batches = _batches(npix, spp)
     threads = max(1, min(threads, len(batches)))
-    stats = [_Stats(npix) for _ in range(threads)]
-    embree_s = [0.0] * threads
+    stats = [_Stats(npix, shared=k > 0) for k in range(threads)]
+    # per pipeline: seconds inside Embree, batches done (shared with the children)
+    info = np.frombuffer(mmap.mmap(-1, 16 * threads), np.float64).reshape(threads, 2)
     start = time.perf_counter()
     table = uniform_lights(sc.lights) if lights == "uniform" else None
     direct0 = None
@@ -188,6 +249,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
             restir = new_restir(width, height, spp)
         direct0 = first_vertex_direct(sc, frame, spp=spp, seed=stream, width=width, height=height,
                                       strategy=lights, ris_m=ris_m, restir=restir, jitter=jitter)
+    sc.embree()  # the BVH is built and committed before any child is forked
 
     with Progress(len(batches), f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
         def pipeline(k: int) -> None:
@@ -199,14 +261,12 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                             direct0=None if direct0 is None
                             else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
                 stats[k].add(p0, count, m, res)
-                embree_s[k] += res.embree_s
-                bar.update(1)
+                info[k] += (res.embree_s, 1)
+                if k == 0:  # the children's progress is read from ``info``
+                    bar.update(info[:, 1].sum() - bar.done)
 
-        if threads == 1:
-            pipeline(0)
-        else:
-            with ThreadPoolExecutor(threads) as pool:
-                list(pool.map(pipeline, range(threads)))
+        _parallel(pipeline, threads)
+        bar.update(len(batches) - bar.done)
     seconds = time.perf_counter() - start
     total = stats[0]
     for s in stats[1:]:
@@ -226,8 +286,9 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                                    "[j + jitter_y, j + 1 + jitter_y) of the un-jittered image; "
                                    "motion is of the un-jittered cameras",
               **cam.header()}
-    run_stats = {"seconds": seconds, "embree_seconds": sum(embree_s),
-                 "embree_share": sum(embree_s) / max(seconds * threads, 1e-12),
+    embree_s = float(info[:, 0].sum())
+    run_stats = {"seconds": seconds, "embree_seconds": embree_s,
+                 "embree_share": embree_s / max(seconds * threads, 1e-12),
                  "samples_per_s": npix * spp / max(seconds, 1e-12)}
     return Render(img, header, run_stats, tuple(cam.jitter))
 

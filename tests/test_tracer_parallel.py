@@ -1,0 +1,44 @@
+"""The render's parallel pipelines: forked children give the one-pipeline result, and their
+failures surface in the parent."""
+
+import os
+
+import numpy as np
+import pytest
+
+import tracer
+from tracer.render import _parallel
+
+
+def test_two_pipelines_match_one():
+    # 64x64 at 4 spp is two 8K-path batches: one per pipeline (the second in a child process)
+    kw = dict(spp=4, width=64, height=64, seed=5)
+    one, two = (tracer.render("cornell", threads=t, **kw) for t in (1, 2))
+    for field in one.frame._fields:
+        a, b = getattr(one.frame, field), getattr(two.frame, field)
+        assert a.dtype == b.dtype and np.allclose(a, b, rtol=1e-5, atol=1e-7), field
+    assert two.frame.variance.max() > 0
+    assert 0 < two.stats["embree_share"] < 1
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="pipelines are threads without fork")
+def test_a_failing_child_pipeline_raises_in_the_parent():
+    done = []
+
+    def work(k):
+        if k == 1:
+            raise ValueError("boom in pipeline 1")
+        done.append(k)
+
+    with pytest.raises(RuntimeError, match="boom in pipeline 1"):
+        _parallel(work, 2)
+    assert done == [0]  # the parent's own pipeline ran to the end
+
+
+def test_a_failing_parent_pipeline_raises_its_own_error():
+    def work(k):
+        if k == 0:
+            raise KeyError("parent")
+
+    with pytest.raises(KeyError, match="parent"):
+        _parallel(work, 3)
