@@ -15,7 +15,9 @@ Random-number dimensions of path key k (``uniform2``, two numbers each): 0 = pix
 then per vertex b: 1 + 3b = light point, 2 + 3b = BSDF direction, 3 + 3b = (light choice,
 roulette), drawn only where one of them is used (several emitters, or b >= rr_depth).
 
-Path state is component-first (3, n) float32 (see ``sampling``); Embree gets (n, 3) copies.
+Path state is component-first (3, n) float32 (see ``sampling``); Embree reads it through
+transposed (n, 3) views (embreex takes strided arrays, as fast as contiguous rows here, and
+the copies cost 4% of a render).
 Compaction uses ``np.take``, which is an order of magnitude faster than fancy indexing here.
 Diffuse sample directions stay unnormalised (``sampling.cosine_hemisphere``): Embree needs
 only a direction, and the few quantities that need the unit vector (MIS at an emitter hit,
@@ -70,11 +72,6 @@ def _scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
         np.add.at(dst[c], idx, src[c])
 
 
-def _rows(v: np.ndarray) -> np.ndarray:
-    """(3, n) -> contiguous (n, 3) float32, the layout Embree reads."""
-    return np.stack((v[0], v[1], v[2]), axis=1)
-
-
 def _skip_unless(mask: np.ndarray, length: np.float32) -> np.ndarray:
     """Ray lengths (n,) float32: ``length`` where mask, else -1 (Embree skips the ray); a
     product, since ``np.where`` on random masks is ~20x slower than arithmetic here."""
@@ -115,7 +112,6 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     keys = path_keys(seed, pixels, samples)
     d = primary_directions(camera, keys, pixels, width, height)
     o = np.asarray(camera.origin, np.float32)[:, None]  # (3, 1): every camera ray starts there
-    o_rows, d_rows = np.broadcast_to(o.T, (n_paths, 3)).copy(), _rows(d)
     slot = np.arange(n_paths)  # path index of each live ray
     beta = np.ones((3, n_paths), np.float32)
     prev_pdf = None  # solid-angle pdf of the BSDF sample that made each live ray
@@ -128,7 +124,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     b = 0
     while True:
         t0 = time.perf_counter()
-        hit = emb.run(o_rows, d_rows, dists=tmax, output=1)
+        hit = emb.run(np.broadcast_to(o, (3, len(slot))).T, d.T, dists=tmax, output=1)
         embree_s += time.perf_counter() - t0
         prim, t = hit["primID"], hit["tfar"]
         tri = np.maximum(prim, 0)  # misses (-1) read triangle 0's rows, which are masked out
@@ -197,8 +193,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             _scatter_add(direct, slot, direct0.take(slot, axis=0).T)
         shadow = ls.point - origin  # unnormalised: length 1 reaches the light point
         t0 = time.perf_counter()
-        o_rows = _rows(origin)  # also the next vertex's ray origins
-        occluded = emb.run(o_rows, _rows(shadow), query="OCCLUDED",
+        occluded = emb.run(origin.T, shadow.T, query="OCCLUDED",
                            dists=_skip_unless(needed, _SHADOW_T))
         embree_s += time.perf_counter() - t0
         seen = np.flatnonzero(needed & (occluded < 0))
@@ -215,7 +210,6 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             alive &= u_rr < q
             beta *= 1.0 / np.maximum(q, _TINY)  # dead paths' beta is never read again
         o, d = origin, wo
-        d_rows = _rows(d)
         tmax = _skip_unless(alive, _BIG)
         b += 1
     return PathBatch(direct, indirect, albedo, normal, depth, rough, embree_s, out)
