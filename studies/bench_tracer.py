@@ -30,6 +30,7 @@ import numpy as np
 
 import tracer
 from tracer.mitsuba_ref import mitsuba_cornell
+from tracer.render import BATCH_PATHS
 
 
 def relmse(x: np.ndarray, ref: np.ndarray) -> float:
@@ -84,20 +85,19 @@ class _TimedEmbree:
         return out
 
 
-def cpu_per_path(max_depth: int, batches: int = 64) -> dict:
-    """Thread CPU ns per path of the integrator alone (one thread, 8K-path batches that sweep
-    a 256x256 cornell image row by row, so every region of it counts) and of its Embree
+def cpu_per_path(max_depth: int, paths: int = 1 << 19) -> dict:
+    """Thread CPU ns per path of the integrator alone (one thread, render-sized batches that
+    sweep a 256x256 cornell image row by row, so every region of it counts) and of its Embree
     calls: CPU time is what other jobs on a shared machine disturb least. Median of 5 runs of
-    ``batches`` batches."""
+    ``paths`` paths."""
     from tracer.integrator import trace
-    from tracer.render import BATCH_PATHS
     from tracer.scenes import cornell
 
     sc = cornell()  # a fresh scene: its Embree object is wrapped, the cached one is not
     timed = _TimedEmbree(sc.embree())
     object.__setattr__(sc, "_embree", timed)
     npix = 256 * 256
-    path = np.arange(BATCH_PATHS)
+    path, batches = np.arange(BATCH_PATHS), max(1, paths // BATCH_PATHS)
     kw = dict(seed=0, width=256, height=256, max_depth=max_depth, rr_depth=5)
     trace(sc, sc.camera(0), path, path, **kw)  # warm-up
     total, inside = [], []
@@ -138,7 +138,7 @@ def main(argv=None) -> dict:
     out = {"size": size, "spp": spp, "max_depth": args.max_depth, "threads": args.threads,
            "repeats": repeats}
     out |= measure(size, spp, args.max_depth, repeats, args.threads)
-    out |= cpu_per_path(args.max_depth, 16 if args.quick else 64)
+    out |= cpu_per_path(args.max_depth, 1 << (17 if args.quick else 19))
     out |= {"agreement_size": conv_size, "agreement_spp": conv_spp}
     out |= agreement(conv_size, conv_spp, args.max_depth, args.threads)
     out["wall_seconds"] = time.perf_counter() - t0
@@ -170,7 +170,8 @@ def main(argv=None) -> dict:
         f"Cores busy (CPU seconds per wall second): tracer {out['tracer_cores_busy']:.2f}, "
         f"Mitsuba {out['mitsuba_cores_busy']:.2f}.",
         "",
-        f"Integrator alone, one thread, thread CPU time (8K-path batches sweeping cornell 256x256): "
+        f"Integrator alone, one thread, thread CPU time ({BATCH_PATHS // 1024}K-path batches sweeping "
+        f"cornell 256x256): "
         f"{out['trace_cpu_ns_per_path']:.0f} ns per path, of which Embree "
         f"{out['embree_cpu_ns_per_path']:.0f} ns ({100 * out['embree_cpu_share']:.0f}%).",
         "",

@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 
 import tracer
-from tracer.render import _parallel
+from tracer.render import _batches, _parallel
 
 
 def test_two_pipelines_match_one():
-    # 64x64 at 4 spp is two 8K-path batches: one per pipeline (the second in a child process)
-    kw = dict(spp=4, width=64, height=64, seed=5)
+    # two batches: one per pipeline (the second in a child process)
+    assert len(_batches(128 * 128, 4)) == 2
+    kw = dict(spp=4, width=128, height=128, seed=5)
     one, two = (tracer.render("cornell", threads=t, **kw) for t in (1, 2))
     for field in one.frame._fields:
         a, b = getattr(one.frame, field), getattr(two.frame, field)

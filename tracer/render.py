@@ -1,12 +1,12 @@
 """Rendering a frame: batches of paths on 2 parallel pipelines, per-pixel statistics, the Render.
 
-Work is cut into batches of about 8K paths (a block of pixels times a run of sample indices);
+Work is cut into batches of about 32K paths (a block of pixels times a run of sample indices);
 batch i goes to pipeline i % threads, each pipeline keeps its own per-pixel statistics, and the
 pipelines' statistics are merged in a fixed order at the end, so the result does not depend on
 timing. Pipeline 0 runs in the calling process and the others in forked child processes that
 write their statistics into shared memory: threads would share one GIL, and numpy's per-call
-overhead on 8K-element arrays holds it so much that two threads ran no faster than one (1.0x,
-cornell 256x256; two processes keep a core each). Where ``os.fork`` is missing they are threads.
+overhead holds it so much that two threads ran no faster than one (cornell 256x256, 8K- to
+256K-path batches; two processes keep a core each). Where ``os.fork`` is missing they are threads.
 """
 
 from __future__ import annotations
@@ -34,7 +34,9 @@ from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .scene import Scene
 from .scenes import get_scene, scene_names
 
-BATCH_PATHS = 1 << 13  # 8K paths: arrays stay in cache and below malloc's mmap threshold
+# 32K paths: fewer numpy calls per path than 8K, arrays still in a core's L2 cache (one
+# pipeline's CPU per sample: cornell 0.95x, whiteroom 0.88x of 8K; 64K: 0.96x, 1.03x)
+BATCH_PATHS = 1 << 15
 SAMPLES_PER_BATCH = 8  # a batch holds up to 8 samples of each of its pixels: 8x fewer merges
 MAX_SPP = 1 << 20
 _Y32 = REC709_Y.astype(np.float32)
