@@ -300,15 +300,23 @@ def test_clear_errors(data):
 
 
 def test_both_tap_loops_and_unrolled_levels_match_reference(data):
-    """The tap loop's two forms (rows in a scan, and static slices, the default on small
-    stencils) and the a-trous levels unrolled (scan=False) compute the same sums."""
+    """The tap loop's two forms (rows in a scan, and static slices, the default for small
+    stencils on large images), forward and reverse, and the a-trous levels unrolled
+    (scan=False) compute the same sums and gradients."""
     x, g = data
     p = {k: SCALAR_PARAMS[k] for k in ("sigma_s", "sigma_color", "sigma_n", "sigma_depth")}
     fs = ("spatial", "color", "normal", "depth")
     want = ref.cross_filter(x, g, p, ref.dense(1), fs)
+    grads = []
     for scan in (True, False):
         got = F.joint_bilateral(x, g, p, radius=1, factors=fs, scan=scan)
         np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL, err_msg=f"scan={scan}")
+        loss = lambda p, x: jnp.sum(F.joint_bilateral(x, g, p, radius=1, factors=fs,
+                                                      scan=scan) ** 2)
+        grads.append(jax.jit(jax.grad(loss, argnums=(0, 1)))(p, x))
+    np.testing.assert_allclose(grads[0][1], grads[1][1], rtol=1e-4, atol=1e-6)
+    for k in p:
+        np.testing.assert_allclose(grads[0][0][k], grads[1][0][k], rtol=1e-4, err_msg=k)
     ap = {"sigma_color": np.array([0.6, 0.3]), "sigma_n": 8.0, "sigma_depth": 0.08}
     got = F.atrous(x, g, ap, levels=2, factors=("color", "normal", "depth"), scan=False)
     want = ref.atrous(x, g, ap, ("color", "normal", "depth"), 2)

@@ -69,10 +69,10 @@ class Plan(NamedTuple):
         autodiff through the loop (supports forward mode, stores every tap's residuals).
       scan: visit rows of taps with ``lax.scan`` (compile time of one row); False unrolls
         every tap with static slices (compile time grows with the number of taps); None (the
-        default) unrolls stencils of at most ``UNROLL_MAX_TAPS`` taps and scans larger ones.
+        default) unrolls small stencils on large images (``scans``).
         Under plain ``jax.jit`` (XLA:CPU's default fusion emitters) the scanned loop runs
-        5-11x slower; use ``jaxdenoise.xla.jit``. The custom reverse pass always scans:
-        unrolled, it compiled 3.7x longer at radius 2 for a 1.3x faster gradient.
+        5-11x slower; use ``jaxdenoise.xla.jit``. The custom reverse pass unrolls only
+        up to ``UNROLL_MAX_TAPS['reverse']`` taps (its unrolled code compiles slowly).
       band_rows: rows per band; None picks them from the padding (``bands.band_layout``).
     """
 
@@ -87,18 +87,26 @@ class Plan(NamedTuple):
 _CENTRE = Tap(0, 0)
 
 # Unrolled static slices beat the row scan on small stencils and cost compile time on large
-# ones (joint bilateral with colour, normal and depth, 512x512, 64-row bands, forward, one
-# process, interleaved): radius 2 (25 taps) 22.3 against 36.5 ms, compile 1.0 against 0.5 s;
+# ones (joint bilateral with colour, normal and depth, 512x512, 64-row bands, one process,
+# interleaved). Forward: radius 2 (25 taps) 22.3 against 36.5 ms, compile 1.0 against 0.5 s;
 # radius 3 (49 taps) 59 against 83 ms, 1.5 against 0.7 s; radius 5 (121 taps) 81 against
-# 84 ms, 4.6 against 0.8 s.
-UNROLL_MAX_TAPS = 49
+# 84 ms, 4.6 against 0.8 s. Reverse (gradient w.r.t. parameters and image, forward included):
+# radius 2 114 against 122 ms (best of 7), compile 4.4 against 2.4 s; the 5-level a-trous
+# 589 against 765 ms, compile 7.8 against 5.1 s. Compile time does not depend on the image
+# size and run time does, so small images (below UNROLL_MIN_PIXELS) always scan.
+UNROLL_MAX_TAPS = {"forward": 49, "reverse": 25}
+UNROLL_MIN_PIXELS = 128 * 128
 
 
-def scans(plan) -> bool:
-    """Whether the forward pass visits rows of taps in a scan (``Plan.scan``)."""
+def scans(plan, pixels, reverse=False) -> bool:
+    """Whether a pass over an image of ``pixels`` pixels visits rows of taps in a scan
+    (``Plan.scan``: None picks; False unrolls, the custom reverse pass only up to
+    ``UNROLL_MAX_TAPS['reverse']`` taps)."""
+    taps = len(set(plan.taps) | {_CENTRE})
     if plan.scan is None:
-        return len(set(plan.taps) | {_CENTRE}) > UNROLL_MAX_TAPS
-    return plan.scan
+        return pixels < UNROLL_MIN_PIXELS or taps > UNROLL_MAX_TAPS[
+            "reverse" if reverse else "forward"]
+    return plan.scan or (reverse and taps > UNROLL_MAX_TAPS["reverse"])
 
 
 def _window(a, tap: Tap, pad, hw):
@@ -141,13 +149,14 @@ def _tap_logw(plan, tap, centre, coefs, pf, fp, fq):
     return logw if centre is False else jnp.where(centre, 0.0, logw)
 
 
-def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
+def _tap_loop(plan, hw, padded, fn, carry, scat, scan, step=None):
     """Visit every tap and the centre: ``carry, contrib = fn(carry, tap, windows, centre)``.
 
     ``windows`` maps each name of ``padded`` to its window at the tap; ``contrib`` maps names
     of ``scat`` (padded accumulators) to (.., H, W) values added at the tap's window (the
     transpose of taking the window). ``step`` (a traced int, or None for 1) dilates every
-    offset, so that all a-trous levels share one compiled loop. Returns (carry, scat)."""
+    offset, so that all a-trous levels share one compiled loop; ``scan``: rows of taps in a
+    ``lax.scan``, or every tap unrolled (``scans``). Returns (carry, scat)."""
     (py, px), (h, w) = plan.pad, hw
     scale = (lambda d: d) if step is None else (lambda d: d * step)
 
@@ -165,7 +174,7 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, step=None):
             scat[n] = slice_add(scat[n], oy, r, r.ndim - 2)
         return carry, scat
 
-    unrolled, dys, dxs, logw = _split_rows(plan.taps) if scans(plan) else (
+    unrolled, dys, dxs, logw = _split_rows(plan.taps) if scan else (
         tuple(sorted(set(plan.taps) | {_CENTRE})), (), (), None)
     for dy in sorted({t.dy for t in unrolled}):
         row = [(t.dx, t.logw, t.dy == 0 and t.dx == 0) for t in unrolled if t.dy == dy]
@@ -221,7 +230,7 @@ def _forward(plan, x, v, coefs, pf, qf, step):
 
         init = (jnp.zeros(hw + (c + 1,), x.dtype),
                 None if v is None else jnp.zeros(hw + (v.shape[0],), v.dtype))
-        (acc, vacc), _ = _tap_loop(plan, hw, hb, tap_fn, init, {}, step)
+        (acc, vacc), _ = _tap_loop(plan, hw, hb, tap_fn, init, {}, scans(plan, h * w), step)
         outs = {"_hwc_acc": acc}
         if v is not None:
             outs["_hwc_vacc"] = vacc
@@ -294,8 +303,8 @@ def _bwd(plan, res, cts):
         if v is not None:
             scat["_v"] = jnp.zeros_like(hb["_v"])
         zeros = jax.tree.map(jnp.zeros_like, (cb, pfb, fp))
-        (g_c, g_pf, g_fp), scat = _tap_loop(plan._replace(scan=True), hw, hb, tap_fn,
-                                            zeros, scat, step)
+        (g_c, g_pf, g_fp), scat = _tap_loop(plan, hw, hb, tap_fn, zeros, scat,
+                                            scans(plan, h * w, reverse=True), step)
         outs = {**{"g" + n: a for n, a in _flat("c", g_c)[0].items()},
                 **{"gp_" + n: a for n, a in g_pf.items()},
                 **{"gf_" + n: a for n, a in g_fp.items()}}

@@ -148,7 +148,7 @@ def cross_filter(image, guides=None, params=None, *, taps, factors=None, varianc
         (needed for forward-mode ``jax.jvp``).
       scan: True scans over rows of taps: compiles in seconds at any radius. False unrolls
         the forward pass over static slices: faster on small stencils, slower to compile on
-        large ones. None (default) unrolls up to ``core.UNROLL_MAX_TAPS`` taps (``core.Plan``).
+        large ones. None (default) picks by the number of taps (``core.UNROLL_MAX_TAPS``).
 
     Returns:
       (H, W, C) filtered image, or (image, variance) when ``variance`` is given.
