@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .camera import Camera
-from .lights import light_pdf, sample_light
+from .lights import hit_emitters, light_pdf, sample_light
 from .materials import eval_bsdf, sample_bsdf
 from .rng import path_keys, uniform2
 from .sampling import dot, power_heuristic
@@ -43,6 +43,7 @@ MISS_DEPTH = 1.0e4         # depth AOV of camera rays that hit nothing (and of h
 _SHADOW_T = np.float32(1 - 1e-3)  # shadow rays stop just short of the light point
 _BIG = np.float32(1e30)           # the length of an unbounded ray (finite: it is a product)
 _TINY = np.float32(1e-30)
+FEW_EMITTERS = 4  # up to this many, the last vertex tests the emitters in numpy (see trace)
 
 
 # the per-path outputs of ``trace``: name, rows; stacked in this order in PathBatch.channels
@@ -123,10 +124,22 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     tmax = None  # per-ray max distance: -1 marks paths that ended at the last vertex
     b = 0
     while True:
-        t0 = time.perf_counter()
-        hit = emb.run(np.broadcast_to(o, (3, len(slot))).T, d.T, dists=tmax, output=1)
-        embree_s += time.perf_counter() - t0
-        prim, t = hit["primID"], hit["tfar"]
+        if b > 0 and b + 1 == max_depth and len(lights.rows) <= FEW_EMITTERS:
+            # the last vertex counts only emission: the nearest emitter along each ray and one
+            # occlusion query up to it (as for shadow rays) replace the closest-hit query
+            prim, t = hit_emitters(lights, o, d)
+            prim[tmax < 0] = -1  # paths ended by the last vertex's roulette
+            dists = t * _SHADOW_T
+            dists[prim < 0] = -1
+            t0 = time.perf_counter()
+            blocked = emb.run(o.T, d.T, query="OCCLUDED", dists=dists)
+            embree_s += time.perf_counter() - t0
+            prim[blocked >= 0] = -1
+        else:
+            t0 = time.perf_counter()
+            hit = emb.run(np.broadcast_to(o, (3, len(slot))).T, d.T, dists=tmax, output=1)
+            embree_s += time.perf_counter() - t0
+            prim, t = hit["primID"], hit["tfar"]
         tri = np.maximum(prim, 0)  # misses (-1) read triangle 0's rows, which are masked out
         n = normals.take(tri, axis=1, mode="clip")  # tri is in range: skip the check
         cos_i = -dot(d, n)  # for b > 0, d is unnormalised (a diffuse sample): |d| cos_i

@@ -167,6 +167,34 @@ def sample_light(lights: Lights, p: np.ndarray, u_sel: np.ndarray, u1: np.ndarra
     return LightSample(q, d, dist2 * inv, radiance, pdf)
 
 
+def hit_emitters(lights: Lights, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest intersection of rays o + t d (3, n each, d of any length, t > 0) with the
+    emitters alone, either side: (tri (n,) intp, t (n,) float32), tri the scene triangle hit
+    (for a parallelogram its first triangle: both share normal, radiance and pdf) or -1 with
+    t = inf. Ray-plane distance, then the hit's coordinates (s1, s2) in the emitter's edge
+    basis from the dual vectors of its edges; inside: both in [0, 1] (and s1 + s2 <= 1 for a
+    triangle). One loop iteration per emitter: for scenes with a few of them."""
+    n = o.shape[1]
+    best_t, best = np.full(n, np.inf, np.float32), np.full(n, -1, np.intp)
+    first = np.searchsorted(lights.owner, np.arange(len(lights.rows)))  # owner is sorted
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for k, row in enumerate(np.asarray(lights.rows, np.float64)):
+            a, e1, e2, nrm = row[0:3], row[3:6], row[6:9], row[9:12]
+            f1, f2 = np.cross(e2, nrm), np.cross(nrm, e1)
+            f1, f2 = (f1 / (e1 @ f1)).astype(np.float32), (f2 / (e2 @ f2)).astype(np.float32)
+            n32, a32 = nrm.astype(np.float32), a.astype(np.float32)[:, None]
+            t = np.einsum("i,in->n", n32, a32 - o)
+            t /= np.einsum("i,in->n", n32, d)
+            q = o - a32
+            q += t * d
+            s1, s2 = np.einsum("i,in->n", f1, q), np.einsum("i,in->n", f2, q)
+            inside = (t > 0) & (t < best_t) & (s1 >= 0) & (s2 >= 0)
+            inside &= (s1 + s2 <= 1) if lights.fold[k] else (s1 <= 1) & (s2 <= 1)
+            best_t[inside] = t[inside]
+            best[inside] = lights.tri[first[k]]
+    return best, best_t
+
+
 def light_pdf(lights: Lights, tri: np.ndarray, dist: np.ndarray, cos_l: np.ndarray) -> np.ndarray:
     """Solid-angle pdf with which ``sample_light`` would have produced a hit on emitter triangle
     ``tri`` (n,) at distance dist (n,) and cosine cos_l (n,) > 0 at the light."""
