@@ -37,7 +37,7 @@ from .scenes import get_scene, scene_names
 # 32K paths: fewer numpy calls per path than 8K, arrays still in a core's L2 cache (one
 # pipeline's CPU per sample: cornell 0.95x, whiteroom 0.88x of 8K; 64K: 0.96x, 1.03x)
 BATCH_PATHS = 1 << 15
-SAMPLES_PER_BATCH = 8  # a batch holds up to 8 samples of each of its pixels: 8x fewer merges
+SAMPLES_PER_BATCH = 16  # a batch holds up to 16 samples of each of its pixels: fewer merges
 MAX_SPP = 1 << 20
 _Y32 = REC709_Y.astype(np.float32)
 MAX_PIXELS = 1 << 24

@@ -27,8 +27,13 @@ _HI, _LO = (1, 0) if sys.byteorder == "little" else (0, 1)  # word order in a ui
 
 def mix64(z: np.ndarray) -> np.ndarray:
     """splitmix64's finaliser: a bijective avalanche of uint64 values (array in, new array out)."""
-    z = z ^ (z >> _S30)
-    t = np.empty_like(z)
+    return _mix64_inplace(z.copy())
+
+
+def _mix64_inplace(z: np.ndarray) -> np.ndarray:
+    """``mix64`` overwriting its argument (one temporary instead of three)."""
+    t = z >> _S30
+    z ^= t
     z *= _M1
     np.right_shift(z, _S27, out=t)
     z ^= t
@@ -41,8 +46,8 @@ def mix64(z: np.ndarray) -> np.ndarray:
 def path_keys(seed: int, pixel: np.ndarray, sample: np.ndarray) -> np.ndarray:
     """uint64 key of each (seed, pixel, sample) path; pixel and sample are integer arrays."""
     base = mix64(np.array([seed], np.uint64) * _GOLDEN + _GOLDEN)
-    k = mix64(base ^ pixel.astype(np.uint64))
-    return mix64(k ^ (sample.astype(np.uint64) * _M1 + _GOLDEN))
+    k = _mix64_inplace(base ^ pixel.astype(np.uint64))
+    return _mix64_inplace(k ^ (sample.astype(np.uint64) * _M1 + _GOLDEN))
 
 
 def frame_seed(seed: int, frame: int) -> int:
@@ -57,6 +62,6 @@ def frame_seed(seed: int, frame: int) -> int:
 
 def uniform2(keys: np.ndarray, dim: int) -> tuple[np.ndarray, np.ndarray]:
     """Two float32 uniforms in [0, 1) for counter ``dim`` of each key: ((n,), (n,))."""
-    words = mix64(keys + np.uint64((dim + 1) * 0x9E3779B97F4A7C15 % (1 << 64))).view(np.uint32)
+    words = _mix64_inplace(keys + np.uint64((dim + 1) * 0x9E3779B97F4A7C15 % (1 << 64))).view(np.uint32)
     hi, lo = words[_HI::2] >> _S8, words[_LO::2] >> _S8  # < 2^24: exact as int32 and float32
     return hi.view(np.int32).astype(np.float32) * _INV24, lo.view(np.int32).astype(np.float32) * _INV24
