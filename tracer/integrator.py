@@ -44,6 +44,7 @@ _SHADOW_T = np.float32(1 - 1e-3)  # shadow rays stop just short of the light poi
 _BIG = np.float32(1e30)           # the length of an unbounded ray (finite: it is a product)
 _TINY = np.float32(1e-30)
 FEW_EMITTERS = 4  # up to this many, the last vertex tests the emitters in numpy (see trace)
+COMPACT_BELOW = 0.9  # compact the live rays once this share or fewer of them go on
 
 
 # the per-path outputs of ``trace``: name, rows; stacked in this order in PathBatch.channels
@@ -174,14 +175,23 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         if 0 <= max_depth <= b + 1:
             break
 
-        # the one compaction per vertex: misses, back faces (one-sided surfaces end a path,
-        # as Mitsuba's diffuse does) and paths ended by the last vertex's roulette leave
-        k = np.flatnonzero(front)
-        if len(k) == 0:
+        # misses, back faces (one-sided surfaces end a path, as Mitsuba's diffuse does) and
+        # paths ended by the last vertex's roulette leave: compacted away once they are
+        # COMPACT_BELOW of the rays, else kept with zero throughput at their ray's origin
+        # (finite: t of a miss is the finite tmax), where they add nothing and trace no ray
+        live, kept = np.count_nonzero(front), None  # kept: the live mask of uncompacted rays
+        if live == 0:
             break
-        tri, slot, keys, t = tri.take(k), slot.take(k), keys.take(k), t.take(k)
-        d, n, beta = d.take(k, axis=1), n.take(k, axis=1), beta.take(k, axis=1)
-        p = (o if b == 0 else o.take(k, axis=1)) + t * d
+        if live < COMPACT_BELOW * len(front):
+            k = np.flatnonzero(front)
+            tri, slot, keys, t = tri.take(k), slot.take(k), keys.take(k), t.take(k)
+            d, n, beta = d.take(k, axis=1), n.take(k, axis=1), beta.take(k, axis=1)
+            o = o if b == 0 else o.take(k, axis=1)
+        elif live < len(front):
+            beta *= front
+            t *= front
+            kept = front
+        p = o + t * d
         g = surface.take(tri, axis=1, mode="clip")
         alb, alpha, glossy = g[0:3], g[3], g[4] > 0
         scene.apply_texture(alb, tri, p)
@@ -203,7 +213,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         needed = np.maximum(np.maximum(contrib[0], contrib[1]), contrib[2]) > 0
         if b == 0 and direct0 is not None:
             needed[:] = False
-            _scatter_add(direct, slot, direct0.take(slot, axis=0).T)
+            first = direct0.take(slot, axis=0).T
+            _scatter_add(direct, slot, first if kept is None else first * kept)
         shadow = ls.point - origin  # unnormalised: length 1 reaches the light point
         t0 = time.perf_counter()
         occluded = emb.run(origin.T, shadow.T, query="OCCLUDED",
