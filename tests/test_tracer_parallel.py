@@ -43,3 +43,24 @@ def test_a_failing_parent_pipeline_raises_its_own_error():
 
     with pytest.raises(KeyError, match="parent"):
         _parallel(work, 3)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="pipelines are threads without fork")
+def test_forking_after_jax_started_its_threads_warns_nothing_and_works():
+    import warnings
+
+    import jax.numpy as jnp
+
+    jnp.ones(3).block_until_ready()  # JAX's runtime (and its fork warning hook) is up
+    seen = np.zeros(2)
+
+    def work(k):
+        if k == 1:
+            raise ValueError(f"child ran: {k}")
+        seen[k] = 1
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(RuntimeError, match="child ran: 1"):
+            _parallel(work, 2)
+    assert seen[0] == 1

@@ -129,8 +129,11 @@ def _parallel(work, count: int) -> None:
     try:
         for k in range(1, count):
             r, w = os.pipe()
-            with warnings.catch_warnings():  # Python >= 3.12 warns of fork with threads (JAX's)
+            with warnings.catch_warnings():
+                # Python >= 3.12 and JAX warn of fork in a process with threads: the child
+                # needs none of them (numpy and Embree only, then os._exit)
                 warnings.simplefilter("ignore", DeprecationWarning)
+                warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
                 pid = os.fork()
             if pid == 0:  # the child: numpy and Embree only, then exit without cleanup
                 code = 1
