@@ -64,3 +64,13 @@ def test_forking_after_jax_started_its_threads_warns_nothing_and_works():
         with pytest.raises(RuntimeError, match="child ran: 1"):
             _parallel(work, 2)
     assert seen[0] == 1
+
+
+def test_a_pipeline_whose_fork_fails_runs_in_the_parent(monkeypatch):
+    def no_fork():
+        raise OSError(12, "Cannot allocate memory")
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    done = []
+    _parallel(done.append, 3)
+    assert done == [0, 1, 2]

@@ -119,22 +119,29 @@ class _Stats:
 def _parallel(work, count: int) -> None:
     """Run ``work(k)`` for k in 0 .. count - 1 at once: k = 0 here, the others in forked child
     processes (which share nothing with this one but what ``work`` writes to shared memory) or,
-    without ``os.fork``, threads. A failure in a child is raised here with its traceback."""
+    without ``os.fork``, threads; a k whose fork fails (no memory for one) runs here after 0.
+    A failure in a child is raised here with its traceback."""
     if count == 1 or not hasattr(os, "fork"):
         if count == 1:
             return work(0)
         with ThreadPoolExecutor(count) as pool:
             return list(pool.map(work, range(count)))
-    children, ok = [], False
+    children, here, ok = [], [0], False
     try:
         for k in range(1, count):
             r, w = os.pipe()
-            with warnings.catch_warnings():
-                # Python >= 3.12 and JAX warn of fork in a process with threads: the child
-                # needs none of them (numpy and Embree only, then os._exit)
-                warnings.simplefilter("ignore", DeprecationWarning)
-                warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-                pid = os.fork()
+            try:
+                with warnings.catch_warnings():
+                    # Python >= 3.12 and JAX warn of fork in a process with threads: the child
+                    # needs none of them (numpy and Embree only, then os._exit)
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+                    pid = os.fork()
+            except OSError:
+                os.close(r)
+                os.close(w)
+                here.append(k)
+                continue
             if pid == 0:  # the child: numpy and Embree only, then exit without cleanup
                 code = 1
                 try:
@@ -147,7 +154,8 @@ def _parallel(work, count: int) -> None:
                     os._exit(code)
             os.close(w)
             children.append((pid, r))
-        work(0)
+        for k in here:
+            work(k)
         ok = True
     finally:  # on an error here (or Ctrl-C) the children are stopped, else awaited
         errors = []
