@@ -24,6 +24,7 @@ import os
 import platform
 import resource
 import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -113,6 +114,76 @@ def cpu_per_path(max_depth: int, paths: int = 1 << 19) -> dict:
             "embree_cpu_share": float(np.median(np.divide(inside, total)))}
 
 
+class _StageClock:
+    """Exclusive thread CPU time of wrapped functions (a callee's time is not its caller's)."""
+
+    def __init__(self):
+        self.ns, self.stack = {}, []
+
+    def wrap(self, label, f):
+        def timed(*args, **kwargs):
+            self.stack.append(0)
+            t0 = time.thread_time_ns()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                spent = time.thread_time_ns() - t0
+                inner = self.stack.pop()
+                self.ns[label] = self.ns.get(label, 0) + spent - inner
+                if self.stack:
+                    self.stack[-1] += spent
+        return timed
+
+
+_STAGES = {"tracer.integrator": ("trace", "path_keys", "primary_directions", "uniform2",
+                                 "sample_light", "hit_emitters", "eval_bsdf", "sample_bsdf",
+                                 "light_pdf", "power_heuristic", "_scatter_add", "_rows",
+                                 "_skip_unless"),
+           "tracer.render": ("_frame", "_centre_pass")}
+
+
+def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tuple[str, float]]:
+    """Where a one-pipeline cornell render spends its CPU: (stage, thread CPU ns per sample)
+    rows of the median (by total) of 3 renders after a warm-up. Each stage is a function of the tracer,
+    timed exclusive of the stages it calls (``trace``: its own numpy lines); "embree" is
+    every ``scene.run`` call; "render loop" is what no stage covers (batching, progress)."""
+    import importlib
+
+    from tracer.render import _Stats
+    from tracer.scenes import cornell
+
+    clock, saved = _StageClock(), []
+    for name, funcs in _STAGES.items():
+        mod = importlib.import_module(name)
+        for f in funcs:
+            if hasattr(mod, f):  # other versions of the tracer have other stages
+                saved.append((mod, f, getattr(mod, f)))
+                setattr(mod, f, clock.wrap(f, getattr(mod, f)))
+    render_mod = importlib.import_module("tracer.render")
+    saved += [(render_mod, "trace", render_mod.trace), (_Stats, "add", _Stats.add)]
+    render_mod.trace = importlib.import_module("tracer.integrator").trace  # the wrapped one
+    _Stats.add = clock.wrap("statistics (Welford merge, AOV sums)", _Stats.add)
+    sc = cornell()
+    emb = sc.embree()
+    object.__setattr__(sc, "_embree", types.SimpleNamespace(run=clock.wrap("embree", emb.run)))
+    kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5, threads=1)
+    try:
+        tracer.render(sc, seed=99, **kw)
+        runs = []
+        for seed in range(3):
+            clock.ns = {}
+            t0 = time.thread_time_ns()
+            tracer.render(sc, seed=seed, **kw)
+            total = time.thread_time_ns() - t0
+            runs.append(dict(clock.ns, **{"render loop": total - sum(clock.ns.values()),
+                                          "whole render": total}))
+    finally:
+        for owner, f, orig in saved:
+            setattr(owner, f, orig)
+    mid = sorted(runs, key=lambda r: r["whole render"])[1]  # its rows add up to its whole
+    return sorted(((k, v / (size * size * spp)) for k, v in mid.items()), key=lambda kv: -kv[1])
+
+
 def agreement(size: int, spp: int, max_depth: int, threads: int) -> dict:
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5)
     ours = tracer.render("cornell", threads=threads, seed=1, **kw).frame.color
@@ -139,6 +210,8 @@ def main(argv=None) -> dict:
            "repeats": repeats}
     out |= measure(size, spp, args.max_depth, repeats, args.threads)
     out |= cpu_per_path(args.max_depth, 1 << (17 if args.quick else 19))
+    profile = stage_profile(size, spp, args.max_depth)
+    out |= {f"profile_ns_{k.split(' (')[0].replace(' ', '_')}": v for k, v in profile}
     out |= {"agreement_size": conv_size, "agreement_spp": conv_spp}
     out |= agreement(conv_size, conv_spp, args.max_depth, args.threads)
     out["wall_seconds"] = time.perf_counter() - t0
@@ -174,6 +247,13 @@ def main(argv=None) -> dict:
         f"cornell 256x256): "
         f"{out['trace_cpu_ns_per_path']:.0f} ns per path, of which Embree "
         f"{out['embree_cpu_ns_per_path']:.0f} ns ({100 * out['embree_cpu_share']:.0f}%).",
+        "",
+        f"Where one pipeline's CPU goes (``stage_profile``: a 1-pipeline render of the same "
+        f"image, thread CPU ns per sample, each function exclusive of those it calls):",
+        "",
+        "| stage | ns per sample | share |",
+        "|---|---|---|",
+        *(f"| {k} | {v:.0f} | {100 * v / profile[0][1]:.0f}% |" for k, v in profile),
         "",
         f"Agreement at {conv_size}x{conv_size}, {conv_spp} spp: relMSE(tracer, Mitsuba) = "
         f"{out['relmse_vs_mitsuba']:.2e}; relMSE(Mitsuba seed 3, Mitsuba seed 2) = "
