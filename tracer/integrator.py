@@ -2,7 +2,10 @@
 
 One call traces a batch of camera paths, bounce by bounce: all live rays of a bounce go to
 Embree in one ``run`` call, all shadow rays in one occlusion query, and terminated paths are
-compacted away once per bounce. The estimator is Mitsuba 3's ``path`` integrator (and
+compacted away (once a tenth of the rays or more have ended; until then they ride along with
+zero throughput and skipped rays). At the last vertex of a fixed max depth only emission
+counts, so in scenes with few emitters the nearest emitter along each ray is found in numpy
+and one occlusion query replaces the closest-hit query. The estimator is Mitsuba 3's ``path`` integrator (and
 pbrt-v4's ``PathIntegrator``): at every vertex, emission weighted by the power heuristic
 against the light-sampling pdf, one light sample weighted against the BSDF pdf, one BSDF sample
 to continue, Russian roulette from vertex ``rr_depth`` on (Veach 1997, ch. 9; Pharr, Jakob and
