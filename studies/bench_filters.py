@@ -53,7 +53,9 @@ from jaxdenoise.xla import COMPILER_OPTIONS, jit  # noqa: E402
 RESULTS = Path(__file__).parent / "results"
 JBF_PARAMS = {"sigma_s": 3.0, "sigma_color": 0.3, "sigma_n": 32.0, "sigma_depth": 0.05}
 JBF_FACTORS = ("spatial", "color", "normal", "depth")
-SCAN = True  # the library default (rows of taps in lax.scan); ``--unrolled`` measures the other
+# The tap loop: None is the library default (unrolled up to core.UNROLL_MAX_TAPS taps, rows
+# in a lax.scan beyond); ``--tap-loop scan`` / ``unrolled`` force one on the joint bilateral.
+SCAN = None
 JIT = jit  # jaxdenoise.xla.jit; ``--default-emitters`` measures plain jax.jit
 
 
@@ -94,23 +96,30 @@ def peak_mib(fn, *args):
     return (_rss_kib("VmHWM") - base) / 1024.0
 
 
-def timed(fn, args, repeats):
-    """(compile seconds, median run seconds, XLA's memory estimate in MiB)."""
+def compiled(fn, args):
+    """(compile seconds, XLA's memory estimate in MiB, the compiled function, warmed up)."""
     t = time.perf_counter()
-    compiled = fn.lower(*args).compile()
+    comp = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t
-    mem = compiled.memory_analysis()
+    mem = comp.memory_analysis()
     xla_mib = float("nan")
     if mem is not None:
         xla_mib = (mem.temp_size_in_bytes + mem.argument_size_in_bytes
                    + mem.output_size_in_bytes) / 2 ** 20
-    jax.block_until_ready(compiled(*args))  # warm-up
-    runs = []
+    jax.block_until_ready(comp(*args))  # warm-up
+    return compile_s, xla_mib, comp
+
+
+def alternated(calls, repeats):
+    """Median seconds of each zero-argument call, the calls timed in turn ``repeats`` times, so
+    that a change in the machine's load between them hits all of them alike."""
+    runs = [[] for _ in calls]
     for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - t)
-    return compile_s, statistics.median(runs), xla_mib, compiled
+        for i, call in enumerate(calls):
+            t = time.perf_counter()
+            jax.block_until_ready(call())
+            runs[i].append(time.perf_counter() - t)
+    return [statistics.median(r) for r in runs]
 
 
 def _loss_grad(filter_fn):
@@ -122,44 +131,43 @@ def _loss_grad(filter_fn):
     return JIT(jax.grad(loss, argnums=(0, 1)))
 
 
-def bench_config(name, size, filter_fn, args, repeats, out):
-    """Forward and forward+backward of filter_fn(x, params, *rest) -> image."""
-    mp = size * size / 1e6
-    fwd = JIT(filter_fn)
-    c, t, xla, compiled = timed(fwd, args, repeats)
-    out[f"{name}_{size}_fwd_mps"] = mp / t
-    out[f"{name}_{size}_fwd_compile_s"] = c
-    out[f"{name}_{size}_fwd_peak_mib"] = peak_mib(compiled, *args)
-    out[f"{name}_{size}_fwd_xla_mib"] = xla
-    grad = _loss_grad(filter_fn)
-    gargs = (args[1], args[0]) + tuple(args[2:])
-    c, tg, xla, compiled = timed(grad, gargs, repeats)
-    out[f"{name}_{size}_grad_mps"] = mp / tg
-    out[f"{name}_{size}_grad_compile_s"] = c
-    out[f"{name}_{size}_grad_over_fwd"] = tg / t
-    out[f"{name}_{size}_grad_peak_mib"] = peak_mib(compiled, *gargs)
-    out[f"{name}_{size}_grad_xla_mib"] = xla
-    out[f"{name}_{size}_grad_over_fwd_mem"] = xla / out[f"{name}_{size}_fwd_xla_mib"]
-
-
-def bench_opencv(size, radius, color, guide, repeats, out):
+def opencv_jbf(radius, color, guide):
+    """OpenCV's joint bilateral at the same radius and sigmas (a zero-argument call), or None
+    without opencv-contrib."""
     try:
         import cv2
         cv2.ximgproc  # noqa: B018
     except (ImportError, AttributeError):
-        out[f"opencv_jbf_r{radius}_{size}_mps"] = float("nan")
-        return
+        return None
     cv2.setNumThreads(os.cpu_count() or 1)
     d = 2 * radius + 1
-    run = lambda: cv2.ximgproc.jointBilateralFilter(guide, color, d, JBF_PARAMS["sigma_color"],
-                                                    JBF_PARAMS["sigma_s"])
-    run()
-    runs = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        run()
-        runs.append(time.perf_counter() - t)
-    out[f"opencv_jbf_r{radius}_{size}_mps"] = size * size / 1e6 / statistics.median(runs)
+    call = lambda: cv2.ximgproc.jointBilateralFilter(guide, color, d, JBF_PARAMS["sigma_color"],
+                                                     JBF_PARAMS["sigma_s"])
+    call()
+    return call
+
+
+def bench_config(name, size, filter_fn, args, repeats, out, peer=None):
+    """Forward and forward+backward of filter_fn(x, params, *rest) -> image, timed in turn with
+    ``peer`` (a zero-argument call, e.g. OpenCV), whose MP/s goes to ``out[peer_key]``."""
+    mp = size * size / 1e6
+    c, xla, fwd = compiled(JIT(filter_fn), args)
+    out[f"{name}_{size}_fwd_compile_s"] = c
+    out[f"{name}_{size}_fwd_peak_mib"] = peak_mib(fwd, *args)
+    out[f"{name}_{size}_fwd_xla_mib"] = xla
+    gargs = (args[1], args[0]) + tuple(args[2:])
+    c, xla, grad = compiled(_loss_grad(filter_fn), gargs)
+    out[f"{name}_{size}_grad_compile_s"] = c
+    out[f"{name}_{size}_grad_peak_mib"] = peak_mib(grad, *gargs)
+    out[f"{name}_{size}_grad_xla_mib"] = xla
+    out[f"{name}_{size}_grad_over_fwd_mem"] = xla / out[f"{name}_{size}_fwd_xla_mib"]
+    calls = [lambda: fwd(*args), lambda: grad(*gargs)] + ([peer[1]] if peer and peer[1] else [])
+    times = alternated(calls, repeats)
+    out[f"{name}_{size}_fwd_mps"] = mp / times[0]
+    out[f"{name}_{size}_grad_mps"] = mp / times[1]
+    out[f"{name}_{size}_grad_over_fwd"] = times[1] / times[0]
+    if peer:
+        out[peer[0]] = mp / times[2] if peer[1] else float("nan")
 
 
 def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "atrous", "svgf"),
@@ -180,19 +188,21 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "atrous", 
                 r = what
                 fn = lambda x, p, g, r=r: F.joint_bilateral(
                     x, g, p, radius=r, factors=JBF_FACTORS, scan=SCAN)
-                bench_config(f"jbf_r{r}", size, fn, (color, params, guides), repeats, out)
-                bench_opencv(size, r, color, np.ascontiguousarray(guides["normal"]), repeats, out)
+                peer = (f"opencv_jbf_r{r}_{size}_mps",
+                        opencv_jbf(r, color, np.ascontiguousarray(guides["normal"])))
+                bench_config(f"jbf_r{r}", size, fn, (color, params, guides), repeats, out, peer)
                 out[f"jbf_r{r}_{size}_over_opencv"] = (out[f"jbf_r{r}_{size}_fwd_mps"]
                                                        / out[f"opencv_jbf_r{r}_{size}_mps"])
             elif what == "atrous":
                 ap = {"sigma_color": F.atrous_schedule(0.6), "sigma_n": jnp.float32(32.0),
                       "sigma_depth": jnp.float32(0.05)}
-                fn = lambda x, p, g: F.atrous(x, g, p, levels=5, scan=SCAN,
+                fn = lambda x, p, g: F.atrous(x, g, p, levels=5, scan=SCAN is not False,
                                               factors=("color", "normal", "depth"))
                 bench_config("atrous5", size, fn, (color, ap, guides), repeats, out)
             else:
                 sp = {k: jnp.float32(v) for k, v in F.SVGF_DEFAULTS.items()}
-                fn = lambda x, p, v, g: F.svgf_spatial(x, v, g, p, levels=5, scan=SCAN)
+                fn = lambda x, p, v, g: F.svgf_spatial(x, v, g, p, levels=5,
+                                                       scan=SCAN is not False)
                 bench_config("svgf5", size, fn, (color, sp, var, guides), repeats, out)
             bar.update(1, config=f"{what}@{size}")
             if partial:
@@ -240,9 +250,10 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="512x512 only, radii 2 and 10")
     ap.add_argument("--json", metavar="FILE", help="write every figure as one flat JSON object")
     ap.add_argument("--repeats", type=int, default=None, help="timed runs per figure")
-    ap.add_argument("--unrolled", action="store_true",
-                    help="measure the unrolled forward pass (scan=False) instead of the scanned "
-                         "default")
+    ap.add_argument("--tap-loop", choices=("auto", "scan", "unrolled"), default="auto",
+                    help="auto: the library default (small stencils unrolled, large ones in a "
+                         "scan); scan / unrolled: force one on the joint bilateral (unrolled: "
+                         "also unrolls the a-trous levels)")
     ap.add_argument("--default-emitters", action="store_true",
                     help=f"plain jax.jit instead of jaxdenoise.xla.jit ({COMPILER_OPTIONS})")
     ap.add_argument("--sizes", type=int, nargs="+", help="override the image sizes")
@@ -253,11 +264,11 @@ def main(argv=None):
                     help=f"do not set XLA_FLAGS={VECTOR_FLAG} (must be decided before JAX loads)")
     args = ap.parse_args(argv)
     global SCAN, JIT
-    SCAN = not args.unrolled
+    SCAN = {"auto": None, "scan": True, "unrolled": False}[args.tap_loop]
     JIT = jax.jit if args.default_emitters else jit
     out = run(quick=args.quick, repeats=args.repeats or (2 if args.quick else 3),
               sizes=args.sizes, radii=args.radii, kinds=tuple(args.only), partial=args.json)
-    out["scan"] = SCAN
+    out["tap_loop"] = args.tap_loop
     out["compiler_options"] = "default" if JIT is jax.jit else str(COMPILER_OPTIONS)
     text = report(out)
     print(text)

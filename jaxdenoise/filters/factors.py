@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
+from jax import lax
 
 # Rec. 709 luminance weights (SVGF works on luminance).
 LUMA = (0.2126, 0.7152, 0.0722)
@@ -79,14 +80,14 @@ def depth_gradient(z):
     a silhouette takes the slope of its own surface rather than the jump to the background.
     """
     def along(axis):
+        # Odd reflection continues the first and last differences past the border, so both
+        # one-sided differences exist everywhere (and are equal there); one fused pass.
+        pads = [(0, 0)] * z.ndim
+        pads[axis] = (1, 1)
+        zp = jnp.pad(z, pads, mode="reflect", reflect_type="odd")
         n = z.shape[axis]
-        if n == 1:
-            return jnp.zeros_like(z)
-        d = jnp.diff(z, axis=axis)
-        first = jnp.take(d, jnp.array([0]), axis=axis)
-        last = jnp.take(d, jnp.array([n - 2]), axis=axis)
-        fwd = jnp.concatenate([d, last], axis=axis)
-        bwd = jnp.concatenate([first, d], axis=axis)
+        fwd = lax.slice_in_dim(zp, 2, n + 2, axis=axis) - z
+        bwd = z - lax.slice_in_dim(zp, 0, n, axis=axis)
         return jnp.where(jnp.abs(fwd) < jnp.abs(bwd), fwd, bwd)
 
     return jnp.concatenate([along(1), along(2)])
