@@ -55,10 +55,10 @@ def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> 
     for r in range(repeats):
         c0 = cpu_seconds()
         res = tracer.render("cornell", threads=threads, seed=r, **kw)
-        c1 = cpu_seconds()
-        theirs.append(mitsuba_cornell(threads=threads, seed=r, **kw)[1])
-        cpu_theirs.append(cpu_seconds() - c1)
-        cpu_ours.append(c1 - c0)
+        cpu_ours.append(cpu_seconds() - c0)
+        timings = {}
+        theirs.append(mitsuba_cornell(threads=threads, seed=r, timings=timings, **kw)[1])
+        cpu_theirs.append(timings["cpu_seconds"])  # mi.render alone, as its seconds
         ours.append(res.stats["seconds"])
         embree.append(res.stats["embree_share"])
     samples = size * size * spp

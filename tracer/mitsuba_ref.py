@@ -13,8 +13,11 @@ import numpy as np
 
 
 def mitsuba_cornell(*, width: int, height: int, spp: int, max_depth: int = 5, rr_depth: int = 5,
-                    seed: int = 0, threads: int = 2) -> tuple[np.ndarray, float]:
-    """(image (H, W, 3) float32 linear RGB, seconds of ``mi.render``) of Mitsuba's Cornell box."""
+                    seed: int = 0, threads: int = 2,
+                    timings: dict | None = None) -> tuple[np.ndarray, float]:
+    """(image (H, W, 3) float32 linear RGB, seconds of ``mi.render``) of Mitsuba's Cornell box;
+    ``timings``, if given, also gets "cpu_seconds": the process CPU time (all of Mitsuba's
+    threads) of ``mi.render`` alone, without the scene's loading."""
     import drjit as dr
     import mitsuba as mi
 
@@ -26,7 +29,9 @@ def mitsuba_cornell(*, width: int, height: int, spp: int, max_depth: int = 5, rr
     d["sensor"]["film"].update(width=width, height=height, rfilter={"type": "box"})
     d["sensor"]["sampler"] = {"type": "independent", "sample_count": spp}
     scene = mi.load_dict(d)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     img = mi.render(scene, spp=spp, seed=seed)
     seconds = time.perf_counter() - t0
+    if timings is not None:
+        timings.update(seconds=seconds, cpu_seconds=time.process_time() - c0)
     return np.asarray(img, np.float32)[..., :3], seconds
