@@ -164,8 +164,11 @@ def _parallel(work, count: int) -> None:
                 os.kill(pid, signal.SIGKILL)
             with os.fdopen(r, "rb") as f:
                 msg = f.read().decode(errors="replace")  # until the child exits
-            _, status = os.waitpid(pid, 0)
-            if status:
+            try:
+                status = os.waitpid(pid, 0)[1]
+            except ChildProcessError:  # SIGCHLD ignored: reaped already (render checks counts)
+                status = 0
+            if status or msg:
                 errors.append(msg or f"exit status {status}")
     if errors:
         raise RuntimeError("a render pipeline failed in its child process:\n" + errors[0])
@@ -279,6 +282,9 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                     bar.update(info[:, 1].sum() - bar.done)
 
         _parallel(pipeline, threads)
+        if info[:, 1].sum() != len(batches):  # e.g. a child killed without a status to tell
+            raise RuntimeError(f"render pipelines traced {info[:, 1].sum():.0f} of "
+                               f"{len(batches)} batches")
         bar.update(len(batches) - bar.done)
     seconds = time.perf_counter() - start
     total = stats[0]
