@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -47,6 +48,7 @@ def luminance(c):
     return LUMA[0] * c[0:1] + LUMA[1] * c[1:2] + LUMA[2] * c[2:3]
 
 
+@jax.custom_jvp
 def chsum(a):
     """Sum over the leading (channel) axis as plane additions: XLA fuses these into the tap's
     elementwise loop, where a reduce over axis 0 ran ~10x slower on CPU."""
@@ -54,6 +56,13 @@ def chsum(a):
     for i in range(1, a.shape[0]):
         out = out + a[i]
     return out
+
+
+@chsum.defjvp
+def _chsum_jvp(primals, tangents):
+    # As a reduce, whose transpose is a broadcast over channels; the plane additions transpose
+    # to one zero-padded (C, H, W) array per channel, summed.
+    return chsum(primals[0]), jnp.sum(tangents[0], axis=0)
 
 
 def _sqdist(a, b):
