@@ -1,18 +1,21 @@
-"""Rendering a frame: batches of paths on 2 parallel pipelines, per-pixel statistics, the Render.
+"""Rendering a frame: pixel blocks on 2 parallel pipelines, per-pixel statistics, the Render.
 
-Work is cut into batches of about 32K paths (a block of pixels times a run of sample indices);
-batch i goes to pipeline i % threads, each pipeline keeps its own per-pixel statistics, and the
-pipelines' statistics are merged in a fixed order at the end, so the result does not depend on
-timing. Pipeline 0 runs in the calling process and the others in forked child processes that
-write their statistics into shared memory: threads would share one GIL, and numpy's per-call
+The image is cut into blocks of pixels; a pipeline claims the next unclaimed block (so a
+pipeline slowed by other jobs on the machine takes fewer) and traces all its samples, in
+batches of about 32K paths (the block's pixels times a run of sample indices), in sample order,
+into the block's own rows of the per-pixel statistics. A pixel's statistics are thus made by one
+pipeline in one order, and the result depends neither on timing nor on the pipeline count.
+Pipeline 0 runs in the calling process and the others in forked child processes that write
+into the statistics in shared memory: threads would share one GIL, and numpy's per-call
 overhead holds it so much that two threads ran no faster than one (cornell 256x256, 8K- to
-256K-path batches; two processes keep a core each). Where ``os.fork`` is missing they are threads.
+256K-path batches; two processes keep a core each). Without ``os.fork`` they are threads.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import mmap
+import multiprocessing
 import os
 import signal
 import time
@@ -38,6 +41,7 @@ from .scenes import get_scene, scene_names
 # pipeline's CPU per sample: cornell 0.95x, whiteroom 0.88x of 8K; 64K: 0.96x, 1.03x)
 BATCH_PATHS = 1 << 15
 SAMPLES_PER_BATCH = 16  # a batch holds up to 16 samples of each of its pixels: fewer merges
+BLOCKS_PER_PIPELINE = 4  # at least this many blocks per pipeline where batches stay full
 MAX_SPP = 1 << 20
 _Y32 = REC709_Y.astype(np.float32)
 MAX_PIXELS = 1 << 24
@@ -110,11 +114,6 @@ class _Stats:
         self.m2[:, sl] += m2b + delta ** 2 * (na * nb / n)
         self.n[sl] = na + nb
 
-    def absorb(self, other: "_Stats") -> None:
-        """Merge another pipeline's statistics into these."""
-        self.sums += other.sums
-        self._merge(slice(None), other.n, other.mean, other.m2)
-
 
 def _parallel(work, count: int) -> None:
     """Run ``work(k)`` for k in 0 .. count - 1 at once: k = 0 here, the others in forked child
@@ -174,14 +173,16 @@ def _parallel(work, count: int) -> None:
         raise RuntimeError("a render pipeline failed in its child process:\n" + errors[0])
 
 
-def _batches(npix: int, spp: int) -> list[tuple[int, int, int, int]]:
-    """(first pixel, pixel count, first sample, sample count) blocks of <= BATCH_PATHS paths."""
-    per = min(spp, SAMPLES_PER_BATCH)
-    block = min(npix, max(1, BATCH_PATHS // per))
-    if block == npix:  # a small image: more of its samples per batch
-        per = max(1, min(spp, BATCH_PATHS // npix))
-    return [(p0, min(block, npix - p0), s0, min(per, spp - s0))
-            for s0 in range(0, spp, per) for p0 in range(0, npix, block)]
+def _blocks(npix: int, spp: int, pipelines: int) -> list[tuple[int, int, int]]:
+    """(first pixel, pixel count, samples per batch) of each pixel block: blocks of up to
+    SAMPLES_PER_BATCH samples per batch and BATCH_PATHS paths, split further into up to
+    BLOCKS_PER_PIPELINE blocks per pipeline where the batches stay BATCH_PATHS long (a small
+    image at many spp), so that the pipelines can share the work."""
+    n = -(-npix // max(1, BATCH_PATHS // min(spp, SAMPLES_PER_BATCH)))
+    n = max(n, min(BLOCKS_PER_PIPELINE * pipelines, npix * spp // BATCH_PATHS, npix))
+    block = -(-npix // n)
+    per = max(1, min(spp, BATCH_PATHS // block))
+    return [(p0, min(block, npix - p0), per) for p0 in range(0, npix, block)]
 
 
 def validate_args(scene: str, spp: int, width: int, height: int, max_depth: int, rr_depth: int,
@@ -252,11 +253,15 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     cam = sc.camera(frame, jitter)
     stream = frame_seed(seed, frame)  # independent noise in every frame of a sequence
     npix = width * height
-    batches = _batches(npix, spp)
-    threads = max(1, min(threads, len(batches)))
-    stats = [_Stats(npix, shared=k > 0) for k in range(threads)]
-    # per pipeline: seconds inside Embree, batches done (shared with the children)
-    info = np.frombuffer(mmap.mmap(-1, 16 * threads), np.float64).reshape(threads, 2)
+    blocks = _blocks(npix, spp, max(1, threads))
+    n_batches = sum(-(-spp // per) for _, _, per in blocks)
+    threads = max(1, min(threads, len(blocks)))
+    stats = _Stats(npix, shared=threads > 1)
+    # per pipeline: seconds inside Embree, batches done; then the next unclaimed block (all
+    # shared with the children; the claim under a lock that works across fork)
+    info = np.frombuffer(mmap.mmap(-1, 16 * threads + 8), np.float64)
+    info, claimed = info[:-1].reshape(threads, 2), info[-1:]
+    lock = multiprocessing.Lock()
     start = time.perf_counter()
     table = uniform_lights(sc.lights) if lights == "uniform" else None
     direct0 = None
@@ -267,31 +272,37 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                                       strategy=lights, ris_m=ris_m, restir=restir, jitter=jitter)
     sc.embree()  # the BVH is built and committed before any child is forked
 
-    with Progress(len(batches), f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
+    def claim() -> int:
+        with lock:
+            j = int(claimed[0])
+            claimed[0] = j + 1
+        return j
+
+    with Progress(n_batches, f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
         def pipeline(k: int) -> None:
-            for p0, count, s0, m in batches[k::threads]:
+            while (j := claim()) < len(blocks):
+                p0, count, per = blocks[j]
                 pix = np.arange(p0, p0 + count)
-                res = trace(sc, cam, np.tile(pix, m), np.repeat(np.arange(s0, s0 + m), count),
-                            seed=stream, width=width, height=height, max_depth=max_depth,
-                            rr_depth=rr_depth, lights=table,
-                            direct0=None if direct0 is None
-                            else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
-                stats[k].add(p0, count, m, res)
-                info[k] += (res.embree_s, 1)
-                if k == 0:  # the children's progress is read from ``info``
-                    bar.update(info[:, 1].sum() - bar.done)
+                for s0 in range(0, spp, per):
+                    m = min(per, spp - s0)
+                    res = trace(sc, cam, np.tile(pix, m), np.repeat(np.arange(s0, s0 + m), count),
+                                seed=stream, width=width, height=height, max_depth=max_depth,
+                                rr_depth=rr_depth, lights=table,
+                                direct0=None if direct0 is None
+                                else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
+                    stats.add(p0, count, m, res)
+                    info[k] += (res.embree_s, 1)
+                    if k == 0:  # the children's progress is read from ``info``
+                        bar.update(info[:, 1].sum() - bar.done)
 
         _parallel(pipeline, threads)
-        if info[:, 1].sum() != len(batches):  # e.g. a child killed without a status to tell
+        if info[:, 1].sum() != n_batches:  # e.g. a child killed without a status to tell
             raise RuntimeError(f"render pipelines traced {info[:, 1].sum():.0f} of "
-                               f"{len(batches)} batches")
-        bar.update(len(batches) - bar.done)
+                               f"{n_batches} batches")
+        bar.update(n_batches - bar.done)
     seconds = time.perf_counter() - start
-    total = stats[0]
-    for s in stats[1:]:
-        total.absorb(s)
 
-    img = _frame(sc, total, width, height, spp, frame, cam)
+    img = _frame(sc, stats, width, height, spp, frame, cam)
     header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
               "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights,
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
