@@ -3,7 +3,8 @@
     python -m studies.bench_filters [--quick] [--json FILE] [--repeats N]
 
 For 512x512 and 1024x1024 (``--quick``: 512x512, fewer configurations): forward and
-forward+backward megapixels per second (median of ``--repeats`` runs after a warm-up; compile
+forward+backward megapixels per second (medians of ``--repeats`` runs after a warm-up, the
+forward pass, the gradient and OpenCV timed in turn so that load drift hits all alike; compile
 time reported separately) and peak memory of ``joint_bilateral`` (colour + normal + depth
 guides) at radius 2, 5 and 10 and of ``atrous`` / ``svgf_spatial`` with 5 levels, against
 ``cv2.ximgproc.jointBilateralFilter`` at d = 2r + 1 with a 3-channel guide.
@@ -230,7 +231,8 @@ TARGETS = [
 def report(out):
     lines = ["# bench_filters", "", f"`python -m studies.bench_filters` — XLA_FLAGS="
              f"`{out['xla_flags']}`, {out['cpu_count']} CPUs, jax {out['jax_version']}, "
-             f"median of {out['repeats']} runs after warm-up.", "",
+             f"median of {out['repeats']} runs after warm-up (forward, gradient and OpenCV timed in "
+             f"turn); tap loop {out.get('tap_loop', 'auto')}.", "",
              "| figure | value |", "|---|---|"]
     lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
               for k, v in out.items()]
