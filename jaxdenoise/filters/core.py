@@ -14,10 +14,11 @@ Optionally a variance image v is filtered with squared weights (Schied et al. 20
 of the variance update): vout(p) = sum_q w^2 v_q / (sum_q w)^2.
 
 Everything here works on planes (C, H, W) and slices of zero-padded planes, the fast layout on
-CPU (see issue 3's feasibility notes). Taps are visited row by row: rows that share one pattern of dx
+CPU (see issue 3's feasibility notes). Small stencils on large images are unrolled, every tap a
+static slice (``scans``). Larger ones are visited row by row: rows that share one pattern of dx
 (all rows of a square stencil, the centre included) go through a ``lax.scan`` over dy whose
-body unrolls one row with static slices along x; other taps are unrolled. Unrolling every tap compiled in minutes at
-radius 5 (superlinear in the number of taps); the scan keeps compile time near that of two rows.
+body unrolls one row with static slices along x; other taps are unrolled. Unrolling every tap
+compiles superlinearly in the number of taps; the scan keeps compile time near that of two rows.
 Both passes run over bands of a few rows at a time (``bands.py``), so that a band's planes stay
 in cache across all its taps. The reverse pass is a ``jax.custom_vjp`` that
 recomputes each tap's weight instead of storing it, so gradient memory does not grow with the
