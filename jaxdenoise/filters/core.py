@@ -209,10 +209,12 @@ def _forward(plan, x, v, coefs, pf, qf, step):
     fused into the final sum made it 2x slower on CPU). The image is processed in bands
     (``bands.py``)."""
     c, h, w = x.shape
-    xe = _pad(jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)]), plan.pad)  # + weight sum
-    halo = {"_hwc_x": jnp.moveaxis(xe, 0, -1), **qf}
+    (py, px) = plan.pad
+    # Transposed, then padded channels last: padding planes first made XLA add a copy.
+    hwc = lambda a: jnp.pad(jnp.moveaxis(a, 0, -1), ((py, py), (px, px), (0, 0)))
+    halo = {"_hwc_x": hwc(jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)])), **qf}  # + W
     if v is not None:
-        halo["_hwc_v"] = jnp.moveaxis(_pad(v, plan.pad), 0, -1)
+        halo["_hwc_v"] = hwc(v)
     cflat, cback = _flat("c", jax.tree.map(jnp.asarray, coefs))
     rows = {**cflat, **{"p_" + n: a for n, a in pf.items()}}
 
