@@ -147,8 +147,9 @@ def cross_filter(image, guides=None, params=None, *, taps, factors=None, varianc
       custom_grad: True (default) for the recomputing reverse pass; False for plain autodiff
         (needed for forward-mode ``jax.jvp``).
       scan: True scans over rows of taps: compiles in seconds at any radius. False unrolls
-        the forward pass over static slices: faster on small stencils, slower to compile on
-        large ones. None (default) picks by the number of taps (``core.UNROLL_MAX_TAPS``).
+        every tap into static slices (the reverse pass up to 25 taps): faster on small
+        stencils, slower to compile on large ones. None (default) unrolls small stencils on
+        images of 128x128 and more (``core.scans``).
 
     Returns:
       (H, W, C) filtered image, or (image, variance) when ``variance`` is given.
