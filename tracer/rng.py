@@ -5,14 +5,14 @@ Flood, "Fast splittable pseudorandom number generators", OOPSLA 2014) used as a 
 counter. No generator state is carried between calls, so a render is reproducible whatever the
 batching or threading, and renders with different seeds are independent streams.
 
-One 64-bit hash gives two 24-bit float32 uniforms (``uniform2``: the top 24 bits of its high
-and of its low 32-bit word), so a 2-D sample costs one hash. The words are read through a
-uint32 view because numpy converts uint64 to float several times slower than int32.
+One 64-bit hash gives two 23-bit float32 uniforms (``uniform2``: the top 23 bits of its high
+and of its low 32-bit word), so a 2-D sample costs one hash. The bits become a float without an
+integer-to-float conversion: as the mantissa of a float in [1, 2) (exponent bits 0x3F8), minus
+one, which is exact; three in-place uint32/float32 operations per uniform, 1.7x faster in all
+than converting (and numpy converts uint64 to float several times slower still).
 """
 
 from __future__ import annotations
-
-import sys
 
 import numpy as np
 
@@ -20,9 +20,8 @@ _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _S30, _S27, _S31 = np.uint64(30), np.uint64(27), np.uint64(31)
-_S8 = np.uint32(8)
-_INV24 = np.float32(1.0 / (1 << 24))
-_HI, _LO = (1, 0) if sys.byteorder == "little" else (0, 1)  # word order in a uint32 view
+_S32, _S9 = np.uint64(32), np.uint32(9)
+_ONE_BITS = np.uint32(0x3F800000)  # the bits of 1.0f: exponent 0, mantissa 0
 
 
 def mix64(z: np.ndarray) -> np.ndarray:
@@ -61,7 +60,17 @@ def frame_seed(seed: int, frame: int) -> int:
 
 
 def uniform2(keys: np.ndarray, dim: int) -> tuple[np.ndarray, np.ndarray]:
-    """Two float32 uniforms in [0, 1) for counter ``dim`` of each key: ((n,), (n,))."""
-    words = _mix64_inplace(keys + np.uint64((dim + 1) * 0x9E3779B97F4A7C15 % (1 << 64))).view(np.uint32)
-    hi, lo = words[_HI::2] >> _S8, words[_LO::2] >> _S8  # < 2^24: exact as int32 and float32
-    return hi.view(np.int32).astype(np.float32) * _INV24, lo.view(np.int32).astype(np.float32) * _INV24
+    """Two float32 uniforms in [0, 1 - 2^-23] on a 2^-23 grid for counter ``dim`` of each key:
+    ((n,), (n,)), from the high and the low 32-bit word of one hash."""
+    z = _mix64_inplace(keys + np.uint64((dim + 1) * 0x9E3779B97F4A7C15 % (1 << 64)))
+    lo = z.astype(np.uint32)  # truncation keeps the low word
+    z >>= _S32
+    hi = z.astype(np.uint32)
+    out = []
+    for w in (hi, lo):
+        w >>= _S9  # 23 bits of mantissa
+        w |= _ONE_BITS
+        f = w.view(np.float32)  # in [1, 2)
+        f -= np.float32(1)
+        out.append(f)
+    return out[0], out[1]
