@@ -34,7 +34,10 @@ class Lights(NamedTuple):
     bool, True for a triangle; owner (L,) the emitter of each emissive triangle; pmf (E,)
     selection probability, drawn in O(1) by the alias table prob, alias (E,). pdf_area: (T,)
     for every scene triangle, pmf / area of its emitter (0 for non-emitters), the area pdf of a
-    light sample landing on that triangle."""
+    light sample landing on that triangle. planes (E, 12) float32: per emitter its normal, a
+    and the dual vectors f1, f2 of its edges (f1.e1 = 1, f1.e2 = 0, f2.e1 = 0, f2.e2 = 1), and
+    first (E,) the scene triangle of its first half, for ``hit_emitters`` (made once here,
+    since it runs on every batch)."""
 
     tri: np.ndarray
     a: np.ndarray
@@ -50,6 +53,8 @@ class Lights(NamedTuple):
     alias: np.ndarray
     pdf_area: np.ndarray
     columns: np.ndarray  # (16, E): rows transposed, for per-sample gathers
+    planes: np.ndarray = None
+    first: np.ndarray = None
 
 
 def _emitters(tris: np.ndarray, emission: np.ndarray) -> tuple[list, np.ndarray]:
@@ -89,9 +94,14 @@ def build_lights(tris: np.ndarray, normals: np.ndarray, area: np.ndarray,
                           axis=1)
     f32 = lambda x: np.ascontiguousarray(x, dtype=np.float32)  # noqa: E731
     t = tris[idx]
+    nrm = normals[idx][first]
+    f1, f2 = np.cross(e2, nrm), np.cross(nrm, e1)  # the dual basis of (e1, e2) in the plane
+    f1 /= np.einsum("ij,ij->i", e1, f1)[:, None]
+    f2 /= np.einsum("ij,ij->i", e2, f2)[:, None]
     lights = Lights(idx.astype(np.int32), f32(t[:, 0]), f32(t[:, 1]), f32(t[:, 2]),
                     f32(normals[idx]), f32(emission[idx]), rows, fold, owner,
-                    None, None, None, np.zeros(len(tris), np.float32), None)
+                    None, None, None, np.zeros(len(tris), np.float32), None,
+                    f32(np.concatenate([nrm, a, f1, f2], axis=1)), idx[first].astype(np.intp))
     return with_selection(lights, em_area * np.maximum(luminance(radiance), 1e-12))
 
 
@@ -176,22 +186,18 @@ def hit_emitters(lights: Lights, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarr
     triangle). One loop iteration per emitter: for scenes with a few of them."""
     n = o.shape[1]
     best_t, best = np.full(n, np.inf, np.float32), np.full(n, -1, np.intp)
-    first = np.searchsorted(lights.owner, np.arange(len(lights.rows)))  # owner is sorted
     with np.errstate(divide="ignore", invalid="ignore"):
-        for k, row in enumerate(np.asarray(lights.rows, np.float64)):
-            a, e1, e2, nrm = row[0:3], row[3:6], row[6:9], row[9:12]
-            f1, f2 = np.cross(e2, nrm), np.cross(nrm, e1)
-            f1, f2 = (f1 / (e1 @ f1)).astype(np.float32), (f2 / (e2 @ f2)).astype(np.float32)
-            n32, a32 = nrm.astype(np.float32), a.astype(np.float32)[:, None]
-            t = np.einsum("i,in->n", n32, a32 - o)
-            t /= np.einsum("i,in->n", n32, d)
+        for k, plane in enumerate(lights.planes):
+            n32, a32, f1, f2 = plane[0:3], plane[3:6, None], plane[6:9], plane[9:12]
             q = o - a32
+            t = np.einsum("i,in->n", n32, q)
+            t /= np.einsum("i,in->n", -n32, d)
             q += t * d
             s1, s2 = np.einsum("i,in->n", f1, q), np.einsum("i,in->n", f2, q)
             inside = (t > 0) & (t < best_t) & (s1 >= 0) & (s2 >= 0)
             inside &= (s1 + s2 <= 1) if lights.fold[k] else (s1 <= 1) & (s2 <= 1)
             best_t[inside] = t[inside]
-            best[inside] = lights.tri[first[k]]
+            best[inside] = lights.first[k]
     return best, best_t
 
 
