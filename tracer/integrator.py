@@ -112,6 +112,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     emb = scene.embree()
     lights = scene.lights if lights is None else lights
     normals, surface = scene.table[0:3], scene.table[3:8]  # (3, T), (5, T): albedo, alpha, glossy
+    albedo_rows = surface[0:3]
     is_emitter, emission = scene.table[8] > 0, np.ascontiguousarray(scene.emission.T)  # (3, T)
     n_paths = len(pixels)
     keys = path_keys(seed, pixels, samples)
@@ -126,6 +127,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     embree_s = 0.0
 
     tmax = None  # per-ray max distance: -1 marks paths that ended at the last vertex
+    compacted = False  # until the first compaction, slot is arange(n_paths)
     b = 0
     while True:
         if b > 0 and b + 1 == max_depth and len(lights.rows) <= FEW_EMITTERS:
@@ -173,7 +175,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             albedo += plain
             np.multiply(n, hits, out=normal)
             depth[0] = camera.depth(p)
-            depth[0, ~hits] = MISS_DEPTH
+            depth[0] *= hits  # misses get MISS_DEPTH: products, no boolean assignment
+            depth[0] += ~hits * np.float32(MISS_DEPTH)
             np.multiply(surface[3].take(tri), hits, out=rough[0])
         if 0 <= max_depth <= b + 1:
             break
@@ -188,6 +191,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         if live < COMPACT_BELOW * len(front):
             k = np.flatnonzero(front)
             tri, slot, keys, t = tri.take(k), slot.take(k), keys.take(k), t.take(k)
+            compacted = True
             d, n, beta = d.take(k, axis=1), n.take(k, axis=1), beta.take(k, axis=1)
             o = o if b == 0 else o.take(k, axis=1)
         elif live < len(front):
@@ -195,8 +199,11 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             t *= front
             kept = front
         p = o + t * d
-        g = surface.take(tri, axis=1, mode="clip")
-        alb, alpha, glossy = g[0:3], g[3], g[4] > 0
+        if scene.has_glossy:
+            g = surface.take(tri, axis=1, mode="clip")
+            alb, alpha, glossy = g[0:3], g[3], g[4] > 0
+        else:  # all diffuse: no roughness or lobe flag to gather (materials accept None)
+            alb, alpha, glossy = albedo_rows.take(tri, axis=1, mode="clip"), None, None
         scene.apply_texture(alb, tri, p)
         wi = -d  # towards the viewer, any length
         origin = p + EPS * n
@@ -207,7 +214,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         if len(lights.prob) > 1 or b >= rr_depth:
             u_sel, u_rr = uniform2(keys, 3 + 3 * b)
         ls = sample_light(lights, p, u_sel, u1, u2)
-        value, pdf_b = eval_bsdf(wi, ls.wi, n, alb, alpha, glossy)
+        value, pdf_b = eval_bsdf(wi, ls.wi, n, alb, alpha, glossy, facing=True)  # cos_i > 0
         # the power heuristic over the light pdf in one expression: pdf_l / (pdf_l^2 + pdf_b^2)
         w = ls.pdf / np.maximum(ls.pdf * ls.pdf + pdf_b * pdf_b, _TINY)
         contrib = beta * value
@@ -223,8 +230,13 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         occluded = emb.run(origin.T, shadow.T, query="OCCLUDED",
                            dists=_skip_unless(needed, _SHADOW_T))
         embree_s += time.perf_counter() - t0
-        seen = np.flatnonzero(needed & (occluded < 0))
-        _scatter_add(direct if b == 0 else indirect, slot.take(seen), contrib.take(seen, axis=1))
+        sink = direct if b == 0 else indirect
+        if compacted:
+            seen = np.flatnonzero(needed & (occluded < 0))
+            _scatter_add(sink, slot.take(seen), contrib.take(seen, axis=1))
+        else:  # ray i is still path i: no gather or scatter (contrib is 0 where not needed)
+            contrib *= needed & (occluded < 0)  # skipped rays report -1 (direct0: none)
+            sink += contrib
 
         # BSDF sampling for the next vertex, then Russian roulette (Mitsuba's rule)
         v1, v2 = uniform2(keys, 2 + 3 * b)

@@ -7,7 +7,9 @@ to, otherwise the value is zero. Conventions: ``wi`` points to the viewer, ``wo`
 sampled path's throughput gets.
 
 Per-hit parameters: ``albedo`` (3, n) (diffuse reflectance, or the Fresnel reflectance at
-normal incidence F0 of the glossy model), ``alpha`` (n,) the GGX roughness, ``glossy`` (n,) bool.
+normal incidence F0 of the glossy model), ``alpha`` (n,) the GGX roughness, ``glossy`` (n,) bool
+(``alpha`` and ``glossy`` may be None where no hit is glossy: a scene without a glossy material
+then skips gathering and testing them).
 """
 
 from __future__ import annotations
@@ -37,14 +39,18 @@ def _ggx(wi, wo, n, f0, alpha):
     return value, d * cos_h / (4.0 * np.maximum(cos_d, _TINY))
 
 
-def eval_bsdf(wi, wo, n, albedo, alpha, glossy):
+def eval_bsdf(wi, wo, n, albedo, alpha, glossy, facing=False):
     """(value (3, n), pdf (n,)) of reflecting light arriving from unit wo towards wi (wi may
-    have any length: only its direction matters)."""
+    have any length: only its direction matters). ``facing``: the caller knows that every wi
+    is on the side n points to (a path tracer's live rays), so the diffuse lobe skips that
+    test."""
     cos_o = dot(wo, n)
-    pdf = np.maximum(cos_o, np.float32(0)) * INV_PI
-    pdf *= dot(wi, n) > 0
+    pdf = np.maximum(cos_o, np.float32(0))
+    pdf *= INV_PI
+    if not facing:
+        pdf *= dot(wi, n) > 0
     value = albedo * pdf
-    if glossy.any():
+    if glossy is not None and glossy.any():
         g = np.flatnonzero(glossy)
         take = lambda x: x.take(g, axis=-1)  # noqa: E731
         vg, pdf[g] = _ggx(normalize(take(wi)), take(wo), take(n), take(albedo), take(alpha))
@@ -62,7 +68,7 @@ def sample_bsdf(wi, n, albedo, alpha, glossy, u1, u2):
     """
     wo, pdf = cosine_hemisphere(n, u1, u2)
     weight = albedo  # f cos / pdf of cosine sampling; a copy only where glossy rows change
-    if glossy.any():
+    if glossy is not None and glossy.any():
         weight = albedo.copy()
         g = np.flatnonzero(glossy)
         wig, ng, a, f0 = normalize(wi.take(g, axis=1)), n.take(g, axis=1), alpha[g], albedo.take(g, axis=1)
