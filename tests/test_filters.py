@@ -169,6 +169,18 @@ def test_check_grads_float64():
                     atol=1e-6)
 
 
+def test_band_layout_defaults_cover_the_image_and_halo():
+    """Bands cover the image (the last one padded); the reverse pass uses 32-row bands or
+    twice its halo, the forward pass 64 rows or its halo; never more rows than the image."""
+    from jaxdenoise.filters.bands import band_layout
+    assert band_layout(512, 2) == (64, 8)
+    assert band_layout(512, 2, reverse=True) == (32, 16)
+    assert band_layout(512, 32, reverse=True) == (64, 8)
+    assert band_layout(500, 2, reverse=True) == (32, 16)  # 16 * 32 >= 500
+    assert band_layout(21, 2, reverse=True) == (21, 1)
+    assert band_layout(21, 2, rows=8, reverse=True) == (8, 3)
+
+
 def test_several_row_bands_match_reference_and_gradients(monkeypatch):
     """A 21-row image is filtered in three bands of 8 rows (the last padded with 3 rows beyond
     the image): the output matches the reference across band boundaries, and the custom reverse
@@ -176,7 +188,8 @@ def test_several_row_bands_match_reference_and_gradients(monkeypatch):
     float64, finite differences, with per-pixel maps sliced per band."""
     from jaxdenoise.filters import bands
     layout = bands.band_layout
-    monkeypatch.setattr(bands, "band_layout", lambda h, pad, rows=None: layout(h, pad, 8))
+    monkeypatch.setattr(bands, "band_layout",
+                        lambda h, pad, rows=None, reverse=False: layout(h, pad, 8))
     assert bands.band_layout(21, 2) == (8, 3)
     factors = ("spatial", "color", "normal", "depth")
     x, g = make(4, 21, 6)

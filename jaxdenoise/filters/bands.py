@@ -37,18 +37,23 @@ def spatial_axes(name, a):
     return r, r + 1
 
 
-def band_layout(h, pad_rows, rows=None):
+def band_layout(h, pad_rows, rows=None, reverse=False):
     """(rows per band, number of bands) for an image of h rows whose taps reach ``pad_rows``
-    rows up and down: 64 rows, or the halo if it is larger.
+    rows up and down. Forward: 64 rows, or the halo if it is larger; reverse (``reverse``): 32
+    rows, or twice the halo if that is larger.
 
     On an idle machine (512x512, joint bilateral with colour, normal and depth, median wall
     time, all variants interleaved in one process) 64-row bands against the whole frame: r2
     forward 29.6 against 34.0 ms, r2 gradient 171 against 234 ms, r10 forward 325 against 433
     ms. Smaller bands use less CPU time (8 rows: r2 forward 42.6 against 56.3 ms CPU) but XLA:CPU
     runs their small fusions on one thread, so they took longer (38 ms); 128 rows was slower
-    than 64 at r10 (380 ms)."""
-    rows = min(rows or max(64, pad_rows), h)
-    return rows, -(-h // rows)
+    than 64 at r10 (380 ms). The reverse pass keeps more planes per tap (its accumulators), and
+    32-row bands made the r2 gradient faster than 64-row ones in three A/B runs (117 against
+    127, 126 against 138, 146 against 163 ms; forward passes unchanged); with the 32-row halo
+    of 5 a-trous levels, 32-row bands were slower (gradient 517 against 476 ms), hence twice the
+    halo there."""
+    rows = rows or (max(32, 2 * pad_rows) if reverse else max(64, pad_rows))
+    return min(rows, h), -(-h // min(rows, h))
 
 
 def grow_rows(name, a, extra):
@@ -97,11 +102,12 @@ def over_bands(rows_per_band, count, pad_rows, body, halo, rows):
     return lax.fori_loop(0, count, step, init) if count > 1 else step(0, init)
 
 
-def banded(h, pad_rows, band_rows, halo, rows, body):
+def banded(h, pad_rows, band_rows, halo, rows, body, reverse=False):
     """``over_bands`` on arrays of the image's height h (``halo`` padded by ``pad_rows``): rows
     appended to fill the last band, results cropped back to h rows (outs) and h + 2 pad_rows
-    (scat). ``band_rows``: rows per band, or None to choose from the padding."""
-    r, count = band_layout(h, pad_rows, band_rows)
+    (scat). ``band_rows``: rows per band, or None to choose from the padding and the pass
+    (``band_layout``)."""
+    r, count = band_layout(h, pad_rows, band_rows, reverse)
     extra = r * count - h
     grow = lambda d: {n: grow_rows(n, a, extra) for n, a in d.items()}
     outs, scat = over_bands(r, count, pad_rows, body, grow(halo), grow(rows))

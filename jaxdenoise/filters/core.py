@@ -313,7 +313,7 @@ def _bwd(plan, res, cts):
                 **{"gf_" + n: a for n, a in g_fp.items()}}
         return outs, scat
 
-    outs, scat = banded(h, plan.pad[0], plan.band_rows, halo, rows, band)
+    outs, scat = banded(h, plan.pad[0], plan.band_rows, halo, rows, band, reverse=True)
     centre = lambda a: _window(a, _CENTRE, plan.pad, (h, w))
     gx = centre(scat["_x"])
     gvv = centre(scat["_v"]) if v is not None else None
