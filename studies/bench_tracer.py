@@ -8,8 +8,10 @@ default: Mitsuba's threads, the tracer's forked processes). After
 one warm-up render each (scene build, BVH, first allocations), each renderer is timed
 ``--repeats`` times and the median is reported; samples/s = width * height * spp / seconds.
 The Embree share is the tracer's time inside ``scene.run`` calls over its total pipeline time
-(wall clock); CPU time counts every thread and child process; the integrator is also timed alone on one thread in CPU time, which other jobs on
-a shared machine disturb less, with its Embree calls' share of it.
+(wall clock); CPU time counts every thread and child process; the integrator is also timed alone
+on one thread in CPU time, which other jobs on a shared machine disturb less, with its Embree
+calls' share of it. The tracer is timed on a pool of pipelines forked once (``tracer.Pipelines``,
+like Mitsuba's thread pool) and with pipelines forked for each render.
 
 Agreement: both renderers are also run to near convergence on a smaller image, and the relMSE
 of ours against Mitsuba's is shown next to the relMSE of two Mitsuba renders with different
@@ -22,7 +24,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import time
 import types
 from pathlib import Path
@@ -39,38 +40,46 @@ def relmse(x: np.ndarray, ref: np.ndarray) -> float:
     return float(np.mean((x - ref) ** 2 / (ref ** 2 + 0.01)))
 
 
-def cpu_seconds() -> float:
-    """CPU seconds of this process's threads and of its awaited children (the tracer's
-    forked pipelines)."""
-    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
-
-
 def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> dict:
-    """Median seconds of ours and Mitsuba's, alternating the two so that load hits both."""
+    """Median seconds of ours and Mitsuba's, alternating the renderers so that load hits all.
+
+    Ours runs on a ``tracer.Pipelines`` pool (pipelines forked once, as Mitsuba's thread pool
+    is made once) and, for comparison, with pipelines forked for every render (the default of
+    ``tracer.render``). CPU time: the render's ``cpu_seconds`` (this process and its
+    pipelines), Mitsuba's of mi.render alone."""
+    from tracer.scenes import cornell
+
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5)
-    tracer.render("cornell", threads=threads, seed=99, **kw)  # warm-up
-    mitsuba_cornell(threads=threads, seed=99, **kw)
-    ours, theirs, embree, cpu_ours, cpu_theirs = [], [], [], [], []
-    for r in range(repeats):
-        c0 = cpu_seconds()
-        res = tracer.render("cornell", threads=threads, seed=r, **kw)
-        cpu_ours.append(cpu_seconds() - c0)
-        timings = {}
-        theirs.append(mitsuba_cornell(threads=threads, seed=r, timings=timings, **kw)[1])
-        cpu_theirs.append(timings["cpu_seconds"])  # mi.render alone, as its seconds
-        ours.append(res.stats["seconds"])
-        embree.append(res.stats["embree_share"])
+    sc = cornell()
+    runs = {"pool": [], "fork": [], "mitsuba": []}
+    with tracer.Pipelines(sc, threads) as pool:
+        tracer.render(sc, pool=pool, seed=99, **kw)  # warm-up (forks the pool)
+        tracer.render(sc, threads=threads, seed=99, **kw)
+        mitsuba_cornell(threads=threads, seed=99, **kw)
+        for r in range(repeats):
+            for mode in ("pool", "fork"):
+                res = tracer.render(sc, seed=r, **({"pool": pool} if mode == "pool"
+                                                   else {"threads": threads}), **kw)
+                runs[mode].append((res.stats["seconds"], res.stats["cpu_seconds"],
+                                   res.stats["embree_share"]))
+            timings = {}
+            seconds = mitsuba_cornell(threads=threads, seed=r, timings=timings, **kw)[1]
+            runs["mitsuba"].append((seconds, timings["cpu_seconds"], 0.0))  # mi.render alone
     samples = size * size * spp
-    t_ours, t_theirs = float(np.median(ours)), float(np.median(theirs))
-    c_ours, c_theirs = float(np.median(cpu_ours)), float(np.median(cpu_theirs))
+    med = {k: np.median(np.array(v), axis=0) for k, v in runs.items()}
+    (t_ours, c_ours, share), (t_fork, c_fork, _), (t_theirs, c_theirs, _) = (
+        med["pool"], med["fork"], med["mitsuba"])
+    busy = lambda k: float(np.median([c / t for t, c, _ in runs[k]]))  # noqa: E731
     return {"tracer_samples_per_s": samples / t_ours, "mitsuba_samples_per_s": samples / t_theirs,
-            "ratio": t_theirs / t_ours, "embree_time_share": float(np.median(embree)),
+            "ratio": t_theirs / t_ours, "embree_time_share": float(share),
             "tracer_samples_per_cpu_s": samples / c_ours,
             "mitsuba_samples_per_cpu_s": samples / c_theirs, "cpu_ratio": c_theirs / c_ours,
-            "tracer_cores_busy": float(np.median(np.divide(cpu_ours, ours))),
-            "mitsuba_cores_busy": float(np.median(np.divide(cpu_theirs, theirs))),
-            "tracer_seconds": ours, "mitsuba_seconds": theirs}
+            "tracer_cores_busy": busy("pool"), "mitsuba_cores_busy": busy("mitsuba"),
+            "fork_per_render_samples_per_s": samples / t_fork,
+            "fork_per_render_ratio": t_theirs / t_fork, "fork_per_render_cpu_ratio": c_theirs / c_fork,
+            "tracer_seconds": [t for t, _, _ in runs["pool"]],
+            "fork_per_render_seconds": [t for t, _, _ in runs["fork"]],
+            "mitsuba_seconds": [t for t, _, _ in runs["mitsuba"]]}
 
 
 class _TimedEmbree:
@@ -229,17 +238,23 @@ def main(argv=None) -> dict:
         "",
         "| renderer | samples/s | seconds per run |",
         "|---|---|---|",
-        f"| tracer (numpy + embreex) | {out['tracer_samples_per_s'] / 1e6:.3f} M | "
+        f"| tracer (numpy + embreex), pipelines forked once (``tracer.Pipelines``) | "
+        f"{out['tracer_samples_per_s'] / 1e6:.3f} M | "
         + ", ".join(f"{s:.2f}" for s in out["tracer_seconds"]) + " |",
+        f"| tracer, pipelines forked for every render (``render`` default) | "
+        f"{out['fork_per_render_samples_per_s'] / 1e6:.3f} M | "
+        + ", ".join(f"{s:.2f}" for s in out["fork_per_render_seconds"]) + " |",
         f"| Mitsuba 3 scalar_rgb | {out['mitsuba_samples_per_s'] / 1e6:.3f} M | "
         + ", ".join(f"{s:.2f}" for s in out["mitsuba_seconds"]) + " |",
         "",
-        f"Ratio (tracer / Mitsuba throughput): **{out['ratio']:.2f}x**; share of the tracer's "
+        f"Ratio (tracer / Mitsuba throughput): **{out['ratio']:.2f}x** with the pool "
+        f"({out['fork_per_render_ratio']:.2f}x forking per render); share of the tracer's "
         f"pipeline time inside Embree: {100 * out['embree_time_share']:.0f}%.",
         "",
         f"Per CPU second (CPU time of all threads and child processes, less sensitive to other "
         f"jobs on the machine): tracer {out['tracer_samples_per_cpu_s'] / 1e6:.3f} M, Mitsuba "
-        f"{out['mitsuba_samples_per_cpu_s'] / 1e6:.3f} M samples, ratio {out['cpu_ratio']:.2f}x. "
+        f"{out['mitsuba_samples_per_cpu_s'] / 1e6:.3f} M samples, ratio {out['cpu_ratio']:.2f}x "
+        f"({out['fork_per_render_cpu_ratio']:.2f}x forking per render). "
         f"Cores busy (CPU seconds per wall second): tracer {out['tracer_cores_busy']:.2f}, "
         f"Mitsuba {out['mitsuba_cores_busy']:.2f}.",
         "",

@@ -84,3 +84,65 @@ def test_a_pipeline_whose_fork_fails_runs_in_the_parent(monkeypatch):
     done = []
     _parallel(done.append, 3)
     assert done == [0, 1, 2]
+
+
+def _same(a, b):
+    for field in a.frame._fields:
+        assert np.array_equal(getattr(a.frame, field), getattr(b.frame, field)), field
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="a pool forks its pipelines")
+def test_a_pool_gives_the_forked_renders_bit_for_bit_and_outlives_them():
+    from tracer.scenes import cornell
+
+    sc = cornell()
+    kw = dict(spp=4, width=128, height=128)
+    assert len(_blocks(128 * 128, 4, 2)) == 2  # the child traces one of them
+    with tracer.Pipelines(sc, 2) as pool:
+        for seed in (1, 2):  # the second render reuses the children of the first
+            got = tracer.render(sc, seed=seed, pool=pool, **kw)
+            _same(got, tracer.render(sc, seed=seed, threads=2, **kw))
+            assert got.stats["pipelines"] == 2 and got.stats["cpu_seconds"] > 0
+        (pid, _, _), = pool.children
+        os.kill(pid, 9)  # a child that died between renders is forked again
+        os.waitpid(pid, 0)
+        bigger = dict(kw, width=160)  # and so are children whose statistics are too small
+        _same(tracer.render(sc, seed=3, pool=pool, **bigger),
+              tracer.render(sc, seed=3, threads=1, **bigger))
+        assert pool.children[0][0] != pid
+    assert pool.children == []
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, 0)
+
+
+def test_a_pool_is_for_the_scene_it_was_made_for():
+    from tracer.scenes import cornell, thin
+
+    with tracer.Pipelines(cornell(), 1) as pool:
+        with pytest.raises(ValueError, match="made for scene 'cornell'"):
+            tracer.render(thin(), spp=1, width=8, height=8, pool=pool)
+    with pytest.raises(ValueError, match="count must be"):
+        tracer.Pipelines(cornell(), 0)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="a pool forks its pipelines")
+def test_a_failing_pool_child_raises_in_the_parent_and_is_replaced(monkeypatch):
+    import tracer.pipelines as pipelines
+    from tracer.scenes import cornell
+
+    real = pipelines._pipeline
+
+    def flaky(k, *args, **kwargs):
+        if k == 1 and os.environ.get("TRACER_TEST_BOOM") == "1":
+            raise ValueError("boom in a pool child")
+        return real(k, *args, **kwargs)
+
+    monkeypatch.setattr(pipelines, "_pipeline", flaky)  # the children are forked copies
+    monkeypatch.setenv("TRACER_TEST_BOOM", "1")
+    sc = cornell()
+    with tracer.Pipelines(sc, 2) as pool:
+        with pytest.raises(RuntimeError, match="boom in a pool child"):
+            tracer.render(sc, spp=4, width=64, height=32, pool=pool)
+        assert pool.children == []  # killed: the next render forks new ones
+        monkeypatch.setenv("TRACER_TEST_BOOM", "0")
+        tracer.render(sc, spp=4, width=64, height=32, pool=pool)

@@ -83,8 +83,12 @@ class _Stats:
     in anonymous shared memory when ``shared``, so that a forked pipeline's writes are seen by
     its parent (counts are whole numbers, exact in float64)."""
 
-    def __init__(self, npix: int, shared: bool = False):
-        if shared:
+    def __init__(self, npix: int, shared: bool = False, buffer=None, fresh: bool = True):
+        if buffer is not None:  # a pipeline pool's shared block, zeroed here when ``fresh``
+            buf = np.frombuffer(buffer, np.float64, 21 * npix).reshape(21, npix)
+            if fresh:
+                buf[:] = 0
+        elif shared:
             buf = np.frombuffer(mmap.mmap(-1, 21 * npix * 8), np.float64).reshape(21, npix)
         else:
             buf = np.zeros((21, npix))
@@ -113,6 +117,86 @@ class _Stats:
         self.mean[:, sl] += delta * (nb / n)
         self.m2[:, sl] += m2b + delta ** 2 * (na * nb / n)
         self.n[sl] = na + nb
+
+
+@dataclasses.dataclass
+class _Job:
+    """What a render's pipelines need besides the scene (picklable, for ``tracer.Pipelines``):
+    blocks as ``_blocks`` makes them; table: the Lights to sample (None: the scene's);
+    direct0: (spp, npix, 3) first-vertex direct light of a many-light strategy, or None."""
+
+    camera: object
+    stream: int
+    width: int
+    height: int
+    spp: int
+    max_depth: int
+    rr_depth: int
+    blocks: list
+    n_batches: int
+    table: object = None
+    direct0: object = None
+
+
+def _cpu_seconds(children: bool = False) -> float:
+    """User + system CPU seconds of this process so far (all its threads), or of its awaited
+    children."""
+    if not children:
+        return time.process_time()
+    try:
+        import resource  # POSIX; os.times counts in clock ticks (10 ms)
+    except ImportError:
+        return 0.0
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _shared_info(count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(info (count, 2): per pipeline seconds inside Embree and batches done; claimed (1,): the
+    next unclaimed block), float64 in anonymous shared memory, zero."""
+    info = np.frombuffer(mmap.mmap(-1, 16 * count + 8), np.float64)
+    return info[:-1].reshape(count, 2), info[-1:]
+
+
+def _pipeline(k: int, sc: Scene, job: _Job, stats: "_Stats", info: np.ndarray,
+              claimed: np.ndarray, lock, bar=None) -> None:
+    """Pipeline k of a render: claim the next unclaimed block (under ``lock``) until none is
+    left, trace its samples batch by batch in sample order into ``stats``; count Embree seconds
+    and batches in info[k]; pipeline 0 moves the progress bar."""
+    def claim() -> int:
+        with lock:
+            j = int(claimed[0])
+            claimed[0] = j + 1
+        return j
+
+    spp = job.spp
+    while (j := claim()) < len(job.blocks):
+        p0, count, per = job.blocks[j]
+        pix = np.arange(p0, p0 + count)
+        for s0 in range(0, spp, per):
+            m = min(per, spp - s0)
+            res = trace(sc, job.camera, np.tile(pix, m), np.repeat(np.arange(s0, s0 + m), count),
+                        seed=job.stream, width=job.width, height=job.height,
+                        max_depth=job.max_depth, rr_depth=job.rr_depth, lights=job.table,
+                        direct0=None if job.direct0 is None
+                        else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
+            stats.add(p0, count, m, res)
+            info[k] += (res.embree_s, 1)
+            if k == 0 and bar is not None:  # the children's progress is read from ``info``
+                bar.update(info[:, 1].sum() - bar.done)
+
+
+def _fork_per_render(sc: Scene, job: _Job, threads: int, bar):
+    """Trace a render on ``threads`` pipelines forked for it (``_parallel``): (stats, info,
+    CPU seconds of the children, which the caller's own CPU time does not count)."""
+    threads = max(1, min(threads, len(job.blocks)))
+    stats = _Stats(job.width * job.height, shared=threads > 1)
+    info, claimed = _shared_info(threads)
+    lock = multiprocessing.Lock()
+    sc.embree()  # the BVH is built and committed before any child is forked
+    before = _cpu_seconds(children=True)
+    _parallel(lambda k: _pipeline(k, sc, job, stats, info, claimed, lock, bar), threads)
+    return stats, info, _cpu_seconds(children=True) - before  # awaited children count
 
 
 def _parallel(work, count: int) -> None:
@@ -228,7 +312,8 @@ def check_writable(path) -> None:
 
 def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
            rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2,
-           lights: str = "power", ris_m: int = 32, restir=None, jitter: bool = False) -> Render:
+           lights: str = "power", ris_m: int = 32, restir=None, jitter: bool = False,
+           pool=None) -> Render:
     """Render ``scene`` (a built-in name or a Scene) at ``spp`` samples per pixel.
 
     ``lights`` is the light-sampling strategy of the first vertex (``tracer.many_lights``):
@@ -243,6 +328,9 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     Returns a Render whose frame holds every AOV of DESIGN.md; ``motion`` is the offset to the
     previous frame of the scene's camera path (zero for frame 0), always of the un-jittered
     cameras (Karis 2014: reprojection uses un-jittered motion).
+
+    ``pool``: a ``tracer.Pipelines`` made for this scene, whose pipelines (forked once) trace
+    the render instead of ``threads`` pipelines forked for it; same image, bit for bit.
     """
     validate_args(scene, spp, width, height, max_depth, rr_depth, frame, seed)
     if not isinstance(jitter, (bool, np.bool_)):
@@ -250,52 +338,28 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     if lights not in LIGHT_STRATEGIES:
         raise ValueError(f"unknown lights {lights!r}; known: {', '.join(LIGHT_STRATEGIES)}")
     sc = scene if isinstance(scene, Scene) else get_scene(scene)
+    threads = threads if pool is None else pool.count
     cam = sc.camera(frame, jitter)
     stream = frame_seed(seed, frame)  # independent noise in every frame of a sequence
     npix = width * height
     blocks = _blocks(npix, spp, max(1, threads))
     n_batches = sum(-(-spp // per) for _, _, per in blocks)
     threads = max(1, min(threads, len(blocks)))
-    stats = _Stats(npix, shared=threads > 1)
-    # per pipeline: seconds inside Embree, batches done; then the next unclaimed block (all
-    # shared with the children; the claim under a lock that works across fork)
-    info = np.frombuffer(mmap.mmap(-1, 16 * threads + 8), np.float64)
-    info, claimed = info[:-1].reshape(threads, 2), info[-1:]
-    lock = multiprocessing.Lock()
-    start = time.perf_counter()
+    job = _Job(cam, stream, width, height, spp, max_depth, rr_depth, blocks, n_batches)
+    start, cpu0 = time.perf_counter(), _cpu_seconds()
     table = uniform_lights(sc.lights) if lights == "uniform" else None
-    direct0 = None
     if lights in ("ris", "restir"):
         if lights == "restir" and restir is None:
             restir = new_restir(width, height, spp)
-        direct0 = first_vertex_direct(sc, frame, spp=spp, seed=stream, width=width, height=height,
-                                      strategy=lights, ris_m=ris_m, restir=restir, jitter=jitter)
-    sc.embree()  # the BVH is built and committed before any child is forked
-
-    def claim() -> int:
-        with lock:
-            j = int(claimed[0])
-            claimed[0] = j + 1
-        return j
-
+        job.direct0 = first_vertex_direct(sc, frame, spp=spp, seed=stream, width=width,
+                                          height=height, strategy=lights, ris_m=ris_m,
+                                          restir=restir, jitter=jitter)
+    job.table = table
     with Progress(n_batches, f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
-        def pipeline(k: int) -> None:
-            while (j := claim()) < len(blocks):
-                p0, count, per = blocks[j]
-                pix = np.arange(p0, p0 + count)
-                for s0 in range(0, spp, per):
-                    m = min(per, spp - s0)
-                    res = trace(sc, cam, np.tile(pix, m), np.repeat(np.arange(s0, s0 + m), count),
-                                seed=stream, width=width, height=height, max_depth=max_depth,
-                                rr_depth=rr_depth, lights=table,
-                                direct0=None if direct0 is None
-                                else direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
-                    stats.add(p0, count, m, res)
-                    info[k] += (res.embree_s, 1)
-                    if k == 0:  # the children's progress is read from ``info``
-                        bar.update(info[:, 1].sum() - bar.done)
-
-        _parallel(pipeline, threads)
+        if pool is not None:
+            stats, info, child_cpu = pool.run(sc, job, bar)
+        else:
+            stats, info, child_cpu = _fork_per_render(sc, job, threads, bar)
         if info[:, 1].sum() != n_batches:  # e.g. a child killed without a status to tell
             raise RuntimeError(f"render pipelines traced {info[:, 1].sum():.0f} of "
                                f"{n_batches} batches")
@@ -318,8 +382,9 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
               **cam.header()}
     embree_s = float(info[:, 0].sum())
     run_stats = {"seconds": seconds, "embree_seconds": embree_s,
-                 "embree_share": embree_s / max(seconds * threads, 1e-12),
-                 "samples_per_s": npix * spp / max(seconds, 1e-12)}
+                 "embree_share": embree_s / max(seconds * len(info), 1e-12),
+                 "samples_per_s": npix * spp / max(seconds, 1e-12), "pipelines": len(info),
+                 "cpu_seconds": _cpu_seconds() - cpu0 + child_cpu}
     return Render(img, header, run_stats, tuple(cam.jitter))
 
 
