@@ -153,8 +153,9 @@ class Pipelines:
             except BaseException:  # noqa: BLE001  (reported to the parent, never raised)
                 _send(reply_fd, pickle.dumps(traceback.format_exc()[-60000:]))
 
-    def run(self, scene: Scene, job: _Job, bar=None):
-        """Trace ``job`` on the pool: (stats, info, CPU seconds of the children)."""
+    def run(self, scene: Scene, job: _Job, bar=None, prelude=None):
+        """Trace ``job`` on the pool: (stats, info, CPU seconds of the children); ``prelude``
+        as in ``render._pipeline``."""
         if scene is not self.scene:
             raise ValueError(f"this pool was made for scene {self.scene.name!r} (one Scene "
                              f"object); make a Pipelines for {scene.name!r}")
@@ -170,7 +171,7 @@ class Pipelines:
             for child in self.children:
                 _send(child[1], msg)
                 sent.append(child)
-            _pipeline(0, scene, job, stats, self.info, self.claimed, self.lock, bar)
+            _pipeline(0, scene, job, stats, self.info, self.claimed, self.lock, bar, prelude)
             for k in self.local:
                 _pipeline(k, scene, job, stats, self.info, self.claimed, self.lock, bar)
         except BaseException:

@@ -159,10 +159,13 @@ def _shared_info(count: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pipeline(k: int, sc: Scene, job: _Job, stats: "_Stats", info: np.ndarray,
-              claimed: np.ndarray, lock, bar=None) -> None:
+              claimed: np.ndarray, lock, bar=None, prelude=None) -> None:
     """Pipeline k of a render: claim the next unclaimed block (under ``lock``) until none is
     left, trace its samples batch by batch in sample order into ``stats``; count Embree seconds
-    and batches in info[k]; pipeline 0 moves the progress bar."""
+    and batches in info[k]; pipeline 0 moves the progress bar. ``prelude()``, if given, runs
+    first: other work of the render that thus overlaps the other pipelines' tracing."""
+    if prelude is not None:
+        prelude()
     def claim() -> int:
         with lock:
             j = int(claimed[0])
@@ -186,7 +189,7 @@ def _pipeline(k: int, sc: Scene, job: _Job, stats: "_Stats", info: np.ndarray,
                 bar.update(info[:, 1].sum() - bar.done)
 
 
-def _fork_per_render(sc: Scene, job: _Job, threads: int, bar):
+def _fork_per_render(sc: Scene, job: _Job, threads: int, bar, prelude=None):
     """Trace a render on ``threads`` pipelines forked for it (``_parallel``): (stats, info,
     CPU seconds of the children, which the caller's own CPU time does not count)."""
     threads = max(1, min(threads, len(job.blocks)))
@@ -195,7 +198,8 @@ def _fork_per_render(sc: Scene, job: _Job, threads: int, bar):
     lock = multiprocessing.Lock()
     sc.embree()  # the BVH is built and committed before any child is forked
     before = _cpu_seconds(children=True)
-    _parallel(lambda k: _pipeline(k, sc, job, stats, info, claimed, lock, bar), threads)
+    _parallel(lambda k: _pipeline(k, sc, job, stats, info, claimed, lock, bar,
+                                  prelude if k == 0 else None), threads)
     return stats, info, _cpu_seconds(children=True) - before  # awaited children count
 
 
@@ -356,17 +360,19 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                                           restir=restir, jitter=jitter)
     job.table = table
     with Progress(n_batches, f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
+        centre = []  # objectid and motion: traced by pipeline 0 while the others start
+        prelude = lambda: centre.extend(_centre_pass(sc, width, height, frame, cam))  # noqa: E731
         if pool is not None:
-            stats, info, child_cpu = pool.run(sc, job, bar)
+            stats, info, child_cpu = pool.run(sc, job, bar, prelude)
         else:
-            stats, info, child_cpu = _fork_per_render(sc, job, threads, bar)
+            stats, info, child_cpu = _fork_per_render(sc, job, threads, bar, prelude)
         if info[:, 1].sum() != n_batches:  # e.g. a child killed without a status to tell
             raise RuntimeError(f"render pipelines traced {info[:, 1].sum():.0f} of "
                                f"{n_batches} batches")
         bar.update(n_batches - bar.done)
     seconds = time.perf_counter() - start
 
-    img = _frame(sc, stats, width, height, spp, frame, cam)
+    img = _frame(stats, width, height, spp, *centre)
     header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
               "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights,
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
@@ -388,8 +394,8 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     return Render(img, header, run_stats, tuple(cam.jitter))
 
 
-def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int, cam) -> Frame:
-    """Turn accumulated sums into the HWC Frame (plus the pixel-centre objectid/motion pass)."""
+def _frame(total: _Stats, width: int, height: int, spp: int, objectid, motion) -> Frame:
+    """Turn accumulated sums into the HWC Frame (objectid and motion from ``_centre_pass``)."""
     hw = lambda a: np.ascontiguousarray(a.reshape(height, width, -1), dtype=np.float32)  # noqa
     rows = np.cumsum([0] + [c for _, c in PATH_CHANNELS])
     s = {k: total.sums[a:b].T for (k, _), a, b in zip(PATH_CHANNELS, rows, rows[1:])}  # (npix, C)
@@ -397,7 +403,6 @@ def _frame(sc, total: _Stats, width: int, height: int, spp: int, frame: int, cam
     nrm = s["normal"]
     nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
     var = (total.m2 / max(spp - 1, 1) / spp if spp > 1 else np.zeros_like(total.m2)).T
-    objectid, motion = _centre_pass(sc, width, height, frame, cam)
     return Frame(color=direct + indirect, albedo=hw(s["albedo"] / spp), normal=hw(nrm),
                  depth=hw(s["depth"] / spp), variance=hw(var[:, 0]), direct=direct,
                  indirect=indirect, direct_variance=hw(var[:, 1]),
