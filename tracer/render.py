@@ -111,11 +111,17 @@ class _Stats:
         self._merge(sl, m, mb, ((y - mb[:, None]) ** 2).sum(axis=1))
 
     def _merge(self, sl, nb, mb, m2b) -> None:
-        na = self.n[sl]
-        n = np.maximum(na + nb, 1)
-        delta = mb - self.mean[:, sl]
-        self.mean[:, sl] += delta * (nb / n)
-        self.m2[:, sl] += m2b + delta ** 2 * (na * nb / n)
+        na = float(self.n[sl.start])  # every pixel of a block has had the same samples
+        if na == 0:  # the block's first batch: the update below reduces to a copy, bit for bit
+            self.mean[:, sl], self.m2[:, sl] = mb, m2b
+        else:
+            n = na + nb
+            delta = mb - self.mean[:, sl]
+            self.mean[:, sl] += delta * (nb / n)
+            delta *= delta
+            delta *= na * nb / n
+            delta += m2b
+            self.m2[:, sl] += delta
         self.n[sl] = na + nb
 
 

@@ -17,6 +17,8 @@ def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Dot products of (3, n) vectors -> (n,) (either may be (3, 1), broadcast)."""
     if a.shape == b.shape:
         return np.einsum("ij,ij->j", a, b)  # one call: 1.5x faster than three products
+    if b.shape == (3, 1):  # one vector for all (one emitter's normal): also one call
+        return np.einsum("ij,i->j", a, b[:, 0])
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
