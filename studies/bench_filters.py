@@ -41,7 +41,8 @@ def _set_flags(argv):
         os.environ["XLA_FLAGS"] = VECTOR_FLAG
 
 
-_set_flags(sys.argv)
+if __name__ == "__main__":  # imported (studies.fusion_probe, tests), it leaves XLA_FLAGS alone
+    _set_flags(sys.argv)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

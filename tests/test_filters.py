@@ -353,3 +353,17 @@ def test_half_precision_input_is_filtered_in_float32():
                              radius=1)
     assert out.dtype == jnp.float32 and np.isfinite(np.asarray(out)).all()
     np.testing.assert_allclose(np.asarray(out), np.asarray(want), rtol=1e-6)
+
+
+def test_fusion_probe_one_fusion_form_is_the_library_filter():
+    """studies.fusion_probe times a one-expression joint bilateral against the library's: it
+    must be the same filter (a non-square image, so that rows and columns are not confused)."""
+    from studies.fusion_probe import one_fusion_jbf
+    x, g = make(5, 12, 9)
+    p = {k: jnp.float32(SCALAR_PARAMS[k]) for k in ("sigma_s", "sigma_color", "sigma_depth")}
+    p["sigma_n"] = jnp.float32(32.0)
+    gf = {k: g[k] for k in ("normal", "depth")}
+    want = F.joint_bilateral(x, gf, p, radius=2, factors=("spatial", "color", "normal", "depth"))
+    np.testing.assert_allclose(one_fusion_jbf(x, gf, p), want, rtol=1e-5, atol=1e-6)
+    squared = one_fusion_jbf(x, gf, p, squarings=5, border=False)
+    np.testing.assert_allclose(squared, want, rtol=1e-4, atol=1e-5)
