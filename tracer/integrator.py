@@ -5,7 +5,9 @@ Embree in one ``run`` call, all shadow rays in one occlusion query, and terminat
 compacted away (once a tenth of the rays or more have ended; until then they ride along with
 zero throughput and skipped rays). At the last vertex of a fixed max depth only emission
 counts, so in scenes with few emitters the nearest emitter along each ray is found in numpy
-and one occlusion query replaces the closest-hit query. The estimator is Mitsuba 3's ``path`` integrator (and
+and one occlusion query replaces the closest-hit query. Closest hits ask Embree for the
+triangle only (its full output costs 4 ns more per ray, 5%); the distance to it is that to its
+plane, from the normal already gathered. The estimator is Mitsuba 3's ``path`` integrator (and
 pbrt-v4's ``PathIntegrator``): at every vertex, emission weighted by the power heuristic
 against the light-sampling pdf, one light sample weighted against the BSDF pdf, one BSDF sample
 to continue, Russian roulette from vertex ``rr_depth`` on (Veach 1997, ch. 9; Pharr, Jakob and
@@ -114,6 +116,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     normals, surface = scene.table[0:3], scene.table[3:8]  # (3, T), (5, T): albedo, alpha, glossy
     albedo_rows = surface[0:3]
     is_emitter, emission = scene.table[8] > 0, np.ascontiguousarray(scene.emission.T)  # (3, T)
+    plane = scene.table[9]  # n . x on each triangle's plane
     n_paths = len(pixels)
     keys = path_keys(seed, pixels, samples)
     d = primary_directions(camera, keys, pixels, width, height)
@@ -143,14 +146,17 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             prim[blocked >= 0] = -1
         else:
             t0 = time.perf_counter()
-            hit = emb.run(np.broadcast_to(o, (3, len(slot))).T, d.T, dists=tmax, output=1)
+            prim = emb.run(np.broadcast_to(o, (3, len(slot))).T, d.T, dists=tmax)
             embree_s += time.perf_counter() - t0
-            prim, t = hit["primID"], hit["tfar"]
+            t = None  # from the plane, below
         tri = np.maximum(prim, 0)  # misses (-1) read triangle 0's rows, which are masked out
         n = normals.take(tri, axis=1, mode="clip")  # tri is in range: skip the check
         cos_i = -dot(d, n)  # for b > 0, d is unnormalised (a diffuse sample): |d| cos_i
         hits = prim >= 0
         front = hits & (cos_i > 0)
+        if t is None:  # along d to the hit's plane n.x = c: (n.o - c) / cos_i
+            t = dot(n, o) - plane.take(tri, mode="clip")
+            t /= cos_i + (cos_i == 0)  # finite everywhere (misses' t is masked out later)
         emitted = front & is_emitter.take(tri)
         sink = direct if b <= 1 else indirect
 
@@ -167,7 +173,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
                 le[:] = 0  # the first vertex's direct light is direct0
             _scatter_add(sink, slot.take(e), le)
         if b == 0:  # first-hit AOVs; here slot is arange(n_paths) and d is unit
-            p = o + np.minimum(t, np.float32(MISS_DEPTH)) * d  # misses have t = inf
+            p = o + np.minimum(t, np.float32(MISS_DEPTH)) * d  # misses: masked out below
             albedo[:] = surface[0:3].take(tri, axis=1)
             scene.apply_texture(albedo, tri, p)
             plain = emitted | ~hits  # albedo 1 (a product: np.where is slow on random masks)
@@ -184,7 +190,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         # misses, back faces (one-sided surfaces end a path, as Mitsuba's diffuse does) and
         # paths ended by the last vertex's roulette leave: compacted away once they are
         # COMPACT_BELOW of the rays, else kept with zero throughput at their ray's origin
-        # (finite: t of a miss is the finite tmax), where they add nothing and trace no ray
+        # (t *= 0: t of a miss is finite), where they add nothing and trace no ray
         live, kept = np.count_nonzero(front), None  # kept: the live mask of uncompacted rays
         if live == 0:
             break

@@ -104,8 +104,9 @@ class SceneBuilder:
         lights = build_lights(tris, normals, area, emission)
         glossy = per_tri(lambda o: o[2].roughness is not None).astype(bool)
         alpha = per_tri(lambda o: o[2].roughness or 1.0)
+        plane = np.einsum("ij,ij->i", normals, tris[:, 0])  # n . x of the triangle's plane
         table = np.concatenate([normals.T, albedo.T, alpha[None], glossy[None],
-                                lights.pdf_area[None]]).astype(np.float32)
+                                lights.pdf_area[None], plane[None]]).astype(np.float32)
         return Scene(
             name=name, description=description, camera_path=camera_path,
             tris=tris.astype(np.float32), normals=normals.astype(np.float32),
@@ -140,7 +141,8 @@ class Scene:
     checker_size: np.ndarray  # (T,)
     emission: np.ndarray      # (T, 3) radiance of the front side
     lights: Lights
-    table: np.ndarray         # (9, T): normal xyz, albedo rgb, alpha, glossy, light pdf_area
+    table: np.ndarray         # (10, T): normal xyz, albedo rgb, alpha, glossy, light pdf_area,
+    #                           plane offset n . v0
     has_glossy: bool
     has_texture: bool
 
