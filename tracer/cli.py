@@ -8,8 +8,9 @@ from pathlib import Path
 
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import new_restir
+from .pipelines import Pipelines
 from .render import check_writable, render, validate_args
-from .scenes import scene_names
+from .scenes import get_scene, scene_names
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -72,15 +73,18 @@ def main(argv=None) -> int:
         print(f"tracer: error: {exc}", file=sys.stderr)
         return 2
     restir = new_restir(args.width, args.height, args.spp) if args.lights == "restir" else None
-    for i, path in enumerate(outputs):
-        r = render(args.scene, spp=args.spp, seed=args.seed, width=args.width,
-                   height=args.height, max_depth=args.max_depth, rr_depth=args.rr_depth,
-                   frame=args.frame + i, quiet=args.quiet, lights=args.lights, restir=restir,
-                   jitter=args.jitter)
-        r.write(path)
-        if not args.quiet:
-            print(f"wrote {path} ({args.width}x{args.height}, {args.spp} spp, "
-                  f"{r.stats['seconds']:.2f} s, {r.stats['samples_per_s'] / 1e6:.2f} M samples/s)")
+    scene = get_scene(args.scene)
+    with Pipelines(scene) as pool:  # forked at the first frame, reused by the others
+        for i, path in enumerate(outputs):
+            r = render(scene, spp=args.spp, seed=args.seed, width=args.width,
+                       height=args.height, max_depth=args.max_depth, rr_depth=args.rr_depth,
+                       frame=args.frame + i, quiet=args.quiet, lights=args.lights,
+                       restir=restir, jitter=args.jitter, pool=pool)
+            r.write(path)
+            if not args.quiet:
+                print(f"wrote {path} ({args.width}x{args.height}, {args.spp} spp, "
+                      f"{r.stats['seconds']:.2f} s, {r.stats['samples_per_s'] / 1e6:.2f} M "
+                      "samples/s)")
     return 0
 
 

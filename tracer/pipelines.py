@@ -116,6 +116,9 @@ class Pipelines:
         self.claimed = whole[-1:]
         self.lock = multiprocessing.Lock()
         self.scene.embree()  # the BVH is built and committed before the fork
+        if not hasattr(os, "fork"):  # (threads would share one GIL: no faster)
+            self.local = list(range(1, self.count))
+            return
         for k in range(1, self.count):
             job_r, job_w = os.pipe()
             reply_r, reply_w = os.pipe()

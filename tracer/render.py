@@ -443,9 +443,17 @@ def _centre_pass(sc, width: int, height: int, frame: int, cam):
 
 def render_sequence(scene: str, *, frames: int, first: int = 0, **kwargs) -> list[Render]:
     """Frames first .. first + frames - 1 of the scene's camera path (motion vectors filled);
-    ``kwargs`` go to ``render`` (``jitter=True``: frame k gets ``halton_jitter(k)``)."""
+    ``kwargs`` go to ``render`` (``jitter=True``: frame k gets ``halton_jitter(k)``). Several
+    frames on several pipelines share one ``tracer.Pipelines`` pool (forked once)."""
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     if kwargs.get("lights") == "restir" and kwargs.get("restir") is None:  # one state for all
         kwargs["restir"] = new_restir(kwargs["width"], kwargs["height"], kwargs["spp"])
-    return [render(scene, frame=first + f, **kwargs) for f in range(frames)]
+    threads = kwargs.pop("threads", 2)
+    if kwargs.get("pool") is not None or frames == 1 or threads == 1 or not hasattr(os, "fork"):
+        return [render(scene, frame=first + f, threads=threads, **kwargs) for f in range(frames)]
+    from .pipelines import Pipelines  # (which imports this module)
+
+    sc = scene if isinstance(scene, Scene) else get_scene(scene)
+    with Pipelines(sc, threads) as pool:  # one fork for all the frames
+        return [render(sc, frame=first + f, pool=pool, **kwargs) for f in range(frames)]
