@@ -148,7 +148,7 @@ _STAGES = {"tracer.integrator": ("trace", "path_keys", "primary_directions", "un
                                  "sample_light", "hit_emitters", "eval_bsdf", "sample_bsdf",
                                  "light_pdf", "power_heuristic", "_scatter_add", "_rows",
                                  "_skip_unless"),
-           "tracer.render": ("_frame", "_centre_pass")}
+           "tracer.render": ("_frame", "_centre_pass", "path_keys")}
 
 
 def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tuple[str, float]]:

@@ -60,6 +60,14 @@ class Camera:
             object.__setattr__(self, "_basis", cached)
         return cached
 
+    def _basis32(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``basis()`` in float32 (cached too: a batch's rays are float32)."""
+        cached = self.__dict__.get("_basis32_")
+        if cached is None:
+            cached = tuple(v.astype(np.float32) for v in self.basis())
+            object.__setattr__(self, "_basis32_", cached)
+        return cached
+
     def _scale(self, width: int, height: int) -> float:
         """World units per pixel on the image plane at distance 1."""
         return 2.0 * np.tan(np.radians(self.fov) / 2.0) / min(width, height)
@@ -67,7 +75,7 @@ class Camera:
     def directions(self, x: np.ndarray, y: np.ndarray, width: int, height: int) -> np.ndarray:
         """Unit directions (3, n) float32 of the primary rays through pixel positions (x, y) (n,)
         (component-first, the integrator's layout; the rays start at ``origin``)."""
-        f, r, u = (v.astype(np.float32) for v in self.basis())
+        f, r, u = self._basis32()
         s = np.float32(self._scale(width, height))
         x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
         if self.jitter != (0.0, 0.0):  # skipped when off: un-jittered renders stay bit-identical
@@ -79,7 +87,7 @@ class Camera:
             np.multiply(sx, r[i], out=d[i])
             d[i] += sy * u[i]
             d[i] += f[i]
-        d *= 1.0 / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        d *= 1.0 / np.sqrt(np.einsum("ij,ij->j", d, d))  # one call for the squared lengths
         return d
 
     def rays(self, x: np.ndarray, y: np.ndarray, width: int, height: int):
@@ -91,8 +99,9 @@ class Camera:
 
     def depth(self, points: np.ndarray) -> np.ndarray:
         """Camera-space z (distance along the view axis) of world points (3, n) -> (n,)."""
-        f, _, _ = self.basis()
-        return sum(np.float32(f[i]) * (points[i] - np.float32(self.origin[i])) for i in range(3))
+        f = self._basis32()[0].astype(points.dtype)
+        v = points - np.asarray(self.origin, points.dtype)[:, None]
+        return np.einsum("ij,i->j", v, f)  # one call instead of five products and sums
 
     def project(self, points: np.ndarray, width: int, height: int) -> np.ndarray:
         """Pixel coordinates (n, 2) of world points (n, 3), the inverse of ``rays`` (jitter

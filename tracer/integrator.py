@@ -100,13 +100,16 @@ def primary_directions(camera: Camera, keys: np.ndarray, pixels: np.ndarray, wid
 
 def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *, seed: int,
           width: int, height: int, max_depth: int, rr_depth: int, lights=None,
-          direct0=None) -> PathBatch:
+          direct0=None, keys=None) -> PathBatch:
     """Trace one camera path per (pixel, sample) pair; pixels = y * width + x, both (N,) ints.
 
     ``lights`` replaces the scene's Lights (another selection pmf, e.g. uniform); ``direct0``
     (N, 3), if given, is the direct light reflected at the first vertex estimated by a
     many-light strategy (``tracer.many_lights``): it replaces both the first vertex's light
     sample and the MIS-weighted emission found by its BSDF sample, so nothing is counted twice.
+
+    ``keys``: ``path_keys(seed, pixels, samples)`` if the caller has them (a pixel block's
+    keys cost half when the pixel hash is done once per pixel).
 
     First-hit AOVs: misses get albedo 1, normal 0, depth MISS_DEPTH, roughness 0; emitters get
     albedo 1 (so that demodulation divides by one there).
@@ -118,7 +121,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     is_emitter, emission = scene.table[8] > 0, np.ascontiguousarray(scene.emission.T)  # (3, T)
     plane = scene.table[9]  # n . x on each triangle's plane
     n_paths = len(pixels)
-    keys = path_keys(seed, pixels, samples)
+    keys = path_keys(seed, pixels, samples) if keys is None else keys
     d = primary_directions(camera, keys, pixels, width, height)
     o = np.asarray(camera.origin, np.float32)[:, None]  # (3, 1): every camera ray starts there
     slot = np.arange(n_paths)  # path index of each live ray

@@ -31,7 +31,7 @@ from jaxdenoise.progress import Progress
 
 from .integrator import MISS_DEPTH, PATH_CHANNELS, trace
 from .light_select import REC709_Y
-from .rng import frame_seed
+from .rng import frame_seed, path_keys
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .scene import Scene
@@ -184,11 +184,13 @@ def _pipeline(k: int, sc: Scene, job: _Job, stats: "_Stats", info: np.ndarray,
         pix = np.arange(p0, p0 + count)
         for s0 in range(0, spp, per):
             m = min(per, spp - s0)
-            res = trace(sc, job.camera, np.tile(pix, m), np.repeat(np.arange(s0, s0 + m), count),
+            samples = np.arange(s0, s0 + m)
+            keys = path_keys(job.stream, pix[None, :], samples[:, None]).ravel()  # sample-major
+            res = trace(sc, job.camera, np.tile(pix, m), np.repeat(samples, count),
                         seed=job.stream, width=job.width, height=job.height,
                         max_depth=job.max_depth, rr_depth=job.rr_depth, lights=job.table,
                         direct0=None if job.direct0 is None
-                        else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
+                        else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3), keys=keys)
             stats.add(p0, count, m, res)
             info[k] += (res.embree_s, 1)
             if k == 0 and bar is not None:  # the children's progress is read from ``info``
