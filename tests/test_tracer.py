@@ -172,3 +172,14 @@ def test_frames_of_a_sequence_have_independent_noise():
     assert np.array_equal(a, c)
     # the camera moves little between frames, so identical keys would give near-identical noise
     assert np.mean(np.abs(a - b)) > 0.2 * np.mean(np.abs(a))
+
+
+def test_block_keys_equal_the_keys_of_each_path_and_uniforms_are_in_range():
+    from tracer.rng import path_keys, uniform2
+
+    pix, smp = np.arange(100, 140), np.arange(3, 9)
+    tiled = path_keys(7, np.tile(pix, len(smp)), np.repeat(smp, len(pix)))
+    assert np.array_equal(path_keys(7, pix[None, :], smp[:, None]).ravel(), tiled)
+    u, v = uniform2(tiled, 4)
+    assert u.dtype == np.float32 and 0 <= u.min() and max(u.max(), v.max()) < 1
+    assert np.all((u * 2 ** 23) % 1 == 0)  # 23 mantissa bits: a 2^-23 grid
