@@ -159,7 +159,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         front = hits & (cos_i > 0)
         if t is None:  # along d to the hit's plane n.x = c: (n.o - c) / cos_i
             t = dot(n, o) - plane.take(tri, mode="clip")
-            t /= cos_i + (cos_i == 0)  # finite everywhere (misses' t is masked out later)
+            t /= cos_i + (cos_i == 0)  # misses' t is masked out later
+            np.clip(t, -_BIG, _BIG, out=t)  # finite even at a (denormal) grazing cosine
         emitted = front & is_emitter.take(tri)
         sink = direct if b <= 1 else indirect
 
@@ -197,24 +198,26 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         live, kept = np.count_nonzero(front), None  # kept: the live mask of uncompacted rays
         if live == 0:
             break
-        if live < COMPACT_BELOW * len(front):
+        if live < COMPACT_BELOW * len(front):  # the hit points, not o, t and d, are taken
             k = np.flatnonzero(front)
-            tri, slot, keys, t = tri.take(k), slot.take(k), keys.take(k), t.take(k)
+            p = (o + t * d).take(k, axis=1)
+            tri, slot, keys = tri.take(k), slot.take(k), keys.take(k)
+            n, beta = n.take(k, axis=1), beta.take(k, axis=1)
+            d = d.take(k, axis=1) if scene.has_glossy else None  # only glossy lobes read wi
             compacted = True
-            d, n, beta = d.take(k, axis=1), n.take(k, axis=1), beta.take(k, axis=1)
-            o = o if b == 0 else o.take(k, axis=1)
-        elif live < len(front):
-            beta *= front
-            t *= front
-            kept = front
-        p = o + t * d
+        else:
+            if live < len(front):
+                beta *= front
+                t *= front
+                kept = front
+            p = o + t * d
         if scene.has_glossy:
             g = surface.take(tri, axis=1, mode="clip")
             alb, alpha, glossy = g[0:3], g[3], g[4] > 0
         else:  # all diffuse: no roughness or lobe flag to gather (materials accept None)
             alb, alpha, glossy = albedo_rows.take(tri, axis=1, mode="clip"), None, None
         scene.apply_texture(alb, tri, p)
-        wi = -d  # towards the viewer, any length
+        wi = -d if scene.has_glossy else None  # towards the viewer, any length
         origin = p + EPS * n
 
         # next-event estimation, MIS-weighted against BSDF sampling

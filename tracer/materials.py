@@ -9,7 +9,8 @@ sampled path's throughput gets.
 Per-hit parameters: ``albedo`` (3, n) (diffuse reflectance, or the Fresnel reflectance at
 normal incidence F0 of the glossy model), ``alpha`` (n,) the GGX roughness, ``glossy`` (n,) bool
 (``alpha`` and ``glossy`` may be None where no hit is glossy: a scene without a glossy material
-then skips gathering and testing them).
+then skips gathering and testing them; ``wi`` may then be None too, where ``eval_bsdf`` is told
+``facing``, since the diffuse lobe needs only the normal).
 """
 
 from __future__ import annotations
