@@ -97,7 +97,10 @@ class Pipelines:
         """End the children: their job pipe closes and they exit (or, ``kill``, SIGKILL)."""
         for pid, job_fd, reply_fd in self.children:
             if kill:
-                os.kill(pid, signal.SIGKILL)
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:  # gone and reaped already
+                    pass
             os.close(job_fd)
             os.close(reply_fd)
             try:
@@ -169,25 +172,23 @@ class Pipelines:
         self.info[:] = 0
         self.claimed[:] = 0
         msg = pickle.dumps(job)
-        sent = []
+        child_cpu, errors = 0.0, []
         try:
             for child in self.children:
                 _send(child[1], msg)
-                sent.append(child)
             _pipeline(0, scene, job, stats, self.info, self.claimed, self.lock, bar, prelude)
             for k in self.local:
                 _pipeline(k, scene, job, stats, self.info, self.claimed, self.lock, bar)
-        except BaseException:
-            self.close(kill=True)  # their jobs are unfinished; the next render re-forks
+            for pid, _, reply_fd in self.children:
+                reply = _recv(reply_fd)
+                value = None if reply is None else pickle.loads(reply)
+                if isinstance(value, float):
+                    child_cpu += value
+                else:
+                    errors.append(value or f"render pipeline process {pid} ended")
+        except BaseException:  # e.g. Ctrl-C: unfinished jobs or unread replies; re-fork next
+            self.close(kill=True)
             raise
-        child_cpu, errors = 0.0, []
-        for pid, _, reply_fd in sent:
-            reply = _recv(reply_fd)
-            value = None if reply is None else pickle.loads(reply)
-            if isinstance(value, float):
-                child_cpu += value
-            else:
-                errors.append(value or f"render pipeline process {pid} ended")
         if errors:
             self.close(kill=True)
             raise RuntimeError("a render pipeline failed in its child process:\n" + errors[0])
