@@ -7,7 +7,10 @@ forward+backward megapixels per second (medians of ``--repeats`` runs after a wa
 forward pass, the gradient and OpenCV timed in turn so that load drift hits all alike; compile
 time reported separately) and peak memory of ``joint_bilateral`` (colour + normal + depth
 guides) at radius 2, 5 and 10 and of ``atrous`` / ``svgf_spatial`` with 5 levels, against
-``cv2.ximgproc.jointBilateralFilter`` at d = 2r + 1 with a 3-channel guide.
+``cv2.ximgproc.jointBilateralFilter`` at d = 2r + 1 with a 3-channel guide. The joint bilateral
+is measured on the square (2r+1)^2 window (the library's default, ``jbf_r*``) and on the disc
+dy^2 + dx^2 <= r^2 (``jbf_disc_r*``), which is the footprint OpenCV filters over (13 taps at
+r = 2 against the square's 25; opencv_contrib, modules/ximgproc/src/joint_bilateral_filter.cpp).
 
 Peak memory: the compiler's buffer assignment for one call (XLA's memory analysis: temporaries
 + arguments + outputs, ``*_xla_mib``), which is what a call needs at its peak; the targets use
@@ -172,7 +175,7 @@ def bench_config(name, size, filter_fn, args, repeats, out, peer=None):
         out[peer[0]] = mp / times[2] if peer[1] else float("nan")
 
 
-def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "atrous", "svgf"),
+def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "atrous", "svgf"),
         partial=None):
     """Every figure in one flat dict; ``partial``: a path rewritten after each configuration
     (so that a long run interrupted still leaves what it measured)."""
@@ -181,20 +184,24 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "atrous", 
     out = {"xla_flags": os.environ.get("XLA_FLAGS", ""), "cpu_count": os.cpu_count(),
            "jax_version": jax.__version__, "repeats": repeats}
     params = {k: jnp.float32(v) for k, v in JBF_PARAMS.items()}
-    configs = ([(s, r) for s in sizes for r in radii] if "jbf" in kinds else []) + \
+    configs = [(s, (window, r)) for s in sizes for r in radii
+               for window, kind in (("square", "jbf"), ("disc", "disc")) if kind in kinds] + \
               [(s, w) for w in ("atrous", "svgf") if w in kinds for s in sizes]
     with Progress(len(configs), "bench_filters") as bar:
         for size, what in configs:
             color, guides, var = scene(size)
-            if isinstance(what, int):
-                r = what
-                fn = lambda x, p, g, r=r: F.joint_bilateral(
-                    x, g, p, radius=r, factors=JBF_FACTORS, scan=SCAN)
-                peer = (f"opencv_jbf_r{r}_{size}_mps",
-                        opencv_jbf(r, color, np.ascontiguousarray(guides["normal"])))
-                bench_config(f"jbf_r{r}", size, fn, (color, params, guides), repeats, out, peer)
-                out[f"jbf_r{r}_{size}_over_opencv"] = (out[f"jbf_r{r}_{size}_fwd_mps"]
-                                                       / out[f"opencv_jbf_r{r}_{size}_mps"])
+            if isinstance(what, tuple):
+                # the square (2r+1)^2 window (the library's default) and the disc, OpenCV's own
+                # footprint; OpenCV is timed in turn with each
+                window, r = what
+                name = f"jbf_r{r}" if window == "square" else f"jbf_disc_r{r}"
+                fn = lambda x, p, g, r=r, window=window: F.joint_bilateral(
+                    x, g, p, radius=r, window=window, factors=JBF_FACTORS, scan=SCAN)
+                peer_key = f"opencv_{name}_{size}_mps"
+                peer = (peer_key, opencv_jbf(r, color, np.ascontiguousarray(guides["normal"])))
+                bench_config(name, size, fn, (color, params, guides), repeats, out, peer)
+                out[f"{name}_{size}_over_opencv"] = (out[f"{name}_{size}_fwd_mps"]
+                                                     / out[peer_key])
             elif what == "atrous":
                 ap = {"sigma_color": F.atrous_schedule(0.6), "sigma_n": jnp.float32(32.0),
                       "sigma_depth": jnp.float32(0.05)}
@@ -220,6 +227,10 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "atrous", 
 TARGETS = [
     ("jbf_r2_512_over_opencv", ">=", 1.0, "joint bilateral r2 vs OpenCV"),
     ("jbf_r10_512_over_opencv", ">=", 0.5, "joint bilateral r10 vs OpenCV"),
+    ("jbf_disc_r2_512_over_opencv", ">=", 1.0,
+     "joint bilateral r2 vs OpenCV, both on OpenCV's disc footprint (13 taps)"),
+    ("jbf_disc_r10_512_over_opencv", ">=", 0.5,
+     "joint bilateral r10 vs OpenCV, both on the disc (317 taps)"),
     ("atrous5_512_fwd_mps", ">=", 10.0, "a-trous 5 levels, MP/s"),
     ("svgf5_512_fwd_mps", ">=", 10.0, "SVGF spatial 5 levels, MP/s"),
     ("jbf_r10_512_grad_over_fwd", "<=", 4.0, "fwd+bwd / fwd at r10"),
@@ -261,8 +272,10 @@ def main(argv=None):
                     help=f"plain jax.jit instead of jaxdenoise.xla.jit ({COMPILER_OPTIONS})")
     ap.add_argument("--sizes", type=int, nargs="+", help="override the image sizes")
     ap.add_argument("--radii", type=int, nargs="+", help="override the joint bilateral radii")
-    ap.add_argument("--only", nargs="+", choices=("jbf", "atrous", "svgf"),
-                    default=("jbf", "atrous", "svgf"), help="which filters to measure")
+    ap.add_argument("--only", nargs="+", choices=("jbf", "disc", "atrous", "svgf"),
+                    default=("jbf", "disc", "atrous", "svgf"),
+                    help="which filters to measure (jbf: the square window; disc: the joint "
+                         "bilateral on OpenCV's disc footprint)")
     ap.add_argument("--no-vector-flag", action="store_true",
                     help=f"do not set XLA_FLAGS={VECTOR_FLAG} (must be decided before JAX loads)")
     args = ap.parse_args(argv)

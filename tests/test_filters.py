@@ -367,3 +367,35 @@ def test_fusion_probe_one_fusion_form_is_the_library_filter():
     np.testing.assert_allclose(one_fusion_jbf(x, gf, p), want, rtol=1e-5, atol=1e-6)
     squared = one_fusion_jbf(x, gf, p, squarings=5, border=False)
     np.testing.assert_allclose(squared, want, rtol=1e-4, atol=1e-5)
+
+
+def test_disc_window_matches_reference_in_scan_and_unrolled_forms():
+    """window='disc' keeps the offsets with dy^2 + dx^2 <= r^2 (OpenCV's footprint). At r = 3
+    its rows fall into several dx patterns (widths 7, 5 and 1), each its own scan: the scanned
+    and unrolled forms match the NumPy reference, and the custom reverse pass matches autodiff."""
+    taps = F.dense_taps(3, window="disc")
+    assert len(taps) + 1 == 29 and len(F.dense_taps(2, window="disc")) + 1 == 13
+    assert len(F.dense_taps(10, window="disc")) + 1 == 317
+    assert all(t.dy ** 2 + t.dx ** 2 <= 9 for t in taps) and set(taps) <= set(F.dense_taps(3))
+    factors = ("spatial", "color", "normal", "depth")
+    x, g = make(6, 11, 8)
+    gf = {k: g[k] for k in ("normal", "depth")}
+    p = {k: SCALAR_PARAMS[k] for k in ("sigma_s", "sigma_color", "sigma_n", "sigma_depth")}
+    disc = [(dy, dx) for dy, dx in ref.dense(3) if dy * dy + dx * dx <= 9]
+    want = ref.cross_filter(x, g, p, disc, factors)
+    for scan in (True, False):
+        got = F.joint_bilateral(x, gf, p, radius=3, window="disc", factors=factors, scan=scan)
+        np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL)
+
+    def loss(x, p, custom):
+        out = F.joint_bilateral(x, gf, p, radius=3, window="disc", factors=factors,
+                                custom_grad=custom, scan=True)
+        return jnp.sum(out ** 2 * jnp.arange(3.0))
+
+    pj = {k: jnp.float32(v) for k, v in p.items()}
+    a = jax.grad(lambda *a: loss(*a, True), argnums=(0, 1))(x, pj)
+    b = jax.grad(lambda *a: loss(*a, False), argnums=(0, 1))(x, pj)
+    for ga, gb in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(ga, gb, rtol=1e-3, atol=1e-4 * max(1e-3, np.abs(gb).max()))
+    with pytest.raises(F.FilterError, match="window"):
+        F.dense_taps(2, window="circle")

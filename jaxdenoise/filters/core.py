@@ -122,11 +122,12 @@ def _pad(a, pad):
 
 
 def _split_rows(taps):
-    """(unrolled taps, scanned dys, their common dxs, (rows, len(dxs)) log-weights).
+    """(unrolled taps, scanned groups): each group (dys, dxs, (rows, len(dxs)) log-weights)
+    holds the rows (two or more) that share one pattern of dx.
 
     The centre tap is added to its row (its log-weight is forced to 0 in ``_tap_logw``), so
-    that a square stencil is rows of one pattern; rows sharing the most common dx pattern are
-    scanned, the rest is unrolled."""
+    that a square stencil is rows of one pattern (one group); a disc has a few patterns, one
+    scan each. Rows whose pattern no other row shares are unrolled."""
     taps = tuple(sorted(set(taps) | {_CENTRE}, key=lambda t: (t.dy, t.dx)))
     rows = {}
     for t in taps:
@@ -134,12 +135,10 @@ def _split_rows(taps):
     patterns = {}
     for dy, row in rows.items():
         patterns.setdefault(tuple(t.dx for t in row), []).append(dy)
-    dxs, dys = max(patterns.items(), key=lambda kv: len(kv[1]))
-    if len(dys) < 2:
-        return taps, (), (), None
-    unrolled = tuple(t for t in taps if t.dy not in dys)
-    logw = np.array([[t.logw for t in rows[dy]] for dy in dys])
-    return unrolled, tuple(dys), dxs, logw
+    groups = tuple((tuple(dys), dxs, np.array([[t.logw for t in rows[dy]] for dy in dys]))
+                   for dxs, dys in patterns.items() if len(dys) >= 2)
+    scanned = {dy for dys, _, _ in groups for dy in dys}
+    return tuple(t for t in taps if t.dy not in scanned), groups
 
 
 def _tap_logw(plan, tap, centre, coefs, pf, fp, fq):
@@ -175,21 +174,20 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, scan, step=None):
             scat[n] = slice_add(scat[n], oy, r, r.ndim - 2)
         return carry, scat
 
-    unrolled, dys, dxs, logw = _split_rows(plan.taps) if scan else (
-        tuple(sorted(set(plan.taps) | {_CENTRE})), (), (), None)
+    unrolled, groups = _split_rows(plan.taps) if scan else (
+        tuple(sorted(set(plan.taps) | {_CENTRE})), ())
     for dy in sorted({t.dy for t in unrolled}):
         row = [(t.dx, t.logw, t.dy == 0 and t.dx == 0) for t in unrolled if t.dy == dy]
         carry, scat = one_row(carry, scat, dy, row)
-    if not dys:
-        return carry, scat
 
-    def body(state, xs):
-        dy, lw = xs
-        row = [(dx, lw[j], (dy == 0) if dx == 0 else False) for j, dx in enumerate(dxs)]
-        return one_row(*state, dy, row), None
+    for dys, dxs, logw in groups:
+        def body(state, xs, dxs=dxs):
+            dy, lw = xs
+            row = [(dx, lw[j], (dy == 0) if dx == 0 else False) for j, dx in enumerate(dxs)]
+            return one_row(*state, dy, row), None
 
-    xs = (jnp.asarray(dys, jnp.int32), jnp.asarray(logw, jnp.result_type(float)))
-    (carry, scat), _ = lax.scan(body, (carry, dict(scat)), xs)
+        xs = (jnp.asarray(dys, jnp.int32), jnp.asarray(logw, jnp.result_type(float)))
+        (carry, scat), _ = lax.scan(body, (carry, dict(scat)), xs)
     return carry, scat
 
 

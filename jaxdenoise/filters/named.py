@@ -25,10 +25,22 @@ PARAM_FACTOR = {
 }
 
 
-def dense_taps(radius: int, dilation: int = 1) -> tuple[Tap, ...]:
-    """All non-centre offsets of the (2r+1)^2 square, scaled by ``dilation``; no static weight."""
+WINDOWS = ("square", "disc")
+
+
+def dense_taps(radius: int, dilation: int = 1, window: str = "square") -> tuple[Tap, ...]:
+    """The non-centre offsets of a window of radius r, scaled by ``dilation``; no static weight.
+
+    ``window``: 'square', the (2r+1)^2 square; 'disc', the offsets with dy^2 + dx^2 <= r^2, the
+    isotropic truncation of the spatial Gaussian (13 taps at r = 2, 317 at r = 10), which is
+    the footprint of OpenCV's ``bilateralFilter`` and ``ximgproc.jointBilateralFilter``."""
+    if window not in WINDOWS:
+        raise FilterError(f"window must be one of {WINDOWS}, got {window!r}")
     r = range(-radius, radius + 1)
-    return tuple(Tap(dy * dilation, dx * dilation) for dy in r for dx in r if (dy, dx) != (0, 0))
+    inside = (lambda dy, dx: True) if window == "square" else (
+        lambda dy, dx: dy * dy + dx * dx <= radius * radius)
+    return tuple(Tap(dy * dilation, dx * dilation) for dy in r for dx in r
+                 if (dy, dx) != (0, 0) and inside(dy, dx))
 
 
 def line_taps(radius: int, axis: int) -> tuple[Tap, ...]:
@@ -179,22 +191,25 @@ def gaussian(image, sigma_s, *, radius: int = 3, custom_grad=True, scan=None):
     return x
 
 
-def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, custom_grad=True, scan=None):
+def bilateral(image, sigma_s, sigma_color, *, radius: int = 3, window="square", custom_grad=True,
+              scan=None):
     """Bilateral filter (Tomasi & Manduchi 1998): spatial Gaussian x colour Gaussian of the image
-    itself over a (2r+1)^2 window. (H, W, C) -> (H, W, C)."""
+    itself over a window of radius r (``dense_taps``: the (2r+1)^2 square, or a disc).
+    (H, W, C) -> (H, W, C)."""
     return cross_filter(image, {}, {"sigma_s": sigma_s, "sigma_color": sigma_color},
-                        taps=dense_taps(radius), factors=("spatial", "color"),
+                        taps=dense_taps(radius, window=window), factors=("spatial", "color"),
                         custom_grad=custom_grad, scan=scan)
 
 
-def joint_bilateral(image, guides, params, *, radius: int = 3, factors=None, variance=None,
-                    custom_grad=True, scan=None):
+def joint_bilateral(image, guides, params, *, radius: int = 3, window="square", factors=None,
+                    variance=None, custom_grad=True, scan=None):
     """Joint (cross) bilateral filter: spatial Gaussian (``params['sigma_s']``) x any subset of
-    edge-stopping factors over a (2r+1)^2 window (Eisemann & Durand 2004, Petschnigg et al.
-    2004). The factors follow from the parameters given unless ``factors`` names them.
+    edge-stopping factors over a window of radius r (``dense_taps``: the (2r+1)^2 square, or
+    a disc) (Eisemann & Durand 2004, Petschnigg et al. 2004). The factors follow from the
+    parameters given unless ``factors`` names them.
     (H, W, C) -> (H, W, C) (or (image, variance) when ``variance`` is given)."""
-    return cross_filter(image, guides, params, taps=dense_taps(radius), factors=factors,
-                        variance=variance, custom_grad=custom_grad, scan=scan)
+    return cross_filter(image, guides, params, taps=dense_taps(radius, window=window),
+                        factors=factors, variance=variance, custom_grad=custom_grad, scan=scan)
 
 
 def _per_level(params, levels, hw, dtype):
