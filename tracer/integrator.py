@@ -116,10 +116,12 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     """
     emb = scene.embree()
     lights = scene.lights if lights is None else lights
-    normals, surface = scene.table[0:3], scene.table[3:8]  # (3, T), (5, T): albedo, alpha, glossy
+    surface = scene.table[3:8]  # (5, T): albedo, alpha, glossy
     albedo_rows = surface[0:3]
-    is_emitter, emission = scene.table[8] > 0, np.ascontiguousarray(scene.emission.T)  # (3, T)
-    plane = scene.table[9]  # n . x on each triangle's plane
+    emission = np.ascontiguousarray(scene.emission.T)  # (3, T)
+    # gathered at every hit in one take (5 rows: 2x faster than 3 + 1 + 1): normal, the light
+    # pdf_area (> 0: an emitter), the plane offset n . v0
+    geometry = scene.table[[0, 1, 2, 8, 9]]
     n_paths = len(pixels)
     keys = path_keys(seed, pixels, samples) if keys is None else keys
     d = primary_directions(camera, keys, pixels, width, height)
@@ -153,15 +155,16 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             embree_s += time.perf_counter() - t0
             t = None  # from the plane, below
         tri = np.maximum(prim, 0)  # misses (-1) read triangle 0's rows, which are masked out
-        n = normals.take(tri, axis=1, mode="clip")  # tri is in range: skip the check
+        geo = geometry.take(tri, axis=1, mode="clip")  # tri is in range: skip the check
+        n = geo[0:3]
         cos_i = -dot(d, n)  # for b > 0, d is unnormalised (a diffuse sample): |d| cos_i
         hits = prim >= 0
         front = hits & (cos_i > 0)
         if t is None:  # along d to the hit's plane n.x = c: (n.o - c) / cos_i
-            t = dot(n, o) - plane.take(tri, mode="clip")
+            t = dot(n, o) - geo[4]
             t /= cos_i + (cos_i == 0)  # misses' t is masked out later
             np.clip(t, -_BIG, _BIG, out=t)  # finite even at a (denormal) grazing cosine
-        emitted = front & is_emitter.take(tri)
+        emitted = front & (geo[3] > 0)
         sink = direct if b <= 1 else indirect
 
         if emitted.any():
