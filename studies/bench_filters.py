@@ -182,7 +182,8 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
     sizes = sizes or ((512,) if quick else (512, 1024))
     radii = radii or ((2, 10) if quick else (2, 5, 10))
     out = {"xla_flags": os.environ.get("XLA_FLAGS", ""), "cpu_count": os.cpu_count(),
-           "jax_version": jax.__version__, "repeats": repeats}
+           "jax_version": jax.__version__, "repeats": repeats,
+           "load_1min_start": os.getloadavg()[0]}
     params = {k: jnp.float32(v) for k, v in JBF_PARAMS.items()}
     configs = [(s, (window, r)) for s in sizes for r in radii
                for window, kind in (("square", "jbf"), ("disc", "disc")) if kind in kinds] + \
@@ -244,7 +245,9 @@ def report(out):
     lines = ["# bench_filters", "", f"`python -m studies.bench_filters` — XLA_FLAGS="
              f"`{out['xla_flags']}`, {out['cpu_count']} CPUs, jax {out['jax_version']}, "
              f"median of {out['repeats']} runs after warm-up (forward, gradient and OpenCV timed in "
-             f"turn); tap loop {out.get('tap_loop', 'auto')}.", "",
+             f"turn); tap loop {out.get('tap_loop', 'auto')}; 1-minute load "
+             f"{out.get('load_1min_start', float('nan')):.1f} at the start, "
+             f"{out.get('load_1min_end', float('nan')):.1f} at the end.", "",
              "| figure | value |", "|---|---|"]
     lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
               for k, v in out.items()]
@@ -285,6 +288,7 @@ def main(argv=None):
     out = run(quick=args.quick, repeats=args.repeats or (2 if args.quick else 3),
               sizes=args.sizes, radii=args.radii, kinds=tuple(args.only), partial=args.json)
     out["tap_loop"] = args.tap_loop
+    out["load_1min_end"] = os.getloadavg()[0]
     out["compiler_options"] = "default" if JIT is jax.jit else str(COMPILER_OPTIONS)
     text = report(out)
     print(text)
