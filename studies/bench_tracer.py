@@ -41,7 +41,11 @@ def relmse(x: np.ndarray, ref: np.ndarray) -> float:
 
 
 def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> dict:
-    """Median seconds of ours and Mitsuba's, alternating the renderers so that load hits all.
+    """Median seconds of ours and Mitsuba's, interleaving the renderers so that load hits all.
+    A render started right after ``mi.render`` returns runs slower, and its process CPU time
+    counts Mitsuba's threads, which stay busy a moment (cornell 128x128, 8 spp, /tmp script:
+    1.83 M samples/s at once, 2.13 M after 0.05 s, 2.07 M after 0.3 s): the bench waits 0.1 s
+    after each Mitsuba render, and the two tracer modes take turns at coming first.
 
     Ours runs on a ``tracer.Pipelines`` pool (pipelines forked once, as Mitsuba's thread pool
     is made once) and, for comparison, with pipelines forked for every render (the default of
@@ -56,15 +60,18 @@ def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> 
         tracer.render(sc, pool=pool, seed=99, **kw)  # warm-up (forks the pool)
         tracer.render(sc, threads=threads, seed=99, **kw)
         mitsuba_cornell(threads=threads, seed=99, **kw)
-        for r in range(repeats):
-            for mode in ("pool", "fork"):
+        for r in range(repeats):  # pool and fork take turns at following Mitsuba
+            for mode in ("mitsuba", "pool", "fork") if r % 2 == 0 else ("mitsuba", "fork", "pool"):
+                if mode == "mitsuba":
+                    timings = {}
+                    seconds = mitsuba_cornell(threads=threads, seed=r, timings=timings, **kw)[1]
+                    runs[mode].append((seconds, timings["cpu_seconds"], 0.0))  # mi.render alone
+                    time.sleep(0.1)  # Mitsuba's threads stay busy a moment after mi.render
+                    continue
                 res = tracer.render(sc, seed=r, **({"pool": pool} if mode == "pool"
                                                    else {"threads": threads}), **kw)
                 runs[mode].append((res.stats["seconds"], res.stats["cpu_seconds"],
                                    res.stats["embree_share"]))
-            timings = {}
-            seconds = mitsuba_cornell(threads=threads, seed=r, timings=timings, **kw)[1]
-            runs["mitsuba"].append((seconds, timings["cpu_seconds"], 0.0))  # mi.render alone
     samples = size * size * spp
     med = {k: np.median(np.array(v), axis=0) for k, v in runs.items()}
     (t_ours, c_ours, share), (t_fork, c_fork, _), (t_theirs, c_theirs, _) = (
