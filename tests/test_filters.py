@@ -384,7 +384,8 @@ def test_disc_window_matches_reference_in_scan_and_unrolled_forms():
     disc = [(dy, dx) for dy, dx in ref.dense(3) if dy * dy + dx * dx <= 9]
     want = ref.cross_filter(x, g, p, disc, factors)
     for scan in (True, False):
-        got = F.joint_bilateral(x, gf, p, radius=3, window="disc", factors=factors, scan=scan)
+        got = jax.jit(lambda x, scan=scan: F.joint_bilateral(x, gf, p, radius=3, window="disc",
+                                                             factors=factors, scan=scan))(x)
         np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL)
 
     def loss(x, p, custom):
@@ -393,8 +394,8 @@ def test_disc_window_matches_reference_in_scan_and_unrolled_forms():
         return jnp.sum(out ** 2 * jnp.arange(3.0))
 
     pj = {k: jnp.float32(v) for k, v in p.items()}
-    a = jax.grad(lambda *a: loss(*a, True), argnums=(0, 1))(x, pj)
-    b = jax.grad(lambda *a: loss(*a, False), argnums=(0, 1))(x, pj)
+    a = jax.jit(jax.grad(lambda *a: loss(*a, True), argnums=(0, 1)))(x, pj)
+    b = jax.jit(jax.grad(lambda *a: loss(*a, False), argnums=(0, 1)))(x, pj)
     for ga, gb in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_allclose(ga, gb, rtol=1e-3, atol=1e-4 * max(1e-3, np.abs(gb).max()))
     with pytest.raises(F.FilterError, match="window"):
