@@ -143,12 +143,12 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             # occlusion query up to it (as for shadow rays) replace the closest-hit query
             prim, t = hit_emitters(lights, o, d)
             prim[tmax < 0] = -1  # paths ended by the last vertex's roulette
-            dists = t * _SHADOW_T
-            dists[prim < 0] = -1
-            t0 = time.perf_counter()
-            blocked = emb.run(o.T, d.T, query="OCCLUDED", dists=dists)
+            c = np.flatnonzero(prim >= 0)  # the few rays towards an emitter (skipped rays
+            t0 = time.perf_counter()       # would cost Embree 6 ns each)
+            blocked = emb.run(o.take(c, axis=1).T, d.take(c, axis=1).T, query="OCCLUDED",
+                              dists=t.take(c) * _SHADOW_T)
             embree_s += time.perf_counter() - t0
-            prim[blocked >= 0] = -1
+            prim[c.compress(blocked >= 0)] = -1
         else:
             t0 = time.perf_counter()
             prim = emb.run(np.broadcast_to(o, (3, len(slot))).T, d.T, dists=tmax)
