@@ -224,6 +224,11 @@ def _forward(plan, x, v, coefs, pf, qf, step):
         def tap_fn(carry, tap, win, centre):
             acc, vacc = carry
             wt = jnp.exp(_tap_logw(plan, tap, centre, cb, pfb, fp, win))
+            if v is not None:
+                # Two sums read the weight: without the barrier XLA recomputed every tap's
+                # exp inside the variance sum (SVGF's spatial filter, 512x512, in one process:
+                # 69.5 against 93.3 ms and 130 against 154 ms; its gradient 662 against 713).
+                wt = lax.optimization_barrier(wt)
             acc = acc + wt[..., None] * win["_hwc_x"]
             if v is not None:
                 vacc = vacc + (wt * wt)[..., None] * win["_hwc_v"]
