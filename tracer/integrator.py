@@ -129,7 +129,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     slot = np.arange(n_paths)  # path index of each live ray
     beta = np.ones((3, n_paths), np.float32)
     prev_pdf = None  # solid-angle pdf of the BSDF sample that made each live ray
-    out = np.zeros((14, n_paths), np.float32)
+    out = np.empty((14, n_paths), np.float32)
+    out[0:6] = 0  # radiance sums; the AOV rows are written in full at the first hit
     rows = np.cumsum([0] + [c for _, c in PATH_CHANNELS])
     direct, indirect, albedo, normal, depth, rough = (out[a:b] for a, b in zip(rows, rows[1:]))
     embree_s = 0.0
