@@ -146,3 +146,16 @@ def test_a_failing_pool_child_raises_in_the_parent_and_is_replaced(monkeypatch):
         assert pool.children == []  # killed: the next render forks new ones
         monkeypatch.setenv("TRACER_TEST_BOOM", "0")
         tracer.render(sc, spp=4, width=64, height=32, pool=pool)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="a pool forks its pipelines")
+def test_a_pool_carries_a_light_table_and_a_first_vertex_estimate_to_its_children():
+    from tracer.scenes import get_scene
+
+    sc = get_scene("manylights")
+    kw = dict(spp=4, width=128, height=128, seed=1, max_depth=2)
+    assert len(_blocks(128 * 128, 4, 2)) == 2  # the child traces one
+    with tracer.Pipelines(sc, 2) as pool:
+        for lights in ("uniform", "ris"):  # the Lights table, the direct0 array: pickled
+            _same(tracer.render(sc, lights=lights, pool=pool, **kw),
+                  tracer.render(sc, lights=lights, threads=1, **kw))
