@@ -52,8 +52,8 @@ def band_layout(h, pad_rows, rows=None, reverse=False):
     127, 126 against 138, 146 against 163 ms; forward passes unchanged); with the 32-row halo
     of 5 a-trous levels, 32-row bands were slower (gradient 517 against 476 ms), hence twice the
     halo there."""
-    rows = rows or (max(32, 2 * pad_rows) if reverse else max(64, pad_rows))
-    return min(rows, h), -(-h // min(rows, h))
+    rows = min(rows or (max(32, 2 * pad_rows) if reverse else max(64, pad_rows)), h)
+    return rows, -(-h // rows)
 
 
 def grow_rows(name, a, extra):

@@ -37,8 +37,7 @@ def dense_taps(radius: int, dilation: int = 1, window: str = "square") -> tuple[
     if window not in WINDOWS:
         raise FilterError(f"window must be one of {WINDOWS}, got {window!r}")
     r = range(-radius, radius + 1)
-    inside = (lambda dy, dx: True) if window == "square" else (
-        lambda dy, dx: dy * dy + dx * dx <= radius * radius)
+    inside = lambda dy, dx: window == "square" or dy * dy + dx * dx <= radius * radius
     return tuple(Tap(dy * dilation, dx * dilation) for dy in r for dx in r
                  if (dy, dx) != (0, 0) and inside(dy, dx))
 
