@@ -159,3 +159,26 @@ def test_a_pool_carries_a_light_table_and_a_first_vertex_estimate_to_its_childre
         for lights in ("uniform", "ris"):  # the Lights table, the direct0 array: pickled
             _same(tracer.render(sc, lights=lights, pool=pool, **kw),
                   tracer.render(sc, lights=lights, threads=1, **kw))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="a pool forks its pipelines")
+def test_two_live_pools_close_without_waiting_on_each_other():
+    """A child forked for one pool must not hold the other pool's job pipe: that pool's
+    children would never see it close, and its close() would wait for them forever."""
+    import threading
+
+    from tracer.scenes import cornell
+
+    sc = cornell()
+    kw = dict(spp=4, width=128, height=128)
+    first, second = tracer.Pipelines(sc, 2), tracer.Pipelines(sc, 2)
+    try:
+        want = tracer.render(sc, pool=first, seed=1, **kw)
+        tracer.render(sc, pool=second, seed=1, **kw)  # forks its child after first's
+        closing = threading.Thread(target=first.close)
+        closing.start()
+        closing.join(20)
+        assert not closing.is_alive(), "closing one pool waited on the other pool's child"
+        _same(tracer.render(sc, pool=second, seed=1, **kw), want)
+    finally:
+        second.close(kill=True)

@@ -37,6 +37,12 @@ from .render import _cpu_seconds, _Job, _pipeline, _Stats
 from .scene import Scene
 
 
+# The parent's ends of the pipes of every live pool in this process. A child forked for one
+# pool closes them all: holding a copy of another pool's job pipe, it would keep that pool's
+# children from seeing the pipe close, and that pool's close() would wait for them forever.
+_PARENT_FDS: set[int] = set()
+
+
 def _send(fd: int, data: bytes) -> None:
     data = struct.pack("<Q", len(data)) + data
     while data:
@@ -98,6 +104,7 @@ class Pipelines:
     def close(self, kill: bool = False) -> None:
         """End the children: their job pipe closes and they exit (or, ``kill``, SIGKILL)."""
         for pid, job_fd, reply_fd in self.children:
+            _PARENT_FDS.difference_update((job_fd, reply_fd))
             if kill:
                 try:
                     os.kill(pid, signal.SIGKILL)
@@ -139,7 +146,7 @@ class Pipelines:
                 continue
             if pid == 0:
                 try:
-                    for fd in (job_w, reply_r, *(f for _, a, b in self.children for f in (a, b))):
+                    for fd in (job_w, reply_r, *_PARENT_FDS):  # this pool's and others'
                         os.close(fd)
                     self._serve(k, job_r, reply_w)
                 finally:
@@ -147,6 +154,7 @@ class Pipelines:
             os.close(job_r)
             os.close(reply_w)
             self.children.append((pid, job_w, reply_r))
+            _PARENT_FDS.update((job_w, reply_r))
 
     def _serve(self, k: int, job_fd: int, reply_fd: int) -> None:
         """A child's loop: run pipeline k of each job; reply its CPU seconds, or a traceback."""
