@@ -29,18 +29,11 @@ import pickle
 import signal
 import struct
 import traceback
-import warnings
 
 import numpy as np
 
-from .render import _cpu_seconds, _Job, _pipeline, _Stats
+from .render import POOL_PIPE_FDS, _cpu_seconds, _fork, _Job, _pipeline, _Stats
 from .scene import Scene
-
-
-# The parent's ends of the pipes of every live pool in this process. A child forked for one
-# pool closes them all: holding a copy of another pool's job pipe, it would keep that pool's
-# children from seeing the pipe close, and that pool's close() would wait for them forever.
-_PARENT_FDS: set[int] = set()
 
 
 def _send(fd: int, data: bytes) -> None:
@@ -104,7 +97,7 @@ class Pipelines:
     def close(self, kill: bool = False) -> None:
         """End the children: their job pipe closes and they exit (or, ``kill``, SIGKILL)."""
         for pid, job_fd, reply_fd in self.children:
-            _PARENT_FDS.difference_update((job_fd, reply_fd))
+            POOL_PIPE_FDS.difference_update((job_fd, reply_fd))
             if kill:
                 try:
                     os.kill(pid, signal.SIGKILL)
@@ -135,10 +128,7 @@ class Pipelines:
             job_r, job_w = os.pipe()
             reply_r, reply_w = os.pipe()
             try:
-                with warnings.catch_warnings():  # as in render._parallel: the child needs
-                    warnings.simplefilter("ignore", DeprecationWarning)  # no thread
-                    warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-                    pid = os.fork()
+                pid = _fork()  # the child closes the other pools' (and siblings') pipes
             except OSError:
                 for fd in (job_r, job_w, reply_r, reply_w):
                     os.close(fd)
@@ -146,7 +136,7 @@ class Pipelines:
                 continue
             if pid == 0:
                 try:
-                    for fd in (job_w, reply_r, *_PARENT_FDS):  # this pool's and others'
+                    for fd in (job_w, reply_r):  # this child's parent ends
                         os.close(fd)
                     self._serve(k, job_r, reply_w)
                 finally:
@@ -154,7 +144,7 @@ class Pipelines:
             os.close(job_r)
             os.close(reply_w)
             self.children.append((pid, job_w, reply_r))
-            _PARENT_FDS.update((job_w, reply_r))
+            POOL_PIPE_FDS.update((job_w, reply_r))
 
     def _serve(self, k: int, job_fd: int, reply_fd: int) -> None:
         """A child's loop: run pipeline k of each job; reply its CPU seconds, or a traceback."""

@@ -211,6 +211,27 @@ def _fork_per_render(sc: Scene, job: _Job, threads: int, bar, prelude=None):
     return stats, info, _cpu_seconds(children=True) - before  # awaited children count
 
 
+# The parent's ends of the pipes of every live ``tracer.Pipelines`` pool in this process. A
+# forked child closes them all: holding a copy of a pool's job pipe, it would keep that pool's
+# children from seeing the pipe close, and the pool's close() would wait for them forever.
+POOL_PIPE_FDS: set[int] = set()
+
+
+def _fork() -> int:
+    """``os.fork()`` for a render pipeline: without the warnings that Python >= 3.12 and JAX
+    give for a process with threads (the child needs none of them: numpy and Embree only, then
+    ``os._exit``); the child closes ``POOL_PIPE_FDS``. Raises OSError where the fork fails."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+        pid = os.fork()
+    if pid == 0:
+        for fd in POOL_PIPE_FDS:
+            os.close(fd)
+        POOL_PIPE_FDS.clear()
+    return pid
+
+
 def _parallel(work, count: int) -> None:
     """Run ``work(k)`` for k in 0 .. count - 1 at once: k = 0 here, the others in forked child
     processes (which share nothing with this one but what ``work`` writes to shared memory) or,
@@ -226,12 +247,7 @@ def _parallel(work, count: int) -> None:
         for k in range(1, count):
             r, w = os.pipe()
             try:
-                with warnings.catch_warnings():
-                    # Python >= 3.12 and JAX warn of fork in a process with threads: the child
-                    # needs none of them (numpy and Embree only, then os._exit)
-                    warnings.simplefilter("ignore", DeprecationWarning)
-                    warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-                    pid = os.fork()
+                pid = _fork()
             except OSError:
                 os.close(r)
                 os.close(w)
