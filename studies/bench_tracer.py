@@ -110,21 +110,24 @@ def cpu_per_path(max_depth: int, paths: int = 1 << 19) -> dict:
     from tracer.integrator import trace
     from tracer.scenes import cornell
 
-    sc = cornell()  # a fresh scene: its Embree object is wrapped, the cached one is not
+    sc = cornell()  # a fresh scene: its Embree objects are wrapped, the cached ones are not
     timed = _TimedEmbree(sc.embree())
+    shadow = _TimedEmbree(sc.occluders())  # its own Embree scene (``Scene.occluders``)
     object.__setattr__(sc, "_embree", timed)
+    object.__setattr__(sc, "_occluders", shadow)
     npix = 256 * 256
     path, batches = np.arange(BATCH_PATHS), max(1, paths // BATCH_PATHS)
     kw = dict(seed=0, width=256, height=256, max_depth=max_depth, rr_depth=5)
     trace(sc, sc.camera(0), path, path, **kw)  # warm-up
     total, inside = [], []
     for _ in range(5):
-        timed.seconds, t0 = 0.0, time.thread_time()
+        timed.seconds = shadow.seconds = 0.0
+        t0 = time.thread_time()
         for i in range(batches):
             k = path + i * BATCH_PATHS
             trace(sc, sc.camera(0), k % npix, k // npix, **kw)
         total.append((time.thread_time() - t0) / (batches * BATCH_PATHS) * 1e9)
-        inside.append(timed.seconds / (batches * BATCH_PATHS) * 1e9)
+        inside.append((timed.seconds + shadow.seconds) / (batches * BATCH_PATHS) * 1e9)
     return {"trace_cpu_ns_per_path": float(np.median(total)),
             "embree_cpu_ns_per_path": float(np.median(inside)),
             "embree_cpu_share": float(np.median(np.divide(inside, total)))}
@@ -180,8 +183,8 @@ def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tu
     render_mod.trace = importlib.import_module("tracer.integrator").trace  # the wrapped one
     _Stats.add = clock.wrap("statistics (Welford merge, AOV sums)", _Stats.add)
     sc = cornell()
-    emb = sc.embree()
-    object.__setattr__(sc, "_embree", types.SimpleNamespace(run=clock.wrap("embree", emb.run)))
+    for name, emb in (("_embree", sc.embree()), ("_occluders", sc.occluders())):
+        object.__setattr__(sc, name, types.SimpleNamespace(run=clock.wrap("embree", emb.run)))
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5, threads=1)
     try:
         tracer.render(sc, seed=99, **kw)

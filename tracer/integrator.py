@@ -7,7 +7,9 @@ zero throughput and skipped rays). At the last vertex of a fixed max depth only 
 counts, so in scenes with few emitters the nearest emitter along each ray is found in numpy
 and one occlusion query replaces the closest-hit query. Closest hits ask Embree for the
 triangle only (its full output costs 4 ns more per ray, 5%); the distance to it is that to its
-plane, from the normal already gathered. The estimator is Mitsuba 3's ``path`` integrator (and
+plane, from the normal already gathered. Shadow rays go to ``scene.occluders()``, the scene
+without its enclosing walls, which no shadow ray can cross (Embree's occlusion queries took 0.8x
+the time on ``cornell``). The estimator is Mitsuba 3's ``path`` integrator (and
 pbrt-v4's ``PathIntegrator``): at every vertex, emission weighted by the power heuristic
 against the light-sampling pdf, one light sample weighted against the BSDF pdf, one BSDF sample
 to continue, Russian roulette from vertex ``rr_depth`` on (Veach 1997, ch. 9; Pharr, Jakob and
@@ -114,7 +116,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     First-hit AOVs: misses get albedo 1, normal 0, depth MISS_DEPTH, roughness 0; emitters get
     albedo 1 (so that demodulation divides by one there).
     """
-    emb = scene.embree()
+    emb, occluders = scene.embree(), scene.occluders()
     lights = scene.lights if lights is None else lights
     surface = scene.table[3:8]  # (5, T): albedo, alpha, glossy
     albedo_rows = surface[0:3]
@@ -146,7 +148,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             prim[tmax < 0] = -1  # paths ended by the last vertex's roulette
             c = np.flatnonzero(prim >= 0)  # the few rays towards an emitter (skipped rays
             t0 = time.perf_counter()       # would cost Embree 6 ns each)
-            blocked = emb.run(o.take(c, axis=1).T, d.take(c, axis=1).T, query="OCCLUDED",
+            blocked = occluders.run(o.take(c, axis=1).T, d.take(c, axis=1).T, query="OCCLUDED",
                               dists=t.take(c) * _SHADOW_T)
             embree_s += time.perf_counter() - t0
             prim[c.compress(blocked >= 0)] = -1
@@ -243,7 +245,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             _scatter_add(direct, slot, first if kept is None else first * kept)
         shadow = ls.point - origin  # unnormalised: length 1 reaches the light point
         t0 = time.perf_counter()
-        occluded = emb.run(origin.T, shadow.T, query="OCCLUDED",
+        occluded = occluders.run(origin.T, shadow.T, query="OCCLUDED",
                            dists=_skip_unless(needed, _SHADOW_T))
         embree_s += time.perf_counter() - t0
         sink = direct if b == 0 else indirect

@@ -67,7 +67,7 @@ def light_set(scene: Scene) -> LightSet:
 
 def visibility(scene: Scene):
     """Shadow-ray query visible(p, n, x, nx) -> (N,) bool, with the integrator's offsets."""
-    emb = scene.embree()
+    emb = scene.occluders()
 
     def visible(p, n, x, nx):
         o = (p + EPS * n).astype(np.float32)

@@ -178,14 +178,46 @@ class Scene:
 
     def embree(self):
         """The committed Embree scene (built once; safe to query from several threads)."""
-        emb = self.__dict__.get("_embree")
+        return self._cached_embree("_embree", self.tris)
+
+    def occluders(self):
+        """The Embree scene of shadow-ray queries: every triangle but those of the scene's
+        enclosure (``enclosure``), which no shadow ray can cross. Without enclosure triangles
+        it is ``embree()`` itself."""
+        emb = self.__dict__.get("_occluders")
+        if emb is None:
+            inner = ~enclosure(self.tris, self.normals)
+            emb = self.embree() if inner.all() else self._cached_embree("_inner", self.tris[inner])
+            object.__setattr__(self, "_occluders", emb)
+        return emb
+
+    def _cached_embree(self, name: str, tris: np.ndarray):
+        """The committed Embree scene of ``tris`` (k, 3, 3), built once, kept as ``name``."""
+        emb = self.__dict__.get(name)
         if emb is None:
             from embreex import rtcore_scene
             from embreex.mesh_construction import TriangleMesh
 
             emb = rtcore_scene.EmbreeScene(robust=False)  # robust=True is 1.2-1.3x slower
-            TriangleMesh(emb, self.tris)
+            if len(tris):
+                TriangleMesh(emb, np.ascontiguousarray(tris))
             z = np.zeros((1, 3), np.float32)
             emb.run(z, z + np.float32([0, 0, 1]))  # commits the BVH before threads share it
-            object.__setattr__(self, "_embree", emb)
+            object.__setattr__(self, name, emb)
         return emb
+
+
+def enclosure(tris: np.ndarray, normals: np.ndarray, rel_tol: float = 1e-6) -> np.ndarray:
+    """(T,) bool: the triangles (T, 3, 3) whose plane (unit normals (T, 3)) has every vertex of
+    the scene in its closed front half-space, up to ``rel_tol`` of the scene's extent: the walls
+    of a room, the floor of an open scene. The segment between two points of that half-space
+    stays in it (a half-space is convex), so it can meet such a triangle only by grazing its
+    plane: a shadow ray from a surface point to a point on an emitter is never blocked by one.
+    (The integrator lifts a shadow ray's origin by EPS along the surface normal, which can put
+    it just behind such a plane, on a face flush with it, such as a picket's bottom face on the
+    floor: there the whole scene reports the floor as the occluder within EPS of the origin,
+    and this rule does not; a path reaches such a face only from behind the floor.)"""
+    v = tris.reshape(-1, 3).astype(np.float64)
+    tol = rel_tol * max(float(np.abs(v).max()), 1e-30)
+    height = (v @ normals.astype(np.float64).T) - np.einsum("ij,ij->i", normals, tris[:, 0])
+    return height.min(axis=0) >= -tol
