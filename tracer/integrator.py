@@ -7,7 +7,8 @@ zero throughput and skipped rays). At the last vertex of a fixed max depth only 
 counts, so in scenes with few emitters the nearest emitter along each ray is found in numpy
 and one occlusion query replaces the closest-hit query. Closest hits ask Embree for the
 triangle only (its full output costs 4 ns more per ray, 5%); the distance to it is that to its
-plane, from the normal already gathered. Shadow rays go to ``scene.occluders()``, the scene
+plane, from the normal already gathered. In a room (``Scene.walls``) the walls are intersected
+in numpy and Embree gets only what stands inside (``box_walls``). Shadow rays go to ``scene.occluders()``, the scene
 without its enclosing walls, which no shadow ray can cross (Embree's occlusion queries took 0.8x
 the time on ``cornell``). The estimator is Mitsuba 3's ``path`` integrator (and
 pbrt-v4's ``PathIntegrator``): at every vertex, emission weighted by the power heuristic
@@ -38,6 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .box_walls import closest_hits
 from .camera import Camera
 from .lights import hit_emitters, light_pdf, sample_light
 from .materials import eval_bsdf, sample_bsdf
@@ -116,7 +118,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     First-hit AOVs: misses get albedo 1, normal 0, depth MISS_DEPTH, roughness 0; emitters get
     albedo 1 (so that demodulation divides by one there).
     """
-    emb, occluders = scene.embree(), scene.occluders()
+    emb, occluders, walls = scene.embree(), scene.occluders(), scene.walls()
     lights = scene.lights if lights is None else lights
     surface = scene.table[3:8]  # (5, T): albedo, alpha, glossy
     albedo_rows = surface[0:3]
@@ -152,6 +154,10 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
                               dists=t.take(c) * _SHADOW_T)
             embree_s += time.perf_counter() - t0
             prim[c.compress(blocked >= 0)] = -1
+        elif walls is not None:  # a room: its walls in numpy, the rest in Embree
+            prim, seconds = closest_hits(walls[0], walls[1], emb, o, d, tmax)
+            embree_s += seconds
+            t = None
         else:
             t0 = time.perf_counter()
             prim = emb.run(np.broadcast_to(o, (3, len(slot))).T, d.T, dists=tmax)

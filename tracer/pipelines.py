@@ -120,7 +120,7 @@ class Pipelines:
         self.info = whole[21 * npix:-1].reshape(self.count, 2)
         self.claimed = whole[-1:]
         self.lock = multiprocessing.Lock()
-        self.scene.embree(), self.scene.occluders()  # BVHs built and committed before the fork
+        self.scene.embree(), self.scene.occluders(), self.scene.walls()  # BVHs before the fork
         if not hasattr(os, "fork"):  # (threads would share one GIL: no faster)
             self.local = list(range(1, self.count))
             return

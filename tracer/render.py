@@ -204,7 +204,7 @@ def _fork_per_render(sc: Scene, job: _Job, threads: int, bar, prelude=None):
     stats = _Stats(job.width * job.height, shared=threads > 1)
     info, claimed = _shared_info(threads)
     lock = multiprocessing.Lock()
-    sc.embree(), sc.occluders()  # the BVHs are built and committed before any child is forked
+    sc.embree(), sc.occluders(), sc.walls()  # BVHs built and committed before any fork
     before = _cpu_seconds(children=True)
     _parallel(lambda k: _pipeline(k, sc, job, stats, info, claimed, lock, bar,
                                   prelude if k == 0 else None), threads)

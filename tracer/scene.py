@@ -187,9 +187,25 @@ class Scene:
         emb = self.__dict__.get("_occluders")
         if emb is None:
             inner = ~enclosure(self.tris, self.normals)
-            emb = self.embree() if inner.all() else self._cached_embree("_inner", self.tris[inner])
+            emb = (self.embree() if inner.all()
+                   else self._cached_embree("_unenclosed", self.tris[inner]))
             object.__setattr__(self, "_occluders", emb)
         return emb
+
+    def walls(self):
+        """(BoxWalls, the Embree scene of the other triangles) if the scene is a room (a box of
+        walls with at most one open face, ``box_walls``), else None: in an open scene most
+        rays leave through open faces, where the walls save Embree nothing."""
+        if "_walls" not in self.__dict__:
+            from .box_walls import box_walls
+
+            walls = box_walls(self.tris, self.object_id)
+            if walls is not None and np.count_nonzero(walls.wall1) >= 5:
+                walls = (walls, self._cached_embree("_inner", self.tris[walls.inner]))
+            else:
+                walls = None
+            object.__setattr__(self, "_walls", walls)
+        return self._walls
 
     def _cached_embree(self, name: str, tris: np.ndarray):
         """The committed Embree scene of ``tris`` (k, 3, 3), built once, kept as ``name``."""
