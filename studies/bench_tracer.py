@@ -115,22 +115,29 @@ def cpu_per_path(max_depth: int, paths: int = 1 << 19) -> dict:
     shadow = _TimedEmbree(sc.occluders())  # its own Embree scene (``Scene.occluders``)
     object.__setattr__(sc, "_embree", timed)
     object.__setattr__(sc, "_occluders", shadow)
+    walled = None
+    if sc.walls() is not None:  # the Embree scene inside the walls (``Scene.walls``)
+        walled = _TimedEmbree(sc.walls()[1])
+        object.__setattr__(sc, "_walls", (sc.walls()[0], walled))
     npix = 256 * 256
     path, batches = np.arange(BATCH_PATHS), max(1, paths // BATCH_PATHS)
     kw = dict(seed=0, width=256, height=256, max_depth=max_depth, rr_depth=5)
     trace(sc, sc.camera(0), path, path, **kw)  # warm-up
-    total, inside = [], []
+    total, embree = [], []
     for _ in range(5):
         timed.seconds = shadow.seconds = 0.0
+        if walled is not None:
+            walled.seconds = 0.0
         t0 = time.thread_time()
         for i in range(batches):
             k = path + i * BATCH_PATHS
             trace(sc, sc.camera(0), k % npix, k // npix, **kw)
         total.append((time.thread_time() - t0) / (batches * BATCH_PATHS) * 1e9)
-        inside.append((timed.seconds + shadow.seconds) / (batches * BATCH_PATHS) * 1e9)
+        spent = timed.seconds + shadow.seconds + (walled.seconds if walled else 0.0)
+        embree.append(spent / (batches * BATCH_PATHS) * 1e9)
     return {"trace_cpu_ns_per_path": float(np.median(total)),
-            "embree_cpu_ns_per_path": float(np.median(inside)),
-            "embree_cpu_share": float(np.median(np.divide(inside, total)))}
+            "embree_cpu_ns_per_path": float(np.median(embree)),
+            "embree_cpu_share": float(np.median(np.divide(embree, total)))}
 
 
 class _StageClock:
@@ -157,7 +164,7 @@ class _StageClock:
 _STAGES = {"tracer.integrator": ("trace", "path_keys", "primary_directions", "uniform2",
                                  "sample_light", "hit_emitters", "eval_bsdf", "sample_bsdf",
                                  "light_pdf", "power_heuristic", "_scatter_add", "_rows",
-                                 "_skip_unless"),
+                                 "_skip_unless", "closest_hits"),
            "tracer.render": ("_frame", "_centre_pass", "path_keys")}
 
 
@@ -185,6 +192,10 @@ def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tu
     sc = cornell()
     for name, emb in (("_embree", sc.embree()), ("_occluders", sc.occluders())):
         object.__setattr__(sc, name, types.SimpleNamespace(run=clock.wrap("embree", emb.run)))
+    if sc.walls() is not None:  # the Embree scene inside the walls
+        walls, inner = sc.walls()
+        object.__setattr__(sc, "_walls", (walls, types.SimpleNamespace(
+            run=clock.wrap("embree", inner.run))))
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5, threads=1)
     try:
         tracer.render(sc, seed=99, **kw)

@@ -49,13 +49,13 @@ def test_closest_hits_match_the_whole_scene(name):
     d = (rng.normal(size=(3, n)) * (0.2 + rng.random(n))).astype(np.float32)  # any length
     tmax = np.where(rng.random(n) < 0.1, -1, np.where(rng.random(n) < 0.5, 1e30,
                                                        3 * rng.random(n))).astype(np.float32)
-    got, _ = closest_hits(walls, inner, full, o, d, tmax)
+    got, _, _ = closest_hits(walls, inner, full, o, d, tmax)
     assert _same_hit(sc, got, o, d, tmax).all()
     assert (got[tmax < 0] == -1).all()
     # a few origins outside W (under cornell's floor, behind a wall) go to the whole scene
     out = o.copy()
     out[1, :100] = lo[1] - 0.005
-    got, _ = closest_hits(walls, inner, full, out, d, None)
+    got, _, _ = closest_hits(walls, inner, full, out, d, None)
     assert _same_hit(sc, got, out, d).all()
 
 
@@ -71,6 +71,6 @@ def test_camera_rays_match_the_whole_scene(origin):
     d = cam.directions(rng.random(n, dtype=np.float32) * 64, rng.random(n, dtype=np.float32) * 64,
                        64, 64)
     o = np.asarray(cam.origin, np.float32)[:, None]
-    got, _ = closest_hits(walls, inner, sc.embree(), o, d, None)
+    got, _, _ = closest_hits(walls, inner, sc.embree(), o, d, None)
     assert _same_hit(sc, got, o, d).all()
     assert (got >= 0).mean() > 0.3

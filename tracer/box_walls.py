@@ -127,23 +127,24 @@ def camera_side(walls: BoxWalls, origin: np.ndarray) -> str:
 
 
 def closest_hits(walls: BoxWalls, inner, full, o: np.ndarray, d: np.ndarray,
-                 tmax: Optional[np.ndarray]) -> np.ndarray:
-    """(prim, seconds): the scene triangle (n,) of the closest hit of rays o + t d, 0 < t <=
-    tmax, -1 for none, as ``full.run`` (the whole scene's Embree query) returns it, and the
-    seconds spent in Embree; o (3, n), or (3, 1) for a
+                 tmax: Optional[np.ndarray], check: bool = True) -> tuple[np.ndarray, float, bool]:
+    """(prim, seconds, left): the scene triangle (n,) of the closest hit of rays o + t d,
+    0 < t <= tmax, -1 for none, as ``full.run`` (the whole scene's Embree query) returns it;
+    the seconds spent in Embree; whether a hit may lie outside W. o (3, n), or (3, 1) for a
     camera's rays; d (3, n) float32; tmax (n,) or None: unbounded; negative: no ray.
     ``inner``: the Embree scene of ``walls.inner``.
 
-    Rays from a camera beyond a wall, and rays from points outside W (vertices of paths that
-    reached what lies beyond a wall from such a camera, or points lifted out of W by a rounding
-    error), go to ``full``. Rays from a camera beyond open faces only that miss W cannot hit
-    a wall (it is on W), and go to ``inner`` with their whole length."""
+    Rays from a camera beyond a wall go to ``full``, and so do, with ``check``, rays from
+    points outside W: a path's later vertices, when its camera rays reached what lies beyond
+    a wall (``left``), or points lifted out of W by a rounding error. Without ``check`` an
+    origin is taken to be in W. Rays from a camera beyond open faces only that miss W cannot
+    hit a wall (it is on W) and go to ``inner`` with their whole length."""
     camera = o.shape[1] == 1 and d.shape[1] != 1
     side = camera_side(walls, o[:, 0]) if camera else None
     if side == "wall":
         clock = time.perf_counter()
         prim = full.run(np.broadcast_to(o, d.shape).T, d.T, dists=tmax)
-        return prim, time.perf_counter() - clock
+        return prim, time.perf_counter() - clock, True
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = np.float32(1) / d
         t0 = (walls.lo - o) * inv
@@ -155,15 +156,15 @@ def closest_hits(walls: BoxWalls, inner, full, o: np.ndarray, d: np.ndarray,
     # so that the minimum over the axes brings its face along
     bits = far.view(np.uint32)
     bits &= ~_TAG
-    bits |= d > 0
     bits |= walls.face_base
+    bits |= d > 0
     t_exit = far.min(axis=0)
-    t_enter = np.fmax.reduce(np.fmin(t0, t1), axis=0)
     face = t_exit.view(np.uint32) & _TAG
-    wall = walls.wall1.take(face)
+    wall = walls.wall1.take(face.astype(np.intp))
     length = t_exit * _MARGIN
+    left = False
     if side == "open":
-        miss = t_enter > t_exit
+        miss = np.fmax.reduce(np.fmin(t0, t1), axis=0) > t_exit
         wall *= ~miss
         length += miss * (_BIG - length)
     if tmax is not None:
@@ -172,12 +173,15 @@ def closest_hits(walls: BoxWalls, inner, full, o: np.ndarray, d: np.ndarray,
     clock = time.perf_counter()
     k = inner.run(np.broadcast_to(o, d.shape).T, d.T, dists=length)
     seconds = time.perf_counter() - clock
-    prim = walls.lookup.take(k + 1)
+    prim = walls.lookup.take(k + 1, mode="clip")  # k >= -1
     prim += (k < 0) * wall
-    if not camera:
-        out = np.flatnonzero((t_enter > 0) | (t_exit <= 0))  # origins outside W
-        if len(out):
+    if side == "open":
+        left = bool(np.any(miss & (k >= 0)))
+    elif check and not camera:
+        out = np.flatnonzero((np.fmax.reduce(np.fmin(t0, t1), axis=0) > 0) | (t_exit <= 0))
+        if len(out):  # origins outside W
             clock = time.perf_counter()
             prim[out] = full.run(o.T[out], d.T[out], dists=None if tmax is None else tmax[out])
             seconds += time.perf_counter() - clock
-    return prim, seconds
+            left = True
+    return prim, seconds, left

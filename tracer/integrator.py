@@ -141,6 +141,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
 
     tmax = None  # per-ray max distance: -1 marks paths that ended at the last vertex
     compacted = False  # until the first compaction, slot is arange(n_paths)
+    outside = False  # whether a path may be outside the walls (camera rays left the room)
     b = 0
     while True:
         if b > 0 and b + 1 == max_depth and len(lights.rows) <= FEW_EMITTERS:
@@ -155,8 +156,9 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             embree_s += time.perf_counter() - t0
             prim[c.compress(blocked >= 0)] = -1
         elif walls is not None:  # a room: its walls in numpy, the rest in Embree
-            prim, seconds = closest_hits(walls[0], walls[1], emb, o, d, tmax)
+            prim, seconds, left = closest_hits(walls[0], walls[1], emb, o, d, tmax, outside)
             embree_s += seconds
+            outside |= left  # a path may have left the room: its origins are checked
             t = None
         else:
             t0 = time.perf_counter()
