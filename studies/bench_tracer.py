@@ -107,9 +107,11 @@ def cpu_per_path(max_depth: int, paths: int = 1 << 19) -> dict:
     sweep a 256x256 cornell image row by row, so every region of it counts) and of its Embree
     calls: CPU time is what other jobs on a shared machine disturb least. Median of 5 runs of
     ``paths`` paths."""
+    from tracer.heap import keep_freed_memory
     from tracer.integrator import trace
     from tracer.scenes import cornell
 
+    keep_freed_memory()  # as the render pipelines do
     sc = cornell()  # a fresh scene: its Embree objects are wrapped, the cached ones are not
     timed = _TimedEmbree(sc.embree())
     shadow = _TimedEmbree(sc.occluders())  # its own Embree scene (``Scene.occluders``)

@@ -29,6 +29,7 @@ import numpy as np
 from jaxdenoise.frame import CHANNELS, Frame
 from jaxdenoise.progress import Progress
 
+from .heap import keep_freed_memory
 from .integrator import MISS_DEPTH, PATH_CHANNELS, trace
 from .light_select import REC709_Y
 from .rng import frame_seed, path_keys
@@ -170,8 +171,10 @@ def _pipeline(k: int, sc: Scene, job: _Job, stats: "_Stats", info: np.ndarray,
     left, trace its samples batch by batch in sample order into ``stats``; count Embree seconds
     and batches in info[k]; pipeline 0 moves the progress bar. ``prelude()``, if given, runs
     first: other work of the render that thus overlaps the other pipelines' tracing."""
+    keep_freed_memory()  # numpy's temporaries reuse pages instead of faulting new ones
     if prelude is not None:
         prelude()
+
     def claim() -> int:
         with lock:
             j = int(claimed[0])
