@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import tracer
+from tracer.heap import keep_freed_memory
 from tracer.mitsuba_ref import mitsuba_cornell
 from tracer.render import BATCH_PATHS
 
@@ -107,7 +108,6 @@ def cpu_per_path(max_depth: int, paths: int = 1 << 19) -> dict:
     sweep a 256x256 cornell image row by row, so every region of it counts) and of its Embree
     calls: CPU time is what other jobs on a shared machine disturb least. Median of 5 runs of
     ``paths`` paths."""
-    from tracer.heap import keep_freed_memory
     from tracer.integrator import trace
     from tracer.scenes import cornell
 
@@ -238,6 +238,7 @@ def main(argv=None) -> dict:
     repeats = args.repeats or (3 if args.quick else 5)
     t0 = time.perf_counter()
     load = os.getloadavg()[0]  # other jobs on the machine when the run started
+    heap = keep_freed_memory()  # the tracer's pipelines set it; here both renderers run with it
     out = {"size": size, "spp": spp, "max_depth": args.max_depth, "threads": args.threads,
            "repeats": repeats}
     out |= measure(size, spp, args.max_depth, repeats, args.threads)
@@ -298,6 +299,12 @@ def main(argv=None) -> dict:
         f"{out['relmse_mitsuba_vs_mitsuba']:.2e} (the noise floor). Mean RGB: tracer "
         f"{np.round(out['mean_rgb_ours'], 4).tolist()}, Mitsuba "
         f"{np.round(out['mean_rgb_mitsuba'], 4).tolist()}.",
+        "",
+        f"Both renderers run in one process with ``tracer.heap``'s malloc setting "
+        f"({'set' if heap else 'not available here'}), which the tracer's pipelines make: freed "
+        "memory is kept for reuse. It does not slow Mitsuba down (its renders took 0.94x the "
+        "wall time with it, in fresh processes with and without, alternated six times: a "
+        "session script of 2026-12-18).",
         "",
         f"Timings are wall clock on a machine shared with other jobs (1-minute load average "
         f"{load:.1f} at the start, {os.cpu_count()} cores); the ratio is the figure to read, since "
