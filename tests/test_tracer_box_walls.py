@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
+import tracer
 from tracer.box_walls import box_walls, camera_side, closest_hits
+from tracer.scene import Scene
 from tracer.scenes import get_scene
 
 
@@ -74,3 +76,14 @@ def test_camera_rays_match_the_whole_scene(origin):
     got, _, _ = closest_hits(walls, inner, sc.embree(), o, d, None)
     assert _same_hit(sc, got, o, d).all()
     assert (got >= 0).mean() > 0.3
+
+
+@pytest.mark.parametrize("name", ["cornell", "whiteroom"])
+def test_renders_are_bit_identical_to_the_whole_scene_queries(name, monkeypatch):
+    kw = dict(spp=4, width=32, height=24, seed=2, quiet=True)
+    fast = tracer.render(name, **kw).frame
+    monkeypatch.setattr(Scene, "walls", lambda self: None)
+    monkeypatch.setattr(Scene, "occluders", lambda self: self.embree())
+    full = tracer.render(name, **kw).frame
+    for field in ("color", "direct", "indirect", "albedo", "normal", "depth", "variance"):
+        assert np.array_equal(getattr(fast, field), getattr(full, field)), field
