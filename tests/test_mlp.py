@@ -154,12 +154,16 @@ def test_gradient_through_features_mlp_and_filter_matches_finite_differences():
 
 @pytest.fixture(scope="module")
 def overfit():
-    """Train on one noisy patch from a near-identity start (sigma_s = 0.3: the nearest taps
-    weigh 0.4 %, so the loss starts at about the noisy one, yet has a gradient):
-    (model0, trained model, history, examples)."""
+    """Train on one noisy patch from a mild filter (sigma_s = 1): (model0, trained model,
+    history, examples). Not from a near-identity start (sigma_s = 0.3, the nearest taps at
+    0.4 %): that is a plateau where the loss's decrease along the gradient is below float32's
+    rounding, so line searches fail, and training left it only by the jumps of failed line
+    searches (with jax 0.10.2 this fixture's run got stuck; of six L-BFGS runs on features
+    perturbed by up to 5e-6, four left it; in float64 none left it in 120 iterations). From
+    sigma_s = 1 four runs on colours perturbed by up to 3e-6 all reach 0.07 of the start."""
     frame, ref = _frame(seed=3, spp=1)
     ex = [T.Example(frame, ref, 1, "synthetic")]
-    defaults = {"sigma_s": 0.3, "sigma_color": 0.5, "sigma_n": 32.0, "sigma_depth": 0.05}
+    defaults = {"sigma_s": 1.0, "sigma_color": 0.5, "sigma_n": 32.0, "sigma_depth": 0.05}
     m0 = _model([frame], defaults=defaults)
     m, hist = T.train(m0, ex, ex, rounds=6, iters=20, batch=2, patch=16, margin=1,
                       val_batches=1, patience=6, seed=0, quiet=True)
@@ -206,3 +210,17 @@ def test_shipped_model_is_registered_and_denoises(render_small):
     np.testing.assert_allclose(np.asarray(method.apply(frame, {})), out, rtol=1e-5, atol=1e-6)
     with pytest.raises(FrameError, match="normal"):
         method.apply(frame._replace(normal=None), {})
+
+
+def test_predicted_parameters_stay_in_the_filters_finite_range():
+    # a softplus of a large negative output is 0 in float32, and a filter at sigma 0 has NaN
+    # gradients: the predictions are clamped to [1e-6, 1e6]
+    from jaxdenoise.mlp.network import to_params
+    z = jnp.array([[[-1e4, 0.0], [50.0, 1e7]]], jnp.float32)  # (1, 2, 2): two outputs
+    defaults = {"a": jnp.float32(0.5), "b": jnp.float32(2.0)}
+    p = to_params(z, ("a", "b"), defaults)
+    for v in p.values():
+        assert jnp.all(v >= 1e-6) and jnp.all(v <= 1e6)
+    assert float(p["a"][0, 1]) == pytest.approx(0.5 * float(jax.nn.softplus(50.0 + np.log(np.e - 1))))
+    g = jax.grad(lambda z: sum(jnp.sum(1 / v) for v in to_params(z, ("a", "b"), defaults).values()))(z)
+    assert jnp.all(jnp.isfinite(g))

@@ -19,6 +19,7 @@ import numpy as np
 __all__ = ["init", "forward", "n_layers", "output_size", "to_params"]
 
 _SHIFT = float(np.log(np.e - 1.0))  # softplus(_SHIFT) == 1
+_P_MIN, _P_MAX = 1e-6, 1e6  # the predicted parameters' range
 
 
 def init(key: jax.Array, n_in: int, n_out: int, hidden: Sequence[int] = (10,)) -> dict:
@@ -64,19 +65,23 @@ def to_params(z: jax.Array, names: Sequence[str], defaults: dict) -> dict:
 
     A parameter whose default is a scalar takes one output and becomes an (H, W) map; one whose
     default has shape (L,) (per à-trous level) takes L outputs and becomes (L, H, W). Outputs are
-    consumed in ``names`` order. ``p = default * softplus(z + log(e - 1))``.
+    consumed in ``names`` order. ``p = default * softplus(z + log(e - 1))``, clamped to
+    [1e-6, 1e6], the range in which the filters and their gradients are tested finite: a large
+    negative z makes the softplus 0 in float32 (at z < -104), and a filter at sigma 0 has NaN
+    gradients (an L-BFGS step of a test's training run went there).
     """
     out, i = {}, 0
     for name in names:
         d = jnp.asarray(defaults[name], z.dtype)
         if d.ndim == 0:
-            out[name] = d * jax.nn.softplus(z[..., i] + _SHIFT)
+            p = d * jax.nn.softplus(z[..., i] + _SHIFT)
             i += 1
         else:
             k = d.shape[0]
             zz = jnp.moveaxis(z[..., i:i + k], -1, -3)  # (L, H, W)
-            out[name] = d[:, None, None] * jax.nn.softplus(zz + _SHIFT)
+            p = d[:, None, None] * jax.nn.softplus(zz + _SHIFT)
             i += k
+        out[name] = jnp.clip(p, _P_MIN, _P_MAX)
     if i != z.shape[-1]:
         raise ValueError(f"network has {z.shape[-1]} outputs but parameters {list(names)} "
                          f"need {i}")
