@@ -14,8 +14,9 @@ inside, lifted by EPS along its normal into the room. A camera beyond an open fa
 ``cornell``'s open front) sees W from outside, where its rays hit nothing before they enter W:
 those that miss W hit nothing. A camera beyond a wall gets the whole scene's query.
 
-Embree without the walls of ``cornell``: 0.5-0.6x the time per closest-hit ray, since the walls'
-large triangles overlap every ray's path through its BVH.
+Embree without the walls of ``cornell`` took 0.5-0.6x the time per closest-hit ray (a session
+script on the rays of a traced batch), since the walls' large triangles overlap every ray's path
+through its BVH.
 """
 
 from __future__ import annotations
@@ -49,9 +50,9 @@ class BoxWalls(NamedTuple):
 def _rectangles(tris: np.ndarray, same: np.ndarray, tol: float) -> list:
     """The axis-aligned rectangles that pairs of triangles (T, 3, 3) with equal ``same`` form:
     [(axis, coordinate, lo (3,), hi (3,), (i, j), facing: the sign of its normal along
-    axis)]. A pair forms one when both lie on one
-    plane of constant ``axis`` and their six vertices are the four corners of the pair's
-    bounding rectangle, which they fill (their areas sum to its area)."""
+    axis)]. A pair forms one when both lie on one plane of constant ``axis`` and their six
+    vertices are the four corners of the pair's bounding rectangle, which they fill (their
+    areas sum to its area)."""
     out = []
     for key in np.unique(same):
         idx = np.flatnonzero(same == key)
@@ -80,8 +81,8 @@ def box_walls(tris: np.ndarray, same: np.ndarray) -> Optional[BoxWalls]:
     object (a wall is two triangles of one object). Per face direction the outermost
     axis-aligned rectangle facing into the box becomes its wall if it covers the box's face
     (the box shrinks to it: the floor of ``cornell``, not the box's foot below); a face without
-    one is
-    the scene's bounding box there, beyond which nothing lies. None if no face has a wall."""
+    one is the scene's bounding box there, beyond which nothing lies. None if no face has a
+    wall."""
     t64 = tris.astype(np.float64)
     box_lo, box_hi = t64.reshape(-1, 3).min(axis=0), t64.reshape(-1, 3).max(axis=0)
     tol = _TOL * float(np.max(box_hi - box_lo))

@@ -8,9 +8,10 @@ counts, so in scenes with few emitters the nearest emitter along each ray is fou
 and one occlusion query replaces the closest-hit query. Closest hits ask Embree for the
 triangle only (its full output costs 4 ns more per ray, 5%); the distance to it is that to its
 plane, from the normal already gathered. In a room (``Scene.walls``) the walls are intersected
-in numpy and Embree gets only what stands inside (``box_walls``). Shadow rays go to ``scene.occluders()``, the scene
-without its enclosing walls, which no shadow ray can cross (Embree's occlusion queries took 0.8x
-the time on ``cornell``). The estimator is Mitsuba 3's ``path`` integrator (and
+in numpy and Embree gets only what stands inside (``box_walls``). Shadow rays go to
+``scene.occluders()``, the scene without its enclosing walls, which no shadow ray can cross
+(Embree's occlusion queries took 0.8x the time on ``cornell``'s shadow rays). The estimator is
+Mitsuba 3's ``path`` integrator (and
 pbrt-v4's ``PathIntegrator``): at every vertex, emission weighted by the power heuristic
 against the light-sampling pdf, one light sample weighted against the BSDF pdf, one BSDF sample
 to continue, Russian roulette from vertex ``rr_depth`` on (Veach 1997, ch. 9; Pharr, Jakob and
@@ -151,8 +152,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             prim[tmax < 0] = -1  # paths ended by the last vertex's roulette
             c = np.flatnonzero(prim >= 0)  # the few rays towards an emitter (skipped rays
             t0 = time.perf_counter()       # would cost Embree 6 ns each)
-            blocked = occluders.run(o.take(c, axis=1).T, d.take(c, axis=1).T, query="OCCLUDED",
-                              dists=t.take(c) * _SHADOW_T)
+            blocked = occluders.run(o.take(c, axis=1).T, d.take(c, axis=1).T,
+                                    query="OCCLUDED", dists=t.take(c) * _SHADOW_T)
             embree_s += time.perf_counter() - t0
             prim[c.compress(blocked >= 0)] = -1
         elif walls is not None:  # a room: its walls in numpy, the rest in Embree
@@ -254,7 +255,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         shadow = ls.point - origin  # unnormalised: length 1 reaches the light point
         t0 = time.perf_counter()
         occluded = occluders.run(origin.T, shadow.T, query="OCCLUDED",
-                           dists=_skip_unless(needed, _SHADOW_T))
+                                 dists=_skip_unless(needed, _SHADOW_T))
         embree_s += time.perf_counter() - t0
         sink = direct if b == 0 else indirect
         if compacted:
