@@ -103,6 +103,16 @@ class _TimedEmbree:
         return out
 
 
+def _wrap_embree(sc, wrap) -> None:
+    """Replace each Embree scene the integrator queries (the whole scene, ``Scene.occluders``
+    and the one inside ``Scene.walls``) by ``wrap(emb)``, an object with the same ``run``."""
+    for name, emb in (("_embree", sc.embree()), ("_occluders", sc.occluders())):
+        object.__setattr__(sc, name, wrap(emb))
+    if sc.walls() is not None:
+        walls, inner = sc.walls()
+        object.__setattr__(sc, "_walls", (walls, wrap(inner)))
+
+
 def cpu_per_path(max_depth: int, paths: int = 1 << 19) -> dict:
     """Thread CPU ns per path of the integrator alone (one thread, render-sized batches that
     sweep a 256x256 cornell image row by row, so every region of it counts) and of its Embree
@@ -113,30 +123,22 @@ def cpu_per_path(max_depth: int, paths: int = 1 << 19) -> dict:
 
     keep_freed_memory()  # as the render pipelines do
     sc = cornell()  # a fresh scene: its Embree objects are wrapped, the cached ones are not
-    timed = _TimedEmbree(sc.embree())
-    shadow = _TimedEmbree(sc.occluders())  # its own Embree scene (``Scene.occluders``)
-    object.__setattr__(sc, "_embree", timed)
-    object.__setattr__(sc, "_occluders", shadow)
-    walled = None
-    if sc.walls() is not None:  # the Embree scene inside the walls (``Scene.walls``)
-        walled = _TimedEmbree(sc.walls()[1])
-        object.__setattr__(sc, "_walls", (sc.walls()[0], walled))
+    timers = []
+    _wrap_embree(sc, lambda emb: timers.append(_TimedEmbree(emb)) or timers[-1])
     npix = 256 * 256
     path, batches = np.arange(BATCH_PATHS), max(1, paths // BATCH_PATHS)
     kw = dict(seed=0, width=256, height=256, max_depth=max_depth, rr_depth=5)
     trace(sc, sc.camera(0), path, path, **kw)  # warm-up
     total, embree = [], []
     for _ in range(5):
-        timed.seconds = shadow.seconds = 0.0
-        if walled is not None:
-            walled.seconds = 0.0
+        for timer in timers:
+            timer.seconds = 0.0
         t0 = time.thread_time()
         for i in range(batches):
             k = path + i * BATCH_PATHS
             trace(sc, sc.camera(0), k % npix, k // npix, **kw)
         total.append((time.thread_time() - t0) / (batches * BATCH_PATHS) * 1e9)
-        spent = timed.seconds + shadow.seconds + (walled.seconds if walled else 0.0)
-        embree.append(spent / (batches * BATCH_PATHS) * 1e9)
+        embree.append(sum(t.seconds for t in timers) / (batches * BATCH_PATHS) * 1e9)
     return {"trace_cpu_ns_per_path": float(np.median(total)),
             "embree_cpu_ns_per_path": float(np.median(embree)),
             "embree_cpu_share": float(np.median(np.divide(embree, total)))}
@@ -192,12 +194,7 @@ def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tu
     render_mod.trace = importlib.import_module("tracer.integrator").trace  # the wrapped one
     _Stats.add = clock.wrap("statistics (Welford merge, AOV sums)", _Stats.add)
     sc = cornell()
-    for name, emb in (("_embree", sc.embree()), ("_occluders", sc.occluders())):
-        object.__setattr__(sc, name, types.SimpleNamespace(run=clock.wrap("embree", emb.run)))
-    if sc.walls() is not None:  # the Embree scene inside the walls
-        walls, inner = sc.walls()
-        object.__setattr__(sc, "_walls", (walls, types.SimpleNamespace(
-            run=clock.wrap("embree", inner.run))))
+    _wrap_embree(sc, lambda emb: types.SimpleNamespace(run=clock.wrap("embree", emb.run)))
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5, threads=1)
     try:
         tracer.render(sc, seed=99, **kw)
