@@ -2,8 +2,10 @@
 
 Inputs are EXR pairs (``--pair NOISY.exr REF.exr``, repeatable) or a built-in scene rendered
 here (``--scene cornell --spp 4 --seeds 0 1``, reference at ``--ref-spp`` with its own seed).
-The parameters go to a JSON or npz file that ``jaxdenoise denoise --params`` reads; the report
-(iterations, time, loss history, train and held-out loss) to ``--report`` and the terminal.
+The fitted denoiser goes to a denoiser file (``.jdn``, ``jaxdenoise.save``) that
+``jaxdenoise denoise --params`` and ``jaxdenoise.load`` read, with the fit's report in its
+header; the report (iterations, time, loss history, train and held-out loss) also goes to
+``--report`` and the terminal.
 """
 
 from __future__ import annotations
@@ -48,7 +50,9 @@ def register(subparsers) -> None:
                    "parameterisations from simplest to richest, keep the simplest within "
                    "--select-tol of the best held-out loss (needs held-out inputs)")
     f.add_argument("--select-tol", type=float, default=0.02)
-    p.add_argument("-o", "--output", default="params.json", metavar="FILE.json|FILE.npz")
+    p.add_argument("-o", "--output", default="fitted.jdn", metavar="FILE.jdn",
+                   help="the fitted denoiser (default fitted.jdn)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("--report", metavar="FILE.json", help="also write the full report")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(run=run)
@@ -76,11 +80,15 @@ def _renders(scene, spp, seeds, ref_spp, size):
 
 
 def run(args) -> int:
-    from .cli import CliError
     from . import fit as F
+    from . import registry
+    from .cli_common import CliError, check_outputs
+    from .store import to_jsonable
 
     if bool(args.pair) == bool(args.scene):
         raise CliError("give training inputs either as --pair NOISY.exr REF.exr or as --scene")
+    inputs = [p for pair in (args.pair or []) + (args.held_out or []) for p in pair]
+    check_outputs((args.output, args.report), inputs, args.force)
     if args.scene:
         import tracer
         if args.scene not in tracer.scenes():
@@ -107,11 +115,11 @@ def run(args) -> int:
             result = F.fit(args.method, frames, refs, parameterisation=args.parameterisation,
                            held_out=held, **kw)
             report = result.report
-    except (KeyError, ValueError) as exc:  # unknown method, bad bounds... named by fit
+    except ValueError as exc:  # unknown method, bad bounds... named by fit
         raise CliError(str(exc).strip('"')) from None
-    out = F.save_params(args.output, result.method, result.params, report)
+    out = registry.save(args.output, result.denoiser, {"report": report})
     if args.report:
-        Path(args.report).write_text(json.dumps(F.store._jsonable(report), indent=1))
+        Path(args.report).write_text(json.dumps(to_jsonable(report), indent=1))
     if not args.quiet:
         r = report
         held_txt = (f", held-out {r['held_out_initial_loss']:.5g} -> {r['held_out_loss']:.5g}"

@@ -71,6 +71,12 @@ def _oidn_runner(frame):
     return lambda: pyoidn.denoise(color, hdr=True, **aux)
 
 
+def _preview(image) -> np.ndarray:
+    from .tonemap import to_png8
+
+    return np.asarray(to_png8(np.asarray(image, np.float32)))
+
+
 def _render(scene, spp, seed, size, quiet):
     import tracer
 
@@ -90,14 +96,6 @@ def _reference(scene, spp, seed, size, out: Path, quiet):
     return render.frame, cache, False
 
 
-def shipped_params() -> list[Path]:
-    """Fitted parameter files that ship with the package: ``jaxdenoise/models/fitted_*``."""
-    import importlib.resources
-
-    models = Path(str(importlib.resources.files("jaxdenoise") / "models"))
-    return sorted(p for p in models.glob("fitted_*") if p.suffix in (".json", ".npz"))
-
-
 def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=None,
              params=None, out="out/demo", seed=0, repeats=3, quiet=False,
              stream=None) -> list[Row]:
@@ -107,20 +105,18 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
       scene: a name from ``tracer.scenes()``.
       spp, ref_spp: samples per pixel of the noisy image and of the reference.
       size: (width, height) in pixels.
-      methods: method names to run (default: every registered one the frame allows, plus
-        ``oidn`` when pyoidn is installed).
+      methods: method names to run (default: every method of ``jaxdenoise.registry`` the
+        frame allows, plus ``oidn`` when pyoidn is installed).
       out: output folder (created).
-      params: parameter files from ``jaxdenoise fit``, each run as a row ``fitted:METHOD``
-        (default: the shipped ones, ``shipped_params()``, when ``methods`` is None).
+      params: denoiser files (``jaxdenoise fit``, training runs), each run as a row
+        ``fitted:METHOD``.
       repeats: timed calls after the first, per method.
     """
-    import jax
-
     import tracer
 
-    from .cli import (CliError, available_methods, choose_method, jitted_apply,
-                      load_method_params, preview_u8, to_jax_frame)
+    from . import api, registry
     from .compose import compose
+    from .cli_common import CliError
     from .io import write_exr, write_png
     from .progress import Progress
 
@@ -138,33 +134,27 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
     say(f"reference {ref_spp} spp: " + (f"read from {ref_path}" if cached else
                                          f"rendered in {time.perf_counter() - t0:.1f} s"))
     frame = noisy.frame
+    source = f"the {scene} render"
     if methods is None:
-        chosen = available_methods(frame)[0]
+        runs = [registry.choose(frame, n, source) for n in registry.available(frame)[0]]
         oidn = _oidn_runner(frame)
     else:
-        chosen = [choose_method(m, frame, f"the {scene} render") for m in methods if m != "oidn"]
+        runs = [registry.choose(frame, m, source) for m in methods if m != "oidn"]
         oidn = _oidn_runner(frame) if "oidn" in methods else None
         if "oidn" in methods and oidn is None:
             raise CliError("method 'oidn' needs pyoidn: pip install -e '.[peers]'")
+    for path in params or []:
+        d = api.prepare(frame, None, path, source)[1]
+        runs.append((f"fitted:{registry.name_of(d)}", d))
     write_exr(out / "noisy.exr", noisy.channels(), noisy.header)
-    jframe = to_jax_frame(frame)
     rows = [Row(f"noisy {spp}spp", *_metrics(frame.color, ref.color))]
-    tiles = [([f"noisy {spp} spp", f"relMSE {rows[0].relmse:.4f}"], preview_u8(frame.color))]
-    runs = [(m.name, m, m.default_params()) for m in chosen]
-    for path in (shipped_params() if params is None and methods is None else params or []):
-        name, fitted = load_method_params(path, None)
-        m = choose_method(name, frame, f"the {scene} render")
-        runs.append((f"fitted:{name}", m, {**m.default_params(), **fitted}))
+    tiles = [([f"noisy {spp} spp", f"relMSE {rows[0].relmse:.4f}"], _preview(frame.color))]
     if oidn is not None:
-        runs.append(("oidn", None, None))
+        runs.append(("oidn", None))
     say(f"denoising with {', '.join(r[0] for r in runs)} (each first call compiles)")
     with Progress(len(runs), "denoising", quiet=quiet, delay=0.0) as bar:
-        for name, m, m_params in runs:
-            if m is None:
-                fn = oidn
-            else:  # one jit per method, reused by its timed calls
-                jitted = jitted_apply(m)
-                fn = lambda: jax.block_until_ready(jitted(jframe, m_params))  # noqa: E731
+        for name, d in runs:
+            fn = oidn if d is None else (lambda d=d: api.run(d, frame).color)
             try:
                 image, comp, steady = _timed(fn, repeats)
                 if not np.isfinite(image).all():
@@ -180,9 +170,9 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
             header = {**noisy.header, "jaxdenoise.method": name}
             rgb = {c: image[..., i] for i, c in enumerate("RGB")}
             write_exr(out / f"{name.replace(':', '_')}.exr", rgb, header)
-            tiles.append(([*name.split(":"), f"relMSE {rows[-1].relmse:.4f}"], preview_u8(image)))
+            tiles.append(([*name.split(":"), f"relMSE {rows[-1].relmse:.4f}"], _preview(image)))
             bar.update(1, done=name)
-    tiles.append((["reference", f"{ref_spp} spp"], preview_u8(ref.color)))
+    tiles.append((["reference", f"{ref_spp} spp"], _preview(ref.color)))
     rows_needed = -(-len(tiles) // 6)
     write_png(out / "compare.png", compose(tiles, columns=-(-len(tiles) // rows_needed)))
     say(format_table(rows))

@@ -8,12 +8,13 @@ undivided, and the same mask is used to remodulate, so the round trip is exact t
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import jax
 import jax.numpy as jnp
 
 from .filters.factors import LUMA
+from .denoiser import Denoised
 from .frame import Frame
 
 ALBEDO_EPS = 1e-3  # albedo below this (per channel) is treated as "no albedo"
@@ -34,8 +35,7 @@ def demodulate(color, albedo, variance=None):
     illum = color / a
     if variance is None:
         return illum, None
-    lum = sum(LUMA[i] * a[..., i:i + 1] for i in range(3))
-    return illum, variance / (lum * lum)
+    return illum, variance / _luminance_sq(albedo)
 
 
 def remodulate(illum, albedo):
@@ -44,18 +44,27 @@ def remodulate(illum, albedo):
     return illum * a
 
 
-FilterFn = Callable[[jnp.ndarray, Optional[jnp.ndarray], Frame], jnp.ndarray]
+FilterFn = Callable[[jnp.ndarray, Optional[jnp.ndarray], Frame], Any]
 
 
-def denoise(frame: Frame, filter_fn: FilterFn, *, demod: bool = True, split: bool = True,
-            need_variance: bool = False):
-    """Denoise one frame with ``filter_fn(image, variance, frame) -> image`` ((H, W, 3) each).
+def _luminance_sq(albedo):
+    _, a = _safe_albedo(albedo)
+    lum = sum(LUMA[i] * a[..., i:i + 1] for i in range(3))
+    return lum * lum
+
+
+def filter_frame(frame: Frame, filter_fn: FilterFn, *, demod: bool = True, split: bool = True,
+                 need_variance: bool = False) -> Denoised:
+    """Denoise one frame with ``filter_fn(image, variance, frame)`` ((H, W, 3) each), which
+    returns the filtered image, or (image, filtered variance (H, W, 1)).
 
     When the frame has both ``direct`` and ``indirect`` (and ``split``), each is filtered on its
     own (with ``direct_variance`` / ``indirect_variance``) and the results summed; otherwise the
     colour is filtered with ``variance``. With ``need_variance`` the split also requires both
-    split variances (else the colour and its variance are filtered). With ``demod`` and an albedo buffer, each image is
-    demodulated first and remodulated after. Returns (H, W, 3) colour.
+    split variances (else the colour and its variance are filtered). With ``demod`` and an
+    albedo buffer, each image is demodulated first and remodulated after; a filtered variance
+    is remodulated by the squared luminance of the albedo, and the variances of the two halves
+    of a split add (their noise is independent).
     """
     have_split = frame.direct is not None and frame.indirect is not None
     if need_variance:
@@ -64,17 +73,21 @@ def denoise(frame: Frame, filter_fn: FilterFn, *, demod: bool = True, split: boo
     albedo = jnp.asarray(frame.albedo) if demod and frame.albedo is not None else None
 
     def one(image, var):
+        if albedo is not None:
+            image, var = demodulate(image, albedo, var)
+        out = filter_fn(image, var, frame)
+        out, vout = out if isinstance(out, tuple) else (out, None)
         if albedo is None:
-            return filter_fn(image, var, frame)
-        illum, var = demodulate(image, albedo, var)
-        return remodulate(filter_fn(illum, var, frame), albedo)
+            return out, vout
+        return remodulate(out, albedo), None if vout is None else vout * _luminance_sq(albedo)
 
     if not (split and have_split):
-        return one(jnp.asarray(frame.color), frame.variance)
+        return Denoised(*one(jnp.asarray(frame.color), frame.variance))
     # Direct and indirect through one vmapped filter: one compiled filter body, not two.
     images = jnp.stack([jnp.asarray(frame.direct), jnp.asarray(frame.indirect)])
     variances = None
     if frame.direct_variance is not None and frame.indirect_variance is not None:
         variances = jnp.stack([jnp.asarray(frame.direct_variance),
                                jnp.asarray(frame.indirect_variance)])
-    return jax.vmap(one)(images, variances).sum(axis=0)
+    out, vout = jax.vmap(one)(images, variances)
+    return Denoised(out.sum(axis=0), None if vout is None else vout.sum(axis=0))

@@ -1,7 +1,8 @@
 """The fitting core: ``fit`` a filter's parameters to (noisy frame, reference) pairs.
 
-A fit never reimplements a filter: it takes a ``jaxdenoise.methods.Method`` (or its name, or any
-``fn(frame, params) -> (H, W, 3)``), maps an unconstrained vector z to the filter's parameters
+A fit never reimplements a filter: it takes a denoiser (``jaxdenoise.denoiser.Denoiser``, or a
+method name; or any ``fn(frame, params) -> (H, W, 3)`` with start values), maps an
+unconstrained vector z to the denoiser's named parameters
 through a ``Parameterisation`` (bounded log space), and minimises the loss of ``losses.py`` over
 the stacked training frames with a solver of ``solvers.py``:
 
@@ -24,8 +25,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdenoise.xla import jit
+from jaxdenoise.denoiser import Denoiser, ParameterError
 from jaxdenoise.frame import Frame, FrameError, validate_frame
+from jaxdenoise.xla import jit
 from jaxdenoise.progress import Progress
 
 from . import losses
@@ -36,7 +38,8 @@ from .solvers import form_of, make_stepper
 
 @dataclasses.dataclass
 class FitResult:
-    """Fitted parameters (a dict ``Method.apply`` takes: fitted and fixed ones) and a report.
+    """The fitted denoiser (same class and configuration as the one given, fitted leaves; None
+    when a plain function was fitted), its parameters (fitted and fixed ones) and a report.
 
     ``report`` keys: method, solver, parameterisation, loss, n_params, bounds, iterations,
     converged, message, time_s (whole solve, compilation included), cpu_s (its CPU time, all
@@ -48,20 +51,50 @@ class FitResult:
     method: str
     params: dict
     report: dict
+    denoiser: Denoiser | None = None
 
 
-def resolve(method, params0=None) -> tuple[str, Callable, dict]:
-    """(name, apply(frame, params), start params) of a Method, a method name or a function."""
+_TEMPLATES: dict = {}
+
+
+def applier(denoiser: Denoiser) -> Callable:
+    """``apply(frame, params) -> (H, W, 3)``: the denoiser with its named parameters replaced.
+
+    One function per denoiser structure (class and static configuration), so that the fitting
+    code's compiled problems are reused by every denoiser of that structure."""
+    key = jax.tree_util.tree_structure(denoiser)
+    if key not in _TEMPLATES:
+        template = denoiser
+
+        def apply(frame, params):
+            return dataclasses.replace(template, **params)(frame).color
+
+        _TEMPLATES[key] = apply
+    return _TEMPLATES[key]
+
+
+def resolve(method, params0=None) -> tuple[str, Callable, dict, Denoiser | None]:
+    """(name, apply(frame, params), start params, denoiser or None) of a denoiser, a method
+    name or a plain function (which needs ``params0``)."""
     if isinstance(method, str):
-        from jaxdenoise.methods import get_method
-        method = get_method(method)
-    if hasattr(method, "apply") and hasattr(method, "default_params"):
-        return method.name, method.apply, {**method.default_params(), **(params0 or {})}
+        from jaxdenoise import registry
+        name, method = method, registry.load(method)
+    elif isinstance(method, Denoiser):
+        from jaxdenoise import registry
+        name = registry.name_of(method)
+    if isinstance(method, Denoiser):
+        start = method.parameters()
+        unknown = sorted(set(params0 or {}) - set(start))
+        if unknown:
+            raise ParameterError(f"{name} has no parameter(s) {', '.join(unknown)}; it takes "
+                                 f"{', '.join(sorted(start))}")
+        start.update({k: jnp.asarray(v, jnp.float32) for k, v in (params0 or {}).items()})
+        return name, applier(method), start, method
     if callable(method):
         if not params0:
             raise ValueError("fitting a plain function needs params0 (its parameters' start)")
-        return getattr(method, "__name__", "function"), method, dict(params0)
-    raise TypeError(f"method must be a Method, a method name or a function, got {method!r}")
+        return getattr(method, "__name__", "function"), method, dict(params0), None
+    raise TypeError(f"method must be a Denoiser, a method name or a function, got {method!r}")
 
 
 def stack(frames, references) -> tuple[Frame, jax.Array]:
@@ -211,10 +244,11 @@ def fit(method, frames, references, *, params0: dict | None = None,
     """Fit ``method``'s parameters to (frames, references) pairs.
 
     Args:
-      method: a Method, a registered method name, or ``fn(frame, params) -> (H, W, 3)``.
+      method: a Denoiser (its named parameters are fitted; ``FitResult.denoiser`` is the same
+        denoiser with the fitted values), a method name, or ``fn(frame, params) -> (H, W, 3)``.
       frames: a Frame or a sequence of Frames of one size (H, W) with the same buffers.
       references: (H, W, 3) arrays or Frames (their colour), one per frame.
-      params0: start values (default: the method's ``default_params()``), positive.
+      params0: start values (default: the denoiser's own parameters), positive.
       parameterisation: 'global', 'per_level', 'tiles' or 'pixel' (see ``parameterisation``).
       loss: 'relmse', 'mse', 'l1' or 'tonemapped_mse' (see ``losses``).
       solver: a name of ``solvers.SOLVERS`` or a solver object.
@@ -226,7 +260,7 @@ def fit(method, frames, references, *, params0: dict | None = None,
       held_out: optional (frames, references) scored after the fit (not used by it).
       quiet: no progress bar.
     """
-    name, apply, start = resolve(method, params0)
+    name, apply, start, denoiser = resolve(method, params0)
     fixed = dict(fixed or {})
     start.update(fixed)
     free = tuple(n for n in start if n not in fixed) if free is None else tuple(free)
@@ -285,7 +319,8 @@ def fit(method, frames, references, *, params0: dict | None = None,
         held = (hb, hr, fixed_all, jnp.int32(next(_TOKENS)))
         report["held_out_loss"] = float(prob.loss_value(z, held))
         report["held_out_initial_loss"] = float(prob.loss_value(param.init(start), held))
-    return FitResult(name, params, report)
+    fitted = None if denoiser is None else dataclasses.replace(denoiser, **params)
+    return FitResult(name, params, report, fitted)
 
 
 @functools.lru_cache(maxsize=64)
@@ -294,9 +329,11 @@ def _evaluator(apply, loss):
         jax.vmap(apply, in_axes=(0, None))(frames, params), refs, loss))
 
 
-def evaluate(method, params: dict, frames, references, *, loss: str = "relmse") -> float:
-    """The loss of ``method`` with ``params`` over (frames, references) (mean over all)."""
-    apply = resolve(method, params)[1]
+def evaluate(method, params: dict | None, frames, references, *, loss: str = "relmse") -> float:
+    """The loss of ``method`` (a denoiser, a name or a function) with ``params`` (None: the
+    denoiser's own) over (frames, references) (mean over all)."""
+    _, apply, start, _ = resolve(method, params)
+    params = start if params is None else {**start, **params}
     batched, refs = stack(frames, references)
     params = {n: jnp.asarray(v, jnp.float32) for n, v in params.items()}
     return float(_evaluator(apply, loss)(params, batched, refs))

@@ -59,7 +59,7 @@ def select_model(method, frames, references, held_frames, held_references, *,
     """Fit candidates of ``method`` from simplest to richest; keep the simplest within ``tol``.
 
     Args:
-      method: a Method or its name.
+      method: a Denoiser or a method name.
       frames, references: training pairs; held_frames, held_references: the scoring pairs.
       kinds: parameterisations to try after the guide search (starting with 'global').
       guides: the guide parameters to search over (default: those of the method found in
@@ -67,7 +67,7 @@ def select_model(method, frames, references, held_frames, held_references, *,
       tol: relative tolerance on the held-out loss.
       fit_kw: passed to ``fit`` (solver, loss, max_steps, ...).
     """
-    name, _, start = resolve(method)
+    name, _, start, _ = resolve(method)
     guides = [g for g in start if g in GUIDE_OFF] if guides is None else list(guides)
     candidates = []
 

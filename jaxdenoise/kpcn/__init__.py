@@ -2,14 +2,11 @@
 
 Modules: ``data`` (procedural training pairs, EXR cache), ``inputs`` (network inputs),
 ``network`` (the fully convolutional net), ``apply`` (per-pixel kernels through the filter
-mechanism), ``model`` (trained model, denoising, .npz format), ``train`` (Adam, crops, early
-stopping). Importing the package registers the shipped model as the method "kpcn".
+mechanism), ``model`` (the ``KPCN`` denoiser), ``train`` (training). The shipped model is the
+method "kpcn" of ``jaxdenoise.registry``: ``jaxdenoise.load("kpcn")``.
 """
 
-from .method import register_shipped
-from .model import KPCNModel, denoise, load, save
+from .model import KPCN, new_model
 from .network import KPCNConfig
 
-__all__ = ["KPCNConfig", "KPCNModel", "denoise", "load", "save", "register_shipped"]
-
-register_shipped()
+__all__ = ["KPCN", "KPCNConfig", "new_model"]

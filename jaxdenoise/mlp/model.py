@@ -1,34 +1,29 @@
-"""A trained per-pixel parameter predictor: network weights, the features it reads, their
-normalisation and the filter it drives; prediction, denoising and the versioned ``.npz`` format.
+"""A per-pixel parameter predictor as a denoiser (Kalantari et al. 2015): network weights, the
+features it reads, their normalisation and the filter it drives.
 
-``MLPModel`` is a pytree: weights, default parameters and normalisation are its data, the
-``MLPConfig`` (method name, feature and parameter names, hidden sizes) is static.
+``MLP`` is a ``Denoiser``: weights, the filter's default parameters (the scale of the predicted
+ones, the value of the others) and the normalisation are its leaves; ``MLPConfig`` (filter name,
+feature and parameter names, hidden sizes) is static. It is saved and loaded like every
+denoiser (``jaxdenoise.save`` / ``jaxdenoise.load``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 from typing import Optional
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise.classical import NAMED
+from jaxdenoise.denoiser import Denoised, Denoiser
 from jaxdenoise.frame import Frame
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import network
 
-__all__ = ["MLPConfig", "MLPModel", "ModelFormatError", "FORMAT", "VERSION", "new_model",
-           "predict_params", "denoise", "save", "load", "read_config"]
-
-FORMAT = "jaxdenoise.mlp"
-VERSION = 1
-
-
-class ModelFormatError(ValueError):
-    """A model file that is not a jaxdenoise MLP model, or of an unsupported version."""
+__all__ = ["MLPConfig", "MLP", "new_model", "predict_params", "params_from_features"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,25 +43,41 @@ class MLPConfig:
     hidden: tuple[int, ...] = (10,)
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class MLPModel:
-    """Attributes: weights (network pytree), defaults (every parameter of the method: the scale
+class MLP(Denoiser):
+    """Attributes: weights (network pytree), defaults (every parameter of the filter: the scale
     of the predicted ones, the value of the others), norm_mean/norm_std ((F,) feature
     normalisation), config (static MLPConfig)."""
+
+    description = "Kalantari et al. 2015 MLP predicting per-pixel joint bilateral parameters"
     weights: dict
     defaults: dict
     norm_mean: jax.Array
     norm_std: jax.Array
-    config: MLPConfig = dataclasses.field(metadata=dict(static=True))
+    config: MLPConfig = eqx.field(static=True)
 
-    def replace(self, **kw) -> "MLPModel":
+    @property
+    def needs(self) -> tuple[str, ...]:
+        bufs = {n.split(".")[0] for n in self.config.features if n != "spp"}
+        bufs |= set(_filter_class(self.config.method).needs)
+        return tuple(sorted(bufs - {"color"}))
+
+    def parameters(self) -> dict:
+        return {}
+
+    def replace(self, **kw) -> "MLP":
         return dataclasses.replace(self, **kw)
 
+    def __call__(self, frame: Frame) -> Denoised:
+        """``frame`` filtered with the parameters the network predicts at every pixel."""
+        self.check(frame)
+        params = predict_params(self, frame)
+        return dataclasses.replace(_filter_class(self.config.method)(), **params)(frame)
 
-def _method(name: str):
-    from jaxdenoise.methods import get_method
-    return get_method(name)
+
+def _filter_class(name: str):
+    if name not in NAMED:
+        raise ValueError(f"an MLP drives one of the filters {sorted(NAMED)}, not {name!r}")
+    return NAMED[name]
 
 
 def _n_outputs(params, defaults) -> int:
@@ -74,13 +85,13 @@ def _n_outputs(params, defaults) -> int:
 
 
 def new_model(key: jax.Array, config: MLPConfig, norm_mean, norm_std,
-              defaults: Optional[dict] = None) -> MLPModel:
+              defaults: Optional[dict] = None) -> MLP:
     """A freshly initialised model (it predicts the defaults everywhere until trained).
 
-    ``defaults`` default to the method's ``default_params()``.
+    ``defaults`` default to the filter's own defaults.
     """
     if defaults is None:
-        defaults = _method(config.method).default_params()
+        defaults = _filter_class(config.method)().parameters()
     defaults = {k: jnp.asarray(v, jnp.float32) for k, v in defaults.items()}
     missing = [p for p in config.params if p not in defaults]
     if missing:
@@ -88,11 +99,11 @@ def new_model(key: jax.Array, config: MLPConfig, norm_mean, norm_std,
                          f"it has {sorted(defaults)}")
     weights = network.init(key, len(config.features), _n_outputs(config.params, defaults),
                            config.hidden)
-    return MLPModel(weights, defaults, jnp.asarray(norm_mean, jnp.float32),
-                    jnp.asarray(norm_std, jnp.float32), config)
+    return MLP(weights, defaults, jnp.asarray(norm_mean, jnp.float32),
+               jnp.asarray(norm_std, jnp.float32), config)
 
 
-def params_from_features(model: MLPModel, raw_features: jax.Array) -> dict:
+def params_from_features(model: MLP, raw_features: jax.Array) -> dict:
     """The method's parameters, predicted ones as (H, W) / (L, H, W) maps, from (H, W, F) raw
     features (Kalantari et al. 2015, Eq. 5: the network evaluated per pixel)."""
     x = F.normalise(raw_features, model.norm_mean, model.norm_std)
@@ -101,56 +112,6 @@ def params_from_features(model: MLPModel, raw_features: jax.Array) -> dict:
     return {**model.defaults, **pred}
 
 
-def predict_params(model: MLPModel, frame: Frame, spp: Optional[float] = None) -> dict:
+def predict_params(model: MLP, frame: Frame, spp: Optional[float] = None) -> dict:
     """The method's parameters predicted for ``frame`` (FrameError if it lacks a feature)."""
     return params_from_features(model, F.compute_features(frame, model.config.features, spp))
-
-
-def denoise(model: MLPModel, frame: Frame, spp: Optional[float] = None) -> jax.Array:
-    """(H, W, 3) ``frame`` filtered by the model's method with its predicted parameters."""
-    return _method(model.config.method).apply(frame, predict_params(model, frame, spp))
-
-
-def save(path, model: MLPModel, meta: Optional[dict] = None) -> None:
-    """Write ``model`` (and a JSON-able ``meta`` dict: training settings, scores) to ``path``."""
-    cfg = dataclasses.asdict(model.config)
-    arrays = {f"weights/{k}": np.asarray(v) for k, v in model.weights.items()}
-    arrays.update({f"defaults/{k}": np.asarray(v) for k, v in model.defaults.items()})
-    header = {"format": FORMAT, "version": VERSION, "config": cfg, "meta": meta or {}}
-    tmp = f"{os.fspath(path)}.tmp.npz"
-    os.makedirs(os.path.dirname(os.path.abspath(tmp)), exist_ok=True)
-    np.savez(tmp, header=np.array(json.dumps(header)), norm_mean=np.asarray(model.norm_mean),
-             norm_std=np.asarray(model.norm_std), **arrays)
-    os.replace(tmp, path)  # never leave a half-written model behind
-
-
-def _open(path):
-    """(npz, header) of a model file, checking its format and version."""
-    try:
-        z = np.load(path, allow_pickle=False)
-        header = json.loads(str(z["header"]))
-    except (OSError, KeyError, ValueError) as e:
-        raise ModelFormatError(f"{path}: not a jaxdenoise MLP model ({e})") from e
-    if header.get("format") != FORMAT:
-        raise ModelFormatError(f"{path}: format {header.get('format')!r}, expected {FORMAT!r}")
-    if header.get("version") != VERSION:
-        raise ModelFormatError(f"{path}: model version {header.get('version')}, this "
-                               f"jaxdenoise reads version {VERSION}")
-    c = header["config"]
-    return z, header, MLPConfig(c["method"], tuple(c["features"]), tuple(c["params"]),
-                                tuple(c["hidden"]))
-
-
-def read_config(path) -> MLPConfig:
-    """The static configuration of a model file, without loading its weights."""
-    return _open(path)[2]
-
-
-def load(path) -> tuple[MLPModel, dict]:
-    """Read a model written by ``save``; returns (model, meta)."""
-    z, header, config = _open(path)
-    group = lambda g: {k.split("/", 1)[1]: jnp.asarray(z[k]) for k in z.files
-                       if k.startswith(g + "/")}
-    model = MLPModel(group("weights"), group("defaults"), jnp.asarray(z["norm_mean"]),
-                     jnp.asarray(z["norm_std"]), config)
-    return model, header["meta"]

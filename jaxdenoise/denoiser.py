@@ -1,0 +1,123 @@
+"""The one denoiser interface: a pytree called on a Frame.
+
+A ``Denoiser`` is an ``equinox.Module``: its array leaves are its parameters (scalars, per-level
+vectors, per-pixel maps, network weights) and its static fields its configuration (radius,
+levels, window, network shape). Calling it on a ``Frame`` returns a ``Denoised`` every time.
+Because it is a pytree, a denoiser passes through ``jax.jit``, ``jax.grad`` and ``jax.vmap``
+as it is, and fitting or training returns a denoiser of the same class with new leaves:
+
+    d = JointBilateral(sigma_s=1.5)
+    out = jaxdenoise.xla.jit(lambda d, f: d(f))(d, frame).color       # (H, W, 3)
+    g = jax.grad(lambda d: jnp.mean(d(frame).color))(d).sigma_s       # d loss / d sigma_s
+
+Temporal filters share one step signature instead: ``init(frame) -> state`` and
+``step(state, frame) -> (state, Denoised)`` (``jaxdenoise.temporal``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple, Optional
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .frame import Frame, FrameError
+
+__all__ = ["Denoised", "Denoiser", "ParameterError", "positive_leaf"]
+
+
+class ParameterError(ValueError):
+    """A parameter of the wrong name, shape or value: the message names it."""
+
+
+class Denoised(NamedTuple):
+    """What every denoiser returns.
+
+    Attributes:
+      color: (H, W, 3) denoised colour, linear HDR.
+      variance: (H, W, 1) the filtered luminance variance where the filter produces one
+        (SVGF's spatial filter and temporal accumulation), else None.
+    """
+
+    color: jax.Array
+    variance: Optional[jax.Array] = None
+
+
+def positive_leaf(value) -> jax.Array:
+    """A filter parameter as a float32 array (the converter of the classical filters' fields)."""
+    return jnp.asarray(value, jnp.float32)
+
+
+class Denoiser(eqx.Module):
+    """Base of every denoiser. Subclasses define their fields and ``__call__``.
+
+    Class attributes:
+      needs: Frame fields the denoiser reads besides ``color`` (a FrameError names the missing
+        ones before anything is traced).
+      description: one line for ``--list-methods`` and tables.
+    """
+
+    needs = ()
+    description = ""
+
+    def __call__(self, frame: Frame) -> Denoised:
+        raise NotImplementedError
+
+    def check(self, frame: Frame) -> None:
+        """Raise a FrameError naming every buffer of ``needs`` that ``frame`` lacks."""
+        frame.require(*self.needs)
+
+    def parameters(self) -> dict[str, jax.Array]:
+        """The named parameter leaves (array fields), for fitting and files; networks, whose
+        weights are not named parameters, return {}."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if not f.metadata.get("static", False) and eqx.is_array(getattr(self, f.name))}
+
+    def with_parameters(self, **values) -> "Denoiser":
+        """A copy with some named parameters replaced; each value is checked against the
+        shapes this denoiser takes (``allowed_shapes``) and must be positive and finite."""
+        known = self.parameters()
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ParameterError(f"{type(self).__name__} has no parameter(s) {', '.join(unknown)}; "
+                                 f"it takes {', '.join(sorted(known)) or 'none'}")
+        checked = {k: self.check_parameter(k, v) for k, v in values.items()}
+        return dataclasses.replace(self, **checked)
+
+    def allowed_shapes(self, name: str, hw: Optional[tuple[int, int]]) -> str:
+        """A description of the shapes parameter ``name`` takes: a scalar, or an (H, W) map."""
+        return "a scalar or an (H, W) map"
+
+    def shape_ok(self, name: str, shape: tuple) -> bool:
+        return len(shape) in (0, 2)
+
+    def check_parameter(self, name: str, value) -> jax.Array:
+        """``value`` as a float32 array, after checking its shape and sign (concrete values
+        only; traced values pass through)."""
+        if isinstance(value, jax.core.Tracer):
+            return value
+        a = np.asarray(value, np.float32)
+        if not self.shape_ok(name, a.shape):
+            raise ParameterError(f"parameter {name!r} of {type(self).__name__} must be "
+                                 f"{self.allowed_shapes(name, None)}, got shape {a.shape}")
+        if not np.all(np.isfinite(a)) or np.any(a <= 0):
+            raise ParameterError(f"parameter {name!r} of {type(self).__name__} must be positive "
+                                 f"and finite")
+        return jnp.asarray(a)
+
+    def check_maps(self, frame: Frame) -> None:
+        """Raise a ParameterError when a per-pixel map does not match the frame's size."""
+        hw = tuple(frame.shape)
+        for k, v in self.parameters().items():
+            s = tuple(np.shape(v))
+            if len(s) >= 2 and s[-2:] != hw:
+                raise ParameterError(f"parameter map {k!r} is {s[-1]}x{s[-2]} but the image is "
+                                     f"{hw[1]}x{hw[0]}")
+
+
+def require_variance(frame: Frame, who: str) -> None:
+    if frame.variance is None:
+        raise FrameError(f"{who} needs a variance buffer")
