@@ -1,14 +1,13 @@
-"""Demodulation pipeline, parameterisations and the method registry."""
+"""Demodulation pipeline and parameterisations."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdenoise import metrics, params
-from jaxdenoise.frame import Frame, FrameError
-from jaxdenoise.methods import METHODS, Method, get_method, register
-from jaxdenoise.pipeline import demodulate, denoise, remodulate
+from jaxdenoise import params
+from jaxdenoise.frame import Frame
+from jaxdenoise.pipeline import demodulate, filter_frame, remodulate
 
 
 def _frame(h=16, w=12, seed=0):
@@ -43,47 +42,19 @@ def test_split_direct_indirect_through_identity_filter():
         seen.append(v is not None)
         return x
 
-    np.testing.assert_allclose(denoise(f, identity), f.color, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(denoise(f._replace(direct=None), identity), f.color, rtol=1e-5)
+    np.testing.assert_allclose(filter_frame(f, identity).color, f.color, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(filter_frame(f._replace(direct=None), identity).color, f.color,
+                               rtol=1e-5)
     assert all(seen)
 
 
-@pytest.mark.parametrize("name", sorted(["gaussian", "bilateral", "joint_bilateral", "atrous",
-                                         "svgf_spatial"]))
-def test_method_runs_denoises_and_differentiates(name):
-    m = get_method(name)
+def test_filtered_variance_is_remodulated_and_the_halves_add():
     f = _frame()
-    p0 = m.default_params()
-    assert all(float(jnp.min(v)) > 0 for v in p0.values())
-    ref = np.asarray(f.color)
-    rng = np.random.default_rng(1)
-    noisy = f._replace(direct=f.direct + np.float32(0.05) * rng.normal(size=ref.shape).astype(np.float32))
-
-    def loss(p, color):
-        return metrics.relmse(m.apply(noisy._replace(color=color), p), ref)
-
-    (value, (gp, gc)) = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))(p0, noisy.color)
-    assert np.isfinite(float(value))
-    assert all(np.isfinite(v).all() for v in gp.values())
-    assert np.isfinite(gc).all()
-
-
-def test_registry_errors():
-    f = _frame()
-    with pytest.raises(KeyError, match="unknown method 'nope'.*gaussian"):
-        get_method("nope")
-    with pytest.raises(FrameError, match="normal"):
-        get_method("joint_bilateral").apply(f._replace(normal=None))
-    with pytest.raises(ValueError, match="takes parameters"):
-        get_method("gaussian").apply(f, {"sigma": 1.0})
-    with pytest.raises(ValueError, match="already registered"):
-        register(METHODS["gaussian"])
-    m = Method("test_identity", (), "identity", lambda: {"a": 1.0}, lambda frame, p: frame.color)
-    register(m)
-    try:
-        assert get_method("test_identity").apply(f) is f.color
-    finally:
-        METHODS.pop("test_identity")
+    out = filter_frame(f, lambda x, v, frame: (x, v), need_variance=True)
+    # identity filter: demodulating and remodulating gives each half's variance back
+    np.testing.assert_allclose(out.variance, f.direct_variance + f.indirect_variance, rtol=1e-5)
+    whole = filter_frame(f._replace(direct=None), lambda x, v, frame: (x, v))
+    np.testing.assert_allclose(whole.variance, f.variance, rtol=1e-5)
 
 
 @pytest.mark.parametrize("kind", params.KINDS)

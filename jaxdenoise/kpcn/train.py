@@ -8,17 +8,17 @@ relMSE is the metric the project reports, so the net is trained on what it is ju
 
 Optimiser: Adam (Kingma and Ba 2015, Algorithm 1), written out in ``adam_step``.
 
-The shipped model ``jaxdenoise/models/kpcn.npz`` (guided kernels) was trained by::
+The shipped model ``jaxdenoise/models/kpcn.jdn`` (guided kernels) was trained by::
 
     nice -n 15 python -m jaxdenoise.kpcn.data --scenes 0-55
     nice -n 15 python -m jaxdenoise.kpcn.data --scenes 1000-1031,56-87
     nice -n 15 python -m jaxdenoise.kpcn.train --init out/kpcn_s3/kpcn_session2.npz --guided \
         --scenes 4-87,1004-1031 --val-scenes 0-3,1000-1003 --minutes 72 --lr 5e-4 \
-        --patience 20 --out jaxdenoise/models/kpcn.npz
+        --patience 20 --out jaxdenoise/models/kpcn.jdn
 
 (72 minutes, 4627 Adam steps, on 2 cores shared with two other helpers' jobs, load 8-11;
 held-out relMSE 0.108 -> 0.0140 on 64 crops of scenes 0-3 and coloured rooms 1000-1003;
-the run itself read the previous model as jaxdenoise/models/kpcn.npz and wrote
+the run itself read the previous model as jaxdenoise/models/kpcn.jdn and wrote
 out/kpcn_s3/kpcn_guided.npz, copied here: the file's meta "command" names those paths).
 It warm-starts from the unguided model of the previous session (git fb1d29f, trained by the
 two commands below; 1700 + 1082 steps on scenes 4-55), whose net and logits it keeps::
@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise import registry
 from jaxdenoise.metrics import relmse
 from jaxdenoise.progress import Progress
 from jaxdenoise.xla import jit
@@ -87,7 +88,7 @@ def crops(arr: Arrays, rng: np.random.Generator, n: int, size: int) -> Arrays:
     return Arrays(*[np.stack([cut(a, i, y, x) for i, y, x in zip(idx, ys, xs)]) for a in arr])
 
 
-def loss(weights, model: M.KPCNModel, batch: Arrays, margin: int):
+def loss(weights, model: M.KPCN, batch: Arrays, margin: int):
     """relMSE of the denoised crops' interiors against their references."""
     out = M.denoise_parts(model.replace(weights=weights), batch.feats, batch.images, batch.albedo)
     inner = (slice(None), slice(margin, out.shape[1] - margin), slice(margin, out.shape[2] - margin))
@@ -125,7 +126,7 @@ def norm_stats(arr: Arrays):
     return f.mean(0).astype(np.float32), np.maximum(f.std(0), 1e-3).astype(np.float32)
 
 
-def train(model: M.KPCNModel, tr: Arrays, va: Arrays, *, steps: int = 100000,
+def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
           minutes: float = 60.0, batch: int = 8, size: int = 48, margin: int = 8,
           lr: float = 1e-3, val_crops: int = 64, eval_every: int = 100, patience: int = 10,
           seed: int = 0, checkpoint: Optional[str] = None, quiet: bool = False,
@@ -163,7 +164,7 @@ def train(model: M.KPCNModel, tr: Arrays, va: Arrays, *, steps: int = 100000,
                 if np.isfinite(v) and v < best[0]:
                     best, since, hist["best_step"] = (v, weights), 0, s
                     if checkpoint:
-                        M.save(checkpoint, model.replace(weights=weights), {"step": s, "val": v})
+                        registry.save(checkpoint, model.replace(weights=weights), {"step": s, "val": v})
                 else:
                     since += 1
                 bar.update(0, train=hist["train"][-1], val=v, best=best[0])
@@ -179,8 +180,8 @@ def _parser():
     p = argparse.ArgumentParser(prog="python -m jaxdenoise.kpcn.train",
                                 description="Train the kernel-predicting CNN on cached "
                                             "procedural-scene renders (python -m "
-                                            "jaxdenoise.kpcn.data) and save it as .npz.")
-    p.add_argument("--out", default="jaxdenoise/models/kpcn.npz", help="model file to write")
+                                            "jaxdenoise.kpcn.data) and save it as a denoiser file (.jdn).")
+    p.add_argument("--out", default="jaxdenoise/models/kpcn.jdn", help="model file to write")
     p.add_argument("--scenes", default="4-55", help="training scene numbers")
     p.add_argument("--val-scenes", default="0-3", help="held-out scenes (early stopping)")
     p.add_argument("--size", type=int, default=80, help="image size of the cached renders")
@@ -227,10 +228,10 @@ def main(argv=None) -> int:
     cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided)
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     if a.init:
-        model = M.load(a.init)[0]
+        model = registry.load_file(a.init)[0]
         if a.guided:
             model = M.with_guides(model)
-    ckpt = a.out.removesuffix(".npz") + ".ckpt.npz"
+    ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
                         patience=a.patience, seed=a.seed, checkpoint=ckpt, quiet=a.quiet,
@@ -246,7 +247,7 @@ def main(argv=None) -> int:
             "steps_run": hist["steps"], "best_step": hist["best_step"],
             "val_relmse_initial": hist["val"][0], "val_relmse_best": min(hist["val"]),
             "train_seconds": round(hist["seconds"], 1), "history": hist}
-    M.save(a.out, model, meta)
+    registry.save(a.out, model, meta)
     if os.path.exists(ckpt):
         os.remove(ckpt)
     print(json.dumps({k: v for k, v in meta.items() if k != "history"}, indent=1))

@@ -34,7 +34,7 @@ class MLPConfig:
       method: name of the registered filter method whose parameters the network predicts.
       features: names of the input features (``features.ALL_FEATURES``), in input order.
       params: names of the predicted parameters, in output order; other parameters of the
-        method stay at ``MLPModel.defaults``.
+        method stay at ``MLP.defaults``.
       hidden: sizes of the hidden layers.
     """
     method: str

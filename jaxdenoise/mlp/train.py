@@ -17,9 +17,9 @@ Data: the built-in training scenes at several spp and seeds, plus procedural sce
 (``tracer.procedural``, rendered and cached by ``jaxdenoise.kpcn.data``, centre-cropped to
 ``--size``); the held-out set is other seeds of the built-in scenes and other procedural scenes.
 
-The shipped model ``jaxdenoise/models/mlp.npz`` is trained by::
+The shipped model ``jaxdenoise/models/mlp.jdn`` is trained by::
 
-    nice -n 10 python -m jaxdenoise.mlp.train --out jaxdenoise/models/mlp.npz
+    nice -n 10 python -m jaxdenoise.mlp.train --out jaxdenoise/models/mlp.jdn
 """
 
 from __future__ import annotations
@@ -38,8 +38,9 @@ import jax.numpy as jnp
 import jaxopt
 import numpy as np
 
-from jaxdenoise.xla import jit
+from jaxdenoise import registry
 from jaxdenoise.frame import Frame
+from jaxdenoise.xla import jit
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
 from jaxdenoise.progress import Progress
@@ -61,11 +62,6 @@ class Batch(NamedTuple):
     frames: Frame
     features: jax.Array
     references: jax.Array
-
-
-def _method(name):
-    from jaxdenoise.methods import get_method
-    return get_method(name)
 
 
 # -- data -------------------------------------------------------------------------------------
@@ -153,14 +149,15 @@ def make_batch(examples: Sequence[Example], feats: Sequence[jax.Array], rng: np.
 
 # -- loss and optimisation ---------------------------------------------------------------------
 
-def loss(weights: dict, model: M.MLPModel, batch: Batch, margin: int) -> jax.Array:
+def loss(weights: dict, model: M.MLP, batch: Batch, margin: int) -> jax.Array:
     """Mean over patches of the relMSE of the filtered interior against the reference."""
+    from jaxdenoise.classical import NAMED
     from jaxdenoise.metrics import relmse
-    method = _method(model.config.method)
+    filt = NAMED[model.config.method]()
     m = model.replace(weights=weights)
 
     def one(frame, feats, ref):
-        out = method.apply(frame, M.params_from_features(m, feats))
+        out = dataclasses.replace(filt, **M.params_from_features(m, feats))(frame).color
         inner = (slice(margin, out.shape[0] - margin), slice(margin, out.shape[1] - margin))
         return relmse(out[inner], ref[inner])
 
@@ -186,17 +183,17 @@ def _compiled(iters: int, margin: int):
     return jit(solver.run), jit(fun)
 
 
-def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence[Example], *,
+def train(model: M.MLP, examples: Sequence[Example], val_examples: Sequence[Example], *,
           rounds: int = 30, iters: int = 4, batch: int = 8, patch: int = 32, margin: int = 6,
           val_batches: int = 2, patience: int = 6, seed: int = 0, diverged: float = 2.0,
-          checkpoint: Optional[str] = None, quiet: bool = False) -> tuple[M.MLPModel, History]:
+          checkpoint: Optional[str] = None, quiet: bool = False) -> tuple[M.MLP, History]:
     """Train ``model``'s weights; returns the model with the best held-out weights.
 
     Each round runs ``iters`` L-BFGS iterations on a fresh mini-batch of ``batch`` patches.
     The held-out loss is the mean over ``val_batches`` fixed batches of patches of
     ``val_examples``; training stops after ``patience`` rounds without improvement.
     A round whose held-out loss exceeds ``diverged`` times the best is undone (training goes on
-    from the best weights). ``checkpoint``: an ``.npz`` rewritten with the best model whenever
+    from the best weights). ``checkpoint``: an denoiser file rewritten with the best model whenever
     it improves.
     """
     t0 = time.perf_counter()
@@ -221,7 +218,7 @@ def train(model: M.MLPModel, examples: Sequence[Example], val_examples: Sequence
             if np.isfinite(v) and v < best[0]:
                 best, hist.best_round = (v, weights), r
                 if checkpoint:
-                    M.save(checkpoint, model.replace(weights=weights),
+                    registry.save(checkpoint, model.replace(weights=weights),
                            {"round": r, "val_relmse": v})
             elif not np.isfinite(v) or v > diverged * best[0]:
                 weights = best[1]  # one outlier batch threw the weights off: go back
@@ -242,8 +239,8 @@ def _parser():
     p = argparse.ArgumentParser(
         prog="python -m jaxdenoise.mlp.train",
         description="Train the Kalantari-style per-pixel filter-parameter MLP through the filter "
-                    "on tracer renders of built-in scenes, and save it as a versioned .npz.")
-    p.add_argument("--out", default="jaxdenoise/models/mlp.npz", help="model file to write")
+                    "on tracer renders of built-in scenes, and save it as a denoiser file (.jdn).")
+    p.add_argument("--out", default="jaxdenoise/models/mlp.jdn", help="model file to write")
     p.add_argument("--method", default="joint_bilateral",
                    help="registered filter whose parameters the MLP predicts (joint_bilateral "
                         "or atrous)")
@@ -280,8 +277,9 @@ def _parser():
     p.add_argument("--val-batches", type=int, default=2, help="held-out batches of patches")
     p.add_argument("--patience", type=int, default=10, help="early-stopping patience (rounds)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialisation and patches")
-    p.add_argument("--checkpoint", default="", help="checkpoint .npz, removed at the end (default: out/NAME.ckpt.npz)")
-    p.add_argument("--resume", default="", help="start from this model or checkpoint .npz")
+    p.add_argument("--checkpoint", default="", help="checkpoint .jdn, removed at the end "
+                   "(default: out/NAME.ckpt.jdn)")
+    p.add_argument("--resume", default="", help="start from this model or checkpoint .jdn")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -303,7 +301,8 @@ def main(argv=None) -> int:
     names = tuple(n for n in names if all(n in F.available_features(e.frame) for e in tr))
     compute = jit(F.compute_features, static_argnums=1)
     stats = F.feature_stats([compute(e.frame, names) for e in tr])
-    defaults = _method(a.method).default_params()
+    from jaxdenoise.classical import NAMED
+    defaults = NAMED[a.method]().parameters()
     t1 = time.perf_counter()
     if a.init == "global" and not a.resume:
         defaults = {**defaults, **global_fit(a.method, tr, a.init_steps, a.init_frames,
@@ -313,10 +312,10 @@ def main(argv=None) -> int:
     cfg = M.MLPConfig(a.method, names, params, tuple(_ints(a.hidden)))
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *stats, defaults)
     if a.resume:  # continue from a checkpoint (its features, normalisation and weights)
-        model = M.load(a.resume)[0]
+        model = registry.load_file(a.resume)[0]
     # not next to OUT: inside the package a stray checkpoint would ship as package data
-    ckpt = a.checkpoint or os.path.join("out", os.path.basename(a.out).removesuffix(".npz")
-                                        + ".ckpt.npz")
+    ckpt = a.checkpoint or os.path.join("out", os.path.basename(a.out).removesuffix(".jdn")
+                                        + ".ckpt.jdn")
     model, hist = train(model, tr, va, rounds=a.rounds, iters=a.iters, batch=a.batch,
                         patch=a.patch, margin=a.margin, val_batches=a.val_batches,
                         patience=a.patience, seed=a.seed,
@@ -333,7 +332,7 @@ def main(argv=None) -> int:
             "train_seconds": round(hist.seconds, 1), "render_seconds": round(t_render, 1),
             "global_fit_seconds": round(t_fit, 1),
             "total_seconds": round(time.perf_counter() - t0, 1)}
-    M.save(a.out, model, meta)
+    registry.save(a.out, model, meta)
     if os.path.exists(ckpt):
         os.remove(ckpt)
     print(json.dumps(meta, indent=1))

@@ -21,13 +21,16 @@ def _grey(p: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
     return np.repeat(g[..., None], 3, -1), (10 ** lo, 10 ** hi)
 
 
-def parameter_tiles(model: M.MLPModel, frame: Frame, spp: Optional[float] = None
+def parameter_tiles(model: M.MLP, frame: Frame, spp: Optional[float] = None
                     ) -> tuple[list[np.ndarray], list[str]]:
     """Tiles (each (H, W, 3) uint8): noisy colour, denoised colour, then one log-scaled grey map
     per predicted parameter (per level for à-trous); and a caption per tile with its range."""
     from jaxdenoise.tonemap import to_png8
+    import dataclasses
+
+    from jaxdenoise.classical import NAMED
     params = M.predict_params(model, frame, spp)
-    out = M.denoise(model, frame, spp)
+    out = dataclasses.replace(NAMED[model.config.method](), **params)(frame).color
     tiles, caps = [to_png8(np.asarray(frame.color)), to_png8(np.asarray(out))], ["noisy",
                                                                              model.config.method]
     for name in model.config.params:
@@ -40,7 +43,7 @@ def parameter_tiles(model: M.MLPModel, frame: Frame, spp: Optional[float] = None
     return tiles, caps
 
 
-def write_parameter_png(path, model: M.MLPModel, frame: Frame, spp: Optional[float] = None
+def write_parameter_png(path, model: M.MLP, frame: Frame, spp: Optional[float] = None
                         ) -> list[str]:
     """Write the labelled tiles (``jaxdenoise.compose``) to ``path``; returns the captions."""
     from jaxdenoise.compose import compose
