@@ -17,7 +17,7 @@ from pathlib import Path
 
 from . import store
 from .classical import NAMED, ATrous, Bilateral, Gaussian, JointBilateral, SVGFSpatial
-from .denoiser import Denoiser
+from .denoiser import Denoiser, ParameterError
 from .frame import Frame
 from .kpcn.model import KPCN
 from .kpcn.network import KPCNConfig
@@ -86,6 +86,11 @@ def load_file(path) -> tuple[Denoiser, dict]:
     denoiser, meta = store.load(path, CLASSES)
     if not isinstance(denoiser, Denoiser):
         raise store.StoreError(f"{path} holds a {type(denoiser).__name__}, not a denoiser")
+    for k, v in denoiser.parameters().items():
+        try:
+            denoiser.check_parameter(k, v)
+        except ParameterError as e:
+            raise ParameterError(f"{path}: {e}") from None
     return denoiser, meta
 
 

@@ -1,9 +1,11 @@
 """`jaxdenoise denoise` in-process on the real Cycles/Mitsuba fixtures, and its error cases.
 
-Compilation dominates the time, so every denoise here is one of two jitted calls, each
-compiled once for the module (cli.jitted_apply caches per method): "bilateral" on the 32x24
-Cycles buffers (colour, albedo, normal, depth) and the default method of the 16x16 Mitsuba file.
+Compilation dominates the time, so every denoise here is one of a few jitted calls, each
+compiled once for the module (``api.run`` compiles once per denoiser structure and frame
+shape): "bilateral" on the 32x24 Cycles buffers (colour, albedo, normal, depth) and the default
+method of the 16x16 Mitsuba file.
 """
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -78,23 +80,23 @@ def test_denoise_reports_buffers_and_method(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "Mitsuba 3 EXR, 16x16" in text and "normal" in text and "nn.X/Y/Z" in text
     assert "(no albedo, variance)" in text
-    from jaxdenoise.methods import get_method
+    from jaxdenoise import registry
     _, header = read_exr(tmp_path / "m.exr")
-    chosen = get_method(header["jaxdenoise.method"])
-    assert "albedo" not in chosen.needs          # the best method this file allows
-    assert f"method {chosen.name}" in text
+    name = header["jaxdenoise.method"]
+    assert "albedo" not in registry.load(name).needs   # the best method this file allows
+    assert f"method {name}" in text
 
 
 def test_list_methods(capsys):
-    from jaxdenoise.methods import METHODS
+    from jaxdenoise import registry
     assert main(["denoise", "--list-methods"]) == 0
     out = capsys.readouterr().out
-    assert all(name in out for name in METHODS)
+    assert all(name in out for name in registry.names())
     assert main(["denoise", "--list-methods", str(MITSUBA)]) == 0
     lines = capsys.readouterr().out.splitlines()
     flagged = {line[2:].split()[0]: line[0] for line in lines if line[:1] in "*- "}
-    for name, m in METHODS.items():
-        lacks = set(m.needs) - {"color", "normal", "depth"}
+    for name in registry.names():
+        lacks = set(registry.load(name).needs) - {"color", "normal", "depth"}
         assert (flagged[name] == "-") == bool(lacks), name
     assert list(flagged.values()).count("*") == 1
 
@@ -122,28 +124,34 @@ def test_separate_albedo_and_normal_files(cycles_out, tmp_path, capsys):
 
 
 def test_params_file_round_trip_and_wrong_filter(tmp_path, capsys):
-    from jaxdenoise.fit import save_params
-    from jaxdenoise.methods import get_method
-    m = get_method("bilateral")
-    params = {k: np.asarray(v) * 2 for k, v in m.default_params().items()}
-    save_params(tmp_path / "bilateral.json", "bilateral", params)
+    from jaxdenoise import registry
+    from jaxdenoise.classical import Bilateral
+    m = Bilateral()
+    params = {k: np.asarray(v) * 2 for k, v in m.parameters().items()}
+    registry.save(tmp_path / "bilateral.jdn", m.with_parameters(**params))
     assert main(["denoise", str(CYCLES), "-o", str(tmp_path / "p.exr"), "-q",
-                 "--params", str(tmp_path / "bilateral.json")]) == 0
+                 "--params", str(tmp_path / "bilateral.jdn")]) == 0
     _, header = read_exr(tmp_path / "p.exr")
     assert header["jaxdenoise.method"] == "bilateral"
     saved = json.loads(header["jaxdenoise.params"])
     assert all(np.allclose(saved[k], np.asarray(v)) for k, v in params.items())
     _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"), "--method", "gaussian",
-                    "--params", str(tmp_path / "bilateral.json")],
-           "is for method 'bilateral', not 'gaussian'")
+                    "--params", str(tmp_path / "bilateral.jdn")],
+           "holds a bilateral denoiser, not gaussian")
     # a per-pixel map fitted on another image size
-    maps = {k: np.full((5, 7), float(v)) for k, v in m.default_params().items()}
-    save_params(tmp_path / "maps.npz", "bilateral", maps)
+    maps = {k: np.full((5, 7), float(v)) for k, v in m.parameters().items()}
+    registry.save(tmp_path / "maps.jdn", m.with_parameters(**maps))
     _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"),
-                    "--params", str(tmp_path / "maps.npz")], "is 7x5 but the image is 32x24")
-    (tmp_path / "junk.json").write_text("{not json")
+                    "--params", str(tmp_path / "maps.jdn")], "is 7x5 but the image is 32x24")
+    (tmp_path / "junk.jdn").write_text("{not json")
     _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"),
-                    "--params", str(tmp_path / "junk.json")], "junk.json")
+                    "--params", str(tmp_path / "junk.jdn")], "junk.jdn",
+           "not a jaxdenoise denoiser file")
+    # a 1-D parameter where a scalar or a map belongs: one line, exit status 2
+    bad = tmp_path / "bad.jdn"
+    registry.save(bad, dataclasses.replace(m, sigma_s=np.ones(3, np.float32)))
+    _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "q.exr"), "--params", str(bad)],
+           "'sigma_s'", "scalar or an (H, W) map", "(3,)")
 
 
 def test_error_missing_and_unreadable_files(tmp_path, capsys):
@@ -197,8 +205,21 @@ def test_error_never_overwrites(tmp_path, capsys):
            "does not exist")
 
 
+def test_error_preview_must_differ_from_the_output_and_every_input(tmp_path, capsys):
+    shutil.copy(MITSUBA, tmp_path / "in.exr")
+    shutil.copy(MITSUBA, tmp_path / "albedo.exr")
+    before = {n: _digest(tmp_path / n) for n in ("in.exr", "albedo.exr")}
+    _error(capsys, ["denoise", str(tmp_path / "in.exr"), "-o", str(tmp_path / "o.exr"),
+                    "--preview", str(tmp_path / "o.exr")], "must be different files")
+    _error(capsys, ["denoise", str(tmp_path / "in.exr"), "-o", str(tmp_path / "o.exr"),
+                    "--preview", str(tmp_path / "albedo.exr"), "--albedo",
+                    str(tmp_path / "albedo.exr"), "--force"], "is the input", "albedo.exr")
+    assert before == {n: _digest(tmp_path / n) for n in before}
+    assert not (tmp_path / "o.exr").exists()
+
+
 def test_carried_header_drops_unwritable_attributes():
-    from jaxdenoise.cli import carried_header
+    from jaxdenoise.api import carried_header
     keep, dropped = carried_header({"spp": 4, "name": "x", "m": np.eye(4, dtype=np.float32),
                                     "tiles": object(), "chroma": object()})
     assert set(keep) == {"spp", "name", "m"} and dropped == ["tiles", "chroma"]
@@ -239,14 +260,19 @@ def test_fit_subcommand_then_denoise_with_its_params(render_small, tmp_path, cap
     for name, r in (("n", render_small(spp=2, size=(24, 32))),
                     ("r", render_small(spp=32, seed=9, size=(24, 32)))):
         write_exr(tmp_path / f"{name}.exr", r.channels(), r.header)
-    assert main(["fit", "--pair", str(tmp_path / "n.exr"), str(tmp_path / "r.exr"),
-                 "--method", "gaussian", "--max-steps", "3", "-q",
-                 "-o", str(tmp_path / "p.json")]) == 0
-    fitted = json.loads((tmp_path / "p.json").read_text())
-    assert fitted["method"] == "gaussian"
+    argv = ["fit", "--pair", str(tmp_path / "n.exr"), str(tmp_path / "r.exr"),
+            "--method", "gaussian", "--max-steps", "3", "-q", "-o", str(tmp_path / "p.jdn")]
+    assert main(argv) == 0
+    from jaxdenoise import registry
+    fitted, meta = registry.load_file(tmp_path / "p.jdn")
+    assert registry.name_of(fitted) == "gaussian" and meta["report"]["method"] == "gaussian"
     assert main(["denoise", str(tmp_path / "n.exr"), "-o", str(tmp_path / "d.exr"), "-q",
-                 "--params", str(tmp_path / "p.json")]) == 0
+                 "--params", str(tmp_path / "p.jdn")]) == 0
     _, header = read_exr(tmp_path / "d.exr")
     assert header["jaxdenoise.method"] == "gaussian"
     used = json.loads(header["jaxdenoise.params"])
-    assert used["sigma_s"] == pytest.approx(fitted["params"]["sigma_s"], rel=1e-6)
+    assert used["sigma_s"] == pytest.approx(float(fitted.sigma_s), rel=1e-6)
+    # an existing output is kept unless --force
+    before = _digest(tmp_path / "p.jdn")
+    _error(capsys, argv, "p.jdn exists; pass --force")
+    assert _digest(tmp_path / "p.jdn") == before
