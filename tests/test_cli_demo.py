@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from jaxdenoise.cli import available_methods, main
+from jaxdenoise import registry
+from jaxdenoise.cli import main
 from jaxdenoise.io import read_exr
 
 
@@ -44,9 +45,8 @@ def test_demo_writes_table_exrs_and_png(tmp_path, capsys):
 
 
 def test_demo_default_method_set_is_every_registered_one(render_small):
-    from jaxdenoise.methods import METHODS
-    ok, others = available_methods(render_small(spp=1, size=(8, 8)).frame)
-    assert {m.name for m in ok} == set(METHODS) and not others   # the tracer writes every AOV
+    ok, others = registry.available(render_small(spp=1, size=(8, 8)).frame)
+    assert set(ok) == set(registry.names()) and not others   # the tracer writes every AOV
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -61,13 +61,14 @@ def test_demo_errors(tmp_path, capsys, argv, message):
 
 
 def test_demo_reports_a_failing_method_and_goes_on(tmp_path, capsys, monkeypatch):
-    from jaxdenoise import methods
+    from jaxdenoise import classical
+    from jaxdenoise.denoiser import Denoiser
 
-    def broken(frame, params):
-        raise RuntimeError("deliberately broken\nsecond line")
+    class Broken(Denoiser):
+        def __call__(self, frame):
+            raise RuntimeError("deliberately broken\nsecond line")
 
-    m = methods.Method("broken", (), "always fails", lambda: {}, broken)
-    monkeypatch.setitem(methods.METHODS, "broken", m)
+    monkeypatch.setitem(classical.NAMED, "broken", Broken)
     assert main(["demo", "--size", "16x12", "--spp", "2", "--ref-spp", "16", "--repeats", "1",
                  "--methods", "broken,gaussian", "--out", str(tmp_path)]) == 1
     captured = capsys.readouterr()

@@ -14,9 +14,9 @@ import pytest
 
 from jaxdenoise import fit as F
 from jaxdenoise import metrics
+from jaxdenoise.classical import Bilateral, JointBilateral
 from jaxdenoise.fit import losses
 from jaxdenoise.fit import parameterisation as pz
-from jaxdenoise.methods import get_method
 
 SIZE = (16, 16)
 TRUE = {"sigma_s": 1.2, "sigma_color": 0.3}     # bilateral parameters to recover
@@ -34,7 +34,7 @@ def cornell(render_small):
 def known(cornell):
     """A target made by the bilateral method itself with TRUE parameters."""
     frame = cornell[0][0]
-    target = get_method("bilateral").apply(frame, {k: jnp.float32(v) for k, v in TRUE.items()})
+    target = Bilateral(**TRUE)(frame).color
     return frame, np.asarray(target)
 
 
@@ -133,10 +133,10 @@ def test_fitted_beats_defaults_on_held_out_seed_and_other_scene(render_small, co
     other_ref = render_small("whiteroom", spp=64, seed=98, size=SIZE).frame.color
     res = F.fit("joint_bilateral", noisy[:2], [ref, ref], solver="lbfgs", max_steps=25,
                 held_out=([noisy[2]], [ref]))
-    m = get_method("joint_bilateral")
+    assert isinstance(res.denoiser, JointBilateral)
     assert res.report["held_out_loss"] < res.report["held_out_initial_loss"]
-    assert F.evaluate(m, res.params, [other], [other_ref]) < \
-        F.evaluate(m, m.default_params(), [other], [other_ref])
+    assert F.evaluate(res.denoiser, None, [other], [other_ref]) < \
+        F.evaluate(JointBilateral(), None, [other], [other_ref])
 
 
 @pytest.mark.parametrize("start", [{"sigma_s": 1e-4, "sigma_color": 1e4},
@@ -178,24 +178,10 @@ def test_model_selection_reports_every_candidate_and_keeps_the_simplest(cornell)
     sel = F.select_model("bilateral", noisy[:1], [ref], [noisy[2]], [ref],
                          kinds=("global", "tiles"), max_steps=15, tol=0.02)
     kinds = [(c["guides"], c["kind"]) for c in sel.candidates]
-    assert kinds[0] == ((), "global") and ("tiles" in k for _, k in kinds)
+    assert kinds[0] == ((), "global") and any(k == "tiles" for _, k in kinds)
     assert [c["n_params"] for c in sel.candidates][:2] == [1, 2]
     best = min(c["held_out_loss"] for c in sel.candidates)
     assert sel.kept["held_out_loss"] <= best * 1.02
     assert all(c["n_params"] >= sel.kept["n_params"] for c in sel.candidates
                if c["held_out_loss"] <= best * 1.02)
     assert "| kept |" in sel.table()
-
-
-def test_saved_parameters_round_trip(tmp_path):
-    params = {"sigma_s": jnp.float32(1.5), "sigma_n": jnp.full((5,), 32.0),
-              "sigma_color": jnp.ones((4, 6)) * 0.25}
-    for ext in ("json", "npz"):
-        path = F.save_params(tmp_path / f"p.{ext}", "atrous", params, {"iterations": 3})
-        name, got = F.load_params(path)
-        assert name == "atrous" and set(got) == set(params)
-        for k in params:
-            np.testing.assert_allclose(got[k], params[k], rtol=1e-6)
-    (tmp_path / "bad.json").write_text('{"params": {"a": 1}}')
-    with pytest.raises(ValueError, match="names no method"):
-        F.load_params(tmp_path / "bad.json")

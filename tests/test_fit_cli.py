@@ -1,26 +1,28 @@
-"""`jaxdenoise fit` end to end on a tiny render: writes params that load_params reads back."""
+"""`jaxdenoise fit` end to end on a tiny render: writes a denoiser file that loads back."""
 
 import json
 
-from jaxdenoise import fit as F
+from jaxdenoise import registry
+from jaxdenoise.classical import Bilateral
 from jaxdenoise.cli import main
 
 
 def test_fit_command_writes_params_and_report(tmp_path, capsys):
-    out, rep = tmp_path / "p.json", tmp_path / "r.json"
+    out, rep = tmp_path / "p.jdn", tmp_path / "r.json"
     rc = main(["fit", "--scene", "cornell", "--spp", "4", "--seeds", "0", "--held-out-seeds", "2",
                "--ref-spp", "64", "--size", "16", "16", "--method", "bilateral",
                "--max-steps", "5", "-o", str(out), "--report", str(rep)])
     assert rc == 0
-    name, params = F.load_params(out)
-    assert name == "bilateral" and set(params) == {"sigma_s", "sigma_color"}
+    fitted, meta = registry.load_file(out)
+    assert isinstance(fitted, Bilateral) and set(fitted.parameters()) == {"sigma_s", "sigma_color"}
     report = json.loads(rep.read_text())
+    assert meta["report"]["held_out_loss"] == report["held_out_loss"]
     assert report["held_out_loss"] < report["held_out_initial_loss"]
     assert "bilateral (global, LBFGS)" in capsys.readouterr().out
 
 
 def test_fit_command_names_bad_input(tmp_path, capsys):
-    assert main(["fit", "-o", str(tmp_path / "p.json")]) == 2
+    assert main(["fit", "-o", str(tmp_path / "p.jdn")]) == 2
     assert "either as --pair" in capsys.readouterr().err
-    assert main(["fit", "--scene", "nowhere", "-o", str(tmp_path / "p.json")]) == 2
+    assert main(["fit", "--scene", "nowhere", "-o", str(tmp_path / "p.jdn")]) == 2
     assert "unknown scene" in capsys.readouterr().err
