@@ -85,7 +85,12 @@ class Denoiser(eqx.Module):
             raise ParameterError(f"{type(self).__name__} has no parameter(s) {', '.join(unknown)}; "
                                  f"it takes {', '.join(sorted(known)) or 'none'}")
         checked = {k: self.check_parameter(k, v) for k, v in values.items()}
-        return dataclasses.replace(self, **checked)
+        return self.replace_parameters(**checked)
+
+    def replace_parameters(self, **values) -> "Denoiser":
+        """A copy with named parameters replaced, unchecked (traced values welcome): the one
+        place where a denoiser takes new parameter values (fitting goes through it)."""
+        return dataclasses.replace(self, **values)
 
     def allowed_shapes(self, name: str, hw: Optional[tuple[int, int]]) -> str:
         """A description of the shapes parameter ``name`` takes: a scalar, or an (H, W) map."""
@@ -117,7 +122,3 @@ class Denoiser(eqx.Module):
                 raise ParameterError(f"parameter map {k!r} is {s[-1]}x{s[-2]} but the image is "
                                      f"{hw[1]}x{hw[0]}")
 
-
-def require_variance(frame: Frame, who: str) -> None:
-    if frame.variance is None:
-        raise FrameError(f"{who} needs a variance buffer")

@@ -67,7 +67,7 @@ def applier(denoiser: Denoiser) -> Callable:
         template = denoiser
 
         def apply(frame, params):
-            return dataclasses.replace(template, **params)(frame).color
+            return template.replace_parameters(**params)(frame).color
 
         _TEMPLATES[key] = apply
     return _TEMPLATES[key]
@@ -319,7 +319,7 @@ def fit(method, frames, references, *, params0: dict | None = None,
         held = (hb, hr, fixed_all, jnp.int32(next(_TOKENS)))
         report["held_out_loss"] = float(prob.loss_value(z, held))
         report["held_out_initial_loss"] = float(prob.loss_value(param.init(start), held))
-    fitted = None if denoiser is None else dataclasses.replace(denoiser, **params)
+    fitted = None if denoiser is None else denoiser.replace_parameters(**params)
     return FitResult(name, params, report, fitted)
 
 

@@ -1,9 +1,10 @@
 """A per-pixel parameter predictor as a denoiser (Kalantari et al. 2015): network weights, the
 features it reads, their normalisation and the filter it drives.
 
-``MLP`` is a ``Denoiser``: weights, the filter's default parameters (the scale of the predicted
-ones, the value of the others) and the normalisation are its leaves; ``MLPConfig`` (filter name,
-feature and parameter names, hidden sizes) is static. It is saved and loaded like every
+``MLP`` is a ``Denoiser``: the network's weights, the filter it drives (itself a denoiser, whose
+parameters are the scale of the predicted ones and the value of the others) and the feature
+normalisation are its leaves; ``MLPConfig`` (feature and parameter names, hidden sizes) is
+static. It is saved and loaded like every
 denoiser (``jaxdenoise.save`` / ``jaxdenoise.load``).
 """
 
@@ -17,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdenoise.classical import NAMED
+from jaxdenoise.classical import Filter, JointBilateral
 from jaxdenoise.denoiser import Denoised, Denoiser
 from jaxdenoise.frame import Frame
 from jaxdenoise.mlp import features as F
@@ -31,35 +32,37 @@ class MLPConfig:
     """Static description of a model.
 
     Attributes:
-      method: name of the registered filter method whose parameters the network predicts.
       features: names of the input features (``features.ALL_FEATURES``), in input order.
-      params: names of the predicted parameters, in output order; other parameters of the
-        method stay at ``MLP.defaults``.
+      params: names of the predicted parameters of the filter, in output order; its other
+        parameters stay at the filter's values.
       hidden: sizes of the hidden layers.
     """
-    method: str
     features: tuple[str, ...]
     params: tuple[str, ...]
     hidden: tuple[int, ...] = (10,)
 
 
 class MLP(Denoiser):
-    """Attributes: weights (network pytree), defaults (every parameter of the filter: the scale
-    of the predicted ones, the value of the others), norm_mean/norm_std ((F,) feature
-    normalisation), config (static MLPConfig)."""
+    """Attributes: weights (network pytree), filter (the Filter whose parameters are predicted:
+    its own values scale the predicted ones and fix the others), norm_mean/norm_std ((F,)
+    feature normalisation), config (static MLPConfig)."""
 
     description = "Kalantari et al. 2015 MLP predicting per-pixel joint bilateral parameters"
     weights: dict
-    defaults: dict
+    filter: Filter
     norm_mean: jax.Array
     norm_std: jax.Array
     config: MLPConfig = eqx.field(static=True)
 
     @property
+    def defaults(self) -> dict:
+        """The filter's parameters: the scale of the predicted ones, the value of the others."""
+        return self.filter.parameters()
+
+    @property
     def needs(self) -> tuple[str, ...]:
         bufs = {n.split(".")[0] for n in self.config.features if n != "spp"}
-        bufs |= set(_filter_class(self.config.method).needs)
-        return tuple(sorted(bufs - {"color"}))
+        return tuple(sorted((bufs | set(self.filter.needs)) - {"color"}))
 
     def parameters(self) -> dict:
         return {}
@@ -67,17 +70,14 @@ class MLP(Denoiser):
     def replace(self, **kw) -> "MLP":
         return dataclasses.replace(self, **kw)
 
+    def filter_with(self, params: dict) -> Filter:
+        """The filter with (predicted) parameters replacing its own."""
+        return self.filter.replace_parameters(**params)
+
     def __call__(self, frame: Frame) -> Denoised:
         """``frame`` filtered with the parameters the network predicts at every pixel."""
         self.check(frame)
-        params = predict_params(self, frame)
-        return dataclasses.replace(_filter_class(self.config.method)(), **params)(frame)
-
-
-def _filter_class(name: str):
-    if name not in NAMED:
-        raise ValueError(f"an MLP drives one of the filters {sorted(NAMED)}, not {name!r}")
-    return NAMED[name]
+        return self.filter_with(predict_params(self, frame))(frame)
 
 
 def _n_outputs(params, defaults) -> int:
@@ -85,21 +85,18 @@ def _n_outputs(params, defaults) -> int:
 
 
 def new_model(key: jax.Array, config: MLPConfig, norm_mean, norm_std,
-              defaults: Optional[dict] = None) -> MLP:
-    """A freshly initialised model (it predicts the defaults everywhere until trained).
-
-    ``defaults`` default to the filter's own defaults.
-    """
-    if defaults is None:
-        defaults = _filter_class(config.method)().parameters()
-    defaults = {k: jnp.asarray(v, jnp.float32) for k, v in defaults.items()}
+              filter: Optional[Filter] = None) -> MLP:
+    """A freshly initialised model: it predicts ``filter``'s own parameters (default: the
+    joint bilateral at its defaults) everywhere until trained."""
+    filter = JointBilateral() if filter is None else filter
+    defaults = filter.parameters()
     missing = [p for p in config.params if p not in defaults]
     if missing:
-        raise ValueError(f"method {config.method!r} has no parameter(s) {missing}; "
+        raise ValueError(f"{type(filter).__name__} has no parameter(s) {missing}; "
                          f"it has {sorted(defaults)}")
     weights = network.init(key, len(config.features), _n_outputs(config.params, defaults),
                            config.hidden)
-    return MLP(weights, defaults, jnp.asarray(norm_mean, jnp.float32),
+    return MLP(weights, filter, jnp.asarray(norm_mean, jnp.float32),
                jnp.asarray(norm_std, jnp.float32), config)
 
 

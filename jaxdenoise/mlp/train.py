@@ -117,16 +117,16 @@ def procedural_examples(scenes: Sequence[int], *, size: int, source_size: int, r
     return [Example(crop(p.frame), p.reference[sl], p.spp, p.name) for p in pairs]
 
 
-def global_fit(method: str, examples: Sequence[Example], steps: int, frames: int = 48,
-               quiet: bool = False) -> dict:
-    """The method's parameters fitted on the examples at once (L-BFGS, relMSE; one value per
-    parameter, per level for per-level parameters): the baseline the MLP starts from.
+def global_fit(filt, examples: Sequence[Example], steps: int, frames: int = 48,
+               quiet: bool = False):
+    """The filter fitted on the examples at once (L-BFGS, relMSE; one value per parameter,
+    per level for per-level parameters): the baseline the MLP starts from.
     At most ``frames`` examples, evenly strided over the list (so over scenes, spp and seeds):
     the fit's cost grows with the pixels, its 4-8 parameters need far fewer."""
     from jaxdenoise.fit import fit
     ex = list(examples)[::max(1, -(-len(examples) // frames))]
-    return fit(method, [e.frame for e in ex], [e.reference for e in ex],
-               parameterisation="per_level", max_steps=steps, quiet=quiet).params
+    return fit(filt, [e.frame for e in ex], [e.reference for e in ex],
+               parameterisation="per_level", max_steps=steps, quiet=quiet).denoiser
 
 
 def make_batch(examples: Sequence[Example], feats: Sequence[jax.Array], rng: np.random.Generator,
@@ -151,13 +151,11 @@ def make_batch(examples: Sequence[Example], feats: Sequence[jax.Array], rng: np.
 
 def loss(weights: dict, model: M.MLP, batch: Batch, margin: int) -> jax.Array:
     """Mean over patches of the relMSE of the filtered interior against the reference."""
-    from jaxdenoise.classical import NAMED
     from jaxdenoise.metrics import relmse
-    filt = NAMED[model.config.method]()
     m = model.replace(weights=weights)
 
     def one(frame, feats, ref):
-        out = dataclasses.replace(filt, **M.params_from_features(m, feats))(frame).color
+        out = m.filter_with(M.params_from_features(m, feats))(frame).color
         inner = (slice(margin, out.shape[0] - margin), slice(margin, out.shape[1] - margin))
         return relmse(out[inner], ref[inner])
 
@@ -301,16 +299,14 @@ def main(argv=None) -> int:
     names = tuple(n for n in names if all(n in F.available_features(e.frame) for e in tr))
     compute = jit(F.compute_features, static_argnums=1)
     stats = F.feature_stats([compute(e.frame, names) for e in tr])
-    from jaxdenoise.classical import NAMED
-    defaults = NAMED[a.method]().parameters()
+    filt = registry.load(a.method)
     t1 = time.perf_counter()
     if a.init == "global" and not a.resume:
-        defaults = {**defaults, **global_fit(a.method, tr, a.init_steps, a.init_frames,
-                                             a.quiet)}
+        filt = global_fit(filt, tr, a.init_steps, a.init_frames, a.quiet)
     t_fit = time.perf_counter() - t1
-    params = tuple(p for p in a.params.split(",") if p) or tuple(defaults)
-    cfg = M.MLPConfig(a.method, names, params, tuple(_ints(a.hidden)))
-    model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *stats, defaults)
+    params = tuple(p for p in a.params.split(",") if p) or tuple(filt.parameters())
+    cfg = M.MLPConfig(names, params, tuple(_ints(a.hidden)))
+    model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *stats, filt)
     if a.resume:  # continue from a checkpoint (its features, normalisation and weights)
         model = registry.load_file(a.resume)[0]
     # not next to OUT: inside the package a stray checkpoint would ship as package data

@@ -26,13 +26,10 @@ def parameter_tiles(model: M.MLP, frame: Frame, spp: Optional[float] = None
     """Tiles (each (H, W, 3) uint8): noisy colour, denoised colour, then one log-scaled grey map
     per predicted parameter (per level for à-trous); and a caption per tile with its range."""
     from jaxdenoise.tonemap import to_png8
-    import dataclasses
-
-    from jaxdenoise.classical import NAMED
     params = M.predict_params(model, frame, spp)
-    out = dataclasses.replace(NAMED[model.config.method](), **params)(frame).color
+    out = model.filter_with(params)(frame).color
     tiles, caps = [to_png8(np.asarray(frame.color)), to_png8(np.asarray(out))], ["noisy",
-                                                                             model.config.method]
+                                                                             type(model.filter).__name__]
     for name in model.config.params:
         maps = np.asarray(params[name])
         for lvl, m in enumerate(maps if maps.ndim == 3 else maps[None]):

@@ -1,22 +1,22 @@
 """Temporal filtering of frame sequences: reprojection through motion vectors, SVGF (Schied et
 al. 2017) and TAA (Karis 2014; Salvi 2016), a whole sequence as one ``jax.lax.scan``.
 
-``filter_sequence(frames, params, SequenceConfig(SVGFConfig(), TAAConfig()))`` filters a list of
-Frames (each with color, albedo, normal, depth, motion; objectid when available);
-``run_sequence`` is the jitted, differentiable core over stacked frames (``stack_frames``);
-``fit_sequence`` fits its parameters (alpha, the filter's sigmas, TAA's) on whole sequences with
-``jaxdenoise.fit``.
+Every temporal denoiser has ``init(frame) -> state`` and ``step(state, frame) -> (state,
+Denoised)`` (``base.Temporal``); ``filter_sequence(Chain((SVGF(), TAA())), frames)`` filters a
+list of Frames (each with color, albedo, normal, depth, motion; objectid and jitter when
+available); ``run_sequence`` is the jitted, differentiable core over stacked frames
+(``stack_frames``); ``fit_sequence`` fits a temporal denoiser's leaves (alpha, the filter's
+sigmas, TAA's) on whole sequences with ``jaxdenoise.fit``.
 """
 
-from .fitting import SequenceMethod, evaluate_sequence, fit_sequence
+from .base import Temporal
+from .fitting import Strips, evaluate_sequence, fit_sequence
 from .reproject import Geometry, ReprojectConfig, Reprojected, geometry_of, reproject
-from .sequence import (SequenceConfig, default_params, filter_sequence, run_sequence,
-                       stack_frames)
-from .svgf import SVGFConfig, SVGFState, svgf_default_params, svgf_init, svgf_step
-from .taa import TAAConfig, TAAState, taa_default_params, taa_init, taa_step
+from .sequence import Chain, filter_sequence, run_sequence, stack_frames
+from .svgf import SVGF, SVGFConfig, SVGFState
+from .taa import TAA, TAAConfig, TAAState
 
-__all__ = ["SequenceMethod", "evaluate_sequence", "fit_sequence",
+__all__ = ["Temporal", "Strips", "evaluate_sequence", "fit_sequence",
            "Geometry", "ReprojectConfig", "Reprojected", "geometry_of", "reproject",
-           "SequenceConfig", "default_params", "filter_sequence", "run_sequence", "stack_frames",
-           "SVGFConfig", "SVGFState", "svgf_default_params", "svgf_init", "svgf_step",
-           "TAAConfig", "TAAState", "taa_default_params", "taa_init", "taa_step"]
+           "Chain", "filter_sequence", "run_sequence", "stack_frames",
+           "SVGF", "SVGFConfig", "SVGFState", "TAA", "TAAConfig", "TAAState"]

@@ -1,11 +1,11 @@
 """Fitting SVGF's and TAA's parameters on whole sequences with ``jaxdenoise.fit``.
 
-``jaxdenoise.fit.fit`` fits ``apply(frame, params)`` over a batch of independent frames. A
-sequence is not a batch (the frames feed each other through the history), so the adapter
-presents each sequence of T frames (H, W, C) as *one* frame, its time strip (H, T * W, C): the
-frames side by side, in order. ``SequenceMethod.apply`` cuts the strip back into the stacked
+``jaxdenoise.fit.fit`` fits a denoiser over a batch of independent frames. A sequence is not a
+batch (the frames feed each other through the history), so the adapter ``Strips`` presents each
+sequence of T frames (H, W, C) as *one* frame, its time strip (H, T * W, C): the frames side by
+side, in order. ``Strips`` is itself a denoiser: it cuts the strip back into the stacked
 (T, H, W, C) frames, runs the differentiable ``lax.scan`` of ``run_sequence`` and lays the
-outputs out as a strip again, so the fit's loss (mean over pixels) is the mean per-frame loss
+output out as a strip again, so the fit's loss (mean over pixels) is the mean per-frame loss
 over the sequence and its gradient flows back through the recurrence. Several training
 sequences of one size batch as several strips. Motion vectors stay per frame (they are read
 after unpacking), so packing changes no value.
@@ -13,23 +13,25 @@ after unpacking), so packing changes no value.
 Only the ``global`` and ``per_level`` parameterisations apply: a map over the strip would be a
 different map per frame, which ``run_sequence`` does not take.
 
-    result = fit_sequence(noisy_frames, reference_frames, free=("alpha", "sigma_l"))
-    result.params  # run_sequence's params, fitted
+    result = fit_sequence(SVGF(), noisy_frames, reference_frames, free=("alpha", "sigma_l"))
+    result.denoiser  # the SVGF with its fitted alpha and sigma_l
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from typing import Optional, Sequence
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from ..denoiser import Denoised, Denoiser
 from ..frame import Frame, FrameError, validate_frame
-from .sequence import SequenceConfig, check_jitter, default_params, run_sequence
+from .base import Temporal
+from .sequence import run_sequence
 
-__all__ = ["SequenceMethod", "pack", "unpack", "fit_sequence", "evaluate_sequence",
-           "SEQUENCE_BOUNDS"]
+__all__ = ["Strips", "pack", "unpack", "fit_sequence", "evaluate_sequence", "SEQUENCE_BOUNDS"]
 
 # EMA weights are fractions: above 1 they would extrapolate; the filter's parameters keep the
 # fitting code's default range.
@@ -42,6 +44,8 @@ def pack(frames: Sequence[Frame]) -> Frame:
     [t W, (t + 1) W). Fields must be present in all frames or none."""
     fields = {}
     for name in Frame._fields:
+        if name == "jitter":  # one pair per frame, kept apart (``Strips.jitter``)
+            continue
         bufs = [getattr(f, name) for f in frames]
         if all(b is None for b in bufs):
             continue
@@ -72,33 +76,35 @@ def _pack_array(a):
     return a.reshape(a.shape[:-4] + (a.shape[-4], a.shape[-3] * a.shape[-2], a.shape[-1]))
 
 
-@dataclasses.dataclass(frozen=True)
-class SequenceMethod:
-    """``run_sequence`` as a fit method over time strips of ``frames`` frames (hashable, so the
-    fitting code's compiled problems are reused). ``output``: the key of run_sequence's result
-    that is scored ("color" the final output, "svgf" SVGF's output before TAA); ``jitter``:
-    None or per frame the camera jitter (x, y) in pixels, a tuple of pairs (static: the same
-    for every sequence of the fit, as the tracer's Halton jitter is)."""
+class Strips(Denoiser):
+    """A temporal denoiser as a denoiser of time strips of ``frames`` frames (for ``fit``).
 
-    frames: int
-    cfg: SequenceConfig = SequenceConfig()
-    output: str = "color"
-    jitter: tuple | None = None
+    ``jitter``: None, or per frame the camera jitter (x, y) in pixels, a tuple of pairs
+    (static: the same for every sequence of the fit, as the tracer's Halton jitter is)."""
+
+    inner: Temporal
+    frames: int = eqx.field(static=True)
+    jitter: Optional[tuple] = eqx.field(static=True, default=None)
 
     @property
-    def name(self) -> str:
-        parts = (["svgf"] if self.cfg.svgf is not None else []) + (
-            ["taa"] if self.cfg.taa is not None else [])
-        return "sequence:" + "+".join(parts or ["identity"])
+    def needs(self):
+        return self.inner.needs
 
-    def default_params(self) -> dict:
-        return default_params(self.cfg)
+    def parameters(self) -> dict:
+        return self.inner.parameters()
 
-    def apply(self, strip: Frame, params: dict):
+    def replace_parameters(self, **values) -> "Strips":
+        return dataclasses.replace(self, inner=self.inner.replace_parameters(**values))
+
+    def check_maps(self, frame) -> None:
+        return None
+
+    def __call__(self, strip: Frame) -> Denoised:
         """(H, T * W, C) strip Frame -> (H, T * W, 3) strip of the filtered sequence."""
-        jitter = None if self.jitter is None else jnp.asarray(self.jitter, jnp.float32)
-        out = run_sequence(unpack(strip, self.frames), params, self.cfg, jitter)
-        return _pack_array(out[self.output])
+        frames = unpack(strip, self.frames)
+        if self.jitter is not None:
+            frames = frames._replace(jitter=jnp.asarray(self.jitter, jnp.float32))
+        return Denoised(_pack_array(run_sequence(self.inner, frames).color))
 
 
 def _strips(sequences, references):
@@ -127,27 +133,36 @@ def _strips(sequences, references):
     return strips, refs, lengths.pop()
 
 
-def fit_sequence(sequences, references, *, cfg: SequenceConfig = SequenceConfig(),
-                 free=("alpha",), params0: dict | None = None, bounds: dict | None = None,
-                 parameterisation: str = "global", output: str = "color", jitter=None,
+def _jitter_of(sequences):
+    """The (static) jitter of the training sequences: one tuple of (x, y) per frame, the same
+    for every sequence, or None."""
+    seqs = [sequences] if sequences and isinstance(sequences[0], Frame) else sequences
+    jit = {None if all(f.jitter is None for f in s) else
+           tuple(tuple(float(v) for v in np.asarray(f.jitter)) for f in s) for s in seqs}
+    if len(jit) != 1:
+        raise ValueError("the sequences of one fit must share their camera jitter")
+    return jit.pop()
+
+
+def fit_sequence(denoiser: Temporal, sequences, references, *, free=("alpha",),
+                 bounds: dict | None = None, parameterisation: str = "global",
                  held_out=None, **fit_kwargs):
-    """Fit ``run_sequence``'s parameters to per-frame references with ``jaxdenoise.fit.fit``.
+    """Fit a temporal denoiser's parameters to per-frame references with ``jaxdenoise.fit``.
 
     Args:
-      sequences: a list of T Frames, or a list of such lists (same T and size).
-      references: per frame a reference Frame or (H, W, 3) array, nested the same way.
-      cfg: the static sequence config (SVGF and/or TAA).
-      free: the parameters to fit (names of ``default_params(cfg)``); the others stay fixed.
-      params0: start values (default ``default_params(cfg)``).
+      denoiser: the temporal denoiser to fit (``SVGF()``, ``Chain((SVGF(), TAA()))``...), its
+        leaves the start values.
+      sequences: one sequence (a list of Frames) or a list of sequences of one length T; a
+        frame's ``jitter``, if any, must be the same in every sequence.
+      references: per sequence a list of T reference colours (arrays or Frames).
+      free: the parameters to fit; the others stay fixed.
       bounds: name -> (lo, hi), over ``SEQUENCE_BOUNDS`` and the fitting code's defaults.
       parameterisation: "global" or "per_level".
-      output: "color" or "svgf" (the scored output).
-      jitter: None or (T, 2) camera jitter of the frames (the same for every sequence).
       held_out: optional (sequences, references) of the same length T, scored after the fit.
       fit_kwargs: passed to ``jaxdenoise.fit.fit`` (solver, max_steps, loss, quiet, ...).
 
     Returns:
-      the FitResult; its params are a ``run_sequence`` params dict, its report the fit's
+      the FitResult; its ``denoiser`` is the fitted temporal denoiser, its report the fit's
       (train and held-out losses are means over frames of the per-frame loss).
     """
     from ..fit import fit  # lazy: jaxdenoise.fit imports jaxopt and optimistix
@@ -162,27 +177,21 @@ def fit_sequence(sequences, references, *, cfg: SequenceConfig = SequenceConfig(
         if th != t:
             raise ValueError(f"held-out sequences have {th} frames, the training ones {t}")
         held = (h_strips, h_refs)
-    method = SequenceMethod(t, cfg, output, _static_jitter(jitter, t))
-    start = {**method.default_params(), **(params0 or {})}
-    unknown = [n for n in free if n not in start]
+    unknown = [n for n in free if n not in denoiser.parameters()]
     if unknown:
-        raise ValueError(f"unknown parameter(s) {unknown}; this config has {sorted(start)}")
-    return fit(method, strips, refs, params0=start, free=tuple(free),
-               bounds={**SEQUENCE_BOUNDS, **(bounds or {})}, parameterisation=parameterisation,
-               held_out=held, **fit_kwargs)
+        raise ValueError(f"unknown parameter(s) {unknown}; {type(denoiser).__name__} has "
+                         f"{sorted(denoiser.parameters())}")
+    strip = Strips(denoiser, t, _jitter_of(sequences))
+    result = fit(strip, strips, refs, free=tuple(free),
+                 bounds={**SEQUENCE_BOUNDS, **(bounds or {})}, parameterisation=parameterisation,
+                 held_out=held, **fit_kwargs)
+    return dataclasses.replace(result, denoiser=result.denoiser.inner)
 
 
-def evaluate_sequence(sequences, references, params: dict, *,
-                      cfg: SequenceConfig = SequenceConfig(), loss: str = "relmse",
-                      output: str = "color", jitter=None) -> float:
-    """Mean per-frame ``loss`` of ``run_sequence(params)`` over the sequences."""
+def evaluate_sequence(denoiser: Temporal, sequences, references, *,
+                      loss: str = "relmse") -> float:
+    """Mean per-frame ``loss`` of ``denoiser`` over the sequences."""
     from ..fit import evaluate
 
     strips, refs, t = _strips(sequences, references)
-    method = SequenceMethod(t, cfg, output, _static_jitter(jitter, t))
-    return evaluate(method, params, strips, refs, loss=loss)
-
-
-def _static_jitter(jitter, frames):
-    j = check_jitter(jitter, frames)
-    return None if j is None else tuple(map(tuple, np.asarray(j).tolist()))
+    return evaluate(Strips(denoiser, t, _jitter_of(sequences)), None, strips, refs, loss=loss)

@@ -1,44 +1,76 @@
-"""A whole frame sequence as one ``jax.lax.scan``: SVGF, then optionally TAA, frame by frame.
+"""A whole frame sequence as one ``jax.lax.scan`` of any temporal denoiser's ``step``.
 
-``run_sequence`` is a pure function of (stacked frames, params) with a static config, so it
-jits once per shape and is differentiable in every parameter (alpha, alpha_moments, the
-filter's parameters, TAA's alpha and gamma): ``jax.grad`` of a loss over all frames flows back
-through the recurrence, and the fitting code can fit them on sequences.
+``run_sequence(denoiser, frames)`` is a pure function of the denoiser (its leaves are the
+parameters: alpha, the filter's sigmas, TAA's alpha and gamma) and the stacked frames, so it
+jits once per structure and shape and is differentiable in every leaf: ``jax.grad`` of a loss
+over all frames flows back through the recurrence, and ``fitting`` fits them on sequences.
+``Chain`` runs several temporal denoisers one after the other within each frame (SVGF, then TAA
+on its output).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from functools import partial
-from typing import Optional, Sequence
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..denoiser import Denoised, ParameterError
 from ..frame import Frame, FrameError, validate_frame
 from ..xla import jit
-from .reproject import geometry_of
-from .svgf import SVGFConfig, svgf_default_params, svgf_init, svgf_step
-from .taa import TAAConfig, taa_default_params, taa_init, taa_step
+from .base import Temporal
 
-__all__ = ["SequenceConfig", "stack_frames", "default_params", "run_sequence",
-           "filter_sequence"]
+__all__ = ["Chain", "stack_frames", "run_sequence", "filter_sequence"]
 
 
-@dataclasses.dataclass(frozen=True)
-class SequenceConfig:
-    """svgf: SVGF settings, or None to pass the colour through; taa: TAA settings or None."""
+class Chain(Temporal):
+    """Temporal denoisers applied in turn within each frame: each sees the frame with the
+    previous one's output as its colour (``Chain((SVGF(), TAA()))``). The output's variance
+    is the last one a stage produced. Parameter names must differ between the stages."""
 
-    svgf: Optional[SVGFConfig] = SVGFConfig()
-    taa: Optional[TAAConfig] = None
+    stages: tuple
+
+    def __check_init__(self):
+        names = [n for s in self.stages for n in s.parameters()]
+        clash = sorted({n for n in names if names.count(n) > 1})
+        if clash:
+            raise ParameterError(f"stages of a Chain share parameter name(s) {clash}")
+
+    @property
+    def needs(self) -> tuple[str, ...]:
+        return tuple(sorted({b for s in self.stages for b in s.needs}))
+
+    @property
+    def description(self) -> str:
+        return " + ".join(type(s).__name__ for s in self.stages)
+
+    def parameters(self) -> dict:
+        return {k: v for s in self.stages for k, v in s.parameters().items()}
+
+    def replace_parameters(self, **values) -> "Chain":
+        stages = tuple(s.replace_parameters(**{k: v for k, v in values.items()
+                                               if k in s.parameters()}) for s in self.stages)
+        return dataclasses.replace(self, stages=stages)
+
+    def init(self, frame: Frame):
+        return tuple(s.init(frame) for s in self.stages)
+
+    def step(self, state, frame: Frame):
+        states, variance = [], None
+        for stage, st in zip(self.stages, state):
+            st, out = stage.step(st, frame)
+            states.append(st)
+            frame = frame._replace(color=out.color)
+            variance = variance if out.variance is None else out.variance
+        return tuple(states), Denoised(frame.color, variance)
 
 
 def stack_frames(frames: Sequence[Frame]) -> Frame:
-    """A list of T Frames -> one Frame whose buffers are (T, H, W, C) jnp arrays.
-
-    A field must be present in all frames or in none (a FrameError names it otherwise).
-    """
+    """A list of T Frames -> one Frame whose buffers are (T, H, W, C) jnp arrays (the jitter
+    (T, 2)). A field must be present in all frames or in none (a FrameError names it)."""
     if not frames:
         raise FrameError("empty frame sequence")
     fields = {}
@@ -52,91 +84,34 @@ def stack_frames(frames: Sequence[Frame]) -> Frame:
     return Frame(**fields)
 
 
-def default_params(cfg: SequenceConfig = SequenceConfig()) -> dict:
-    """The parameters ``run_sequence`` reads for this config, at their defaults."""
-    p = {}
-    if cfg.svgf is not None:
-        p.update(svgf_default_params())
-    if cfg.taa is not None:
-        p.update(taa_default_params())
-    return p
-
-
 def _first(frames: Frame) -> Frame:
-    return jax.tree_util.tree_map(lambda a: a[0], frames)
+    return jax.tree.map(lambda a: a[0], frames)
 
 
 # jaxdenoise.xla.jit: its CPU options at top level; nested in fits, grad or vmap it is a plain jit
-@partial(jit, static_argnames="cfg")
-def run_sequence(frames: Frame, params: dict, cfg: SequenceConfig = SequenceConfig(),
-                 jitter: jax.Array | None = None) -> dict:
-    """Filter a sequence.
+@partial(jit, static_argnames="return_states")
+def run_sequence(denoiser: Temporal, frames: Frame, return_states: bool = False):
+    """Filter a stacked sequence (``stack_frames``: buffers (T, H, W, C)).
 
-    Args:
-      frames: a stacked Frame (``stack_frames``), buffers (T, H, W, C); needs color and motion,
-        and for SVGF albedo and the guides its filter uses.
-      params: ``default_params(cfg)``-shaped dict (scalars or (H, W) maps).
-      cfg: static config.
-      jitter: None, or (T, 2) the camera's sub-pixel jitter (x, y) of each frame in pixels
-        (the tracer's ``Render.jitter``, |jitter| < 1), which TAA undoes (``taa.unjitter``);
-        the motion vectors must be those of the un-jittered cameras.
+    Returns the stacked ``Denoised`` ((T, H, W, 3) colour, (T, H, W, 1) variance or None),
+    and with ``return_states`` also the state after every frame (stacked along T)."""
+    frames.require(*denoiser.needs)
 
-    Returns:
-      dict of (T, ...) arrays: ``color`` (T, H, W, 3) the final output; with SVGF also
-      ``svgf`` (its colour before TAA), ``variance``, ``history_len``, ``valid``.
-    """
-    frames.require("color", "motion")
-    if cfg.svgf is not None:
-        frames.require("albedo")
-    f0 = _first(frames)
-    carry0 = (svgf_init(f0) if cfg.svgf is not None else None,
-              taa_init(f0.color, geometry_of(f0)) if cfg.taa is not None else None)
+    def body(state, frame):
+        state, out = denoiser.step(state, frame)
+        return state, (out, state) if return_states else out
 
-    def step(carry, xs):
-        frame, jitter_t = xs
-        s_svgf, s_taa = carry
-        out = {}
-        color = frame.color
-        if cfg.svgf is not None:
-            s_svgf, o = svgf_step(s_svgf, frame, params, cfg.svgf)
-            color = o["color"]
-            out.update(svgf=color, variance=o["variance"], history_len=o["history_len"],
-                       valid=o["valid"])
-        if cfg.taa is not None:
-            s_taa, color = taa_step(s_taa, color, geometry_of(frame), frame.motion, params,
-                                    cfg.taa, jitter_t)
-        out["color"] = color
-        return (s_svgf, s_taa), out
-
-    _, outs = jax.lax.scan(step, carry0, (frames, jitter))
+    _, outs = jax.lax.scan(body, denoiser.init(_first(frames)), frames)
     return outs
 
 
-def check_jitter(jitter, frames: int):
-    """None, or the (frames, 2) float32 jitter array; a ValueError names a bad shape or value."""
-    if jitter is None:
-        return None
-    j = np.asarray(jitter, np.float32)
-    if j.shape != (frames, 2):
-        raise ValueError(f"jitter must be ({frames}, 2) (x, y per frame), got shape {j.shape}")
-    if not np.all(np.isfinite(j)) or np.abs(j).max() >= 1:
-        raise ValueError(f"jitter must be finite and below 1 pixel in magnitude, got max "
-                         f"{np.abs(j).max()}")
-    return jnp.asarray(j)
-
-
-def filter_sequence(frames: Sequence[Frame], params: dict | None = None,
-                    cfg: SequenceConfig = SequenceConfig(), jitter=None) -> dict:
-    """Validate a list of Frames (clear errors on NaN/Inf, bad shapes) and the optional
-    (T, 2) jitter, stack and run.
-
-    Returns ``run_sequence``'s dict as numpy arrays.
-    """
+def filter_sequence(denoiser: Temporal, frames: Sequence[Frame], return_states: bool = False):
+    """Validate a list of Frames (clear errors on NaN/Inf, bad shapes, bad jitter), stack and
+    run ``denoiser``; numpy arrays out, as ``run_sequence``."""
     for t, f in enumerate(frames):
         try:
             validate_frame(f)
         except FrameError as e:
             raise FrameError(f"frame {t}: {e}") from None
-    params = default_params(cfg) if params is None else params
-    outs = run_sequence(stack_frames(frames), params, cfg, check_jitter(jitter, len(frames)))
-    return {k: np.asarray(v) for k, v in outs.items()}
+    outs = run_sequence(denoiser, stack_frames(frames), return_states)
+    return jax.tree.map(np.asarray, outs)

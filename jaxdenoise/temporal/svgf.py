@@ -17,15 +17,17 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple, Optional
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from .. import filters as F
+from ..denoiser import Denoised, positive_leaf
 from ..pipeline import demodulate, remodulate
+from .base import Temporal
 from .reproject import Geometry, ReprojectConfig, geometry_of, reproject
 
-__all__ = ["SVGFConfig", "SVGFState", "svgf_init", "svgf_step", "svgf_default_params",
-           "accumulate"]
+__all__ = ["SVGF", "SVGFConfig", "SVGFState", "svgf_init", "svgf_step", "accumulate"]
 
 _LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)
 
@@ -72,12 +74,6 @@ class SVGFState(NamedTuple):
     geom: Geometry
 
 
-def svgf_default_params() -> dict:
-    """The EMA weights of Schied et al. (alpha = alpha_moments = 0.2) and the filter's params."""
-    return {"alpha": jnp.float32(0.2), "alpha_moments": jnp.float32(0.2),
-            **_atrous_default_params()}
-
-
 def svgf_init(frame) -> SVGFState:
     """An empty history (length 0 everywhere) shaped like ``frame`` (a Frame)."""
     h, w = frame.color.shape[:2]
@@ -122,7 +118,7 @@ def svgf_step(state: SVGFState, frame, params: dict, cfg: SVGFConfig = SVGFConfi
       state: previous SVGFState (``svgf_init(frame)`` for the first frame).
       frame: a Frame with color, albedo, motion and the guides (normal, depth; objectid used
         by the reprojection when present).
-      params: ``svgf_default_params()``-shaped dict (alpha, alpha_moments, filter params).
+      params: dict of ``SVGF``'s parameters (alpha, alpha_moments, the filter's sigmas).
       cfg: static settings.
 
     Returns:
@@ -153,6 +149,32 @@ def svgf_step(state: SVGFState, frame, params: dict, cfg: SVGFConfig = SVGFConfi
     return new_state, out
 
 
+class SVGF(Temporal):
+    """SVGF as a temporal denoiser: ``step(state, frame) -> (state, Denoised(color, variance))``.
+
+    Leaves: the EMA weights ``alpha`` and ``alpha_moments`` (Schied et al. 2017: 0.2) and the
+    a-trous filter's ``sigma_l``, ``sigma_n``, ``sigma_z`` (scalars or (H, W) maps; the filter's
+    also per level); ``config`` the static settings. The output variance is the one fed to the
+    filter (temporal, or the 7x7 spatial estimate while the history is young)."""
+
+    needs = ("albedo", "normal", "depth", "motion")
+    description = "SVGF: temporal accumulation and variance-guided a-trous (Schied et al. 2017)"
+    alpha: jax.Array = eqx.field(default=0.2, converter=positive_leaf)
+    alpha_moments: jax.Array = eqx.field(default=0.2, converter=positive_leaf)
+    sigma_l: jax.Array = eqx.field(default=F.SVGF_DEFAULTS["sigma_l"], converter=positive_leaf)
+    sigma_n: jax.Array = eqx.field(default=F.SVGF_DEFAULTS["sigma_n"], converter=positive_leaf)
+    sigma_z: jax.Array = eqx.field(default=F.SVGF_DEFAULTS["sigma_z"], converter=positive_leaf)
+    config: SVGFConfig = eqx.field(static=True, default=SVGFConfig())
+
+    def init(self, frame) -> SVGFState:
+        return svgf_init(frame)
+
+    def step(self, state: SVGFState, frame):
+        self.check(frame)
+        state, out = svgf_step(state, frame, self.parameters(), self.config)
+        return state, Denoised(out["color"], out["variance"])
+
+
 # --- the boundary to jaxdenoise.filters and jaxdenoise.pipeline ------------------------------
 
 _FACTORS = ("normal", "depth_svgf")  # Sec. 4.2: the 7x7 estimate is driven by depth and normals
@@ -165,10 +187,6 @@ def _demodulate(frame):
 
 def _remodulate(illum, frame):
     return remodulate(illum, frame.albedo)
-
-
-def _atrous_default_params() -> dict:
-    return {k: jnp.float32(v) for k, v in F.SVGF_DEFAULTS.items()}
 
 
 def _guides(frame, cfg):

@@ -29,13 +29,17 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .reproject import Geometry, ReprojectConfig, reproject, resample_catmull_rom
+from ..denoiser import Denoised, positive_leaf
+from .base import Temporal
+from .reproject import (Geometry, ReprojectConfig, geometry_of, reproject,
+                        resample_catmull_rom)
 
-__all__ = ["TAAConfig", "TAAState", "taa_init", "taa_step", "taa_default_params",
-           "neighbourhood_stats", "clip_to_box"]
+__all__ = ["TAA", "TAAConfig", "TAAState", "taa_init", "taa_step", "neighbourhood_stats",
+           "clip_to_box"]
 
 _LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)
 # RGB -> YCoCg (Malvar and Sullivan 2003), rows Y, Co, Cg, and its exact inverse
@@ -92,12 +96,6 @@ class TAAState(NamedTuple):
     color: jax.Array
     history_len: jax.Array
     geom: Geometry
-
-
-def taa_default_params() -> dict:
-    """alpha (blend weight of the new frame), gamma (variance box width), sharpen strength."""
-    return {"taa_alpha": jnp.float32(0.1), "taa_gamma": jnp.float32(1.0),
-            "taa_sharpen": jnp.float32(0.25)}
 
 
 def taa_init(color: jax.Array, geom: Geometry) -> TAAState:
@@ -228,3 +226,27 @@ def taa_step(state: TAAState, color: jax.Array, geom: Geometry, motion: jax.Arra
         s = _per_pixel(params["taa_sharpen"])
         out = jnp.maximum(out + s * (out - neighbourhood_stats(out)[0]), 0.0)
     return new_state, _from_blend(out, cfg.tonemap)
+
+
+class TAA(Temporal):
+    """TAA as a temporal denoiser: ``step(state, frame) -> (state, Denoised(color))`` on the
+    frame's colour (the renderer's, or a spatial or temporal denoiser's output), undoing
+    ``frame.jitter`` when the frame has one.
+
+    Leaves: ``taa_alpha`` (blend weight of the new frame), ``taa_gamma`` (variance box width),
+    ``taa_sharpen`` (unsharp mask strength, used with ``config.sharpen``)."""
+
+    description = "temporal anti-aliasing: clipped exponential history (Karis 2014; Salvi 2016)"
+    taa_alpha: jax.Array = eqx.field(default=0.1, converter=positive_leaf)
+    taa_gamma: jax.Array = eqx.field(default=1.0, converter=positive_leaf)
+    taa_sharpen: jax.Array = eqx.field(default=0.25, converter=positive_leaf)
+    config: TAAConfig = eqx.field(static=True, default=TAAConfig())
+
+    def init(self, frame) -> TAAState:
+        return taa_init(jnp.asarray(frame.color), geometry_of(frame))
+
+    def step(self, state: TAAState, frame):
+        self.check(frame)
+        state, color = taa_step(state, frame.color, geometry_of(frame), frame.motion,
+                                self.parameters(), self.config, frame.jitter)
+        return state, Denoised(color)
