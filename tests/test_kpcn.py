@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxdenoise import registry
 from jaxdenoise.frame import Frame
 from jaxdenoise.kpcn import apply as A
 from jaxdenoise.kpcn import data as D
@@ -16,6 +17,7 @@ from jaxdenoise.kpcn import model as M
 from jaxdenoise.kpcn import train as T
 from jaxdenoise.kpcn.network import KPCNConfig
 from jaxdenoise.metrics import relmse
+from jaxdenoise.store import StoreError
 
 TINY = KPCNConfig(I.N_FEATURES, width=6, dilations=(1, 2), k=3, levels=2)
 TINY_GUIDED = dataclasses.replace(TINY, guided=True)
@@ -142,7 +144,7 @@ def test_constant_image_stays_constant(cfg):
     frame, _ = _synthetic()
     c = np.full_like(frame.direct, 0.37)
     frame = frame._replace(color=c, direct=c, albedo=np.full_like(c, 0.5))
-    out = np.asarray(M.denoise(_random_model(scale=3.0, cfg=cfg), frame))
+    out = np.asarray(_random_model(scale=3.0, cfg=cfg)(frame).color)
     np.testing.assert_allclose(out, 0.37, rtol=1e-5)
 
 
@@ -164,7 +166,7 @@ def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
         fr, rf = f64(frame), jnp.asarray(ref, jnp.float64)
 
         def loss(w, direct):
-            out = M.denoise(model.replace(weights=w), fr._replace(direct=direct, color=direct))
+            out = model.replace(weights=w)(fr._replace(direct=direct, color=direct)).color
             return relmse(out, rf)
 
         gw, gd = jax.jit(jax.grad(loss, argnums=(0, 1)))(model.weights, fr.direct)
@@ -208,22 +210,22 @@ def test_save_load_round_trip(tmp_path):
     frame, _ = _synthetic()
     model = _random_model(seed=3, cfg=TINY_GUIDED)
     model = model.replace(norm_mean=jnp.arange(I.N_FEATURES, dtype=jnp.float32))
-    path = tmp_path / "k.npz"
-    M.save(path, model, {"note": "x"})
-    back, meta = M.load(path)
+    path = tmp_path / "k.jdn"
+    registry.save(path, model, {"note": "x"})
+    back, meta = registry.load_file(path)
     assert meta == {"note": "x"} and back.config == model.config
     for k in model.weights:
         assert np.array_equal(back.weights[k], model.weights[k])
-    assert np.array_equal(M.denoise(back, frame), M.denoise(model, frame))
-    (tmp_path / "bad.npz").write_bytes(b"not a model")
-    with pytest.raises(M.ModelFormatError):
-        M.load(tmp_path / "bad.npz")
+    assert np.array_equal(back(frame).color, model(frame).color)
+    (tmp_path / "bad.jdn").write_bytes(b"not a model")
+    with pytest.raises(StoreError):
+        registry.load_file(tmp_path / "bad.jdn")
 
 
 @pytest.mark.parametrize("hw", [(1, 1), (5, 9)])
 def test_inference_on_tiny_and_non_square_frames(hw):
     frame, _ = _synthetic(*hw)
-    out = np.asarray(M.denoise(_random_model(), frame))
+    out = np.asarray(_random_model()(frame).color)
     assert out.shape == hw + (3,) and np.all(np.isfinite(out))
 
 
@@ -231,19 +233,16 @@ def test_frame_without_split_or_aovs():
     frame, _ = _synthetic()
     plain = frame._replace(direct=None, indirect=None, direct_variance=None,
                            indirect_variance=None)
-    assert np.all(np.isfinite(M.denoise(_random_model(), plain)))
+    assert np.all(np.isfinite(_random_model()(plain).color))
     from jaxdenoise.frame import FrameError
     with pytest.raises(FrameError, match="normal"):
-        M.denoise(_random_model(), frame._replace(normal=None))
+        _random_model()(frame._replace(normal=None))
 
 
-def test_registered_method_denoises_a_render(render_small):
-    from jaxdenoise.kpcn import method
-    if not method.SHIPPED.exists():
-        pytest.skip("no shipped kpcn model")
-    from jaxdenoise.methods import get_method
+def test_shipped_model_denoises_a_render(render_small):
+    assert registry.shipped_path("kpcn").is_file(), "the trained model must ship in the package"
     frame = render_small(size=(16, 24)).frame
-    out = np.asarray(get_method("kpcn").apply(frame))
+    out = np.asarray(registry.load("kpcn")(frame).color)
     assert out.shape == (16, 24, 3) and np.all(np.isfinite(out))
 
 
@@ -253,7 +252,7 @@ def test_1024_inference_within_bounded_memory():
     cfg = C(I.N_FEATURES, guided=True)  # the shipped configuration
     model = _random_model(cfg=cfg)
     frame, _ = _synthetic(1024, 1024)
-    fn = jax.jit(M.denoise)
+    fn = jax.jit(lambda d, f: d(f).color)
     compiled = fn.lower(model, frame).compile()
     temp = compiled.memory_analysis().temp_size_in_bytes
     # activations of two conv layers (32 channels) plus the inputs, with headroom

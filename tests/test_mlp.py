@@ -1,8 +1,8 @@
 """The per-pixel filter-parameter MLP (jaxdenoise.mlp): features, network, training, model file.
 
 Kept small: 16x16 frames, one (float32) training shape shared by the overfit, reproducibility
-and round-trip tests, and a radius-2 joint bilateral registered here (the registry's filter
-mechanism, with a support small enough to compile in seconds).
+and round-trip tests, and a radius-2 joint bilateral as the driven filter (a support small
+enough to compile in seconds).
 """
 
 import jax
@@ -10,28 +10,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdenoise import methods, pipeline
-from jaxdenoise.filters import joint_bilateral
+from jaxdenoise import registry
+from jaxdenoise.classical import ATrous, JointBilateral
 from jaxdenoise.frame import Frame, FrameError
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
 from jaxdenoise.mlp import network, train as T
 
-SMALL = "test_mlp_jbf_r2"
+SMALL = JointBilateral(sigma_s=1.0, radius=2)
 PARAMS = ("sigma_s", "sigma_color", "sigma_n", "sigma_depth")
-
-
-def _small_jbf(frame, p):
-    guides = {"normal": frame.normal, "depth": frame.depth}
-    return pipeline.denoise(frame, lambda x, v, f: joint_bilateral(
-        x, guides, p, radius=2, factors=("spatial", "color", "normal", "depth")))
-
-
-if SMALL not in methods.METHODS:
-    methods.register(methods.Method(
-        SMALL, ("albedo", "normal", "depth"), "radius-2 joint bilateral (tests only)",
-        lambda: {"sigma_s": 1.0, "sigma_color": 0.5, "sigma_n": 32.0, "sigma_depth": 0.05},
-        _small_jbf))
 
 
 def _frame(seed=0, spp=2, h=16, w=16):
@@ -49,11 +36,11 @@ def _frame(seed=0, spp=2, h=16, w=16):
     return Frame(color=color, albedo=albedo, normal=normal, depth=depth, variance=var), ref
 
 
-def _model(example_frames, method=SMALL, seed=0, defaults=None):
+def _model(example_frames, filt=SMALL, seed=0):
     names = F.available_features(example_frames[0])
     stats = F.feature_stats([F.compute_features(f, names) for f in example_frames])
-    cfg = M.MLPConfig(method, names, PARAMS, (10,))
-    return M.new_model(jax.random.PRNGKey(seed), cfg, *stats, defaults)
+    cfg = M.MLPConfig(names, PARAMS, (10,))
+    return M.new_model(jax.random.PRNGKey(seed), cfg, *stats, filt)
 
 
 # -- features ---------------------------------------------------------------------------------
@@ -112,10 +99,10 @@ def test_zero_output_gives_the_defaults_and_levels_become_maps():
 def test_atrous_configuration_predicts_one_map_per_level():
     frame, _ = _frame()
     names = F.available_features(frame)
-    defaults = methods.get_method("atrous").default_params()
-    cfg = M.MLPConfig("atrous", names, tuple(defaults), (10,))
+    defaults = ATrous().parameters()
+    cfg = M.MLPConfig(names, tuple(defaults), (10,))
     model = M.new_model(jax.random.PRNGKey(0), cfg, *F.feature_stats(
-        [F.compute_features(frame, names)]))
+        [F.compute_features(frame, names)]), ATrous())
     p = M.predict_params(model, frame)
     for k, d in defaults.items():
         assert p[k].shape == (d.shape[0], 16, 16)
@@ -136,7 +123,7 @@ def test_gradient_through_features_mlp_and_filter_matches_finite_differences():
         def loss(w, color):
             m = model.replace(weights=w)
             from jaxdenoise.metrics import relmse
-            return relmse(M.denoise(m, fr._replace(color=color)), rf)
+            return relmse(m(fr._replace(color=color)).color, rf)
 
         gw, gc = jax.jit(jax.grad(loss, argnums=(0, 1)))(w, fr.color)
         loss = jax.jit(loss)
@@ -163,8 +150,7 @@ def overfit():
     sigma_s = 1 four runs on colours perturbed by up to 3e-6 all reach 0.07 of the start."""
     frame, ref = _frame(seed=3, spp=1)
     ex = [T.Example(frame, ref, 1, "synthetic")]
-    defaults = {"sigma_s": 1.0, "sigma_color": 0.5, "sigma_n": 32.0, "sigma_depth": 0.05}
-    m0 = _model([frame], defaults=defaults)
+    m0 = _model([frame])
     m, hist = T.train(m0, ex, ex, rounds=6, iters=20, batch=2, patch=16, margin=1,
                       val_batches=1, patience=6, seed=0, quiet=True)
     return m0, m, hist, ex
@@ -185,31 +171,30 @@ def test_training_is_reproducible_for_a_seed(overfit):
 
 def test_save_load_round_trip_is_identical(overfit, tmp_path):
     _, m, _, ex = overfit
-    M.save(tmp_path / "m.npz", m, {"note": "test"})
-    back, meta = M.load(tmp_path / "m.npz")
-    assert meta == {"note": "test"} and back.config == m.config
+    registry.save(tmp_path / "m.jdn", m, {"note": "test"})
+    back, meta = registry.load_file(tmp_path / "m.jdn")
+    assert meta == {"note": "test"} and back.config == m.config and back.filter.radius == 2
     frame = ex[0].frame
-    assert np.array_equal(np.asarray(M.denoise(m, frame)), np.asarray(M.denoise(back, frame)))
+    assert np.array_equal(np.asarray(m(frame).color), np.asarray(back(frame).color))
     from jaxdenoise.mlp.visualise import write_parameter_png
     caps = write_parameter_png(tmp_path / "sigmas.png", back, frame)
     assert len(caps) == 2 + len(PARAMS) and (tmp_path / "sigmas.png").stat().st_size > 100
-    (tmp_path / "bad.npz").write_bytes(b"not a model")
-    with pytest.raises(M.ModelFormatError, match="bad.npz"):
-        M.load(tmp_path / "bad.npz")
+    (tmp_path / "bad.jdn").write_bytes(b"not a model")
+    from jaxdenoise.store import StoreError
+    with pytest.raises(StoreError, match="bad.jdn"):
+        registry.load_file(tmp_path / "bad.jdn")
 
 
-def test_shipped_model_is_registered_and_denoises(render_small):
-    from jaxdenoise.mlp.method import SHIPPED, shipped_model
-    assert SHIPPED.exists(), "the pretrained model must ship inside the package"
-    method = methods.get_method("mlp")
+def test_shipped_model_ships_and_denoises(render_small):
+    assert registry.shipped_path("mlp").is_file(), "the pretrained model must ship in the package"
+    model = registry.load("mlp")
     frame = render_small("cornell", spp=2, seed=0, size=(16, 16)).frame
-    assert set(method.needs) <= set(frame.present()) and method.default_params() == {}
-    shipped_model.cache_clear()  # first load inside a jit trace must not cache tracers
-    out = np.asarray(jax.jit(method.apply)(frame, {}))
+    assert set(model.needs) <= set(frame.present()) and model.parameters() == {}
+    out = np.asarray(jax.jit(lambda d, f: d(f).color)(model, frame))
     assert out.shape == (16, 16, 3) and np.isfinite(out).all()
-    np.testing.assert_allclose(np.asarray(method.apply(frame, {})), out, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(model(frame).color), out, rtol=1e-5, atol=1e-6)
     with pytest.raises(FrameError, match="normal"):
-        method.apply(frame._replace(normal=None), {})
+        model(frame._replace(normal=None))
 
 
 def test_predicted_parameters_stay_in_the_filters_finite_range():
