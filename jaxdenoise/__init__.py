@@ -1,7 +1,7 @@
 """jaxdenoise: differentiable Monte Carlo denoising and filter learning in JAX.
 
 Submodules are imported on first use (``jaxdenoise.io`` and ``jaxdenoise.frame`` need only
-numpy, so the tracer can write EXRs without starting JAX).
+numpy and the tracer's ``tracer.exr``, so reading and writing EXRs does not start JAX).
 """
 
 import importlib

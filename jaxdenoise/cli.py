@@ -25,7 +25,7 @@ __all__ = ["main", "CliError", "available_methods", "choose_method", "load_metho
 
 # "Best available" order, most preferred first; methods missing from the registry are skipped.
 # Held-out relMSE at 4 spp, 128x128, 1024 spp reference, on the built-in scenes (none of them
-# in KPCN's or the MLP's training data; `python -m jaxdenoise.kpcn.evaluate`, session 3):
+# in KPCN's or the MLP's training data; `python -m studies.kpcn_eval`, table in README.md):
 #              KPCN   MLP    best classical   OIDN (albedo + normal)
 #   cornell   .0044  .0049  .0054            .0068
 #   whiteroom .0161  .0197  .0254            .0405

@@ -68,10 +68,12 @@ def _pairs(pairs):
 
 def _renders(scene, spp, seeds, ref_spp, size):
     import tracer
+    from .frame import frame_from_render
 
     h, w = size
-    frames = [tracer.render(scene, spp=spp, seed=s, width=w, height=h).frame for s in seeds]
-    ref = tracer.render(scene, spp=ref_spp, seed=REF_SEED, width=w, height=h).frame.color
+    frames = [frame_from_render(tracer.render(scene, spp=spp, seed=s, width=w, height=h))
+              for s in seeds]
+    ref = tracer.render(scene, spp=ref_spp, seed=REF_SEED, width=w, height=h).buffers["color"]
     return frames, [ref] * len(frames)
 
 

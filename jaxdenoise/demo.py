@@ -79,7 +79,7 @@ def _render(scene, spp, seed, size, quiet):
 
 def _reference(scene, spp, seed, size, out: Path, quiet):
     """The converged image, read from the cache when an earlier demo rendered it."""
-    from .frame import frame_from_channels
+    from .frame import frame_from_channels, frame_from_render
     from .io import read_exr, write_exr
 
     cache = out / f"reference_{scene}_{size[0]}x{size[1]}_{spp}spp_seed{seed}.exr"
@@ -87,7 +87,7 @@ def _reference(scene, spp, seed, size, out: Path, quiet):
         return frame_from_channels(read_exr(cache)[0]), cache, True
     render = _render(scene, spp, seed, size, quiet)
     write_exr(cache, render.channels(), render.header)
-    return render.frame, cache, False
+    return frame_from_render(render), cache, False
 
 
 def shipped_params() -> list[Path]:
@@ -121,6 +121,7 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
     from .cli import (CliError, available_methods, choose_method, jitted_apply,
                       load_method_params, preview_u8, to_jax_frame)
     from .compose import compose
+    from .frame import frame_from_render
     from .io import write_exr, write_png
     from .progress import Progress
 
@@ -137,7 +138,7 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
     ref, ref_path, cached = _reference(scene, ref_spp, seed + 1_000_003, size, out, quiet)
     say(f"reference {ref_spp} spp: " + (f"read from {ref_path}" if cached else
                                          f"rendered in {time.perf_counter() - t0:.1f} s"))
-    frame = noisy.frame
+    frame = frame_from_render(noisy)
     if methods is None:
         chosen = available_methods(frame)[0]
         oidn = _oidn_runner(frame)

@@ -5,7 +5,8 @@ Every field is an (H, W, C) array (HWC; float32, except ``objectid`` which is ui
 passes through ``jax.jit``, ``jax.vmap`` (stack frames on a leading axis) and ``jax.grad``.
 
 The channel names of the tracer's EXRs (../shared/DESIGN.md) map onto the fields through
-``CHANNELS``; ``frame_from_channels`` / ``frame_to_channels`` convert both ways.
+``CHANNELS`` (the table of ``tracer.exr``); ``frame_from_channels`` / ``frame_to_channels``
+convert both ways, and ``frame_from_render`` turns a ``tracer.Render`` into a Frame.
 """
 
 from __future__ import annotations
@@ -14,8 +15,10 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-__all__ = ["Frame", "CHANNELS", "frame_from_channels", "frame_to_channels", "FrameError",
-           "validate_frame"]
+from tracer.exr import CHANNELS, split_channels
+
+__all__ = ["Frame", "CHANNELS", "frame_from_channels", "frame_from_render", "frame_to_channels",
+           "FrameError", "validate_frame"]
 
 
 class FrameError(ValueError):
@@ -68,23 +71,6 @@ class Frame(NamedTuple):
                              f"it has {', '.join(self.present())}")
 
 
-# field -> EXR channel names, in channel order (DESIGN.md).
-CHANNELS: dict[str, tuple[str, ...]] = {
-    "color": ("R", "G", "B"),
-    "albedo": ("albedo.R", "albedo.G", "albedo.B"),
-    "normal": ("normal.X", "normal.Y", "normal.Z"),
-    "depth": ("depth.Z",),
-    "variance": ("variance.Y",),
-    "direct": ("direct.R", "direct.G", "direct.B"),
-    "indirect": ("indirect.R", "indirect.G", "indirect.B"),
-    "direct_variance": ("direct_variance.Y",),
-    "indirect_variance": ("indirect_variance.Y",),
-    "motion": ("motion.X", "motion.Y"),
-    "objectid": ("objectid.ID",),
-    "roughness": ("roughness.Y",),
-}
-
-
 def frame_from_channels(channels: dict[str, np.ndarray]) -> Frame:
     """Build a Frame from EXR channels named as in DESIGN.md (other channels are ignored).
 
@@ -108,15 +94,13 @@ def frame_from_channels(channels: dict[str, np.ndarray]) -> Frame:
 
 def frame_to_channels(frame: Frame) -> dict[str, np.ndarray]:
     """The inverse of ``frame_from_channels``: field buffers split into named (H, W) channels."""
-    out = {}
-    for field, names in CHANNELS.items():
-        buf = getattr(frame, field)
-        if buf is None:
-            continue
-        buf = np.asarray(buf)
-        for i, n in enumerate(names):
-            out[n] = buf[..., i]
-    return out
+    return split_channels(frame._asdict())
+
+
+def frame_from_render(render) -> Frame:
+    """The Frame of a ``tracer.Render`` (its ``buffers``: field -> (H, W, C) numpy array, the
+    tracer's float32 and uint32 arrays, not copied)."""
+    return Frame(**render.buffers)
 
 
 _CHANNEL_COUNT = {field: len(names) for field, names in CHANNELS.items()}

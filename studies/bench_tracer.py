@@ -169,7 +169,7 @@ _STAGES = {"tracer.integrator": ("trace", "path_keys", "primary_directions", "un
                                  "sample_light", "hit_emitters", "eval_bsdf", "sample_bsdf",
                                  "light_pdf", "power_heuristic", "_scatter_add", "_rows",
                                  "_skip_unless", "closest_hits"),
-           "tracer.render": ("_frame", "_centre_pass", "path_keys")}
+           "tracer.render": ("_buffers", "_centre_pass"), "tracer.workers": ("path_keys",)}
 
 
 def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tuple[str, float]]:
@@ -179,7 +179,7 @@ def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tu
     every ``scene.run`` call; "render loop" is what no stage covers (batching, progress)."""
     import importlib
 
-    from tracer.render import _Stats
+    from tracer.workers import Stats
     from tracer.scenes import cornell
 
     clock, saved = _StageClock(), []
@@ -189,10 +189,10 @@ def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tu
             if hasattr(mod, f):  # other versions of the tracer have other stages
                 saved.append((mod, f, getattr(mod, f)))
                 setattr(mod, f, clock.wrap(f, getattr(mod, f)))
-    render_mod = importlib.import_module("tracer.render")
-    saved += [(render_mod, "trace", render_mod.trace), (_Stats, "add", _Stats.add)]
-    render_mod.trace = importlib.import_module("tracer.integrator").trace  # the wrapped one
-    _Stats.add = clock.wrap("statistics (Welford merge, AOV sums)", _Stats.add)
+    workers = importlib.import_module("tracer.workers")
+    saved += [(workers, "trace", workers.trace), (Stats, "add", Stats.add)]
+    workers.trace = importlib.import_module("tracer.integrator").trace  # the wrapped one
+    Stats.add = clock.wrap("statistics (Welford merge, AOV sums)", Stats.add)
     sc = cornell()
     _wrap_embree(sc, lambda emb: types.SimpleNamespace(run=clock.wrap("embree", emb.run)))
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5, threads=1)
@@ -215,7 +215,7 @@ def stage_profile(size: int = 256, spp: int = 16, max_depth: int = 5) -> list[tu
 
 def agreement(size: int, spp: int, max_depth: int, threads: int) -> dict:
     kw = dict(width=size, height=size, spp=spp, max_depth=max_depth, rr_depth=5)
-    ours = tracer.render("cornell", threads=threads, seed=1, **kw).frame.color
+    ours = tracer.render("cornell", threads=threads, seed=1, **kw).buffers["color"]
     ref, _ = mitsuba_cornell(threads=threads, seed=2, **kw)
     ref2, _ = mitsuba_cornell(threads=threads, seed=3, **kw)
     return {"relmse_vs_mitsuba": relmse(ours, ref), "relmse_mitsuba_vs_mitsuba": relmse(ref2, ref),

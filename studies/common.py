@@ -256,7 +256,7 @@ def render_cached(scene: str, *, spp: int, size: tuple[int, int], seed: int = 0,
     size is (height, width). The file name carries ``tracer_key()``, so a render made by other
     tracer code is never reused. The render time is stored as the header attribute
     ``render_seconds`` so that a cached render still reports what it cost."""
-    from jaxdenoise.frame import frame_from_channels
+    from jaxdenoise.frame import frame_from_channels, frame_from_render
     from jaxdenoise.io import read_exr, write_exr
 
     cache = Path(cache or CACHE)
@@ -278,7 +278,7 @@ def render_cached(scene: str, *, spp: int, size: tuple[int, int], seed: int = 0,
     tmp = path.with_suffix(f".tmp{os.getpid()}.exr")  # two studies may render the same frame
     write_exr(tmp, r.channels(), header)
     tmp.replace(path)
-    return r.frame, float(r.stats["seconds"])
+    return frame_from_render(r), float(r.stats["seconds"])
 
 
 # -- timing -----------------------------------------------------------------------------------

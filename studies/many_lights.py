@@ -32,6 +32,7 @@ import numpy as np
 
 import tracer
 from jaxdenoise.compose import compose
+from jaxdenoise.frame import frame_from_render
 from jaxdenoise.io import write_png
 from jaxdenoise.progress import Progress
 from jaxdenoise.tonemap import to_png8
@@ -82,7 +83,7 @@ class Study:
         if key not in self._refs:
             r = tracer.render(scene, spp=self.ref_spp, seed=10 ** 6 + frame, width=self.w,
                               height=self.h, max_depth=2, frame=frame, lights="power")
-            self._refs[key] = r.frame.color.astype(np.float64)
+            self._refs[key] = r.buffers["color"].astype(np.float64)
         return self._refs[key]
 
     def mask(self, scene, frame):
@@ -107,7 +108,7 @@ class Study:
         for f in frames:
             r = self.render(scene, f, spp, opts, state)
             if f in self.eval_frames:
-                img = r.frame.color.astype(np.float64)
+                img = r.buffers["color"].astype(np.float64)
                 errs.append(self.mse(scene, f, img))
                 secs.append(r.stats["seconds"])
                 m = self.mask(scene, f)
@@ -200,7 +201,7 @@ def denoised(st: Study, scene: str, out: Path = OUT) -> tuple[list, dict]:
     runs[f"power {n_eq} spp (equal time)"] = st.run(scene, {"lights": "power"}, None, n_eq)
     rows, tiles = [], [(["reference"], to_png8(ref, EXPOSURE))]
     for name, (_, secs, _, r, _) in runs.items():
-        fr = r.frame
+        fr = frame_from_render(r)
         row = [name, secs, float(relmse(fr.color[m], ref[m]))]
         for meth in ("joint_bilateral", "atrous", "svgf_spatial"):
             img = np.asarray(get_method(meth).apply(fr))

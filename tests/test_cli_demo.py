@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from jaxdenoise.cli import available_methods, main
+from jaxdenoise.frame import frame_from_render
 from jaxdenoise.io import read_exr
 
 
@@ -45,7 +46,7 @@ def test_demo_writes_table_exrs_and_png(tmp_path, capsys):
 
 def test_demo_default_method_set_is_every_registered_one(render_small):
     from jaxdenoise.methods import METHODS
-    ok, others = available_methods(render_small(spp=1, size=(8, 8)).frame)
+    ok, others = available_methods(frame_from_render(render_small(spp=1, size=(8, 8))))
     assert {m.name for m in ok} == set(METHODS) and not others   # the tracer writes every AOV
 
 

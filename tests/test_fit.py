@@ -17,6 +17,7 @@ from jaxdenoise import metrics
 from jaxdenoise.fit import losses
 from jaxdenoise.fit import parameterisation as pz
 from jaxdenoise.methods import get_method
+from jaxdenoise.frame import frame_from_render
 
 SIZE = (16, 16)
 TRUE = {"sigma_s": 1.2, "sigma_color": 0.3}     # bilateral parameters to recover
@@ -25,8 +26,8 @@ START = {"sigma_s": 0.8, "sigma_color": 0.8}
 
 @pytest.fixture(scope="module")
 def cornell(render_small):
-    noisy = [render_small("cornell", spp=4, seed=s, size=SIZE).frame for s in range(3)]
-    ref = render_small("cornell", spp=64, seed=99, size=SIZE).frame.color
+    noisy = [frame_from_render(render_small("cornell", spp=4, seed=s, size=SIZE)) for s in range(3)]
+    ref = render_small("cornell", spp=64, seed=99, size=SIZE).buffers["color"]
     return noisy, ref
 
 
@@ -118,8 +119,8 @@ def test_lbfgs_line_search_reaches_the_atrous_optimum(render_small):
     """jaxopt's default unit step cap made the zoom line search fail early on a-trous
     (gradients ~1e-2; at 32x32 it stopped at relMSE 0.0532 after 7 iterations): L-BFGS must now
     converge to the optimistix BFGS optimum."""
-    noisy = render_small("cornell", spp=4, seed=0, size=(32, 32)).frame
-    ref = render_small("cornell", spp=64, seed=99, size=(32, 32)).frame.color
+    noisy = frame_from_render(render_small("cornell", spp=4, seed=0, size=(32, 32)))
+    ref = render_small("cornell", spp=64, seed=99, size=(32, 32)).buffers["color"]
     out = {s: F.fit("atrous", [noisy], [ref], solver=s, max_steps=60, tol=1e-7)
            for s in ("lbfgs", "optx_bfgs")}
     assert "line search failed" not in out["lbfgs"].report["message"]
@@ -129,8 +130,8 @@ def test_lbfgs_line_search_reaches_the_atrous_optimum(render_small):
 
 def test_fitted_beats_defaults_on_held_out_seed_and_other_scene(render_small, cornell):
     noisy, ref = cornell
-    other = render_small("whiteroom", spp=4, seed=5, size=SIZE).frame
-    other_ref = render_small("whiteroom", spp=64, seed=98, size=SIZE).frame.color
+    other = frame_from_render(render_small("whiteroom", spp=4, seed=5, size=SIZE))
+    other_ref = render_small("whiteroom", spp=64, seed=98, size=SIZE).buffers["color"]
     res = F.fit("joint_bilateral", noisy[:2], [ref, ref], solver="lbfgs", max_steps=25,
                 held_out=([noisy[2]], [ref]))
     m = get_method("joint_bilateral")

@@ -7,6 +7,7 @@ import pytest
 
 from jaxdenoise import fit as F
 from jaxdenoise.ideal import apply_linear, ideal_linear_filter
+from jaxdenoise.frame import frame_from_render
 
 
 def test_recovers_a_known_spatially_varying_linear_filter_exactly():
@@ -53,8 +54,8 @@ def test_ideal_is_below_every_fitted_filter_of_the_same_support(render_small):
     of radius 1 (the study's, through the albedo-demodulating pipeline) fitted on those renders."""
     from studies.fitting_ideal import same_support
     size, n = (16, 16), 16
-    noisy = [render_small("cornell", spp=4, seed=s, size=size).frame for s in range(n)]
-    ref = render_small("cornell", spp=64, seed=99, size=size).frame.color
+    noisy = [frame_from_render(render_small("cornell", spp=4, seed=s, size=size)) for s in range(n)]
+    ref = render_small("cornell", spp=64, seed=99, size=size).buffers["color"]
     res = ideal_linear_filter(np.stack([f.color for f in noisy]), ref, radius=1, ridge=1e-4)
     ideal_mse = float(np.mean((np.asarray(res.filtered) - ref[None]) ** 2))
     for name, (fn, p0) in same_support(1).items():

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdenoise.frame import Frame
+from jaxdenoise.frame import Frame, frame_from_render
 from jaxdenoise.kpcn import apply as A
 from jaxdenoise.kpcn import data as D
 from jaxdenoise.kpcn import inputs as I
@@ -62,7 +62,7 @@ def test_procedural_scenes_are_seeded_and_render():
     assert any(random_scene(s).has_glossy for s in range(8))
     assert any(random_scene(s).has_texture for s in range(8))
     r = tracer.render(a, spp=1, width=8, height=6)
-    assert r.frame.color.shape == (6, 8, 3) and np.all(np.isfinite(r.frame.color))
+    assert r.buffers["color"].shape == (6, 8, 3) and np.all(np.isfinite(r.buffers["color"]))
 
 
 def test_coloured_rooms_are_a_separate_seeded_family():
@@ -73,7 +73,7 @@ def test_coloured_rooms_are_a_separate_seeded_family():
     assert "coloured" not in random_scene(COLOURED_ROOMS - 1).description
     assert np.max(a.albedo.max(1) / (a.albedo.min(1) + 1e-6)) > 3  # saturated walls
     r = tracer.render(a, spp=2, width=12, height=10)
-    c = np.asarray(r.frame.color)
+    c = np.asarray(r.buffers["color"])
     assert np.all(np.isfinite(c)) and c.max() > 1.0  # the light is seen directly
 
 
@@ -242,7 +242,7 @@ def test_registered_method_denoises_a_render(render_small):
     if not method.SHIPPED.exists():
         pytest.skip("no shipped kpcn model")
     from jaxdenoise.methods import get_method
-    frame = render_small(size=(16, 24)).frame
+    frame = frame_from_render(render_small(size=(16, 24)))
     out = np.asarray(get_method("kpcn").apply(frame))
     assert out.shape == (16, 24, 3) and np.all(np.isfinite(out))
 

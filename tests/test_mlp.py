@@ -12,7 +12,7 @@ import pytest
 
 from jaxdenoise import methods, pipeline
 from jaxdenoise.filters import joint_bilateral
-from jaxdenoise.frame import Frame, FrameError
+from jaxdenoise.frame import Frame, FrameError, frame_from_render
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
 from jaxdenoise.mlp import network, train as T
@@ -202,7 +202,7 @@ def test_shipped_model_is_registered_and_denoises(render_small):
     from jaxdenoise.mlp.method import SHIPPED, shipped_model
     assert SHIPPED.exists(), "the pretrained model must ship inside the package"
     method = methods.get_method("mlp")
-    frame = render_small("cornell", spp=2, seed=0, size=(16, 16)).frame
+    frame = frame_from_render(render_small("cornell", spp=2, seed=0, size=(16, 16)))
     assert set(method.needs) <= set(frame.present()) and method.default_params() == {}
     shipped_model.cache_clear()  # first load inside a jit trace must not cache tracers
     out = np.asarray(jax.jit(method.apply)(frame, {}))

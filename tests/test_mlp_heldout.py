@@ -1,5 +1,5 @@
 """Slow: the shipped MLP against the globally fitted joint bilateral on a scene and seeds it was
-not trained on (the measured numbers of the closing note come from ``jaxdenoise.mlp.evaluate``).
+not trained on (the measured numbers come from ``python -m studies.mlp_eval``).
 
 The global fit is the one training stored in the model's meta: ``jaxdenoise.fit`` (L-BFGS,
 relMSE) on the model's own training renders, the start the network was trained from."""
@@ -10,9 +10,10 @@ import pytest
 
 @pytest.mark.slow
 def test_mlp_beats_the_globally_fitted_filter_on_an_unseen_scene(tmp_path):
-    from jaxdenoise.mlp import evaluate, method
+    from jaxdenoise.mlp import method
     from jaxdenoise.mlp import model as M
     from jaxdenoise.mlp.train import render_examples
+    from studies import mlp_eval as evaluate
 
     model, meta = M.load(method.SHIPPED)
     assert "thin" not in meta["scenes"] and meta["init"] == "global"

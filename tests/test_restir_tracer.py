@@ -35,8 +35,8 @@ def mask():
 
 def _mean_var(r, mask):
     """Mean luminance over lamp-free pixels and its variance (independent pixels)."""
-    return (luminance(r.frame.color)[mask].mean(),
-            r.frame.variance[..., 0][mask].sum() / mask.sum() ** 2)
+    return (luminance(r.buffers["color"])[mask].mean(),
+            r.buffers["variance"][..., 0][mask].sum() / mask.sum() ** 2)
 
 
 @pytest.fixture(scope="module")
@@ -60,15 +60,15 @@ def test_restir_in_the_renderer_matches_power_without_double_counting(power_dire
     for f in range(3):
         r = _direct("restir", 64, seed=5 + f, frame=f, restir=state)
     assert r.header["lights"] == "restir"
-    assert abs(luminance(r.frame.color)[mask].mean() / ref - 1) < 0.15
+    assert abs(luminance(r.buffers["color"])[mask].mean() / ref - 1) < 0.15
 
 
 def test_restir_replaces_only_the_first_vertex_direct_light():
     kw = dict(spp=2, seed=1, max_depth=4, **SIZE)
     a = tracer.render("manylights", lights="power", **kw)
     b = tracer.render("manylights", lights="restir", **kw)
-    np.testing.assert_array_equal(a.frame.indirect, b.frame.indirect)  # same paths after it
-    assert not np.array_equal(a.frame.direct, b.frame.direct)
+    np.testing.assert_array_equal(a.buffers["indirect"], b.buffers["indirect"])  # same paths
+    assert not np.array_equal(a.buffers["direct"], b.buffers["direct"])
 
 
 def test_unknown_light_strategy_is_a_clear_error():

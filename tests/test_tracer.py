@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import tracer
-from jaxdenoise.frame import CHANNELS, frame_from_channels, validate_frame
+from jaxdenoise.frame import CHANNELS, frame_from_channels, frame_from_render, validate_frame
 from jaxdenoise.io import read_exr
 from tracer.camera import Camera
 from tracer.lights import sample_light
@@ -29,7 +29,7 @@ def test_white_furnace_matches_closed_form(max_depth):
     # radiance after D vertices: le * (1 + rho + ... + rho^(D-1)); rr_depth > D: no roulette
     r = tracer.render(furnace(), spp=8, width=24, height=16, max_depth=max_depth, rr_depth=10)
     expect = LE * (1 - RHO ** max_depth) / (1 - RHO)
-    f = r.frame
+    f = frame_from_render(r)
     assert np.allclose(f.color.mean(), expect, rtol=3e-3)
     # direct = emission seen + one bounce; indirect = the rest
     assert np.allclose(f.direct.mean(), LE * (1 + RHO * (max_depth > 1)), rtol=3e-3)
@@ -38,7 +38,7 @@ def test_white_furnace_matches_closed_form(max_depth):
 
 def test_white_furnace_with_russian_roulette_is_unbiased():
     r = tracer.render(furnace(), spp=16, width=16, height=16, max_depth=-1, rr_depth=2)
-    assert np.allclose(r.frame.color.mean(), LE / (1 - RHO), rtol=1e-2)
+    assert np.allclose(r.buffers["color"].mean(), LE / (1 - RHO), rtol=1e-2)
 
 
 def _directions(n, seed):
@@ -100,14 +100,14 @@ def test_light_pdf_matches_the_solid_angle_of_the_light(scene, point):
 
 
 def test_direct_plus_indirect_is_colour(render_small):
-    f = render_small().frame
+    f = frame_from_render(render_small())
     assert np.array_equal(f.direct + f.indirect, f.color)
     assert f.indirect.sum() > 0 and f.direct.sum() > 0
 
 
 def test_aovs_are_valid_and_stated(render_small):
     r = render_small()
-    f = validate_frame(r.frame)
+    f = validate_frame(frame_from_render(r))
     assert f.objectid.dtype == np.uint32 and f.objectid.max() == len(get_scene("cornell").object_names)
     assert 0 < f.depth.min() and f.depth.max() <= r.header["miss_depth"]
     assert np.all(f.albedo >= 0) and np.all(f.albedo <= 1)
@@ -118,7 +118,7 @@ def test_aovs_are_valid_and_stated(render_small):
 
 def test_variance_of_the_mean_falls_as_one_over_spp():
     # the furnace's radiance is bounded, so the image mean of the estimates is a stable statistic
-    v = {spp: tracer.render(furnace(), spp=spp, width=32, height=32, seed=5).frame.variance
+    v = {spp: tracer.render(furnace(), spp=spp, width=32, height=32, seed=5).buffers["variance"]
          for spp in (4, 16)}
     assert v[4].mean() / v[16].mean() == pytest.approx(4.0, rel=0.1)
 
@@ -126,24 +126,24 @@ def test_variance_of_the_mean_falls_as_one_over_spp():
 def test_variance_estimate_matches_the_spread_across_seeds():
     sc = furnace()
     renders = [tracer.render(sc, spp=4, width=16, height=16, seed=s) for s in range(12)]
-    lum = np.stack([r.frame.color @ np.float32([0.2126, 0.7152, 0.0722]) for r in renders])
+    lum = np.stack([r.buffers["color"] @ np.float32([0.2126, 0.7152, 0.0722]) for r in renders])
     empirical = lum.var(axis=0, ddof=1).mean()
-    estimated = np.mean([r.frame.variance.mean() for r in renders])
+    estimated = np.mean([r.buffers["variance"].mean() for r in renders])
     assert estimated == pytest.approx(empirical, rel=0.1)
 
 
 def test_reproducible_for_a_seed_and_independent_across_seeds_and_pixels(render_small):
     a, b = render_small(seed=0), tracer.render("cornell", spp=4, width=32, height=32, seed=0)
-    for field in a.frame._fields:
-        assert np.array_equal(getattr(a.frame, field), getattr(b.frame, field)), field
+    for field in a.buffers:
+        assert np.array_equal(a.buffers[field], b.buffers[field]), field
     one = tracer.render("cornell", spp=4, width=32, height=32, seed=0, threads=1)
-    assert np.allclose(one.frame.color, a.frame.color, rtol=1e-5, atol=1e-6)
-    assert not np.array_equal(a.frame.color, render_small(seed=1).frame.color)
+    assert np.allclose(one.buffers["color"], a.buffers["color"], rtol=1e-5, atol=1e-6)
+    assert not np.array_equal(a.buffers["color"], render_small(seed=1).buffers["color"])
     # in the furnace the exact mean is known: residuals of two seeds, and of neighbouring
     # pixels, must be uncorrelated (|corr| within ~4 standard errors of 0)
     sc, expect = furnace(), LE * (1 - RHO ** 5) / (1 - RHO)
-    ra, rc = (tracer.render(sc, spp=2, width=48, height=48, seed=s).frame.color[..., 0] - expect
-              for s in (3, 4))
+    ra, rc = (tracer.render(sc, spp=2, width=48, height=48, seed=s).buffers["color"][..., 0]
+              - expect for s in (3, 4))
     limit = 4 / np.sqrt(ra.size)
     assert abs(np.corrcoef(ra.ravel(), rc.ravel())[0, 1]) < limit
     assert abs(np.corrcoef(ra[:, 1:].ravel(), ra[:, :-1].ravel())[0, 1]) < limit
@@ -161,14 +161,15 @@ def test_exr_has_every_channel_and_header_attribute(render_small, tmp_path):
         assert key in header, key
     assert header["spp"] == 4 and header["scene"] == "cornell"
     f = frame_from_channels(channels)
-    assert np.array_equal(f.color, r.frame.color) and np.array_equal(f.objectid, r.frame.objectid)
+    assert np.array_equal(f.color, r.buffers["color"])
+    assert np.array_equal(f.objectid, r.buffers["objectid"])
 
 
 def test_frames_of_a_sequence_have_independent_noise():
     """The RNG keys include the frame: two frames of one seed are not the same noise."""
-    a, b = (tracer.render("cornell", spp=2, seed=3, width=16, height=16, frame=f).frame.color
+    a, b = (tracer.render("cornell", spp=2, seed=3, width=16, height=16, frame=f).buffers["color"]
             for f in (1, 2))
-    c = tracer.render("cornell", spp=2, seed=3, width=16, height=16, frame=1).frame.color
+    c = tracer.render("cornell", spp=2, seed=3, width=16, height=16, frame=1).buffers["color"]
     assert np.array_equal(a, c)
     # the camera moves little between frames, so identical keys would give near-identical noise
     assert np.mean(np.abs(a - b)) > 0.2 * np.mean(np.abs(a))

@@ -7,6 +7,7 @@ import tracer
 from tracer.box_walls import box_walls, camera_side, closest_hits
 from tracer.scene import Scene
 from tracer.scenes import get_scene
+from jaxdenoise.frame import frame_from_render
 
 
 def test_cornell_box_of_walls():
@@ -81,9 +82,9 @@ def test_camera_rays_match_the_whole_scene(origin):
 @pytest.mark.parametrize("name", ["cornell", "whiteroom"])
 def test_renders_are_bit_identical_to_the_whole_scene_queries(name, monkeypatch):
     kw = dict(spp=4, width=32, height=24, seed=2, quiet=True)
-    fast = tracer.render(name, **kw).frame
+    fast = frame_from_render(tracer.render(name, **kw))
     monkeypatch.setattr(Scene, "walls", lambda self: None)
     monkeypatch.setattr(Scene, "occluders", lambda self: self.embree())
-    full = tracer.render(name, **kw).frame
+    full = frame_from_render(tracer.render(name, **kw))
     for field in ("color", "direct", "indirect", "albedo", "normal", "depth", "variance"):
         assert np.array_equal(getattr(fast, field), getattr(full, field)), field

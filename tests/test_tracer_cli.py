@@ -8,6 +8,7 @@ import importlib
 import tracer
 from jaxdenoise.io import read_exr
 from tracer.cli import main
+from jaxdenoise.frame import frame_from_render
 
 
 @pytest.fixture
@@ -15,7 +16,7 @@ def no_tracing(monkeypatch):
     """Fail the test if any path gets traced."""
     def refuse(*a, **k):
         raise AssertionError("tracing started before the arguments were checked")
-    monkeypatch.setattr(importlib.import_module("tracer.render"), "trace", refuse)
+    monkeypatch.setattr(importlib.import_module("tracer.workers"), "trace", refuse)
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -74,8 +75,8 @@ def test_cli_renders_a_sequence_and_lists_scenes(tmp_path, capsys):
 
 
 def test_motion_vectors_point_to_the_same_surface_in_the_previous_frame():
-    f0, f1 = (r.frame for r in tracer.render_sequence("cornell", frames=2, first=3, spp=1,
-                                                      width=48, height=48))
+    f0, f1 = (frame_from_render(r) for r in tracer.render_sequence(
+        "cornell", frames=2, first=3, spp=1, width=48, height=48))
     h, w = f1.shape
     y, x = np.mgrid[0:h, 0:w]
     px = np.floor(x + 0.5 + f1.motion[..., 0]).astype(int)

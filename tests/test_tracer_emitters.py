@@ -8,6 +8,7 @@ import tracer
 from tracer import integrator
 from tracer.lights import hit_emitters
 from tracer.scenes import get_scene
+from jaxdenoise.frame import frame_from_render
 
 
 @pytest.mark.parametrize("name", ["cornell", "whiteroom"])  # parallelograms; 65 emitters
@@ -35,8 +36,8 @@ def test_hit_emitters_finds_every_emitter_that_embree_hits_first(name):
 
 def test_last_vertex_emitter_test_matches_the_closest_hit_render(monkeypatch):
     kw = dict(spp=8, width=32, height=32, seed=2, max_depth=3)
-    fast = tracer.render("cornell", **kw).frame
+    fast = frame_from_render(tracer.render("cornell", **kw))
     monkeypatch.setattr(integrator, "FEW_EMITTERS", 0)  # closest hits at every vertex
-    full = tracer.render("cornell", **kw).frame
+    full = frame_from_render(tracer.render("cornell", **kw))
     assert np.allclose(fast.color, full.color, rtol=1e-5, atol=1e-6)
     assert np.allclose(fast.variance, full.variance, rtol=1e-4, atol=1e-9)

@@ -56,8 +56,9 @@ def test_jitter_shifts_the_image_by_the_stated_sub_pixel_amount(edge_renders):
     # where the un-jittered camera sees the edges: project the corner (0.3, -0.2, -NEAR)
     ex, ey = CAM.project(np.array([[0.3, -0.2, -NEAR]]), 32, 32)[0]
     # 256 samples per pixel, averaged over 12+ rows: the edge is located to ~0.01 pixel
-    assert edge_position(plain.frame.depth[..., 0]) == pytest.approx((ex, ey), abs=0.03)
-    assert edge_position(jit.frame.depth[..., 0]) == pytest.approx((ex - jx, ey - jy), abs=0.03)
+    plain_edge, jit_edge = (edge_position(r.buffers["depth"][..., 0]) for r in (plain, jit))
+    assert plain_edge == pytest.approx((ex, ey), abs=0.03)
+    assert jit_edge == pytest.approx((ex - jx, ey - jy), abs=0.03)
     # the project / rays pair stays consistent under jitter
     jcam = sc.camera(2, jitter=True)
     o, d = jcam.rays(np.array([5.25]), np.array([7.75]), 32, 32)
@@ -67,19 +68,19 @@ def test_jitter_shifts_the_image_by_the_stated_sub_pixel_amount(edge_renders):
 def test_motion_vectors_stay_unjittered(edge_renders):
     _, _, jit = edge_renders
     # static camera: zero to float32 round-off (jittered cameras would give ~0.5 pixel)
-    assert np.abs(jit.frame.motion).max() < 1e-4
+    assert np.abs(jit.buffers["motion"]).max() < 1e-4
     kw = dict(spp=1, width=16, height=12, frame=3, seed=0)
     a, b = tracer.render("cornell", **kw), tracer.render("cornell", jitter=True, **kw)
-    assert np.abs(a.frame.motion).max() > 0.05
-    assert np.array_equal(a.frame.motion, b.frame.motion)
-    assert not np.array_equal(a.frame.color, b.frame.color)
+    assert np.abs(a.buffers["motion"]).max() > 0.05
+    assert np.array_equal(a.buffers["motion"], b.buffers["motion"])
+    assert not np.array_equal(a.buffers["color"], b.buffers["color"])
 
 
 def test_off_is_the_default_and_the_header_carries_the_jitter(render_small, tmp_path):
     base = render_small()
     off = tracer.render("cornell", spp=4, width=32, height=32, seed=0, jitter=False)
-    for field in base.frame._fields:
-        assert np.array_equal(getattr(base.frame, field), getattr(off.frame, field)), field
+    for field in base.buffers:
+        assert np.array_equal(base.buffers[field], off.buffers[field]), field
     assert base.header["jitter_x"] == 0.0 and base.header["jitter_y"] == 0.0
     assert base.header["jitter"] == "none"
     seq = tracer.render_sequence("cornell", frames=2, first=1, spp=1, width=8, height=8,
@@ -99,6 +100,6 @@ def test_many_light_strategies_follow_the_jitter():
     same first hits as the integrator, so no light leaks from the occluder's edge."""
     sc = edge_scene()
     kw = dict(spp=16, width=16, height=16, max_depth=2, frame=2, seed=1, jitter=True)
-    a = tracer.render(sc, lights="power", **kw).frame.color
-    b = tracer.render(sc, lights="ris", **kw).frame.color
+    a = tracer.render(sc, lights="power", **kw).buffers["color"]
+    b = tracer.render(sc, lights="ris", **kw).buffers["color"]
     assert np.all(np.isfinite(b)) and b.mean() == pytest.approx(a.mean(), rel=0.1)

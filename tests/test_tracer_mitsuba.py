@@ -20,7 +20,7 @@ def relmse(x, ref):
 def test_cornell_agrees_with_mitsuba(max_depth, width, height):
     # a non-square image also checks the field of view on the smaller axis and orientation
     kw = dict(width=width, height=height, spp=SPP, max_depth=max_depth, rr_depth=5)
-    ours = tracer.render("cornell", seed=1, **kw).frame.color
+    ours = tracer.render("cornell", seed=1, **kw).buffers["color"]
     ref, _ = mitsuba_cornell(seed=2, **kw)
     ref2, _ = mitsuba_cornell(seed=3, **kw)
     noise_floor = relmse(ref2, ref)  # two Mitsuba renders at this spp

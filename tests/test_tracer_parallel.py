@@ -7,18 +7,19 @@ import numpy as np
 import pytest
 
 import tracer
-from tracer.render import _blocks, _parallel
+from tracer.render import pixel_blocks
+from tracer.workers import parallel
 
 
 def test_two_pipelines_match_one():
     # two blocks: one per pipeline (the second in a child process); a pixel's statistics come
     # from one pipeline in sample order, so the pipeline count changes no bit
-    assert len(_blocks(128 * 128, 4, 2)) == 2
+    assert len(pixel_blocks(128 * 128, 4, 2)) == 2
     kw = dict(spp=4, width=128, height=128, seed=5)
     one, two = (tracer.render("cornell", threads=t, **kw) for t in (1, 2))
-    for field in one.frame._fields:
-        assert np.array_equal(getattr(one.frame, field), getattr(two.frame, field)), field
-    assert two.frame.variance.max() > 0
+    for field in one.buffers:
+        assert np.array_equal(one.buffers[field], two.buffers[field]), field
+    assert two.buffers["variance"].max() > 0
     assert 0 < two.stats["embree_share"] < 1
 
 
@@ -32,7 +33,7 @@ def test_a_failing_child_pipeline_raises_in_the_parent():
         done.append(k)
 
     with pytest.raises(RuntimeError, match="boom in pipeline 1"):
-        _parallel(work, 2)
+        parallel(work, 2)
     assert done == [0]  # the parent's own pipeline ran to the end
 
 
@@ -42,7 +43,7 @@ def test_a_failing_parent_pipeline_raises_its_own_error():
             raise KeyError("parent")
 
     with pytest.raises(KeyError, match="parent"):
-        _parallel(work, 3)
+        parallel(work, 3)
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="pipelines are threads without fork")
@@ -62,14 +63,14 @@ def test_forking_after_jax_started_its_threads_warns_nothing_and_works():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(RuntimeError, match="child ran: 1"):
-            _parallel(work, 2)
+            parallel(work, 2)
     assert seen[0] == 1
 
 
 @pytest.mark.parametrize("npix, spp, blocks", [(256 * 256, 16, 32), (64 * 64, 1024, 8),
                                                (32 * 32, 4, 1), (1, 100, 1)])
 def test_blocks_cover_the_image_in_full_batches(npix, spp, blocks):
-    got = _blocks(npix, spp, 2)
+    got = pixel_blocks(npix, spp, 2)
     assert len(got) == blocks
     assert [p0 for p0, _, _ in got] == list(np.cumsum([0] + [c for _, c, _ in got]))[:-1]
     assert sum(c for _, c, _ in got) == npix
@@ -82,13 +83,13 @@ def test_a_pipeline_whose_fork_fails_runs_in_the_parent(monkeypatch):
 
     monkeypatch.setattr(os, "fork", no_fork)
     done = []
-    _parallel(done.append, 3)
+    parallel(done.append, 3)
     assert done == [0, 1, 2]
 
 
 def _same(a, b):
-    for field in a.frame._fields:
-        assert np.array_equal(getattr(a.frame, field), getattr(b.frame, field)), field
+    for field in a.buffers:
+        assert np.array_equal(a.buffers[field], b.buffers[field]), field
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="a pool forks its pipelines")
@@ -97,7 +98,7 @@ def test_a_pool_gives_the_forked_renders_bit_for_bit_and_outlives_them():
 
     sc = cornell()
     kw = dict(spp=4, width=128, height=128)
-    assert len(_blocks(128 * 128, 4, 2)) == 2  # the child traces one of them
+    assert len(pixel_blocks(128 * 128, 4, 2)) == 2  # the child traces one of them
     with tracer.Pipelines(sc, 2) as pool:
         for seed in (1, 2):  # the second render reuses the children of the first
             got = tracer.render(sc, seed=seed, pool=pool, **kw)
@@ -130,14 +131,14 @@ def test_a_failing_pool_child_raises_in_the_parent_and_is_replaced(monkeypatch):
     import tracer.pipelines as pipelines
     from tracer.scenes import cornell
 
-    real = pipelines._pipeline
+    real = pipelines.run_pipeline
 
     def flaky(k, *args, **kwargs):
         if k == 1 and os.environ.get("TRACER_TEST_BOOM") == "1":
             raise ValueError("boom in a pool child")
         return real(k, *args, **kwargs)
 
-    monkeypatch.setattr(pipelines, "_pipeline", flaky)  # the children are forked copies
+    monkeypatch.setattr(pipelines, "run_pipeline", flaky)  # the children are forked copies
     monkeypatch.setenv("TRACER_TEST_BOOM", "1")
     sc = cornell()
     with tracer.Pipelines(sc, 2) as pool:
@@ -154,7 +155,7 @@ def test_a_pool_carries_a_light_table_and_a_first_vertex_estimate_to_its_childre
 
     sc = get_scene("manylights")
     kw = dict(spp=4, width=128, height=128, seed=1, max_depth=2)
-    assert len(_blocks(128 * 128, 4, 2)) == 2  # the child traces one
+    assert len(pixel_blocks(128 * 128, 4, 2)) == 2  # the child traces one
     with tracer.Pipelines(sc, 2) as pool:
         for lights in ("uniform", "ris"):  # the Lights table, the direct0 array: pickled
             _same(tracer.render(sc, lights=lights, pool=pool, **kw),

@@ -3,15 +3,14 @@
 import numpy as np
 
 import tracer
+from jaxdenoise.frame import frame_from_render, validate_frame
 from tracer.scenes import get_scene
 
 
 def test_every_scene_is_listed_and_renders_valid_frames(render_small):
-    from jaxdenoise.frame import validate_frame
-
     assert set(tracer.scenes()) >= {"cornell", "whiteroom", "thin"}
     for name in tracer.scenes():
-        validate_frame(render_small(name, spp=2, size=(12, 16)).frame)
+        validate_frame(frame_from_render(render_small(name, spp=2, size=(12, 16))))
 
 
 def test_whiteroom_has_many_small_lights_one_large_and_a_glossy_material(render_small):
@@ -25,14 +24,14 @@ def test_whiteroom_has_many_small_lights_one_large_and_a_glossy_material(render_
     small = [a for a in areas.values() if a < 0.05]
     assert len(small) >= 64 and max(areas.values()) > 10 * max(small)
     assert sc.glossy.any()
-    f = render_small("whiteroom", spp=2, size=(24, 32)).frame
+    f = frame_from_render(render_small("whiteroom", spp=2, size=(24, 32)))
     assert 0 < f.roughness.min() < 1  # the glossy table is in view
 
 
 def test_thin_has_thin_bars_and_a_checker_floor(render_small):
     sc = get_scene("thin")
     assert sc.checker.any()
-    f = render_small("thin", spp=2, size=(48, 64)).frame
+    f = frame_from_render(render_small("thin", spp=2, size=(48, 64)))
     floor = f.objectid[..., 0] == 1 + sc.object_names.index("floor")
     colours = np.unique(np.round(f.albedo[floor][:, 0], 2))
     assert colours.min() < 0.2 and colours.max() > 0.7  # both checker colours seen

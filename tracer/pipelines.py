@@ -10,7 +10,7 @@ spp: 2.63 M and 2.59 M).
 
 A child is a copy of this process at its fork, so it knows only the scene it was forked with:
 a pool is made for one Scene. The work of a render (camera, seed, sizes, depths, light table,
-pixel blocks: ``render._Job``) goes to the children pickled through a pipe; the statistics come
+pixel blocks: ``tracer.workers.Job``) goes to the children pickled through a pipe; the statistics come
 back through shared memory allocated before the fork, sized for the largest image so far (a
 larger image re-forks the children). Blocks are claimed as in a forked render, so a pool gives
 the same image, bit for bit, as ``render(threads=count)``.
@@ -32,8 +32,8 @@ import traceback
 
 import numpy as np
 
-from .render import POOL_PIPE_FDS, _cpu_seconds, _fork, _Job, _pipeline, _Stats
 from .scene import Scene
+from .workers import POOL_PIPE_FDS, Job, Stats, cpu_seconds, fork_pipeline, run_pipeline
 
 
 def _send(fd: int, data: bytes) -> None:
@@ -128,7 +128,7 @@ class Pipelines:
             job_r, job_w = os.pipe()
             reply_r, reply_w = os.pipe()
             try:
-                pid = _fork()  # the child closes the other pools' (and siblings') pipes
+                pid = fork_pipeline()  # the child closes the other pools' (and siblings') pipes
             except OSError:
                 for fd in (job_r, job_w, reply_r, reply_w):
                     os.close(fd)
@@ -150,25 +150,25 @@ class Pipelines:
         """A child's loop: run pipeline k of each job; reply its CPU seconds, or a traceback."""
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
         while (msg := _recv(job_fd)) is not None:
-            cpu0 = _cpu_seconds()
+            cpu0 = cpu_seconds()
             try:
                 job = pickle.loads(msg)
-                stats = _Stats(job.width * job.height, buffer=self.shared, fresh=False)
-                _pipeline(k, self.scene, job, stats, self.info, self.claimed, self.lock)
-                _send(reply_fd, pickle.dumps(_cpu_seconds() - cpu0))
+                stats = Stats(job.width * job.height, buffer=self.shared, fresh=False)
+                run_pipeline(k, self.scene, job, stats, self.info, self.claimed, self.lock)
+                _send(reply_fd, pickle.dumps(cpu_seconds() - cpu0))
             except BaseException:  # noqa: BLE001  (reported to the parent, never raised)
                 _send(reply_fd, pickle.dumps(traceback.format_exc()[-60000:]))
 
-    def run(self, scene: Scene, job: _Job, bar=None, prelude=None):
+    def run(self, scene: Scene, job: Job, bar=None, prelude=None):
         """Trace ``job`` on the pool: (stats, info, CPU seconds of the children); ``prelude``
-        as in ``render._pipeline``."""
+        as in ``tracer.workers.run_pipeline``."""
         if scene is not self.scene:
             raise ValueError(f"this pool was made for scene {self.scene.name!r} (one Scene "
                              f"object); make a Pipelines for {scene.name!r}")
         npix = job.width * job.height
         if npix > self.capacity or not all(map(_running, self.children)):
             self._start(npix)
-        stats = _Stats(npix, buffer=self.shared)  # zeroed before any pipeline writes
+        stats = Stats(npix, buffer=self.shared)  # zeroed before any pipeline writes
         self.info[:] = 0
         self.claimed[:] = 0
         msg = pickle.dumps(job)
@@ -176,9 +176,9 @@ class Pipelines:
         try:
             for child in self.children:
                 _send(child[1], msg)
-            _pipeline(0, scene, job, stats, self.info, self.claimed, self.lock, bar, prelude)
+            run_pipeline(0, scene, job, stats, self.info, self.claimed, self.lock, bar, prelude)
             for k in self.local:
-                _pipeline(k, scene, job, stats, self.info, self.claimed, self.lock, bar)
+                run_pipeline(k, scene, job, stats, self.info, self.claimed, self.lock, bar)
             for pid, _, reply_fd in self.children:
                 reply = _recv(reply_fd)
                 value = None if reply is None else pickle.loads(reply)

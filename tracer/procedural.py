@@ -23,7 +23,7 @@ import numpy as np
 
 from .camera import Camera
 from .scene import Material, Scene, SceneBuilder, cube, rectangle, rotate, scale, translate
-from .scenes import _box, _room
+from .scenes import add_box, add_room
 
 __all__ = ["random_scene", "coloured_room", "uv_sphere", "COLOURED_ROOMS"]
 
@@ -63,7 +63,7 @@ def _objects(b: SceneBuilder, rng: np.random.Generator, w: float, d: float) -> l
         if kind == "box":
             h = rng.uniform(0.1, 0.8, 3)
             y0 = 0.0 if rng.random() < 0.8 else rng.uniform(0.0, 1.0)
-            _box(b, f"box-{i}", (x - h[0], y0, z - h[2]), (x + h[0], y0 + 2 * h[1], z + h[2]), m,
+            add_box(b, f"box-{i}", (x - h[0], y0, z - h[2]), (x + h[0], y0 + 2 * h[1], z + h[2]), m,
                  turn=float(rng.uniform(0, 90)))
             centres.append((x, y0 + h[1], z))
         elif kind == "sphere":
@@ -139,7 +139,7 @@ def coloured_room(seed: int) -> Scene:
         if rng.random() < 0.7:
             e = rng.uniform(0.1, 0.35, 3) * [w, h, d]
             e[1] *= rng.uniform(1.0, 3.0)
-            _box(b, f"box-{i}", (x - e[0], 0.0, z - e[2]), (x + e[0], min(2 * e[1], 1.6 * h),
+            add_box(b, f"box-{i}", (x - e[0], 0.0, z - e[2]), (x + e[0], min(2 * e[1], 1.6 * h),
                                                                z + e[2]), m,
                  turn=float(rng.uniform(-40, 40)))
         else:
@@ -169,7 +169,7 @@ def random_scene(seed: int) -> Scene:
     w, d, h = rng.uniform(1.5, 4.0), rng.uniform(1.5, 4.0), rng.uniform(2.0, 3.5)
     b = SceneBuilder()
     if room:
-        _room(b, w, h, d, _material(rng), _material(rng))
+        add_room(b, w, h, d, _material(rng), _material(rng))
     else:
         b.add("floor", rectangle(rotate((1, 0, 0), -90) @ scale(3 * w, 3 * d, 1)), _material(rng))
         if rng.random() < 0.7:

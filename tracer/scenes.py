@@ -46,14 +46,15 @@ def cornell() -> Scene:
     return b.build("cornell", path, "Mitsuba 3's Cornell box (diffuse, one area light)")
 
 
-def _box(b: SceneBuilder, name: str, lo, hi, material: Material, turn: float = 0.0) -> None:
+def add_box(b: SceneBuilder, name: str, lo, hi, material: Material, turn: float = 0.0) -> None:
     """An axis-aligned box from corner lo to corner hi, turned by ``turn`` degrees about y."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     c, h = (lo + hi) / 2, (hi - lo) / 2
     b.add(name, cube(translate(*c) @ rotate((0, 1, 0), turn) @ scale(*h)), material)
 
 
-def _room(b: SceneBuilder, w: float, h: float, d: float, wall: Material, floor: Material) -> None:
+def add_room(b: SceneBuilder, w: float, h: float, d: float, wall: Material,
+             floor: Material) -> None:
     """Floor, ceiling and four walls facing into [-w, w] x [0, h] x [-d, d]."""
     b.add("floor", rectangle(translate(0, 0, 0) @ rotate((1, 0, 0), -90) @ scale(w, d, 1)), floor)
     b.add("ceiling", rectangle(translate(0, h, 0) @ rotate((1, 0, 0), 90) @ scale(w, d, 1)), wall)
@@ -69,17 +70,17 @@ def _room(b: SceneBuilder, w: float, h: float, d: float, wall: Material, floor: 
 def whiteroom() -> Scene:
     white = Material((0.8, 0.8, 0.8))
     b = SceneBuilder()
-    _room(b, 3.0, 2.8, 4.0, white, Material((0.7, 0.68, 0.65)))
+    add_room(b, 3.0, 2.8, 4.0, white, Material((0.7, 0.68, 0.65)))
     table = Material((0.75, 0.75, 0.75), roughness=0.2)   # glossy GGX top
-    _box(b, "table-top", (-1.2, 0.72, -1.6), (0.6, 0.78, -0.6), table, turn=10)
+    add_box(b, "table-top", (-1.2, 0.72, -1.6), (0.6, 0.78, -0.6), table, turn=10)
     for i, (x, z) in enumerate([(-1.1, -1.5), (0.5, -1.5), (-1.1, -0.7), (0.5, -0.7)]):
-        _box(b, f"table-leg-{i}", (x - 0.03, 0.0, z - 0.03), (x + 0.03, 0.72, z + 0.03), white,
+        add_box(b, f"table-leg-{i}", (x - 0.03, 0.0, z - 0.03), (x + 0.03, 0.72, z + 0.03), white,
              turn=10)
-    _box(b, "cabinet", (1.6, 0.0, -3.9), (2.9, 1.6, -3.3), Material((0.85, 0.85, 0.85),
+    add_box(b, "cabinet", (1.6, 0.0, -3.9), (2.9, 1.6, -3.3), Material((0.85, 0.85, 0.85),
                                                                    roughness=0.35))
-    _box(b, "sofa-seat", (-2.9, 0.0, 0.2), (-1.9, 0.45, 2.4), white)
-    _box(b, "sofa-back", (-2.95, 0.0, 0.2), (-2.7, 0.95, 2.4), white)
-    _box(b, "shelf", (1.8, 0.0, 1.0), (2.9, 2.0, 1.4), white, turn=-5)
+    add_box(b, "sofa-seat", (-2.9, 0.0, 0.2), (-1.9, 0.45, 2.4), white)
+    add_box(b, "sofa-back", (-2.95, 0.0, 0.2), (-2.7, 0.95, 2.4), white)
+    add_box(b, "shelf", (1.8, 0.0, 1.0), (2.9, 2.0, 1.4), white, turn=-5)
     # 8 x 8 small down-lights under the ceiling and one large panel (a window) on the left wall
     for i in range(8):
         for j in range(8):
@@ -104,9 +105,9 @@ def thin() -> Scene:
     bar = Material((0.7, 0.3, 0.1))
     for i in range(25):  # fence pickets 1.5 cm wide
         x = -1.5 + 0.125 * i
-        _box(b, f"picket-{i}", (x - 0.0075, 0.0, -0.6), (x + 0.0075, 1.0, -0.585), bar)
+        add_box(b, f"picket-{i}", (x - 0.0075, 0.0, -0.6), (x + 0.0075, 1.0, -0.585), bar)
     for y in (0.25, 0.8):  # rails
-        _box(b, f"rail-{y}", (-1.6, y - 0.01, -0.63), (1.6, y + 0.01, -0.61), bar)
+        add_box(b, f"rail-{y}", (-1.6, y - 0.01, -0.63), (1.6, y + 0.01, -0.61), bar)
     for i in range(12):  # thin wires leaning towards the camera
         x = -1.2 + 0.22 * i
         b.add(f"wire-{i}", cube(translate(x, 0.6, 0.4) @ rotate((0, 0, 1), 8 * (i - 6))

@@ -19,7 +19,7 @@ from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from jaxdenoise.frame import Frame, frame_from_channels
+from jaxdenoise.frame import Frame, frame_from_channels, frame_from_render
 from jaxdenoise.io import read_exr, write_exr
 from jaxdenoise.progress import Progress
 
@@ -56,7 +56,7 @@ def render_cached(scene: int, spp: int, seed: int, size: int,
     if path:
         os.makedirs(cache_dir, exist_ok=True)
         write_exr(path, r.channels(), r.header)
-    return r.frame
+    return frame_from_render(r)
 
 
 def _seed(scene, spp):

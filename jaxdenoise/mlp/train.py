@@ -72,7 +72,7 @@ def _method(name):
 
 def _render_cached(scene, spp, seed, size, cache_dir):
     """tracer.render, cached as EXR under ``cache_dir`` (None: no cache). Returns a Frame."""
-    from jaxdenoise.frame import frame_from_channels
+    from jaxdenoise.frame import frame_from_channels, frame_from_render
     from jaxdenoise.io import read_exr, write_exr
     path = None
     if cache_dir:
@@ -84,7 +84,7 @@ def _render_cached(scene, spp, seed, size, cache_dir):
     if path:
         os.makedirs(cache_dir, exist_ok=True)
         write_exr(path, r.channels(), r.header)
-    return r.frame
+    return frame_from_render(r)
 
 
 def render_examples(scenes: Sequence[str], spps: Sequence[int], seeds: Sequence[int], *,

@@ -7,7 +7,7 @@ MLP (when shipped), KPCN, and Intel Open Image Denoise with albedo + normal (pyo
 when absent). Then the inference time of KPCN and OIDN on a 512 x 512 frame: medians of 5 runs
 after a warm-up, KPCN's compile time apart. Renders are cached by ``studies.common``.
 
-    nice -n 10 python -m jaxdenoise.kpcn.evaluate [--model jaxdenoise/models/kpcn.npz]
+    nice -n 10 python -m studies.kpcn_eval [--model jaxdenoise/models/kpcn.npz]
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import numpy as np
 
 from jaxdenoise.metrics import relmse
 from jaxdenoise.xla import jit
+from studies import common
 
 CLASSICAL = ("gaussian", "bilateral", "joint_bilateral", "atrous", "svgf_spatial")
 
@@ -34,7 +35,6 @@ def _oidn(frame, quality="high"):
 
 def evaluate(model_path, scenes=("cornell", "whiteroom", "thin"), spps=(1, 4, 16), size=128,
              ref_spp=1024):
-    from studies import common
     from jaxdenoise import methods
     import jaxdenoise.mlp  # noqa: F401  registers "mlp" when shipped
     from jaxdenoise.kpcn import model as M
@@ -66,7 +66,6 @@ def evaluate(model_path, scenes=("cornell", "whiteroom", "thin"), spps=(1, 4, 16
 
 
 def timing(model_path, size=512):
-    from studies import common
     from jaxdenoise.kpcn import model as M
     frame = common.render_cached("cornell", spp=1, size=(size, size), seed=0)[0]
     frame = frame._replace(objectid=None, motion=None)
@@ -81,7 +80,7 @@ def timing(model_path, size=512):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m jaxdenoise.kpcn.evaluate",
+    p = argparse.ArgumentParser(prog="python -m studies.kpcn_eval",
                                 description="relMSE of KPCN, classical filters, MLP and OIDN on "
                                             "the built-in scenes, and 512x512 inference time.")
     p.add_argument("--model", default="jaxdenoise/models/kpcn.npz")

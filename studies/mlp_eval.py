@@ -3,7 +3,7 @@ the filter at its default parameters and the same filter with globally fitted pa
 (``jaxdenoise.fit``, fitted on the model's own training renders: the one stored in the model's
 meta by training, else fitted here on its built-in scenes); time it at 512x512.
 
-    nice -n 10 python -m jaxdenoise.mlp.evaluate --scene thin --spp 1,4,16 --seeds 7,8
+    nice -n 10 python -m studies.mlp_eval --scene thin --spp 1,4,16 --seeds 7,8
 """
 
 from __future__ import annotations
@@ -16,17 +16,23 @@ import time
 import jax
 import numpy as np
 
-from jaxdenoise.xla import jit
+from jaxdenoise.methods import get_method
 from jaxdenoise.mlp import model as M
-from jaxdenoise.mlp.train import _ints, _method, render_examples
+from jaxdenoise.mlp.train import render_examples
+from jaxdenoise.xla import jit
 
 __all__ = ["score", "time_inference", "main"]
+
+
+def _ints(text: str) -> list[int]:
+    """'1,4,16' -> [1, 4, 16]."""
+    return [int(v) for v in text.split(",") if v]
 
 
 def score(model: M.MLPModel, fitted: dict, examples) -> dict:
     """{spp: {"noisy", "default", "fitted", "mlp": mean relMSE over the examples of that spp}}."""
     from jaxdenoise.metrics import relmse
-    method = _method(model.config.method)
+    method = get_method(model.config.method)
     plain = jit(method.apply)
     mlp = jit(lambda f: M.denoise(model, f))
     rows: dict = {}
@@ -53,7 +59,7 @@ def _timed(fn, *args, repeats=5):
 def time_inference(model: M.MLPModel, frame, repeats: int = 5) -> dict:
     """Seconds of the plain filter (default parameters) and of the MLP filter (features, network
     and filter) on ``frame``: first call (compile + run) and median of ``repeats`` runs."""
-    method = _method(model.config.method)
+    method = get_method(model.config.method)
     plain = jit(lambda f: method.apply(f, method.default_params()))
     mlp = jit(lambda f: M.denoise(model, f))
     (pc, pr), (mc, mr) = _timed(plain, frame, repeats=repeats), _timed(mlp, frame, repeats=repeats)
@@ -62,7 +68,7 @@ def time_inference(model: M.MLPModel, frame, repeats: int = 5) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m jaxdenoise.mlp.evaluate", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m studies.mlp_eval", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default="jaxdenoise/models/mlp.npz")
     p.add_argument("--scene", default="thin", help="a scene the model was not trained on")
@@ -107,7 +113,9 @@ def main(argv=None) -> int:
               "fit_seconds": round(fit_s, 1), "train_meta": meta, "png_tiles": caps}
     if a.time_size:
         import tracer
-        big = tracer.render(a.scene, spp=1, seed=0, width=a.time_size, height=a.time_size).frame
+        from jaxdenoise.frame import frame_from_render
+        big = frame_from_render(tracer.render(a.scene, spp=1, seed=0, width=a.time_size,
+                                              height=a.time_size))
         result["timing"] = {"size": a.time_size, **time_inference(model, big)}
     lines = [f"held-out relMSE, scene {a.scene}, seeds {a.seeds}, {size}x{size}, "
              f"reference {ref_spp} spp", "", "| spp | noisy | default | fitted (global) | mlp |",
