@@ -85,7 +85,7 @@ def _render(scene, spp, seed, size, quiet):
 
 def _reference(scene, spp, seed, size, out: Path, quiet):
     """The converged image, read from the cache when an earlier demo rendered it."""
-    from .frame import frame_from_channels
+    from .frame import frame_from_channels, frame_from_render
     from .io import read_exr, write_exr
 
     cache = out / f"reference_{scene}_{size[0]}x{size[1]}_{spp}spp_seed{seed}.exr"
@@ -93,7 +93,7 @@ def _reference(scene, spp, seed, size, out: Path, quiet):
         return frame_from_channels(read_exr(cache)[0]), cache, True
     render = _render(scene, spp, seed, size, quiet)
     write_exr(cache, render.channels(), render.header)
-    return render.frame, cache, False
+    return frame_from_render(render), cache, False
 
 
 def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=None,
@@ -117,6 +117,7 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
     from . import api, registry
     from .compose import compose
     from .cli_common import CliError
+    from .frame import frame_from_render
     from .io import write_exr, write_png
     from .progress import Progress
 
@@ -133,7 +134,7 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
     ref, ref_path, cached = _reference(scene, ref_spp, seed + 1_000_003, size, out, quiet)
     say(f"reference {ref_spp} spp: " + (f"read from {ref_path}" if cached else
                                          f"rendered in {time.perf_counter() - t0:.1f} s"))
-    frame = noisy.frame
+    frame = frame_from_render(noisy)
     source = f"the {scene} render"
     if methods is None:
         runs = [registry.choose(frame, n, source) for n in registry.available(frame)[0]]

@@ -4,6 +4,7 @@ import pytest
 
 from jaxdenoise import registry
 from jaxdenoise.cli import main
+from jaxdenoise.frame import frame_from_render
 from jaxdenoise.io import read_exr
 
 
@@ -45,7 +46,7 @@ def test_demo_writes_table_exrs_and_png(tmp_path, capsys):
 
 
 def test_demo_default_method_set_is_every_registered_one(render_small):
-    ok, others = registry.available(render_small(spp=1, size=(8, 8)).frame)
+    ok, others = registry.available(frame_from_render(render_small(spp=1, size=(8, 8))))
     assert set(ok) == set(registry.names()) and not others   # the tracer writes every AOV
 
 

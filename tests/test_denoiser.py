@@ -16,7 +16,7 @@ import jaxdenoise
 from jaxdenoise import metrics, registry
 from jaxdenoise.classical import NAMED, ATrous, Bilateral, JointBilateral
 from jaxdenoise.denoiser import Denoised, Denoiser, ParameterError
-from jaxdenoise.frame import Frame, FrameError
+from jaxdenoise.frame import Frame, FrameError, frame_from_render
 from jaxdenoise.registry import MethodError
 from jaxdenoise.store import StoreError
 
@@ -157,15 +157,15 @@ def test_front_door_on_a_tracer_render_and_other_renderers_fixtures():
     import tracer
 
     render = tracer.render("cornell", spp=2, width=20, height=14, quiet=True)
-    out = jaxdenoise.denoise(render.frame)  # the default: KPCN on the tracer's buffers
+    out = jaxdenoise.denoise(frame_from_render(render))  # the default: KPCN on the tracer's buffers
     assert out.color.shape == (14, 20, 3) and np.isfinite(out.color).all()
-    np.testing.assert_allclose(out.color, registry.load("kpcn")(render.frame).color,
+    np.testing.assert_allclose(out.color, registry.load("kpcn")(frame_from_render(render)).color,
                                rtol=1e-5, atol=1e-5)
     for path in ("cycles_32x24.exr", "mitsuba_aov_24x24.exr"):
         out = jaxdenoise.denoise(FIXTURES / path)
         assert out.color.ndim == 3 and np.isfinite(out.color).all()
-    out = jaxdenoise.denoise(render.frame, "atrous", {"sigma_n": 64.0})
-    np.testing.assert_allclose(out.color, ATrous(sigma_n=64.0)(render.frame).color,
+    out = jaxdenoise.denoise(frame_from_render(render), "atrous", {"sigma_n": 64.0})
+    np.testing.assert_allclose(out.color, ATrous(sigma_n=64.0)(frame_from_render(render)).color,
                                rtol=1e-5, atol=1e-6)
 
 
@@ -190,7 +190,7 @@ def test_a_fitted_denoiser_loads_in_a_fresh_process_through_the_cli(tmp_path):
 
     noisy = tracer.render("cornell", spp=2, seed=3, width=16, height=12, quiet=True)
     ref = tracer.render("cornell", spp=64, seed=4, width=16, height=12, quiet=True)
-    res = fit("bilateral", [noisy.frame], [ref.frame.color], max_steps=3)
+    res = fit("bilateral", [frame_from_render(noisy)], [frame_from_render(ref).color], max_steps=3)
     assert isinstance(res.denoiser, Bilateral)
     assert float(res.denoiser.sigma_s) == pytest.approx(float(res.params["sigma_s"]))
     path = registry.save(tmp_path / "fitted.jdn", res.denoiser, {"report": res.report})
@@ -202,7 +202,7 @@ def test_a_fitted_denoiser_loads_in_a_fresh_process_through_the_cli(tmp_path):
     assert done.returncode == 0, done.stderr
     channels, header = read_exr(tmp_path / "out.exr")
     got = np.stack([channels[c] for c in "RGB"], axis=-1)
-    want = jaxdenoise.api.run(res.denoiser, noisy.frame).color
+    want = jaxdenoise.api.run(res.denoiser, frame_from_render(noisy)).color
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
     assert header["jaxdenoise.method"] == "bilateral"
 
@@ -214,7 +214,7 @@ def test_fit_returns_the_same_class_with_fitted_leaves_only_where_free():
     noisy = tracer.render("cornell", spp=2, seed=5, width=16, height=12, quiet=True)
     ref = tracer.render("cornell", spp=64, seed=6, width=16, height=12, quiet=True)
     start = JointBilateral(radius=2)
-    res = fit(start, [noisy.frame], [ref.frame.color], free=("sigma_s",), max_steps=3)
+    res = fit(start, [frame_from_render(noisy)], [frame_from_render(ref).color], free=("sigma_s",), max_steps=3)
     assert type(res.denoiser) is JointBilateral and res.denoiser.radius == 2
     for k in ("sigma_color", "sigma_n", "sigma_depth"):
         assert float(getattr(res.denoiser, k)) == float(getattr(start, k))

@@ -12,7 +12,7 @@ import pytest
 
 from jaxdenoise import registry
 from jaxdenoise.classical import ATrous, JointBilateral
-from jaxdenoise.frame import Frame, FrameError
+from jaxdenoise.frame import Frame, FrameError, frame_from_render
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
 from jaxdenoise.mlp import network, train as T
@@ -188,7 +188,7 @@ def test_save_load_round_trip_is_identical(overfit, tmp_path):
 def test_shipped_model_ships_and_denoises(render_small):
     assert registry.shipped_path("mlp").is_file(), "the pretrained model must ship in the package"
     model = registry.load("mlp")
-    frame = render_small("cornell", spp=2, seed=0, size=(16, 16)).frame
+    frame = frame_from_render(render_small("cornell", spp=2, seed=0, size=(16, 16)))
     assert set(model.needs) <= set(frame.present()) and model.parameters() == {}
     out = np.asarray(jax.jit(lambda d, f: d(f).color)(model, frame))
     assert out.shape == (16, 16, 3) and np.isfinite(out).all()
