@@ -47,8 +47,10 @@ class Denoised(NamedTuple):
 
 
 def positive_leaf(value) -> jax.Array:
-    """A filter parameter as a float32 array (the converter of the classical filters' fields)."""
-    return jnp.asarray(value, jnp.float32)
+    """A filter parameter as a floating array (the converter of the filters' fields): floats
+    keep their precision (float64 under ``jax.enable_x64``), anything else becomes float32."""
+    a = jnp.asarray(value)
+    return a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(jnp.float32)
 
 
 class Denoiser(eqx.Module):

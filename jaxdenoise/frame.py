@@ -1,7 +1,8 @@
 """The Frame: one rendered image and its auxiliary buffers (AOVs), as a JAX pytree.
 
 Every field is an (H, W, C) array (HWC; float32, except ``objectid`` which is uint32) or
-``None`` when the source lacks that buffer. ``Frame`` is a NamedTuple, hence a pytree: it
+``None`` when the source lacks that buffer; ``jitter``, the camera's sub-pixel offset of the
+frame, is a (2,) vector. ``Frame`` is a NamedTuple, hence a pytree: it
 passes through ``jax.jit``, ``jax.vmap`` (stack frames on a leading axis) and ``jax.grad``.
 
 The channel names of the tracer's EXRs (../shared/DESIGN.md) map onto the fields through
@@ -39,6 +40,8 @@ class Frame(NamedTuple):
       motion: (H, W, 2) screen-space offset in pixels to the previous frame.
       objectid: (H, W, 1) uint32 object index at the first hit.
       roughness: (H, W, 1) material roughness at the first hit.
+      jitter: (2,) the camera's sub-pixel jitter (x, y) in pixels, |jitter| < 1 (the tracer's
+        ``Render.jitter``; TAA undoes it), or None for an un-jittered camera.
     """
 
     color: np.ndarray
@@ -53,6 +56,7 @@ class Frame(NamedTuple):
     motion: Optional[np.ndarray] = None
     objectid: Optional[np.ndarray] = None
     roughness: Optional[np.ndarray] = None
+    jitter: Optional[np.ndarray] = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -99,8 +103,10 @@ def frame_to_channels(frame: Frame) -> dict[str, np.ndarray]:
 
 def frame_from_render(render) -> Frame:
     """The Frame of a ``tracer.Render`` (its ``buffers``: field -> (H, W, C) numpy array, the
-    tracer's float32 and uint32 arrays, not copied)."""
-    return Frame(**render.buffers)
+    tracer's float32 and uint32 arrays, not copied; a jittered render's ``jitter``)."""
+    jitter = tuple(getattr(render, "jitter", (0.0, 0.0)))
+    return Frame(**render.buffers,
+                 jitter=np.asarray(jitter, np.float32) if any(jitter) else None)
 
 
 _CHANNEL_COUNT = {field: len(names) for field, names in CHANNELS.items()}
@@ -125,6 +131,10 @@ def validate_frame(frame: Frame, *, normal_tolerance: float = 1e-2,
         if buf is None:
             continue
         a = np.asarray(buf)
+        if field == "jitter":
+            if a.shape != (2,) or not np.all(np.isfinite(a)) or np.abs(a).max() >= 1:
+                raise FrameError(f"jitter must be (2,), finite and below 1 pixel, got {a!r}")
+            continue
         c = _CHANNEL_COUNT[field]
         if a.ndim != 3 or a.shape[2] != c:
             raise FrameError(f"{field} must be (H, W, {c}), got shape {a.shape}")

@@ -12,8 +12,9 @@ import pytest
 from jaxdenoise.frame import Frame, FrameError
 from jaxdenoise.temporal.reproject import (Geometry, ReprojectConfig, reproject,
                                           resample_catmull_rom)
-from jaxdenoise.temporal.sequence import (SequenceConfig, default_params, filter_sequence,
-                                          run_sequence, stack_frames)
+from jaxdenoise.denoiser import Denoised
+from jaxdenoise.temporal import SVGF, TAA, Chain
+from jaxdenoise.temporal.sequence import filter_sequence, run_sequence, stack_frames
 from jaxdenoise.temporal.svgf import SVGFConfig
 from jaxdenoise.temporal.synthetic import layered_sequence
 from jaxdenoise.temporal.taa import TAAConfig, clip_to_box
@@ -111,49 +112,48 @@ def moving_seq():
 
 def test_static_camera_converges_to_plain_accumulation(static_seq):
     noisy, _ = static_seq
-    params = default_params(SequenceConfig(ACCUM))
-    params = {**params, "alpha": jnp.float32(0.0), "alpha_moments": jnp.float32(0.0)}
-    out = filter_sequence(noisy, params, SequenceConfig(ACCUM))
+    accum = SVGF(alpha=0.0, alpha_moments=0.0, config=ACCUM)
+    out, states = filter_sequence(accum, noisy, return_states=True)
+    assert isinstance(out, Denoised) and out.variance.shape == (T, H, W, 1)
     colors = np.stack([f.color for f in noisy])
     mean = np.cumsum(colors, 0) / np.arange(1, T + 1)[:, None, None, None]
-    np.testing.assert_allclose(out["color"], mean, rtol=1e-4, atol=1e-5)
-    np.testing.assert_array_equal(out["history_len"][:, 0, 0], np.arange(1, T + 1))
+    np.testing.assert_allclose(out.color, mean, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(states.history_len[:, 0, 0], np.arange(1, T + 1))
     # with alpha = 0.2 the weight of the new frame is max(0.2, 1/t): a running mean, then EMA
-    out = filter_sequence(noisy, {**params, "alpha": jnp.float32(0.2)}, SequenceConfig(ACCUM))
+    out = filter_sequence(accum.replace_parameters(alpha=jnp.float32(0.2)), noisy)
     ema = colors[0]
     for t in range(1, T):
         a = max(0.2, 1.0 / (t + 1))
         ema = a * colors[t] + (1 - a) * ema
-    np.testing.assert_allclose(out["color"][-1], ema, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(out.color[-1], ema, rtol=1e-4, atol=1e-5)
 
 
 def test_taa_static_without_clipping_is_plain_accumulation(static_seq):
     noisy, _ = static_seq
-    cfg = SequenceConfig(None, TAAConfig(clip="none", tonemap=False, history_cap=1e6))
-    params = {**default_params(cfg), "taa_alpha": jnp.float32(0.0)}
-    out = filter_sequence(noisy, params, cfg)
+    taa = TAA(taa_alpha=0.0, config=TAAConfig(clip="none", tonemap=False, history_cap=1e6))
+    out = filter_sequence(taa, noisy)
     colors = np.stack([f.color for f in noisy])
     mean = np.cumsum(colors, 0) / np.arange(1, T + 1)[:, None, None, None]
-    np.testing.assert_allclose(out["color"], mean, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(out.color, mean, rtol=1e-4, atol=1e-5)
 
 
 def test_moving_camera_accumulation_reduces_error_and_first_frame_is_finite(moving_seq):
     noisy, refs = moving_seq
-    out = filter_sequence(noisy, None, SequenceConfig(ACCUM))
-    assert np.isfinite(out["color"]).all()
+    out, states = filter_sequence(SVGF(config=ACCUM), noisy, return_states=True)
+    assert np.isfinite(out.color).all()
     # the first frame has no history: output = input, history length 1 everywhere
-    np.testing.assert_allclose(out["color"][0], noisy[0].color, rtol=1e-5, atol=1e-6)
-    np.testing.assert_array_equal(out["history_len"][0], 1.0)
+    np.testing.assert_allclose(out.color[0], noisy[0].color, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(states.history_len[0], 1.0)
 
     def relmse(x, r):
         return float(np.mean((x - r) ** 2 / (r ** 2 + 0.01)))
 
     e_in = relmse(noisy[-1].color, refs[-1].color)
-    e_out = relmse(out["color"][-1], refs[-1].color)
+    e_out = relmse(out.color[-1], refs[-1].color)
     assert e_out < 0.5 * e_in
     # disoccluded wall pixels behind the moving disc restart their history
-    assert (out["history_len"][-1] < 2).sum() > 0
-    assert not out["valid"][1:].all()
+    assert (states.history_len[-1] < 2).sum() > 0
+    assert (states.history_len[1:] == 1).any()
 
 
 def test_clip_to_box_moves_outside_points_onto_the_box():
@@ -174,8 +174,8 @@ def test_taa_clipping_rejects_stale_history():
     errs = {}
     for clip, space in (("none", "rgb"), ("minmax", "rgb"), ("variance", "rgb"),
                         ("variance", "ycocg")):
-        cfg = SequenceConfig(None, TAAConfig(clip=clip, color_space=space))
-        errs[clip, space] = abs(filter_sequence(before + after, None, cfg)["color"][4, 0, 0, 0] - 1.0)
+        taa = TAA(config=TAAConfig(clip=clip, color_space=space))
+        errs[clip, space] = abs(filter_sequence(taa, before + after).color[4, 0, 0, 0] - 1.0)
     assert errs["none", "rgb"] > 0.2
     assert max(errs["minmax", "rgb"], errs["variance", "rgb"], errs["variance", "ycocg"]) < 1e-5
 
@@ -208,9 +208,9 @@ def test_bad_input_is_named(moving_seq):
     color[2, 2, 1] = np.nan
     bad[3] = bad[3]._replace(color=color)
     with pytest.raises(FrameError, match="frame 3: color"):
-        filter_sequence(bad, None, SequenceConfig(ACCUM))
+        filter_sequence(SVGF(config=ACCUM), bad)
     with pytest.raises(FrameError, match="motion"):
-        filter_sequence([f._replace(motion=None) for f in noisy], None, SequenceConfig(ACCUM))
+        filter_sequence(SVGF(config=ACCUM), [f._replace(motion=None) for f in noisy])
     assert np.isnan(color[2, 2, 1]) and np.isfinite(noisy[3].color).all()  # inputs untouched
 
 
@@ -218,8 +218,8 @@ def test_one_pixel_zero_albedo_sequence_is_finite():
     frames = [Frame(color=np.full((1, 1, 3), 0.5 * t, np.float32),
                     albedo=np.zeros((1, 1, 3), np.float32),
                     motion=np.zeros((1, 1, 2), np.float32)) for t in range(3)]
-    out = filter_sequence(frames, None, SequenceConfig(ACCUM, TAAConfig()))
-    assert all(np.isfinite(v).all() for v in out.values())
+    out = filter_sequence(Chain((SVGF(config=ACCUM), TAA())), frames)
+    assert np.isfinite(out.color).all() and np.isfinite(out.variance).all()
 
 
 def test_svgf_with_atrous_is_finite_beats_accumulation_and_is_differentiable(moving_seq):
@@ -228,25 +228,26 @@ def test_svgf_with_atrous_is_finite_beats_accumulation_and_is_differentiable(mov
     finite gradients in the alphas and the filter's parameters. Two levels keep the compilation
     short."""
     noisy, refs = moving_seq
-    cfg = SequenceConfig(SVGFConfig(levels=2, feedback_level=0), TAAConfig())
+    svgf = SVGF(alpha=0.3, config=SVGFConfig(levels=2, feedback_level=0))
+    # alphas above 1/history for most frames, so that max(alpha, 1/h) depends on them
+    chain = Chain((svgf, TAA(taa_alpha=0.3)))
     frames = stack_frames(noisy)
     ref = jnp.stack([jnp.asarray(r.color) for r in refs])
 
-    def loss(p):
-        out = run_sequence(frames, p, cfg)
-        return jnp.mean((out["color"] - ref) ** 2 / (ref ** 2 + 0.01)), out
+    def loss(d):
+        out = run_sequence(d, frames)
+        return jnp.mean((out.color - ref) ** 2 / (ref ** 2 + 0.01)), out
 
-    # alphas above 1/history for most frames, so that max(alpha, 1/h) depends on them
-    params = {**default_params(cfg), "alpha": jnp.float32(0.3), "taa_alpha": jnp.float32(0.3)}
-    (_, out), g = jax.value_and_grad(loss, has_aux=True)(params)
-    assert np.isfinite(np.asarray(out["color"])).all()
-    assert np.isfinite(np.asarray(out["variance"])).all() and (np.asarray(out["variance"]) >= 0).all()
-    acc = filter_sequence(noisy, None, SequenceConfig(ACCUM))["color"]
+    (_, out), g = jax.value_and_grad(loss, has_aux=True)(chain)
+    assert np.isfinite(np.asarray(out.color)).all()
+    assert np.isfinite(np.asarray(out.variance)).all() and (np.asarray(out.variance) >= 0).all()
+    acc = filter_sequence(SVGF(config=ACCUM), noisy).color
 
     def relmse(x):
         return np.mean((np.asarray(x) - np.asarray(ref)) ** 2 / (np.asarray(ref) ** 2 + 0.01))
 
-    assert relmse(out["svgf"]) < 0.7 * relmse(acc)
+    assert relmse(filter_sequence(svgf, noisy).color) < 0.7 * relmse(acc)
+    g = g.parameters()
     for k in ("alpha", "alpha_moments", "sigma_l", "sigma_n", "sigma_z", "taa_alpha",
               "taa_gamma"):
         assert np.isfinite(g[k]), k
@@ -303,8 +304,8 @@ def test_taa_unjitter_puts_jittered_frames_back_on_the_pixel_grid():
         return np.stack([0.02 * x + 0.01 * y + 0.1, 0.3 + 0.01 * y, 0.2 + 0.005 * x], -1)
 
     jitter = np.array([halton_jitter(k) for k in range(T)], np.float32)
-    frames = [Frame(color=ramp(*j).astype(np.float32), motion=np.zeros((H, W, 2), np.float32))
-              for j in jitter]
+    frames = [Frame(color=ramp(*j).astype(np.float32), motion=np.zeros((H, W, 2), np.float32),
+                    jitter=j) for j in jitter]
     inner = (slice(1, -1), slice(1, -1))  # the edge clamp breaks linearity at the border
     np.testing.assert_allclose(np.asarray(unjitter(jnp.asarray(frames[0].color),
                                                    jnp.zeros(2)))[inner], frames[0].color[inner])
@@ -313,10 +314,10 @@ def test_taa_unjitter_puts_jittered_frames_back_on_the_pixel_grid():
                                ramp(0, 0)[inner], atol=1e-5)
     outs = {}
     for mode in ("bilinear", "none"):
-        cfg = SequenceConfig(None, TAAConfig(clip="none", tonemap=False, unjitter=mode))
-        outs[mode] = filter_sequence(frames, None, cfg, jitter=jitter)["color"]
+        taa = TAA(config=TAAConfig(clip="none", tonemap=False, unjitter=mode))
+        outs[mode] = filter_sequence(taa, frames).color
     np.testing.assert_allclose(outs["bilinear"][:, 1:-1, 1:-1], np.broadcast_to(
         ramp(0, 0)[inner], (T, H - 2, W - 2, 3)), atol=1e-5)
     assert np.abs(outs["none"][0] - ramp(0, 0))[inner].max() > 1e-3
-    with pytest.raises(ValueError, match="jitter must be"):
-        filter_sequence(frames, None, SequenceConfig(None, TAAConfig()), jitter=jitter[:3])
+    with pytest.raises(FrameError, match="jitter must be"):
+        filter_sequence(TAA(), [f._replace(jitter=np.float32([1.5, 0])) for f in frames])

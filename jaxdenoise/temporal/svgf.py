@@ -157,7 +157,6 @@ class SVGF(Temporal):
     also per level); ``config`` the static settings. The output variance is the one fed to the
     filter (temporal, or the 7x7 spatial estimate while the history is young)."""
 
-    needs = ("albedo", "normal", "depth", "motion")
     description = "SVGF: temporal accumulation and variance-guided a-trous (Schied et al. 2017)"
     alpha: jax.Array = eqx.field(default=0.2, converter=positive_leaf)
     alpha_moments: jax.Array = eqx.field(default=0.2, converter=positive_leaf)
@@ -165,6 +164,11 @@ class SVGF(Temporal):
     sigma_n: jax.Array = eqx.field(default=F.SVGF_DEFAULTS["sigma_n"], converter=positive_leaf)
     sigma_z: jax.Array = eqx.field(default=F.SVGF_DEFAULTS["sigma_z"], converter=positive_leaf)
     config: SVGFConfig = eqx.field(static=True, default=SVGFConfig())
+
+    @property
+    def needs(self) -> tuple[str, ...]:
+        spatial = self.config.levels > 0 or self.config.spatial_frames > 0
+        return ("albedo", "motion") + (("normal", "depth") if spatial else ())
 
     def init(self, frame) -> SVGFState:
         return svgf_init(frame)
