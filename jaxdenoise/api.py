@@ -13,7 +13,6 @@ buffer, a parameter file made for another method.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 

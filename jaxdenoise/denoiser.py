@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .frame import Frame, FrameError
+from .frame import Frame
 
 __all__ = ["Denoised", "Denoiser", "ParameterError", "positive_leaf"]
 

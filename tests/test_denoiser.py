@@ -1,7 +1,6 @@
 """The one denoiser interface: every method is an equinox Module called on a Frame, saved and
 loaded in one format, reached through ``jaxdenoise.denoise`` and ``jaxdenoise.load``."""
 
-import dataclasses
 import subprocess
 import sys
 from pathlib import Path

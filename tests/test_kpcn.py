@@ -192,15 +192,15 @@ def test_overfitting_one_crop_lowers_the_loss_tenfold():
     model = M.new_model(jax.random.PRNGKey(0), TINY, *T.norm_stats(arr))
     trained, hist = T.train(model, arr, arr, steps=300, batch=1, size=16, margin=0, lr=1e-2,
                             val_crops=1, eval_every=50, patience=100, quiet=True)
-    assert hist["val"][0] / min(hist["val"]) > 10, hist["val"]
-    assert T.loss(trained.weights, trained, arr, 0) == pytest.approx(min(hist["val"]), rel=1e-4)
+    assert hist.val[0] / min(hist.val) > 10, hist.val
+    assert T.loss(trained.weights, trained, arr, 0) == pytest.approx(min(hist.val), rel=1e-4)
 
 
 def test_training_is_deterministic_for_a_seed():
     arr = _arrays([_synthetic(seed=2), _synthetic(seed=3)])
     model = M.new_model(jax.random.PRNGKey(0), TINY, *T.norm_stats(arr))
     run = lambda: T.train(model, arr, arr, steps=4, batch=1, size=16, margin=0, lr=1e-2,  # noqa
-                          val_crops=1, eval_every=2, quiet=True, seed=5)[1]["val"]
+                          val_crops=1, eval_every=2, quiet=True, seed=5)[1].val
     assert run() == run()
 
 

@@ -32,27 +32,26 @@ two commands below; 1700 + 1082 steps on scenes 4-55), whose net and logits it k
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import os
 import sys
-import time
 from typing import NamedTuple, Optional, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise import registry
 from jaxdenoise.metrics import relmse
-from jaxdenoise.progress import Progress
+from jaxdenoise.training import Adam, fit_weights
 from jaxdenoise.xla import jit
 
 from . import data, inputs
 from . import model as M
 from .network import KPCNConfig
 
-__all__ = ["Arrays", "prepare", "crops", "loss", "adam_step", "train", "main"]
+__all__ = ["Arrays", "prepare", "crops", "loss", "train", "main"]
 
 
 class Arrays(NamedTuple):
@@ -95,29 +94,15 @@ def loss(weights, model: M.KPCN, batch: Arrays, margin: int):
     return relmse(out[inner], batch.reference[inner])
 
 
-def adam_step(params, grads, state, lr, b1=0.9, b2=0.999, eps=1e-8):
-    """One Adam update (Kingma and Ba 2015, Algorithm 1); state = (m, v, t)."""
-    m, v, t = state
-    t = t + 1
-    m = jax.tree.map(lambda a, g: b1 * a + (1 - b1) * g, m, grads)
-    v = jax.tree.map(lambda a, g: b2 * a + (1 - b2) * g * g, v, grads)
-    c1, c2 = 1 - b1 ** t, 1 - b2 ** t
-    params = jax.tree.map(lambda p, a, b: p - lr * (a / c1) / (jnp.sqrt(b / c2) + eps),
-                          params, m, v)
-    return params, (m, v, t)
+@functools.lru_cache(maxsize=None)
+def _objective(margin: int):
+    """``(weights, (model, batch)) -> loss``, one function per margin (it keys compilations)."""
+    return lambda weights, data: loss(weights, data[0], data[1], margin)
 
 
-@functools.partial(jit, static_argnames=("margin",))
-def _step(weights, state, model, batch, lr, margin):
-    value, grads = jax.value_and_grad(loss)(weights, model, batch, margin)
-    # A non-finite gradient (an extreme crop) skips the update instead of poisoning the weights.
-    ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
-    new_w, new_s = adam_step(weights, grads, state, lr)
-    pick = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
-    return jax.tree.map(pick, new_w, weights), jax.tree.map(pick, new_s, state), value
-
-
-_val_loss = jit(loss, static_argnames=("margin",))
+@functools.lru_cache(maxsize=None)
+def _val_loss(margin: int):
+    return jit(_objective(margin))
 
 
 def norm_stats(arr: Arrays):
@@ -129,51 +114,37 @@ def norm_stats(arr: Arrays):
 def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
           minutes: float = 60.0, batch: int = 8, size: int = 48, margin: int = 8,
           lr: float = 1e-3, val_crops: int = 64, eval_every: int = 100, patience: int = 10,
-          seed: int = 0, checkpoint: Optional[str] = None, quiet: bool = False,
-          refresh=None, refresh_every: int = 500):
-    """Train ``model``; returns (model with the best held-out weights, history dict).
+          seed: int = 0, checkpoint: Optional[str] = None, resume: bool = False,
+          quiet: bool = False, refresh=None, refresh_every: int = 500):
+    """Train ``model`` with Adam through ``jaxdenoise.training.fit_weights``; returns (model
+    with the best held-out weights, History).
 
     Stops after ``steps`` steps, ``minutes`` of training, or ``patience`` evaluations without a
-    better held-out loss (the mean over ``val_crops`` fixed crops of ``va``). ``refresh``: an
-    optional () -> Arrays called every ``refresh_every`` steps to take in training images
-    rendered meanwhile (a run is deterministic for a seed when the data do not change)."""
-    rng, vrng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
+    better held-out loss (the mean over ``val_crops`` fixed crops of ``va``). ``checkpoint``,
+    ``resume``: the run's state after every evaluation, and whether to start from it.
+    ``refresh``: an optional () -> Arrays called every ``refresh_every`` batches to take in
+    training images rendered meanwhile (a run is deterministic for a seed when the data do
+    not change)."""
+    vrng = np.random.default_rng(seed + 1)
     val = crops(va, vrng, val_crops, size)
     val_b = [Arrays(*[a[i:i + batch] for a in val]) for i in range(0, val_crops, batch)]
-    val_loss = lambda w: float(np.mean([_val_loss(w, model, b, margin) for b in val_b]))  # noqa
-    weights = model.weights
-    state = (jax.tree.map(jnp.zeros_like, weights), jax.tree.map(jnp.zeros_like, weights),
-             jnp.zeros((), jnp.int32))
-    hist = {"step": [0], "val": [val_loss(weights)], "train": [], "best_step": 0}
-    best, since, t0, recent = (hist["val"][0], weights), 0, time.perf_counter(), []
-    with Progress(steps, "train kpcn", quiet=quiet) as bar:
-        for s in range(1, steps + 1):
-            if refresh is not None and s % refresh_every == 0:
-                tr = refresh()
-                hist.setdefault("refreshed", []).append((s, len(tr.feats)))
-            weights, state, value = _step(weights, state, model, crops(tr, rng, batch, size),
-                                          lr, margin)
-            recent.append(float(value))
-            done = time.perf_counter() - t0 > 60 * minutes
-            if s % eval_every == 0 or done or s == steps:
-                v = val_loss(weights)
-                hist["step"].append(s)
-                hist["val"].append(v)
-                hist["train"].append(float(np.mean(recent)))
-                recent = []
-                if np.isfinite(v) and v < best[0]:
-                    best, since, hist["best_step"] = (v, weights), 0, s
-                    if checkpoint:
-                        registry.save(checkpoint, model.replace(weights=weights), {"step": s, "val": v})
-                else:
-                    since += 1
-                bar.update(0, train=hist["train"][-1], val=v, best=best[0])
-                if since >= patience or done:
-                    break
-            bar.update(1, loss=float(value))
-    hist["seconds"] = time.perf_counter() - t0
-    hist["steps"] = s
-    return model.replace(weights=best[1]), hist
+    objective = _objective(margin)
+    val_fn = _val_loss(margin)
+    val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))  # noqa
+    data, drawn = [tr], [0]
+
+    def next_batch(rng):
+        drawn[0] += 1
+        if refresh is not None and drawn[0] % refresh_every == 0:
+            data[0] = refresh()
+        return model, crops(data[0], rng, batch, size)
+
+    weights, hist = fit_weights(model.weights, objective, next_batch, val_loss,
+                                optimizer=Adam(lr), steps=steps, eval_every=eval_every,
+                                patience=patience, minutes=minutes, seed=seed,
+                                checkpoint=checkpoint, resume=resume, quiet=quiet,
+                                name="train kpcn")
+    return model.replace(weights=weights), hist
 
 
 def _parser():
@@ -204,6 +175,8 @@ def _parser():
     p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
     p.add_argument("--refresh-every", type=int, default=0, help="re-read the cache every N "
                    "steps to train on scenes rendered meanwhile (0: never)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
+                   "its checkpoint (OUT.ckpt.jdn), to the same result as an uninterrupted run")
     p.add_argument("--init", default="", help="continue from this model file (its "
                    "configuration and normalisation; Adam restarts; with --guided an unguided "
                    "model gains bandwidth outputs)")
@@ -234,8 +207,8 @@ def main(argv=None) -> int:
     ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
-                        patience=a.patience, seed=a.seed, checkpoint=ckpt, quiet=a.quiet,
-                        refresh=refresh, refresh_every=a.refresh_every or 1)
+                        patience=a.patience, seed=a.seed, checkpoint=ckpt, resume=a.resume,
+                        quiet=a.quiet, refresh=refresh, refresh_every=a.refresh_every or 1)
     if refresh is not None:
         tr_pairs = data.load_pairs(data.parse_range(a.scenes), **dict(kw, render=False,
                                                                       quiet=True))
@@ -244,9 +217,9 @@ def main(argv=None) -> int:
                                                                       else argv),
             "train_scenes": len(scenes), "train_pairs": len(tr_pairs),
             "val_pairs": len(va_pairs), "size": a.size, "ref_spp": a.ref_spp,
-            "steps_run": hist["steps"], "best_step": hist["best_step"],
-            "val_relmse_initial": hist["val"][0], "val_relmse_best": min(hist["val"]),
-            "train_seconds": round(hist["seconds"], 1), "history": hist}
+            "steps_run": hist.steps, "best_step": hist.best_step,
+            "val_relmse_initial": hist.val[0], "val_relmse_best": min(hist.val),
+            "train_seconds": round(hist.seconds, 1), "history": dataclasses.asdict(hist)}
     registry.save(a.out, model, meta)
     if os.path.exists(ckpt):
         os.remove(ckpt)

@@ -3,9 +3,9 @@ Sec. 4.3: the loss is the error of the *filtered* image, back-propagated through
 
 Loss: relMSE of the filtered patch interior against the reference. Optimiser: ``jaxopt.LBFGS``
 run for a few iterations on each mini-batch of patches in turn, warm-started from the previous
-weights (patches are drawn with a seeded numpy generator, so a run is deterministic for a seed).
-After every round the held-out loss decides early stopping; the best weights so far are
-checkpointed.
+weights (``jaxdenoise.training``: patches are drawn with a seeded numpy generator, so a run is
+deterministic for a seed). After every round the held-out loss decides early stopping, and the
+run's state is checkpointed (``--resume`` continues an interrupted run).
 
 Start: the filter's parameters are first fitted globally on the training renders
 (``jaxdenoise.fit``, the least-squares issue's fit) and become the model's ``defaults``; with its
@@ -25,7 +25,6 @@ The shipped model ``jaxdenoise/models/mlp.jdn`` is trained by::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import functools
 import json
 import os
@@ -35,7 +34,6 @@ from typing import NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
-import jaxopt
 import numpy as np
 
 from jaxdenoise import registry
@@ -44,6 +42,7 @@ from jaxdenoise.xla import jit
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
 from jaxdenoise.progress import Progress
+from jaxdenoise.training import History, LBFGSRounds, fit_weights
 
 __all__ = ["Example", "Batch", "render_examples", "make_batch", "loss", "train", "main"]
 
@@ -162,69 +161,47 @@ def loss(weights: dict, model: M.MLP, batch: Batch, margin: int) -> jax.Array:
     return jnp.mean(jax.vmap(one)(batch.frames, batch.features, batch.references))
 
 
-@dataclasses.dataclass
-class History:
-    train: list = dataclasses.field(default_factory=list)
-    val: list = dataclasses.field(default_factory=list)
-    best_round: int = -1
-    seconds: float = 0.0
+@functools.lru_cache(maxsize=None)
+def _objective(margin: int):
+    """``(weights, (model, batch)) -> loss``, one function per margin (it keys compilations)."""
+    return lambda weights, data: loss(weights, data[0], data[1], margin)
 
 
 @functools.lru_cache(maxsize=None)
-def _compiled(iters: int, margin: int):
-    """(jitted L-BFGS run, jitted loss) for one setting, shared by every ``train`` call so that
-    shapes seen before are not compiled again. The backtracking line search traces the filter
-    three times; the zoom line search would trace it eight times (minutes of compile)."""
-    fun = lambda w, mdl, b: loss(w, mdl, b, margin)
-    solver = jaxopt.LBFGS(fun=jax.value_and_grad(fun), value_and_grad=True, maxiter=iters,
-                          tol=1e-9, history_size=10, linesearch="backtracking")
-    return jit(solver.run), jit(fun)
+def _val_loss(margin: int):
+    return jit(_objective(margin))
 
 
 def train(model: M.MLP, examples: Sequence[Example], val_examples: Sequence[Example], *,
           rounds: int = 30, iters: int = 4, batch: int = 8, patch: int = 32, margin: int = 6,
           val_batches: int = 2, patience: int = 6, seed: int = 0, diverged: float = 2.0,
-          checkpoint: Optional[str] = None, quiet: bool = False) -> tuple[M.MLP, History]:
-    """Train ``model``'s weights; returns the model with the best held-out weights.
+          checkpoint: Optional[str] = None, resume: bool = False,
+          quiet: bool = False) -> tuple[M.MLP, History]:
+    """Train ``model``'s weights through ``jaxdenoise.training.fit_weights``; returns the model
+    with the best held-out weights and the History (one step per round).
 
     Each round runs ``iters`` L-BFGS iterations on a fresh mini-batch of ``batch`` patches.
     The held-out loss is the mean over ``val_batches`` fixed batches of patches of
     ``val_examples``; training stops after ``patience`` rounds without improvement.
     A round whose held-out loss exceeds ``diverged`` times the best is undone (training goes on
-    from the best weights). ``checkpoint``: an denoiser file rewritten with the best model whenever
-    it improves.
+    from the best weights). ``checkpoint``, ``resume``: the run's state after every round, and
+    whether to start from it.
     """
-    t0 = time.perf_counter()
     names, spp_feat = model.config.features, "spp" in model.config.features
     compute = jit(F.compute_features, static_argnums=1)
     feats = lambda ex: [compute(e.frame, names, e.spp if spp_feat else None) for e in ex]
     tr_feats, va_feats = feats(examples), feats(val_examples)
-    rng, vrng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
+    vrng = np.random.default_rng(seed + 1)
     val = [make_batch(val_examples, va_feats, vrng, batch, patch) for _ in range(val_batches)]
-    run, fun = _compiled(iters, margin)
-    val_loss = lambda w: float(np.mean([fun(w, model, b) for b in val]))
-    hist = History()
-    weights, best = model.weights, (val_loss(model.weights), model.weights)
-    hist.val.append(best[0])
-    with Progress(rounds, "train mlp", quiet=quiet) as bar:
-        for r in range(rounds):
-            b = make_batch(examples, tr_feats, rng, batch, patch)
-            weights, state = run(weights, model, b)
-            v = val_loss(weights)
-            hist.train.append(float(state.value))
-            hist.val.append(v)
-            if np.isfinite(v) and v < best[0]:
-                best, hist.best_round = (v, weights), r
-                if checkpoint:
-                    registry.save(checkpoint, model.replace(weights=weights),
-                           {"round": r, "val_relmse": v})
-            elif not np.isfinite(v) or v > diverged * best[0]:
-                weights = best[1]  # one outlier batch threw the weights off: go back
-            bar.update(1, loss=float(state.value), val=v, best=best[0])
-            if r - hist.best_round >= patience:
-                break
-    hist.seconds = time.perf_counter() - t0
-    return model.replace(weights=best[1]), hist
+    val_fn = _val_loss(margin)
+    weights, hist = fit_weights(
+        model.weights, _objective(margin),
+        lambda rng: (model, make_batch(examples, tr_feats, rng, batch, patch)),
+        lambda w: float(np.mean([val_fn(w, (model, b)) for b in val])),
+        optimizer=LBFGSRounds(iters), steps=rounds, eval_every=1, patience=patience,
+        undo_above=diverged, seed=seed, checkpoint=checkpoint, resume=resume, quiet=quiet,
+        name="train mlp")
+    return model.replace(weights=weights), hist
 
 
 # -- command line ------------------------------------------------------------------------------
@@ -277,7 +254,10 @@ def _parser():
     p.add_argument("--seed", type=int, default=0, help="seed of initialisation and patches")
     p.add_argument("--checkpoint", default="", help="checkpoint .jdn, removed at the end "
                    "(default: out/NAME.ckpt.jdn)")
-    p.add_argument("--resume", default="", help="start from this model or checkpoint .jdn")
+    p.add_argument("--init-model", default="", help="start from this model file (its "
+                   "features, normalisation and weights)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
+                   "--checkpoint, to the same result as an uninterrupted run")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -301,21 +281,21 @@ def main(argv=None) -> int:
     stats = F.feature_stats([compute(e.frame, names) for e in tr])
     filt = registry.load(a.method)
     t1 = time.perf_counter()
-    if a.init == "global" and not a.resume:
+    if a.init == "global" and not (a.resume or a.init_model):
         filt = global_fit(filt, tr, a.init_steps, a.init_frames, a.quiet)
     t_fit = time.perf_counter() - t1
     params = tuple(p for p in a.params.split(",") if p) or tuple(filt.parameters())
     cfg = M.MLPConfig(names, params, tuple(_ints(a.hidden)))
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *stats, filt)
-    if a.resume:  # continue from a checkpoint (its features, normalisation and weights)
-        model = registry.load_file(a.resume)[0]
+    if a.init_model:  # its features, normalisation and weights
+        model = registry.load_file(a.init_model)[0]
     # not next to OUT: inside the package a stray checkpoint would ship as package data
     ckpt = a.checkpoint or os.path.join("out", os.path.basename(a.out).removesuffix(".jdn")
                                         + ".ckpt.jdn")
     model, hist = train(model, tr, va, rounds=a.rounds, iters=a.iters, batch=a.batch,
                         patch=a.patch, margin=a.margin, val_batches=a.val_batches,
                         patience=a.patience, seed=a.seed,
-                        checkpoint=ckpt, quiet=a.quiet)
+                        checkpoint=ckpt, resume=a.resume, quiet=a.quiet)
     meta = {"command": "python -m jaxdenoise.mlp.train " + " ".join(argv or sys.argv[1:]),
             "scenes": scenes, "spp": _ints(a.spp), "seeds": _ints(a.seeds),
             "val_seeds": _ints(a.val_seeds), "procedural": a.procedural,
@@ -323,7 +303,7 @@ def main(argv=None) -> int:
             "size": a.size, "ref_spp": a.ref_spp, "init": a.init,
             "global_fit": ({k: np.asarray(v).tolist() for k, v in model.defaults.items()}
                            if a.init == "global" else None),
-            "seed": a.seed, "rounds_run": len(hist.train), "best_round": hist.best_round,
+            "seed": a.seed, "rounds_run": hist.steps, "best_round": hist.best_step,
             "val_relmse_initial": hist.val[0], "val_relmse_best": min(hist.val),
             "train_seconds": round(hist.seconds, 1), "render_seconds": round(t_render, 1),
             "global_fit_seconds": round(t_fit, 1),

@@ -1,0 +1,207 @@
+"""One training loop for the learned denoisers (the MLP and KPCN), with checkpoints and resume.
+
+A run alternates optimiser updates on random mini-batches with held-out evaluations:
+
+    for step in 1..steps:
+        weights, opt_state, loss = optimizer.update(weights, opt_state, next_batch(rng))
+        every ``eval_every`` steps: v = val_loss(weights); keep the best weights; stop after
+        ``patience`` evaluations without progress, or after ``minutes``
+
+The optimiser is ``Adam`` (one step per batch, Kingma and Ba 2015) or ``LBFGSRounds`` (a few
+jaxopt L-BFGS iterations per batch, warm-started from the previous weights). After every
+evaluation the whole state (weights, the best weights, the optimiser's state, the random
+generator's state, the history) is written atomically to ``checkpoint``; ``resume=True`` starts
+from it and reaches the same weights as an uninterrupted run of the same seed (the batches are
+drawn from the restored generator, so the arithmetic is the same).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .progress import Progress
+from .xla import jit
+
+__all__ = ["Adam", "LBFGSRounds", "History", "Checkpoint", "fit_weights"]
+
+
+def _finite(tree) -> jax.Array:
+    return jnp.all(jnp.array([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(tree)]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Adam:
+    """Adam (Kingma and Ba 2015, Algorithm 1): one update per batch; a batch whose gradient is
+    not finite (an extreme crop) is skipped instead of poisoning the weights."""
+
+    lr: float = 1e-3
+    b1: float = 0.9
+    b2: float = 0.999
+    eps: float = 1e-8
+
+    def init(self, weights):
+        zeros = jax.tree.map(jnp.zeros_like, weights)
+        return (zeros, zeros, jnp.zeros((), jnp.int32))
+
+    def update(self, loss, weights, state, batch):
+        return _adam_update(self, loss, weights, state, batch)
+
+
+@functools.partial(jit, static_argnums=(0, 1))
+def _adam_update(opt: Adam, loss, weights, state, batch):
+    value, grads = jax.value_and_grad(loss)(weights, batch)
+    m, v, t = state
+    t = t + 1
+    m = jax.tree.map(lambda a, g: opt.b1 * a + (1 - opt.b1) * g, m, grads)
+    v = jax.tree.map(lambda a, g: opt.b2 * a + (1 - opt.b2) * g * g, v, grads)
+    c1, c2 = 1 - opt.b1 ** t, 1 - opt.b2 ** t
+    new = jax.tree.map(lambda p, a, b: p - opt.lr * (a / c1) / (jnp.sqrt(b / c2) + opt.eps),
+                       weights, m, v)
+    ok = _finite(grads)
+    pick = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
+    return (jax.tree.map(pick, new, weights), jax.tree.map(pick, (m, v, t), state), value)
+
+
+@dataclasses.dataclass(frozen=True)
+class LBFGSRounds:
+    """``iters`` iterations of ``jaxopt.LBFGS`` on each batch, from the previous weights (no
+    state carried between batches). The backtracking line search traces the loss three
+    times; the zoom line search would trace it eight times."""
+
+    iters: int = 4
+    history_size: int = 10
+
+    def init(self, weights):
+        return ()
+
+    def update(self, loss, weights, state, batch):
+        weights, value = _lbfgs_run(self, loss)(weights, batch)
+        return weights, state, value
+
+
+@functools.lru_cache(maxsize=None)
+def _lbfgs_run(opt: LBFGSRounds, loss):
+    import jaxopt
+
+    solver = jaxopt.LBFGS(fun=jax.value_and_grad(loss), value_and_grad=True, maxiter=opt.iters,
+                          tol=1e-9, history_size=opt.history_size, linesearch="backtracking")
+
+    def run(weights, batch):
+        w, state = solver.run(weights, batch)
+        return w, state.value
+
+    return jit(run)
+
+
+@dataclasses.dataclass
+class History:
+    """step: the steps evaluated (0 first); val: held-out loss there; train: mean batch loss
+    since the previous evaluation; best_step; steps run; seconds of training."""
+
+    step: list = dataclasses.field(default_factory=list)
+    val: list = dataclasses.field(default_factory=list)
+    train: list = dataclasses.field(default_factory=list)
+    best_step: int = 0
+    steps: int = 0
+    seconds: float = 0.0
+
+
+class Checkpoint(eqx.Module):
+    """Everything a resumed run needs that is an array: the current and the best weights and
+    the optimiser's state (the rest, JSON, is the file's meta)."""
+
+    weights: Any
+    best: Any
+    opt_state: Any
+
+
+def _save(path, weights, best, opt_state, meta) -> None:
+    from . import registry
+
+    registry.store.save(path, Checkpoint(weights, best, opt_state), registry.CLASSES, meta)
+
+
+def _restore(path):
+    from . import registry
+
+    ck, meta = registry.store.load(path, registry.CLASSES)
+    if not isinstance(ck, Checkpoint):
+        raise ValueError(f"{path} is not a training checkpoint")
+    return ck, meta
+
+
+def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callable, *,
+                optimizer=Adam(), steps: int = 1000, eval_every: int = 100,
+                patience: int = 10, minutes: float = math.inf, undo_above: float = math.inf,
+                seed: int = 0, checkpoint: Optional[str] = None, resume: bool = False,
+                quiet: bool = False, name: str = "train"):
+    """Train ``weights`` (a pytree); returns (the best held-out weights, History).
+
+    Args:
+      loss: ``(weights, batch) -> scalar``, jittable (a hashable function: it keys the
+        compilation cache, so pass the same object for runs that should share compilations).
+      next_batch: ``rng -> batch`` (a numpy Generator; every random draw of the run goes
+        through it, so that a resumed run draws the same batches).
+      val_loss: ``weights -> float``, the held-out loss (fixed batches).
+      optimizer: ``Adam(...)`` or ``LBFGSRounds(...)``.
+      steps, eval_every, patience, minutes: stop after ``steps`` updates, after ``patience``
+        evaluations without a better held-out loss, or after ``minutes`` of training.
+      undo_above: an evaluation above ``undo_above`` times the best (or not finite) goes back
+        to the best weights (one outlier batch threw them off).
+      checkpoint, resume: the path written after every evaluation; start from it if it exists.
+    """
+    rng = np.random.default_rng(seed)
+    opt_state = optimizer.init(weights)
+    hist, best, best_val, since, start = History(), weights, math.inf, 0, 1
+    if resume and checkpoint and Path(checkpoint).is_file():
+        ck, meta = _restore(checkpoint)
+        weights, best, opt_state = ck.weights, ck.best, ck.opt_state
+        rng.bit_generator.state = meta["rng"]
+        hist = History(**meta["history"])
+        best_val, since, start = meta["best_val"], meta["since"], hist.steps + 1
+    if not hist.step:
+        best_val = float(val_loss(weights))
+        hist.step.append(0)
+        hist.val.append(best_val)
+    t0, recent, s = time.perf_counter() - hist.seconds, [], hist.steps
+    with Progress(steps, name, quiet=quiet) as bar:
+        bar.update(start - 1)
+        for s in range(start, steps + 1):
+            weights, opt_state, value = optimizer.update(loss, weights, opt_state,
+                                                         next_batch(rng))
+            recent.append(float(value))
+            bar.update(1, loss=recent[-1])
+            done = time.perf_counter() - t0 > 60 * minutes or s == steps
+            if s % eval_every and not done:
+                continue
+            v = float(val_loss(weights))
+            hist.step.append(s)
+            hist.val.append(v)
+            hist.train.append(float(np.mean(recent)))
+            recent = []
+            if math.isfinite(v) and v < best_val:
+                best, best_val, since, hist.best_step = weights, v, 0, s
+            else:
+                since += 1
+                if not math.isfinite(v) or v > undo_above * best_val:
+                    weights = best
+            hist.steps, hist.seconds = s, time.perf_counter() - t0
+            if checkpoint:
+                _save(checkpoint, weights, best, opt_state,
+                      {"rng": rng.bit_generator.state, "history": dataclasses.asdict(hist),
+                       "best_val": best_val, "since": since})
+            bar.update(0, val=v, best=best_val)
+            if since >= patience or done:
+                break
+    hist.steps, hist.seconds = s, time.perf_counter() - t0
+    return best, hist
