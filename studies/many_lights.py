@@ -61,6 +61,22 @@ METHODS = [  # name, render options, ReSTIR config (None: no reuse)
     ("ReSTIR unbiased both M=4", {"lights": "restir"}, {"M": 4, "unbiased": True}),
 ]
 BUDGET = "ReSTIR unbiased both"
+# METHODS' ReSTIR runs start from the paper's configuration (Bitterli et al. 2020, Sec. 6),
+# not from the equal-time default of ``--lights restir`` (``tracer.many_lights.EQUAL_TIME``)
+PAPER = {"M": 32, "spatial": True, "k": 5, "iterations": 2, "unbiased": False}
+
+# the equal-time scan (``--scan``): name, ReSTIR config over PAPER's radius etc.
+SCAN = [
+    ("paper: M=32 k=5 n=2 unbiased", {**PAPER, "unbiased": True, "radius": 30.0}),
+    ("paper: M=32 k=5 n=2 biased", {**PAPER, "radius": 30.0}),
+    ("M=8 k=3 n=1 r=10 biased", {"M": 8, "spatial": True, "k": 3, "iterations": 1,
+                                 "radius": 10.0, "unbiased": False}),
+    ("M=4 k=1 n=1 r=10 biased", {"M": 4, "spatial": True, "k": 1, "iterations": 1,
+                                 "radius": 10.0, "unbiased": False}),
+    ("M=4 k=1 n=1 r=10 unbiased", {"M": 4, "spatial": True, "k": 1, "iterations": 1,
+                                   "radius": 10.0, "unbiased": True}),
+] + [(f"M={m} temporal {'unbiased' if u else 'biased'}",
+      {"M": m, "spatial": False, "unbiased": u}) for u in (True, False) for m in (2, 4, 8, 16)]
 
 
 class Study:
@@ -99,8 +115,8 @@ class Study:
     def run(self, scene, opts, cfg, spp):
         """Render a method's sequence: (mean MSE over the eval frames, median s/frame, last
         image, last Render, mean relative bias of the lamp-free image mean)."""
-        state = None if cfg is None else ml.new_restir(self.w, self.h, spp,
-                                                        **{"radius": self.radius, **cfg})
+        state = None if cfg is None else ml.new_restir(self.w, self.h, spp, **{
+            **PAPER, "radius": self.radius, **cfg})
         temporal = cfg is not None and cfg.get("temporal", True)
         frames = range(self.frames) if temporal else self.eval_frames
         errs, secs, bias, img = [], [], [], None
@@ -142,7 +158,7 @@ def effective_counts(st: Study, seeds=2, m_ref=4096, same_point=False) -> list:
     sc = get_scene("manylights")
     n = st.w * st.h
     pix = np.arange(n)
-    pts, _, _ = ml.gbuffer(sc, sc.camera(0), pix, np.zeros(n, np.int64), seed=5, width=st.w,
+    pts = ml.gbuffer(sc, sc.camera(0), pix, np.zeros(n, np.int64), seed=5, width=st.w,
                            height=st.h)
     if same_point:
         pts = pts.take(np.full(n, (st.h // 2) * st.w + st.w // 2 + st.w * st.h // 4))
@@ -166,8 +182,9 @@ def effective_counts(st: Study, seeds=2, m_ref=4096, same_point=False) -> list:
 
     rows = []
     for m in (32, 128):
-        e = np.mean([err(luminance(rs.shade(pts, rs.ris(pts, lights, m, "power", np.random.default_rng(s)),
-                                            None))) for s in range(seeds)])
+        e = np.mean([err(luminance(rs.shade(pts, rs.ris(pts, lights, m, "power",
+                                                        np.random.default_rng(s)), lights, None)))
+                     for s in range(seeds)])
         rows.append((f"RIS M={m}", m, m, m, a / e))
     for radius in ((st.radius, 30.0) if not same_point else (st.radius,)):
         for k, iters in ((5, 1), (5, 2), (5, 3)):
@@ -194,6 +211,8 @@ def denoised(st: Study, scene: str, out: Path = OUT) -> tuple[list, dict]:
     ref = st.reference(scene, f)
     runs = {"power 2 spp": st.run(scene, {"lights": "power"}, None, 2)}
     runs["ReSTIR unbiased 2 chains"] = st.run(scene, {"lights": "restir"}, {"unbiased": True}, 2)
+    runs["ReSTIR equal-time default 2 chains"] = st.run(scene, {"lights": "restir"},
+                                                         ml.EQUAL_TIME, 2)
     runs["ReSTIR biased 2 chains"] = st.run(scene, {"lights": "restir"}, {}, 2)
     t_nee = runs["power 2 spp"][1] / 2
     n_eq = max(2, int(round(runs["ReSTIR unbiased 2 chains"][1] / t_nee)))
@@ -213,6 +232,66 @@ def denoised(st: Study, scene: str, out: Path = OUT) -> tuple[list, dict]:
     return rows, runs
 
 
+def equal_time_scan(scene: str, width: int, height: int, frames: int, ref_spp: int,
+                    configs=SCAN) -> list:
+    """ReSTIR DI configurations against power NEE at equal time, as a user renders them.
+
+    ``frames`` frames of ``scene`` at 1 spp, max_depth 2, on one ``tracer.Pipelines`` pool;
+    MSE of the last frame over the lamp-free pixels against power NEE at ``ref_spp``; time:
+    median s/frame of frames 1.. (frame 0 holds one-off costs). Power NEE at 1 spp is timed
+    again beside every configuration (the machine is shared: ratios of neighbours only).
+    Returns rows (name, cfg, s/frame, MSE, power s/frame, power MSE at 1 spp, n = power spp
+    of equal time, power MSE at n spp, MSE ratio at equal time (measured), efficiency ratio
+    MSE_p t_p / (MSE t)).
+    """
+    sc = get_scene(scene)
+    last = frames - 1
+    ref = tracer.render(sc, spp=ref_spp, seed=10 ** 6, width=width, height=height, max_depth=2,
+                        frame=last, lights="power").frame.color.astype(np.float64)
+    mask = ml.emitter_free_mask(sc, last, width, height)
+
+    def sequence(pool, lights, spp, cfg=None):
+        state = None if cfg is None else ml.new_restir(width, height, spp, **cfg)
+        secs = []
+        for f in range(frames):
+            r = tracer.render(sc, spp=spp, seed=1, width=width, height=height, max_depth=2,
+                              frame=f, lights=lights, restir=state, pool=pool)
+            secs.append(r.stats["seconds"])
+        img = r.frame.color.astype(np.float64)
+        return float(np.mean((img[mask] - ref[mask]) ** 2)), float(np.median(secs[1:]))
+
+    rows = []
+    with tracer.Pipelines(sc, 2) as pool:
+        sequence(pool, "power", 1)  # warm-up
+        for name, cfg in configs:
+            err, t = sequence(pool, "restir", 1, cfg)
+            err_p, t_p = sequence(pool, "power", 1)
+            n = max(1, int(round(t / t_p)))
+            err_n = sequence(pool, "power", n)[0] if n > 1 else err_p
+            rows.append((name, cfg, t, err, t_p, err_p, n, err_n, err_n / err,
+                         err_p * t_p / (err * t)))
+    return rows
+
+
+def scan_report(rows: list, scene: str, args) -> list[str]:
+    md = [f"\n## {scene}: ReSTIR DI configurations at equal time\n",
+          f"{args.scan_width}x{args.scan_height}, 1 spp, max_depth 2, {args.scan_frames} frames "
+          f"of the camera path, MSE of the last frame over the lamp-free pixels "
+          f"(`emitter_free_mask`) against power NEE at {args.scan_ref_spp} spp. Equal time: "
+          "power NEE rendered at n = round(t / t_power) spp (measured), and the efficiency "
+          "ratio MSE_power(1 spp) t_power / (MSE t).\n",
+          "| configuration | s/frame | MSE | power s/frame | power MSE 1 spp | n | "
+          "power MSE n spp | equal samples | equal time (n spp) | equal time (efficiency) |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, _, t, err, t_p, err_p, n, err_n, ratio, eff in rows:
+        md.append(f"| {name} | {t:.3f} | {err:.5f} | {t_p:.3f} | {err_p:.5f} | {n} | "
+                  f"{err_n:.5f} | {err_p / err:.1f}x | {ratio:.2f}x | {eff:.2f}x |")
+    best = max(rows, key=lambda r: r[9])
+    md.append(f"\nBest at equal time ({scene}): {best[0]}, {best[9]:.2f}x (efficiency), "
+              f"{best[8]:.2f}x against power NEE rendered at {best[6]} spp.\n")
+    return md
+
+
 def _label(name: str) -> list[str]:
     """Tile label lines short enough for compose's font."""
     return name.replace("ReSTIR ", "ReSTIR|").split("|")
@@ -229,6 +308,13 @@ def main(argv=None) -> int:
                    help="spatial reuse radius in pixels (default 6: ReSTIR's 30 px is for "
                    "~1080p; at 96x64 it spans a third of the image)")
     p.add_argument("--out", type=Path, default=OUT, help="results folder (default studies/results)")
+    p.add_argument("--scan", action="store_true",
+                   help="only the equal-time scan of ReSTIR configurations (writes "
+                   "many_lights_equal_time.md)")
+    p.add_argument("--scan-width", type=int, default=256)
+    p.add_argument("--scan-height", type=int, default=192)
+    p.add_argument("--scan-frames", type=int, default=8)
+    p.add_argument("--scan-ref-spp", type=int, default=512)
     p.add_argument("--quick", action="store_true",
                    help="a tiny smoke run: 24x16, 2 frames, 1 evaluated, 32 reference spp")
     args = p.parse_args(argv)
@@ -237,6 +323,20 @@ def main(argv=None) -> int:
             24, 16, 2, 1, 32, 3.0
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
+    if args.scan:
+        md = ["# ReSTIR DI at equal time: a scan of configurations\n",
+              f"Command: `python -m studies.many_lights --scan --scan-width {args.scan_width} "
+              f"--scan-height {args.scan_height} --scan-frames {args.scan_frames} "
+              f"--scan-ref-spp {args.scan_ref_spp}`. Times: wall-clock s/frame of "
+              "`tracer.render` (2 pipelines) on a 2-core CPU shared with other jobs; each "
+              "configuration's power NEE time is measured right after it.\n"]
+        for scene in SCENES:
+            rows = equal_time_scan(scene, args.scan_width, args.scan_height, args.scan_frames,
+                                   args.scan_ref_spp)
+            md += scan_report(rows, scene, args)
+        (out / "many_lights_equal_time.md").write_text("\n".join(md))
+        print("\n".join(md))
+        return 0
     st = Study(args.width, args.height, args.frames, args.eval, args.ref_spp, args.radius)
     t0 = time.perf_counter()
     md = [f"# Many-light sampling: NEE, RIS, ReSTIR DI\n",

@@ -79,7 +79,7 @@ def _ok(z_pix, z_img):
 def test_power_selection_and_ris_match_uniform(reference):
     _ok(*_compare(_nee_stats("power", 1024, 1), reference)[:2])
     pts, lights, rng = _points(256), _lights(), np.random.default_rng(2)
-    y = rs.shade(pts, rs.ris(pts, lights, 4, "power", rng), _visible)
+    y = rs.shade(pts, rs.ris(pts, lights, 4, "power", rng), lights, _visible)
     _ok(*_compare(y.reshape(256, H * W, 3), reference)[:2])
 
 

@@ -235,6 +235,18 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         wi = -d if scene.has_glossy else None  # towards the viewer, any length
         origin = p + EPS * n
 
+        if b == 0 and direct0 is not None and max_depth == 2:
+            # direct light only, and the first vertex's is direct0: the second vertex would
+            # count only emission, which direct0 replaces, so no ray is traced after this
+            first = direct0.take(slot, axis=0).T
+            if kept is not None:
+                first = first * kept
+            if compacted:  # slots are distinct: a plain fancy add (ufunc.at is slow on 49k)
+                direct[:, slot] += first
+            else:
+                direct += first
+            break
+
         # next-event estimation, MIS-weighted against BSDF sampling
         u1, u2 = uniform2(keys, 1 + 3 * b)
         u_sel = u_rr = None  # drawn only where used: several emitters, or roulette

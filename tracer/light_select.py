@@ -81,6 +81,11 @@ class LightSet:
         self._alias = {k: alias_table(v) for k, v in self._pmf.items()}
         # one row per triangle, gathered once per sample: v0, e1, e2, normal, Le
         self._rows = np.hstack([self.v0, self.e1, self.e2, self.normal, self.Le])
+        # float32 component-first tables of the resampling passes (``points``, ``target``)
+        self.v0c, self.e1c, self.e2c, self.normalc = (
+            np.ascontiguousarray(a.T, np.float32) for a in (self.v0, self.e1, self.e2, self.normal))
+        self.lum32 = luminance(Le).astype(np.float32)
+        self._pdf_area = {k: v / self.area for k, v in self._pmf.items()}
 
     def __len__(self) -> int:
         return self.area.shape[0]
@@ -111,6 +116,29 @@ class LightSet:
         x = r[:, 0:3] + b1[:, None] * r[:, 3:6] + b2[:, None] * r[:, 6:9]
         y = {"tri": t, "x": x, "n": r[:, 9:12], "Le": r[:, 12:15]}
         return y, pmf[t] / self.area[t]
+
+    def points(self, strategy: str, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``sample`` reduced to what resampling needs, component-first, any trailing shape.
+
+        Args:
+          u: (4, ...) uniforms in [0, 1) (the four of ``sample``, first axis).
+        Returns:
+          (tri (...) int32, x (3, ...) float32 point, pdf (...) float64 area-measure pdf): the
+          triangle and (up to float32 rounding) point ``sample`` picks for the same u.
+        """
+        self.pmf(strategy)  # the check of the name
+        prob, alias = self._alias[strategy]
+        i = np.minimum((u[0] * len(self)).astype(np.int32), len(self) - 1)
+        a = alias.take(i)
+        t = a + (u[1] < prob.take(i)) * (i - a)  # arithmetic: np.where is slow on random masks
+        su = np.sqrt(u[2]).astype(np.float32)
+        b2 = u[3].astype(np.float32) * su
+        su -= 1
+        su *= -1  # b1 = 1 - sqrt(u2)
+        x = self.v0c.take(t, axis=1)
+        x += su * self.e1c.take(t, axis=1)
+        x += b2 * self.e2c.take(t, axis=1)
+        return t, x, self._pdf_area[strategy].take(t)
 
     def pdf(self, strategy: str, tri: np.ndarray) -> np.ndarray:
         """(N,) area-measure pdf of ``sample`` for points on triangles ``tri`` (N,)."""

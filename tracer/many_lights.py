@@ -29,11 +29,12 @@ from .integrator import EPS, MISS_DEPTH, primary_directions
 from .light_select import LightSet
 from .lights import with_selection
 from .materials import bsdf_eval
-from .rng import path_keys, uniform2
+from .rng import mix64, path_keys
 from .scene import Scene
 
 STRATEGIES = ("uniform", "power", "ris", "restir")
 _DIM0 = 1 << 20
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)  # splitmix64's increment (as in rng)
 
 
 class KeyedRNG:
@@ -47,15 +48,23 @@ class KeyedRNG:
         self.keys, self.dim = keys, dim
 
     def random(self, shape) -> np.ndarray:
+        """float32 uniforms of ``shape`` (N, ...): the values ``rng.uniform2`` gives for the
+        next counters of each key, all counters hashed in one vectorised pass."""
         shape = (shape,) if np.isscalar(shape) else tuple(shape)
         if shape[0] != len(self.keys):
             raise ValueError(f"KeyedRNG has {len(self.keys)} keys, asked for shape {shape}")
         k = math.prod(shape[1:])
-        cols = []
-        for _ in range((k + 1) // 2):
-            cols.extend(uniform2(self.keys, self.dim))
-            self.dim += 1
-        return np.stack(cols[:k], axis=1).astype(np.float64).reshape(shape)
+        h = (k + 1) // 2
+        dims = np.arange(self.dim + 1, self.dim + 1 + h, dtype=np.uint64)
+        self.dim += h
+        z = mix64(self.keys[None, :] + (dims * _GOLDEN)[:, None])  # (h, N), as uniform2
+        bits = np.stack([(z >> np.uint64(32)).astype(np.uint32), z.astype(np.uint32)], axis=1)
+        bits = bits.reshape(2 * h, -1)[:k]
+        bits >>= np.uint32(9)  # 23 bits of mantissa of a float in [1, 2), minus one
+        bits |= np.uint32(0x3F800000)
+        u = bits.view(np.float32)
+        u -= np.float32(1)
+        return u.T.reshape(shape)
 
 
 @functools.lru_cache(maxsize=16)
@@ -85,33 +94,31 @@ def _tracer_bsdf(pts: rs.ShadingPoints, wl: np.ndarray) -> np.ndarray:
 
 
 def gbuffer(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *,
-            seed: int, width: int, height: int):
+            seed: int, width: int, height: int) -> rs.ShadingPoints:
     """First hits of the integrator's camera paths (pixels = y * width + x, samples: (N,)).
 
-    Returns (ShadingPoints, emitted (N, 3) radiance seen directly, aux dict of (N, ...) AOVs
-    albedo, normal, depth, roughness with the integrator's conventions for misses/emitters).
-    Back faces end a path there (one-sided surfaces, as in the integrator): not valid.
+    Back faces end a path there (one-sided surfaces, as in the integrator): not valid; misses
+    are not valid either (their point is MISS_DEPTH along the ray).
     """
     d = np.ascontiguousarray(primary_directions(camera, path_keys(seed, pixels, samples), pixels,
                                                 width, height).T)
-    o = np.broadcast_to(np.asarray(camera.origin, np.float32), d.shape).copy()
-    hit = scene.embree().run(o, d, output=1)
-    tri = np.maximum(hit["primID"], 0)
-    ok = hit["primID"] >= 0
-    t = np.where(ok, hit["tfar"], MISS_DEPTH)
-    p = o + t[:, None] * d
-    n = np.where(ok[:, None], scene.normals[tri], 0.0).astype(np.float32)
-    front = ok & (-np.einsum("ij,ij->i", d, n) > 0)
-    is_light = ok & (scene.lights.pdf_area[tri] > 0)
-    emitted = np.where((front & is_light)[:, None], scene.emission[tri], 0.0)
-    albedo = scene.albedo_at(tri, p)
-    pts = rs.ShadingPoints(p.astype(np.float64), n, -d, albedo, camera.depth(p.T), front,
-                           {"alpha": scene.alpha[tri], "glossy": scene.glossy[tri] & front},
-                           _tracer_bsdf)
-    aux = {"albedo": np.where((ok & ~is_light)[:, None], albedo, 1.0), "normal": n,
-           "depth": np.where(ok, camera.depth(p.T), MISS_DEPTH),
-           "roughness": np.where(ok, scene.alpha[tri], 0.0)}
-    return pts, emitted, aux
+    o = np.broadcast_to(np.asarray(camera.origin, np.float32), d.shape)
+    prim = scene.embree().run(o, d, output=1)
+    ok = prim["primID"] >= 0
+    tri = np.maximum(prim["primID"], 0)
+    p = o + (ok * prim["tfar"] + ~ok * np.float32(MISS_DEPTH))[:, None] * d
+    n = scene.normals[tri] * ok[:, None]
+    front = ok & (_rows_dot(d, n) < 0)
+    glossy = scene.glossy[tri] & front
+    return rs.ShadingPoints(p.astype(np.float64), n, -d, scene.albedo_at(tri, p),
+                            camera.depth(p.T), front,
+                            {"alpha": scene.alpha[tri], "glossy": glossy}, _tracer_bsdf,
+                            specular=glossy)
+
+
+def _rows_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of (N, 3) arrays."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
 def direct_light(scene: Scene, pts: rs.ShadingPoints, pixels: np.ndarray,
@@ -133,7 +140,7 @@ def direct_light(scene: Scene, pts: rs.ShadingPoints, pixels: np.ndarray,
     if strategy in ("uniform", "power"):
         return rs.nee(pts, lights, strategy, rng, vis)
     if strategy == "ris":
-        return rs.shade(pts, rs.ris(pts, lights, ris_m, "power", rng), vis)
+        return rs.shade(pts, rs.ris(pts, lights, ris_m, "power", rng), lights, vis)
     if restir is None:
         raise ValueError("strategy 'restir' needs a restir.ReSTIR state object")
     return restir.frame(pts, lights, rng, vis, motion)
@@ -162,7 +169,7 @@ def first_vertex_direct(scene: Scene, frame: int, *, spp: int, seed: int, width:
     pix = np.tile(np.arange(npix), spp)
     smp = np.repeat(np.arange(spp), npix)
     cam = scene.camera(frame, jitter)
-    pts, _, _ = gbuffer(scene, cam, pix, smp, seed=seed, width=width, height=height)
+    pts = gbuffer(scene, cam, pix, smp, seed=seed, width=width, height=height)
     motion = None
     if strategy == "restir" and frame > 0:
         prev = scene.camera(frame - 1, jitter).project(pts.p, width, height)
@@ -173,10 +180,17 @@ def first_vertex_direct(scene: Scene, frame: int, *, spp: int, seed: int, width:
     return out.reshape(spp, npix, 3)
 
 
+# The ReSTIR DI configuration of ``--lights restir``: the one that won the equal-time
+# measurement of ``python -m studies.many_lights --scan`` (unbiased temporal reuse of few
+# candidates; the results file has the scan). Fields not named keep ReSTIRConfig's.
+EQUAL_TIME = {"M": 4, "spatial": False, "unbiased": True}
+
+
 def new_restir(width: int, height: int, spp: int, **config) -> rs.ReSTIR:
     """A fresh ReSTIR state for (height, width) images with ``spp`` chains; ``config``:
-    fields of ``restir.ReSTIRConfig`` (M, k, radius, iterations, unbiased, ...)."""
-    return rs.ReSTIR(rs.ReSTIRConfig(**config), (height, width), spp)
+    fields of ``restir.ReSTIRConfig`` (M, k, radius, iterations, unbiased, ...) over the
+    defaults ``EQUAL_TIME``."""
+    return rs.ReSTIR(rs.ReSTIRConfig(**{**EQUAL_TIME, **config}), (height, width), spp)
 
 
 def emitter_free_mask(scene: Scene, frame: int, width: int, height: int,

@@ -4,8 +4,9 @@ A reservoir (Bitterli et al. 2020, "Spatiotemporal reservoir resampling for real
 tracing with dynamic direct lighting", Alg. 1-3) holds one kept sample ``y``, the running sum
 of the resampling weights ``w_sum``, the number of candidates seen ``M``, the target value of
 the kept sample ``p_hat`` (at the reservoir's owner) and the unbiased contribution weight
-``W = w_sum / (M p_hat(y))`` (Eq. 6). ``Reservoirs`` stores N of them as arrays with a leading
-axis N, so one stream step or one merge updates every pixel with a few numpy operations.
+``W = w_sum / (M p_hat(y))`` (Eq. 6). ``Reservoirs`` stores N of them as arrays whose *last*
+axis is N (sample fields may be (N,) or component-first (C, N)), so one resampling step
+updates every pixel with a few contiguous numpy operations.
 
 No random numbers are drawn here: every step takes its uniforms ``u`` from the caller, whose
 RNG is keyed by (seed, frame, pass), so results are reproducible and nothing hides state.
@@ -20,13 +21,18 @@ import numpy as np
 __all__ = ["Reservoirs"]
 
 
+def _check_weights(w: np.ndarray) -> None:
+    if not np.all(np.isfinite(w) & (w >= 0)):
+        raise ValueError("reservoir weight must be finite and >= 0 (got NaN, Inf or < 0)")
+
+
 @dataclasses.dataclass
 class Reservoirs:
     """N weighted reservoirs.
 
     Attributes:
-      sample: dict name -> (N, ...) array; the kept sample ``y`` (any fields, e.g. a light
-        index and a point on it).
+      sample: dict name -> (..., N) array; the kept sample ``y`` (any fields, e.g. a light
+        index (N,) and a point on it (3, N)).
       w_sum: (N,) float64 sum of resampling weights seen.
       M: (N,) float64 number of candidates represented (merges add the other's M).
       p_hat: (N,) float64 target function of the kept sample, evaluated at the owner.
@@ -41,15 +47,46 @@ class Reservoirs:
 
     @classmethod
     def empty(cls, n: int, like: dict) -> "Reservoirs":
-        """N empty reservoirs whose sample fields have the shapes/dtypes of ``like``'s rows.
+        """N empty reservoirs whose sample fields have the leading shapes/dtypes of ``like``.
 
-        ``like``: dict name -> array with leading axis (any length >= 0); only the trailing
-        shape and dtype are used.
+        ``like``: dict name -> array (..., any length >= 0); only the shape before the last
+        axis and the dtype are used.
         """
-        sample = {k: np.zeros((n,) + np.shape(v)[1:], np.asarray(v).dtype)
+        sample = {k: np.zeros(np.shape(v)[:-1] + (n,), np.asarray(v).dtype)
                   for k, v in like.items()}
         z = lambda: np.zeros(n, np.float64)  # noqa: E731
         return cls(sample, z(), z(), z(), z())
+
+    @classmethod
+    def resample(cls, sample: dict, w: np.ndarray, p_hat: np.ndarray, m: np.ndarray,
+                 u: np.ndarray) -> "Reservoirs":
+        """One reservoir per point from K weighted inputs at once (RIS, Talbot et al. 2005).
+
+        Point i keeps input j with probability w[j, i] / sum_j w[j, i]: the distribution of
+        streaming the K inputs through ``update``/``merge`` one by one (Bitterli et al. 2020,
+        Alg. 2 and 4), in one vectorised pass with one uniform per point (the inverse CDF of
+        the running sums). Call ``finalize`` afterwards.
+
+        Args:
+          sample: dict name -> (..., K, N) the inputs' fields.
+          w: (K, N) resampling weights >= 0 (0: an invalid or rejected input).
+          p_hat: (K, N) the owner's target at each input.
+          m: (N,) candidates the result represents (K fresh ones, or the inputs' summed M).
+          u: (N,) uniforms in [0, 1).
+        """
+        w = np.asarray(w, np.float64)
+        _check_weights(w)
+        k, n = w.shape
+        c = np.cumsum(w, axis=0)
+        w_sum = c[-1].copy()
+        # the first j with c[j] > u w_sum: an input of weight 0 is never kept
+        j = np.minimum(np.count_nonzero(c <= u * w_sum, axis=0), k - 1)
+        flat = j * n + np.arange(n)  # index into the (K * N) flattened input axis
+        picked = {name: v.reshape(v.shape[:-2] + (k * n,)).take(flat, axis=-1)
+                  for name, v in sample.items()}
+        ph = np.asarray(p_hat, np.float64).reshape(-1).take(flat) * (w_sum > 0)
+        z = np.zeros(n, np.float64)
+        return cls(picked, w_sum, np.asarray(m, np.float64) + z, ph, z.copy())
 
     def __len__(self) -> int:
         return self.w_sum.shape[0]
@@ -60,18 +97,17 @@ class Reservoirs:
 
     def take(self, idx: np.ndarray) -> "Reservoirs":
         """Reservoirs gathered at integer indices ``idx`` (K,) -> K reservoirs (copies)."""
-        return Reservoirs({k: v[idx] for k, v in self.sample.items()}, self.w_sum[idx],
-                          self.M[idx], self.p_hat[idx], self.W[idx])
+        return Reservoirs({k: v.take(idx, axis=-1) for k, v in self.sample.items()},
+                          self.w_sum[idx], self.M[idx], self.p_hat[idx], self.W[idx])
 
     def _keep(self, sample: dict, p_hat: np.ndarray, w: np.ndarray, u: np.ndarray) -> None:
         """Add weight ``w`` and replace the kept sample with probability w / w_sum (new)."""
-        if not np.all(np.isfinite(w) & (w >= 0)):
-            raise ValueError("reservoir weight must be finite and >= 0 (got NaN, Inf or < 0)")
+        _check_weights(w)
         self.w_sum += w
         # u < w / w_sum without the division: false for w = 0, true for the first w > 0.
         take = u * self.w_sum < w
         for k, v in self.sample.items():
-            np.copyto(v, sample[k], where=take.reshape((-1,) + (1,) * (v.ndim - 1)))
+            np.copyto(v, sample[k], where=take)
         np.copyto(self.p_hat, p_hat, where=take)
 
     def update(self, sample: dict, w: np.ndarray, p_hat: np.ndarray, u: np.ndarray,
@@ -79,7 +115,7 @@ class Reservoirs:
         """Stream one candidate into every reservoir (Bitterli et al. 2020, Alg. 2, ``update``).
 
         Args:
-          sample: dict name -> (N, ...) candidate fields.
+          sample: dict name -> (..., N) candidate fields.
           w: (N,) resampling weight p_hat(x) / p(x) >= 0 (0 for an invalid candidate).
           p_hat: (N,) target value of the candidate at the owner.
           u: (N,) uniforms in [0, 1).
