@@ -8,6 +8,7 @@ from pathlib import Path
 
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import new_restir
+from .restir_gi import GI_MODES, new_restir_gi
 from .pipelines import Pipelines
 from .render import check_writable, render, validate_args
 from .scenes import get_scene, scene_names
@@ -38,6 +39,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="light sampling at the first vertex: uniform or power selection (NEE "
                    "with MIS), ris (32 candidates, resampled) or restir (ReSTIR DI, reservoirs "
                    "reused across pixels and across the frames of --frames) (default power)")
+    r.add_argument("--gi", choices=GI_MODES, default="path",
+                   help="indirect light at the first vertex: path (path tracing) or restir "
+                   "(ReSTIR GI: the first bounce resampled across pixels and the frames of "
+                   "--frames) (default path)")
     r.add_argument("--jitter", action="store_true",
                    help="offset frame k's camera by the sub-pixel Halton (2, 3) jitter of index "
                    "k + 1, centred, for temporal anti-aliasing; written to the header as "
@@ -73,13 +78,15 @@ def main(argv=None) -> int:
         print(f"tracer: error: {exc}", file=sys.stderr)
         return 2
     restir = new_restir(args.width, args.height, args.spp) if args.lights == "restir" else None
+    restir_gi = new_restir_gi(args.width, args.height, args.spp) if args.gi == "restir" else None
     scene = get_scene(args.scene)
     with Pipelines(scene) as pool:  # forked at the first frame, reused by the others
         for i, path in enumerate(outputs):
             r = render(scene, spp=args.spp, seed=args.seed, width=args.width,
                        height=args.height, max_depth=args.max_depth, rr_depth=args.rr_depth,
                        frame=args.frame + i, quiet=args.quiet, lights=args.lights,
-                       restir=restir, jitter=args.jitter, pool=pool)
+                       restir=restir, jitter=args.jitter, pool=pool, gi=args.gi,
+                       restir_gi=restir_gi)
             r.write(path)
             if not args.quiet:
                 print(f"wrote {path} ({args.width}x{args.height}, {args.spp} spp, "

@@ -105,13 +105,24 @@ def primary_directions(camera: Camera, keys: np.ndarray, pixels: np.ndarray, wid
 
 def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *, seed: int,
           width: int, height: int, max_depth: int, rr_depth: int, lights=None,
-          direct0=None, keys=None) -> PathBatch:
+          direct0=None, keys=None, indirect0=None, record=None) -> PathBatch:
     """Trace one camera path per (pixel, sample) pair; pixels = y * width + x, both (N,) ints.
 
     ``lights`` replaces the scene's Lights (another selection pmf, e.g. uniform); ``direct0``
     (N, 3), if given, is the direct light reflected at the first vertex estimated by a
     many-light strategy (``tracer.many_lights``): it replaces both the first vertex's light
     sample and the MIS-weighted emission found by its BSDF sample, so nothing is counted twice.
+
+    ``indirect0`` (N, 3), given with ``direct0``, is the indirect light of the first vertex
+    estimated elsewhere (ReSTIR GI, ``tracer.restir_gi``): the path then ends at its first
+    vertex, whose direct and indirect light are direct0 and indirect0.
+
+    ``record``: a dict to fill with each path's first bounce (for ReSTIR GI's samples):
+    ``w1`` (3, N) the throughput after the first vertex (f cos / pdf, with its roulette),
+    ``pdf1`` (N,) that BSDF sample's solid-angle pdf, ``xs`` (3, N) the second vertex,
+    ``prim1`` (N,) its triangle, ``ok1`` (N,) bool whether there is a second vertex (a front
+    hit), ``emit0`` (3, N) the emission seen at the first vertex. The indirect output of a
+    path is then w1 times the radiance reflected at xs towards the first vertex.
 
     ``keys``: ``path_keys(seed, pixels, samples)`` if the caller has them (a pixel block's
     keys cost half when the pixel hash is done once per pixel).
@@ -140,6 +151,10 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     direct, indirect, albedo, normal, depth, rough = (out[a:b] for a, b in zip(rows, rows[1:]))
     embree_s = 0.0
 
+    if record is not None:
+        record.update(w1=np.zeros((3, n_paths), np.float32), pdf1=np.zeros(n_paths, np.float32),
+                      xs=np.zeros((3, n_paths), np.float32), prim1=np.full(n_paths, -1, np.int64),
+                      ok1=np.zeros(n_paths, bool))
     tmax = None  # per-ray max distance: -1 marks paths that ended at the last vertex
     compacted = False  # until the first compaction, slot is arange(n_paths)
     outside = False  # whether a path may be outside the walls (camera rays left the room)
@@ -191,6 +206,14 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             if b == 1 and direct0 is not None:
                 le[:] = 0  # the first vertex's direct light is direct0
             _scatter_add(sink, slot.take(e), le)
+        if record is not None and b == 0:
+            record["emit0"] = direct.copy()  # only the emission seen directly so far
+        if record is not None and b == 1:
+            q = np.flatnonzero(front)
+            sq = slot.take(q)
+            record["xs"][:, sq] = (o + t * d).take(q, axis=1)
+            record["prim1"][sq] = prim.take(q)
+            record["ok1"][sq] = True
         if b == 0:  # first-hit AOVs; here slot is arange(n_paths) and d is unit
             p = o + np.minimum(t, np.float32(MISS_DEPTH)) * d  # misses: masked out below
             albedo[:] = surface[0:3].take(tri, axis=1)
@@ -235,16 +258,20 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
         wi = -d if scene.has_glossy else None  # towards the viewer, any length
         origin = p + EPS * n
 
-        if b == 0 and direct0 is not None and max_depth == 2:
-            # direct light only, and the first vertex's is direct0: the second vertex would
-            # count only emission, which direct0 replaces, so no ray is traced after this
-            first = direct0.take(slot, axis=0).T
-            if kept is not None:
-                first = first * kept
-            if compacted:  # slots are distinct: a plain fancy add (ufunc.at is slow on 49k)
-                direct[:, slot] += first
-            else:
-                direct += first
+        if b == 0 and direct0 is not None and (max_depth == 2 or indirect0 is not None):
+            # the first vertex's light is all given (direct light only, or indirect0 too): the
+            # second vertex would count only what direct0 and indirect0 replace, so no ray
+            # is traced after this
+            for given, sink0 in ((direct0, direct), (indirect0, indirect)):
+                if given is None:
+                    continue
+                first = given.take(slot, axis=0).T
+                if kept is not None:
+                    first = first * kept
+                if compacted:  # slots are distinct: a plain fancy add (ufunc.at is slow)
+                    sink0[:, slot] += first
+                else:
+                    sink0 += first
             break
 
         # next-event estimation, MIS-weighted against BSDF sampling
@@ -287,6 +314,9 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             q = np.minimum(bmax, np.float32(0.95))
             alive &= u_rr < q
             beta *= 1.0 / np.maximum(q, _TINY)  # dead paths' beta is never read again
+        if record is not None and b == 0:
+            record["w1"][:, slot] = beta * alive
+            record["pdf1"][slot] = prev_pdf
         o, d = origin, wo
         tmax = _skip_unless(alive, _BIG)
         b += 1

@@ -180,10 +180,11 @@ def first_vertex_direct(scene: Scene, frame: int, *, spp: int, seed: int, width:
     return out.reshape(spp, npix, 3)
 
 
-# The ReSTIR DI configuration of ``--lights restir``: the one that won the equal-time
-# measurement of ``python -m studies.many_lights --scan`` (unbiased temporal reuse of few
-# candidates; the results file has the scan). Fields not named keep ReSTIRConfig's.
-EQUAL_TIME = {"M": 4, "spatial": False, "unbiased": True}
+# The ReSTIR DI configuration of ``--lights restir``: the unbiased one that did best at
+# equal time on both the still and the moving camera in ``python -m studies.many_lights
+# --scan`` (few candidates, temporal reuse, one spatial neighbour within 10 px; the scan is
+# in studies/results/many_lights_equal_time.md). Fields not named keep ReSTIRConfig's.
+EQUAL_TIME = {"M": 4, "k": 1, "iterations": 1, "radius": 10.0, "unbiased": True}
 
 
 def new_restir(width: int, height: int, spp: int, **config) -> rs.ReSTIR:

@@ -35,6 +35,7 @@ from .light_select import REC709_Y
 from .rng import frame_seed, path_keys
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
+from .restir_gi import GI_MODES, first_vertex_gi, new_restir_gi
 from .scene import Scene
 from .scenes import get_scene, scene_names
 
@@ -130,7 +131,8 @@ class _Stats:
 class _Job:
     """What a render's pipelines need besides the scene (picklable, for ``tracer.Pipelines``):
     blocks as ``_blocks`` makes them; table: the Lights to sample (None: the scene's);
-    direct0: (spp, npix, 3) first-vertex direct light of a many-light strategy, or None."""
+    direct0: (spp, npix, 3) first-vertex direct light of a many-light strategy, or None;
+    indirect0: (spp, npix, 3) first-vertex indirect light of ReSTIR GI, or None."""
 
     camera: object
     stream: int
@@ -143,6 +145,7 @@ class _Job:
     n_batches: int
     table: object = None
     direct0: object = None
+    indirect0: object = None
 
 
 def _cpu_seconds(children: bool = False) -> float:
@@ -193,7 +196,9 @@ def _pipeline(k: int, sc: Scene, job: _Job, stats: "_Stats", info: np.ndarray,
                         seed=job.stream, width=job.width, height=job.height,
                         max_depth=job.max_depth, rr_depth=job.rr_depth, lights=job.table,
                         direct0=None if job.direct0 is None
-                        else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3), keys=keys)
+                        else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3), keys=keys,
+                        indirect0=None if job.indirect0 is None
+                        else job.indirect0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
             stats.add(p0, count, m, res)
             info[k] += (res.embree_s, 1)
             if k == 0 and bar is not None:  # the children's progress is read from ``info``
@@ -344,7 +349,7 @@ def check_writable(path) -> None:
 def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
            rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2,
            lights: str = "power", ris_m: int = 32, restir=None, jitter: bool = False,
-           pool=None) -> Render:
+           pool=None, gi: str = "path", restir_gi=None) -> Render:
     """Render ``scene`` (a built-in name or a Scene) at ``spp`` samples per pixel.
 
     ``lights`` is the light-sampling strategy of the first vertex (``tracer.many_lights``):
@@ -360,6 +365,10 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     previous frame of the scene's camera path (zero for frame 0), always of the un-jittered
     cameras (Karis 2014: reprojection uses un-jittered motion).
 
+    ``gi``: "path" (path tracing) or "restir" (ReSTIR GI, ``tracer.restir_gi``: the first
+    vertex's indirect light resampled; ``restir_gi``, a ``restir_gi.ReSTIRGI`` for (height,
+    width) and spp chains, carries its reservoirs across the frames of a sequence).
+
     ``pool``: a ``tracer.Pipelines`` made for this scene, whose pipelines (forked once) trace
     the render instead of ``threads`` pipelines forked for it; same image, bit for bit.
     """
@@ -368,6 +377,8 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
         raise ValueError(f"jitter must be True or False, got {jitter!r}")
     if lights not in LIGHT_STRATEGIES:
         raise ValueError(f"unknown lights {lights!r}; known: {', '.join(LIGHT_STRATEGIES)}")
+    if gi not in GI_MODES:
+        raise ValueError(f"unknown gi {gi!r}; known: {', '.join(GI_MODES)}")
     sc = scene if isinstance(scene, Scene) else get_scene(scene)
     threads = threads if pool is None else pool.count
     cam = sc.camera(frame, jitter)
@@ -386,6 +397,14 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                                           height=height, strategy=lights, ris_m=ris_m,
                                           restir=restir, jitter=jitter)
     job.table = table
+    if gi == "restir":
+        if restir_gi is None:
+            restir_gi = new_restir_gi(width, height, spp)
+        g = first_vertex_gi(sc, frame, spp=spp, seed=stream, width=width, height=height,
+                            max_depth=max_depth, rr_depth=rr_depth, state=restir_gi,
+                            jitter=jitter, lights=table)
+        job.direct0 = g["direct0"] if job.direct0 is None else job.direct0
+        job.indirect0 = g["indirect0"]
     with Progress(n_batches, f"{sc.name} {width}x{height} {spp}spp", quiet=quiet) as bar:
         centre = []  # objectid and motion: traced by pipeline 0 while the others start
         prelude = lambda: centre.extend(_centre_pass(sc, width, height, frame, cam))  # noqa: E731
@@ -401,7 +420,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
 
     img = _frame(stats, width, height, spp, *centre)
     header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
-              "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights,
+              "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights, "gi": gi,
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
               "pixel_filter": "box", "miss_depth": MISS_DEPTH, "miss_albedo": 1.0,
               "emitter_albedo": 1.0, "miss_normal": 0.0, "miss_objectid": 0, "miss_roughness": 0.0,
@@ -470,6 +489,8 @@ def render_sequence(scene: str, *, frames: int, first: int = 0, **kwargs) -> lis
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     if kwargs.get("lights") == "restir" and kwargs.get("restir") is None:  # one state for all
         kwargs["restir"] = new_restir(kwargs["width"], kwargs["height"], kwargs["spp"])
+    if kwargs.get("gi") == "restir" and kwargs.get("restir_gi") is None:
+        kwargs["restir_gi"] = new_restir_gi(kwargs["width"], kwargs["height"], kwargs["spp"])
     threads = kwargs.pop("threads", 2)
     if kwargs.get("pool") is not None or frames == 1 or threads == 1 or not hasattr(os, "fork"):
         return [render(scene, frame=first + f, threads=threads, **kwargs) for f in range(frames)]

@@ -1,0 +1,372 @@
+"""ReSTIR GI: resampling the first bounce of indirect light (Ouyang et al. 2021).
+
+"ReSTIR GI: Path Resampling for Real-Time Path Tracing" (HPG 2021). At every pixel's first
+vertex x_v the path tracer's own first BSDF sample is the initial candidate: the ray from x_v
+to the second vertex x_s, and the radiance L reflected at x_s towards x_v, estimated by the
+path tracer from x_s on (NEE and MIS at every later vertex, ``integrator.trace``'s record).
+A sample y = (x_s, n_s, L) is shared between pixels by *reconnection*: another first vertex
+x_r sees x_s in the direction of x_s - x_r.
+
+- Target (Sec. 4.1 uses the luminance of L; here the full integrand of the first bounce):
+  p_hat_r(y) = luminance(f_r(x_r, w_o, w_rs) cos theta_r L), 0 where x_r is behind the
+  sample's surface. Initial RIS weight: p_hat / p_bsdf(w) (one candidate, M = 1), so a
+  reservoir that reuses nothing gives the path tracer's indirect estimate exactly.
+- Reuse (Alg. 3-4): a reservoir of owner q enters the resampling at r with weight
+  p_hat_r(y) W_q M_q |J_{q->r}(y)|, where the Jacobian of the reconnection is the ratio of
+  solid angles at the two first vertices (``reconnection_jacobian``, Eq. 11). Temporal reuse
+  takes the previous frame's reservoir at the reprojected pixel (M clamped to ``m_clamp``;
+  points whose depth or normal differ, or that fall outside the image, are disocclusions and
+  keep only their own sample); spatial reuse takes k random neighbours within a radius.
+- ``unbiased=True``: the 1/Z normalisation of Bitterli et al. 2020, Alg. 6 with visibility:
+  Z sums the M of the inputs whose target at y is positive *and* that see x_s (one shadow ray
+  per input), and the chosen sample is shaded only if x_r sees x_s. ``unbiased=False``: Z =
+  sum M and no shadow rays (reconnections through walls leak light: the biased form).
+- Samples whose L depends on the direction (a glossy x_s) or is not known in every colour
+  channel (a first-vertex throughput with a zero channel) are not reused at other points.
+
+The reservoirs follow ``tracer.reservoir`` (fields on the last axis) and the S samples of a
+pixel are independent chains, as in ``tracer.restir``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import mmap
+import os
+from typing import Optional
+
+import numpy as np
+
+from .light_select import luminance
+from .reservoir import Reservoirs
+from .restir import ShadingPoints
+
+__all__ = ["GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target", "Samples"]
+
+
+@dataclasses.dataclass(frozen=True)
+class GIConfig:
+    """Static configuration of ReSTIR GI (Ouyang et al. 2021, Sec. 5: M clamp 30 for temporal
+    reuse; spatial: a few neighbours within 30 px at 1080p)."""
+
+    temporal: bool = True
+    spatial: bool = True
+    k: int = 3
+    radius: float = 10.0
+    iterations: int = 1
+    m_clamp: float = 30.0
+    unbiased: bool = True
+    depth_tol: float = 0.1
+    normal_tol_deg: float = 25.0
+
+
+@dataclasses.dataclass
+class Samples:
+    """N initial samples of the first bounce (one per path).
+
+    Attributes:
+      xs, ns: (3, N) float32 second vertex and its unit normal.
+      L: (3, N) float32 radiance reflected at xs towards the first vertex.
+      pdf: (N,) solid-angle pdf of the first vertex's BSDF sample.
+      ok: (N,) bool: a second vertex exists.
+      reusable: (N,) bool: L is the same seen from any point (diffuse xs, every channel known).
+    """
+
+    xs: np.ndarray
+    ns: np.ndarray
+    L: np.ndarray
+    pdf: np.ndarray
+    ok: np.ndarray
+    reusable: np.ndarray
+
+
+def reconnection_jacobian(x_new: np.ndarray, x_old: np.ndarray, xs: np.ndarray,
+                          ns: np.ndarray) -> np.ndarray:
+    """|J| = d omega_new / d omega_old of reconnecting sample point xs (normal ns) from the
+    first vertex x_old to x_new: (cos phi_new / cos phi_old) (|x_old - xs|^2 / |x_new - xs|^2),
+    phi the angle at xs between ns and the direction to the first vertex (Ouyang et al. 2021,
+    Eq. 11). Component-first (3, ...) inputs, (...) output; 0 where either cosine is <= 0."""
+    a, b = x_new - xs, x_old - xs
+    da, db = (a * a).sum(axis=0), (b * b).sum(axis=0)
+    ca = (a * ns).sum(axis=0) / np.sqrt(np.maximum(da, 1e-30))
+    cb = (b * ns).sum(axis=0) / np.sqrt(np.maximum(db, 1e-30))
+    ok = (ca > 0) & (cb > 0) & (da > 1e-12)
+    return np.where(ok, ca * db / np.where(ok, cb * da, 1.0), 0.0)
+
+
+def gi_target(pts: ShadingPoints, owner: np.ndarray, xs: np.ndarray, ns: np.ndarray,
+              L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(p_hat (...), f (3, ...)): the target and the first-bounce integrand f_r cos L of
+    samples (xs, ns, L: (3, ...)) at first vertices pts[owner] (owner: (...) int).
+
+    f_r cos is the points' BSDF value towards xs (``pts.bsdf``); zero where the owner is not
+    valid or lies behind the sample's surface."""
+    shape = owner.shape
+    o = owner.reshape(-1)
+    sub = pts.take(o)
+    d = xs.reshape(3, -1).T - sub.p
+    dist = np.sqrt(np.maximum((d * d).sum(axis=1), 1e-30))
+    wi = d / dist[:, None]
+    behind = (ns.reshape(3, -1).T * wi).sum(axis=1) >= 0  # xs's surface faces away from x_r
+    fcos = sub.bsdf(sub, wi)  # (K, 3)
+    f = fcos * L.reshape(3, -1).T * (sub.valid & ~behind)[:, None]
+    return luminance(f).reshape(shape), f.T.reshape((3,) + shape)
+
+
+def _owner_points(pts: ShadingPoints, owner: np.ndarray) -> np.ndarray:
+    """(3, ...) float64 first-vertex positions of pts[owner]."""
+    return pts.p.T.take(owner, axis=1)
+
+
+class ReSTIRGI:
+    """ReSTIR GI over a sequence of frames: holds the reservoirs a frame leaves the next.
+
+    Points come as S chains of an H x W image, flattened chain-major (index = c*H*W + pixel).
+    """
+
+    def __init__(self, config: GIConfig, shape: tuple[int, int], chains: int = 1):
+        self.config = config
+        self.shape = tuple(shape)
+        self.chains = chains
+        self.prev: Optional[tuple[Reservoirs, ShadingPoints]] = None
+
+    def reset(self) -> None:
+        self.prev = None
+
+    def _similar(self, a: ShadingPoints, b: ShadingPoints, j: np.ndarray) -> np.ndarray:
+        """(K, N) neighbour test of points a against b[j]: depth within 10%, normals within
+        25 degrees, both valid (else a disocclusion: the input is rejected)."""
+        c = self.config
+        dz = np.abs(b.depth.take(j) - a.depth) <= c.depth_tol * np.abs(a.depth)
+        dn = (b.nc.take(j, axis=1) * a.nc[:, None]).sum(axis=0)
+        return (dn >= np.cos(np.radians(c.normal_tol_deg))) & dz & b.valid.take(j) & a.valid
+
+    def initial(self, pts: ShadingPoints, s: Samples) -> Reservoirs:
+        """One reservoir per point from its own sample (M = 1, W = 1 / pdf where p_hat > 0)."""
+        n = len(pts)
+        ph, _ = gi_target(pts, np.arange(n), s.xs, s.ns, s.L)
+        ph = ph * s.ok
+        w = np.where(s.pdf > 0, ph / np.where(s.pdf > 0, s.pdf, 1.0), 0.0)
+        r = Reservoirs({"xs": s.xs, "ns": s.ns, "L": s.L, "reusable": s.reusable & s.ok},
+                       w.astype(np.float64), np.ones(n), ph.astype(np.float64), np.zeros(n))
+        r.finalize()
+        return r
+
+    def _reuse(self, pts: ShadingPoints, r: Reservoirs, src: Reservoirs,
+               src_pts: ShadingPoints, j: np.ndarray, mask: np.ndarray, visible, rng,
+               cap: Optional[float] = None) -> tuple[Reservoirs, Optional[np.ndarray]]:
+        """Resample each point's reservoir r with K inputs src[j] (j, mask: (K, N)) reconnected
+        to it (weights with the Jacobian); returns (reservoirs, V(x_r, x_s) or None)."""
+        n = len(pts)
+        k = j.shape[0]
+        # an input counts its M wherever the geometry matches, whatever its sample (a
+        # zero-valued sample is a candidate too: dropping it would brighten); its sample
+        # enters only if it can be reconnected
+        m_in = src.M.take(j) if cap is None else np.minimum(src.M.take(j), cap)
+        m_in = m_in * mask
+        fields = {nm: np.concatenate([v[..., None, :], src.sample[nm].take(j, axis=-1)],
+                                     axis=-2) for nm, v in r.sample.items()}  # (..., K+1, N)
+        own = np.broadcast_to(np.arange(n), (k + 1, n))
+        ph, _ = gi_target(pts, own, fields["xs"], fields["ns"], fields["L"])
+        jac = reconnection_jacobian(pts.p.T[:, None, :], _owner_points(src_pts, j),
+                                    src.sample["xs"].take(j, axis=1),
+                                    src.sample["ns"].take(j, axis=1))
+        ws = np.concatenate([r.W[None], src.W.take(j) * jac * (mask & src.sample["reusable"].take(j))])
+        ms = np.concatenate([r.M[None], m_in])
+        out = Reservoirs.resample(fields, ph * ws * ms, ph, ms.sum(axis=0), rng.random(n))
+        if not self.config.unbiased:
+            out.finalize()
+            return out, None
+        xs, ns, L = out.sample["xs"], out.sample["ns"], out.sample["L"]
+        has = out.p_hat > 0
+        seen = has & _sees(visible, pts.p.T, pts.n.T, xs, has)
+        ph_o, _ = gi_target(src_pts, j, np.broadcast_to(xs[:, None], (3, k, n)),
+                            np.broadcast_to(ns[:, None], (3, k, n)),
+                            np.broadcast_to(L[:, None], (3, k, n)))
+        ok = mask & out.sample["reusable"] & has & (ph_o > 0)
+        ok &= _sees(visible, _owner_points(src_pts, j), src_pts.n.T.take(j, axis=1),
+                    np.broadcast_to(xs[:, None], (3, k, n)), ok)
+        out.finalize(seen * r.M + (ok * m_in).sum(axis=0))
+        out.W = out.W * seen  # a sample x_r cannot see contributes 0 (and W = 0 onwards)
+        return out, seen
+
+    def frame(self, pts: ShadingPoints, s: Samples, visible, rng,
+              motion: Optional[np.ndarray] = None) -> np.ndarray:
+        """The indirect light (3, S*H*W) of every point this frame; updates the state.
+
+        Args:
+          pts: S*H*W first vertices (chain-major); s: their initial samples.
+          visible: visible(p, n, x, nx) -> bool (K,) shadow rays (``many_lights.visibility``).
+          motion: (S*H*W, 2) offset in pixels to where each first vertex was in the previous
+            frame (None: zero).
+        """
+        c = self.config
+        h, w = self.shape
+        n = len(pts)
+        if n != self.chains * h * w:
+            raise ValueError(f"ReSTIR GI got {n} points for {self.chains} chains of {h}x{w}")
+        r = self.initial(pts, s)
+        i = np.arange(n)
+        pix = i % (h * w)
+        base, x, y = i - pix, pix % w, pix // w
+        seen = None
+        if c.temporal and self.prev is not None:
+            prev_r, prev_pts = self.prev
+            mv = np.zeros((n, 2)) if motion is None else np.asarray(motion, np.float64)
+            px = np.rint(x + mv[:, 0]).astype(np.int64)
+            py = np.rint(y + mv[:, 1]).astype(np.int64)
+            inside = (px >= 0) & (px < w) & (py >= 0) & (py < h)
+            j = (base + np.clip(py, 0, h - 1) * w + np.clip(px, 0, w - 1))[None]
+            mask = inside & self._similar(pts, prev_pts, j)
+            r, seen = self._reuse(pts, r, prev_r, prev_pts, j, mask, visible, rng,
+                                  cap=c.m_clamp)
+        if c.spatial and c.k > 0:
+            for _ in range(c.iterations):
+                u = rng.random((n, 2 * c.k)).T
+                rad = c.radius * np.sqrt(u[:c.k])
+                phi = 2 * np.pi * u[c.k:]
+                nx = np.rint(x + rad * np.cos(phi)).astype(np.int64)
+                ny = np.rint(y + rad * np.sin(phi)).astype(np.int64)
+                inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h) & ((nx != x) | (ny != y))
+                j = base + np.clip(ny, 0, h - 1) * w + np.clip(nx, 0, w - 1)
+                mask = inside & self._similar(pts, pts, j)
+                r, seen = self._reuse(pts, r, r, pts, j, mask, visible, rng)
+        self.prev = (r, pts)
+        _, f = gi_target(pts, np.arange(n), r.sample["xs"], r.sample["ns"], r.sample["L"])
+        return f * r.W  # (3, N); W is 0 where the unbiased form found x_s hidden
+
+
+def _sees(visible, p: np.ndarray, n: np.ndarray, x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """V(p, x) where ``mask`` (...), False elsewhere: p, n, x component-first (3, ...)."""
+    out = np.zeros(mask.shape, bool)
+    i = np.flatnonzero(mask)
+    if len(i):
+        f = lambda a: np.broadcast_to(a, (3,) + mask.shape).reshape(3, -1).take(i, axis=1).T  # noqa: E731
+        out.reshape(-1)[i] = np.asarray(visible(f(p), f(n), f(x), None), bool)
+    return out
+
+
+def shared_array(shape: tuple, dtype) -> np.ndarray:
+    """A zeroed array in anonymous shared memory (written by forked children)."""
+    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype, count=int(np.prod(shape))).reshape(shape)
+
+
+def parallel_rows(work, n: int, workers: int = 2) -> None:
+    """Run ``work(lo, hi)`` on ``workers`` contiguous row ranges of [0, n), each range in a
+    forked child (the last in this process); ``work`` writes its results into shared arrays
+    (``shared_array``). Results do not depend on ``workers`` when each row's result depends
+    only on the row (the tracer's counter-based keys)."""
+    edges = np.linspace(0, n, workers + 1).astype(int)
+    pids = []
+    for lo, hi in zip(edges[:-2], edges[1:-1]):
+        pid = os.fork()
+        if pid == 0:  # child
+            code = 0
+            try:
+                work(lo, hi)
+            except BaseException:  # noqa: BLE001 (reported by the exit status)
+                code = 1
+            os._exit(code)
+        pids.append(pid)
+    work(edges[-2], edges[-1])
+    failed = [pid for pid in pids if os.waitpid(pid, 0)[1] != 0]
+    if failed:
+        raise RuntimeError(f"ReSTIR GI: {len(failed)} of {len(pids)} tracing children failed")
+
+
+GI_MODES = ("path", "restir")  # ``render(gi=...)``: path tracing, or ReSTIR GI
+
+# random-number counters of ReSTIR GI's reuse (apart from ReSTIR DI's, from 2^20 on)
+_DIM_GI = 1 << 21
+
+
+def trace_samples(scene, camera, pixels: np.ndarray, samples: np.ndarray, *, seed: int,
+                  width: int, height: int, max_depth: int, rr_depth: int,
+                  workers: int = 2, lights=None) -> dict:
+    """The path tracer's paths (pixel, sample) with their first bounce recorded
+    (``integrator.trace(record=...)``), traced on ``workers`` forked processes.
+
+    Returns dict of (C, N) / (N,) arrays: direct, indirect (3, N) radiance as the path tracer
+    estimates them, and the record's w1, pdf1, xs, prim1, ok1, emit0. ``lights``: as
+    ``trace``'s (None: the scene's).
+    """
+    from .integrator import trace  # (imports this package's scene modules)
+
+    n = len(pixels)
+    out = {"direct": shared_array((3, n), np.float32), "indirect": shared_array((3, n), np.float32),
+           "w1": shared_array((3, n), np.float32), "pdf1": shared_array((n,), np.float32),
+           "xs": shared_array((3, n), np.float32), "prim1": shared_array((n,), np.int64),
+           "ok1": shared_array((n,), np.bool_), "emit0": shared_array((3, n), np.float32)}
+    scene.embree(), scene.occluders(), scene.walls()  # BVHs built before any fork
+
+    def work(lo: int, hi: int) -> None:
+        if hi <= lo:
+            return
+        rec = {}
+        res = trace(scene, camera, pixels[lo:hi], samples[lo:hi], seed=seed, width=width,
+                    height=height, max_depth=max_depth, rr_depth=rr_depth, record=rec,
+                    lights=lights)
+        out["direct"][:, lo:hi] = res.direct
+        out["indirect"][:, lo:hi] = res.indirect
+        for name in ("w1", "pdf1", "xs", "prim1", "ok1", "emit0"):
+            out[name][..., lo:hi] = rec[name]
+
+    parallel_rows(work, n, workers)
+    return out
+
+
+def samples_of(scene, traced: dict) -> Samples:
+    """The initial ReSTIR GI samples of traced paths: L = indirect / w1 (the radiance
+    reflected at the second vertex: the path tracer's indirect estimate without the first
+    vertex's throughput)."""
+    w1, ok = traced["w1"], traced["ok1"]
+    known = (w1 > 0).all(axis=0)
+    L = np.where(w1 > 0, traced["indirect"] / np.where(w1 > 0, w1, 1.0), 0.0).astype(np.float32)
+    prim = np.maximum(traced["prim1"], 0)
+    ns = np.ascontiguousarray(scene.normals[prim].T, np.float32)
+    reusable = ok & known & ~scene.glossy[prim]
+    return Samples(traced["xs"], ns, L, traced["pdf1"].astype(np.float64), ok.copy(), reusable)
+
+
+def new_restir_gi(width: int, height: int, spp: int, **config) -> ReSTIRGI:
+    """A fresh ReSTIR GI state for (height, width) images with ``spp`` chains; ``config``:
+    fields of ``GIConfig``."""
+    return ReSTIRGI(GIConfig(**config), (height, width), spp)
+
+
+def first_vertex_gi(scene, frame: int, *, spp: int, seed: int, width: int, height: int,
+                    max_depth: int, rr_depth: int, state: Optional[ReSTIRGI],
+                    jitter: bool = False, workers: int = 2, lights=None) -> dict:
+    """Direct and indirect light at the first vertex of every path of a frame.
+
+    Traces the frame's paths (the integrator's keys: path (pixel, sample) is the render's),
+    then ReSTIR GI (``state``; None: none, the path tracer's own indirect estimate);
+    ``lights``: the light selection of ``trace`` (None: the scene's).
+    Returns dict direct0, indirect0 (spp, H*W, 3): the first vertex's direct light (NEE and
+    MIS-weighted emission, without the emission seen directly) and its indirect light, and
+    pt_indirect (spp, H*W, 3), the path tracer's indirect estimate of the same paths.
+    """
+    from .many_lights import KeyedRNG, gbuffer, visibility  # noqa: PLC0415 (many_lights imports integrator)
+    from .rng import path_keys
+
+    npix = width * height
+    pix = np.tile(np.arange(npix), spp)
+    smp = np.repeat(np.arange(spp), npix)
+    cam = scene.camera(frame, jitter)
+    traced = trace_samples(scene, cam, pix, smp, seed=seed, width=width, height=height,
+                           max_depth=max_depth, rr_depth=rr_depth, workers=workers,
+                           lights=lights)
+    direct0 = (traced["direct"] - traced["emit0"]).T.reshape(spp, npix, 3)
+    pt = traced["indirect"].T.reshape(spp, npix, 3).astype(np.float64)
+    if state is None:
+        return {"direct0": direct0, "indirect0": pt, "pt_indirect": pt}
+    pts = gbuffer(scene, cam, pix, smp, seed=seed, width=width, height=height)
+    motion = None
+    if frame > 0:
+        prev = scene.camera(frame - 1, jitter).project(pts.p, width, height)
+        motion = prev - np.stack([pix % width + 0.5, pix // width + 0.5], axis=1)
+    keys = path_keys(seed, pix, smp.astype(np.uint64) + (np.uint64(frame) << np.uint64(32)))
+    est = state.frame(pts, samples_of(scene, traced), visibility(scene),
+                      KeyedRNG(keys, _DIM_GI), motion)
+    return {"direct0": direct0, "indirect0": est.T.reshape(spp, npix, 3), "pt_indirect": pt}
