@@ -71,12 +71,11 @@ SCAN = [
     ("paper: M=32 k=5 n=2 biased", {**PAPER, "radius": 30.0}),
     ("M=8 k=3 n=1 r=10 biased", {"M": 8, "spatial": True, "k": 3, "iterations": 1,
                                  "radius": 10.0, "unbiased": False}),
-    ("M=4 k=1 n=1 r=10 biased", {"M": 4, "spatial": True, "k": 1, "iterations": 1,
-                                 "radius": 10.0, "unbiased": False}),
-    ("M=4 k=1 n=1 r=10 unbiased", {"M": 4, "spatial": True, "k": 1, "iterations": 1,
-                                   "radius": 10.0, "unbiased": True}),
-] + [(f"M={m} temporal {'unbiased' if u else 'biased'}",
-      {"M": m, "spatial": False, "unbiased": u}) for u in (True, False) for m in (2, 4, 8, 16)]
+] + [(f"M={m} k=1 n=1 r=10 {'unbiased' if u else 'biased'}",
+      {"M": m, "spatial": True, "k": 1, "iterations": 1, "radius": 10.0, "unbiased": u})
+     for m in (4, 8) for u in (True, False)] + [
+    (f"M={m} temporal {'unbiased' if u else 'biased'}", {"M": m, "spatial": False, "unbiased": u})
+    for m in (4, 8) for u in (True, False)]
 
 
 class Study:
@@ -238,8 +237,9 @@ def equal_time_scan(scene: str, width: int, height: int, frames: int, ref_spp: i
 
     ``frames`` frames of ``scene`` at 1 spp, max_depth 2, on one ``tracer.Pipelines`` pool;
     MSE of the last frame over the lamp-free pixels against power NEE at ``ref_spp``; time:
-    median s/frame of frames 1.. (frame 0 holds one-off costs). Power NEE at 1 spp is timed
-    again beside every configuration (the machine is shared: ratios of neighbours only).
+    median s/frame of frames 1.. (frame 0 holds one-off costs). Power NEE at 1 spp is rendered
+    frame by frame alternating with every configuration, so that both see the same load (the
+    machine is shared: ratios of neighbours only).
     Returns rows (name, cfg, s/frame, MSE, power s/frame, power MSE at 1 spp, n = power spp
     of equal time, power MSE at n spp, MSE ratio at equal time (measured), efficiency ratio
     MSE_p t_p / (MSE t)).
@@ -250,24 +250,30 @@ def equal_time_scan(scene: str, width: int, height: int, frames: int, ref_spp: i
                         frame=last, lights="power").frame.color.astype(np.float64)
     mask = ml.emitter_free_mask(sc, last, width, height)
 
-    def sequence(pool, lights, spp, cfg=None):
-        state = None if cfg is None else ml.new_restir(width, height, spp, **cfg)
-        secs = []
+    def sequence(pool, runs):
+        """Render the runs [(lights, spp, cfg)] frame by frame, interleaved (so that their
+        times see the same load): per run (MSE of the last frame, median s/frame of 1..)."""
+        states = [None if cfg is None else ml.new_restir(width, height, spp, **cfg)
+                  for _, spp, cfg in runs]
+        secs = [[] for _ in runs]
         for f in range(frames):
-            r = tracer.render(sc, spp=spp, seed=1, width=width, height=height, max_depth=2,
-                              frame=f, lights=lights, restir=state, pool=pool)
-            secs.append(r.stats["seconds"])
-        img = r.frame.color.astype(np.float64)
-        return float(np.mean((img[mask] - ref[mask]) ** 2)), float(np.median(secs[1:]))
+            for i, (lights, spp, _) in enumerate(runs):
+                r = tracer.render(sc, spp=spp, seed=1, width=width, height=height,
+                                  max_depth=2, frame=f, lights=lights, restir=states[i],
+                                  pool=pool)
+                secs[i].append(r.stats["seconds"])
+                if f == last:
+                    img = r.frame.color.astype(np.float64)
+                    secs[i].append(float(np.mean((img[mask] - ref[mask]) ** 2)))
+        return [(s[-1], float(np.median(s[1:-1]))) for s in secs]
 
     rows = []
     with tracer.Pipelines(sc, 2) as pool:
-        sequence(pool, "power", 1)  # warm-up
+        sequence(pool, [("power", 1, None)])  # warm-up
         for name, cfg in configs:
-            err, t = sequence(pool, "restir", 1, cfg)
-            err_p, t_p = sequence(pool, "power", 1)
+            (err, t), (err_p, t_p) = sequence(pool, [("restir", 1, cfg), ("power", 1, None)])
             n = max(1, int(round(t / t_p)))
-            err_n = sequence(pool, "power", n)[0] if n > 1 else err_p
+            err_n = sequence(pool, [("power", n, None)])[0][0] if n > 1 else err_p
             rows.append((name, cfg, t, err, t_p, err_p, n, err_n, err_n / err,
                          err_p * t_p / (err * t)))
     return rows
@@ -329,7 +335,7 @@ def main(argv=None) -> int:
               f"--scan-height {args.scan_height} --scan-frames {args.scan_frames} "
               f"--scan-ref-spp {args.scan_ref_spp}`. Times: wall-clock s/frame of "
               "`tracer.render` (2 pipelines) on a 2-core CPU shared with other jobs; each "
-              "configuration's power NEE time is measured right after it.\n"]
+              "configuration is rendered frame by frame alternating with power NEE at 1 spp.\n"]
         for scene in SCENES:
             rows = equal_time_scan(scene, args.scan_width, args.scan_height, args.scan_frames,
                                    args.scan_ref_spp)

@@ -17,10 +17,11 @@ x_r sees x_s in the direction of x_s - x_r.
   takes the previous frame's reservoir at the reprojected pixel (M clamped to ``m_clamp``;
   points whose depth or normal differ, or that fall outside the image, are disocclusions and
   keep only their own sample); spatial reuse takes k random neighbours within a radius.
-- ``unbiased=True``: the 1/Z normalisation of Bitterli et al. 2020, Alg. 6 with visibility:
-  Z sums the M of the inputs whose target at y is positive *and* that see x_s (one shadow ray
-  per input), and the chosen sample is shaded only if x_r sees x_s. ``unbiased=False``: Z =
-  sum M and no shadow rays (reconnections through walls leak light: the biased form).
+- ``unbiased=True``: balance-heuristic MIS weights over the inputs, with visibility
+  (``ReSTIRGI._reuse_mis``; ``mis=False``: the 1/Z normalisation of Bitterli et al. 2020,
+  Alg. 6, where Z sums the M of the inputs whose target at y is positive and that see x_s);
+  a sample is shaded only if x_r sees x_s. ``unbiased=False``: Z = sum M and no shadow rays
+  (reconnections through walls leak light: the biased form).
 - Samples whose L depends on the direction (a glossy x_s) or is not known in every colour
   channel (a first-vertex throughput with a zero channel) are not reused at other points.
 
@@ -46,16 +47,18 @@ __all__ = ["GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target", "Sample
 
 @dataclasses.dataclass(frozen=True)
 class GIConfig:
-    """Static configuration of ReSTIR GI (Ouyang et al. 2021, Sec. 5: M clamp 30 for temporal
-    reuse; spatial: a few neighbours within 30 px at 1080p)."""
+    """Static configuration of ReSTIR GI: temporal history clamped to M = 30 (Ouyang et al.
+    2021, Sec. 5); one spatial pass of one neighbour within 5 px (the cheapest spatial reuse:
+    at this tracer's image sizes and numpy costs, more neighbours lost at equal time)."""
 
     temporal: bool = True
     spatial: bool = True
-    k: int = 3
-    radius: float = 10.0
+    k: int = 1
+    radius: float = 5.0
     iterations: int = 1
     m_clamp: float = 30.0
     unbiased: bool = True
+    mis: bool = True
     depth_tol: float = 0.1
     normal_tol_deg: float = 25.0
 
@@ -99,18 +102,27 @@ def gi_target(pts: ShadingPoints, owner: np.ndarray, xs: np.ndarray, ns: np.ndar
     """(p_hat (...), f (3, ...)): the target and the first-bounce integrand f_r cos L of
     samples (xs, ns, L: (3, ...)) at first vertices pts[owner] (owner: (...) int).
 
-    f_r cos is the points' BSDF value towards xs (``pts.bsdf``); zero where the owner is not
-    valid or lies behind the sample's surface."""
-    shape = owner.shape
-    o = owner.reshape(-1)
-    sub = pts.take(o)
-    d = xs.reshape(3, -1).T - sub.p
-    dist = np.sqrt(np.maximum((d * d).sum(axis=1), 1e-30))
-    wi = d / dist[:, None]
-    behind = (ns.reshape(3, -1).T * wi).sum(axis=1) >= 0  # xs's surface faces away from x_r
-    fcos = sub.bsdf(sub, wi)  # (K, 3)
-    f = fcos * L.reshape(3, -1).T * (sub.valid & ~behind)[:, None]
-    return luminance(f).reshape(shape), f.T.reshape((3,) + shape)
+    f_r cos is the points' BSDF value towards xs: albedo / pi cos at Lambertian points, the
+    points' ``bsdf`` at those marked ``specular``; zero where the owner is not valid or lies
+    behind the sample's surface."""
+    d = xs - pts.pc.take(owner, axis=1)
+    d2 = (d * d).sum(axis=0)
+    cos_r = (d * pts.nc.take(owner, axis=1)).sum(axis=0)
+    ok = pts.valid.take(owner) & ((d * ns).sum(axis=0) < 0) & (d2 > 1e-12)  # x_r in front
+    scale = np.maximum(cos_r, 0) * ok / (np.pi * np.sqrt(np.maximum(d2, 1e-30)))
+    fcos = pts.albedo.T.take(owner, axis=1) * scale  # (3, ...) Lambertian f_r cos
+    if pts.specular is not None:
+        s = np.flatnonzero(pts.specular.take(owner) & ok)
+        if len(s):
+            o = owner.reshape(-1).take(s)
+            ds = d.reshape(3, -1).take(s, axis=1).T
+            sub = pts.take(o)
+            val = sub.bsdf(sub, ds / np.sqrt(np.maximum((ds * ds).sum(1), 1e-30))[:, None])
+            flat = fcos.reshape(3, -1)
+            flat[:, s] = val.T
+            fcos = flat.reshape(fcos.shape)
+    f = fcos * L
+    return luminance(np.moveaxis(f, 0, -1)), f
 
 
 def _owner_points(pts: ShadingPoints, owner: np.ndarray) -> np.ndarray:
@@ -168,15 +180,21 @@ class ReSTIRGI:
                                      axis=-2) for nm, v in r.sample.items()}  # (..., K+1, N)
         own = np.broadcast_to(np.arange(n), (k + 1, n))
         ph, _ = gi_target(pts, own, fields["xs"], fields["ns"], fields["L"])
-        jac = reconnection_jacobian(pts.p.T[:, None, :], _owner_points(src_pts, j),
-                                    src.sample["xs"].take(j, axis=1),
+        x_q = _owner_points(src_pts, j)
+        jac = reconnection_jacobian(pts.p.T[:, None, :], x_q, src.sample["xs"].take(j, axis=1),
                                     src.sample["ns"].take(j, axis=1))
-        ws = np.concatenate([r.W[None], src.W.take(j) * jac * (mask & src.sample["reusable"].take(j))])
+        usable = mask & src.sample["reusable"].take(j)
         ms = np.concatenate([r.M[None], m_in])
+        if self.config.unbiased and self.config.mis:
+            return self._reuse_mis(pts, r, src, src_pts, j, mask, usable, fields, ph, jac, ms,
+                                   visible, rng)
+        ws = np.concatenate([r.W[None], src.W.take(j) * jac * usable])
         out = Reservoirs.resample(fields, ph * ws * ms, ph, ms.sum(axis=0), rng.random(n))
         if not self.config.unbiased:
             out.finalize()
             return out, None
+        # 1/Z (Bitterli et al. 2020, Alg. 6): Z sums the M of the inputs that could have
+        # produced y: target > 0 and x_s visible at their owner (reusable y for other owners)
         xs, ns, L = out.sample["xs"], out.sample["ns"], out.sample["L"]
         has = out.p_hat > 0
         seen = has & _sees(visible, pts.p.T, pts.n.T, xs, has)
@@ -184,11 +202,58 @@ class ReSTIRGI:
                             np.broadcast_to(ns[:, None], (3, k, n)),
                             np.broadcast_to(L[:, None], (3, k, n)))
         ok = mask & out.sample["reusable"] & has & (ph_o > 0)
-        ok &= _sees(visible, _owner_points(src_pts, j), src_pts.n.T.take(j, axis=1),
+        ok &= _sees(visible, x_q, src_pts.n.T.take(j, axis=1),
                     np.broadcast_to(xs[:, None], (3, k, n)), ok)
         out.finalize(seen * r.M + (ok * m_in).sum(axis=0))
         out.W = out.W * seen  # a sample x_r cannot see contributes 0 (and W = 0 onwards)
         return out, seen
+
+    def _reuse_mis(self, pts, r, src, src_pts, j, mask, usable, fields, ph, jac, ms, visible,
+                   rng):
+        """The unbiased step with balance-heuristic weights (generalized RIS: Lin et al. 2022,
+        "Generalized resampled importance sampling", Eq. 9 / 23; the MIS weights of Ouyang et
+        al. 2021, Sec. 4.3).
+
+        Input i (0: the point's own reservoir; 1..K: src[j]) has owner o_i, count M_i and
+        sample y_i. With Q[a, i] = M_a p_hat_{o_a}(y_i) V(o_a, y_i) |J_{r->o_a}(y_i)| (0 where
+        input a could not have produced y_i: another owner and a sample that is not
+        reusable, or a geometric mismatch), m_i = Q[i, i] / sum_a Q[a, i] sums to 1 over the
+        inputs that can produce each y, and input i enters with weight
+        m_i p_hat_r(y_i) V(r, y_i) W_i |J_{o_i->r}(y_i)|; then W = w_sum / p_hat_r(y).
+        Shadow rays: K (V(r, y_i), i >= 1) + K (K + 1) (V(o_a, y_i), a != i, a >= 1) per
+        point, only where the product is not already 0.
+        """
+        k, n = j.shape
+        xs, ns, L = fields["xs"], fields["ns"], fields["L"]  # (3, K+1, N)
+        reusable = fields["reusable"]  # (K+1, N)
+        # V(r, y_i): the point's own sample is seen (W is 0 otherwise); the others' are traced
+        w_in = np.concatenate([r.W[None], src.W.take(j) * jac * usable])
+        v_r = np.ones((k + 1, n), bool)
+        v_r[1:] = _sees(visible, pts.p.T[:, None, :], pts.n.T[:, None, :], xs[:, 1:],
+                        (ph[1:] > 0) & (w_in[1:] > 0))
+        # rows a >= 1: the owners o_a of the other inputs, at every input's sample y_i
+        ja = np.broadcast_to(j[:, None, :], (k, k + 1, n))
+        xs_b = np.broadcast_to(xs[:, None], (3, k, k + 1, n))
+        ph_a, _ = gi_target(src_pts, ja, xs_b, np.broadcast_to(ns[:, None], xs_b.shape),
+                            np.broadcast_to(L[:, None], xs_b.shape))
+        x_a = np.broadcast_to(_owner_points(src_pts, j)[:, :, None], xs_b.shape)
+        j_ra = reconnection_jacobian(x_a, np.broadcast_to(pts.p.T[:, None, None, :], xs_b.shape),
+                                     xs_b, np.broadcast_to(ns[:, None], xs_b.shape))
+        may = (mask[:, None, :] & reusable[None]) & (ph_a > 0) & (j_ra > 0)  # (K, K+1, N)
+        diag = np.eye(k, k + 1, 1, dtype=bool)[:, :, None]  # a == i: seen by construction
+        rays = may & ~diag & (w_in[None] > 0)
+        v_a = diag | _sees(visible, x_a, np.broadcast_to(
+            src_pts.n.T.take(j, axis=1)[:, :, None], xs_b.shape), xs_b, rays)
+        q = np.concatenate([(ms[0] * ph * v_r)[None],  # row a = 0: the point itself (J = 1)
+                            ms[1:, None] * ph_a * j_ra * (may & v_a)])  # (K+1, K+1, N)
+        qii = np.stack([q[i, i] for i in range(k + 1)])
+        tot = q.sum(axis=0)
+        m = np.where(tot > 0, qii / np.where(tot > 0, tot, 1.0), 0.0)
+        target = ph * v_r
+        out = Reservoirs.resample(fields, m * target * w_in, target, ms.sum(axis=0),
+                                  rng.random(n))
+        out.finalize(np.ones(n))  # W = w_sum / p_hat_r(y): the m_i normalise already
+        return out, out.p_hat > 0
 
     def frame(self, pts: ShadingPoints, s: Samples, visible, rng,
               motion: Optional[np.ndarray] = None) -> np.ndarray:

@@ -120,8 +120,28 @@ def thin() -> Scene:
                    "checker-textured floor")
 
 
+def bounce() -> Scene:
+    """A room lit only from two up-facing panels on top of tall cabinets, hidden from the
+    camera (which stays below them): the ceiling is lit directly, everything else the camera
+    sees is lit by one or two bounces."""
+    wall, floor = Material((0.75, 0.74, 0.72)), Material((0.6, 0.55, 0.5))
+    b = SceneBuilder()
+    _room(b, 2.5, 2.6, 3.0, wall, floor)
+    for i, x in enumerate((-1.9, 1.9)):
+        _box(b, f"cabinet-{i}", (x - 0.5, 0.0, -2.95), (x + 0.5, 2.0, -2.35), wall)
+        b.add(f"panel-{i}", rectangle(translate(x, 2.002, -2.65) @ rotate((1, 0, 0), -90)
+                                      @ scale(0.45, 0.27, 1)), wall, emission=(9.0, 8.4, 7.4))
+    _box(b, "sofa", (-2.4, 0.0, -0.4), (-1.5, 0.5, 1.6), Material((0.55, 0.35, 0.3)))
+    _box(b, "table", (-0.5, 0.0, -1.2), (0.7, 0.75, -0.4), Material((0.7, 0.7, 0.7)), turn=15)
+    _box(b, "column", (1.2, 0.0, 0.2), (1.6, 2.6, 0.6), wall)
+    path = functools.partial(_sway, origin=(0.3, 1.4, 2.8), target=(-0.2, 1.0, -1.5),
+                             amplitude=0.4, period=64, fov=60.0)
+    return b.build("bounce", path, "a room lit only by two up-facing panels hidden on top of "
+                   "cabinets: light reaches the camera through one or two bounces")
+
+
 _SCENES = {"cornell": cornell, "whiteroom": whiteroom, "thin": thin,
-           "manylights": manylights, "manylights-pan": manylights_pan}
+           "manylights": manylights, "manylights-pan": manylights_pan, "bounce": bounce}
 
 
 def scene_names() -> dict[str, str]:

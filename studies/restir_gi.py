@@ -1,0 +1,278 @@
+"""ReSTIR GI study: the first bounce's indirect light resampled, against path tracing.
+
+``python -m studies.restir_gi`` renders scenes lit mostly indirectly (``whiteroom``; ``bounce``,
+lit only by panels hidden from the camera) at 1 and 2 samples per pixel over ``--frames``
+frames, with a static camera (frame 0's camera, a new seed every frame) and the moving camera
+of the scene's path, and writes studies/results/restir_gi.md and PNGs:
+
+1. MSE and relMSE of the indirect light (the render's ``indirect`` buffer) against a path
+   traced reference, at equal samples and at equal time (path tracing gets n = round(t / t_pt)
+   samples per pixel, rendered), for path tracing and ReSTIR GI biased and unbiased.
+2. Bias: the image mean of ``--bias-chains`` independent reservoir chains per pixel (each an
+   independent run) against the reference's, with its standard error.
+3. The same frames through denoisers: SVGF (temporal, ``jaxdenoise.temporal``) over the whole
+   sequence and KPCN (``jaxdenoise.kpcn``, when its model ships) on the last frame; relMSE of
+   the denoised colour against the reference colour.
+4. Plots of the indirect light's MSE against frame and against time.
+
+Times are wall-clock seconds of ``tracer.render`` per frame (2 pipelines; ReSTIR GI traces its
+paths on 2 forked processes) on a 2-core machine shared with other jobs: ratios of runs made
+one after the other only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tracer
+from tracer import restir_gi as rg
+from tracer.rng import frame_seed
+from tracer.scenes import get_scene
+
+OUT = Path(__file__).parent / "results"
+SCENES = ("whiteroom", "bounce")
+METHODS = {"ReSTIR GI unbiased": {"unbiased": True}, "ReSTIR GI biased": {"unbiased": False}}
+EXPOSURE = 0.0
+
+
+def relmse(x: np.ndarray, ref: np.ndarray) -> float:
+    """mean((x - r)^2 / (r^2 + 0.01)) (the project's metric, ``jaxdenoise.metrics``)."""
+    return float(np.mean((x - ref) ** 2 / (ref ** 2 + 0.01)))
+
+
+class Study:
+    def __init__(self, args):
+        self.w, self.h, self.frames, self.ref_spp = args.width, args.height, args.frames, args.ref_spp
+        self.depth = args.max_depth
+        self.eval_moving = sorted({self.frames // 2 - 1, self.frames - 1})
+        self._refs = {}
+
+    def cam_frame(self, motion: str, f: int) -> int:
+        return 0 if motion == "static" else f
+
+    def reference(self, scene: str, frame: int):
+        """(indirect, colour) of path tracing at ref_spp, float64 (H, W, 3)."""
+        if (scene, frame) not in self._refs:
+            r = tracer.render(scene, spp=self.ref_spp, seed=10 ** 6 + frame, width=self.w,
+                              height=self.h, max_depth=self.depth, frame=frame)
+            self._refs[scene, frame] = (r.frame.indirect.astype(np.float64),
+                                        r.frame.color.astype(np.float64))
+        return self._refs[scene, frame]
+
+    def sequence(self, scene: str, motion: str, spp: int, gi_cfg=None, pool=None,
+                 keep=False, evaluate=None):
+        """Render the sequence: per evaluated frame (frame, MSE, relMSE of the indirect
+        light), median s/frame (frames 1..), the Renders (keep=True) or the last one."""
+        state = None if gi_cfg is None else rg.new_restir_gi(self.w, self.h, spp, **gi_cfg)
+        gi = "path" if gi_cfg is None else "restir"
+        errs, secs, renders = [], [], []
+        for f in range(self.frames):
+            cf = self.cam_frame(motion, f)
+            r = tracer.render(scene, spp=spp, seed=1 + f, width=self.w, height=self.h,
+                              max_depth=self.depth, frame=cf, gi=gi, restir_gi=state, pool=pool)
+            secs.append(r.stats["seconds"])
+            if evaluate is None or f in evaluate:
+                ref = self.reference(scene, cf)[0]
+                ind = r.frame.indirect.astype(np.float64)
+                errs.append((f, float(np.mean((ind - ref) ** 2)), relmse(ind, ref)))
+            if keep:
+                renders.append(r)
+        return errs, float(np.median(secs[1:])), renders if keep else [r]
+
+
+def sampling_table(st: Study, scene: str, motion: str, pool) -> dict:
+    """Rows per spp: path tracing at spp and at equal time, ReSTIR GI biased and unbiased."""
+    evaluate = None if motion == "static" else st.eval_moving
+    out = {}
+    for spp in (1, 2):
+        rows = {}
+        pt_err, pt_t, _ = st.sequence(scene, motion, spp, None, pool, evaluate=evaluate)
+        rows["path tracing"] = (pt_err, pt_t, spp)
+        for name, cfg in METHODS.items():
+            err, t, _ = st.sequence(scene, motion, spp, cfg, pool, evaluate=evaluate)
+            pt2_err, pt2_t, _ = st.sequence(scene, motion, spp, None, pool, evaluate=evaluate)
+            t_pt = 0.5 * (pt_t + pt2_t)  # the path tracer timed before and after
+            n = max(spp, int(round(spp * t / t_pt)))
+            eq_err, eq_t, _ = st.sequence(scene, motion, n, None, pool, evaluate=evaluate)
+            rows[name] = (err, t, spp, t_pt, n, eq_err, eq_t)
+        out[spp] = rows
+    return out
+
+
+def bias_rows(st: Study, scene: str, chains: int, frames: int) -> list:
+    """Relative bias of the image mean of the indirect light after ``frames`` static frames:
+    (method, mean / reference mean - 1, its standard error over the chains)."""
+    ref = st.reference(scene, 0)[0].mean()
+    rows = []
+    for name, cfg in [("path tracing", None)] + list(METHODS.items()):
+        state = None if cfg is None else rg.new_restir_gi(st.w, st.h, chains, **cfg)
+        sc = get_scene(scene)
+        for f in range(frames):
+            o = rg.first_vertex_gi(sc, 0, spp=chains, seed=frame_seed(500 + f, 0),
+                                   width=st.w, height=st.h, max_depth=st.depth, rr_depth=5,
+                                   state=state)
+        per_chain = o["indirect0"].mean(axis=(1, 2))
+        rows.append((name, per_chain.mean() / ref - 1, per_chain.std() / np.sqrt(chains) / ref))
+    return rows
+
+
+def denoised_rows(st: Study, scene: str, motion: str, pool) -> list:
+    """relMSE of the last frame's colour through SVGF (whole sequence) and KPCN, at 1 spp:
+    path tracing, ReSTIR GI unbiased and biased, and path tracing at ReSTIR's time."""
+    from jaxdenoise.methods import get_method
+    from jaxdenoise.temporal import filter_sequence
+
+    try:
+        import jaxdenoise.kpcn  # noqa: F401  registers "kpcn" when its model ships
+        kpcn = get_method("kpcn")
+    except (ImportError, KeyError):
+        kpcn = None
+    last = st.frames - 1
+    ref = st.reference(scene, st.cam_frame(motion, last))[1]
+    runs = {"path tracing 1 spp": (None, 1)}
+    runs.update({f"{k} 1 spp": (v, 1) for k, v in METHODS.items()})
+    rows, times = [], {}
+    for name, (cfg, spp) in runs.items():
+        _, t, renders = st.sequence(scene, motion, spp, cfg, pool, keep=True, evaluate=[])
+        times[name] = t
+        frames = [r.frame for r in renders]
+        svgf = filter_sequence(frames)["color"][-1]
+        row = [name, t, relmse(frames[-1].color, ref), relmse(svgf, ref)]
+        row.append(relmse(np.asarray(kpcn.apply(frames[-1])), ref) if kpcn else float("nan"))
+        rows.append(row)
+    n = max(1, int(round(times["ReSTIR GI unbiased 1 spp"] / times["path tracing 1 spp"])))
+    _, t, renders = st.sequence(scene, motion, n, None, pool, keep=True, evaluate=[])
+    frames = [r.frame for r in renders]
+    row = [f"path tracing {n} spp (equal time)", t, relmse(frames[-1].color, ref),
+           relmse(filter_sequence(frames)["color"][-1], ref)]
+    row.append(relmse(np.asarray(kpcn.apply(frames[-1])), ref) if kpcn else float("nan"))
+    rows.append(row)
+    return rows
+
+
+def plot(tables: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(tables)
+    fig, axes = plt.subplots(2, len(keys), figsize=(4.2 * len(keys), 7.0), squeeze=False)
+    for c, (scene, motion) in enumerate(keys):
+        rows = tables[scene, motion][1]
+        ax, ax2 = axes[0, c], axes[1, c]
+        for name, row in rows.items():
+            err = row[0]
+            ax.semilogy([e[0] for e in err], [e[1] for e in err], "o-", ms=3, label=name)
+            t = row[1]
+            ax2.loglog([t], [err[-1][1]], "o", label=f"{name} 1 spp")
+            if len(row) > 4:
+                ax2.loglog([row[6]], [row[5][-1][1]], "s", mfc="none",
+                           label=f"path tracing {row[4]} spp (equal time)")
+        ax.set_title(f"{scene}, {motion} camera, 1 spp")
+        ax.set_xlabel("frame")
+        ax.set_ylabel("MSE of the indirect light")
+        ax2.set_xlabel("s / frame")
+        ax2.set_ylabel("MSE, last frame")
+        ax.legend(fontsize=7)
+        ax2.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(out / "restir_gi_mse.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--width", type=int, default=128)
+    p.add_argument("--height", type=int, default=96)
+    p.add_argument("--frames", type=int, default=16)
+    p.add_argument("--max-depth", type=int, default=5)
+    p.add_argument("--ref-spp", type=int, default=512)
+    p.add_argument("--bias-chains", type=int, default=16)
+    p.add_argument("--bias-frames", type=int, default=8)
+    p.add_argument("--scenes", nargs="+", default=list(SCENES))
+    p.add_argument("--no-denoise", action="store_true", help="skip the denoiser section")
+    p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--quick", action="store_true", help="a tiny smoke run (24x16, 3 frames)")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.width, args.height, args.frames, args.ref_spp = 24, 16, 3, 16
+        args.bias_chains, args.bias_frames = 4, 2
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    st = Study(args)
+    t0 = time.perf_counter()
+    cmd = (f"python -m studies.restir_gi --width {args.width} --height {args.height} "
+           f"--frames {args.frames} --max-depth {args.max_depth} --ref-spp {args.ref_spp} "
+           f"--bias-chains {args.bias_chains} --bias-frames {args.bias_frames} "
+           f"--scenes {' '.join(args.scenes)}" + (" --no-denoise" if args.no_denoise else ""))
+    cfg = rg.GIConfig()
+    md = ["# ReSTIR GI against path tracing\n",
+          f"Command: `{cmd}`. ReSTIR GI: temporal reuse (M clamp {cfg.m_clamp:g}), "
+          f"{cfg.iterations} spatial pass of k = {cfg.k} neighbours within {cfg.radius:g} px; "
+          "unbiased = balance-heuristic MIS weights with visibility rays, biased = sum-M "
+          f"normalisation without them. {args.width}x{args.height}, max_depth {args.max_depth}; "
+          f"reference: path tracing at {args.ref_spp} spp. MSE / relMSE of the indirect light "
+          f"(the `indirect` buffer); the static camera is evaluated at every frame, the moving "
+          f"one at frames {st.eval_moving}. Times: median wall-clock s/frame of `tracer.render` "
+          "on a 2-core machine shared with other jobs.\n"]
+    tables = {}
+    for scene in args.scenes:
+        with tracer.Pipelines(get_scene(scene), 2) as pool:
+            for motion in ("static", "moving"):
+                tab = sampling_table(st, scene, motion, pool)
+                for spp, rows in tab.items():
+                    tables.setdefault((scene, motion), {})[spp] = rows
+                md += [f"\n## {scene}, {motion} camera\n",
+                       "| spp | method | s/frame | MSE (last frame) | relMSE | MSE ratio "
+                       "PT/GI, equal samples | PT spp at equal time | PT MSE equal time | "
+                       "MSE ratio PT/GI, equal time |", "|---|---|---|---|---|---|---|---|---|"]
+                for spp, rows in tab.items():
+                    pt_err, pt_t, _ = rows["path tracing"]
+                    md.append(f"| {spp} | path tracing | {pt_t:.3f} | {pt_err[-1][1]:.5f} | "
+                              f"{pt_err[-1][2]:.4f} | | | | |")
+                    for name in METHODS:
+                        err, t, _, t_pt, n, eq_err, eq_t = rows[name]
+                        md.append(f"| {spp} | {name} | {t:.3f} | {err[-1][1]:.5f} | "
+                                  f"{err[-1][2]:.4f} | {pt_err[-1][1] / err[-1][1]:.1f}x | {n} "
+                                  f"({eq_t:.3f} s) | {eq_err[-1][1]:.5f} | "
+                                  f"{eq_err[-1][1] / err[-1][1]:.2f}x |")
+                if motion == "static":
+                    md.append("\nMSE of the indirect light per frame, 1 spp: " + "; ".join(
+                        f"{name}: " + ", ".join(f"{e[1]:.4f}" for e in row[0])
+                        for name, row in tab[1].items()) + ".\n")
+        md += [f"\n### {scene}: bias (static camera, {args.bias_frames} frames, "
+               f"{args.bias_chains} independent chains)\n",
+               "| method | relative bias of the image mean | standard error |", "|---|---|---|"]
+        for name, b, se in bias_rows(st, scene, args.bias_chains, args.bias_frames):
+            md.append(f"| {name} | {b:+.4f} | {se:.4f} |")
+        md.append(f"\nReference noise floor: the reference's own relative standard error is "
+                  f"about {1 / np.sqrt(args.ref_spp * args.width * args.height):.1e} of a "
+                  "pixel's noise, negligible against these.\n")
+    plot(tables, out)
+    md.append("\n![MSE against frame and time](restir_gi_mse.png)\n")
+    if not args.no_denoise:
+        md += ["\n## After denoising (relMSE of the colour, last frame)\n",
+               "SVGF: `jaxdenoise.temporal.filter_sequence` with default parameters over the "
+               "whole sequence; KPCN: the shipped model on the last frame (nan: no model).\n"]
+        for scene in args.scenes:
+            with tracer.Pipelines(get_scene(scene), 2) as pool:
+                for motion in ("static", "moving"):
+                    rows = denoised_rows(st, scene, motion, pool)
+                    md += [f"\n### {scene}, {motion} camera\n",
+                           "| input | s/frame | noisy | SVGF | KPCN |", "|---|---|---|---|---|"]
+                    for row in rows:
+                        md.append(f"| {row[0]} | {row[1]:.3f} | " +
+                                  " | ".join(f"{v:.4g}" for v in row[2:]) + " |")
+    md.append(f"\nTotal study time {time.perf_counter() - t0:.0f} s.\n")
+    (out / "restir_gi.md").write_text("\n".join(md))
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
