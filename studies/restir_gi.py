@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 import tracer
+from tracer import gi_paths as gp
 from tracer import restir_gi as rg
 from tracer.rng import frame_seed
 from tracer.scenes import get_scene
@@ -112,7 +113,7 @@ def bias_rows(st: Study, scene: str, chains: int, frames: int) -> list:
         state = None if cfg is None else rg.new_restir_gi(st.w, st.h, chains, **cfg)
         sc = get_scene(scene)
         for f in range(frames):
-            o = rg.first_vertex_gi(sc, 0, spp=chains, seed=frame_seed(500 + f, 0),
+            o = gp.first_vertex_gi(sc, 0, spp=chains, seed=frame_seed(500 + f, 0),
                                    width=st.w, height=st.h, max_depth=st.depth, rr_depth=5,
                                    state=state)
         per_chain = o["indirect0"].mean(axis=(1, 2))

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import tracer
+from tracer import gi_paths as gp
 from tracer import restir_gi as gi
 from tracer.reservoir import Reservoirs
 from tracer.restir import ShadingPoints
@@ -138,7 +139,7 @@ def test_without_reuse_restir_gi_is_the_path_tracer():
     offset along the normal (percents where the second vertex is millimetres away)."""
     sc = get_scene("cornell")
     st = gi.new_restir_gi(SIZE["width"], SIZE["height"], 4, temporal=False, spatial=False)
-    o = gi.first_vertex_gi(sc, 0, spp=4, seed=3, max_depth=5, rr_depth=5, state=st, **SIZE)
+    o = gp.first_vertex_gi(sc, 0, spp=4, seed=3, max_depth=5, rr_depth=5, state=st, **SIZE)
     a, b = o["indirect0"], o["pt_indirect"]
     rel = np.abs(a - b).max(axis=-1) / np.maximum(b.max(axis=-1), 1e-6)
     assert np.mean(rel < 1e-2) > 0.98 and abs(a.mean() / b.mean() - 1) < 3e-3
@@ -154,7 +155,7 @@ def test_restir_gi_mean_matches_path_tracing(unbiased):
     st = gi.new_restir_gi(SIZE["width"], SIZE["height"], chains, unbiased=unbiased, radius=4.0)
     pt = []
     for f in range(3):
-        o = gi.first_vertex_gi(sc, 0, spp=chains, seed=11 + f, max_depth=5, rr_depth=5,
+        o = gp.first_vertex_gi(sc, 0, spp=chains, seed=11 + f, max_depth=5, rr_depth=5,
                                state=st, **SIZE)
         pt.append(o["pt_indirect"].mean(axis=(1, 2)))
     a, b = np.concatenate(pt), o["indirect0"].mean(axis=(1, 2))

@@ -8,7 +8,8 @@ from pathlib import Path
 
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import new_restir
-from .restir_gi import GI_MODES, new_restir_gi
+from .gi_paths import GI_MODES
+from .restir_gi import new_restir_gi
 from .pipelines import Pipelines
 from .render import check_writable, render, validate_args
 from .scenes import get_scene, scene_names

@@ -35,7 +35,8 @@ from .light_select import REC709_Y
 from .rng import frame_seed, path_keys
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
-from .restir_gi import GI_MODES, first_vertex_gi, new_restir_gi
+from .gi_paths import GI_MODES, first_vertex_gi
+from .restir_gi import new_restir_gi
 from .scene import Scene
 from .scenes import get_scene, scene_names
 
