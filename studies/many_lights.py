@@ -13,7 +13,7 @@ and PNGs:
 2. The lecture's claim that k neighbours over n spatial iterations act like k^n M candidates:
    effective candidate counts measured on the unshadowed luminance (V = 1), where the RIS
    error is exactly a / M, so M_eff = a / MSE.
-3. ReSTIR + denoiser against NEE + denoiser (relMSE, jaxdenoise's registered methods with
+3. ReSTIR + denoiser against NEE + denoiser (relMSE, jaxdenoise's denoisers with
    default parameters).
 
 MSE is over the pixels that see no emitter directly: the lamps themselves are identical in
@@ -62,6 +62,21 @@ METHODS = [  # name, render options, ReSTIR config (None: no reuse)
     ("ReSTIR unbiased both M=4", {"lights": "restir"}, {"M": 4, "unbiased": True}),
 ]
 BUDGET = "ReSTIR unbiased both"
+# METHODS' ReSTIR runs start from the paper's configuration (Bitterli et al. 2020, Sec. 6),
+# not from the equal-time default of ``--lights restir`` (``tracer.many_lights.EQUAL_TIME``)
+PAPER = {"M": 32, "spatial": True, "k": 5, "iterations": 2, "unbiased": False}
+
+# the equal-time scan (``--scan``): name, ReSTIR config over PAPER's radius etc.
+SCAN = [
+    ("paper: M=32 k=5 n=2 unbiased", {**PAPER, "unbiased": True, "radius": 30.0}),
+    ("paper: M=32 k=5 n=2 biased", {**PAPER, "radius": 30.0}),
+    ("M=8 k=3 n=1 r=10 biased", {"M": 8, "spatial": True, "k": 3, "iterations": 1,
+                                 "radius": 10.0, "unbiased": False}),
+] + [(f"M={m} k=1 n=1 r=10 {'unbiased' if u else 'biased'}",
+      {"M": m, "spatial": True, "k": 1, "iterations": 1, "radius": 10.0, "unbiased": u})
+     for m in (4, 8) for u in (True, False)] + [
+    (f"M={m} temporal {'unbiased' if u else 'biased'}", {"M": m, "spatial": False, "unbiased": u})
+    for m in (4, 8) for u in (True, False)]
 
 
 class Study:
@@ -100,8 +115,8 @@ class Study:
     def run(self, scene, opts, cfg, spp):
         """Render a method's sequence: (mean MSE over the eval frames, median s/frame, last
         image, last Render, mean relative bias of the lamp-free image mean)."""
-        state = None if cfg is None else ml.new_restir(self.w, self.h, spp,
-                                                        **{"radius": self.radius, **cfg})
+        state = None if cfg is None else ml.new_restir(self.w, self.h, spp, **{
+            **PAPER, "radius": self.radius, **cfg})
         temporal = cfg is not None and cfg.get("temporal", True)
         frames = range(self.frames) if temporal else self.eval_frames
         errs, secs, bias, img = [], [], [], None
@@ -143,7 +158,7 @@ def effective_counts(st: Study, seeds=2, m_ref=4096, same_point=False) -> list:
     sc = get_scene("manylights")
     n = st.w * st.h
     pix = np.arange(n)
-    pts, _, _ = ml.gbuffer(sc, sc.camera(0), pix, np.zeros(n, np.int64), seed=5, width=st.w,
+    pts = ml.gbuffer(sc, sc.camera(0), pix, np.zeros(n, np.int64), seed=5, width=st.w,
                            height=st.h)
     if same_point:
         pts = pts.take(np.full(n, (st.h // 2) * st.w + st.w // 2 + st.w * st.h // 4))
@@ -167,8 +182,9 @@ def effective_counts(st: Study, seeds=2, m_ref=4096, same_point=False) -> list:
 
     rows = []
     for m in (32, 128):
-        e = np.mean([err(luminance(rs.shade(pts, rs.ris(pts, lights, m, "power", np.random.default_rng(s)),
-                                            None))) for s in range(seeds)])
+        e = np.mean([err(luminance(rs.shade(pts, rs.ris(pts, lights, m, "power",
+                                                        np.random.default_rng(s)), lights, None)))
+                     for s in range(seeds)])
         rows.append((f"RIS M={m}", m, m, m, a / e))
     for radius in ((st.radius, 30.0) if not same_point else (st.radius,)):
         for k, iters in ((5, 1), (5, 2), (5, 3)):
@@ -186,8 +202,8 @@ def effective_counts(st: Study, seeds=2, m_ref=4096, same_point=False) -> list:
 
 
 def denoised(st: Study, scene: str, out: Path = OUT) -> tuple[list, dict]:
-    """relMSE of NEE (power) and ReSTIR (2 chains) frames through jaxdenoise's methods."""
-    from jaxdenoise.methods import get_method
+    """relMSE of NEE (power) and ReSTIR (2 chains) frames through jaxdenoise's denoisers."""
+    from jaxdenoise import api, registry
     from jaxdenoise.metrics import relmse
 
     f = st.eval_frames[-1]
@@ -195,6 +211,8 @@ def denoised(st: Study, scene: str, out: Path = OUT) -> tuple[list, dict]:
     ref = st.reference(scene, f)
     runs = {"power 2 spp": st.run(scene, {"lights": "power"}, None, 2)}
     runs["ReSTIR unbiased 2 chains"] = st.run(scene, {"lights": "restir"}, {"unbiased": True}, 2)
+    runs["ReSTIR equal-time default 2 chains"] = st.run(scene, {"lights": "restir"},
+                                                         ml.EQUAL_TIME, 2)
     runs["ReSTIR biased 2 chains"] = st.run(scene, {"lights": "restir"}, {}, 2)
     t_nee = runs["power 2 spp"][1] / 2
     n_eq = max(2, int(round(runs["ReSTIR unbiased 2 chains"][1] / t_nee)))
@@ -204,7 +222,7 @@ def denoised(st: Study, scene: str, out: Path = OUT) -> tuple[list, dict]:
         fr = frame_from_render(r)
         row = [name, secs, float(relmse(fr.color[m], ref[m]))]
         for meth in ("joint_bilateral", "atrous", "svgf_spatial"):
-            img = np.asarray(get_method(meth).apply(fr))
+            img = api.run(registry.load(meth), fr).color
             row.append(float(relmse(img[m], ref[m])))
             if meth == "joint_bilateral":
                 tiles.append((_label(name.replace(" (equal time)", "")) + ["+ joint bilateral"],
@@ -212,6 +230,73 @@ def denoised(st: Study, scene: str, out: Path = OUT) -> tuple[list, dict]:
         rows.append(row)
     write_png(out / f"many_lights_denoised_{scene}.png", compose(tiles, columns=3))
     return rows, runs
+
+
+def equal_time_scan(scene: str, width: int, height: int, frames: int, ref_spp: int,
+                    configs=SCAN) -> list:
+    """ReSTIR DI configurations against power NEE at equal time, as a user renders them.
+
+    ``frames`` frames of ``scene`` at 1 spp, max_depth 2, on one ``tracer.Pipelines`` pool;
+    MSE of the last frame over the lamp-free pixels against power NEE at ``ref_spp``; time:
+    median s/frame of frames 1.. (frame 0 holds one-off costs). Power NEE at 1 spp is rendered
+    frame by frame alternating with every configuration, so that both see the same load (the
+    machine is shared: ratios of neighbours only).
+    Returns rows (name, cfg, s/frame, MSE, power s/frame, power MSE at 1 spp, n = power spp
+    of equal time, power MSE at n spp, MSE ratio at equal time (measured), efficiency ratio
+    MSE_p t_p / (MSE t)).
+    """
+    sc = get_scene(scene)
+    last = frames - 1
+    ref = tracer.render(sc, spp=ref_spp, seed=10 ** 6, width=width, height=height, max_depth=2,
+                        frame=last, lights="power").frame.color.astype(np.float64)
+    mask = ml.emitter_free_mask(sc, last, width, height)
+
+    def sequence(pool, runs):
+        """Render the runs [(lights, spp, cfg)] frame by frame, interleaved (so that their
+        times see the same load): per run (MSE of the last frame, median s/frame of 1..)."""
+        states = [None if cfg is None else ml.new_restir(width, height, spp, **cfg)
+                  for _, spp, cfg in runs]
+        secs = [[] for _ in runs]
+        for f in range(frames):
+            for i, (lights, spp, _) in enumerate(runs):
+                r = tracer.render(sc, spp=spp, seed=1, width=width, height=height,
+                                  max_depth=2, frame=f, lights=lights, restir=states[i],
+                                  pool=pool)
+                secs[i].append(r.stats["seconds"])
+                if f == last:
+                    img = r.frame.color.astype(np.float64)
+                    secs[i].append(float(np.mean((img[mask] - ref[mask]) ** 2)))
+        return [(s[-1], float(np.median(s[1:-1]))) for s in secs]
+
+    rows = []
+    with tracer.Pipelines(sc, 2) as pool:
+        sequence(pool, [("power", 1, None)])  # warm-up
+        for name, cfg in configs:
+            (err, t), (err_p, t_p) = sequence(pool, [("restir", 1, cfg), ("power", 1, None)])
+            n = max(1, int(round(t / t_p)))
+            err_n = sequence(pool, [("power", n, None)])[0][0] if n > 1 else err_p
+            rows.append((name, cfg, t, err, t_p, err_p, n, err_n, err_n / err,
+                         err_p * t_p / (err * t)))
+    return rows
+
+
+def scan_report(rows: list, scene: str, args) -> list[str]:
+    md = [f"\n## {scene}: ReSTIR DI configurations at equal time\n",
+          f"{args.scan_width}x{args.scan_height}, 1 spp, max_depth 2, {args.scan_frames} frames "
+          f"of the camera path, MSE of the last frame over the lamp-free pixels "
+          f"(`emitter_free_mask`) against power NEE at {args.scan_ref_spp} spp. Equal time: "
+          "power NEE rendered at n = round(t / t_power) spp (measured), and the efficiency "
+          "ratio MSE_power(1 spp) t_power / (MSE t).\n",
+          "| configuration | s/frame | MSE | power s/frame | power MSE 1 spp | n | "
+          "power MSE n spp | equal samples | equal time (n spp) | equal time (efficiency) |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, _, t, err, t_p, err_p, n, err_n, ratio, eff in rows:
+        md.append(f"| {name} | {t:.3f} | {err:.5f} | {t_p:.3f} | {err_p:.5f} | {n} | "
+                  f"{err_n:.5f} | {err_p / err:.1f}x | {ratio:.2f}x | {eff:.2f}x |")
+    best = max(rows, key=lambda r: r[9])
+    md.append(f"\nBest at equal time ({scene}): {best[0]}, {best[9]:.2f}x (efficiency), "
+              f"{best[8]:.2f}x against power NEE rendered at {best[6]} spp.\n")
+    return md
 
 
 def _label(name: str) -> list[str]:
@@ -230,6 +315,13 @@ def main(argv=None) -> int:
                    help="spatial reuse radius in pixels (default 6: ReSTIR's 30 px is for "
                    "~1080p; at 96x64 it spans a third of the image)")
     p.add_argument("--out", type=Path, default=OUT, help="results folder (default studies/results)")
+    p.add_argument("--scan", action="store_true",
+                   help="only the equal-time scan of ReSTIR configurations (writes "
+                   "many_lights_equal_time.md)")
+    p.add_argument("--scan-width", type=int, default=256)
+    p.add_argument("--scan-height", type=int, default=192)
+    p.add_argument("--scan-frames", type=int, default=8)
+    p.add_argument("--scan-ref-spp", type=int, default=512)
     p.add_argument("--quick", action="store_true",
                    help="a tiny smoke run: 24x16, 2 frames, 1 evaluated, 32 reference spp")
     args = p.parse_args(argv)
@@ -238,6 +330,20 @@ def main(argv=None) -> int:
             24, 16, 2, 1, 32, 3.0
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
+    if args.scan:
+        md = ["# ReSTIR DI at equal time: a scan of configurations\n",
+              f"Command: `python -m studies.many_lights --scan --scan-width {args.scan_width} "
+              f"--scan-height {args.scan_height} --scan-frames {args.scan_frames} "
+              f"--scan-ref-spp {args.scan_ref_spp}`. Times: wall-clock s/frame of "
+              "`tracer.render` (2 pipelines) on a 2-core CPU shared with other jobs; each "
+              "configuration is rendered frame by frame alternating with power NEE at 1 spp.\n"]
+        for scene in SCENES:
+            rows = equal_time_scan(scene, args.scan_width, args.scan_height, args.scan_frames,
+                                   args.scan_ref_spp)
+            md += scan_report(rows, scene, args)
+        (out / "many_lights_equal_time.md").write_text("\n".join(md))
+        print("\n".join(md))
+        return 0
     st = Study(args.width, args.height, args.frames, args.eval, args.ref_spp, args.radius)
     t0 = time.perf_counter()
     md = [f"# Many-light sampling: NEE, RIS, ReSTIR DI\n",

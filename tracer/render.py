@@ -18,10 +18,12 @@ import numpy as np
 from tqdm import tqdm
 
 from .exr import split_channels, write_exr
+from .gi_paths import GI_MODES, first_vertex_gi
 from .integrator import MISS_DEPTH, PATH_CHANNELS
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .pipelines import Pipelines
+from .restir_gi import new_restir_gi
 from .rng import frame_seed
 from .scene import Scene
 from .scenes import get_scene, scene_names
@@ -116,7 +118,7 @@ def check_writable(path) -> None:
 def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
            rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2,
            lights: str = "power", ris_m: int = 32, restir=None, jitter: bool = False,
-           pool=None) -> Render:
+           pool=None, gi: str = "path", restir_gi=None) -> Render:
     """Render ``scene`` (a built-in name or a Scene) at ``spp`` samples per pixel.
 
     ``lights`` is the light-sampling strategy of the first vertex (``tracer.many_lights``):
@@ -132,12 +134,18 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     previous frame of the scene's camera path (zero for frame 0), always of the un-jittered
     cameras (Karis 2014: reprojection uses un-jittered motion).
 
+    ``gi``: "path" (path tracing) or "restir" (ReSTIR GI, ``tracer.restir_gi``: the first
+    vertex's indirect light resampled; ``restir_gi``, a ``restir_gi.ReSTIRGI`` for (height,
+    width) and spp chains, carries its reservoirs across the frames of a sequence).
+
     ``pool``: a ``tracer.Pipelines`` made for this scene, whose pipelines (forked once) trace
     the render instead of ``threads`` pipelines forked for it; same image, bit for bit.
     """
     validate_args(scene, spp, width, height, max_depth, rr_depth, frame, seed)
     if not isinstance(jitter, (bool, np.bool_)):
         raise ValueError(f"jitter must be True or False, got {jitter!r}")
+    if gi not in GI_MODES:
+        raise ValueError(f"unknown gi {gi!r}; known: {', '.join(GI_MODES)}")
     if lights not in LIGHT_STRATEGIES:
         raise ValueError(f"unknown lights {lights!r}; known: {', '.join(LIGHT_STRATEGIES)}")
     sc = scene if isinstance(scene, Scene) else get_scene(scene)
@@ -158,6 +166,14 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                                           height=height, strategy=lights, ris_m=ris_m,
                                           restir=restir, jitter=jitter)
     job.table = table
+    if gi == "restir":
+        if restir_gi is None:
+            restir_gi = new_restir_gi(width, height, spp)
+        g = first_vertex_gi(sc, frame, spp=spp, seed=stream, width=width, height=height,
+                            max_depth=max_depth, rr_depth=rr_depth, state=restir_gi,
+                            jitter=jitter, lights=table)
+        job.direct0 = g["direct0"] if job.direct0 is None else job.direct0
+        job.indirect0 = g["indirect0"]
     with tqdm(total=n_batches, desc=f"{sc.name} {width}x{height} {spp}spp", disable=quiet,
               delay=1.0, unit="batch") as bar:
         centre = []  # objectid and motion: traced by pipeline 0 while the others start
@@ -174,7 +190,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
 
     img = _buffers(stats, width, height, spp, *centre)
     header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
-              "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights,
+              "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights, "gi": gi,
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
               "pixel_filter": "box", "miss_depth": MISS_DEPTH, "miss_albedo": 1.0,
               "emitter_albedo": 1.0, "miss_normal": 0.0, "miss_objectid": 0, "miss_roughness": 0.0,
@@ -243,6 +259,8 @@ def render_sequence(scene: str, *, frames: int, first: int = 0, **kwargs) -> lis
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     if kwargs.get("lights") == "restir" and kwargs.get("restir") is None:  # one state for all
         kwargs["restir"] = new_restir(kwargs["width"], kwargs["height"], kwargs["spp"])
+    if kwargs.get("gi") == "restir" and kwargs.get("restir_gi") is None:
+        kwargs["restir_gi"] = new_restir_gi(kwargs["width"], kwargs["height"], kwargs["spp"])
     threads = kwargs.pop("threads", 2)
     if kwargs.get("pool") is not None or frames == 1 or threads == 1 or not hasattr(os, "fork"):
         return [render(scene, frame=first + f, threads=threads, **kwargs) for f in range(frames)]

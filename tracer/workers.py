@@ -92,7 +92,7 @@ class Job:
     """What a render's pipelines need besides the scene (picklable, for ``tracer.Pipelines``):
     blocks as ``tracer.render.pixel_blocks`` makes them; table: the Lights to sample (None: the
     scene's); direct0: (spp, npix, 3) first-vertex direct light of a many-light strategy, or
-    None."""
+    None; indirect0: (spp, npix, 3) first-vertex indirect light of ReSTIR GI, or None."""
 
     camera: object
     stream: int
@@ -105,6 +105,7 @@ class Job:
     n_batches: int
     table: object = None
     direct0: object = None
+    indirect0: object = None
 
 
 def cpu_seconds(children: bool = False) -> float:
@@ -155,7 +156,9 @@ def run_pipeline(k: int, sc: Scene, job: Job, stats: Stats, info: np.ndarray,
                         seed=job.stream, width=job.width, height=job.height,
                         max_depth=job.max_depth, rr_depth=job.rr_depth, lights=job.table,
                         direct0=None if job.direct0 is None
-                        else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3), keys=keys)
+                        else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3), keys=keys,
+                        indirect0=None if job.indirect0 is None
+                        else job.indirect0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
             stats.add(p0, count, m, res)
             info[k] += (res.embree_s, 1)
             if k == 0 and bar is not None:  # the children's progress is read from ``info``
