@@ -67,7 +67,7 @@ def _denoise(args) -> int:
     check_outputs((args.output, args.preview), inputs, args.force)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a))
     loaded = read_frame(args.input, albedo=args.albedo, normal=args.normal, layer=args.layer,
-                        sanitize=args.sanitize)
+                        sanitize=args.sanitize, max_pixels=args.max_pixels)
     for line in loaded.describe():
         say(line)
     frame = loaded.frame
@@ -111,6 +111,8 @@ def _add_denoise(sub) -> None:
                    help="list the methods (with IN.exr: those that work on it)")
     p.add_argument("--sanitize", action="store_true", help="replace NaN/Inf input values with 0 "
                    "(default: they are an error)")
+    p.add_argument("--max-pixels", type=int, default=16384 * 16384, metavar="N",
+                   help="refuse inputs whose header declares more pixels (default 16384^2)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(run=_denoise)

@@ -30,7 +30,8 @@ import numpy as np
 from .frame import CHANNELS, Frame, FrameError, validate_frame
 from .io import ExrError, read_exr
 
-__all__ = ["Loaded", "ReadError", "read_frame", "read_pfm", "find_fields"]
+__all__ = ["Loaded", "ReadError", "read_frame", "read_pfm", "find_fields", "check_size",
+           "MAX_PIXELS"]
 
 
 class ReadError(ValueError):
@@ -188,20 +189,44 @@ def read_pfm(path) -> np.ndarray:
     return pixels[:w * h * c].reshape(h, w, c)[::-1].astype(np.float32)
 
 
-def _read(path, what: str | None) -> tuple[dict, dict]:
+# Larger images are refused before their pixels are read: 16K x 16K float32 RGB is 3 GB.
+MAX_PIXELS = 16384 * 16384
+
+
+def check_size(path, max_pixels: int = MAX_PIXELS) -> None:
+    """Refuse an EXR whose header declares more than ``max_pixels`` pixels in any part, from
+    the header alone (a forged or mistyped header must not make the reader allocate)."""
+    import OpenEXR
+
+    try:
+        f = OpenEXR.File(str(path), header_only=True)
+        windows = [p.header["dataWindow"] for p in f.parts]
+    except Exception:  # unreadable: read_exr names the problem
+        return
+    for lo, hi in windows:
+        w, h = int(hi[0]) - int(lo[0]) + 1, int(hi[1]) - int(lo[1]) + 1
+        if w * h > max_pixels:
+            raise ReadError(f"{path}: the header declares {w}x{h} pixels, more than the limit "
+                            f"of {max_pixels} (--max-pixels)")
+
+
+def _read(path, what: str | None, max_pixels: int = MAX_PIXELS) -> tuple[dict, dict]:
     if str(path).lower().endswith(".pfm") and Path(path).is_file():
         img = read_pfm(path)
         names = ("R", "G", "B") if img.shape[-1] == 3 else ("Y",)
         return {n: img[..., i] for i, n in enumerate(names)}, {}
+    if Path(path).is_file():
+        check_size(path, max_pixels)
     try:
         return read_exr(path)
     except ExrError as exc:
         raise ReadError(f"{what}: {exc}" if what else str(exc)) from None
 
 
-def _aux_from_file(path, field: str, shape) -> tuple[np.ndarray, tuple[str, ...]]:
+def _aux_from_file(path, field: str, shape, max_pixels: int = MAX_PIXELS
+                   ) -> tuple[np.ndarray, tuple[str, ...]]:
     """A 3-channel guide from its own file (oidnDenoise style): its field's names or RGB."""
-    channels, _ = _read(path, f"{field} file")
+    channels, _ = _read(path, f"{field} file", max_pixels)
     found, _ = find_fields(channels)
     names = found.get(field) or found.get("color")
     if names is None:
@@ -215,14 +240,15 @@ def _aux_from_file(path, field: str, shape) -> tuple[np.ndarray, tuple[str, ...]
 
 
 def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
-               sanitize: bool = False) -> Loaded:
+               sanitize: bool = False, max_pixels: int = MAX_PIXELS) -> Loaded:
     """Read an EXR (and optional separate albedo/normal EXRs) into a validated Frame.
 
     Raises:
-      ReadError: unreadable file, no colour channels, guide files of another size, NaN/Inf
-        without ``sanitize``, or any problem ``validate_frame`` finds (negative variance...).
+      ReadError: unreadable file, a header declaring more than ``max_pixels`` pixels, no
+        colour channels, guide files of another size, NaN/Inf without ``sanitize``, or any
+        problem ``validate_frame`` finds (negative variance...).
     """
-    channels, header = _read(path, None)
+    channels, header = _read(path, None, max_pixels)
     notes = []
     found, layer = find_fields(channels, layer=layer)
     others = [name for name in colour_layers(channels) if name != layer]
@@ -239,7 +265,7 @@ def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
     shape = fields["color"].shape[:2]
     for field, aux in (("albedo", albedo), ("normal", normal)):
         if aux is not None:
-            fields[field], sources[field] = _aux_from_file(aux, field, shape)
+            fields[field], sources[field] = _aux_from_file(aux, field, shape, max_pixels)
     for field, buf in fields.items():
         if field == "objectid":
             continue

@@ -276,3 +276,13 @@ def test_fit_subcommand_then_denoise_with_its_params(render_small, tmp_path, cap
     before = _digest(tmp_path / "p.jdn")
     _error(capsys, argv, "p.jdn exists; pass --force")
     assert _digest(tmp_path / "p.jdn") == before
+
+
+def test_error_header_declares_more_pixels_than_the_limit(tmp_path, capsys, monkeypatch):
+    from jaxdenoise import readers
+
+    read = []
+    monkeypatch.setattr(readers, "read_exr", lambda p: read.append(p))  # must not be reached
+    _error(capsys, ["denoise", str(CYCLES), "-o", str(tmp_path / "o.exr"), "--max-pixels",
+                    "700"], "declares 32x24 pixels", "limit of 700", "--max-pixels")
+    assert read == [] and not (tmp_path / "o.exr").exists()
