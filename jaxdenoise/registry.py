@@ -22,7 +22,6 @@ from .frame import Frame
 from .kpcn.model import KPCN
 from .kpcn.network import KPCNConfig
 from .mlp.model import MLP, MLPConfig
-from .training import Checkpoint
 
 __all__ = ["MethodError", "CLASSES", "SHIPPED", "PREFERENCE", "names", "load", "save",
            "name_of", "available", "choose", "shipped_path", "description", "load_file"]
@@ -32,10 +31,9 @@ class MethodError(ValueError):
     """An unknown method, or one the frame's buffers do not allow: the message names it."""
 
 
-# The classes a file may hold (modules and their static configuration types; a training
-# checkpoint is a file of the same format).
+# The classes a denoiser file may hold (modules and their static configuration types).
 CLASSES = {c.__name__: c for c in (Gaussian, Bilateral, JointBilateral, ATrous, SVGFSpatial,
-                                   MLP, MLPConfig, KPCN, KPCNConfig, Checkpoint)}
+                                   MLP, MLPConfig, KPCN, KPCNConfig)}
 
 # Methods that are files in jaxdenoise/models: name -> (file name, description or None for the
 # class's own). Each file's header names the command that made it (``read_header(...)["meta"]``).

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import store
 from .progress import Progress
 from .xla import jit
 
@@ -118,7 +119,8 @@ class History:
 
 class Checkpoint(eqx.Module):
     """Everything a resumed run needs that is an array: the current and the best weights and
-    the optimiser's state (the rest, JSON, is the file's meta)."""
+    the optimiser's state (the rest, JSON, is the file's meta). A file of ``jaxdenoise.store``'s
+    format; ``store.load`` refuses any other class in it."""
 
     weights: Any
     best: Any
@@ -126,18 +128,11 @@ class Checkpoint(eqx.Module):
 
 
 def _save(path, weights, best, opt_state, meta) -> None:
-    from . import registry
-
-    registry.store.save(path, Checkpoint(weights, best, opt_state), registry.CLASSES, meta)
+    store.save(path, Checkpoint(weights, best, opt_state), {"Checkpoint": Checkpoint}, meta)
 
 
 def _restore(path):
-    from . import registry
-
-    ck, meta = registry.store.load(path, registry.CLASSES)
-    if not isinstance(ck, Checkpoint):
-        raise ValueError(f"{path} is not a training checkpoint")
-    return ck, meta
+    return store.load(path, {"Checkpoint": Checkpoint})
 
 
 def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callable, *,

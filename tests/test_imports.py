@@ -17,11 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("jaxdenoise", "tracer", "studies")
 
-# Circles the CLI rewrite removes: cli.py imports demo.py and cli_fit.py for their
-# subcommands, and they import cli.py's helpers back. (Remove this entry with that rewrite.)
-KNOWN_CIRCLES = [{"jaxdenoise.cli", "jaxdenoise.demo", "jaxdenoise.cli_fit"}]
 # Private names the same rewrite stops using across modules: (module, name). (Remove too.)
-KNOWN_PRIVATE = {("jaxdenoise.cli_fit", "jaxdenoise.fit.store._jsonable")}
 
 
 def _modules() -> dict[str, Path]:
@@ -180,7 +176,7 @@ def test_only_studies_import_studies():
 
 
 def test_no_import_circles_between_files():
-    circles = [c for c in _circles(_graph()) if c not in KNOWN_CIRCLES]
+    circles = list(_circles(_graph()))
     assert not circles, "import circles: " + "; ".join(" <-> ".join(sorted(c)) for c in circles)
 
 
@@ -192,8 +188,8 @@ def test_circle_detection_finds_a_circle():
 def test_no_private_name_crosses_modules():
     bad = [f"{m}:{line} imports {n} from {t}" for m in MODULES
            for t, names, line in _imports(m) if t in MODULES and t != m
-           for n in names or () if _is_private(n) and (m, f"{t}.{n}") not in KNOWN_PRIVATE]
+           for n in names or () if _is_private(n)]
     bad += [f"{m}:{line} uses {t}.{a}" for m in MODULES
             for t, a, line in _private_attributes(m)
-            if t != m and (m, f"{t}.{a}") not in KNOWN_PRIVATE]
+            if t != m]
     assert not bad, "\n".join(bad)
