@@ -17,7 +17,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("jaxdenoise", "tracer", "studies")
 
-# Private names the same rewrite stops using across modules: (module, name). (Remove too.)
 
 
 def _modules() -> dict[str, Path]:
