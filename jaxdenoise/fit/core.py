@@ -138,8 +138,8 @@ class Problem:
     The solver steps then compile only the solvers' logic, however many times they call the
     objective, and every solver reuses the same compiled filter. The Jacobian is materialised,
     (m, size), by forward mode through the filters' primal code (``forward.without_custom_vjp``:
-    their custom VJPs are reverse-only, and transposing the reverse pass instead cost ~10x more
-    per least-squares step), and memoised per (token, z), so a solver that asks for J dz
+    their custom VJPs are reverse-only, and transposing the reverse pass instead costs more per
+    least-squares step: ``forward.py``), and memoised per (token, z), so a solver that asks for J dz
     repeatedly (CG in Gauss-Newton) pays once.
     """
 

@@ -4,9 +4,8 @@ The filters' weighted sum is a ``jax.custom_vjp`` (a reverse pass that recompute
 instead of storing them), and JAX refuses forward mode through a custom VJP. Least-squares
 solvers need the (m, n) Jacobian of the residuals for n of 3-4 global parameters, i.e. n JVPs.
 Built instead by transposing the reverse pass (J v as the VJP of u -> J^T u, two reverse passes
-per tangent), every Levenberg-Marquardt, Dogleg or Gauss-Newton step paid 8.5 s (joint
-bilateral) or 16.3 s (a-trous) at 256x256, against 0.87 s and 2.9 s by forward mode and 0.45 s
-and 3.1 s for one gradient (``python -m studies.fitting --parts jacobian``, load ~10:
+per tangent), every Levenberg-Marquardt, Dogleg or Gauss-Newton step costs several times more
+than by forward mode (``python -m studies.fitting --parts jacobian``,
 studies/results/fitting_timing_fwd.md).
 
 ``without_custom_vjp(fn)`` is ``fn`` with every ``custom_vjp_call`` replaced by the primal

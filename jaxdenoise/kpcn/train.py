@@ -1,32 +1,17 @@
-"""Training KPCN on procedural scenes (``data.py``): mini-batches of random crops, hand-written
-Adam, held-out early stopping, checkpoints; deterministic for a seed.
+"""Training KPCN on procedural scenes (``data.py``): mini-batches of random crops, Adam,
+held-out early stopping, checkpoints; deterministic for a seed.
 
 Loss: relMSE (``metrics.relmse``: mean (x - r)^2 / (r^2 + 0.01)) of the *remodulated* colour
 (direct + indirect, after the predicted kernels), on the crop's interior (``margin`` pixels in
 from each side, where the net and the kernels saw the crop's true neighbourhood less often).
 relMSE is the metric the project reports, so the net is trained on what it is judged by.
 
-Optimiser: Adam (Kingma and Ba 2015, Algorithm 1), written out in ``adam_step``.
+Optimiser: Adam (Kingma and Ba 2015) through ``jaxdenoise.training`` (the loop the MLP shares;
+``--resume`` continues an interrupted run from its checkpoint).
 
-The shipped model ``jaxdenoise/models/kpcn.jdn`` (guided kernels) was trained by::
-
-    nice -n 15 python -m jaxdenoise.kpcn.data --scenes 0-55
-    nice -n 15 python -m jaxdenoise.kpcn.data --scenes 1000-1031,56-87
-    nice -n 15 python -m jaxdenoise.kpcn.train --init out/kpcn_s3/kpcn_session2.npz --guided \
-        --scenes 4-87,1004-1031 --val-scenes 0-3,1000-1003 --minutes 72 --lr 5e-4 \
-        --patience 20 --out jaxdenoise/models/kpcn.jdn
-
-(72 minutes, 4627 Adam steps, on 2 cores shared with two other helpers' jobs, load 8-11;
-held-out relMSE 0.108 -> 0.0140 on 64 crops of scenes 0-3 and coloured rooms 1000-1003;
-the run itself read the previous model as jaxdenoise/models/kpcn.jdn and wrote
-out/kpcn_s3/kpcn_guided.npz, copied here: the file's meta "command" names those paths).
-It warm-starts from the unguided model of the previous session (git fb1d29f, trained by the
-two commands below; 1700 + 1082 steps on scenes 4-55), whose net and logits it keeps::
-
-    nice -n 10 python -m jaxdenoise.kpcn.train --minutes 48 --refresh-every 300 --lr 5e-4 \
-        --patience 15 --out out/kpcn_logs/kpcn_48min.npz
-    nice -n 10 python -m jaxdenoise.kpcn.train --init out/kpcn_logs/kpcn_48min.npz \
-        --minutes 11 --lr 3e-4 --patience 15 --seed 1 --out out/kpcn_s3/kpcn_session2.npz
+The commands that trained the shipped model ``jaxdenoise/models/kpcn.jdn`` (guided kernels),
+with the figures of their runs, are in ``studies/results/kpcn_training.md``; the model file's
+meta holds its own command and history (``jaxdenoise.store.read_header``).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ deterministic for a seed). After every round the held-out loss decides early sto
 run's state is checkpointed (``--resume`` continues an interrupted run).
 
 Start: the filter's parameters are first fitted globally on the training renders
-(``jaxdenoise.fit``, the least-squares issue's fit) and become the model's ``defaults``; with its
+(``jaxdenoise.fit``) and become the model's ``defaults``; with its
 output layer at zero the network then predicts exactly that global fit everywhere, so training
 starts from the baseline it has to beat and early stopping can only keep something better on
 the held-out set.
