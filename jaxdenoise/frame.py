@@ -19,7 +19,7 @@ import numpy as np
 from tracer.exr import CHANNELS, split_channels
 
 __all__ = ["Frame", "CHANNELS", "frame_from_channels", "frame_from_render", "frame_to_channels",
-           "FrameError", "validate_frame"]
+           "FrameError", "validate_frame", "stack_frames"]
 
 
 class FrameError(ValueError):
@@ -156,3 +156,22 @@ def validate_frame(frame: Frame, *, normal_tolerance: float = 1e-2,
                 raise FrameError(f"normal is not unit length: {int((off > normal_tolerance).sum())} "
                                  f"pixel(s) off by more than {normal_tolerance} (max {off.max():.3g})")
     return frame
+
+
+def stack_frames(frames) -> Frame:
+    """A list of T Frames -> one Frame whose buffers are (T, H, W, C) jnp arrays (the jitter
+    (T, 2)): a sequence for ``temporal``, a batch for fitting and training. A field must be
+    present in all frames or in none (a FrameError names it)."""
+    import jax.numpy as jnp  # reading and writing frames does not start JAX
+
+    if not frames:
+        raise FrameError("empty frame sequence")
+    fields = {}
+    for name in Frame._fields:
+        bufs = [getattr(f, name) for f in frames]
+        have = [b is not None for b in bufs]
+        if any(have) and not all(have):
+            raise FrameError(f"buffer {name!r} is present in only {sum(have)} of {len(bufs)} frames")
+        if all(have):
+            fields[name] = jnp.stack([jnp.asarray(b) for b in bufs])
+    return Frame(**fields)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise.denoiser import Denoiser, ParameterError
-from jaxdenoise.frame import Frame, FrameError, validate_frame
+from jaxdenoise.frame import Frame, FrameError, stack_frames, validate_frame
 from jaxdenoise.xla import jit
 from jaxdenoise.progress import Progress
 
@@ -123,7 +123,7 @@ def stack(frames, references) -> tuple[Frame, jax.Array]:
             raise FrameError(f"frame {i} ({f.shape}, buffers {f.present()}) differs from frame 0 "
                              f"({frames[0].shape}, buffers {present}); fit frames of one size "
                              "with the same buffers together")
-    batched = jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x) for x in a]), *frames)
+    batched = stack_frames(frames)
     return batched, jnp.asarray(np.stack(refs))
 
 

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise import registry
-from jaxdenoise.frame import Frame
+from jaxdenoise.frame import Frame, stack_frames
 from jaxdenoise.xla import jit
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
@@ -142,7 +142,7 @@ def make_batch(examples: Sequence[Example], feats: Sequence[jax.Array], rng: np.
                              for b in examples[i].frame]))
         fs.append(feats[i][sl])
         rs.append(examples[i].reference[sl])
-    frames = Frame(*[None if bufs[0] is None else jnp.stack(bufs) for bufs in zip(*crops)])
+    frames = stack_frames(crops)
     return Batch(frames, jnp.stack(fs), jnp.asarray(np.stack(rs), jnp.float32))
 
 

@@ -15,11 +15,10 @@ from functools import partial
 from typing import Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ..denoiser import Denoised, ParameterError
-from ..frame import Frame, FrameError, validate_frame
+from ..frame import Frame, FrameError, stack_frames, validate_frame
 from ..xla import jit
 from .base import Temporal
 
@@ -66,22 +65,6 @@ class Chain(Temporal):
             frame = frame._replace(color=out.color)
             variance = variance if out.variance is None else out.variance
         return tuple(states), Denoised(frame.color, variance)
-
-
-def stack_frames(frames: Sequence[Frame]) -> Frame:
-    """A list of T Frames -> one Frame whose buffers are (T, H, W, C) jnp arrays (the jitter
-    (T, 2)). A field must be present in all frames or in none (a FrameError names it)."""
-    if not frames:
-        raise FrameError("empty frame sequence")
-    fields = {}
-    for name in Frame._fields:
-        bufs = [getattr(f, name) for f in frames]
-        have = [b is not None for b in bufs]
-        if any(have) and not all(have):
-            raise FrameError(f"buffer {name!r} is present in only {sum(have)} of {len(bufs)} frames")
-        if all(have):
-            fields[name] = jnp.stack([jnp.asarray(b) for b in bufs])
-    return Frame(**fields)
 
 
 def _first(frames: Frame) -> Frame:
