@@ -50,7 +50,11 @@ def positive_leaf(value) -> jax.Array:
     """A filter parameter as a floating array (the converter of the filters' fields): floats
     keep their precision (float64 under ``jax.enable_x64``), anything else becomes float32."""
     a = jnp.asarray(value)
-    return a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(jnp.float32)
+    if not jnp.issubdtype(a.dtype, jnp.floating):
+        return a.astype(jnp.float32)
+    # a Python float gives a weakly typed array; a strong one matches the leaves of a loaded
+    # file, so both share one compilation
+    return a.astype(a.dtype) if isinstance(value, (int, float)) else a
 
 
 class Denoiser(eqx.Module):
