@@ -1,15 +1,16 @@
 """``jaxdenoise demo``: render a built-in scene noisy and converged, denoise it with every
 available method, print a table of errors and times, write EXRs and one labelled PNG.
 
-Times are wall-clock on this machine: ``compile`` is the first call minus a steady call
-(tracing plus XLA compilation), ``time`` the median of ``--repeats`` calls after it. The
-reference render is cached under the output folder, keyed by scene, size, spp and seed.
+Times are wall-clock on this machine (``jaxdenoise.timing.time_call``): ``compile`` is the
+first call minus a steady call (tracing plus XLA compilation), ``time`` the median of
+``--repeats`` calls after it. The
+reference render is cached under the output folder (``tracer.render_cached``: keyed by
+scene, size, spp, seed, every render option and the tracer's code).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -31,20 +32,6 @@ class Row:
     seconds: float | None = None
     compile_seconds: float | None = None
     error: str | None = None
-
-
-def _timed(fn, repeats: int):
-    """(result, first-call seconds minus steady seconds, median steady seconds)."""
-    t0 = time.perf_counter()
-    out = np.asarray(fn())
-    first = time.perf_counter() - t0
-    steady = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        np.asarray(fn())
-        steady.append(time.perf_counter() - t0)
-    median = statistics.median(steady) if steady else first
-    return out, max(first - median, 0.0), median
 
 
 def _metrics(x, ref) -> tuple[float, float, float, float]:
@@ -78,16 +65,16 @@ def _render(scene, spp, seed, size, quiet):
 
 
 def _reference(scene, spp, seed, size, out: Path, quiet):
-    """The converged image, read from the cache when an earlier demo rendered it."""
-    from .frame import frame_from_channels, frame_from_render
-    from .io import read_exr, write_exr
+    """(Frame, cache path, whether read from the cache) of the converged image: the one render
+    cache (``tracer.render_cached``) in ``out/reference``."""
+    from tracer.cache import cached_path, render_cached
 
-    cache = out / f"reference_{scene}_{size[0]}x{size[1]}_{spp}spp_seed{seed}.exr"
-    if cache.is_file():
-        return frame_from_channels(read_exr(cache)[0]), cache, True
-    render = _render(scene, spp, seed, size, quiet)
-    write_exr(cache, render.channels(), render.header)
-    return frame_from_render(render), cache, False
+    from .frame import frame_from_render
+
+    opts = dict(spp=spp, seed=seed, width=size[0], height=size[1])
+    cache = out / "reference"
+    r = render_cached(scene, cache_dir=cache, quiet=quiet, **opts)
+    return frame_from_render(r), cached_path(scene, cache, **opts), bool(r.stats.get("cached"))
 
 
 def shipped_params() -> list[Path]:
@@ -124,6 +111,7 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
     from .frame import frame_from_render
     from .io import write_exr, write_png
     from .progress import Progress
+    from .timing import time_call
 
     stream = stream or sys.stdout
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, file=stream))
@@ -167,7 +155,8 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
                 jitted = jitted_apply(m)
                 fn = lambda: jax.block_until_ready(jitted(jframe, m_params))  # noqa: E731
             try:
-                image, comp, steady = _timed(fn, repeats)
+                t = time_call(fn, repeats=repeats)
+                image, comp, steady = np.asarray(t["result"]), t["compile_s"], t["median_s"]
                 if not np.isfinite(image).all():
                     raise FloatingPointError(f"{int((~np.isfinite(image)).sum())} non-finite "
                                              "values in the result")

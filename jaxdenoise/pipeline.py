@@ -13,7 +13,7 @@ from typing import Callable, Optional
 import jax
 import jax.numpy as jnp
 
-from .filters.factors import LUMA
+from .color import LUMA
 from .frame import Frame
 
 ALBEDO_EPS = 1e-3  # albedo below this (per channel) is treated as "no albedo"

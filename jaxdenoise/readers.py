@@ -123,7 +123,7 @@ def _groups(names) -> dict[tuple[str, str], dict[str, str]]:
     return groups
 
 
-def colour_layers(names) -> list[str]:
+def color_layers(names) -> list[str]:
     """The view layers of a multilayer file that hold a colour pass, sorted by name."""
     return sorted({lay for (lay, pas) in _groups(names) if lay and pas in _ALIASES["color"]})
 
@@ -142,7 +142,7 @@ def find_fields(names, *, layer: str | None = None
     names = list(names)
     found = {f: c for f, c in CHANNELS.items() if all(n in names for n in c)}
     groups = _groups(names)
-    layers = colour_layers(names)
+    layers = color_layers(names)
     if layer is None:
         layer = "" if "color" in found or not layers else layers[0]
     elif layer not in layers:
@@ -225,7 +225,7 @@ def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
     channels, header = _read(path, None)
     notes = []
     found, layer = find_fields(channels, layer=layer)
-    others = [name for name in colour_layers(channels) if name != layer]
+    others = [name for name in color_layers(channels) if name != layer]
     if layer and others:
         notes.append(f"view layer {layer!r} used (others: {', '.join(others)}; see --layer)")
     if "color" not in found:

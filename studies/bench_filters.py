@@ -52,6 +52,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxdenoise import filters as F  # noqa: E402
+from jaxdenoise.io import atomic_write_text  # noqa: E402
 from jaxdenoise.progress import Progress  # noqa: E402
 from jaxdenoise.xla import COMPILER_OPTIONS, jit  # noqa: E402
 
@@ -216,7 +217,7 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
                 bench_config("svgf5", size, fn, (color, sp, var, guides), repeats, out)
             bar.update(1, config=f"{what}@{size}")
             if partial:
-                Path(partial).write_text(json.dumps(out, indent=1, sort_keys=True))
+                atomic_write_text(partial, json.dumps(out, indent=1, sort_keys=True))
     for s in sizes if {2, 10} <= set(radii) and "jbf" in kinds else ():
         out[f"jbf_r10_over_r2_{s}_grad_peak"] = (out[f"jbf_r10_{s}_grad_xla_mib"]
                                                  / out[f"jbf_r2_{s}_grad_xla_mib"])
@@ -293,9 +294,9 @@ def main(argv=None):
     text = report(out)
     print(text)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "bench_filters.md").write_text(text)
+    atomic_write_text(RESULTS / "bench_filters.md", text)
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1, sort_keys=True))
+        atomic_write_text(args.json, json.dumps(out, indent=1, sort_keys=True))
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import tracer
+from tracer.atomic import atomic_write_text
 from tracer.heap import keep_freed_memory
 from tracer.mitsuba_ref import mitsuba_cornell
 from tracer.render import BATCH_PATHS
@@ -248,7 +249,7 @@ def main(argv=None) -> dict:
     out["load_average"] = load
     flat = {k: v for k, v in out.items() if not isinstance(v, list)}
     if args.json:
-        Path(args.json).write_text(json.dumps(flat, indent=1))
+        atomic_write_text(args.json, json.dumps(flat, indent=1))
     lines = [
         "# Tracer throughput vs Mitsuba 3 (scalar_rgb), cornell",
         "",
@@ -310,7 +311,7 @@ def main(argv=None) -> dict:
     results = Path(__file__).parent / "results"
     results.mkdir(exist_ok=True)
     name = "bench_tracer_quick.md" if args.quick else "bench_tracer.md"
-    (results / name).write_text("\n".join(lines) + "\n")
+    atomic_write_text(results / name, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return flat
 

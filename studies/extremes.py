@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise import color
 from jaxdenoise.filters import B3
 from jaxdenoise.frame import Frame
 from jaxdenoise.methods import (BILATERAL_RADIUS, GAUSSIAN_RADIUS, JBF_RADIUS, LEVELS,
@@ -35,7 +36,7 @@ from jaxdenoise.xla import jit
 from studies import common
 
 METHODS = ("gaussian", "bilateral", "joint_bilateral", "atrous", "svgf_spatial")
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+LUMA = np.asarray(color.LUMA)  # float64, as the study's reference arithmetic
 
 # -- the float64 oracle -----------------------------------------------------------------------
 

@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from jaxdenoise import filters
+from jaxdenoise.color import luminance
 from jaxdenoise import fit as F
 from jaxdenoise.ideal import apply_linear, ideal_linear_filter
 from jaxdenoise.pipeline import denoise
@@ -62,7 +63,7 @@ def same_support(radius: int) -> dict:
 
 def _edge_pixels(ref, radius):
     """Three pixels across the strongest edge of log luminance, away from borders and emitters."""
-    lum = np.log(ref @ np.array([0.2126, 0.7152, 0.0722]) + 0.01)
+    lum = np.log(luminance(np.asarray(ref, np.float64)) + 0.01)
     gy, gx = np.gradient(lum)
     mag = np.hypot(gy, gx)
     m = radius + 2

@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from jaxdenoise import filters as F  # noqa: E402
 from jaxdenoise.filters.factors import DOT_TINY, depth_gradient  # noqa: E402
+from jaxdenoise.io import atomic_write_text  # noqa: E402
 from jaxdenoise.xla import COMPILER_OPTIONS, jit  # noqa: E402
 from studies.bench_filters import (JBF_FACTORS, JBF_PARAMS, alternated, compiled,  # noqa: E402
                                    opencv_jbf, scene)
@@ -182,9 +183,9 @@ def main(argv=None):
     res = run(a.size, a.repeats)
     text = report(res)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "fusion_probe.md").write_text(text)
+    atomic_write_text(RESULTS / "fusion_probe.md", text)
     if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=1))
+        atomic_write_text(a.json, json.dumps(res, indent=1))
     sys.stdout.write(text)
 
 

@@ -18,6 +18,7 @@ import json
 
 import numpy as np
 
+from jaxdenoise.io import atomic_write_text
 from jaxdenoise.metrics import relmse
 from jaxdenoise.xla import jit
 from studies import common
@@ -99,8 +100,7 @@ def main(argv=None) -> int:
         vals = " | ".join(f"{r[c]:.4g}" if c in r else "-" for c in cols)
         print(f"| {r['scene']} | {r['spp']} | {vals} | {r['best_classical_name']} |")
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=1)
+        atomic_write_text(a.json, json.dumps(res, indent=1))
     return 0
 
 

@@ -33,7 +33,7 @@ import numpy as np
 import tracer
 from jaxdenoise.compose import compose
 from jaxdenoise.frame import frame_from_render
-from jaxdenoise.io import write_png
+from jaxdenoise.io import atomic_write_text, write_png
 from jaxdenoise.progress import Progress
 from jaxdenoise.tonemap import to_png8
 from tracer import many_lights as ml
@@ -314,7 +314,7 @@ def main(argv=None) -> int:
                       f"{eq[col] / ub[col]:.2f}x at equal time.")
         md.append(f"\n![denoised {scene}](many_lights_denoised_{scene}.png)\n")
     md.append(f"\nTotal study time {time.perf_counter() - t0:.0f} s.\n")
-    (out / "many_lights.md").write_text("\n".join(md))
+    atomic_write_text(out / "many_lights.md", "\n".join(md))
     print("\n".join(md))
     return 0
 

@@ -13,12 +13,13 @@ import json
 import os
 import time
 
-import jax
 import numpy as np
 
+from jaxdenoise.io import atomic_write_text
 from jaxdenoise.methods import get_method
 from jaxdenoise.mlp import model as M
 from jaxdenoise.mlp.train import render_examples
+from jaxdenoise.timing import time_call
 from jaxdenoise.xla import jit
 
 __all__ = ["score", "time_inference", "main"]
@@ -44,27 +45,16 @@ def score(model: M.MLPModel, fitted: dict, examples) -> dict:
     return {p: {k: float(np.mean(v)) for k, v in r.items()} for p, r in sorted(rows.items())}
 
 
-def _timed(fn, *args, repeats=5):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        runs.append(time.perf_counter() - t0)
-    return first, float(np.median(runs))
-
-
 def time_inference(model: M.MLPModel, frame, repeats: int = 5) -> dict:
     """Seconds of the plain filter (default parameters) and of the MLP filter (features, network
     and filter) on ``frame``: first call (compile + run) and median of ``repeats`` runs."""
     method = get_method(model.config.method)
     plain = jit(lambda f: method.apply(f, method.default_params()))
     mlp = jit(lambda f: M.denoise(model, f))
-    (pc, pr), (mc, mr) = _timed(plain, frame, repeats=repeats), _timed(mlp, frame, repeats=repeats)
-    return {"plain_first_s": pc, "plain_median_s": pr, "mlp_first_s": mc, "mlp_median_s": mr,
-            "ratio_mlp_over_plain": mr / pr}
+    p, m = (time_call(f, frame, repeats=repeats) for f in (plain, mlp))
+    return {"plain_compile_s": p["compile_s"], "plain_median_s": p["median_s"],
+            "mlp_compile_s": m["compile_s"], "mlp_median_s": m["median_s"],
+            "ratio_mlp_over_plain": m["median_s"] / p["median_s"]}
 
 
 def main(argv=None) -> int:
@@ -126,10 +116,8 @@ def main(argv=None) -> int:
     print(text)
     print(json.dumps({k: result[k] for k in ("fitted_params", "fit_seconds", "timing")
                       if k in result}, indent=1))
-    with open(os.path.join(a.out, "result.md"), "w") as f:
-        f.write(text + "\n")
-    with open(os.path.join(a.out, "result.json"), "w") as f:
-        json.dump(result, f, indent=1)
+    atomic_write_text(os.path.join(a.out, "result.md"), text + "\n")
+    atomic_write_text(os.path.join(a.out, "result.json"), json.dumps(result, indent=1))
     return 0
 
 

@@ -33,7 +33,7 @@ def test_demo_writes_table_exrs_and_png(tmp_path, capsys):
         assert ch["R"].shape == (12, 16) and h["jaxdenoise.method"] == name
     noisy, h = read_exr(out / "noisy.exr")
     assert h["spp"] == 2 and "albedo.R" in noisy and "variance.Y" in noisy
-    refs = list(out.glob("reference_cornell_16x12_16spp_*.exr"))
+    refs = list(out.glob("reference/cornell_16x12_16spp_*.exr"))
     assert len(refs) == 1 and read_exr(refs[0])[1]["spp"] == 16
     png = (out / "compare.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"

@@ -77,11 +77,12 @@ def test_frame_channels_round_trip_and_validation():
 def test_png_writer(tmp_path):
     img = (np.arange(3 * 4 * 3) % 256).astype(np.uint8).reshape(3, 4, 3)
     write_png(tmp_path / "a.png", img)
-    data = (tmp_path / "a.png").read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" in data
-    import zlib
-    idat = data[data.index(b"IDAT") + 4:data.index(b"IEND") - 8]
-    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(3, 1 + 12)
-    assert np.array_equal(raw[:, 1:].reshape(3, 4, 3), img)
+    assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from PIL import Image
+    rgba = img[..., [0, 1, 2, 0]]
+    for name, pixels in (("a.png", img), ("g.png", img[..., 0]), ("rgba.png", rgba)):
+        write_png(tmp_path / name, pixels)
+        assert np.array_equal(np.asarray(Image.open(tmp_path / name)), pixels)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "g.png", "rgba.png"]
     with pytest.raises(ValueError, match="uint8"):
         write_png(tmp_path / "b.png", img.astype(np.float32))

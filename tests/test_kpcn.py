@@ -65,12 +65,12 @@ def test_procedural_scenes_are_seeded_and_render():
     assert r.buffers["color"].shape == (6, 8, 3) and np.all(np.isfinite(r.buffers["color"]))
 
 
-def test_coloured_rooms_are_a_separate_seeded_family():
+def test_colored_rooms_are_a_separate_seeded_family():
     import tracer
-    from tracer.procedural import COLOURED_ROOMS, random_scene
-    a, b = random_scene(COLOURED_ROOMS + 3), random_scene(COLOURED_ROOMS + 3)
+    from tracer.procedural import COLORED_ROOMS, random_scene
+    a, b = random_scene(COLORED_ROOMS + 3), random_scene(COLORED_ROOMS + 3)
     assert np.array_equal(a.tris, b.tris) and "coloured room" in a.description
-    assert "coloured" not in random_scene(COLOURED_ROOMS - 1).description
+    assert "coloured" not in random_scene(COLORED_ROOMS - 1).description
     assert np.max(a.albedo.max(1) / (a.albedo.min(1) + 1e-6)) > 3  # saturated walls
     r = tracer.render(a, spp=2, width=12, height=10)
     c = np.asarray(r.buffers["color"])

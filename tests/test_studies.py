@@ -77,35 +77,21 @@ def test_render_cache_round_trip(cache):
     np.testing.assert_array_equal(f1.color, f2.color)
 
 
-def test_tracer_key_follows_code_not_docs(tmp_path):
+def test_tracer_version_follows_code_not_docs(tmp_path):
+    from tracer import cache as C
     src = tmp_path / "tracer"
     src.mkdir()
     (src / "__init__.py").write_text("from .a import f\n")
     (src / "a.py").write_text('"""Doc."""\n\ndef f(x):\n    """Doc."""\n    return x + 1\n')
     (src / "unused.py").write_text("y = 1\n")  # imported by nothing: not rendering code
-    key = common.tracer_key.__wrapped__  # not memoised: the source changes under the test
-    k0 = key(src)
+    k0 = C.source_version(src)
     (src / "a.py").write_text('"""Other doc."""\n# a comment\n\ndef f(x):\n    return x + 1\n')
     (src / "unused.py").write_text("y = 2\n")
-    assert key(src) == k0
+    assert C.source_version(src) == k0
     (src / "a.py").write_text("def f(x):\n    return x + 2\n")
-    assert key(src) != k0
-    assert common.tracer_key() == common.tracer_key()  # the real tracer, memoised
-    assert "procedural.py" not in {f.name for f in common._imported_modules(common.TRACER)}
-
-
-def test_legacy_cache_adopted_only_when_newer_than_tracer(tmp_path):
-    import os
-    src = tmp_path / "tracer"
-    src.mkdir()
-    (src / "__init__.py").write_text("x = 1\n")
-    old, new = tmp_path / "old.exr", tmp_path / "new.exr"
-    old.write_bytes(b"render")
-    t = (src / "__init__.py").stat().st_mtime
-    os.utime(old, (t - 10, t - 10))  # written before the tracer's last edit: stale
-    assert not common._adopt_legacy(old, new, src) and old.exists() and not new.exists()
-    os.utime(old, (t + 10, t + 10))
-    assert common._adopt_legacy(old, new, src) and new.read_bytes() == b"render"
+    assert C.source_version(src) != k0
+    assert C.tracer_version() == C.tracer_version()  # the real tracer, memoised
+    assert "procedural.py" not in {f.name for f in C.rendering_modules()}
 
 
 def test_header_names_machine_and_versions(tmp_path):

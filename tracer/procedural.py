@@ -8,7 +8,7 @@ a checker texture; 1 to 12 rectangular area lights of random size, colour and po
 at a random position looking at a random point near the objects with a random field of view.
 The built-in scenes (``tracer.scenes``) are not drawn from here, so they stay a test set.
 
-Numbers from ``COLOURED_ROOMS`` on draw a second family (``coloured_room``): an open-fronted
+Numbers from ``COLORED_ROOMS`` on draw a second family (``colored_room``): an open-fronted
 box seen from outside, with two saturated side walls of random hues, neutral floor, ceiling
 and back, 1 to 4 boxes or spheres, one small bright light under the ceiling and a narrow field
 of view: strong colour bleeding, a directly seen light and misses around the box, which the
@@ -25,9 +25,9 @@ from .camera import Camera
 from .scene import Material, Scene, SceneBuilder, cube, rectangle, rotate, scale, translate
 from .scenes import add_box, add_room
 
-__all__ = ["random_scene", "coloured_room", "uv_sphere", "COLOURED_ROOMS"]
+__all__ = ["random_scene", "colored_room", "uv_sphere", "COLORED_ROOMS"]
 
-COLOURED_ROOMS = 1000  # random_scene(n) for n >= this is coloured_room(n)
+COLORED_ROOMS = 1000  # random_scene(n) for n >= this is colored_room(n)
 
 
 def uv_sphere(to_world: np.ndarray = np.eye(4), n: int = 12) -> np.ndarray:
@@ -118,7 +118,7 @@ def _saturated(rng: np.random.Generator) -> Material:
     return Material(tuple(float(v) for v in rng.uniform(0.3, 0.8) * c))
 
 
-def coloured_room(seed: int) -> Scene:
+def colored_room(seed: int) -> Scene:
     """Coloured room number ``seed`` (see the module note), drawn from its own seeded RNG."""
     rng = np.random.default_rng([20172, int(seed)])
     w, h, d = rng.uniform(0.8, 1.5), rng.uniform(0.8, 1.5), rng.uniform(0.8, 1.5)
@@ -162,8 +162,8 @@ def coloured_room(seed: int) -> Scene:
 
 def random_scene(seed: int) -> Scene:
     """The random scene number ``seed`` (the same scene for the same seed, on every machine)."""
-    if seed >= COLOURED_ROOMS:
-        return coloured_room(seed)
+    if seed >= COLORED_ROOMS:
+        return colored_room(seed)
     rng = np.random.default_rng([20171, int(seed)])
     room = rng.random() < 0.6
     w, d, h = rng.uniform(1.5, 4.0), rng.uniform(1.5, 4.0), rng.uniform(2.0, 3.5)

@@ -152,7 +152,7 @@ class Scene:
         cam = self.camera_path(frame)
         return cam.jittered(frame) if jitter else cam
 
-    def second_colour(self, tri: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    def second_color(self, tri: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Indices into tri (n,) of hits at world (x, z) that get the checker's second colour."""
         if not self.has_texture:
             return np.zeros(0, np.int64)
@@ -163,7 +163,7 @@ class Scene:
 
     def apply_texture(self, albedo: np.ndarray, tri: np.ndarray, p: np.ndarray) -> None:
         """Put the checker's second colour into ``albedo`` (3, n) in place, p (3, n) hits."""
-        i = self.second_colour(tri, p[0], p[2])
+        i = self.second_color(tri, p[0], p[2])
         if len(i):
             second = self.albedo2.take(tri[i], axis=0)
             for c in range(3):
@@ -172,7 +172,7 @@ class Scene:
     def albedo_at(self, tri: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Albedo (n, 3) at hit points p (n, 3) on triangles tri (n,), checker applied."""
         alb = self.albedo[tri]
-        i = self.second_colour(tri, p[:, 0], p[:, 2])
+        i = self.second_color(tri, p[:, 0], p[:, 2])
         alb[i] = self.albedo2[tri[i]]
         return alb
 

@@ -2,7 +2,8 @@
 factors (``factors``) and the named configurations built from them (``named``)."""
 
 from .core import Plan, Tap, weighted_sum
-from .factors import FACTORS, FilterError, depth_gradient, gauss3x3, luminance
+from ..color import luminance
+from .factors import FACTORS, FilterError, depth_gradient, gauss3x3
 from .named import (B3, PARAM_FACTOR, SVGF_DEFAULTS, atrous, atrous_schedule, b3_taps,
                     bilateral, cross_filter, dense_taps, gaussian, infer_factors,
                     joint_bilateral, line_taps, svgf_spatial)

@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-# Rec. 709 luminance weights (SVGF works on luminance).
-LUMA = (0.2126, 0.7152, 0.0722)
+from ..color import luminance
+
 VAR_EPS = 1e-10    # Rousselle et al. 2012's epsilon in the variance-normalised distance
 SVGF_L_EPS = 1e-10  # Schied et al. 2017: sigma_l sqrt(g(Var)) + eps
 SVGF_Z_EPS = 1e-6   # Schied et al. 2017: sigma_z |grad z . (p - q)| + eps (scene units)
@@ -41,11 +41,6 @@ class Factor(NamedTuple):
 
 def _half_inv_sq(sigma):
     return 0.5 / (sigma * sigma)
-
-
-def luminance(c):
-    """(3, H, W) -> (1, H, W) Rec. 709 luminance."""
-    return LUMA[0] * c[0:1] + LUMA[1] * c[1:2] + LUMA[2] * c[2:3]
 
 
 @jax.custom_jvp
@@ -153,7 +148,7 @@ def _color_var_logw(c, pf, fp, fq, tap):
 
 def _luminance_svgf_prepare(p, g):
     sd = jnp.sqrt(gauss3x3(g["variance"])[0] + VAR_EPS)
-    return (1.0 / (p["sigma_l"] * sd + SVGF_L_EPS),), {}, {"luminance": luminance(g["color"])}
+    return (1.0 / (p["sigma_l"] * sd + SVGF_L_EPS),), {}, {"luminance": luminance(g["color"], axis=0, keepdims=True)}
 
 
 def _luminance_svgf_logw(c, pf, fp, fq, tap):

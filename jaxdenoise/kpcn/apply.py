@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxdenoise.filters.core import Plan, weighted_sum
-from jaxdenoise.filters.factors import LUMA
+from jaxdenoise.color import LUMA
 from jaxdenoise.filters.named import dense_taps
 
 __all__ = ["apply_kernels", "kernel_plan", "LOGIT_BOUND", "GUIDES", "GUIDE_SCALES"]

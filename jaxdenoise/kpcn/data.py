@@ -14,13 +14,11 @@ as 0-55 in one session and the rest in the next; one scene takes 4-60 s on 2 loa
 from __future__ import annotations
 
 import argparse
-import os
 from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from jaxdenoise.frame import Frame, frame_from_channels, frame_from_render
-from jaxdenoise.io import read_exr, write_exr
+from jaxdenoise.frame import Frame, frame_from_render
 from jaxdenoise.progress import Progress
 
 __all__ = ["Pair", "SPPS", "CACHE", "render_cached", "load_pairs", "main"]
@@ -36,27 +34,19 @@ class Pair(NamedTuple):
     name: str
 
 
-def _path(cache_dir, scene, spp, seed, size):
-    return os.path.join(cache_dir, f"proc{scene:04d}_{size}px_{spp}spp_seed{seed}.exr")
-
-
 def render_cached(scene: int, spp: int, seed: int, size: int,
                   cache_dir: Optional[str] = CACHE, render: bool = True) -> Optional[Frame]:
-    """Frame of procedural scene ``scene`` at ``spp`` (read from the cache when there).
-
-    With ``render=False`` a missing cache entry gives None instead of a render."""
-    path = _path(cache_dir, scene, spp, seed, size) if cache_dir else None
-    if path and os.path.exists(path):
-        return frame_from_channels(read_exr(path)[0])
-    if not render:
-        return None
-    import tracer
+    """Frame of procedural scene ``scene`` at ``spp`` (``tracer.render_cached``: read from
+    the cache when there). With ``render=False`` a missing cache entry gives None instead of a
+    render."""
+    from tracer.cache import cached_path
+    from tracer.cache import render_cached as render_or_read
     from tracer.procedural import random_scene
-    r = tracer.render(random_scene(scene), spp=spp, seed=seed, width=size, height=size)
-    if path:
-        os.makedirs(cache_dir, exist_ok=True)
-        write_exr(path, r.channels(), r.header)
-    return frame_from_render(r)
+
+    sc, opts = random_scene(scene), dict(spp=spp, seed=seed, width=size, height=size)
+    if not render and (cache_dir is None or not cached_path(sc, cache_dir, **opts).is_file()):
+        return None
+    return frame_from_render(render_or_read(sc, cache_dir=cache_dir, **opts))
 
 
 def _seed(scene, spp):

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxdenoise.filters.factors import LUMA
+from jaxdenoise.color import LUMA
 from jaxdenoise.frame import Frame
 from jaxdenoise.pipeline import demodulate
 

@@ -71,20 +71,11 @@ def _method(name):
 # -- data -------------------------------------------------------------------------------------
 
 def _render_cached(scene, spp, seed, size, cache_dir):
-    """tracer.render, cached as EXR under ``cache_dir`` (None: no cache). Returns a Frame."""
-    from jaxdenoise.frame import frame_from_channels, frame_from_render
-    from jaxdenoise.io import read_exr, write_exr
-    path = None
-    if cache_dir:
-        path = os.path.join(cache_dir, f"{scene}_{size}px_{spp}spp_seed{seed}.exr")
-        if os.path.exists(path):
-            return frame_from_channels(read_exr(path)[0])
-    import tracer
-    r = tracer.render(scene, spp=spp, seed=seed, width=size, height=size, quiet=True)
-    if path:
-        os.makedirs(cache_dir, exist_ok=True)
-        write_exr(path, r.channels(), r.header)
-    return frame_from_render(r)
+    """``tracer.render_cached`` under ``cache_dir`` (None: no cache). Returns a Frame."""
+    from jaxdenoise.frame import frame_from_render
+    from tracer.cache import render_cached
+    return frame_from_render(render_cached(scene, cache_dir=cache_dir, spp=spp, seed=seed,
+                                           width=size, height=size))
 
 
 def render_examples(scenes: Sequence[str], spps: Sequence[int], seeds: Sequence[int], *,

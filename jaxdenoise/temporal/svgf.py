@@ -23,11 +23,10 @@ import jax.numpy as jnp
 from .. import filters as F
 from ..pipeline import demodulate, remodulate
 from .reproject import Geometry, ReprojectConfig, geometry_of, reproject
+from ..color import LUMA_F32 as _LUMA
 
 __all__ = ["SVGFConfig", "SVGFState", "svgf_init", "svgf_step", "svgf_default_params",
            "accumulate"]
-
-_LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)
 
 
 @dataclasses.dataclass(frozen=True)

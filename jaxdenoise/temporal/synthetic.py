@@ -18,10 +18,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..frame import Frame
+from ..color import LUMA_F32 as LUMA
 
 __all__ = ["layered_sequence", "LUMA"]
-
-LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709 luminance weights
 
 
 def _albedo_bg(u, v):

@@ -33,11 +33,11 @@ import jax
 import jax.numpy as jnp
 
 from .reproject import Geometry, ReprojectConfig, reproject, resample_catmull_rom
+from ..color import LUMA_F32 as _LUMA
 
 __all__ = ["TAAConfig", "TAAState", "taa_init", "taa_step", "taa_default_params",
            "neighbourhood_stats", "clip_to_box"]
 
-_LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)
 # RGB -> YCoCg (Malvar and Sullivan 2003), rows Y, Co, Cg, and its exact inverse
 _YCOCG = jnp.array([[0.25, 0.5, 0.25], [0.5, 0.0, -0.5], [-0.25, 0.5, -0.25]], jnp.float32)
 _YCOCG_INV = jnp.array([[1.0, 1.0, -1.0], [1.0, 0.0, 1.0], [1.0, -1.0, -1.0]], jnp.float32)
