@@ -138,8 +138,9 @@ def test_killed_denoise_force_leaves_the_old_or_the_new_file(tmp_path, render_sm
     # the compilation is read back from a disk cache by every child after the first
     env = {"JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla"),
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-    preload = ("jaxdenoise.cli", "jaxdenoise.cli_fit", "jaxdenoise.fit", "jaxdenoise.methods",
-               "jaxdenoise.readers", "jaxdenoise.pipeline", "jaxdenoise.mlp", "jaxdenoise.kpcn")
+    preload = ("jaxdenoise.cli", "jaxdenoise.cli_fit", "jaxdenoise.fit", "jaxdenoise.registry",
+               "jaxdenoise.api", "jaxdenoise.readers", "jaxdenoise.pipeline", "jaxdenoise.mlp",
+               "jaxdenoise.kpcn")
     _kill_while_overwriting("jaxdenoise.cli", argv, out, _same_exr(read_exr(out)[0], (64, 96)),
                             preload, env)
 

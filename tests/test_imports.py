@@ -17,11 +17,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("jaxdenoise", "tracer", "studies")
 
-# Circles the CLI rewrite removes: cli.py imports demo.py and cli_fit.py for their
-# subcommands, and they import cli.py's helpers back. (Remove this entry with that rewrite.)
-KNOWN_CIRCLES = [{"jaxdenoise.cli", "jaxdenoise.demo", "jaxdenoise.cli_fit"}]
-# Private names the same rewrite stops using across modules: (module, name). (Remove too.)
-KNOWN_PRIVATE = {("jaxdenoise.cli_fit", "jaxdenoise.fit.store._jsonable")}
+# Known exceptions, each to be removed by the change that fixes it: circles (sets of modules)
+# and private names used across modules ((module, "other.module._name")).
+KNOWN_CIRCLES: list[set[str]] = []
+KNOWN_PRIVATE: set[tuple[str, str]] = set()
 
 
 def _modules() -> dict[str, Path]:

@@ -1,34 +1,30 @@
-"""A trained per-pixel parameter predictor: network weights, the features it reads, their
-normalisation and the filter it drives; prediction, denoising and the versioned ``.npz`` format.
+"""A per-pixel parameter predictor as a denoiser (Kalantari et al. 2015): network weights, the
+features it reads, their normalisation and the filter it drives.
 
-``MLPModel`` is a pytree: weights, default parameters and normalisation are its data, the
-``MLPConfig`` (method name, feature and parameter names, hidden sizes) is static.
+``MLP`` is a ``Denoiser``: the network's weights, the filter it drives (itself a denoiser, whose
+parameters are the scale of the predicted ones and the value of the others) and the feature
+normalisation are its leaves; ``MLPConfig`` (feature and parameter names, hidden sizes) is
+static. It is saved and loaded like every
+denoiser (``jaxdenoise.save`` / ``jaxdenoise.load``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 from typing import Optional
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise.classical import Filter, JointBilateral
+from jaxdenoise.denoiser import Denoised, Denoiser
 from jaxdenoise.frame import Frame
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import network
 
-__all__ = ["MLPConfig", "MLPModel", "ModelFormatError", "FORMAT", "VERSION", "new_model",
-           "predict_params", "denoise", "save", "load", "read_config"]
-
-FORMAT = "jaxdenoise.mlp"
-VERSION = 1
-
-
-class ModelFormatError(ValueError):
-    """A model file that is not a jaxdenoise MLP model, or of an unsupported version."""
+__all__ = ["MLPConfig", "MLP", "new_model", "predict_params", "params_from_features"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,37 +32,52 @@ class MLPConfig:
     """Static description of a model.
 
     Attributes:
-      method: name of the registered filter method whose parameters the network predicts.
       features: names of the input features (``features.ALL_FEATURES``), in input order.
-      params: names of the predicted parameters, in output order; other parameters of the
-        method stay at ``MLPModel.defaults``.
+      params: names of the predicted parameters of the filter, in output order; its other
+        parameters stay at the filter's values.
       hidden: sizes of the hidden layers.
     """
-    method: str
     features: tuple[str, ...]
     params: tuple[str, ...]
     hidden: tuple[int, ...] = (10,)
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class MLPModel:
-    """Attributes: weights (network pytree), defaults (every parameter of the method: the scale
-    of the predicted ones, the value of the others), norm_mean/norm_std ((F,) feature
-    normalisation), config (static MLPConfig)."""
+class MLP(Denoiser):
+    """Attributes: weights (network pytree), filter (the Filter whose parameters are predicted:
+    its own values scale the predicted ones and fix the others), norm_mean/norm_std ((F,)
+    feature normalisation), config (static MLPConfig)."""
+
+    description = "Kalantari et al. 2015 MLP predicting per-pixel joint bilateral parameters"
     weights: dict
-    defaults: dict
+    filter: Filter
     norm_mean: jax.Array
     norm_std: jax.Array
-    config: MLPConfig = dataclasses.field(metadata=dict(static=True))
+    config: MLPConfig = eqx.field(static=True)
 
-    def replace(self, **kw) -> "MLPModel":
+    @property
+    def defaults(self) -> dict:
+        """The filter's parameters: the scale of the predicted ones, the value of the others."""
+        return self.filter.parameters()
+
+    @property
+    def needs(self) -> tuple[str, ...]:
+        bufs = {n.split(".")[0] for n in self.config.features if n != "spp"}
+        return tuple(sorted((bufs | set(self.filter.needs)) - {"color"}))
+
+    def parameters(self) -> dict:
+        return {}
+
+    def replace(self, **kw) -> "MLP":
         return dataclasses.replace(self, **kw)
 
+    def filter_with(self, params: dict) -> Filter:
+        """The filter with (predicted) parameters replacing its own."""
+        return self.filter.replace_parameters(**params)
 
-def _method(name: str):
-    from jaxdenoise.methods import get_method
-    return get_method(name)
+    def __call__(self, frame: Frame) -> Denoised:
+        """``frame`` filtered with the parameters the network predicts at every pixel."""
+        self.check(frame)
+        return self.filter_with(predict_params(self, frame))(frame)
 
 
 def _n_outputs(params, defaults) -> int:
@@ -74,25 +85,22 @@ def _n_outputs(params, defaults) -> int:
 
 
 def new_model(key: jax.Array, config: MLPConfig, norm_mean, norm_std,
-              defaults: Optional[dict] = None) -> MLPModel:
-    """A freshly initialised model (it predicts the defaults everywhere until trained).
-
-    ``defaults`` default to the method's ``default_params()``.
-    """
-    if defaults is None:
-        defaults = _method(config.method).default_params()
-    defaults = {k: jnp.asarray(v, jnp.float32) for k, v in defaults.items()}
+              filter: Optional[Filter] = None) -> MLP:
+    """A freshly initialised model: it predicts ``filter``'s own parameters (default: the
+    joint bilateral at its defaults) everywhere until trained."""
+    filter = JointBilateral() if filter is None else filter
+    defaults = filter.parameters()
     missing = [p for p in config.params if p not in defaults]
     if missing:
-        raise ValueError(f"method {config.method!r} has no parameter(s) {missing}; "
+        raise ValueError(f"{type(filter).__name__} has no parameter(s) {missing}; "
                          f"it has {sorted(defaults)}")
     weights = network.init(key, len(config.features), _n_outputs(config.params, defaults),
                            config.hidden)
-    return MLPModel(weights, defaults, jnp.asarray(norm_mean, jnp.float32),
-                    jnp.asarray(norm_std, jnp.float32), config)
+    return MLP(weights, filter, jnp.asarray(norm_mean, jnp.float32),
+               jnp.asarray(norm_std, jnp.float32), config)
 
 
-def params_from_features(model: MLPModel, raw_features: jax.Array) -> dict:
+def params_from_features(model: MLP, raw_features: jax.Array) -> dict:
     """The method's parameters, predicted ones as (H, W) / (L, H, W) maps, from (H, W, F) raw
     features (Kalantari et al. 2015, Eq. 5: the network evaluated per pixel)."""
     x = F.normalise(raw_features, model.norm_mean, model.norm_std)
@@ -101,56 +109,6 @@ def params_from_features(model: MLPModel, raw_features: jax.Array) -> dict:
     return {**model.defaults, **pred}
 
 
-def predict_params(model: MLPModel, frame: Frame, spp: Optional[float] = None) -> dict:
+def predict_params(model: MLP, frame: Frame, spp: Optional[float] = None) -> dict:
     """The method's parameters predicted for ``frame`` (FrameError if it lacks a feature)."""
     return params_from_features(model, F.compute_features(frame, model.config.features, spp))
-
-
-def denoise(model: MLPModel, frame: Frame, spp: Optional[float] = None) -> jax.Array:
-    """(H, W, 3) ``frame`` filtered by the model's method with its predicted parameters."""
-    return _method(model.config.method).apply(frame, predict_params(model, frame, spp))
-
-
-def save(path, model: MLPModel, meta: Optional[dict] = None) -> None:
-    """Write ``model`` (and a JSON-able ``meta`` dict: training settings, scores) to ``path``."""
-    cfg = dataclasses.asdict(model.config)
-    arrays = {f"weights/{k}": np.asarray(v) for k, v in model.weights.items()}
-    arrays.update({f"defaults/{k}": np.asarray(v) for k, v in model.defaults.items()})
-    header = {"format": FORMAT, "version": VERSION, "config": cfg, "meta": meta or {}}
-    tmp = f"{os.fspath(path)}.tmp.npz"
-    os.makedirs(os.path.dirname(os.path.abspath(tmp)), exist_ok=True)
-    np.savez(tmp, header=np.array(json.dumps(header)), norm_mean=np.asarray(model.norm_mean),
-             norm_std=np.asarray(model.norm_std), **arrays)
-    os.replace(tmp, path)  # never leave a half-written model behind
-
-
-def _open(path):
-    """(npz, header) of a model file, checking its format and version."""
-    try:
-        z = np.load(path, allow_pickle=False)
-        header = json.loads(str(z["header"]))
-    except (OSError, KeyError, ValueError) as e:
-        raise ModelFormatError(f"{path}: not a jaxdenoise MLP model ({e})") from e
-    if header.get("format") != FORMAT:
-        raise ModelFormatError(f"{path}: format {header.get('format')!r}, expected {FORMAT!r}")
-    if header.get("version") != VERSION:
-        raise ModelFormatError(f"{path}: model version {header.get('version')}, this "
-                               f"jaxdenoise reads version {VERSION}")
-    c = header["config"]
-    return z, header, MLPConfig(c["method"], tuple(c["features"]), tuple(c["params"]),
-                                tuple(c["hidden"]))
-
-
-def read_config(path) -> MLPConfig:
-    """The static configuration of a model file, without loading its weights."""
-    return _open(path)[2]
-
-
-def load(path) -> tuple[MLPModel, dict]:
-    """Read a model written by ``save``; returns (model, meta)."""
-    z, header, config = _open(path)
-    group = lambda g: {k.split("/", 1)[1]: jnp.asarray(z[k]) for k in z.files
-                       if k.startswith(g + "/")}
-    model = MLPModel(group("weights"), group("defaults"), jnp.asarray(z["norm_mean"]),
-                     jnp.asarray(z["norm_std"]), config)
-    return model, header["meta"]
