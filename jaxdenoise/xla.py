@@ -2,8 +2,8 @@
 
 jaxdenoise's filters are long chains of elementwise work over shifted image planes, and loops
 over taps (``lax.scan``). On jax 0.10's XLA:CPU, the default fusion emitters compile loop bodies
-with dynamic slices into code 5-11x slower than the older loop emitters, which also compile 1.5-2x
-faster (``python -m studies.bench_filters`` measures both). The option is a per-compilation
+with dynamic slices into code several times slower than the older loop emitters, which also
+compile faster (``python -m studies.bench_filters`` measures both). The option is a per-compilation
 ``compiler_options`` entry, so nothing global is changed: this ``jit`` is ``jax.jit`` with it, and
 on other backends the option is ignored.
 

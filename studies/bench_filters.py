@@ -22,7 +22,8 @@ alone take 10 MiB.
 
 XLA_FLAGS: unless ``--no-vector-flag`` (or XLA_FLAGS already set), this script sets
 ``--xla_cpu_prefer_vector_width=512`` before importing JAX: it made these compute-bound
-filters 1.7x faster on the benchmark machine (issue 3). The library itself never sets it.
+filters faster on the benchmark machine (``studies/results/bench_filters.md``). The library
+itself never sets it.
 Writes studies/results/bench_filters.md (and ``--json``).
 """
 
@@ -252,7 +253,7 @@ def report(out):
              "| figure | value |", "|---|---|"]
     lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
               for k, v in out.items()]
-    lines += ["", "## Targets (issue 3)", "", "| target | value | goal | met |", "|---|---|---|---|"]
+    lines += ["", "## Targets", "", "| target | value | goal | met |", "|---|---|---|---|"]
     for key, op, goal, label in TARGETS:
         v = out.get(key, float("nan"))
         if v != v:

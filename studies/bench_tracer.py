@@ -45,9 +45,8 @@ def relmse(x: np.ndarray, ref: np.ndarray) -> float:
 def measure(size: int, spp: int, max_depth: int, repeats: int, threads: int) -> dict:
     """Median seconds of ours and Mitsuba's, interleaving the renderers so that load hits all.
     A render started right after ``mi.render`` returns runs slower, and its process CPU time
-    counts Mitsuba's threads, which stay busy a moment (cornell 128x128, 8 spp, /tmp script:
-    1.83 M samples/s at once, 2.13 M after 0.05 s, 2.07 M after 0.3 s): the bench waits 0.1 s
-    after each Mitsuba render, and the two tracer modes take turns at coming first.
+    counts Mitsuba's threads, which stay busy a moment: the bench waits 0.1 s after each
+    Mitsuba render, and the two tracer modes take turns at coming first.
 
     Ours runs on a ``tracer.Pipelines`` pool (pipelines forked once, as Mitsuba's thread pool
     is made once) and, for comparison, with pipelines forked for every render (the default of
@@ -300,9 +299,8 @@ def main(argv=None) -> dict:
         "",
         f"Both renderers run in one process with ``tracer.heap``'s malloc setting "
         f"({'set' if heap else 'not available here'}), which the tracer's pipelines make: freed "
-        "memory is kept for reuse. It does not slow Mitsuba down (its renders took 0.94x the "
-        "wall time with it, in fresh processes with and without, alternated six times: a "
-        "session script of 2026-12-18).",
+        "memory is kept for reuse (a setting of the whole process, which Mitsuba's renders "
+        "share).",
         "",
         f"Timings are wall clock on a machine shared with other jobs (1-minute load average "
         f"{load:.1f} at the start, {os.cpu_count()} cores); the ratio is the figure to read, since "

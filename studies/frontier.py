@@ -319,7 +319,7 @@ def main(argv=None):
     p = common.parser(__doc__)
     p.add_argument("--scenes", nargs="+", default=list(SCENES))
     p.add_argument("--size", type=int, default=128, help="image side (default %(default)s; "
-                   "the issue's 256 and 512 take ~4x and ~16x longer)")
+                   "256 and 512 have 4x and 16x its pixels)")
     p.add_argument("--spp", type=int, nargs="+", default=list(SPP))
     p.add_argument("--ref-spp", type=int, nargs="+", default=[1024], help="reference spp: one "
                    "value, or one per scene (default %(default)s)")

@@ -58,7 +58,7 @@ def one_fusion_jbf(x, guides, p, radius=RADIUS, squarings=None, border=True):
     then take part within ``radius`` pixels of the border (weight ~0 there only while the
     zero-padded normals' DOT_TINY^sigma_n vanishes, as with sigma_n 32)."""
     # Every channel its own (H, W) plane: arithmetic on (3, H, W) stacks indexed per channel
-    # made XLA's single fusion 10x slower.
+    # made XLA's single fusion much slower.
     planes = lambda a: [a[..., i] for i in range(a.shape[-1])]
     xc, n, (z,) = planes(x), planes(guides["normal"]), planes(guides["depth"])
     h, w = z.shape

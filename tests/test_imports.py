@@ -163,13 +163,20 @@ def test_tracer_imports_neither_jaxdenoise_nor_jax():
     assert not bad, "\n".join(bad)
 
 
-def test_import_tracer_loads_no_jax():
-    code = ("import sys, tracer; bad = sorted(m for m in sys.modules "
-            "if m.split('.')[0] in ('jax', 'jaxlib', 'jaxdenoise')); print(bad); "
-            "raise SystemExit(1 if bad else 0)")
+def _loads_none_of(imports: str, packages: tuple[str, ...]) -> None:
+    code = (f"import sys; import {imports}; bad = sorted(m for m in sys.modules "
+            f"if m.split('.')[0] in {packages!r}); print(bad); raise SystemExit(1 if bad else 0)")
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
-                         text=True, timeout=60)
+                         text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+def test_import_tracer_loads_no_jax():
+    _loads_none_of("tracer", ("jax", "jaxlib", "jaxdenoise"))
+
+
+def test_exr_io_and_frames_load_no_jax():
+    _loads_none_of("jaxdenoise.io, jaxdenoise.frame", ("jax", "jaxlib"))
 
 
 def test_only_studies_import_studies():

@@ -14,9 +14,8 @@ inside, lifted by EPS along its normal into the room. A camera beyond an open fa
 ``cornell``'s open front) sees W from outside, where its rays hit nothing before they enter W:
 those that miss W hit nothing. A camera beyond a wall gets the whole scene's query.
 
-Embree without the walls of ``cornell`` took 0.5-0.6x the time per closest-hit ray (a session
-script on the rays of a traced batch), since the walls' large triangles overlap every ray's path
-through its BVH.
+Without the walls Embree answers each closest-hit ray sooner, since the walls' large triangles
+overlap every ray's path through its BVH.
 """
 
 from __future__ import annotations

@@ -2,11 +2,9 @@
 
 A batch of 32K paths makes hundreds of temporary arrays of 0.1 to 2 MB per bounce. glibc maps
 large blocks fresh from the kernel and returns freed memory at the top of the heap, so these
-arrays come back as new pages, each a page fault on first touch: 0.031 minor faults per path on
-``cornell``, which cost 10-25% of the integrator's CPU time on this 2-vCPU VM, where a fault is
-expensive (a session script running ``studies.bench_tracer.cpu_per_path`` in fresh processes
-with and without the same settings as MALLOC_ environment variables, three times in turn:
-733-744 against 865-1124 ns per path; 0.003 faults per path with them).
+arrays come back as new pages, each a page fault on first touch, a large share of the
+integrator's CPU time on a virtual machine, where a fault is expensive
+(``studies.bench_tracer.cpu_per_path`` measures it with and without these settings).
 With blocks up to 32 MiB taken from the heap and up to 128 MiB of free heap kept, the pages are
 reused. It is a setting of the whole process (the tracer's pipelines set it where they run);
 it changes no result, only how much memory the process keeps from the OS (up to 128 MiB).

@@ -6,11 +6,11 @@ compacted away (once a tenth of the rays or more have ended; until then they rid
 zero throughput and skipped rays). At the last vertex of a fixed max depth only emission
 counts, so in scenes with few emitters the nearest emitter along each ray is found in numpy
 and one occlusion query replaces the closest-hit query. Closest hits ask Embree for the
-triangle only (its full output costs 4 ns more per ray, 5%); the distance to it is that to its
+triangle only (its full output costs more per ray); the distance to it is that to its
 plane, from the normal already gathered. In a room (``Scene.walls``) the walls are intersected
 in numpy and Embree gets only what stands inside (``box_walls``). Shadow rays go to
 ``scene.occluders()``, the scene without its enclosing walls, which no shadow ray can cross
-(Embree's occlusion queries took 0.8x the time on ``cornell``'s shadow rays). The estimator is
+(fewer, smaller triangles for Embree's occlusion queries). The estimator is
 Mitsuba 3's ``path`` integrator (and
 pbrt-v4's ``PathIntegrator``): at every vertex, emission weighted by the power heuristic
 against the light-sampling pdf, one light sample weighted against the BSDF pdf, one BSDF sample
@@ -25,9 +25,9 @@ then per vertex b: 1 + 3b = light point, 2 + 3b = BSDF direction, 3 + 3b = (ligh
 roulette), drawn only where one of them is used (several emitters, or b >= rr_depth).
 
 Path state is component-first (3, n) float32 (see ``sampling``); Embree reads it through
-transposed (n, 3) views (embreex takes strided arrays, as fast as contiguous rows here, and
-the copies cost 4% of a render).
-Compaction uses ``np.take``, which is an order of magnitude faster than fancy indexing here.
+transposed (n, 3) views (embreex takes strided arrays, as fast as contiguous rows, and the
+copies would cost a share of the render).
+Compaction uses ``np.take``, much faster than fancy indexing for these arrays.
 Diffuse sample directions stay unnormalised (``sampling.cosine_hemisphere``): Embree needs
 only a direction, and the few quantities that need the unit vector (MIS at an emitter hit,
 glossy lobes) normalise their own subset.
@@ -79,14 +79,14 @@ class PathBatch(NamedTuple):
 
 
 def _scatter_add(dst: np.ndarray, idx: np.ndarray, src: np.ndarray) -> None:
-    """dst[:, idx] += src, row by row (``ufunc.at`` is 3x faster than fancy ``+=`` here)."""
+    """dst[:, idx] += src, row by row (``ufunc.at`` is faster than fancy ``+=`` here)."""
     for c in range(len(dst)):
         np.add.at(dst[c], idx, src[c])
 
 
 def _skip_unless(mask: np.ndarray, length: np.float32) -> np.ndarray:
     """Ray lengths (n,) float32: ``length`` where mask, else -1 (Embree skips the ray); a
-    product, since ``np.where`` on random masks is ~20x slower than arithmetic here."""
+    product, since ``np.where`` on random masks is much slower than arithmetic."""
     out = mask.astype(np.float32)
     out *= length + np.float32(1)
     out -= np.float32(1)
@@ -98,7 +98,7 @@ def primary_directions(camera: Camera, keys: np.ndarray, pixels: np.ndarray, wid
     """Unit directions (3, N) of the camera rays of path keys ``keys``: each at a uniform
     position in its pixel (dimension 0 of the key), the box pixel filter."""
     jx, jy = uniform2(keys, 0)
-    y = pixels // width  # a division by a scalar is 4x faster than divmod
+    y = pixels // width  # a division by a scalar is faster than divmod
     x = pixels - y * width
     return camera.directions(x.astype(np.float32) + jx, y.astype(np.float32) + jy, width, height)
 
@@ -124,7 +124,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     surface = scene.table[3:8]  # (5, T): albedo, alpha, glossy
     albedo_rows = surface[0:3]
     emission = np.ascontiguousarray(scene.emission.T)  # (3, T)
-    # gathered at every hit in one take (5 rows: 2x faster than 3 + 1 + 1): normal, the light
+    # gathered at every hit in one take (5 rows: one call instead of 3 + 1 + 1): normal, the light
     # pdf_area (> 0: an emitter), the plane offset n . v0
     geometry = scene.table[[0, 1, 2, 8, 9]]
     n_paths = len(pixels)

@@ -2,16 +2,14 @@
 
 ``render`` forks its extra pipelines for every render. Each fork costs the children (and the
 parent, while they live) a copy-on-write page fault on the first write to every page of the
-heap they share, a fixed cost per render that a small image feels most (cornell 128x128,
-8 spp: over a quarter of a 2-pipeline render's CPU time was system time). A ``Pipelines`` pool
-forks its children once; later renders reuse their warm heaps (same image, 2 pipelines, on an
-otherwise idle machine: 2.27 M samples/s on a pool, 1.92 M forking per render; 256x256, 16
-spp: 2.63 M and 2.59 M).
+heap they share, a fixed cost per render that a small image feels most. A ``Pipelines`` pool
+forks its children once; later renders reuse their warm heaps (``studies.bench_tracer``
+measures both ways).
 
 A child is a copy of this process at its fork, so it knows only the scene it was forked with:
 a pool is made for one Scene. The work of a render (camera, seed, sizes, depths, light table,
-pixel blocks: ``tracer.workers.Job``) goes to the children pickled through a pipe; the statistics come
-back through shared memory allocated before the fork, sized for the largest image so far (a
+pixel blocks: ``tracer.workers.Job``) goes to the children pickled through a pipe; the
+statistics come back through shared memory allocated before the fork, sized for the largest image so far (a
 larger image re-forks the children). Blocks are claimed as in a forked render, so a pool gives
 the same image, bit for bit, as ``render(threads=count)``.
 

@@ -27,8 +27,7 @@ from .scene import Scene
 from .scenes import get_scene, scene_names
 from .workers import Job, Stats, cpu_seconds, fork_per_render
 
-# 32K paths: fewer numpy calls per path than 8K, arrays still in a core's L2 cache (one
-# pipeline's CPU per sample: cornell 0.95x, whiteroom 0.88x of 8K; 64K: 0.96x, 1.03x)
+# 32K paths: fewer numpy calls per path than 8K, arrays still in a core's L2 cache
 BATCH_PATHS = 1 << 15
 SAMPLES_PER_BATCH = 16  # a batch holds up to 16 samples of each of its pixels: fewer merges
 BLOCKS_PER_PIPELINE = 4  # at least this many blocks per pipeline where batches stay full

@@ -8,8 +8,8 @@ batching or threading, and renders with different seeds are independent streams.
 One 64-bit hash gives two 23-bit float32 uniforms (``uniform2``: the top 23 bits of its high
 and of its low 32-bit word), so a 2-D sample costs one hash. The bits become a float without an
 integer-to-float conversion: as the mantissa of a float in [1, 2) (exponent bits 0x3F8), minus
-one, which is exact; three in-place uint32/float32 operations per uniform, 1.7x faster in all
-than converting (and numpy converts uint64 to float several times slower still).
+one, which is exact; three in-place uint32/float32 operations per uniform, faster than
+converting (numpy converts uint64 to float slower still).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Sampling routines; each returns the sample together with its pdf (pbrt-v4 style).
 
 Layout: vectors are component-first (3, n) float32 arrays ("structure of arrays"): numpy's
-elementwise work and reductions over the 3 components are several times faster this way than
-on (n, 3) rows. Uniforms are (n,) float32 arrays in [0, 1).
+elementwise work and reductions over the 3 components are much faster this way than on
+(n, 3) rows. Uniforms are (n,) float32 arrays in [0, 1).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ TWO_PI = np.float32(2.0 * np.pi)
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Dot products of (3, n) vectors -> (n,) (either may be (3, 1), broadcast)."""
     if a.shape == b.shape:
-        return np.einsum("ij,ij->j", a, b)  # one call: 1.5x faster than three products
+        return np.einsum("ij,ij->j", a, b)  # one call: faster than three products
     if b.shape == (3, 1):  # one vector for all (one emitter's normal): also one call
         return np.einsum("ij,i->j", a, b[:, 0])
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

@@ -214,7 +214,7 @@ class Scene:
             from embreex import rtcore_scene
             from embreex.mesh_construction import TriangleMesh
 
-            emb = rtcore_scene.EmbreeScene(robust=False)  # robust=True is 1.2-1.3x slower
+            emb = rtcore_scene.EmbreeScene(robust=False)  # robust=True is slower
             if len(tris):
                 TriangleMesh(emb, np.ascontiguousarray(tris))
             z = np.zeros((1, 3), np.float32)

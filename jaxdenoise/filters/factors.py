@@ -46,7 +46,7 @@ def _half_inv_sq(sigma):
 @jax.custom_jvp
 def chsum(a):
     """Sum over the leading (channel) axis as plane additions: XLA fuses these into the tap's
-    elementwise loop, where a reduce over axis 0 ran ~10x slower on CPU."""
+    elementwise loop, where a reduce over axis 0 runs much slower on CPU."""
     out = a[0]
     for i in range(1, a.shape[0]):
         out = out + a[i]

@@ -72,7 +72,7 @@ def _planes(a, name, hw=None):
 def _materialise(fn, *args):
     """``fn(*args)``, computed once into buffers. XLA otherwise fuses an a-trous level's weighted
     sum (cheap multiply-adds) into every tap of the next level, recomputing it for each of the
-    25 taps (4x the multiply-adds of the whole filter, 3x its time). A conditional's results are
+    25 taps (several times the multiply-adds of the whole filter). A conditional's results are
     buffers, so it is a fusion barrier (``lax.optimization_barrier`` is not, on CPU). Its
     predicate is always true but is data, so it is not folded; the other branch never runs."""
     probe = jax.tree.leaves(args)[0].ravel()[0]
@@ -237,10 +237,9 @@ def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
 
     ``scan``: the levels are one ``lax.scan`` (one compiled body, the B3 taps dilated by a
     traced 2^i, every level padded for the widest); False: a Python loop of static, unrolled
-    levels, each padded only for its own reach. With the banded weighted sums (``bands.py``)
-    the unrolled levels took 0.66x the CPU time of the scanned ones (5 levels, 512x512, A/B
-    in one process on a loaded machine) but 5x the compile time (13 s against 2.6 s), so the
-    scan stays the default."""
+    levels, each padded only for its own reach: less CPU time per call but several times the
+    compile time (``python -m studies.bench_filters`` measures both), so the scan stays the
+    default."""
     hw = x.shape[1:]
     per_level = _per_level(params, levels, hw, x.dtype)
     reach = 2 * 2 ** (levels - 1)

@@ -5,8 +5,7 @@ A pair is (noisy Frame, reference colour (H, W, 3), spp). Noisy renders of scene
 seeds 1000 s + log2(spp), its reference seed 10^6 + s, so no two images share samples.
 Rendering goes scene by scene (reference first), so an interrupted run leaves usable scenes.
 
-Render the data set (the shipped model used scenes 0-87 and coloured rooms 1000-1031, rendered
-as 0-55 in one session and the rest in the next; one scene takes 4-60 s on 2 loaded cores)::
+Render the data set (the shipped model used scenes 0-87 and colored rooms 1000-1031)::
 
     nice -n 15 python -m jaxdenoise.kpcn.data --scenes 0-87,1000-1031 --size 80 --ref-spp 512
 """
