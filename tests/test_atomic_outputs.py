@@ -152,6 +152,10 @@ def test_a_normal_write_leaves_no_temporary_file(tmp_path):
     write_png(tmp_path / "a.png", img)
     atomic_write_text(tmp_path / "a.md", "table\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.exr", "a.md", "a.png"]
+    umask = os.umask(0)
+    os.umask(umask)
+    (tmp_path / "plain").write_text("")  # the mode an ordinary open() gives
+    assert {(p.stat().st_mode & 0o777) for p in tmp_path.iterdir()} == {0o666 & ~umask}
     assert np.all(read_exr(tmp_path / "a.exr")[0]["R"] == 0)
 
 

@@ -48,6 +48,12 @@ def atomic_path(path, suffix: str = ".tmp"):
     path = Path(path)
     folder = str(path.parent) if str(path.parent) else "."
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=suffix)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # the mode an ordinary open() would give (mkstemp: 0600)
+    except (AttributeError, OSError):  # no fchmod (Windows)
+        pass
     os.close(fd)
     try:
         yield tmp
