@@ -13,7 +13,7 @@ from typing import Any, Callable, Optional
 import jax
 import jax.numpy as jnp
 
-from .filters.factors import LUMA
+from .color import LUMA
 from .denoiser import Denoised
 from .frame import Frame
 

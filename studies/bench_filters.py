@@ -22,7 +22,8 @@ alone take 10 MiB.
 
 XLA_FLAGS: unless ``--no-vector-flag`` (or XLA_FLAGS already set), this script sets
 ``--xla_cpu_prefer_vector_width=512`` before importing JAX: it made these compute-bound
-filters 1.7x faster on the benchmark machine (issue 3). The library itself never sets it.
+filters faster on the benchmark machine (``studies/results/bench_filters.md``). The library
+itself never sets it.
 Writes studies/results/bench_filters.md (and ``--json``).
 """
 
@@ -52,6 +53,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxdenoise import filters as F  # noqa: E402
+from jaxdenoise.io import atomic_write_text  # noqa: E402
 from jaxdenoise.progress import Progress  # noqa: E402
 from jaxdenoise.xla import COMPILER_OPTIONS, jit  # noqa: E402
 
@@ -216,7 +218,7 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
                 bench_config("svgf5", size, fn, (color, sp, var, guides), repeats, out)
             bar.update(1, config=f"{what}@{size}")
             if partial:
-                Path(partial).write_text(json.dumps(out, indent=1, sort_keys=True))
+                atomic_write_text(partial, json.dumps(out, indent=1, sort_keys=True))
     for s in sizes if {2, 10} <= set(radii) and "jbf" in kinds else ():
         out[f"jbf_r10_over_r2_{s}_grad_peak"] = (out[f"jbf_r10_{s}_grad_xla_mib"]
                                                  / out[f"jbf_r2_{s}_grad_xla_mib"])
@@ -251,7 +253,7 @@ def report(out):
              "| figure | value |", "|---|---|"]
     lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
               for k, v in out.items()]
-    lines += ["", "## Targets (issue 3)", "", "| target | value | goal | met |", "|---|---|---|---|"]
+    lines += ["", "## Targets", "", "| target | value | goal | met |", "|---|---|---|---|"]
     for key, op, goal, label in TARGETS:
         v = out.get(key, float("nan"))
         if v != v:
@@ -293,9 +295,9 @@ def main(argv=None):
     text = report(out)
     print(text)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "bench_filters.md").write_text(text)
+    atomic_write_text(RESULTS / "bench_filters.md", text)
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1, sort_keys=True))
+        atomic_write_text(args.json, json.dumps(out, indent=1, sort_keys=True))
 
 
 if __name__ == "__main__":

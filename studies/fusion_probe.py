@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from jaxdenoise import filters as F  # noqa: E402
 from jaxdenoise.filters.factors import DOT_TINY, depth_gradient  # noqa: E402
+from jaxdenoise.io import atomic_write_text  # noqa: E402
 from jaxdenoise.xla import COMPILER_OPTIONS, jit  # noqa: E402
 from studies.bench_filters import (JBF_FACTORS, JBF_PARAMS, alternated, compiled,  # noqa: E402
                                    opencv_jbf, scene)
@@ -57,7 +58,7 @@ def one_fusion_jbf(x, guides, p, radius=RADIUS, squarings=None, border=True):
     then take part within ``radius`` pixels of the border (weight ~0 there only while the
     zero-padded normals' DOT_TINY^sigma_n vanishes, as with sigma_n 32)."""
     # Every channel its own (H, W) plane: arithmetic on (3, H, W) stacks indexed per channel
-    # made XLA's single fusion 10x slower.
+    # made XLA's single fusion much slower.
     planes = lambda a: [a[..., i] for i in range(a.shape[-1])]
     xc, n, (z,) = planes(x), planes(guides["normal"]), planes(guides["depth"])
     h, w = z.shape
@@ -182,9 +183,9 @@ def main(argv=None):
     res = run(a.size, a.repeats)
     text = report(res)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "fusion_probe.md").write_text(text)
+    atomic_write_text(RESULTS / "fusion_probe.md", text)
     if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=1))
+        atomic_write_text(a.json, json.dumps(res, indent=1))
     sys.stdout.write(text)
 
 

@@ -26,10 +26,9 @@ from ..denoiser import Denoised, positive_leaf
 from ..pipeline import demodulate, remodulate
 from .base import Temporal
 from .reproject import Geometry, ReprojectConfig, geometry_of, reproject
+from ..color import LUMA_F32 as _LUMA
 
 __all__ = ["SVGF", "SVGFConfig", "SVGFState", "svgf_init", "svgf_step", "accumulate"]
-
-_LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)
 
 
 @dataclasses.dataclass(frozen=True)
