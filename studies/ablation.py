@@ -46,7 +46,7 @@ START = {"sigma_color": 1.0, "color_k": 1.0, "sigma_n": 32.0, "sigma_depth": 0.0
 def config(upto: int, levels: int):
     """(apply(frame, params), params0, needs) of the configuration with STEPS[:upto + 1]."""
     from jaxdenoise import filters as F
-    from jaxdenoise.pipeline import denoise
+    from jaxdenoise.pipeline import filter_frame
 
     on = set(STEPS[:upto + 1])
     factors = ["color_var" if "variance" in on else "color"]
@@ -63,8 +63,8 @@ def config(upto: int, levels: int):
                                 variance=v)[0]
             return F.atrous(x, g, params, levels=levels, factors=tuple(factors))
 
-        return denoise(frame, filt, demod="demodulation" in on, split=False,
-                       need_variance="variance" in on)
+        return filter_frame(frame, filt, demod="demodulation" in on, split=False,
+                            need_variance="variance" in on).color
 
     return apply, params0
 

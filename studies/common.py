@@ -7,7 +7,8 @@ render cache and a timing helper.
 - ``render_cached(scene, spp=, size=, seed=)``: a tracer render cached as EXR under
   ``studies/cache/`` (git-ignored) together with its render time, so reference renders are paid
   for once; the file name carries ``tracer_key()``, a hash of the tracer's code.
-- ``time_call(fn, *args)``: compile time apart, then the median of several runs after a warm-up.
+- ``time_call(fn, *args)``: compile time apart, then the median of several runs after a warm-up;
+  ``denoise_color()``: the one jitted call of a denoiser on a frame, the denoiser an argument.
 - ``figure()`` / ``save_figure``: matplotlib (Agg) figures written as PNG.
 """
 
@@ -323,6 +324,15 @@ def time_call(fn: Callable, *args, repeats: int = 5, warmup: int = 1) -> dict:
         runs.append(time.perf_counter() - t)
     return {"compile_s": compile_s, "median_s": float(np.median(runs)), "min_s": float(min(runs)),
             "runs": runs, "result": result, "compiled": call}
+
+
+@functools.lru_cache(maxsize=None)
+def denoise_color() -> Callable:
+    """``jaxdenoise.xla.jit(lambda d, f: d(f).color)``: the (H, W, 3) colour of denoiser ``d``
+    on frame ``f``, the denoiser an argument, so one function serves every denoiser (compiled
+    once per denoiser structure and frame shape) and ``time_call`` times it."""
+    from jaxdenoise.xla import jit
+    return jit(lambda d, f: d(f).color)
 
 
 # -- command line -----------------------------------------------------------------------------

@@ -4,7 +4,8 @@
                                               [--ref-seeds 1000 1001 ...]
 
 Renders the scene at 1, 2, 4, ..., ``--max-spp`` samples per pixel (seed 0, cached), denoises
-each with every registered method (and OIDN when installed), and plots relMSE against spp on
+each with every method of ``peers.ours`` (the classical filters, the shipped MLP; OIDN when
+installed), and plots relMSE against spp on
 log axes: the noisy render, every method faintly, and the best method at 4 spp in bold
 (``convergence.png``), with images of the noisy and the denoised frames next to the reference
 (``convergence_images.png``). The equivalence: the spp at which the noisy render reaches the
@@ -93,8 +94,8 @@ def main(argv=None):
                 peers = [n for n in P.available() if n.startswith("oidn")]
             fj = jax.device_put(frame)
             outs = {"none": np.asarray(frame.color)}
-            for name, fn in methods.items():
-                outs[name] = np.asarray(fn(fj))
+            for name, d in methods.items():
+                outs[name] = np.asarray(common.denoise_color()(d, fj))
             for name in peers:
                 outs[name] = np.asarray(P.runner(name, frame)())
             for name, out in outs.items():

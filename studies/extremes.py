@@ -4,9 +4,9 @@
 
 For each case (sigmas 1e-6 and 1e6, HDR 1e4 and 1e6, fireflies, zero albedo, zero variance,
 1x1, 1xN and non-square images, float16 and float64 inputs, per-pixel parameter maps spanning
-1e-6..1e6) and each registered classical method, the table says whether the output is finite,
-whether the gradient (w.r.t. the parameters and the colour, of a random linear functional of the
-output) is finite, and the error against an independent float64 NumPy evaluation of the same
+1e-6..1e6) and each classical denoiser (``jaxdenoise.classical``), the table says whether the
+output is finite, whether the gradient (w.r.t. the parameters and the colour, of a random linear
+functional of the output) is finite, and the error against an independent float64 NumPy evaluation of the same
 formulas (the ones the factor docstrings of ``jaxdenoise.filters.factors`` state), as
 max |ours - oracle| / max |oracle|.
 
@@ -17,17 +17,15 @@ the log-domain, centre-anchored evaluation of the library, not itself.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise.classical import NAMED, ATrous, Bilateral, Gaussian, JointBilateral
 from jaxdenoise.filters import B3
 from jaxdenoise.frame import Frame
-from jaxdenoise.methods import (BILATERAL_RADIUS, GAUSSIAN_RADIUS, JBF_RADIUS, LEVELS,
-                                get_method)
 from jaxdenoise.pipeline import ALBEDO_EPS
 from jaxdenoise.progress import Progress
 from jaxdenoise.xla import jit
@@ -35,6 +33,9 @@ from jaxdenoise.xla import jit
 from studies import common
 
 METHODS = ("gaussian", "bilateral", "joint_bilateral", "atrous", "svgf_spatial")
+# the static supports of the denoisers at their defaults (the oracle's loops)
+GAUSSIAN_RADIUS, BILATERAL_RADIUS = Gaussian().radius, Bilateral().radius
+JBF_RADIUS, LEVELS = JointBilateral().radius, ATrous().levels
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 # -- the float64 oracle -----------------------------------------------------------------------
@@ -136,7 +137,8 @@ def _lvl(p, i):
 
 
 def oracle_method(name, f: Frame, p: dict):
-    """The float64 oracle of registry method ``name``: demodulate, filter, remodulate."""
+    """The float64 oracle of classical denoiser ``name`` (``classical.NAMED``): demodulate,
+    filter, remodulate."""
     c = np.asarray(f.color, np.float64)
     a = np.asarray(f.albedo, np.float64) if f.albedo is not None else None
     v = np.asarray(f.variance, np.float64)[..., 0] if f.variance is not None else None
@@ -272,16 +274,18 @@ def _cast(f, dtype):
 # -- the measurement --------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=None)
-def _jitted(method_name):
-    """(forward, gradient) of a method, jitted once: the frame and the parameters are
-    arguments, so every case of one shape and dtype reuses one compilation."""
-    m = get_method(method_name)
+def defaults(method_name) -> dict:
+    """The named parameters of classical denoiser ``method_name`` at its defaults."""
+    return NAMED[method_name]().parameters()
 
-    def loss(p, color, frame, ct):
-        return jnp.sum(m.apply(frame._replace(color=color), p).astype(jnp.float32) * ct)
 
-    return jit(lambda frame, p: m.apply(frame, p)), jit(jax.grad(loss, argnums=(0, 1)))
+def _loss(d, color, frame, ct):
+    return jnp.sum(d(frame._replace(color=color)).color.astype(jnp.float32) * ct)
+
+
+# the denoiser and the frame are arguments: every case of one method, shape and dtype reuses
+# one compilation; the gradient is taken w.r.t. the denoiser's leaves (its parameters)
+_grad = jit(jax.grad(_loss, argnums=(0, 1)))
 
 
 def _failure(e: Exception) -> str:
@@ -291,18 +295,18 @@ def _failure(e: Exception) -> str:
 def measure(method_name, frame, params):
     """{finite, grad_finite, error, dtype, note} of one method on one case; an exception
     raised by the library is recorded in ``note`` (finite: no), not propagated."""
-    fwd, grad = _jitted(method_name)
     row = {"finite": False, "grad_finite": False, "error": float("nan"), "dtype": "-",
            "note": ""}
     try:
-        out = np.asarray(fwd(frame, params))
+        d = NAMED[method_name]().replace_parameters(**params)
+        out = np.asarray(common.denoise_color()(d, frame))
     except Exception as e:  # the study reports failures, it does not stop at them
         row["note"] = "forward raised " + _failure(e)
         return row
     row.update(finite=bool(np.all(np.isfinite(out))), dtype=str(out.dtype))
     ct = np.random.default_rng(3).standard_normal(out.shape).astype(np.float32)
     try:
-        gp, gc = grad(params, jnp.asarray(frame.color), frame, ct)
+        gp, gc = _grad(d, jnp.asarray(frame.color), frame, ct)
         grads = [np.asarray(g, np.float64) for g in jax.tree.leaves((gp, gc))]
         row["grad_finite"] = bool(all(np.all(np.isfinite(g)) for g in grads))
     except Exception as e:
@@ -333,7 +337,8 @@ def main(argv=None):
     rep = common.Report("extremes", args.out, {"image size": f"{args.size}x{args.size}",
                                                "cases": len(names), "methods": len(methods)},
                         title="Numerical extremes")
-    rep.text("Each registered classical method (`Method.apply`: demodulation included) on "
+    rep.text("Each classical denoiser (`jaxdenoise.classical`, called on the frame: "
+             "demodulation included) on "
              "stress inputs. *finite*: the output has no NaN/Inf; *grad finite*: the gradient "
              "of a random linear functional of the output w.r.t. every parameter and the "
              "colour is finite; *error*: max |ours - oracle| / max |oracle| against an "
@@ -345,7 +350,7 @@ def main(argv=None):
             desc, make_frame, make_params = all_cases[case]
             frame = make_frame()
             for mname in methods:
-                params = make_params(get_method(mname).default_params(), frame.color.shape[:2])
+                params = make_params(defaults(mname), frame.color.shape[:2])
                 r = measure(mname, frame, params)
                 rows.append({"case": case, "input": desc, "method": mname, **r})
                 bar.update(1)

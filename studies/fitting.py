@@ -21,8 +21,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise import fit as F
+from jaxdenoise import registry
+from jaxdenoise.classical import NAMED
 from jaxdenoise.ideal import apply_linear, ideal_linear_filter
-from jaxdenoise.methods import get_method
 from jaxdenoise.xla import jit
 
 from .common import Report, parser, render_cached, time_call
@@ -52,7 +53,7 @@ def jacobian_cost(rep, train, ref, repeats):
     from jaxdenoise.fit import core
     rows = []
     for method in ("joint_bilateral", "atrous"):
-        name, apply, start = core.resolve(method)
+        name, apply, start, _ = core.resolve(method)
         frames, refs = core.stack([train], [ref])
         param = core.pz.make("global", start, frames.shape)
         prob = core.Problem(apply, param, "relmse")
@@ -123,8 +124,6 @@ def _data(scene, size, cache):
 
 def quality(rep, size, cache, max_steps, n_ideal):
     """One row per (scene, filter, parameterisation, training data): held-out relMSE at 4 spp."""
-    from jaxdenoise.mlp import model as M
-    from jaxdenoise.mlp.method import shipped_model
     data = {scene: _data(scene, size, cache) for scene in SCENES}
     rows = []
 
@@ -133,16 +132,15 @@ def quality(rep, size, cache, max_steps, n_ideal):
                          params=n_params, held_out_relmse=loss))
         print(rows[-1], flush=True)
 
-    mlp = shipped_model()
+    mlp = registry.load("mlp")
     for scene in SCENES:
         train, held, ref = data[scene]
         others = [s for s in SCENES if s != scene]
         row(scene, "noisy", "-", "-", 0, _relmse(held.color, ref))
         for method, kinds in (("joint_bilateral", ("global", "tiles", "pixel")),
                               ("atrous", ("per_level", "tiles"))):
-            m = get_method(method)
-            row(scene, method, "default", "-", 0,
-                F.evaluate(m, m.default_params(), [held], [ref]))
+            m = NAMED[method]()
+            row(scene, method, "default", "-", 0, F.evaluate(m, None, [held], [ref]))
             for kind in kinds:
                 r = F.fit(m, [train], [ref], parameterisation=kind, max_steps=max_steps,
                           held_out=([held], [ref])).report
@@ -154,7 +152,7 @@ def quality(rep, size, cache, max_steps, n_ideal):
         trained = ", ".join(_mlp_scenes())
         row(scene, "mlp (shipped)", "per pixel, predicted", trained,
             sum(int(np.size(w)) for w in mlp.weights.values()),
-            _relmse(M.denoise(mlp, held), ref))
+            _relmse(mlp(held).color, ref))
         seeds = [render_cached(scene, spp=4, size=size, seed=100 + i, cache=cache)[0].color
                  for i in range(n_ideal)]
         for radius in (2, 5):
@@ -181,9 +179,7 @@ def quality(rep, size, cache, max_steps, n_ideal):
 
 
 def _mlp_scenes():
-    from jaxdenoise.mlp import model as M
-    from jaxdenoise.mlp.method import SHIPPED
-    meta = M.load(SHIPPED)[1]
+    meta = registry.load_file(registry.shipped_path("mlp"))[1]
     extra = [f"procedural {meta['procedural']}"] if meta.get("procedural") else []
     return list(meta.get("scenes", [])) + extra
 

@@ -10,8 +10,8 @@ against an independent reference (seed 1001), since per-pixel weights solved aga
 reference also fit that reference's own noise (about half the 'reference 1 vs 2' row, the two
 references' relMSE). Next to it, on the same renders:
 Gaussian, bilateral and joint bilateral (normal, depth) filters of the same radius, through the
-library's pipeline (albedo demodulation, direct and indirect apart; joint bilateral r=5 is the
-registered ``joint_bilateral`` method), with default parameters and with global parameters fitted
+library's pipeline (``jaxdenoise.classical`` at radius r: albedo demodulation, direct and
+indirect apart; joint bilateral r=5 is the ``joint_bilateral`` method), with default parameters and with global parameters fitted
 (L-BFGS, relMSE) on the first ``--fit-seeds`` training seeds. A PNG shows the ideal weights at
 three pixels across the strongest edge of the reference farther than r + 2 pixels from an emitter.
 
@@ -26,15 +26,13 @@ import time
 
 import numpy as np
 
-from jaxdenoise import filters
 from jaxdenoise import fit as F
+from jaxdenoise.classical import Bilateral, Gaussian, JointBilateral
 from jaxdenoise.ideal import apply_linear, ideal_linear_filter
-from jaxdenoise.pipeline import denoise
 
 from .common import Report, figure, parser, render_cached, save_figure
 
 RIDGE = 1e-3
-JBF_FACTORS = ("spatial", "color", "normal", "depth")
 
 
 def _relmse(x, ref):
@@ -42,22 +40,9 @@ def _relmse(x, ref):
 
 
 def same_support(radius: int) -> dict:
-    """name -> (fn(frame, params) -> (H, W, 3), start params): filters of support (2r+1)^2."""
-    def gaussian(frame, p):
-        return denoise(frame, lambda x, v, f: filters.gaussian(x, p["sigma_s"], radius=radius))
-
-    def bilateral(frame, p):
-        return denoise(frame, lambda x, v, f: filters.bilateral(
-            x, p["sigma_s"], p["sigma_color"], radius=radius))
-
-    def joint_bilateral(frame, p):
-        return denoise(frame, lambda x, v, f: filters.joint_bilateral(
-            x, {"normal": f.normal, "depth": f.depth}, p, radius=radius, factors=JBF_FACTORS))
-
-    jbf0 = F.resolve("joint_bilateral")[2]
-    return {"gaussian": (gaussian, {"sigma_s": 1.0}),
-            "bilateral": (bilateral, {"sigma_s": 1.5, "sigma_color": 0.5}),
-            "joint bilateral": (joint_bilateral, {k: float(v) for k, v in jbf0.items()})}
+    """name -> classical denoiser of support (2r+1)^2, at its default parameters."""
+    return {"gaussian": Gaussian(radius=radius), "bilateral": Bilateral(radius=radius),
+            "joint bilateral": JointBilateral(radius=radius)}
 
 
 def _edge_pixels(ref, radius):
@@ -143,15 +128,16 @@ def scene_rows(rep, scene, size, radii, counts, n_held, fit_seeds, max_steps, ca
                 held_out=_relmse(y_held, ref[None]), held_ref2=_relmse(y_held, ref2[None]),
                 time_s=secs)
         solved[radius] = np.asarray(ideal.weights)
-        for name, (fn, p0) in same_support(radius).items():
-            fitted = F.fit(fn, train[:fit_seeds], [ref] * fit_seeds, params0=p0,
+        for name, d in same_support(radius).items():
+            p0 = d.parameters()
+            fitted = F.fit(d, train[:fit_seeds], [ref] * fit_seeds,
                            solver="lbfgs", max_steps=max_steps)
             for label, params in (("default", p0), ("fitted", fitted.params)):
                 row(radius=radius, filter=f"{name} r={radius}, {label}",
                     params=len(p0), seeds=n_max if label == "default" else fit_seeds,
-                    in_sample=F.evaluate(fn, params, train, [ref] * n_max),
-                    held_out=F.evaluate(fn, params, held, [ref] * n_held),
-                    held_ref2=F.evaluate(fn, params, held, [ref2] * n_held),
+                    in_sample=F.evaluate(d, params, train, [ref] * n_max),
+                    held_out=F.evaluate(d, params, held, [ref] * n_held),
+                    held_ref2=F.evaluate(d, params, held, [ref2] * n_held),
                     time_s=fitted.report["time_s"] if label == "fitted" else 0.0)
     png = weight_figure(rep.out / f"{rep.name}_{scene}_weights.png", scene, ref, solved)
     return rows, (png, f"Ideal weights, {scene} (ridge {RIDGE}, {n_max} seeds), at three pixels "

@@ -23,11 +23,12 @@ of N spp, the configuration (spp, method) of least relMSE whose render + denoise
 from __future__ import annotations
 
 import copy
-import functools
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise.denoiser import Denoised, Denoiser
 from studies import common
 from studies import peers as P
 
@@ -35,41 +36,30 @@ SPP = (1, 2, 4, 8, 16, 32, 64)
 SCENES = ("cornell", "whiteroom", "thin")
 
 
+class Unfiltered(Denoiser):
+    """The noisy colour as it is: the "none" row, timed like the others."""
+
+    def __call__(self, frame) -> Denoised:
+        return Denoised(jnp.asarray(frame.color))
+
+
 def _variants():
-    """name -> (family, Method-like fn(frame, params), params): our methods and their radius /
-    level variants, all built from the library's filters and pipeline."""
-    import jax.numpy as jnp
+    """name -> (family, denoiser): our methods and their radius / level variants, all
+    ``jaxdenoise.classical`` denoisers (``Unfiltered`` for "none") or the shipped MLP."""
+    from jaxdenoise import registry
+    from jaxdenoise.classical import ATrous, Bilateral, Gaussian, JointBilateral, SVGFSpatial
 
-    from jaxdenoise import filters as F
-    from jaxdenoise.methods import METHODS
-    from jaxdenoise.pipeline import denoise
-
-    def guides(f):
-        return {n: getattr(f, n) for n in ("normal", "depth")}
-
-    def jbf(radius):
-        return lambda f, p: denoise(f, lambda x, v, fr: F.joint_bilateral(
-            x, guides(fr), p, radius=radius, factors=("spatial", "color", "normal", "depth")))
-
-    def atrous(levels):
-        return lambda f, p: denoise(f, lambda x, v, fr: F.atrous(
-            x, guides(fr), p, levels=levels, factors=("color", "normal", "depth")))
-
-    out = {"none": ("none", lambda f, p: jnp.asarray(f.color), {})}
-    for n in ("gaussian", "bilateral"):
-        out[n] = (n, METHODS[n].apply, METHODS[n].default_params())
-    jp = METHODS["joint_bilateral"].default_params()
+    out = {"none": ("none", Unfiltered())}
+    for n, cls in (("gaussian", Gaussian), ("bilateral", Bilateral)):
+        out[n] = (n, cls())
     for r in (2, 3, 5):
-        out[f"jbf_r{r}"] = ("joint_bilateral", jbf(r), jp)
-    ap = METHODS["atrous"].default_params()
+        out[f"jbf_r{r}"] = ("joint_bilateral", JointBilateral(radius=r))
     for lv in range(1, 6):
-        out[f"atrous_L{lv}"] = ("atrous", atrous(lv), {k: v[:lv] for k, v in ap.items()})
-    out["svgf_spatial"] = ("svgf_spatial", METHODS["svgf_spatial"].apply,
-                           METHODS["svgf_spatial"].default_params())
+        out[f"atrous_L{lv}"] = ("atrous", ATrous(levels=lv))
+    out["svgf_spatial"] = ("svgf_spatial", SVGFSpatial())
     try:
-        import jaxdenoise.mlp  # noqa: F401  (registers "mlp" when a model ships)
-        if "mlp" in METHODS:
-            out["mlp"] = ("mlp", METHODS["mlp"].apply, {})
+        if "mlp" in registry.names():
+            out["mlp"] = ("mlp", registry.load("mlp"))
     except Exception as e:  # an optional model that fails to load is reported, not fatal
         print(f"mlp unavailable: {e}")
     return out
@@ -79,7 +69,7 @@ def fit_atrous(scenes, size, spp, *, ref_spp, steps, cache, seeds=(11,)):
     """Global a-trous parameters fitted with jaxopt LM (``jaxdenoise.fit``) on noisy renders of
     independent seeds (not the evaluated seed 0) against the references, at ``size`` (global
     parameters do not depend on the image size); ``ref_spp``: scene -> reference spp.
-    Returns (params, report)."""
+    Returns (the fitted ATrous denoiser, report)."""
     from jaxdenoise.fit import fit
 
     frames, refs = [], []
@@ -89,7 +79,7 @@ def fit_atrous(scenes, size, spp, *, ref_spp, steps, cache, seeds=(11,)):
             frames.append(common.render_cached(s, spp=spp, size=size, seed=seed, cache=cache)[0])
             refs.append(ref.color)
     res = fit("atrous", frames, refs, solver="lm", max_steps=steps)
-    return res.params, res.report
+    return res.denoiser, res.report
 
 
 def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_size,
@@ -98,22 +88,19 @@ def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_
     reference spp; ``methods``: names to keep (default all); ``on_scene(rows, compile_rows,
     fit_report, scenes_done)`` after each scene (to write partial results of a long run)."""
     import jax
-    from jaxdenoise.xla import jit
 
     from jaxdenoise import metrics
-    from jaxdenoise.methods import METHODS
     from jaxdenoise.progress import Progress
 
     hw = (size, size)
     variants = {n: v for n, v in _variants().items() if methods is None or n in methods}
     fit_report = None
     if fit_steps > 0:
-        params, fit_report = fit_atrous(scenes, (fit_size, fit_size), fit_spp, ref_spp=ref_spp,
+        fitted, fit_report = fit_atrous(scenes, (fit_size, fit_size), fit_spp, ref_spp=ref_spp,
                                         steps=fit_steps,
                                         cache=cache)
-        variants["fitted_atrous"] = ("fitted", METHODS["atrous"].apply, params)
-    jitted = {n: jit(functools.partial(lambda f, p, fn: fn(f, p), fn=fn))
-              for n, (_, fn, _) in variants.items()}
+        variants["fitted_atrous"] = ("fitted", fitted)
+    jitted = common.denoise_color()  # the denoiser an argument: compiled once per variant
     compiled, compile_rows, rows = {}, [], []
     peer_names = [n for n in P.available() if n in ("oidn", "oidn_aux", "opencv_jbf")
                   and (methods is None or n in methods)]
@@ -124,13 +111,13 @@ def run(scenes, size, spps, *, repeats, ref_spp, cache, fit_steps, fit_spp, fit_
                                                   cache=cache)[0].color)
             frame, render_s = common.render_cached(scene, spp=spp, size=hw, seed=0, cache=cache)
             fj = jax.device_put(frame)
-            for name, (family, _, params) in variants.items():
+            for name, (family, d) in variants.items():
                 if name not in compiled:
-                    t = common.time_call(jitted[name], fj, params, repeats=repeats)
+                    t = common.time_call(jitted, d, fj, repeats=repeats)
                     compiled[name] = t["compiled"]
                     compile_rows.append({"method": name, "compile_s": t["compile_s"]})
                 else:
-                    t = common.time_call(compiled[name], fj, params, repeats=repeats, warmup=0)
+                    t = common.time_call(compiled[name], d, fj, repeats=repeats, warmup=0)
                 rows.append(_row(scene, spp, name, family, render_s, t, ref, metrics))
             for name in peer_names:
                 t = common.time_call(P.runner(name, frame), repeats=repeats)

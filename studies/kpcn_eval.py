@@ -7,7 +7,7 @@ MLP (when shipped), KPCN, and Intel Open Image Denoise with albedo + normal (pyo
 when absent). Then the inference time of KPCN and OIDN on a 512 x 512 frame: medians of 5 runs
 after a warm-up, KPCN's compile time apart. Renders are cached by ``studies.common``.
 
-    nice -n 10 python -m studies.kpcn_eval [--model jaxdenoise/models/kpcn.npz]
+    nice -n 10 python -m studies.kpcn_eval [--model jaxdenoise/models/kpcn.jdn]
 """
 
 from __future__ import annotations
@@ -18,8 +18,9 @@ import json
 
 import numpy as np
 
+from jaxdenoise import registry
+from jaxdenoise.classical import NAMED
 from jaxdenoise.metrics import relmse
-from jaxdenoise.xla import jit
 from studies import common
 
 CLASSICAL = ("gaussian", "bilateral", "joint_bilateral", "atrous", "svgf_spatial")
@@ -35,15 +36,12 @@ def _oidn(frame, quality="high"):
 
 def evaluate(model_path, scenes=("cornell", "whiteroom", "thin"), spps=(1, 4, 16), size=128,
              ref_spp=1024):
-    from jaxdenoise import methods
-    import jaxdenoise.mlp  # noqa: F401  registers "mlp" when shipped
-    from jaxdenoise.kpcn import model as M
-    kpcn = jit(M.denoise)
-    kmodel = M.load(model_path)[0]
+    run = common.denoise_color()
+    kmodel = registry.load(model_path)
     have_oidn = importlib.util.find_spec("pyoidn") is not None
-    fns = {n: jit(methods.get_method(n).apply) for n in CLASSICAL}
-    if "mlp" in methods.METHODS:
-        fns["mlp"] = jit(methods.get_method("mlp").apply)
+    denoisers = {n: NAMED[n]() for n in CLASSICAL}
+    if "mlp" in registry.names():
+        denoisers["mlp"] = registry.load("mlp")
     rows = []
     for scene in scenes:
         ref = np.asarray(common.render_cached(scene, spp=ref_spp, size=(size, size),
@@ -53,11 +51,11 @@ def evaluate(model_path, scenes=("cornell", "whiteroom", "thin"), spps=(1, 4, 16
             frame = frame._replace(objectid=None, motion=None)
             err = lambda x: float(relmse(np.asarray(x), ref))  # noqa: E731
             row = {"scene": scene, "spp": spp, "noisy": err(frame.color)}
-            for n, f in fns.items():
-                row[n] = err(f(frame, methods.get_method(n).default_params()))
+            for n, d in denoisers.items():
+                row[n] = err(run(d, frame))
             best = min(CLASSICAL, key=lambda n: row[n])
             row["best_classical"], row["best_classical_name"] = row[best], best
-            row["kpcn"] = err(kpcn(kmodel, frame))
+            row["kpcn"] = err(run(kmodel, frame))
             if have_oidn:
                 row["oidn_aux"] = err(_oidn(frame)())
             rows.append(row)
@@ -66,12 +64,11 @@ def evaluate(model_path, scenes=("cornell", "whiteroom", "thin"), spps=(1, 4, 16
 
 
 def timing(model_path, size=512):
-    from jaxdenoise.kpcn import model as M
     frame = common.render_cached("cornell", spp=1, size=(size, size), seed=0)[0]
     frame = frame._replace(objectid=None, motion=None)
-    kmodel = M.load(model_path)[0]
+    kmodel = registry.load(model_path)
     out = {"size": size}
-    t = common.time_call(jit(M.denoise), kmodel, frame, repeats=5)
+    t = common.time_call(common.denoise_color(), kmodel, frame, repeats=5)
     out["kpcn_compile_s"], out["kpcn_median_s"] = t["compile_s"], t["median_s"]
     if importlib.util.find_spec("pyoidn") is not None:
         out["oidn_median_s"] = common.time_call(_oidn(frame), repeats=5)["median_s"]
@@ -83,7 +80,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m studies.kpcn_eval",
                                 description="relMSE of KPCN, classical filters, MLP and OIDN on "
                                             "the built-in scenes, and 512x512 inference time.")
-    p.add_argument("--model", default="jaxdenoise/models/kpcn.npz")
+    p.add_argument("--model", default=str(registry.shipped_path("kpcn")))
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--no-timing", action="store_true")
     p.add_argument("--json", default="", help="also write the results to this file")

@@ -16,12 +16,12 @@ import time
 import jax
 import numpy as np
 
-from jaxdenoise.methods import get_method
+from jaxdenoise import registry
 from jaxdenoise.mlp import model as M
 from jaxdenoise.mlp.train import render_examples
-from jaxdenoise.xla import jit
+from studies import common
 
-__all__ = ["score", "time_inference", "main"]
+__all__ = ["default_filter", "score", "time_inference", "main"]
 
 
 def _ints(text: str) -> list[int]:
@@ -29,16 +29,23 @@ def _ints(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v]
 
 
-def score(model: M.MLPModel, fitted: dict, examples) -> dict:
-    """{spp: {"noisy", "default", "fitted", "mlp": mean relMSE over the examples of that spp}}."""
+def default_filter(model: M.MLP):
+    """The model's filter (its class and static configuration) at the class's default
+    parameters: the plain filter the network's predictions are compared with."""
+    return model.filter.replace_parameters(**type(model.filter)().parameters())
+
+
+def score(model: M.MLP, fitted: dict, examples) -> dict:
+    """{spp: {"noisy", "default", "fitted", "mlp": mean relMSE over the examples of that spp}};
+    ``fitted``: global parameters of the model's filter."""
     from jaxdenoise.metrics import relmse
-    method = get_method(model.config.method)
-    plain = jit(method.apply)
-    mlp = jit(lambda f: M.denoise(model, f))
+    run = common.denoise_color()
+    plain = default_filter(model)
+    tuned = model.filter.replace_parameters(**fitted)
     rows: dict = {}
     for e in examples:
-        out = {"noisy": e.frame.color, "default": plain(e.frame, method.default_params()),
-               "fitted": plain(e.frame, fitted), "mlp": mlp(e.frame)}
+        out = {"noisy": e.frame.color, "default": run(plain, e.frame),
+               "fitted": run(tuned, e.frame), "mlp": run(model, e.frame)}
         for k, v in out.items():
             rows.setdefault(e.spp, {}).setdefault(k, []).append(float(relmse(v, e.reference)))
     return {p: {k: float(np.mean(v)) for k, v in r.items()} for p, r in sorted(rows.items())}
@@ -56,13 +63,12 @@ def _timed(fn, *args, repeats=5):
     return first, float(np.median(runs))
 
 
-def time_inference(model: M.MLPModel, frame, repeats: int = 5) -> dict:
+def time_inference(model: M.MLP, frame, repeats: int = 5) -> dict:
     """Seconds of the plain filter (default parameters) and of the MLP filter (features, network
     and filter) on ``frame``: first call (compile + run) and median of ``repeats`` runs."""
-    method = get_method(model.config.method)
-    plain = jit(lambda f: method.apply(f, method.default_params()))
-    mlp = jit(lambda f: M.denoise(model, f))
-    (pc, pr), (mc, mr) = _timed(plain, frame, repeats=repeats), _timed(mlp, frame, repeats=repeats)
+    run = common.denoise_color()
+    (pc, pr) = _timed(run, default_filter(model), frame, repeats=repeats)
+    (mc, mr) = _timed(run, model, frame, repeats=repeats)
     return {"plain_first_s": pc, "plain_median_s": pr, "mlp_first_s": mc, "mlp_median_s": mr,
             "ratio_mlp_over_plain": mr / pr}
 
@@ -70,7 +76,7 @@ def time_inference(model: M.MLPModel, frame, repeats: int = 5) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m studies.mlp_eval", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", default="jaxdenoise/models/mlp.npz")
+    p.add_argument("--model", default=str(registry.shipped_path("mlp")))
     p.add_argument("--scene", default="thin", help="a scene the model was not trained on")
     p.add_argument("--spp", default="1,4,16")
     p.add_argument("--seeds", default="7,8", help="render seeds (not the training seeds)")
@@ -84,7 +90,7 @@ def main(argv=None) -> int:
     from jaxdenoise.fit import fit
     from jaxdenoise.mlp.visualise import write_parameter_png
 
-    model, meta = M.load(a.model)
+    model, meta = registry.load_file(a.model)
     if a.scene in meta.get("scenes", []):
         raise SystemExit(f"{a.scene!r} is one of the model's training scenes {meta['scenes']}")
     size, ref_spp = meta["size"], meta["ref_spp"]
@@ -97,8 +103,9 @@ def main(argv=None) -> int:
     else:
         train = render_examples(meta["scenes"], meta["spp"], meta["seeds"], size=size,
                                 ref_spp=ref_spp, cache_dir=a.cache)
-        fitted = fit(model.config.method, [e.frame for e in train], [e.reference for e in train],
-                     parameterisation="global", max_steps=a.fit_steps, quiet=False).params
+        fitted = fit(default_filter(model), [e.frame for e in train],
+                     [e.reference for e in train], parameterisation="global",
+                     max_steps=a.fit_steps, quiet=False).params
     fit_s = time.perf_counter() - t0
     test = render_examples([a.scene], _ints(a.spp), _ints(a.seeds), size=size, ref_spp=ref_spp,
                            cache_dir=a.cache)

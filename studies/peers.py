@@ -93,20 +93,20 @@ QUICK_OURS = ("gaussian", "bilateral")
 
 
 def ours(frame, names=None):
-    """name -> jitted fn(frame) -> image of our registry methods (mlp, kpcn, ... when their
-    models ship) that ``frame`` has the buffers for; ``names`` keeps only those."""
-    from jaxdenoise.xla import jit
+    """name -> denoiser: the classical filters at their defaults and the shipped MLP (when a
+    model ships) that ``frame`` has the buffers for; ``names`` keeps only those. Run them with
+    ``common.denoise_color()(denoiser, frame)``."""
+    from jaxdenoise import registry
+    from jaxdenoise.classical import NAMED
 
-    from jaxdenoise.methods import METHODS
+    found = {n: cls() for n, cls in NAMED.items()}
     try:
-        import jaxdenoise.mlp  # noqa: F401  (registers "mlp" when a model ships)
-        from jaxdenoise.mlp.method import shipped_model
-        if "mlp" in METHODS:
-            shipped_model()  # load the weights outside any trace (the loader caches them)
+        if "mlp" in registry.names():
+            found["mlp"] = registry.load("mlp")
     except Exception:  # a broken optional model must not stop the peers table
         pass
-    return {n: jit(lambda f, m=m: m.apply(f)) for n, m in METHODS.items()
-            if all(getattr(frame, k) is not None for k in m.needs)
+    return {n: d for n, d in found.items()
+            if all(getattr(frame, k) is not None for k in d.needs)
             and (names is None or n in names)}
 
 
@@ -132,7 +132,7 @@ def main(argv=None):
     missing = [f"{n} ({PEERS[n][0]})" for n in PEERS if n not in have]
     rep.text("Peers: " + "; ".join(f"**{n}**: {d}" for n, d in have.items())
              + ("." if not missing else ". Skipped (not installed): " + ", ".join(missing) + "."))
-    rows, jitted, compiled = [], None, {}
+    rows, denoisers, compiled = [], None, {}
     size = (a.size, a.size)
     jobs = [(s, spp) for s in a.scenes for spp in a.spp]
     with Progress(len(jobs), "peers") as bar:
@@ -143,14 +143,15 @@ def main(argv=None):
             ref = np.asarray(ref.color)
             fj = jax.device_put(frame)
             # every tracer frame has the same buffers and size: compile once per method
-            jitted = jitted or ours(frame, QUICK_OURS if a.quick else None)
-            entries = [("ours", n, compiled.get(n, fn), True) for n, fn in jitted.items()]
-            entries += [("peer", n, runner(n, frame), False) for n in have]
-            entries.insert(0, ("-", "none", lambda: np.asarray(frame.color), False))
-            for who, name, fn, is_jax in entries:
-                if is_jax:
+            denoisers = denoisers or ours(frame, QUICK_OURS if a.quick else None)
+            entries = [("ours", n, compiled.get(n, common.denoise_color()), d)
+                       for n, d in denoisers.items()]
+            entries += [("peer", n, runner(n, frame), None) for n in have]
+            entries.insert(0, ("-", "none", lambda: np.asarray(frame.color), None))
+            for who, name, fn, d in entries:
+                if d is not None:
                     warm = name in compiled
-                    t = common.time_call(fn, fj, repeats=a.repeats, warmup=0 if warm else 1)
+                    t = common.time_call(fn, d, fj, repeats=a.repeats, warmup=0 if warm else 1)
                     compiled[name] = t["compiled"]
                     if warm:
                         t["compile_s"] = rows[[r["method"] for r in rows].index(name)][

@@ -4,8 +4,8 @@ Renders a sequence of the tracer's camera path (low spp, a new seed per frame so
 is independent from frame to frame) and a per-frame reference (high spp, cached); the scene
 ``synthetic`` is instead the two-layer parallax sequence of ``jaxdenoise.temporal.synthetic``
 (exact motion and exact references, a swaying camera and large disocclusions). It then filters
-each sequence with: the spatial filter alone (the registry's ``svgf_spatial`` on every frame), SVGF
-(``jaxdenoise.temporal``, weighted history lengths), SVGF with the maximum over taps as the
+each sequence with: the spatial filter alone (``jaxdenoise.classical.SVGFSpatial`` on every frame),
+SVGF (``jaxdenoise.temporal.SVGF``, weighted history lengths), SVGF with the maximum over taps as the
 history length (the behaviour before the weighted-history fix), SVGF followed by TAA, and TAA
 alone on the noisy frames. It reports per-frame relMSE against the per-frame reference, a
 flicker measure (relMSE of the frame-to-frame difference against the reference's difference,
@@ -34,17 +34,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdenoise.classical import SVGFSpatial
 from jaxdenoise.compose import compose
 from jaxdenoise.io import write_png
-from jaxdenoise.methods import get_method
 from jaxdenoise.metrics import relmse
 from jaxdenoise.progress import Progress
 from jaxdenoise.temporal.fitting import fit_sequence
 from jaxdenoise.temporal.reproject import ReprojectConfig, geometry_of, reproject
-from jaxdenoise.temporal.sequence import SequenceConfig, default_params, run_sequence, stack_frames
-from jaxdenoise.temporal.svgf import SVGFConfig
+from jaxdenoise.temporal.sequence import run_sequence, stack_frames
+from jaxdenoise.temporal.svgf import SVGF, SVGFConfig
 from jaxdenoise.temporal.synthetic import layered_sequence
-from jaxdenoise.temporal.taa import TAAConfig
+from jaxdenoise.temporal.taa import TAA, TAAConfig
 from jaxdenoise.tonemap import to_png8
 from jaxdenoise.xla import jit
 from tracer import halton_jitter
@@ -57,7 +57,8 @@ def render_frames(scene, frames, size, spp, seed, cache, quiet=False, jitter=Fal
     """Frames 0..frames-1 of ``scene``'s camera path, frame f with seed ``seed + f`` (and,
     with ``jitter``, the camera's Halton jitter of frame f: ``tracer.halton_jitter(f)``).
 
-    direct/indirect are dropped so that every method filters the same combined colour."""
+    direct/indirect are dropped so that every method filters the same combined colour, and
+    ``Frame.jitter`` too (a cached render has none): ``run_methods`` gives TAA the jitter."""
     out = []
     opts = {"jitter": True} if jitter else {}
     with Progress(frames, f"{scene} {size[1]}x{size[0]} {spp}spp", quiet=quiet) as bar:
@@ -65,7 +66,7 @@ def render_frames(scene, frames, size, spp, seed, cache, quiet=False, jitter=Fal
             frame, _ = render_cached(scene, spp=spp, size=size, seed=seed + f, frame=f,
                                      cache=cache, **opts)
             out.append(frame._replace(direct=None, indirect=None, direct_variance=None,
-                                      indirect_variance=None))
+                                      indirect_variance=None, jitter=None))
             bar.update(1)
     return out
 
@@ -139,22 +140,29 @@ def measures(out, refs, ages, bands, affected) -> dict:
     return m
 
 
-SVGF_CONFIGS = {
-    "SVGF": SequenceConfig(SVGFConfig()),
-    "SVGF, max history (before fix)": SequenceConfig(SVGFConfig(
+SVGF_CONFIGS = {  # name -> SVGF denoiser (defaults; the configuration differs)
+    "SVGF": SVGF(),
+    "SVGF, max history (before fix)": SVGF(config=SVGFConfig(
         reproject=ReprojectConfig(history="max"))),
 }
-TAA_CONFIGS = {  # name -> (source, TAA config); TAA runs as its own scan over its source
-    "SVGF + TAA": ("SVGF", TAAConfig()),
-    "SVGF + TAA, RGB clip": ("SVGF", TAAConfig(color_space="rgb")),
-    "TAA only": ("noisy input", TAAConfig()),
+TAA_CONFIGS = {  # name -> (source, TAA denoiser); TAA runs as its own scan over its source
+    "SVGF + TAA": ("SVGF", TAA()),
+    "SVGF + TAA, RGB clip": ("SVGF", TAA(config=TAAConfig(color_space="rgb"))),
+    "TAA only": ("noisy input", TAA()),
 }
+
+# every frame of a stacked sequence through one spatial denoiser (an argument: compiled once)
+_per_frame = jit(jax.vmap(lambda d, f: d(f).color, in_axes=(None, 0)))
 
 
 def _spatial(frames):
-    spatial = get_method("svgf_spatial")
-    p = spatial.default_params()
-    return np.asarray(jit(jax.vmap(lambda f: spatial.apply(f, p)))(frames))
+    return np.asarray(_per_frame(SVGFSpatial(), frames))
+
+
+def _svgf(d, frames):
+    """(T, H, W, 3) colour and (T, H, W) history lengths of SVGF denoiser ``d``."""
+    out, states = run_sequence(d, frames, return_states=True)
+    return np.asarray(out.color), np.asarray(states.history_len)
 
 
 def run_methods(noisy, quiet=False, jitter=None, taa_configs=TAA_CONFIGS) -> dict:
@@ -168,19 +176,18 @@ def run_methods(noisy, quiet=False, jitter=None, taa_configs=TAA_CONFIGS) -> dic
         outs["spatial only (svgf_spatial)"] = _spatial(frames)
         secs["spatial only (svgf_spatial)"] = time.perf_counter() - t
         bar.update(1)
-        for name, cfg in SVGF_CONFIGS.items():
+        for name, d in SVGF_CONFIGS.items():
             t = time.perf_counter()
-            o = run_sequence(frames, default_params(cfg), cfg)
-            outs[name], hist[name] = np.asarray(o["color"]), np.asarray(o["history_len"])
+            outs[name], hist[name] = _svgf(d, frames)
             secs[name] = time.perf_counter() - t
             bar.update(1)
         # TAA as its own scan over its source: the same as SVGF + TAA in one scan, fewer
-        # compilations
+        # compilations; the camera jitter travels in the frames
+        jitter = None if jitter is None else jnp.asarray(jitter, jnp.float32)
         for name, (src, taa) in taa_configs.items():
-            cfg = SequenceConfig(None, taa)
             t = time.perf_counter()
-            outs[name] = np.asarray(run_sequence(frames._replace(color=jnp.asarray(outs[src])),
-                                                 default_params(cfg), cfg, jitter)["color"])
+            src_frames = frames._replace(color=jnp.asarray(outs[src]), jitter=jitter)
+            outs[name] = np.asarray(run_sequence(taa, src_frames).color)
             secs[name] = time.perf_counter() - t + secs.get(src, 0.0)
             bar.update(1)
     return outs, secs, hist
@@ -284,7 +291,7 @@ def study_scene(scene, args, report):
     return rows
 
 
-JITTER_TAA = {f"{src} + TAA, un-jitter {mode}": (src, TAAConfig(unjitter=mode))
+JITTER_TAA = {f"{src} + TAA, un-jitter {mode}": (src, TAA(config=TAAConfig(unjitter=mode)))
               for src in ("SVGF", "noisy input") for mode in ("none", "bilinear", "gaussian")}
 
 
@@ -331,9 +338,9 @@ def study_history(args, report, seeds=(0, 1, 2, 3)):
             frames = stack_frames(noisy)
             ref = np.stack([r.color for r in refs])
             outs = {}
-            for name, cfg in SVGF_CONFIGS.items():
-                o = run_sequence(frames, default_params(cfg), cfg)
-                outs[name] = (relmse_map(np.asarray(o["color"]), ref), np.asarray(o["history_len"]))
+            for name, d in SVGF_CONFIGS.items():
+                color, history_len = _svgf(d, frames)
+                outs[name] = (relmse_map(color, ref), history_len)
             aff = affected_pixels({k: v[1] for k, v in outs.items()})
             e_w, e_m = outs["SVGF"][0], outs["SVGF, max history (before fix)"][0]
             r_w.append(e_w[aff].mean())
@@ -366,9 +373,8 @@ def study_fit(scene, args, report, steps=10):
     """Fit SVGF's alpha and sigma_l on the sequence; score on a held-out noise seed."""
     noisy, refs, _ = sequences(scene, args)
     held, held_refs, _ = sequences(scene, args, seed=args.seed + 1000)
-    cfg = SequenceConfig(SVGFConfig())
-    r = fit_sequence(noisy, refs, cfg=cfg, free=("alpha", "sigma_l"), held_out=(held, held_refs),
-                     max_steps=steps, quiet=False)
+    r = fit_sequence(SVGF(), noisy, refs, free=("alpha", "sigma_l"),
+                     held_out=(held, held_refs), max_steps=steps, quiet=False)
     rep = r.report
     return {"scene": scene, "fitted alpha": float(r.params["alpha"]),
             "fitted sigma_l": float(r.params["sigma_l"]),
@@ -414,7 +420,7 @@ def main(argv=None):
         "history cap 32, object-id stops; TAA alpha 0.1, variance clipping gamma 1, blending "
         "on Reinhard-weighted colour, no sharpening, clip box in "
         f"{TAAConfig().color_space.replace('ycocg', 'YCoCg')} unless the row says RGB). "
-        "The spatial-only row is the registry's `svgf_spatial` method with the "
+        "The spatial-only row is `SVGFSpatial` (the `svgf_spatial` method) with the "
         "tracer's per-pixel variance. Every method filters the combined colour (the "
         "direct/indirect split is dropped).",
         "The tracer box-filters every pixel (its samples are spread uniformly over it), so its "

@@ -58,6 +58,6 @@ def test_ideal_is_below_every_fitted_filter_of_the_same_support(render_small):
     ref = render_small("cornell", spp=64, seed=99, size=size).buffers["color"]
     res = ideal_linear_filter(np.stack([f.color for f in noisy]), ref, radius=1, ridge=1e-4)
     ideal_mse = float(np.mean((np.asarray(res.filtered) - ref[None]) ** 2))
-    for name, (fn, p0) in same_support(1).items():
-        fitted = F.fit(fn, noisy, [ref] * n, params0=p0, loss="mse", max_steps=30)
+    for name, d in same_support(1).items():
+        fitted = F.fit(d, noisy, [ref] * n, loss="mse", max_steps=30)
         assert ideal_mse < fitted.report["train_loss"] <= fitted.report["initial_loss"], name

@@ -10,12 +10,11 @@ import pytest
 
 @pytest.mark.slow
 def test_mlp_beats_the_globally_fitted_filter_on_an_unseen_scene(tmp_path):
-    from jaxdenoise.mlp import method
-    from jaxdenoise.mlp import model as M
+    from jaxdenoise import registry
     from jaxdenoise.mlp.train import render_examples
     from studies import mlp_eval as evaluate
 
-    model, meta = M.load(method.SHIPPED)
+    model, meta = registry.load_file(registry.shipped_path("mlp"))
     assert "thin" not in meta["scenes"] and meta["init"] == "global"
     fitted = {k: np.asarray(v, np.float32) for k, v in meta["global_fit"].items()}
     kw = dict(size=meta["size"], ref_spp=meta["ref_spp"], cache_dir=str(tmp_path), quiet=True)

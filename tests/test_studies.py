@@ -128,7 +128,7 @@ def test_extremes_oracle_matches_filters_on_typical_input():
     from studies import extremes
     frame = extremes.base_frame(6, 7)
     for name in extremes.METHODS:
-        r = extremes.measure(name, frame, extremes.get_method(name).default_params())
+        r = extremes.measure(name, frame, extremes.defaults(name))
         assert r["finite"] and r["grad_finite"] and r["error"] < 1e-4, (name, r)
 
 
