@@ -6,9 +6,9 @@ For each case (sigmas 1e-6 and 1e6, HDR 1e4 and 1e6, fireflies, zero albedo, zer
 1x1, 1xN and non-square images, float16 and float64 inputs, per-pixel parameter maps spanning
 1e-6..1e6) and each classical denoiser (``jaxdenoise.classical``), the table says whether the
 output is finite, whether the gradient (w.r.t. the parameters and the colour, of a random linear
-functional of the output) is finite, and the error against an independent float64 NumPy evaluation of the same
-formulas (the ones the factor docstrings of ``jaxdenoise.filters.factors`` state), as
-max |ours - oracle| / max |oracle|.
+functional of the output) is finite, and the error against an independent float64 NumPy
+evaluation of the same formulas (the ones the factor docstrings of ``jaxdenoise.filters.factors``
+state), as max |ours - oracle| / max |oracle|.
 
 The oracle is written plainly: products of weights in float64, taps outside the image skipped,
 one pixel-parallel array expression per tap. It shares no code with the filters, so it checks

@@ -9,10 +9,10 @@ renders, the lower bound of any linear filter of that support on them (up to the
 against an independent reference (seed 1001), since per-pixel weights solved against one
 reference also fit that reference's own noise (about half the 'reference 1 vs 2' row, the two
 references' relMSE). Next to it, on the same renders:
-Gaussian, bilateral and joint bilateral (normal, depth) filters of the same radius, through the
-library's pipeline (``jaxdenoise.classical`` at radius r: albedo demodulation, direct and
-indirect apart; joint bilateral r=5 is the ``joint_bilateral`` method), with default parameters and with global parameters fitted
-(L-BFGS, relMSE) on the first ``--fit-seeds`` training seeds. A PNG shows the ideal weights at
+Gaussian, bilateral and joint bilateral (normal, depth) filters of the same radius, the
+library's denoisers (``jaxdenoise.classical`` at radius r: albedo demodulation, direct and
+indirect apart; joint bilateral r=5 is the ``joint_bilateral`` method), with default parameters
+and with global parameters fitted (L-BFGS, relMSE) on the first ``--fit-seeds`` training seeds. A PNG shows the ideal weights at
 three pixels across the strongest edge of the reference farther than r + 2 pixels from an emitter.
 
     python -m studies.fitting_ideal                 # cornell, 128x128, r = 2 and 5

@@ -4,10 +4,10 @@ Renders a sequence of the tracer's camera path (low spp, a new seed per frame so
 is independent from frame to frame) and a per-frame reference (high spp, cached); the scene
 ``synthetic`` is instead the two-layer parallax sequence of ``jaxdenoise.temporal.synthetic``
 (exact motion and exact references, a swaying camera and large disocclusions). It then filters
-each sequence with: the spatial filter alone (``jaxdenoise.classical.SVGFSpatial`` on every frame),
-SVGF (``jaxdenoise.temporal.SVGF``, weighted history lengths), SVGF with the maximum over taps as the
-history length (the behaviour before the weighted-history fix), SVGF followed by TAA, and TAA
-alone on the noisy frames. It reports per-frame relMSE against the per-frame reference, a
+each sequence with: the spatial filter alone (``jaxdenoise.classical.SVGFSpatial`` on every
+frame), SVGF (``jaxdenoise.temporal.SVGF``, weighted history lengths), SVGF with the maximum over
+taps as the history length (the behaviour before the weighted-history fix), SVGF followed by TAA,
+and TAA alone on the noisy frames. It reports per-frame relMSE against the per-frame reference, a
 flicker measure (relMSE of the frame-to-frame difference against the reference's difference,
 which is zero for a perfectly stable output whatever the camera motion), the error in a band
 around the silhouettes (where edges move and history goes stale: ghosting), and the error of
