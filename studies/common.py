@@ -9,6 +9,7 @@ render cache and a timing helper.
   for once.
 - ``time_call(fn, *args)``: ``jaxdenoise.timing.time_call`` (compile time apart, then the
   median of several runs after a warm-up).
+- ``denoise_color()``: the one jitted call of a denoiser on a frame, the denoiser an argument.
 - ``figure()`` / ``save_figure``: matplotlib (Agg) figures written as PNG.
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import functools
 import importlib.metadata
 import io
 import os
@@ -25,7 +27,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -200,6 +202,15 @@ def render_cached(scene: str, *, spp: int, size: tuple[int, int], seed: int = 0,
     r = tracer.render_cached(scene, cache_dir=cache or CACHE, spp=spp, seed=seed, width=w,
                              height=h, quiet=spp * w * h < 4_000_000, **opts)
     return frame_from_render(r), float(r.stats["seconds"])
+
+
+@functools.lru_cache(maxsize=None)
+def denoise_color() -> Callable:
+    """``jaxdenoise.xla.jit(lambda d, f: d(f).color)``: the (H, W, 3) colour of denoiser ``d``
+    on frame ``f``, the denoiser an argument, so one function serves every denoiser (compiled
+    once per denoiser structure and frame shape) and ``time_call`` times it."""
+    from jaxdenoise.xla import jit
+    return jit(lambda d, f: d(f).color)
 
 
 # -- command line -----------------------------------------------------------------------------
