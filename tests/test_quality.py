@@ -72,3 +72,13 @@ def _best_classical(renders, scene):
 
 def test_shipped_kpcn_beats_every_classical_filter_on_an_unseen_scene(renders):
     assert _relmse(renders, "thin", "kpcn") < _best_classical(renders, "thin")
+
+
+@pytest.mark.xfail(strict=True, reason="measured: on thin the plain bilateral (0.0444 at 32x32, "
+                   "0.0366 at 64x64) beats the shipped MLP (0.0450, 0.0381) and the fitted "
+                   "joint bilateral (0.0481, 0.0382); both were fitted on rooms (cornell, "
+                   "whiteroom, manylights) whose flat walls thin's pickets and wires lack")
+@pytest.mark.parametrize("name", ["mlp", "fitted:joint_bilateral"])
+def test_shipped_mlp_and_fitted_filter_beat_every_classical_filter_on_an_unseen_scene(
+        renders, name):
+    assert _relmse(renders, "thin", name) < _best_classical(renders, "thin")
