@@ -43,8 +43,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from ..kernels import weighted_sum as kernel
 from .bands import banded, slice_add, spatial_axes, take
-from .factors import chsum
+from .factors import LogWeight, chsum
 
 
 class Tap(NamedTuple):
@@ -200,7 +201,8 @@ def _flat(prefix, tree):
 
 
 def _forward(plan, x, v, coefs, pf, qf, step):
-    """Weighted sums of x (and w^2-weighted of v). Returns ((out, vout), W), out (H, W, C).
+    """Weighted sums of x (and w^2-weighted of v) on the XLA path. Returns ((out, vout), W),
+    out (H, W, C); ``qf`` unpadded (C', H, W).
 
     Weights are computed on planes, but the sums accumulate in (H, W, C): XLA then reads each
     tap's weight plane once for all channels, and the result needs no transpose (a transpose
@@ -208,6 +210,7 @@ def _forward(plan, x, v, coefs, pf, qf, step):
     (``bands.py``)."""
     c, h, w = x.shape
     (py, px) = plan.pad
+    qf = {n: _pad(a, plan.pad) for n, a in qf.items()}
     # Transposed, then padded channels last: padding planes first made XLA add a copy.
     hwc = lambda a: jnp.pad(jnp.moveaxis(a, 0, -1), ((py, py), (px, px), (0, 0)))
     halo = {"_hwc_x": hwc(jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)])), **qf}  # + W
@@ -250,13 +253,35 @@ def _forward(plan, x, v, coefs, pf, qf, step):
     return (out, vout), wsum
 
 
+def _kernel_factors(plan, x, v, coefs, pf, qf):
+    """The plan's factor names when the CPU kernels cover this call, else None."""
+    if not isinstance(plan.logw, LogWeight):
+        return None
+    ok = kernel.supported(plan.logw.factors, plan.taps, x, v, coefs, pf, qf)
+    return plan.logw.factors if ok else None
+
+
+def _dispatch(plan, kernel_fn, xla_fn, *args):
+    """``kernel_fn(factors, taps, *args)`` on CPU when the kernels cover the plan, else (and on
+    every other platform) ``xla_fn(*args)``."""
+    factors = _kernel_factors(plan, *args[:5])
+    if factors is None:
+        return xla_fn(*args)
+    return lax.platform_dependent(*args, cpu=partial(kernel_fn, factors, plan.taps),
+                                  default=xla_fn)
+
+
+def _forward_any(plan, x, v, coefs, pf, qf, step):
+    return _dispatch(plan, kernel.forward, partial(_forward, plan), x, v, coefs, pf, qf, step)
+
+
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step):
-    return _forward(plan, x, v, coefs, pf, qf, step)[0]
+    return _forward_any(plan, x, v, coefs, pf, qf, step)[0]
 
 
 def _fwd(plan, x, v, coefs, pf, qf, step):
-    (out, vout), wsum = _forward(plan, x, v, coefs, pf, qf, step)
+    (out, vout), wsum = _forward_any(plan, x, v, coefs, pf, qf, step)
     return (out, vout), (x, v, coefs, pf, qf, step, out, vout, wsum)
 
 
@@ -268,6 +293,14 @@ def _reduce_to(ct, like):
 def _bwd(plan, res, cts):
     x, v, coefs, pf, qf, step, out, vout, wsum = res
     g, gv = cts
+    cts = _dispatch(plan, kernel.backward, partial(_bwd_xla, plan), x, v, coefs, pf, qf, step,
+                    out, vout, wsum, g, gv)
+    return cts + (None,)
+
+
+def _bwd_xla(plan, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv):
+    """The reverse pass on the XLA path: cotangents of (x, v, coefs, pf, qf), qf unpadded."""
+    qf = {n: _pad(a, plan.pad) for n, a in qf.items()}
     # The outputs and their cotangents are (H, W, C); the reverse pass works on planes.
     planes = lambda a: None if a is None else jnp.moveaxis(a, -1, 0)
     g, gv, out, vout = planes(g), planes(gv), planes(out), planes(vout)
@@ -322,10 +355,10 @@ def _bwd(plan, res, cts):
     gvv = centre(scat["_v"]) if v is not None else None
     py, px = plan.pad
     sl = (Ellipsis, slice(py, py + h), slice(px, px + w))
-    g_qf = {n: scat["q_" + n].at[sl].add(outs["gf_" + n]) for n in qf}
+    g_qf = {n: scat["q_" + n][sl] + outs["gf_" + n] for n in qf}
     g_pf = {n: outs["gp_" + n] for n in pf}
     g_coefs = jax.tree.map(_reduce_to, cback({n: outs["g" + n] for n in cflat}), coefs)
-    return gx, gvv, g_coefs, g_pf, g_qf, None
+    return gx, gvv, g_coefs, g_pf, g_qf
 
 
 _weighted_sum_vjp.defvjp(_fwd, _bwd)
@@ -347,7 +380,6 @@ def weighted_sum(plan: Plan, x, v, coefs, pf, qf, step=None):
     Returns:
       (out, vout): (H, W, C) and (H, W, Cv) or None (channels last, unlike the inputs).
     """
-    qf_pad = {n: _pad(a, plan.pad) for n, a in qf.items()}
     if plan.custom_grad:
-        return _weighted_sum_vjp(plan, x, v, coefs, pf, qf_pad, step)
-    return _forward(plan, x, v, coefs, pf, qf_pad, step)[0]
+        return _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step)
+    return _forward(plan, x, v, coefs, pf, qf, step)[0]

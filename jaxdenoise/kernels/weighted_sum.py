@@ -1,0 +1,120 @@
+"""The weighted sum's kernels as JAX functions: packing a plan's factors, coefficients and
+features into the planes and layout that ``weighted_sum.cc`` reads, the two FFI calls, and the
+unpacking of the reverse pass's planes into the cotangents of ``core.weighted_sum``'s
+arguments.
+
+Every coefficient becomes an (H, W) plane (the reverse pass returns per-pixel cotangents,
+summed here for scalar coefficients); features are stacked by name; the layout is an int32
+array: [C, Cv, K, P, Q, H, W, number of factors] and per factor [code, first coefficient,
+first q-feature channel, q-feature channels, second q-feature's channel, first p-feature
+channel]. Batches (``vmap``) reach the kernels as leading dimensions of every buffer.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import TARGETS, enabled
+
+# factor name -> (kernel code, q-features read (the first's channels are the distance's), the
+# p-only feature read or None); codes as in weighted_sum.cc's enum Code.
+FACTOR_LAYOUT = {
+    "spatial": (0, (), None),
+    "color": (1, ("color",), None),
+    "albedo": (1, ("albedo",), None),
+    "roughness": (1, ("roughness",), None),
+    "color_var_uniform": (2, ("color",), None),
+    "color_var": (3, ("color", "variance"), None),
+    "luminance_svgf": (4, ("luminance",), None),
+    "normal": (5, ("normal",), None),
+    "depth": (6, ("depth",), "depth_grad"),
+    "depth_svgf": (7, ("depth",), "depth_grad"),
+    "objectid": (8, ("objectid",), None),
+}
+F32 = jnp.float32
+
+
+def supported(factors, taps, x, v, coefs, pf, qf) -> bool:
+    """Whether the kernels cover this weighted sum: enabled, factors known, float32 data, every
+    coefficient a scalar or an (H, W) plane, at least one tap."""
+    if not (enabled() and taps and all(f in FACTOR_LAYOUT for f in factors)):
+        return False
+    hw = x.shape[1:]
+    arrays = [x] + ([] if v is None else [v]) + list(pf.values()) + list(qf.values())
+    leaves = jax.tree.leaves(coefs)
+    return (all(a.dtype == F32 for a in arrays)
+            and all(jnp.result_type(c) == F32 and jnp.shape(c) in ((), hw) for c in leaves)
+            and all(a.shape[1:] == hw for a in arrays))
+
+
+def _offsets(feats):
+    names = sorted(feats)
+    starts = np.cumsum([0] + [feats[n].shape[0] for n in names])
+    return names, dict(zip(names, starts[:-1].tolist()))
+
+
+def _stack(planes, hw):
+    return jnp.concatenate(planes) if planes else jnp.zeros((0,) + hw, F32)
+
+
+def pack(factors, taps, x, v, coefs, pf, qf):
+    """(planes: x, v, coef, pf, qf; static attributes: layout, taps, tap_logw)."""
+    c, h, w = x.shape
+    hw = (h, w)
+    qnames, qoff = _offsets(qf)
+    pnames, poff = _offsets(pf)
+    coef_planes, rows = [], []
+    for name in factors:
+        code, qn, pn = FACTOR_LAYOUT[name]
+        k0 = len(coef_planes)
+        coef_planes += [jnp.broadcast_to(jnp.asarray(a, F32), hw)[None] for a in coefs[name]]
+        rows += [code, k0, qoff[qn[0]] if qn else 0, qf[qn[0]].shape[0] if qn else 0,
+                 qoff[qn[1]] if len(qn) > 1 else 0, poff[pn] if pn else 0]
+    v = jnp.zeros((0,) + hw, F32) if v is None else v
+    planes = (x, v, _stack(coef_planes, hw), _stack([pf[n] for n in pnames], hw),
+              _stack([qf[n] for n in qnames], hw))
+    layout = [c, v.shape[0], len(coef_planes), planes[3].shape[0], planes[4].shape[0], h, w,
+              len(factors)] + rows
+    attrs = dict(layout=np.asarray(layout, np.int32),
+                 taps=np.asarray([(t.dy, t.dx) for t in taps], np.int32).ravel(),
+                 tap_logw=np.asarray([t.logw for t in taps], np.float32))
+    return planes, attrs
+
+
+def _step(step):
+    return jnp.asarray(1 if step is None else step, jnp.int32)
+
+
+def forward(factors, taps, x, v, coefs, pf, qf, step):
+    """The kernel's forward pass: ((out (H, W, C), vout (H, W, Cv) or None), W (H, W))."""
+    planes, attrs = pack(factors, taps, x, v, coefs, pf, qf)
+    c, h, w = x.shape
+    cv = planes[1].shape[0]
+    shapes = [jax.ShapeDtypeStruct(s, F32) for s in ((h, w, c), (h, w, cv), (h, w))]
+    call = jax.ffi.ffi_call(TARGETS["fwd"], shapes, vmap_method="broadcast_all")
+    out, vout, wsum = call(*planes, _step(step), **attrs)
+    return (out, None if v is None else vout), wsum
+
+
+def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv):
+    """The kernel's reverse pass: cotangents (x, v, coefs, pf, qf) like the arguments."""
+    planes, attrs = pack(factors, taps, x, v, coefs, pf, qf)
+    c, h, w = x.shape
+    cv = planes[1].shape[0]
+    if v is None:
+        vout = gv = jnp.zeros((h, w, 0), F32)
+    shapes = [jax.ShapeDtypeStruct(p.shape, F32) for p in planes]
+    call = jax.ffi.ffi_call(TARGETS["bwd"], shapes, vmap_method="broadcast_all")
+    gx, gvar, gcoef, gpf, gqf = call(*planes, _step(step), out, vout, wsum, g, gv, **attrs)
+    g_coefs, k = {}, 0
+    for name in factors:
+        vals = []
+        for a in coefs[name]:
+            vals.append(gcoef[k] if jnp.shape(a) == (h, w) else gcoef[k].sum())
+            k += 1
+        g_coefs[name] = type(coefs[name])(vals)
+    split = lambda feats, planes: {n: planes[o:o + feats[n].shape[0]]
+                                   for n, o in _offsets(feats)[1].items()}
+    return gx, None if v is None else gvar, g_coefs, split(pf, gpf), split(qf, gqf)
