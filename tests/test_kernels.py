@@ -173,3 +173,27 @@ def test_fallback_when_disabled(monkeypatch):
     assert "jaxdenoise_weighted_sum" not in jax.jit(fn).lower(x).as_text()
     monkeypatch.setenv(kernels.ENV_DISABLE, "1")
     assert F.kernel_path() == "ffi"
+
+
+@pytest.mark.parametrize("which", ["jbf", "atrous", "svgf"])
+def test_generic_rows_match_fused(monkeypatch, which):
+    """The fused rows (common factor lists) against the generic rows of the same kernel
+    (JAXDENOISE_KERNEL_FUSED=0, read at every call), forward and gradients."""
+    x, guides = make(7, 11, 9)
+    g = {k: guides[k] for k in ("normal", "depth")}
+    if which == "jbf":
+        p = {"sigma_s": 2.0, "sigma_color": 0.4, "sigma_n": 4.0, "sigma_depth": 0.1}
+        fn = lambda x, g, p: F.joint_bilateral(x, g, p, radius=2)
+    elif which == "atrous":
+        p = {"sigma_color": 0.5, "sigma_n": 8.0, "sigma_depth": 0.1}
+        fn = lambda x, g, p: F.atrous(x, {**g, "objectid": guides["objectid"]}, p, levels=3)
+    else:
+        p = {"sigma_l": 4.0, "sigma_n": 16.0, "sigma_z": 1.0}
+        fn = lambda x, g, p: F.svgf_spatial(x, guides["variance"], g, p, levels=3)
+    run = jax.jit(fwd_and_grad(fn))
+    monkeypatch.setenv(kernels.ENV_DISABLE, "1")
+    fused = run(x, g, p)
+    monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
+    generic = run(x, g, p)
+    close(fused[0], generic[0], 1e-5)
+    close(fused[1], generic[1], 1e-4)

@@ -31,108 +31,12 @@
 #include <thread>
 #include <vector>
 
-#include "xla/ffi/api/ffi.h"
+#include <xmmintrin.h>
 
-namespace ffi = xla::ffi;
+#include "common.h"
+#include "fused.h"
 
-namespace {
-
-// Factor codes, as jaxdenoise/kernels/__init__.py writes them into the layout.
-enum Code : int32_t {
-  kSpatial = 0,          // -c |o|^2
-  kSqDist = 1,           // -c |f_p - f_q|^2          (colour, albedo, roughness)
-  kColorVarUniform = 2,  // -max(0, |dI|^2/n - c0) c1 (Rousselle et al. 2012, uniform variance)
-  kColorVar = 3,         // -max(0, |dI|^2/n - (v_p + min(v_p, v_q))) / (eps + c (v_p + v_q))
-  kAbsDiff = 4,          // -c |l_p - l_q|            (SVGF luminance)
-  kNormal = 5,           // c log(clip(n_p . n_q, tiny, 1))
-  kDepthPlane = 6,       // -c (z_q - z_p - o . grad z_p)^2
-  kDepthSvgf = 7,        // -|z_p - z_q| / (c |o . grad z_p| + eps)
-  kObjectId = 8,         // 0 for the same id (two planes), weight 0 otherwise
-};
-
-constexpr int kHeader = 8;       // C, Cv, K, P, Q, H, W, number of factors
-constexpr int kFactorWidth = 6;  // code, first coefficient, q0, nq, q1, p0
-constexpr float kVarEps = 1e-10f;
-constexpr float kSvgfZEps = 1e-6f;
-constexpr float kDotTiny = 1.8e-35f;
-// Weights below e^kExpMin are 0: glibc's and most vector exps go scalar or denormal below
-// about -88, and the object-id test needs an exact 0.
-constexpr float kExpMin = -87.0f;
-
-struct Factor {
-  int code, coef, q0, nq, q1, p0;
-};
-
-struct Dims {
-  int C, Cv, K, P, Q, H, W;
-  size_t plane() const { return size_t(H) * W; }
-};
-
-struct Frame {
-  const float *x, *v, *coef, *pf, *qf;
-  int step;
-};
-
-struct Layout {
-  Dims d;
-  std::vector<Factor> factors;
-};
-
-Layout parse(ffi::Span<const int32_t> a) {
-  Layout l;
-  l.d = Dims{a[0], a[1], a[2], a[3], a[4], a[5], a[6]};
-  for (int i = 0; i < a[7]; ++i) {
-    const int32_t* f = a.begin() + kHeader + kFactorWidth * i;
-    l.factors.push_back(Factor{f[0], f[1], f[2], f[3], f[4], f[5]});
-  }
-  return l;
-}
-
-inline float bits_to_float(int32_t i) { return __builtin_bit_cast(float, i); }
-inline int32_t float_to_bits(float f) { return __builtin_bit_cast(int32_t, f); }
-
-// exp(x) for x <= 0, 0 below kExpMin; Cody-Waite reduction and a degree-6 Taylor polynomial
-// on |r| <= ln2/2 (relative error about 1.2e-7), branch-free so that loops vectorise.
-inline float weight_exp(float x) {
-  const float xc = std::max(x, kExpMin);
-  const float n = std::floor(xc * 1.44269504088896341f + 0.5f);
-  const float r = (xc - n * 0.693359375f) + n * 2.12194440e-4f;
-  float p = 1.0f / 720.0f;
-  p = p * r + 1.0f / 120.0f;
-  p = p * r + 1.0f / 24.0f;
-  p = p * r + 1.0f / 6.0f;
-  p = p * r + 0.5f;
-  p = p * r + 1.0f;
-  p = p * r + 1.0f;
-  const float scale = bits_to_float((int32_t(n) + 127) << 23);
-  return x > kExpMin ? p * scale : 0.0f;
-}
-
-// log(x) for normal positive x: x = m 2^e with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(s),
-// s = (m - 1) / (m + 1), |s| <= 0.172, five terms (relative error below 1e-8).
-inline float weight_log(float x) {
-  const int32_t b = float_to_bits(x);
-  int32_t e = ((b >> 23) & 0xff) - 127;
-  float m = bits_to_float((b & 0x7fffff) | 0x3f800000);
-  const bool big = m > 1.41421356f;
-  m = big ? 0.5f * m : m;
-  e = big ? e + 1 : e;
-  const float s = (m - 1.0f) / (m + 1.0f);
-  const float s2 = s * s;
-  const float t = 1.0f + s2 * (1.0f / 3 + s2 * (1.0f / 5 + s2 * (1.0f / 7 + s2 * (1.0f / 9))));
-  return float(e) * 0.693147180559945f + 2.0f * s * t;
-}
-
-// JAX's derivatives of max and min at a tie give each side one half.
-inline float step_gt(float a, float b) { return a > b ? 1.0f : (a == b ? 0.5f : 0.0f); }
-inline float sign(float a) { return a > 0.0f ? 1.0f : (a < 0.0f ? -1.0f : 0.0f); }
-
-// One tap on one output row: p = (y, x), q = (y + dy, x + dx) for x in [xa, xb).
-struct Span1 {
-  int y, dy, dx, xa, xb;
-  size_t rp(const Dims& d) const { return size_t(y) * d.W; }
-  size_t rq(const Dims& d) const { return size_t(y + dy) * d.W + dx; }
-};
+namespace jaxdenoise {
 
 // S[x] = sum over channels of (f_p - f_q)^2 (S indexed like the row: S[x] for x in [xa, xb)).
 void sqdist(const Dims& d, const float* qf, int q0, int nq, const Span1& s, float* __restrict S) {
@@ -229,18 +133,6 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
     }
   }
 }
-
-// Gradient sinks of one thread: coefficient and p-feature rows of the current output row
-// (owned), and a band buffer of rows [band0, band0 + rows) for everything read at q.
-struct Sinks {
-  float* gcoef;  // (K, H, W) of the frame
-  float* gpf;    // (P, H, W) of the frame
-  float* band;   // (C + Cv + Q, rows, W): gx, gv, gqf
-  int band0, rows;
-  float* at(const Dims& d, int plane_index, int y) const {
-    return band + (size_t(plane_index) * rows + (y - band0)) * d.W;
-  }
-};
 
 // Pull the log-weight cotangent G of one factor back to its inputs.
 void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
@@ -391,39 +283,6 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
   }
 }
 
-// Row scratch of one thread.
-struct Scratch {
-  std::vector<float> L, S, G, acc, vacc, wacc;
-  explicit Scratch(const Dims& d)
-      : L(d.W), S(d.W), G(d.W), acc(size_t(d.C) * d.W), vacc(size_t(d.Cv) * d.W), wacc(d.W) {}
-};
-
-// The taps dilated by the frame's step, and whether tap t reaches row y.
-struct Taps {
-  std::vector<int> dy, dx;
-  std::vector<float> logw;
-  Taps(ffi::Span<const int32_t> t, ffi::Span<const float> lw, int step) {
-    for (size_t i = 0; i < lw.size(); ++i) {
-      dy.push_back(t[2 * i] * step);
-      dx.push_back(t[2 * i + 1] * step);
-      logw.push_back(lw[i]);
-    }
-  }
-  size_t size() const { return logw.size(); }
-  int reach_y() const {
-    int r = 0;
-    for (int v : dy) r = std::max(r, std::abs(v));
-    return r;
-  }
-  // The tap's pixels on row y, or false when none is inside the image.
-  bool span(const Dims& d, size_t t, int y, Span1* s) const {
-    const int yq = y + dy[t];
-    if (yq < 0 || yq >= d.H) return false;
-    *s = Span1{y, dy[t], dx[t], std::max(0, -dx[t]), std::min(d.W, d.W - dx[t])};
-    return s->xa < s->xb;
-  }
-};
-
 // Per tap: the row's log-weights, then the weights themselves (in L).
 void row_weights(const Layout& l, const Frame& fr, const Taps& taps, size_t t, const Span1& s,
                  Scratch& sc) {
@@ -436,12 +295,12 @@ void row_weights(const Layout& l, const Frame& fr, const Taps& taps, size_t t, c
 void forward_row(const Layout& l, const Frame& fr, const Taps& taps, int y, float* out,
                  float* vout, float* wsum, Scratch& sc) {
   const Dims& d = l.d;
-  const size_t pl = d.plane(), r0 = size_t(y) * d.W;
-  const int W = d.W;
+  const size_t pl = d.plane(), rp = size_t(y) * d.pitch;
+  const int W = d.W, P = d.pitch;
   float* __restrict wacc = sc.wacc.data();
   for (int x = 0; x < W; ++x) wacc[x] = 1.0f;
-  for (int c = 0; c < d.C; ++c) std::memcpy(&sc.acc[c * W], fr.x + c * pl + r0, W * 4);
-  for (int c = 0; c < d.Cv; ++c) std::memcpy(&sc.vacc[c * W], fr.v + c * pl + r0, W * 4);
+  for (int c = 0; c < d.C; ++c) std::memcpy(&sc.acc[c * P], fr.x + c * pl + rp, W * 4);
+  for (int c = 0; c < d.Cv; ++c) std::memcpy(&sc.vacc[c * P], fr.v + c * pl + rp, W * 4);
   Span1 s;
   for (size_t t = 0; t < taps.size(); ++t) {
     if (!taps.span(d, t, y, &s)) continue;
@@ -450,23 +309,23 @@ void forward_row(const Layout& l, const Frame& fr, const Taps& taps, int y, floa
     const size_t rq = s.rq(d);
     for (int x = s.xa; x < s.xb; ++x) wacc[x] += w[x];
     for (int c = 0; c < d.C; ++c) {
-      float* __restrict a = &sc.acc[c * W];
+      float* __restrict a = &sc.acc[c * P];
       const float* __restrict xq = fr.x + c * pl + rq;
       for (int x = s.xa; x < s.xb; ++x) a[x] += w[x] * xq[x];
     }
     for (int c = 0; c < d.Cv; ++c) {
-      float* __restrict a = &sc.vacc[c * W];
+      float* __restrict a = &sc.vacc[c * P];
       const float* __restrict vq = fr.v + c * pl + rq;
       for (int x = s.xa; x < s.xb; ++x) a[x] += w[x] * w[x] * vq[x];
     }
   }
-  // channels last, like the XLA path's (H, W, C) outputs
-  for (int x = 0; x < W; ++x) {
-    const float inv = 1.0f / wacc[x];
-    wsum[r0 + x] = wacc[x];
-    for (int c = 0; c < d.C; ++c) out[(r0 + x) * d.C + c] = sc.acc[c * W + x] * inv;
-    for (int c = 0; c < d.Cv; ++c) vout[(r0 + x) * d.Cv + c] = sc.vacc[c * W + x] * inv * inv;
-  }
+  finish_row(d, size_t(y) * W, sc, out, vout, wsum);
+}
+
+// JAXDENOISE_KERNEL_FUSED=0 runs the generic rows for every plan (to test them).
+bool use_fused() {
+  const char* env = std::getenv("JAXDENOISE_KERNEL_FUSED");
+  return !(env && env[0] == '0');
 }
 
 int thread_count(int rows) {
@@ -478,41 +337,89 @@ int thread_count(int rows) {
   return std::max(1, std::min(configured, rows / 4));
 }
 
+// Denormals flushed to zero while it lives (as XLA's own threads run): products of weights
+// near e^kExpMin are denormal, and denormal arithmetic is two orders of magnitude slower. New
+// threads start without it.
+struct FlushDenormals {
+  unsigned saved = _mm_getcsr();
+  FlushDenormals() { _mm_setcsr(saved | 0x8040); }  // FTZ | DAZ
+  ~FlushDenormals() { _mm_setcsr(saved); }
+};
+
 // f(first, last, thread) over [0, n) in contiguous chunks, the calling thread taking the first.
 template <class F>
 void parallel_chunks(int n, int threads, F&& f) {
   const int chunk = (n + threads - 1) / threads;
+  auto run = [&f](int first, int last, int t) {
+    FlushDenormals ftz;
+    f(first, last, t);
+  };
   std::vector<std::thread> pool;
   for (int t = 1; t < threads && t * chunk < n; ++t)
-    pool.emplace_back(f, t * chunk, std::min(n, (t + 1) * chunk), t);
-  f(0, std::min(n, chunk), 0);
+    pool.emplace_back(run, t * chunk, std::min(n, (t + 1) * chunk), t);
+  run(0, std::min(n, chunk), 0);
   for (auto& th : pool) th.join();
 }
 
-// Frame b's inputs: every buffer carries the same batch dimensions in front.
+// The inputs: every buffer carries the same batch dimensions in front.
 struct Inputs {
   const float *x, *v, *coef, *pf, *qf;
   const int32_t* step;
   size_t nx, nv, nc, np, nq, batch;
-  Frame frame(size_t b) const {
-    return Frame{x + b * nx, v + b * nv, coef + b * nc, pf + b * np, qf + b * nq, step[b]};
-  }
 };
 
 ffi::Error check(const Layout& l, size_t x_count, size_t step_count, Inputs* in) {
   const Dims& d = l.d;
-  const size_t frame = size_t(d.C) * d.plane();
+  const size_t frame = size_t(d.C) * d.hw();
   if (d.C <= 0 || d.H <= 0 || d.W <= 0 || x_count % frame != 0)
     return ffi::Error::InvalidArgument("weighted_sum kernel: image shape does not match layout");
   in->batch = x_count / frame;
   if (step_count != in->batch)
     return ffi::Error::InvalidArgument("weighted_sum kernel: one step per frame expected");
   in->nx = frame;
-  in->nv = size_t(d.Cv) * d.plane();
-  in->nc = size_t(d.K) * d.plane();
-  in->np = size_t(d.P) * d.plane();
-  in->nq = size_t(d.Q) * d.plane();
+  in->nv = size_t(d.Cv) * d.hw();
+  in->nc = size_t(d.K) * d.hw();
+  in->np = size_t(d.P) * d.hw();
+  in->nq = size_t(d.Q) * d.hw();
   return ffi::Error::Success();
+}
+
+// Frame b's planes copied into the kernels' geometry (``Dims``): x, v, coef, pf, qf in turn.
+Frame pack_frame(const Dims& d, const Inputs& in, size_t b, std::vector<float>& buf) {
+  const int counts[5] = {d.C, d.Cv, d.K, d.P, d.Q};
+  const float* src[5] = {in.x + b * in.nx, in.v + b * in.nv, in.coef + b * in.nc,
+                         in.pf + b * in.np, in.qf + b * in.nq};
+  const int planes = d.C + d.Cv + d.K + d.P + d.Q;
+  buf.resize(planes * d.plane());
+  const float* first[5];
+  size_t k = 0;
+  for (int g = 0; g < 5; ++g) {
+    first[g] = buf.data() + k * d.plane();
+    k += counts[g];
+  }
+  parallel_chunks(d.H, thread_count(d.H), [&](int y0, int y1, int) {
+    size_t k = 0;
+    for (int g = 0; g < 5; ++g)
+      for (int c = 0; c < counts[g]; ++c, ++k)
+        for (int y = y0; y < y1; ++y)
+          std::memcpy(&buf[k * d.plane() + size_t(y) * d.pitch], src[g] + c * d.hw() + y * d.W,
+                      d.W * sizeof(float));
+  });
+  return Frame{first[0], first[1], first[2], first[3], first[4], in.step[b]};
+}
+
+// Add planes of the kernels' geometry (``stride`` apart, rows [y0, y0 + rows)) into XLA
+// planes (H W apart), skipping rows outside the image.
+void unpack_add(const Dims& d, const float* src, size_t stride, int y0, int rows, int planes,
+                float* dst) {
+  for (int p = 0; p < planes; ++p)
+    for (int r = 0; r < rows; ++r) {
+      const int y = y0 + r;
+      if (y < 0 || y >= d.H) continue;
+      const float* __restrict a = src + p * stride + size_t(r) * d.pitch;
+      float* __restrict o = dst + p * d.hw() + size_t(y) * d.W;
+      for (int x = 0; x < d.W; ++x) o[x] += a[x];
+    }
 }
 
 using F32 = ffi::Buffer<ffi::F32>;
@@ -527,61 +434,32 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
   if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
     return e;
   const Dims& d = l.d;
-  const int rows = int(in.batch) * d.H;
-  parallel_chunks(rows, thread_count(rows), [&](int first, int last, int) {
-    Scratch sc(d);
-    for (int r = first; r < last; ++r) {
-      const size_t b = r / d.H;
-      const Frame fr = in.frame(b);
-      const Taps tp(taps, tap_logw, fr.step);
-      forward_row(l, fr, tp, r % d.H, out->typed_data() + b * in.nx,
-                  vout->typed_data() + b * in.nv, wsum->typed_data() + b * d.plane(), sc);
-    }
-  });
+  const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
+  const ForwardRow row = fz ? fz->fwd : &forward_row;
+  std::vector<float> packed;
+  for (size_t b = 0; b < in.batch; ++b) {
+    const Frame fr = pack_frame(d, in, b, packed);
+    const Taps tp(taps, tap_logw, fr.step);
+    parallel_chunks(d.H, thread_count(d.H), [&](int first, int last, int) {
+      Scratch sc(d);
+      for (int y = first; y < last; ++y)
+        row(l, fr, tp, y, out->typed_data() + b * in.nx, vout->typed_data() + b * in.nv,
+            wsum->typed_data() + b * d.hw(), sc);
+    });
+  }
   return ffi::Error::Success();
 }
-
-// The reverse pass of one output row y of a frame.
-struct Cotangents {
-  const float *out, *vout, *wsum, *g, *gv;  // (H, W, C), (H, W, Cv), (H, W), like the outputs
-};
-
 void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cotangents& ct,
                   int y, Scratch& sc, std::vector<float>& rows, const Sinks& k) {
   const Dims& d = l.d;
-  const int W = d.W, C = d.C, Cv = d.Cv;
-  const size_t pl = d.plane(), r0 = size_t(y) * W;
-  // Row buffers (planes): g, gv, 1/W, g . out, gv . vout.
-  float* __restrict gp = rows.data();
-  float* __restrict gvp = gp + size_t(C) * W;
-  float* __restrict inv_w = gvp + size_t(Cv) * W;
-  float* __restrict g_out = inv_w + W;
-  float* __restrict gv_vout = g_out + W;
-  for (int x = 0; x < W; ++x) {
-    inv_w[x] = 1.0f / ct.wsum[r0 + x];
-    float go = 0.0f, gvo = 0.0f;
-    for (int c = 0; c < C; ++c) {
-      const float gc = ct.g[(r0 + x) * C + c];
-      gp[c * W + x] = gc;
-      go += gc * ct.out[(r0 + x) * C + c];
-    }
-    for (int c = 0; c < Cv; ++c) {
-      const float gc = ct.gv[(r0 + x) * Cv + c];
-      gvp[c * W + x] = gc;
-      gvo += gc * ct.vout[(r0 + x) * Cv + c];
-    }
-    g_out[x] = go;
-    gv_vout[x] = gvo;
-  }
-  // The centre tap (weight 1, no log-weight): only the image and variance gradients.
-  for (int c = 0; c < C; ++c) {
-    float* __restrict gx = k.at(d, c, y);
-    for (int x = 0; x < W; ++x) gx[x] += gp[c * W + x] * inv_w[x];
-  }
-  for (int c = 0; c < Cv; ++c) {
-    float* __restrict gv = k.at(d, C + c, y);
-    for (int x = 0; x < W; ++x) gv[x] += gvp[c * W + x] * inv_w[x] * inv_w[x];
-  }
+  const int C = d.C, Cv = d.Cv;
+  const size_t pl = d.plane();
+  const BwdRowBuffers rb = backward_row_start(d, ct, y, rows, k);
+  const float* __restrict gp = rb.gp;
+  const float* __restrict gvp = rb.gvp;
+  const float* __restrict inv_w = rb.inv_w;
+  const float* __restrict g_out = rb.g_out;
+  const float* __restrict gv_vout = rb.gv_vout;
   Span1 s;
   float* __restrict G = sc.G.data();
   float* __restrict a = sc.L.data();
@@ -595,7 +473,7 @@ void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cota
     }
     for (int c = 0; c < C; ++c) {
       const float* __restrict xq = fr.x + c * pl + rq;
-      const float* __restrict gc = gp + c * W;
+      const float* __restrict gc = gp + c * d.pitch;
       float* __restrict gx = k.at(d, c, y + s.dy) + s.dx;
       for (int x = s.xa; x < s.xb; ++x) {
         G[x] += gc[x] * xq[x];
@@ -608,7 +486,7 @@ void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cota
       for (int x = s.xa; x < s.xb; ++x) S[x] = 0.0f;
       for (int c = 0; c < Cv; ++c) {
         const float* __restrict vq = fr.v + c * pl + rq;
-        const float* __restrict gc = gvp + c * W;
+        const float* __restrict gc = gvp + c * d.pitch;
         float* __restrict gv = k.at(d, C + c, y + s.dy) + s.dx;
         for (int x = s.xa; x < s.xb; ++x) {
           S[x] += gc[x] * vq[x];
@@ -633,57 +511,55 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
   if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
     return e;
   const Dims& d = l.d;
-  const size_t pl = d.plane();
   const int band_planes = d.C + d.Cv + d.Q;
-  std::fill_n(gx->typed_data(), gx->element_count(), 0.0f);
-  std::fill_n(gvar->typed_data(), gvar->element_count(), 0.0f);
-  std::fill_n(gcoef->typed_data(), gcoef->element_count(), 0.0f);
-  std::fill_n(gpf->typed_data(), gpf->element_count(), 0.0f);
-  std::fill_n(gqf->typed_data(), gqf->element_count(), 0.0f);
+  const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
+  const BackwardRow row = fz ? fz->bwd : &backward_row;
+  for (R32* r : {&gx, &gvar, &gcoef, &gpf, &gqf})
+    std::fill_n((*r)->typed_data(), (*r)->element_count(), 0.0f);
+  std::vector<float> packed, gp_coef, gp_pf;
   for (size_t b = 0; b < in.batch; ++b) {
-    const Frame fr = in.frame(b);
+    const Frame fr = pack_frame(d, in, b, packed);
     const Taps tp(taps, tap_logw, fr.step);
     const int reach = tp.reach_y();
     const Cotangents ct{out.typed_data() + b * in.nx, vout.typed_data() + b * in.nv,
-                        wsum.typed_data() + b * pl, g.typed_data() + b * in.nx,
+                        wsum.typed_data() + b * d.hw(), g.typed_data() + b * in.nx,
                         gv.typed_data() + b * in.nv};
     const int threads = thread_count(d.H);
     std::vector<std::vector<float>> bands(threads);
-    std::vector<int> band0(threads), band_rows(threads);
-    float* gcoef_b = gcoef->typed_data() + b * in.nc;
-    float* gpf_b = gpf->typed_data() + b * in.np;
+    std::vector<int> band0(threads, 0), band_rows(threads, 0);
+    gp_coef.assign(d.K * d.plane(), 0.0f);
+    gp_pf.assign(d.P * d.plane(), 0.0f);
     parallel_chunks(d.H, threads, [&](int first, int last, int t) {
       band0[t] = first - reach;
       band_rows[t] = last - first + 2 * reach;
-      bands[t].assign(size_t(band_planes) * band_rows[t] * d.W, 0.0f);
-      const Sinks k{gcoef_b, gpf_b, bands[t].data(), band0[t], band_rows[t]};
+      bands[t].assign(band_planes * Sinks::band_plane(d, band_rows[t]), 0.0f);
+      const Sinks k{gp_coef.data(), gp_pf.data(), bands[t].data(), band0[t], band_rows[t]};
       Scratch sc(d);
-      std::vector<float> rows(size_t(d.C + d.Cv + 3) * d.W);
-      for (int y = first; y < last; ++y) backward_row(l, fr, tp, ct, y, sc, rows, k);
+      std::vector<float> rows(size_t(d.C + d.Cv + 3) * d.pitch);
+      for (int y = first; y < last; ++y) row(l, fr, tp, ct, y, sc, rows, k);
     });
     // Sum the bands into the planes (rows outside the image got no contribution).
-    float* dst[3] = {gx->typed_data() + b * in.nx, gvar->typed_data() + b * in.nv,
-                     gqf->typed_data() + b * in.nq};
     for (int t = 0; t < threads; ++t) {
       if (bands[t].empty()) continue;
-      for (int p = 0; p < band_planes; ++p) {
-        float* plane = p < d.C ? dst[0] + p * pl
-                     : p < d.C + d.Cv ? dst[1] + (p - d.C) * pl
-                     : dst[2] + (p - d.C - d.Cv) * pl;
-        for (int r = 0; r < band_rows[t]; ++r) {
-          const int y = band0[t] + r;
-          if (y < 0 || y >= d.H) continue;
-          const float* __restrict src = &bands[t][(size_t(p) * band_rows[t] + r) * d.W];
-          float* __restrict row = plane + size_t(y) * d.W;
-          for (int xx = 0; xx < d.W; ++xx) row[xx] += src[xx];
-        }
-      }
+      const size_t bp = Sinks::band_plane(d, band_rows[t]);
+      const float* src = bands[t].data();
+      unpack_add(d, src, bp, band0[t], band_rows[t], d.C, gx->typed_data() + b * in.nx);
+      unpack_add(d, src + d.C * bp, bp, band0[t], band_rows[t], d.Cv,
+                 gvar->typed_data() + b * in.nv);
+      unpack_add(d, src + (d.C + d.Cv) * bp, bp, band0[t], band_rows[t], d.Q,
+                 gqf->typed_data() + b * in.nq);
     }
+    unpack_add(d, gp_coef.data(), d.plane(), 0, d.H, d.K, gcoef->typed_data() + b * in.nc);
+    unpack_add(d, gp_pf.data(), d.plane(), 0, d.H, d.P, gpf->typed_data() + b * in.np);
   }
   return ffi::Error::Success();
 }
 
-}  // namespace
+}  // namespace jaxdenoise
+
+using jaxdenoise::Backward;
+using jaxdenoise::F32;
+using jaxdenoise::Forward;
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumFwd, Forward,
                               ffi::Ffi::Bind()

@@ -1,0 +1,239 @@
+// Definitions shared by the generic and the fused kernels of the weighted sum
+// (weighted_sum.cc, fused.h): factor codes, the layout, one tap's span of a row, the gradient
+// sinks and the vectorisable exp and log.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace jaxdenoise {
+
+// Factor codes, as jaxdenoise/kernels/__init__.py writes them into the layout.
+enum Code : int32_t {
+  kSpatial = 0,          // -c |o|^2
+  kSqDist = 1,           // -c |f_p - f_q|^2          (colour, albedo, roughness)
+  kColorVarUniform = 2,  // -max(0, |dI|^2/n - c0) c1 (Rousselle et al. 2012, uniform variance)
+  kColorVar = 3,         // -max(0, |dI|^2/n - (v_p + min(v_p, v_q))) / (eps + c (v_p + v_q))
+  kAbsDiff = 4,          // -c |l_p - l_q|            (SVGF luminance)
+  kNormal = 5,           // c log(clip(n_p . n_q, tiny, 1))
+  kDepthPlane = 6,       // -c (z_q - z_p - o . grad z_p)^2
+  kDepthSvgf = 7,        // -|z_p - z_q| / (c |o . grad z_p| + eps)
+  kObjectId = 8,         // 0 for the same id (two planes), weight 0 otherwise
+};
+
+constexpr int kHeader = 8;       // C, Cv, K, P, Q, H, W, number of factors
+constexpr int kFactorWidth = 6;  // code, first coefficient, q0, nq, q1, p0
+constexpr float kVarEps = 1e-10f;
+constexpr float kSvgfZEps = 1e-6f;
+constexpr float kDotTiny = 1.8e-35f;
+// Weights below e^kExpMin are 0: glibc's and most vector exps go scalar or denormal below
+// about -88, and the object-id test needs an exact 0.
+constexpr float kExpMin = -87.0f;
+
+struct Factor {
+  int code, coef, q0, nq, q1, p0;
+};
+
+// The image's shape, and the geometry of the kernels' own copies of their planes: rows of
+// ``pitch`` floats, planes ``plane()`` floats apart. XLA's planes are H W floats apart, a
+// multiple of 4 KiB at 512x512: the twenty-odd rows one tap reads would then share one set
+// of the 8-way L1 cache and evict each other (the fused loop ran 1.8x slower).
+struct Dims {
+  int C, Cv, K, P, Q, H, W;
+  int pitch = 0;
+  size_t pstride = 0;
+  size_t plane() const { return pstride; }
+  size_t hw() const { return size_t(H) * W; }
+  void set_geometry() {
+    pitch = (W + 15) / 16 * 16 + 16;        // one cache line beyond 64-byte rows
+    pstride = size_t(H) * pitch + 5 * 16;   // successive planes 5 cache lines apart in sets
+  }
+};
+
+struct Frame {
+  const float *x, *v, *coef, *pf, *qf;
+  int step;
+};
+
+struct Layout {
+  Dims d;
+  std::vector<Factor> factors;
+};
+
+inline Layout parse(ffi::Span<const int32_t> a) {
+  Layout l;
+  l.d = Dims{a[0], a[1], a[2], a[3], a[4], a[5], a[6]};
+  l.d.set_geometry();
+  for (int i = 0; i < a[7]; ++i) {
+    const int32_t* f = a.begin() + kHeader + kFactorWidth * i;
+    l.factors.push_back(Factor{f[0], f[1], f[2], f[3], f[4], f[5]});
+  }
+  return l;
+}
+
+inline float bits_to_float(int32_t i) { return __builtin_bit_cast(float, i); }
+inline int32_t float_to_bits(float f) { return __builtin_bit_cast(int32_t, f); }
+
+// exp(x) for x <= 0, 0 below kExpMin; Cody-Waite reduction and a degree-6 Taylor polynomial
+// on |r| <= ln2/2 (relative error about 1.2e-7), branch-free so that loops vectorise.
+inline float weight_exp(float x) {
+  const float xc = std::max(x, kExpMin);
+  const float n = std::floor(xc * 1.44269504088896341f + 0.5f);
+  const float r = (xc - n * 0.693359375f) + n * 2.12194440e-4f;
+  float p = 1.0f / 720.0f;
+  p = p * r + 1.0f / 120.0f;
+  p = p * r + 1.0f / 24.0f;
+  p = p * r + 1.0f / 6.0f;
+  p = p * r + 0.5f;
+  p = p * r + 1.0f;
+  p = p * r + 1.0f;
+  const float scale = bits_to_float((int32_t(n) + 127) << 23);
+  return x > kExpMin ? p * scale : 0.0f;
+}
+
+// log(x) for normal positive x, branch-free: x = m 2^e with m in [2/3, 4/3) (the exponent
+// taken after subtracting 2/3's bits), log m = t - t^2/2 + t^3 P(t), t = m - 1, P of degree 6
+// fitted by least squares on Chebyshev nodes of [-1/3, 1/3] (absolute error below 1e-8).
+inline float weight_log(float x) {
+  const int32_t b = float_to_bits(x);
+  const int32_t e = (b - 0x3f2aaaab) >> 23;
+  const float t = bits_to_float(b - e * (1 << 23)) - 1.0f;
+  float p = 1.422383421e-01f;
+  p = p * t - 1.528810930e-01f;
+  p = p * t + 1.395095832e-01f;
+  p = p * t - 1.644335834e-01f;
+  p = p * t + 2.001433316e-01f;
+  p = p * t - 2.500544456e-01f;
+  p = p * t + 3.333313096e-01f;
+  return float(e) * 0.693147180559945f + (t - 0.5f * t * t + t * t * t * p);
+}
+
+// JAX's derivatives of max and min at a tie give each side one half.
+inline float step_gt(float a, float b) { return a > b ? 1.0f : (a == b ? 0.5f : 0.0f); }
+inline float sign(float a) { return a > 0.0f ? 1.0f : (a < 0.0f ? -1.0f : 0.0f); }
+
+// One tap on one output row: p = (y, x), q = (y + dy, x + dx) for x in [xa, xb).
+struct Span1 {
+  int y, dy, dx, xa, xb;
+  size_t rp(const Dims& d) const { return size_t(y) * d.pitch; }
+  size_t rq(const Dims& d) const { return size_t(y + dy) * d.pitch + dx; }
+};
+
+// Gradient sinks of one thread: coefficient and p-feature planes (K and P planes of the
+// kernels' geometry; a thread writes only its own rows), and a band buffer of rows
+// [band0, band0 + rows) for everything read at q: C + Cv + Q planes of ``band_plane()``.
+struct Sinks {
+  float* gcoef;
+  float* gpf;
+  float* band;
+  int band0, rows;
+  static size_t band_plane(const Dims& d, int rows) { return size_t(rows) * d.pitch + 5 * 16; }
+  float* at(const Dims& d, int plane_index, int y) const {
+    return band + plane_index * band_plane(d, rows) + size_t(y - band0) * d.pitch;
+  }
+};
+
+// Row scratch of one thread.
+struct Scratch {
+  std::vector<float> L, S, G, acc, vacc, wacc, gfp;
+  explicit Scratch(const Dims& d)
+      : L(d.W), S(d.W), G(d.W), acc(size_t(d.C) * d.pitch), vacc(size_t(d.Cv) * d.pitch),
+        wacc(d.W), gfp(size_t(d.Q) * d.pitch) {}
+};
+
+// The taps dilated by the frame's step, and whether tap t reaches row y.
+struct Taps {
+  std::vector<int> dy, dx;
+  std::vector<float> logw;
+  Taps(ffi::Span<const int32_t> t, ffi::Span<const float> lw, int step) {
+    for (size_t i = 0; i < lw.size(); ++i) {
+      dy.push_back(t[2 * i] * step);
+      dx.push_back(t[2 * i + 1] * step);
+      logw.push_back(lw[i]);
+    }
+  }
+  size_t size() const { return logw.size(); }
+  int reach_y() const {
+    int r = 0;
+    for (int v : dy) r = std::max(r, std::abs(v));
+    return r;
+  }
+  // The tap's pixels on row y, or false when none is inside the image.
+  bool span(const Dims& d, size_t t, int y, Span1* s) const {
+    const int yq = y + dy[t];
+    if (yq < 0 || yq >= d.H) return false;
+    *s = Span1{y, dy[t], dx[t], std::max(0, -dx[t]), std::min(d.W, d.W - dx[t])};
+    return s->xa < s->xb;
+  }
+};
+
+// The reverse pass of one output row y of a frame.
+struct Cotangents {
+  const float *out, *vout, *wsum, *g, *gv;  // (H, W, C), (H, W, Cv), (H, W), like the outputs
+};
+
+
+// The row's normalised sums, channels last like the XLA path's (H, W, C) outputs (r0: the
+// row's first pixel in those).
+inline void finish_row(const Dims& d, size_t r0, const Scratch& sc, float* out, float* vout,
+                       float* wsum) {
+  const int W = d.W;
+  for (int x = 0; x < W; ++x) {
+    const float inv = 1.0f / sc.wacc[x];
+    wsum[r0 + x] = sc.wacc[x];
+    for (int c = 0; c < d.C; ++c) out[(r0 + x) * d.C + c] = sc.acc[c * d.pitch + x] * inv;
+    for (int c = 0; c < d.Cv; ++c)
+      vout[(r0 + x) * d.Cv + c] = sc.vacc[c * d.pitch + x] * inv * inv;
+  }
+}
+
+// Row buffers of the reverse pass (planes of the row): g, gv, 1/W, g . out, gv . vout.
+struct BwdRowBuffers {
+  float *gp, *gvp, *inv_w, *g_out, *gv_vout;
+};
+
+// The row's buffers, and the centre tap's share (weight 1, no log-weight): only the image and
+// variance cotangents. ``buf`` holds (C + Cv + 3) pitch floats.
+inline BwdRowBuffers backward_row_start(const Dims& d, const Cotangents& ct, int y,
+                                        std::vector<float>& buf, const Sinks& k) {
+  const int W = d.W, C = d.C, Cv = d.Cv, P = d.pitch;
+  const size_t r0 = size_t(y) * W;
+  float* __restrict gp = buf.data();
+  float* __restrict gvp = gp + size_t(C) * P;
+  float* __restrict inv_w = gvp + size_t(Cv) * P;
+  float* __restrict g_out = inv_w + P;
+  float* __restrict gv_vout = g_out + P;
+  for (int x = 0; x < W; ++x) {
+    inv_w[x] = 1.0f / ct.wsum[r0 + x];
+    float go = 0.0f, gvo = 0.0f;
+    for (int c = 0; c < C; ++c) {
+      const float gc = ct.g[(r0 + x) * C + c];
+      gp[c * P + x] = gc;
+      go += gc * ct.out[(r0 + x) * C + c];
+    }
+    for (int c = 0; c < Cv; ++c) {
+      const float gc = ct.gv[(r0 + x) * Cv + c];
+      gvp[c * P + x] = gc;
+      gvo += gc * ct.vout[(r0 + x) * Cv + c];
+    }
+    g_out[x] = go;
+    gv_vout[x] = gvo;
+  }
+  for (int c = 0; c < C; ++c) {
+    float* __restrict gx = k.at(d, c, y);
+    for (int x = 0; x < W; ++x) gx[x] += gp[c * P + x] * inv_w[x];
+  }
+  for (int c = 0; c < Cv; ++c) {
+    float* __restrict gv = k.at(d, C + c, y);
+    for (int x = 0; x < W; ++x) gv[x] += gvp[c * P + x] * inv_w[x] * inv_w[x];
+  }
+  return BwdRowBuffers{gp, gvp, inv_w, g_out, gv_vout};
+}
+
+}  // namespace jaxdenoise

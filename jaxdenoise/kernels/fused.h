@@ -1,0 +1,328 @@
+// Fused rows for the most common factor lists: every factor's log-weight, the weight and its
+// sums in one loop over x per tap (the generic rows of weighted_sum.cc take one loop per
+// factor through a row buffer). One template per list, instantiated in ``fused_rows``; the
+// formulas are those of add_logw / factor_bwd, one struct per factor.
+#pragma once
+
+#include <utility>
+
+#include "common.h"
+
+namespace jaxdenoise {
+
+// One factor's rows at one tap of one output row (p-side rows start at the row, q-side rows
+// at the tap's offset), and for the reverse pass the rows its cotangents go to.
+struct TapRow {
+  const float *c, *p[3], *q[3], *gy, *gx;
+  float oy, ox;
+  float *gc, *gp[3], *gq[3], *ggy, *ggx;
+};
+
+inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
+                      const Sinks* k, float* gfp) {
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
+  TapRow t{};
+  t.c = fr.coef + f.coef * pl + rp;
+  for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
+    t.p[ch] = fr.qf + (f.q0 + ch) * pl + rp;
+    t.q[ch] = fr.qf + (f.q0 + ch) * pl + rq;
+  }
+  t.gy = fr.pf + f.p0 * pl + rp;
+  t.gx = t.gy + pl;
+  t.oy = float(s.dy);
+  t.ox = float(s.dx);
+  if (k) {
+    t.gc = k->gcoef + f.coef * pl + rp;
+    for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
+      t.gp[ch] = gfp + size_t(f.q0 + ch) * d.pitch;  // p side: the row's own buffer
+      t.gq[ch] = k->at(d, d.C + d.Cv + f.q0 + ch, s.y + s.dy) + s.dx;
+    }
+    t.ggy = k->gpf + f.p0 * pl + rp;
+    t.ggx = t.ggy + pl;
+  }
+  return t;
+}
+
+struct Spatial {
+  static constexpr int code = kSpatial, nq = 0;
+  static float logw(const TapRow& t, int x) { return -t.c[x] * (t.oy * t.oy + t.ox * t.ox); }
+  static void bwd(const TapRow& t, int x, float G) { t.gc[x] -= G * (t.oy * t.oy + t.ox * t.ox); }
+};
+
+template <int N>
+struct SqDist {
+  static constexpr int code = kSqDist, nq = N;
+  static float sq(const TapRow& t, int x) {
+    float s = 0.0f;
+    for (int ch = 0; ch < N; ++ch) {
+      const float d = t.p[ch][x] - t.q[ch][x];
+      s += d * d;
+    }
+    return s;
+  }
+  static float logw(const TapRow& t, int x) { return -t.c[x] * sq(t, x); }
+  static void bwd(const TapRow& t, int x, float G) {
+    t.gc[x] -= G * sq(t, x);
+    const float u = -2.0f * G * t.c[x];
+    for (int ch = 0; ch < N; ++ch) {
+      const float d = u * (t.p[ch][x] - t.q[ch][x]);
+      t.gp[ch][x] += d;
+      t.gq[ch][x] -= d;
+    }
+  }
+};
+
+template <int N>
+struct Normal {
+  static constexpr int code = kNormal, nq = N;
+  static float dot(const TapRow& t, int x) {
+    float s = 0.0f;
+    for (int ch = 0; ch < N; ++ch) s += t.p[ch][x] * t.q[ch][x];
+    return s;
+  }
+  static float clip(float v) { return std::min(std::max(v, kDotTiny), 1.0f); }
+  static float logw(const TapRow& t, int x) { return t.c[x] * weight_log(clip(dot(t, x))); }
+  static void bwd(const TapRow& t, int x, float G) {
+    const float v = dot(t, x), cl = clip(v);
+    t.gc[x] += G * weight_log(cl);
+    const float u = (v >= kDotTiny && v <= 1.0f) ? G * t.c[x] / cl : 0.0f;
+    for (int ch = 0; ch < N; ++ch) {
+      t.gp[ch][x] += u * t.q[ch][x];
+      t.gq[ch][x] += u * t.p[ch][x];
+    }
+  }
+};
+
+struct DepthPlane {
+  static constexpr int code = kDepthPlane, nq = 1;
+  static float dist(const TapRow& t, int x) {
+    return t.q[0][x] - t.p[0][x] - t.oy * t.gy[x] - t.ox * t.gx[x];
+  }
+  static float logw(const TapRow& t, int x) {
+    const float d = dist(t, x);
+    return -t.c[x] * d * d;
+  }
+  static void bwd(const TapRow& t, int x, float G) {
+    const float d = dist(t, x);
+    t.gc[x] -= G * d * d;
+    const float u = -2.0f * G * t.c[x] * d;
+    t.gq[0][x] += u;
+    t.gp[0][x] -= u;
+    t.ggy[x] -= u * t.oy;
+    t.ggx[x] -= u * t.ox;
+  }
+};
+
+struct DepthSvgf {
+  static constexpr int code = kDepthSvgf, nq = 1;
+  static float slope(const TapRow& t, int x) { return t.oy * t.gy[x] + t.ox * t.gx[x]; }
+  static float logw(const TapRow& t, int x) {
+    const float scale = t.c[x] * std::fabs(slope(t, x)) + kSvgfZEps;
+    return -std::fabs(t.p[0][x] - t.q[0][x]) / scale;
+  }
+  static void bwd(const TapRow& t, int x, float G) {
+    const float a = slope(t, x);
+    const float scale = t.c[x] * std::fabs(a) + kSvgfZEps;
+    const float e = t.p[0][x] - t.q[0][x];
+    const float ge = -G / scale * sign(e);
+    const float gs = G * std::fabs(e) / (scale * scale);
+    t.gc[x] += gs * std::fabs(a);
+    const float ga = gs * t.c[x] * sign(a);
+    t.ggy[x] += ga * t.oy;
+    t.ggx[x] += ga * t.ox;
+    t.gp[0][x] += ge;
+    t.gq[0][x] -= ge;
+  }
+};
+
+struct AbsDiff {
+  static constexpr int code = kAbsDiff, nq = 1;
+  static float logw(const TapRow& t, int x) { return -std::fabs(t.p[0][x] - t.q[0][x]) * t.c[x]; }
+  static void bwd(const TapRow& t, int x, float G) {
+    const float d = t.p[0][x] - t.q[0][x];
+    t.gc[x] -= G * std::fabs(d);
+    const float u = -G * t.c[x] * sign(d);
+    t.gp[0][x] += u;
+    t.gq[0][x] -= u;
+  }
+};
+
+struct ObjectId {
+  static constexpr int code = kObjectId, nq = 2;
+  static float logw(const TapRow& t, int x) {
+    return (t.p[0][x] == t.q[0][x] && t.p[1][x] == t.q[1][x]) ? 0.0f : -INFINITY;
+  }
+  static void bwd(const TapRow&, int, float) {}
+};
+
+// Accumulators of one output row: (C + 1 + Cv) rows of sc.
+template <int C, int CV>
+struct RowAcc {
+  float* a[C];
+  float* v[CV > 0 ? CV : 1];
+  float* w;
+  RowAcc(Scratch& sc, int pitch) {
+    for (int c = 0; c < C; ++c) a[c] = &sc.acc[size_t(c) * pitch];
+    for (int c = 0; c < CV; ++c) v[c] = &sc.vacc[size_t(c) * pitch];
+    w = sc.wacc.data();
+  }
+};
+
+template <int C, int CV, class... Fs, size_t... I>
+inline void tap_forward(const TapRow* rows, float lw0, const float* const* xq,
+                        const float* const* vq, const RowAcc<C, CV>& acc, int xa, int xb,
+                        std::index_sequence<I...>) {
+  float* const* a = acc.a;
+  float* const* va = acc.v;
+  float* w_acc = acc.w;
+#pragma omp simd
+  for (int x = xa; x < xb; ++x) {
+    float L = lw0;
+    ((L += Fs::logw(rows[I], x)), ...);
+    const float w = weight_exp(L);
+    w_acc[x] += w;
+    for (int c = 0; c < C; ++c) a[c][x] += w * xq[c][x];
+    for (int c = 0; c < CV; ++c) va[c][x] += w * w * vq[c][x];
+  }
+}
+
+template <int C, int CV, class... Fs>
+void fused_forward_row(const Layout& l, const Frame& fr, const Taps& taps, int y, float* out,
+                       float* vout, float* wsum, Scratch& sc) {
+  constexpr int NF = sizeof...(Fs);
+  const Dims& d = l.d;
+  const size_t pl = d.plane(), rp = size_t(y) * d.pitch;
+  const RowAcc<C, CV> acc(sc, d.pitch);
+  for (int x = 0; x < d.W; ++x) acc.w[x] = 1.0f;
+  for (int c = 0; c < C; ++c) std::copy_n(fr.x + c * pl + rp, d.W, acc.a[c]);
+  for (int c = 0; c < CV; ++c) std::copy_n(fr.v + c * pl + rp, d.W, acc.v[c]);
+  Span1 s;
+  TapRow rows[NF];
+  const float* xq[C];
+  const float* vq[CV > 0 ? CV : 1];
+  for (size_t t = 0; t < taps.size(); ++t) {
+    if (!taps.span(d, t, y, &s)) continue;
+    for (int i = 0; i < NF; ++i) rows[i] = tap_row(l.factors[i], d, fr, s, nullptr, nullptr);
+    for (int c = 0; c < C; ++c) xq[c] = fr.x + c * pl + s.rq(d);
+    for (int c = 0; c < CV; ++c) vq[c] = fr.v + c * pl + s.rq(d);
+    tap_forward<C, CV, Fs...>(rows, taps.logw[t], xq, vq, acc, s.xa, s.xb,
+                              std::index_sequence_for<Fs...>{});
+  }
+  finish_row(d, size_t(y) * d.W, sc, out, vout, wsum);
+}
+
+template <int C, int CV, class... Fs, size_t... I>
+inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
+                         const float* const* vq, float* const* gxq, float* const* gvq,
+                         const float* const* gp, const float* const* gvp, const float* inv_w,
+                         const float* g_out, const float* gv_vout, int xa, int xb,
+                         std::index_sequence<I...>) {
+#pragma omp simd
+  for (int x = xa; x < xb; ++x) {
+    float L = lw0;
+    ((L += Fs::logw(rows[I], x)), ...);
+    const float a = weight_exp(L) * inv_w[x];
+    float G = -g_out[x];
+    for (int c = 0; c < C; ++c) {
+      G += gp[c][x] * xq[c][x];
+      gxq[c][x] += gp[c][x] * a;
+    }
+    G *= a;
+    if (CV > 0) {
+      float sv = 0.0f;
+      for (int c = 0; c < CV; ++c) {
+        sv += gvp[c][x] * vq[c][x];
+        gvq[c][x] += gvp[c][x] * a * a;
+      }
+      G += 2.0f * (a * a * sv - gv_vout[x] * a);
+    }
+    (Fs::bwd(rows[I], x, G), ...);
+  }
+}
+
+template <int C, int CV, class... Fs>
+void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
+                        const Cotangents& ct, int y, Scratch& sc, std::vector<float>& buf,
+                        const Sinks& k) {
+  constexpr int NF = sizeof...(Fs);
+  const Dims& d = l.d;
+  const int W = d.W;
+  const size_t pl = d.plane();
+  const BwdRowBuffers rb = backward_row_start(d, ct, y, buf, k);
+  float* gfp = sc.gfp.data();  // p-side feature cotangents of this row, (Q, W)
+  std::fill(sc.gfp.begin(), sc.gfp.end(), 0.0f);
+  const float* gp[C];
+  const float* gvp[CV > 0 ? CV : 1];
+  for (int c = 0; c < C; ++c) gp[c] = rb.gp + size_t(c) * d.pitch;
+  for (int c = 0; c < CV; ++c) gvp[c] = rb.gvp + size_t(c) * d.pitch;
+  Span1 s;
+  TapRow rows[NF];
+  const float* xq[C];
+  const float* vq[CV > 0 ? CV : 1];
+  float* gxq[C];
+  float* gvq[CV > 0 ? CV : 1];
+  for (size_t t = 0; t < taps.size(); ++t) {
+    if (!taps.span(d, t, y, &s)) continue;
+    for (int i = 0; i < NF; ++i) rows[i] = tap_row(l.factors[i], d, fr, s, &k, gfp);
+    for (int c = 0; c < C; ++c) {
+      xq[c] = fr.x + c * pl + s.rq(d);
+      gxq[c] = k.at(d, c, y + s.dy) + s.dx;
+    }
+    for (int c = 0; c < CV; ++c) {
+      vq[c] = fr.v + c * pl + s.rq(d);
+      gvq[c] = k.at(d, C + c, y + s.dy) + s.dx;
+    }
+    tap_backward<C, CV, Fs...>(rows, taps.logw[t], xq, vq, gxq, gvq, gp, gvp, rb.inv_w,
+                               rb.g_out, rb.gv_vout, s.xa, s.xb,
+                               std::index_sequence_for<Fs...>{});
+  }
+  for (int q = 0; q < d.Q; ++q) {
+    float* dst = k.at(d, C + CV + q, y);
+    const float* src = gfp + size_t(q) * d.pitch;
+    for (int x = 0; x < W; ++x) dst[x] += src[x];
+  }
+}
+
+using ForwardRow = void (*)(const Layout&, const Frame&, const Taps&, int, float*, float*,
+                            float*, Scratch&);
+using BackwardRow = void (*)(const Layout&, const Frame&, const Taps&, const Cotangents&, int,
+                             Scratch&, std::vector<float>&, const Sinks&);
+
+struct FusedRows {
+  std::vector<std::pair<int, int>> factors;  // (code, q channels) in the plan's order
+  int C, Cv;
+  ForwardRow fwd;
+  BackwardRow bwd;
+};
+
+template <int C, int CV, class... Fs>
+FusedRows fused() {
+  return FusedRows{{{Fs::code, Fs::nq}...}, C, CV, &fused_forward_row<C, CV, Fs...>,
+                   &fused_backward_row<C, CV, Fs...>};
+}
+
+// The instantiated lists: joint bilateral (spatial, colour, normal, depth), bilateral, the
+// Gaussian's passes, a-trous (colour, normal, depth) and SVGF's spatial filter (luminance,
+// normal, SVGF depth), the last two with and without the object-id test.
+inline const FusedRows* find_fused(const Layout& l) {
+  static const std::vector<FusedRows> table = {
+      fused<3, 0, Spatial, SqDist<3>, Normal<3>, DepthPlane>(),
+      fused<3, 0, Spatial, SqDist<3>>(),
+      fused<3, 0, Spatial>(),
+      fused<3, 0, SqDist<3>, Normal<3>, DepthPlane>(),
+      fused<3, 0, SqDist<3>, Normal<3>, DepthPlane, ObjectId>(),
+      fused<3, 1, AbsDiff, Normal<3>, DepthSvgf>(),
+      fused<3, 1, AbsDiff, Normal<3>, DepthSvgf, ObjectId>(),
+  };
+  for (const FusedRows& f : table) {
+    if (f.C != l.d.C || f.Cv != l.d.Cv || f.factors.size() != l.factors.size()) continue;
+    bool same = true;
+    for (size_t i = 0; i < f.factors.size(); ++i)
+      same = same && f.factors[i].first == l.factors[i].code &&
+             (f.factors[i].second == l.factors[i].nq || f.factors[i].first == kSpatial);
+    if (same) return &f;
+  }
+  return nullptr;
+}
+
+}  // namespace jaxdenoise
