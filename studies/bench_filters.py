@@ -2,7 +2,15 @@
 
     python -m studies.bench_filters [--quick] [--json FILE] [--repeats N]
 
-For 512x512 and 1024x1024 (``--quick``: 512x512, fewer configurations): forward and
+Both paths of the weighted sum are measured in turn: the default one (the fused CPU kernels,
+``jaxdenoise/kernels``, when they are built: ``kernel_path``) under the unprefixed keys, and
+the XLA path (``JAXDENOISE_KERNELS=0``) under ``*_xla_*`` keys, with ``*_ffi_over_xla`` the
+forward speed-up. ``*_gflops`` counts the kernel's floating-point operations per tap
+(``FLOPS_PER_TAP``, from its formulas) times the taps, and ``*_peak_fraction`` divides that
+rate by the machine's measured peak (``peak_gflops``: a float32 matrix product in numpy's BLAS,
+measured in the same run).
+
+For 512x512 and 1024x1024 (``--quick``: 512x512, radii 2 and 10): forward and
 forward+backward megapixels per second (medians of ``--repeats`` runs after a warm-up, the
 forward pass, the gradient and OpenCV timed in turn so that load drift hits all alike; compile
 time reported separately) and peak memory of ``joint_bilateral`` (colour + normal + depth
@@ -23,7 +31,7 @@ alone take 10 MiB.
 XLA_FLAGS: unless ``--no-vector-flag`` (or XLA_FLAGS already set), this script sets
 ``--xla_cpu_prefer_vector_width=512`` before importing JAX: it made these compute-bound
 filters 1.7x faster on the benchmark machine (issue 3). The library itself never sets it.
-Writes studies/results/bench_filters.md (and ``--json``).
+Writes studies/results/bench_filters.md (``--quick``: bench_filters_quick.md) and ``--json``.
 """
 
 from __future__ import annotations
@@ -52,6 +60,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxdenoise import filters as F  # noqa: E402
+from jaxdenoise import kernels  # noqa: E402
 from jaxdenoise.progress import Progress  # noqa: E402
 from jaxdenoise.xla import COMPILER_OPTIONS, jit  # noqa: E402
 
@@ -79,6 +88,51 @@ def scene(size, seed=0):
     var = np.full(depth.shape, 0.01)
     f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)
     return f32(color), {"normal": f32(n), "depth": f32(depth)}, f32(var)
+
+
+# Floating-point operations per tap and pixel in the fused kernel (jaxdenoise/kernels/fused.h),
+# counting a fused multiply-add as two: the factors' log-weights (spatial 2; colour distance
+# over 3 channels 7; normal power: 3-channel dot 6, clip 2, log 16, scale 1; depth plane 7;
+# SVGF luminance 3; SVGF depth 8; the tap's static log-weight 1), the exp (15) and the sums
+# (weight 1, 3 channels 6, squared-weight variance 3).
+FLOPS_PER_TAP = {
+    "jbf": 2 + 7 + 25 + 7 + 15 + 7,
+    "atrous5": 1 + 7 + 25 + 7 + 15 + 7,
+    "svgf5": 1 + 3 + 25 + 8 + 15 + 7 + 3,
+}
+
+
+def peak_gflops(n=1024, repeats=5):
+    """The machine's measured float32 peak: GFLOP/s of an n x n matrix product in numpy's
+    BLAS (all cores), the best of ``repeats``."""
+    a = np.random.default_rng(0).random((n, n), dtype=np.float32)
+    a @ a
+    best = min(_timed(lambda: a @ a) for _ in range(repeats))
+    return 2 * n ** 3 / best / 1e9
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+class on_path:
+    """Context: trace with the kernels (``kernel=True``, the default path) or on the XLA path
+    (``JAXDENOISE_KERNELS=0``, read at trace time)."""
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+
+    def __enter__(self):
+        self.saved = os.environ.get(kernels.ENV_DISABLE)
+        os.environ[kernels.ENV_DISABLE] = "1" if self.kernel else "0"
+
+    def __exit__(self, *exc):
+        if self.saved is None:
+            os.environ.pop(kernels.ENV_DISABLE, None)
+        else:
+            os.environ[kernels.ENV_DISABLE] = self.saved
 
 
 def _rss_kib(field):
@@ -152,27 +206,47 @@ def opencv_jbf(radius, color, guide):
     return call
 
 
-def bench_config(name, size, filter_fn, args, repeats, out, peer=None):
-    """Forward and forward+backward of filter_fn(x, params, *rest) -> image, timed in turn with
-    ``peer`` (a zero-argument call, e.g. OpenCV), whose MP/s goes to ``out[peer_key]``."""
+def bench_config(name, size, filter_fn, args, repeats, out, peer=None, taps=None, flops=None):
+    """Forward and forward+backward of filter_fn(x, params, *rest) -> image on the default path
+    and (when the kernels run) on the XLA path, timed in turn with ``peer`` (a zero-argument
+    call, e.g. OpenCV), whose MP/s goes to ``out[peer_key]``. ``taps`` (per pixel) and
+    ``flops`` (per tap) give the kernel's GFLOP/s and its fraction of ``out['peak_gflops']``."""
     mp = size * size / 1e6
-    c, xla, fwd = compiled(JIT(filter_fn), args)
-    out[f"{name}_{size}_fwd_compile_s"] = c
-    out[f"{name}_{size}_fwd_peak_mib"] = peak_mib(fwd, *args)
-    out[f"{name}_{size}_fwd_xla_mib"] = xla
     gargs = (args[1], args[0]) + tuple(args[2:])
-    c, xla, grad = compiled(_loss_grad(filter_fn), gargs)
-    out[f"{name}_{size}_grad_compile_s"] = c
-    out[f"{name}_{size}_grad_peak_mib"] = peak_mib(grad, *gargs)
-    out[f"{name}_{size}_grad_xla_mib"] = xla
-    out[f"{name}_{size}_grad_over_fwd_mem"] = xla / out[f"{name}_{size}_fwd_xla_mib"]
-    calls = [lambda: fwd(*args), lambda: grad(*gargs)] + ([peer[1]] if peer and peer[1] else [])
+    paths = [("", True)] + ([("xla_", False)] if out["kernel_path"] == "ffi" else [])
+    calls = []
+    for prefix, kernel in paths:
+        key = f"{name}_{size}_{prefix}"
+        with on_path(kernel):  # fresh wrappers: traces are cached per function
+            c, xla, fwd = compiled(JIT(lambda *a: filter_fn(*a)), args)
+            out[f"{key}fwd_compile_s"] = c
+            if not prefix:
+                out[f"{key}fwd_peak_mib"] = peak_mib(fwd, *args)
+                out[f"{key}fwd_xla_mib"] = xla
+            c, xla, grad = compiled(_loss_grad(lambda *a: filter_fn(*a)), gargs)
+            out[f"{key}grad_compile_s"] = c
+            if not prefix:
+                out[f"{key}grad_peak_mib"] = peak_mib(grad, *gargs)
+                out[f"{key}grad_xla_mib"] = xla
+                out[f"{key}grad_over_fwd_mem"] = xla / out[f"{key}fwd_xla_mib"]
+        calls += [lambda fwd=fwd: fwd(*args), lambda grad=grad: grad(*gargs)]
+    if peer and peer[1]:
+        calls.append(peer[1])
     times = alternated(calls, repeats)
-    out[f"{name}_{size}_fwd_mps"] = mp / times[0]
-    out[f"{name}_{size}_grad_mps"] = mp / times[1]
-    out[f"{name}_{size}_grad_over_fwd"] = times[1] / times[0]
+    for i, (prefix, _) in enumerate(paths):
+        key = f"{name}_{size}_{prefix}"
+        out[f"{key}fwd_mps"] = mp / times[2 * i]
+        out[f"{key}grad_mps"] = mp / times[2 * i + 1]
+        out[f"{key}grad_over_fwd"] = times[2 * i + 1] / times[2 * i]
+    if len(paths) > 1:
+        out[f"{name}_{size}_ffi_over_xla"] = times[2] / times[0]
+        out[f"{name}_{size}_ffi_over_xla_grad"] = times[3] / times[1]
+    if taps and flops:
+        gflops = size * size * taps * flops / times[0] / 1e9
+        out[f"{name}_{size}_gflops"] = gflops
+        out[f"{name}_{size}_peak_fraction"] = gflops / out["peak_gflops"]
     if peer:
-        out[peer[0]] = mp / times[2] if peer[1] else float("nan")
+        out[peer[0]] = mp / times[-1] if peer[1] else float("nan")
 
 
 def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "atrous", "svgf"),
@@ -183,7 +257,8 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
     radii = radii or ((2, 10) if quick else (2, 5, 10))
     out = {"xla_flags": os.environ.get("XLA_FLAGS", ""), "cpu_count": os.cpu_count(),
            "jax_version": jax.__version__, "repeats": repeats,
-           "load_1min_start": os.getloadavg()[0]}
+           "load_1min_start": os.getloadavg()[0], "kernel_path": kernels.kernel_path(),
+           "peak_gflops": peak_gflops()}
     params = {k: jnp.float32(v) for k, v in JBF_PARAMS.items()}
     configs = [(s, (window, r)) for s in sizes for r in radii
                for window, kind in (("square", "jbf"), ("disc", "disc")) if kind in kinds] + \
@@ -200,7 +275,9 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
                     x, g, p, radius=r, window=window, factors=JBF_FACTORS, scan=SCAN)
                 peer_key = f"opencv_{name}_{size}_mps"
                 peer = (peer_key, opencv_jbf(r, color, np.ascontiguousarray(guides["normal"])))
-                bench_config(name, size, fn, (color, params, guides), repeats, out, peer)
+                taps = len(F.dense_taps(r, window=window))
+                bench_config(name, size, fn, (color, params, guides), repeats, out, peer,
+                             taps, FLOPS_PER_TAP["jbf"])
                 out[f"{name}_{size}_over_opencv"] = (out[f"{name}_{size}_fwd_mps"]
                                                      / out[peer_key])
             elif what == "atrous":
@@ -208,12 +285,14 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
                       "sigma_depth": jnp.float32(0.05)}
                 fn = lambda x, p, g: F.atrous(x, g, p, levels=5, scan=SCAN is not False,
                                               factors=("color", "normal", "depth"))
-                bench_config("atrous5", size, fn, (color, ap, guides), repeats, out)
+                bench_config("atrous5", size, fn, (color, ap, guides), repeats, out,
+                             taps=5 * 24, flops=FLOPS_PER_TAP["atrous5"])
             else:
                 sp = {k: jnp.float32(v) for k, v in F.SVGF_DEFAULTS.items()}
                 fn = lambda x, p, v, g: F.svgf_spatial(x, v, g, p, levels=5,
                                                        scan=SCAN is not False)
-                bench_config("svgf5", size, fn, (color, sp, var, guides), repeats, out)
+                bench_config("svgf5", size, fn, (color, sp, var, guides), repeats, out,
+                             taps=5 * 24, flops=FLOPS_PER_TAP["svgf5"])
             bar.update(1, config=f"{what}@{size}")
             if partial:
                 Path(partial).write_text(json.dumps(out, indent=1, sort_keys=True))
@@ -225,33 +304,35 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
     return out
 
 
-TARGETS = [
-    ("jbf_r2_512_over_opencv", ">=", 1.0, "joint bilateral r2 vs OpenCV"),
-    ("jbf_r10_512_over_opencv", ">=", 0.5, "joint bilateral r10 vs OpenCV"),
-    ("jbf_disc_r2_512_over_opencv", ">=", 1.0,
-     "joint bilateral r2 vs OpenCV, both on OpenCV's disc footprint (13 taps)"),
-    ("jbf_disc_r10_512_over_opencv", ">=", 0.5,
-     "joint bilateral r10 vs OpenCV, both on the disc (317 taps)"),
-    ("atrous5_512_fwd_mps", ">=", 10.0, "a-trous 5 levels, MP/s"),
+TARGETS = [  # issue 20 (the fused kernels)
+    ("atrous5_512_fwd_mps", ">=", 12.0, "a-trous 5 levels, MP/s"),
     ("svgf5_512_fwd_mps", ">=", 10.0, "SVGF spatial 5 levels, MP/s"),
-    ("jbf_r10_512_grad_over_fwd", "<=", 4.0, "fwd+bwd / fwd at r10"),
-    ("jbf_r2_512_grad_over_fwd", "<=", 4.0, "fwd+bwd / fwd at r2"),
+    ("jbf_r2_512_over_opencv", ">=", 1.5, "joint bilateral r2 (square) vs OpenCV"),
+    ("jbf_r10_512_over_opencv", ">=", 1.5, "joint bilateral r10 (square) vs OpenCV"),
+    ("jbf_disc_r2_512_over_opencv", ">=", 1.5, "joint bilateral r2, both on the disc"),
+    ("jbf_disc_r10_512_over_opencv", ">=", 1.5, "joint bilateral r10, both on the disc"),
+    ("jbf_r2_512_grad_over_fwd", "<=", 3.0, "fwd+bwd / fwd at r2"),
+    ("jbf_r10_512_grad_over_fwd", "<=", 3.0, "fwd+bwd / fwd at r10"),
+    ("atrous5_512_grad_over_fwd", "<=", 3.0, "fwd+bwd / fwd, a-trous"),
+    ("svgf5_512_grad_over_fwd", "<=", 3.0, "fwd+bwd / fwd, SVGF"),
     ("jbf_r10_over_r2_512_grad_peak", "<=", 3.0, "grad peak memory r10 / r2 (XLA)"),
-    ("jbf_r10_512_grad_over_fwd_mem", "<=", 4.0, "grad / fwd peak memory at r10 (XLA)"),
 ]
 
 
 def report(out):
-    lines = ["# bench_filters", "", f"`python -m studies.bench_filters` — XLA_FLAGS="
+    lines = ["# bench_filters", "", f"`{out.get('command', 'python -m studies.bench_filters')}` — XLA_FLAGS="
              f"`{out['xla_flags']}`, {out['cpu_count']} CPUs, jax {out['jax_version']}, "
              f"median of {out['repeats']} runs after warm-up (forward, gradient and OpenCV timed in "
-             f"turn); tap loop {out.get('tap_loop', 'auto')}; 1-minute load "
+             f"turn); weighted sums on `{out.get('kernel_path')}`, measured peak "
+             f"{out.get('peak_gflops', float('nan')):.0f} GFLOP/s (float32 sgemm); tap loop "
+             f"{out.get('tap_loop', 'auto')}; 1-minute load "
              f"{out.get('load_1min_start', float('nan')):.1f} at the start, "
              f"{out.get('load_1min_end', float('nan')):.1f} at the end.", "",
              "| figure | value |", "|---|---|"]
     lines += [f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |"
               for k, v in out.items()]
-    lines += ["", "## Targets (issue 3)", "", "| target | value | goal | met |", "|---|---|---|---|"]
+    lines += ["", "## Targets (issue 20)", "", "| target | value | goal | met |",
+              "|---|---|---|---|"]
     for key, op, goal, label in TARGETS:
         v = out.get(key, float("nan"))
         if v != v:
@@ -288,12 +369,14 @@ def main(argv=None):
     out = run(quick=args.quick, repeats=args.repeats or (2 if args.quick else 3),
               sizes=args.sizes, radii=args.radii, kinds=tuple(args.only), partial=args.json)
     out["tap_loop"] = args.tap_loop
+    out["command"] = " ".join(["python -m studies.bench_filters"]
+                              + list(sys.argv[1:] if argv is None else argv))
     out["load_1min_end"] = os.getloadavg()[0]
     out["compiler_options"] = "default" if JIT is jax.jit else str(COMPILER_OPTIONS)
     text = report(out)
     print(text)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "bench_filters.md").write_text(text)
+    (RESULTS / ("bench_filters_quick.md" if args.quick else "bench_filters.md")).write_text(text)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1, sort_keys=True))
 

@@ -26,15 +26,21 @@ FACTOR_PARAMS = {n: FACTORS[n].params for n in FACTORS}
 FLOAT_GUIDES = ("normal", "depth", "variance", "albedo", "roughness")
 
 
+def traced(fn):
+    """jit of a fresh wrapper: JAX caches traces per function, and the path is chosen at
+    trace time."""
+    return jax.jit(lambda *a: fn(*a))
+
+
 def _on_path(monkeypatch, kernel, fn, *args):
     monkeypatch.setenv(kernels.ENV_DISABLE, "1" if kernel else "0")
-    return jax.jit(fn)(*args)
+    text = traced(fn).lower(*args).as_text()
+    assert ("jaxdenoise_weighted_sum" in text) == kernel
+    return traced(fn)(*args)
 
 
 def both(monkeypatch, fn, *args):
-    """fn(*args) on the kernel path and on the XLA path; checks the kernel ran."""
-    monkeypatch.setenv(kernels.ENV_DISABLE, "1")
-    assert "jaxdenoise_weighted_sum" in jax.jit(fn).lower(*args).as_text()
+    """fn(*args) on the kernel path and on the XLA path (each checked in its HLO)."""
     return _on_path(monkeypatch, True, fn, *args), _on_path(monkeypatch, False, fn, *args)
 
 
@@ -68,7 +74,9 @@ def guides_for(factor, guides):
     return {k: v for k, v in guides.items() if k in need}
 
 
-@pytest.mark.parametrize("per_pixel", [False, True], ids=["scalar", "per_pixel"])
+# Scalar coefficients reach the kernels as planes too (and their cotangents are summed in
+# Python), so every factor runs per pixel; the other tests use scalars.
+@pytest.mark.parametrize("per_pixel", [True])
 @pytest.mark.parametrize("factor", sorted(FACTORS))
 def test_each_factor(monkeypatch, factor, per_pixel):
     x, guides = make(0, 9, 13)
@@ -92,6 +100,8 @@ def test_windows_and_borders(monkeypatch, window, radius, hw):
     x, guides = make(1, *hw)
     g = {k: guides[k] for k in ("normal", "depth")}
     p = {"sigma_s": 2.0, "sigma_color": 0.4, "sigma_n": 4.0, "sigma_depth": 0.1}
+    if hw == (8, 11):  # one scalar and one per-pixel coefficient in the same call
+        p["sigma_color"] = maps({"sigma_color": 0.4}, h=8, w=11)["sigma_color"]
     run = fwd_and_grad(lambda x, g, p: F.joint_bilateral(x, g, p, radius=radius, window=window))
     a, b = both(monkeypatch, run, x, g, p)
     close(a[0], b[0], 1e-5)
@@ -129,7 +139,7 @@ def test_vmap_batch(monkeypatch):
     p = {"sigma_s": 2.0, "sigma_color": 0.3, "sigma_n": 4.0}
     fn = lambda x, n, p: F.joint_bilateral(x, {"normal": n}, p, radius=2)
     loss = lambda p, x, n: jnp.sum(jnp.sin(fn(x, n, p)))
-    batched = jax.jit(jax.vmap(jax.value_and_grad(loss, argnums=(0, 1)), (None, 0, 0)))
+    batched = traced(jax.vmap(jax.value_and_grad(loss, argnums=(0, 1)), (None, 0, 0)))
     monkeypatch.setenv(kernels.ENV_DISABLE, "1")
     assert "jaxdenoise_weighted_sum" in batched.lower(p, xs, normals).as_text()
     got = batched(p, xs, normals)
@@ -170,7 +180,7 @@ def test_fallback_when_disabled(monkeypatch):
                                      {"sigma_s": 1.0, "sigma_n": 2.0}, radius=1)
     monkeypatch.setenv(kernels.ENV_DISABLE, "0")
     assert kernels.kernel_path().startswith("xla")
-    assert "jaxdenoise_weighted_sum" not in jax.jit(fn).lower(x).as_text()
+    assert "jaxdenoise_weighted_sum" not in traced(fn).lower(x).as_text()
     monkeypatch.setenv(kernels.ENV_DISABLE, "1")
     assert F.kernel_path() == "ffi"
 
@@ -190,7 +200,7 @@ def test_generic_rows_match_fused(monkeypatch, which):
     else:
         p = {"sigma_l": 4.0, "sigma_n": 16.0, "sigma_z": 1.0}
         fn = lambda x, g, p: F.svgf_spatial(x, guides["variance"], g, p, levels=3)
-    run = jax.jit(fwd_and_grad(fn))
+    run = traced(fwd_and_grad(fn))
     monkeypatch.setenv(kernels.ENV_DISABLE, "1")
     fused = run(x, g, p)
     monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
