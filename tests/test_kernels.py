@@ -207,3 +207,18 @@ def test_generic_rows_match_fused(monkeypatch, which):
     generic = run(x, g, p)
     close(fused[0], generic[0], 1e-5)
     close(fused[1], generic[1], 1e-4)
+
+
+def test_flat_guides_ties(monkeypatch):
+    """Identical unit normals (n . n = 1, the clip's bound) and equal depths and colours: JAX
+    takes one half of the derivative at such ties; the kernels must too."""
+    x, guides = make(8, 7, 8)
+    x[:, :4] = 0.5
+    n = np.zeros((7, 8, 3), np.float32)
+    n[..., 2] = 1.0
+    g = {"normal": n, "depth": np.full((7, 8, 1), 2.0, np.float32)}
+    p = {"sigma_s": 1.5, "sigma_color": 0.3, "sigma_n": 4.0, "sigma_depth": 0.1}
+    run = fwd_and_grad(lambda x, g, p: F.joint_bilateral(x, g, p, radius=1))
+    a, b = both(monkeypatch, run, x, g, p)
+    close(a[0], b[0], 1e-5)
+    close(a[1], b[1], 1e-4)

@@ -31,6 +31,12 @@ number of taps:
 
 and the cotangent of L is pulled back to the factor coefficients and guide features with
 ``jax.vjp`` of the single tap's log-weight.
+
+On CPU both passes of the custom VJP run the fused C++ kernels of ``jaxdenoise.kernels``
+(``lax.platform_dependent``) when they cover the plan: a ``LogWeight`` of factors from
+``factors.FACTORS``, float32 data, the kernels built and not disabled (``kernel_path``). The
+XLA code here is the reference, the path on other platforms and for other plans, and the
+path of ``custom_grad=False`` (forward-mode autodiff).
 """
 
 from __future__ import annotations

@@ -116,6 +116,11 @@ inline float weight_log(float x) {
 
 // JAX's derivatives of max and min at a tie give each side one half.
 inline float step_gt(float a, float b) { return a > b ? 1.0f : (a == b ? 0.5f : 0.0f); }
+// d clip(v, tiny, 1) / dv as JAX takes it: 1 inside, one half at either bound (identical unit
+// normals give exactly 1), 0 outside.
+inline float clip_slope(float v) {
+  return (v > kDotTiny && v < 1.0f) ? 1.0f : ((v == kDotTiny || v == 1.0f) ? 0.5f : 0.0f);
+}
 inline float sign(float a) { return a > 0.0f ? 1.0f : (a < 0.0f ? -1.0f : 0.0f); }
 
 // One tap on one output row: p = (y, x), q = (y + dy, x + dx) for x in [xa, xb).

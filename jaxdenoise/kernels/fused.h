@@ -85,7 +85,7 @@ struct Normal {
   static void bwd(const TapRow& t, int x, float G) {
     const float v = dot(t, x), cl = clip(v);
     t.gc[x] += G * weight_log(cl);
-    const float u = (v >= kDotTiny && v <= 1.0f) ? G * t.c[x] / cl : 0.0f;
+    const float u = G * t.c[x] / cl * clip_slope(v);
     for (int ch = 0; ch < N; ++ch) {
       t.gp[ch][x] += u * t.q[ch][x];
       t.gq[ch][x] += u * t.p[ch][x];

@@ -225,9 +225,7 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       for (int x = s.xa; x < s.xb; ++x) {
         const float cl = std::min(std::max(S[x], kDotTiny), 1.0f);
         gc[x] += G[x] * weight_log(cl);
-        // jnp.clip's derivative: 1 inside [tiny, 1], at either bound too.
-        const float inside = (S[x] >= kDotTiny && S[x] <= 1.0f) ? 1.0f : 0.0f;
-        S[x] = G[x] * c[x] / cl * inside;
+        S[x] = G[x] * c[x] / cl * clip_slope(S[x]);
       }
       for (int ch = 0; ch < f.nq; ++ch) {
         const float* __restrict fp = fr.qf + (f.q0 + ch) * pl + rp;
