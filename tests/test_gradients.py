@@ -46,9 +46,13 @@ def _check(loss, d0, names, seed=0):
 def sequence():
     noisy, refs = layered_sequence(4, 10, 12, pan=8.0, noise=0.5, seed=4)
     frames = stack_frames(noisy)
-    # the synthetic layers are flat: tilt their normals a little, so that sigma_n matters
-    n = np.asarray(frames.normal) + 0.3 * np.random.default_rng(5).normal(size=frames.normal.shape)
-    frames = frames._replace(normal=jnp.asarray(n / np.linalg.norm(n, axis=-1, keepdims=True)))
+    # the synthetic layers are flat planes facing the camera: tilt their normals and roughen
+    # their depth a little, so that sigma_n and sigma_z matter
+    rng = np.random.default_rng(5)
+    n = np.asarray(frames.normal) + 0.3 * rng.normal(size=frames.normal.shape)
+    z = np.asarray(frames.depth) * (1 + 0.02 * rng.normal(size=frames.depth.shape))
+    frames = frames._replace(normal=jnp.asarray(n / np.linalg.norm(n, axis=-1, keepdims=True)),
+                             depth=jnp.asarray(z))
     return frames, jnp.stack([jnp.asarray(r.color) for r in refs])
 
 

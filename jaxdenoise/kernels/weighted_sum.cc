@@ -1,0 +1,597 @@
+// Fused CPU kernels of jaxdenoise.filters.core.weighted_sum, registered through the XLA FFI.
+//
+// For every pixel p and tap offset o (q = p + o, the offset dilated by the frame's step):
+//
+//   w(p, q) = exp(logw(o) + sum_f L_f(p, q)),   out(p) = sum_q w x_q / sum_q w,
+//   vout(p) = sum_q w^2 v_q / (sum_q w)^2,
+//
+// the centre tap weighing exactly 1 and taps outside the image 0. The factors L_f are those of
+// jaxdenoise/filters/factors.py (one code per formula; colour, albedo and roughness share the
+// squared distance). Each output row is one pass over the taps: per tap the log-weights of the
+// row's valid pixels are summed factor by factor into a row buffer (x innermost, every loop a
+// vector loop over contiguous rows), exponentiated and accumulated; nothing per tap leaves the
+// core's L1 cache. The reverse pass recomputes every weight (no per-tap residuals) and applies
+//
+//   d out / d x_q = w / W,            d out / d L = w (x_q - out) / W,
+//   d vout / d v_q = w^2 / W^2,       d vout / d L = 2 (w^2 v_q / W^2 - vout w / W),
+//
+// then each factor's derivative; gradients at q go to a per-thread band buffer summed at the
+// end, so threads never write the same memory. Rows are split over std::threads.
+//
+// Inputs are float32 planes: x (C, H, W), v (Cv, H, W), coef (K, H, W) (every coefficient as a
+// plane), pf (P, H, W) p-only features, qf (Q, H, W) features read at p and q, step (int32),
+// each with the same leading batch dimensions (vmap's broadcast_all).
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstdlib>
+#include <cstring>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <xmmintrin.h>
+
+#include "common.h"
+#include "fused.h"
+
+namespace jaxdenoise {
+
+// S[x] = sum over channels of (f_p - f_q)^2 (S indexed like the row: S[x] for x in [xa, xb)).
+void sqdist(const Dims& d, const float* qf, int q0, int nq, const Span1& s, float* __restrict S) {
+  const size_t pl = d.plane();
+  for (int x = s.xa; x < s.xb; ++x) S[x] = 0.0f;
+  for (int ch = 0; ch < nq; ++ch) {
+    const float* __restrict fp = qf + (q0 + ch) * pl + s.rp(d);
+    const float* __restrict fq = qf + (q0 + ch) * pl + s.rq(d);
+    for (int x = s.xa; x < s.xb; ++x) {
+      const float t = fp[x] - fq[x];
+      S[x] += t * t;
+    }
+  }
+}
+
+void dot(const Dims& d, const float* qf, int q0, int nq, const Span1& s, float* __restrict S) {
+  const size_t pl = d.plane();
+  for (int x = s.xa; x < s.xb; ++x) S[x] = 0.0f;
+  for (int ch = 0; ch < nq; ++ch) {
+    const float* __restrict fp = qf + (q0 + ch) * pl + s.rp(d);
+    const float* __restrict fq = qf + (q0 + ch) * pl + s.rq(d);
+    for (int x = s.xa; x < s.xb; ++x) S[x] += fp[x] * fq[x];
+  }
+}
+
+// L[x] += the factor's log-weight.
+void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
+              float* __restrict L, float* __restrict S) {
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
+  const float* __restrict c = fr.coef + f.coef * pl + rp;
+  const float* __restrict qp = fr.qf + f.q0 * pl + rp;
+  const float* __restrict qq = fr.qf + f.q0 * pl + rq;
+  const float oy = float(s.dy), ox = float(s.dx);
+  switch (f.code) {
+    case kSpatial: {
+      const float r2 = oy * oy + ox * ox;
+      for (int x = s.xa; x < s.xb; ++x) L[x] -= c[x] * r2;
+      break;
+    }
+    case kSqDist:
+      sqdist(d, fr.qf, f.q0, f.nq, s, S);
+      for (int x = s.xa; x < s.xb; ++x) L[x] -= c[x] * S[x];
+      break;
+    case kColorVarUniform: {
+      const float* __restrict c1 = c + pl;
+      const float inv_n = 1.0f / f.nq;
+      sqdist(d, fr.qf, f.q0, f.nq, s, S);
+      for (int x = s.xa; x < s.xb; ++x) L[x] -= std::max(0.0f, S[x] * inv_n - c[x]) * c1[x];
+      break;
+    }
+    case kColorVar: {
+      const float* __restrict vp = fr.qf + f.q1 * pl + rp;
+      const float* __restrict vq = fr.qf + f.q1 * pl + rq;
+      const float inv_n = 1.0f / f.nq;
+      sqdist(d, fr.qf, f.q0, f.nq, s, S);
+      for (int x = s.xa; x < s.xb; ++x) {
+        const float num = std::max(0.0f, S[x] * inv_n - (vp[x] + std::min(vp[x], vq[x])));
+        L[x] -= num / (kVarEps + c[x] * (vp[x] + vq[x]));
+      }
+      break;
+    }
+    case kAbsDiff:
+      for (int x = s.xa; x < s.xb; ++x) L[x] -= std::fabs(qp[x] - qq[x]) * c[x];
+      break;
+    case kNormal:
+      dot(d, fr.qf, f.q0, f.nq, s, S);
+      for (int x = s.xa; x < s.xb; ++x)
+        L[x] += c[x] * weight_log(std::min(std::max(S[x], kDotTiny), 1.0f));
+      break;
+    case kDepthPlane: {
+      const float* __restrict gy = fr.pf + f.p0 * pl + rp;
+      const float* __restrict gx = gy + pl;
+      for (int x = s.xa; x < s.xb; ++x) {
+        const float t = qq[x] - qp[x] - oy * gy[x] - ox * gx[x];
+        L[x] -= c[x] * t * t;
+      }
+      break;
+    }
+    case kDepthSvgf: {
+      const float* __restrict gy = fr.pf + f.p0 * pl + rp;
+      const float* __restrict gx = gy + pl;
+      for (int x = s.xa; x < s.xb; ++x) {
+        const float scale = c[x] * std::fabs(oy * gy[x] + ox * gx[x]) + kSvgfZEps;
+        L[x] -= std::fabs(qp[x] - qq[x]) / scale;
+      }
+      break;
+    }
+    case kObjectId: {
+      const float* __restrict lp = qp + pl;
+      const float* __restrict lq = qq + pl;
+      for (int x = s.xa; x < s.xb; ++x)
+        L[x] = (qp[x] == qq[x] && lp[x] == lq[x]) ? L[x] : -INFINITY;
+      break;
+    }
+  }
+}
+
+// Pull the log-weight cotangent G of one factor back to its inputs.
+void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
+                const float* __restrict G, float* __restrict S, const Sinks& k) {
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
+  const float* __restrict c = fr.coef + f.coef * pl + rp;
+  float* __restrict gc = k.gcoef + f.coef * pl + rp;
+  const float oy = float(s.dy), ox = float(s.dx);
+  const int qbase = d.C + d.Cv;  // band planes of the q features
+  // band rows at p (offset 0) and q (offset dx), per q-feature channel
+  auto gqp = [&](int ch) { return k.at(d, qbase + ch, s.y); };
+  auto gqq = [&](int ch) { return k.at(d, qbase + ch, s.y + s.dy) + s.dx; };
+  switch (f.code) {
+    case kSpatial: {
+      const float r2 = oy * oy + ox * ox;
+      for (int x = s.xa; x < s.xb; ++x) gc[x] -= G[x] * r2;
+      break;
+    }
+    case kSqDist:
+    case kColorVarUniform:
+    case kColorVar: {
+      // dL/dS (in S) and the coefficients' cotangents, then dS to the features.
+      const float inv_n = 1.0f / f.nq;
+      sqdist(d, fr.qf, f.q0, f.nq, s, S);
+      if (f.code == kSqDist) {
+        for (int x = s.xa; x < s.xb; ++x) {
+          gc[x] -= G[x] * S[x];
+          S[x] = -G[x] * c[x];
+        }
+      } else if (f.code == kColorVarUniform) {
+        const float* __restrict c1 = c + pl;
+        float* __restrict gc1 = gc + pl;
+        for (int x = s.xa; x < s.xb; ++x) {
+          const float m = S[x] * inv_n - c[x];
+          const float h = step_gt(m, 0.0f);  // d max(0, m) / dm
+          gc[x] += G[x] * c1[x] * h;
+          gc1[x] -= G[x] * std::max(0.0f, m);
+          S[x] = -G[x] * c1[x] * h * inv_n;
+        }
+      } else {
+        const float* __restrict vp = fr.qf + f.q1 * pl + rp;
+        const float* __restrict vq = fr.qf + f.q1 * pl + rq;
+        float* __restrict gvp = k.at(d, qbase + f.q1, s.y);
+        float* __restrict gvq = k.at(d, qbase + f.q1, s.y + s.dy) + s.dx;
+        for (int x = s.xa; x < s.xb; ++x) {
+          const float lo = std::min(vp[x], vq[x]);
+          const float m = S[x] * inv_n - (vp[x] + lo);
+          const float h = step_gt(m, 0.0f);
+          const float num = std::max(0.0f, m);
+          const float den = kVarEps + c[x] * (vp[x] + vq[x]);
+          const float gnum = -G[x] / den;
+          const float gden = G[x] * num / (den * den);
+          const float gm = gnum * h;
+          const float p_lo = step_gt(vq[x], vp[x]);  // d min(vp, vq) / d vp
+          gc[x] += gden * (vp[x] + vq[x]);
+          gvp[x] += gden * c[x] - gm * (1.0f + p_lo);
+          gvq[x] += gden * c[x] - gm * (1.0f - p_lo);
+          S[x] = gm * inv_n;
+        }
+      }
+      for (int ch = 0; ch < f.nq; ++ch) {
+        const float* __restrict fp = fr.qf + (f.q0 + ch) * pl + rp;
+        const float* __restrict fq = fr.qf + (f.q0 + ch) * pl + rq;
+        float* __restrict gp = gqp(f.q0 + ch);
+        float* __restrict gq = gqq(f.q0 + ch);
+        for (int x = s.xa; x < s.xb; ++x) {
+          const float t = 2.0f * S[x] * (fp[x] - fq[x]);
+          gp[x] += t;
+          gq[x] -= t;
+        }
+      }
+      break;
+    }
+    case kAbsDiff: {
+      const float* __restrict qp = fr.qf + f.q0 * pl + rp;
+      const float* __restrict qq = fr.qf + f.q0 * pl + rq;
+      float* __restrict gp = gqp(f.q0);
+      float* __restrict gq = gqq(f.q0);
+      for (int x = s.xa; x < s.xb; ++x) {
+        const float t = qp[x] - qq[x];
+        gc[x] -= G[x] * std::fabs(t);
+        const float u = -G[x] * c[x] * sign(t);
+        gp[x] += u;
+        gq[x] -= u;
+      }
+      break;
+    }
+    case kNormal: {
+      dot(d, fr.qf, f.q0, f.nq, s, S);
+      for (int x = s.xa; x < s.xb; ++x) {
+        const float cl = std::min(std::max(S[x], kDotTiny), 1.0f);
+        gc[x] += G[x] * weight_log(cl);
+        S[x] = G[x] * c[x] / cl * clip_slope(S[x]);
+      }
+      for (int ch = 0; ch < f.nq; ++ch) {
+        const float* __restrict fp = fr.qf + (f.q0 + ch) * pl + rp;
+        const float* __restrict fq = fr.qf + (f.q0 + ch) * pl + rq;
+        float* __restrict gp = gqp(f.q0 + ch);
+        float* __restrict gq = gqq(f.q0 + ch);
+        for (int x = s.xa; x < s.xb; ++x) {
+          gp[x] += S[x] * fq[x];
+          gq[x] += S[x] * fp[x];
+        }
+      }
+      break;
+    }
+    case kDepthPlane:
+    case kDepthSvgf: {
+      const float* __restrict zp = fr.qf + f.q0 * pl + rp;
+      const float* __restrict zq = fr.qf + f.q0 * pl + rq;
+      const float* __restrict gy = fr.pf + f.p0 * pl + rp;
+      const float* __restrict gx = gy + pl;
+      float* __restrict ggy = k.gpf + f.p0 * pl + rp;
+      float* __restrict ggx = ggy + pl;
+      float* __restrict gzp = gqp(f.q0);
+      float* __restrict gzq = gqq(f.q0);
+      if (f.code == kDepthPlane) {
+        for (int x = s.xa; x < s.xb; ++x) {
+          const float t = zq[x] - zp[x] - oy * gy[x] - ox * gx[x];
+          gc[x] -= G[x] * t * t;
+          const float u = -2.0f * G[x] * c[x] * t;  // dL/dt
+          gzq[x] += u;
+          gzp[x] -= u;
+          ggy[x] -= u * oy;
+          ggx[x] -= u * ox;
+        }
+      } else {
+        for (int x = s.xa; x < s.xb; ++x) {
+          const float a = oy * gy[x] + ox * gx[x];
+          const float scale = c[x] * std::fabs(a) + kSvgfZEps;
+          const float e = zp[x] - zq[x];
+          const float ge = -G[x] / scale * sign(e);
+          const float gs = G[x] * std::fabs(e) / (scale * scale);
+          gc[x] += gs * std::fabs(a);
+          const float ga = gs * c[x] * sign(a);
+          ggy[x] += ga * oy;
+          ggx[x] += ga * ox;
+          gzp[x] += ge;
+          gzq[x] -= ge;
+        }
+      }
+      break;
+    }
+    case kObjectId:
+      break;  // a hard test: no gradient
+  }
+}
+
+// Per tap: the row's log-weights, then the weights themselves (in L).
+void row_weights(const Layout& l, const Frame& fr, const Taps& taps, size_t t, const Span1& s,
+                 Scratch& sc) {
+  float* __restrict L = sc.L.data();
+  for (int x = s.xa; x < s.xb; ++x) L[x] = taps.logw[t];
+  for (const Factor& f : l.factors) add_logw(f, l.d, fr, s, L, sc.S.data());
+  for (int x = s.xa; x < s.xb; ++x) L[x] = weight_exp(L[x]);
+}
+
+void forward_row(const Layout& l, const Frame& fr, const Taps& taps, int y, float* out,
+                 float* vout, float* wsum, Scratch& sc) {
+  const Dims& d = l.d;
+  const size_t pl = d.plane(), rp = size_t(y) * d.pitch;
+  const int W = d.W, P = d.pitch;
+  float* __restrict wacc = sc.wacc.data();
+  for (int x = 0; x < W; ++x) wacc[x] = 1.0f;
+  for (int c = 0; c < d.C; ++c) std::memcpy(&sc.acc[c * P], fr.x + c * pl + rp, W * 4);
+  for (int c = 0; c < d.Cv; ++c) std::memcpy(&sc.vacc[c * P], fr.v + c * pl + rp, W * 4);
+  Span1 s;
+  for (size_t t = 0; t < taps.size(); ++t) {
+    if (!taps.span(d, t, y, &s)) continue;
+    row_weights(l, fr, taps, t, s, sc);
+    const float* __restrict w = sc.L.data();
+    const size_t rq = s.rq(d);
+    for (int x = s.xa; x < s.xb; ++x) wacc[x] += w[x];
+    for (int c = 0; c < d.C; ++c) {
+      float* __restrict a = &sc.acc[c * P];
+      const float* __restrict xq = fr.x + c * pl + rq;
+      for (int x = s.xa; x < s.xb; ++x) a[x] += w[x] * xq[x];
+    }
+    for (int c = 0; c < d.Cv; ++c) {
+      float* __restrict a = &sc.vacc[c * P];
+      const float* __restrict vq = fr.v + c * pl + rq;
+      for (int x = s.xa; x < s.xb; ++x) a[x] += w[x] * w[x] * vq[x];
+    }
+  }
+  finish_row(d, size_t(y) * W, sc, out, vout, wsum);
+}
+
+// JAXDENOISE_KERNEL_FUSED=0 runs the generic rows for every plan (to test them).
+bool use_fused() {
+  const char* env = std::getenv("JAXDENOISE_KERNEL_FUSED");
+  return !(env && env[0] == '0');
+}
+
+int thread_count(int rows) {
+  static const int configured = [] {
+    const char* env = std::getenv("JAXDENOISE_KERNEL_THREADS");
+    int n = env ? std::atoi(env) : int(std::thread::hardware_concurrency());
+    return std::max(1, n);
+  }();
+  return std::max(1, std::min(configured, rows / 4));
+}
+
+// Denormals flushed to zero while it lives (as XLA's own threads run): products of weights
+// near e^kExpMin are denormal, and denormal arithmetic is two orders of magnitude slower. New
+// threads start without it.
+struct FlushDenormals {
+  unsigned saved = _mm_getcsr();
+  FlushDenormals() { _mm_setcsr(saved | 0x8040); }  // FTZ | DAZ
+  ~FlushDenormals() { _mm_setcsr(saved); }
+};
+
+// f(first, last, thread) over [0, n) in contiguous chunks, the calling thread taking the first.
+template <class F>
+void parallel_chunks(int n, int threads, F&& f) {
+  const int chunk = (n + threads - 1) / threads;
+  auto run = [&f](int first, int last, int t) {
+    FlushDenormals ftz;
+    f(first, last, t);
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < threads && t * chunk < n; ++t)
+    pool.emplace_back(run, t * chunk, std::min(n, (t + 1) * chunk), t);
+  run(0, std::min(n, chunk), 0);
+  for (auto& th : pool) th.join();
+}
+
+// The inputs: every buffer carries the same batch dimensions in front.
+struct Inputs {
+  const float *x, *v, *coef, *pf, *qf;
+  const int32_t* step;
+  size_t nx, nv, nc, np, nq, batch;
+};
+
+ffi::Error check(const Layout& l, size_t x_count, size_t step_count, Inputs* in) {
+  const Dims& d = l.d;
+  const size_t frame = size_t(d.C) * d.hw();
+  if (d.C <= 0 || d.H <= 0 || d.W <= 0 || x_count % frame != 0)
+    return ffi::Error::InvalidArgument("weighted_sum kernel: image shape does not match layout");
+  in->batch = x_count / frame;
+  if (step_count != in->batch)
+    return ffi::Error::InvalidArgument("weighted_sum kernel: one step per frame expected");
+  in->nx = frame;
+  in->nv = size_t(d.Cv) * d.hw();
+  in->nc = size_t(d.K) * d.hw();
+  in->np = size_t(d.P) * d.hw();
+  in->nq = size_t(d.Q) * d.hw();
+  return ffi::Error::Success();
+}
+
+// Frame b's planes copied into the kernels' geometry (``Dims``): x, v, coef, pf, qf in turn.
+Frame pack_frame(const Dims& d, const Inputs& in, size_t b, std::vector<float>& buf) {
+  const int counts[5] = {d.C, d.Cv, d.K, d.P, d.Q};
+  const float* src[5] = {in.x + b * in.nx, in.v + b * in.nv, in.coef + b * in.nc,
+                         in.pf + b * in.np, in.qf + b * in.nq};
+  const int planes = d.C + d.Cv + d.K + d.P + d.Q;
+  buf.resize(planes * d.plane());
+  const float* first[5];
+  size_t k = 0;
+  for (int g = 0; g < 5; ++g) {
+    first[g] = buf.data() + k * d.plane();
+    k += counts[g];
+  }
+  parallel_chunks(d.H, thread_count(d.H), [&](int y0, int y1, int) {
+    size_t k = 0;
+    for (int g = 0; g < 5; ++g)
+      for (int c = 0; c < counts[g]; ++c, ++k)
+        for (int y = y0; y < y1; ++y)
+          std::memcpy(&buf[k * d.plane() + size_t(y) * d.pitch], src[g] + c * d.hw() + y * d.W,
+                      d.W * sizeof(float));
+  });
+  return Frame{first[0], first[1], first[2], first[3], first[4], in.step[b]};
+}
+
+// Add planes of the kernels' geometry (``stride`` apart, rows [y0, y0 + rows)) into XLA
+// planes (H W apart), skipping rows outside the image.
+void unpack_add(const Dims& d, const float* src, size_t stride, int y0, int rows, int planes,
+                float* dst) {
+  for (int p = 0; p < planes; ++p)
+    for (int r = 0; r < rows; ++r) {
+      const int y = y0 + r;
+      if (y < 0 || y >= d.H) continue;
+      const float* __restrict a = src + p * stride + size_t(r) * d.pitch;
+      float* __restrict o = dst + p * d.hw() + size_t(y) * d.W;
+      for (int x = 0; x < d.W; ++x) o[x] += a[x];
+    }
+}
+
+using F32 = ffi::Buffer<ffi::F32>;
+using R32 = ffi::ResultBuffer<ffi::F32>;
+
+ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32> step,
+                   ffi::Span<const int32_t> layout, ffi::Span<const int32_t> taps,
+                   ffi::Span<const float> tap_logw, R32 out, R32 vout, R32 wsum) {
+  const Layout l = parse(layout);
+  Inputs in{x.typed_data(), v.typed_data(), coef.typed_data(), pf.typed_data(),
+            qf.typed_data(), step.typed_data()};
+  if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
+    return e;
+  const Dims& d = l.d;
+  const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
+  const ForwardRow row = fz ? fz->fwd : &forward_row;
+  std::vector<float> packed;
+  for (size_t b = 0; b < in.batch; ++b) {
+    const Frame fr = pack_frame(d, in, b, packed);
+    const Taps tp(taps, tap_logw, fr.step);
+    parallel_chunks(d.H, thread_count(d.H), [&](int first, int last, int) {
+      Scratch sc(d);
+      for (int y = first; y < last; ++y)
+        row(l, fr, tp, y, out->typed_data() + b * in.nx, vout->typed_data() + b * in.nv,
+            wsum->typed_data() + b * d.hw(), sc);
+    });
+  }
+  return ffi::Error::Success();
+}
+void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cotangents& ct,
+                  int y, Scratch& sc, std::vector<float>& rows, const Sinks& k) {
+  const Dims& d = l.d;
+  const int C = d.C, Cv = d.Cv;
+  const size_t pl = d.plane();
+  const BwdRowBuffers rb = backward_row_start(d, ct, y, rows, k);
+  const float* __restrict gp = rb.gp;
+  const float* __restrict gvp = rb.gvp;
+  const float* __restrict inv_w = rb.inv_w;
+  const float* __restrict g_out = rb.g_out;
+  const float* __restrict gv_vout = rb.gv_vout;
+  Span1 s;
+  float* __restrict G = sc.G.data();
+  float* __restrict a = sc.L.data();
+  for (size_t t = 0; t < taps.size(); ++t) {
+    if (!taps.span(d, t, y, &s)) continue;
+    row_weights(l, fr, taps, t, s, sc);  // a = w, then w / W
+    const size_t rq = s.rq(d);
+    for (int x = s.xa; x < s.xb; ++x) {
+      a[x] *= inv_w[x];
+      G[x] = -g_out[x];
+    }
+    for (int c = 0; c < C; ++c) {
+      const float* __restrict xq = fr.x + c * pl + rq;
+      const float* __restrict gc = gp + c * d.pitch;
+      float* __restrict gx = k.at(d, c, y + s.dy) + s.dx;
+      for (int x = s.xa; x < s.xb; ++x) {
+        G[x] += gc[x] * xq[x];
+        gx[x] += gc[x] * a[x];
+      }
+    }
+    for (int x = s.xa; x < s.xb; ++x) G[x] *= a[x];
+    if (Cv > 0) {
+      float* __restrict S = sc.S.data();
+      for (int x = s.xa; x < s.xb; ++x) S[x] = 0.0f;
+      for (int c = 0; c < Cv; ++c) {
+        const float* __restrict vq = fr.v + c * pl + rq;
+        const float* __restrict gc = gvp + c * d.pitch;
+        float* __restrict gv = k.at(d, C + c, y + s.dy) + s.dx;
+        for (int x = s.xa; x < s.xb; ++x) {
+          S[x] += gc[x] * vq[x];
+          gv[x] += gc[x] * a[x] * a[x];
+        }
+      }
+      for (int x = s.xa; x < s.xb; ++x)
+        G[x] += 2.0f * (a[x] * a[x] * S[x] - gv_vout[x] * a[x]);
+    }
+    for (const Factor& f : l.factors) factor_bwd(f, d, fr, s, G, sc.S.data(), k);
+  }
+}
+
+ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32> step,
+                    F32 out, F32 vout, F32 wsum, F32 g, F32 gv,
+                    ffi::Span<const int32_t> layout, ffi::Span<const int32_t> taps,
+                    ffi::Span<const float> tap_logw, R32 gx, R32 gvar, R32 gcoef, R32 gpf,
+                    R32 gqf) {
+  const Layout l = parse(layout);
+  Inputs in{x.typed_data(), v.typed_data(), coef.typed_data(), pf.typed_data(),
+            qf.typed_data(), step.typed_data()};
+  if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
+    return e;
+  const Dims& d = l.d;
+  const int band_planes = d.C + d.Cv + d.Q;
+  const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
+  const BackwardRow row = fz ? fz->bwd : &backward_row;
+  for (R32* r : {&gx, &gvar, &gcoef, &gpf, &gqf})
+    std::fill_n((*r)->typed_data(), (*r)->element_count(), 0.0f);
+  std::vector<float> packed, gp_coef, gp_pf;
+  for (size_t b = 0; b < in.batch; ++b) {
+    const Frame fr = pack_frame(d, in, b, packed);
+    const Taps tp(taps, tap_logw, fr.step);
+    const int reach = tp.reach_y();
+    const Cotangents ct{out.typed_data() + b * in.nx, vout.typed_data() + b * in.nv,
+                        wsum.typed_data() + b * d.hw(), g.typed_data() + b * in.nx,
+                        gv.typed_data() + b * in.nv};
+    const int threads = thread_count(d.H);
+    std::vector<std::vector<float>> bands(threads);
+    std::vector<int> band0(threads, 0), band_rows(threads, 0);
+    gp_coef.assign(d.K * d.plane(), 0.0f);
+    gp_pf.assign(d.P * d.plane(), 0.0f);
+    parallel_chunks(d.H, threads, [&](int first, int last, int t) {
+      band0[t] = first - reach;
+      band_rows[t] = last - first + 2 * reach;
+      bands[t].assign(band_planes * Sinks::band_plane(d, band_rows[t]), 0.0f);
+      const Sinks k{gp_coef.data(), gp_pf.data(), bands[t].data(), band0[t], band_rows[t]};
+      Scratch sc(d);
+      std::vector<float> rows(size_t(d.C + d.Cv + 3) * d.pitch);
+      for (int y = first; y < last; ++y) row(l, fr, tp, ct, y, sc, rows, k);
+    });
+    // Sum the bands into the planes (rows outside the image got no contribution).
+    for (int t = 0; t < threads; ++t) {
+      if (bands[t].empty()) continue;
+      const size_t bp = Sinks::band_plane(d, band_rows[t]);
+      const float* src = bands[t].data();
+      unpack_add(d, src, bp, band0[t], band_rows[t], d.C, gx->typed_data() + b * in.nx);
+      unpack_add(d, src + d.C * bp, bp, band0[t], band_rows[t], d.Cv,
+                 gvar->typed_data() + b * in.nv);
+      unpack_add(d, src + (d.C + d.Cv) * bp, bp, band0[t], band_rows[t], d.Q,
+                 gqf->typed_data() + b * in.nq);
+    }
+    unpack_add(d, gp_coef.data(), d.plane(), 0, d.H, d.K, gcoef->typed_data() + b * in.nc);
+    unpack_add(d, gp_pf.data(), d.plane(), 0, d.H, d.P, gpf->typed_data() + b * in.np);
+  }
+  return ffi::Error::Success();
+}
+
+}  // namespace jaxdenoise
+
+using jaxdenoise::Backward;
+using jaxdenoise::F32;
+using jaxdenoise::Forward;
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumFwd, Forward,
+                              ffi::Ffi::Bind()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<ffi::Buffer<ffi::S32>>()
+                                  .Attr<ffi::Span<const int32_t>>("layout")
+                                  .Attr<ffi::Span<const int32_t>>("taps")
+                                  .Attr<ffi::Span<const float>>("tap_logw")
+                                  .Ret<F32>()
+                                  .Ret<F32>()
+                                  .Ret<F32>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumBwd, Backward,
+                              ffi::Ffi::Bind()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<ffi::Buffer<ffi::S32>>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Arg<F32>()
+                                  .Attr<ffi::Span<const int32_t>>("layout")
+                                  .Attr<ffi::Span<const int32_t>>("taps")
+                                  .Attr<ffi::Span<const float>>("tap_logw")
+                                  .Ret<F32>()
+                                  .Ret<F32>()
+                                  .Ret<F32>()
+                                  .Ret<F32>()
+                                  .Ret<F32>());
