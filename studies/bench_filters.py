@@ -306,7 +306,7 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
     return out
 
 
-TARGETS = [  # issue 20 (the fused kernels)
+TARGETS = [  # the fused kernels' targets
     ("atrous5_512_fwd_mps", ">=", 12.0, "a-trous 5 levels, MP/s"),
     ("svgf5_512_fwd_mps", ">=", 10.0, "SVGF spatial 5 levels, MP/s"),
     ("jbf_r2_512_over_opencv", ">=", 1.5, "joint bilateral r2 (square) vs OpenCV"),
