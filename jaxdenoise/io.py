@@ -1,7 +1,7 @@
 """OpenEXR and PNG input/output, numpy only (the tracer writes through it without importing JAX).
 
 Channel names follow ../shared/DESIGN.md: ``R,G,B``, ``albedo.R/G/B``, ``normal.X/Y/Z``,
-``depth.Z``, ``variance.Y`` and so on. Files are single-part scanline EXRs; float32 channels
+``depth.Z``, ``variance.Y`` and so on. Files written are single-part scanline EXRs (multi-part files are read); float32 channels
 stay float32 and ``objectid.ID`` stays uint32, so a write followed by a read is bit-exact.
 """
 
@@ -20,6 +20,7 @@ __all__ = ["read_exr", "write_exr", "write_png", "ExrError"]
 _STRUCTURAL = {
     "channels", "compression", "dataWindow", "displayWindow", "lineOrder",
     "pixelAspectRatio", "screenWindowCenter", "screenWindowWidth", "type",
+    "name", "chunkCount",  # multi-part attributes
 }
 
 
@@ -92,11 +93,16 @@ def write_exr(path, channels: dict, header: dict | None = None) -> None:
 
 
 def read_exr(path) -> tuple[dict[str, np.ndarray], dict]:
-    """Read every channel of a scanline or tiled EXR (first part only).
+    """Read every channel of a scanline or tiled EXR, of every part of a multi-part file.
+
+    Blender 5 writes multilayer EXRs as multi-part files, one part per pass (the part's
+    channels keep their full ``Layer.Pass.X`` names), so all parts are read and merged; parts
+    must share one size and not repeat a channel name.
 
     Returns:
       (channels, header): name -> (H, W) array in the file's own dtype (float16, float32 or
-      uint32), and the header's non-structural attributes (renderer metadata such as ``spp``).
+      uint32), and the first part's non-structural attributes (renderer metadata such as
+      ``spp``).
     """
     OpenEXR = _openexr()
     path = Path(path)
@@ -104,10 +110,20 @@ def read_exr(path) -> tuple[dict[str, np.ndarray], dict]:
         raise ExrError(f"{path}: no such file")
     try:
         f = OpenEXR.File(str(path), separate_channels=True)
-        channels = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+        parts = [(p.name(), {n: np.array(c.pixels) for n, c in p.channels.items()})
+                 for p in f.parts]
         header = {k: v for k, v in f.header().items() if k not in _STRUCTURAL}
     except Exception as exc:
         raise ExrError(f"{path}: not a readable EXR file ({exc})") from exc
+    channels: dict[str, np.ndarray] = {}
+    for part, chans in parts:
+        for name, a in chans.items():
+            if name in channels:
+                raise ExrError(f"{path}: channel {name!r} appears in more than one part")
+            if channels and a.shape != next(iter(channels.values())).shape:
+                raise ExrError(f"{path}: part {part!r} is {a.shape[1]}x{a.shape[0]}, unlike the "
+                               f"first part")
+            channels[name] = a
     return channels, header
 
 

@@ -85,3 +85,21 @@ def test_png_writer(tmp_path):
     assert np.array_equal(raw[:, 1:].reshape(3, 4, 3), img)
     with pytest.raises(ValueError, match="uint8"):
         write_png(tmp_path / "b.png", img.astype(np.float32))
+
+
+def test_multipart_exr_parts_are_merged(tmp_path):
+    import OpenEXR
+
+    a = np.arange(12, dtype=np.float32).reshape(3, 4)
+    head = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    path = tmp_path / "parts.exr"
+    OpenEXR.File([OpenEXR.Part(dict(head, renderer="x"), {"L.C.R": a}, name="L.C"),
+                  OpenEXR.Part(dict(head), {"L.D.Z": a + 1}, name="L.D")]).write(str(path))
+    channels, header = read_exr(path)
+    assert set(channels) == {"L.C.R", "L.D.Z"}
+    assert np.array_equal(channels["L.D.Z"], a + 1)
+    assert header["renderer"] == "x" and "name" not in header
+    OpenEXR.File([OpenEXR.Part(dict(head), {"R": a}, name="one"),
+                  OpenEXR.Part(dict(head), {"R": a}, name="two")]).write(str(path))
+    with pytest.raises(ExrError, match="'R' appears in more than one part"):
+        read_exr(path)

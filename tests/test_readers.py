@@ -57,6 +57,24 @@ def test_cycles_two_view_layers():
     assert front.frame.present() == ("color", "albedo", "normal", "depth")
 
 
+def test_cycles_blender5_multipart_file():
+    # Blender 5 writes one part per pass; reading only the first part found colour alone.
+    import OpenEXR
+
+    path = FIX / "cycles5_multipart_16x16.exr"
+    parts = OpenEXR.File(str(path), separate_channels=True).parts
+    assert len(parts) == 4
+    got = read_frame(path)
+    assert got.renderer == "Blender Cycles"
+    assert got.frame.present() == ("color", "albedo", "normal", "depth")
+    assert got.sources["depth"] == ("ViewLayer.Denoising Depth.Z",)
+    for part in parts:  # every channel of every part, as the file holds it
+        for name, ch in part.channels.items():
+            assert np.array_equal(got.channels[name], ch.pixels)
+    assert np.array_equal(got.frame.color[..., 1], got.channels["ViewLayer.Combined.G"])
+    assert "name" not in got.header and got.header["Software"].startswith("Blender 5")
+
+
 @pytest.mark.parametrize("name, fields", [
     ("mitsuba_aov_24x24.exr", ("color", "albedo", "normal", "depth")),
     ("mitsuba_short_names_16x16.exr", ("color", "normal", "depth")),
