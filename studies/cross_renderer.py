@@ -87,6 +87,168 @@ def render_set(cache, scenes, size, spps, ref_spp) -> float:
     return time.perf_counter() - start
 
 
+# -- the one place that calls our denoisers (the lead ports it to the new front door) ----------
+
+def ours(frame) -> tuple[str, dict]:
+    """(name of the default method for ``frame``, {name: jitted fn(frame) -> (H, W, 3)} of every
+    registered method that ``frame``'s buffers allow)."""
+    import jaxdenoise.kpcn  # noqa: F401  (the learned methods register themselves)
+    import jaxdenoise.mlp  # noqa: F401
+    from jaxdenoise.cli import available_methods, choose_method
+    from jaxdenoise.xla import jit
+
+    ok, _ = available_methods(frame)
+    return choose_method(None, frame).name, {m.name: jit(lambda f, m=m: m.apply(f)) for m in ok}
+
+
+LEARNED = ("kpcn", "mlp")  # our other methods are the classical filters
+
+
+def flip(x, ref) -> float:
+    """Mean LDR-FLIP of the tonemapped images (nan when flip-evaluator is not installed)."""
+    try:
+        import flip_evaluator
+    except ImportError:
+        return float("nan")
+    from jaxdenoise.tonemap import tonemap
+    t, r = (np.array(tonemap(a), np.float32, order="C") for a in (x, ref))  # writable copies
+    return float(flip_evaluator.evaluate(r, t, "LDR")[1])
+
+
+def score(a):
+    import jax
+
+    from jaxdenoise import metrics
+    from jaxdenoise.progress import Progress
+    from jaxdenoise.readers import read_frame
+    from studies import peers
+
+    files = [(r, s, spp) for r in RENDERERS for s in a.scenes for spp in a.spp]
+    missing = [str(noisy_path(a.set, *f[:2], a.size, f[2])) for f in files
+               if not noisy_path(a.set, *f[:2], a.size, f[2]).is_file()]
+    missing += [str(p) for r in RENDERERS for s in a.scenes
+                for p in reference_paths(a.set, r, s, a.size, a.ref_spp) if not p.is_file()]
+    if missing:
+        raise SystemExit(f"{len(missing)} file(s) of the set missing (first: {missing[0]}); "
+                         f"make them with --render and the same --size/--spp/--ref-spp")
+    rep = common.Report("cross_renderer", a.out,
+                        {"scenes": " ".join(a.scenes), "size": f"{a.size}x{a.size}",
+                         "spp": a.spp, "reference spp": f"{a.ref_spp} (2 seeds)",
+                         "repeats": a.repeats},
+                        title="Cross-renderer validation: Mitsuba 3 and Cycles files")
+    rows, compiled, shown = [], {}, {}
+    refs = {}
+    with Progress(len(files), "score") as bar:
+        for renderer, scene, spp in files:
+            if (renderer, scene) not in refs:
+                ra, rb = (read_frame(p).frame.color for p in
+                          reference_paths(a.set, renderer, scene, a.size, a.ref_spp))
+                refs[renderer, scene] = ((ra + rb) / 2, float(metrics.relmse(ra, rb)) / 4)
+            ref, floor = refs[renderer, scene]
+            frame = read_frame(noisy_path(a.set, renderer, scene, a.size, spp)).frame
+            default, fns = ours(frame)
+            fj = jax.device_put(frame)
+            entries = [("-", "noisy", lambda: np.asarray(frame.color), False)]
+            entries += [("ours", n, fn, True) for n, fn in fns.items()]
+            entries += [("oidn", n, peers.runner(n, frame), False) for n in ("oidn", "oidn_aux")]
+            for who, name, fn, is_jax in entries:
+                key = (name, frame.present(), frame.shape)
+                if is_jax:
+                    t = common.time_call(compiled.get(key, (fn,))[0], fj, repeats=a.repeats,
+                                         warmup=0 if key in compiled else 1)
+                    compile_s = compiled.setdefault(key, (t["compiled"], t["compile_s"]))[1]
+                else:
+                    t, compile_s = common.time_call(fn, repeats=a.repeats), 0.0
+                out = np.asarray(t["result"], np.float32)
+                rows.append({"renderer": renderer, "scene": scene, "spp": spp, "who": who,
+                             "method": name + (" (default)" if name == default else ""),
+                             "relmse": float(metrics.relmse(out, ref)),
+                             "psnr_db": float(metrics.psnr(out, ref)), "flip": flip(out, ref),
+                             "time_ms": 1e3 * t["median_s"], "compile_s": compile_s,
+                             "ref_floor": floor})
+                if spp == sorted(a.spp)[len(a.spp) // 2]:
+                    shown[renderer, scene, name] = out
+            shown[renderer, scene, "reference"] = ref
+            bar.update(1, file=f"{renderer}/{scene}/{spp}")
+    ratios = ratio_rows(rows)
+    rep.text("Each noisy file is denoised by every method its buffers allow (Cycles files have no "
+             "variance, so the MLP and SVGF do not run on them) and by OIDN; errors are against "
+             "the mean of two references of different seeds. `ref_floor` is that reference's own "
+             "relMSE (relMSE between the two references / 4): a method's relMSE includes about "
+             "this much of the reference's noise, so ratios of errors near it are pulled "
+             "towards 1. Times: median of the runs after warm-up on a shared machine (ratios "
+             "within one run only).",
+             "## Ratios per file\n\n`default/oidn_aux`: our default method's relMSE over OIDN "
+             "with albedo and normal; `best/oidn_aux`: our best method on that file (picked "
+             "afterwards); `default/best_classical`: the default over the best classical filter; "
+             "`(-floor)`: the same ratio with the reference floor taken off both errors (nan where "
+             "an error is not above the floor).")
+    rep.table(ratios, list(ratios[0]), stem="cross_renderer_ratios")
+    rep.text("## Every method on every file")
+    rep.table(rows, ["renderer", "scene", "spp", "who", "method", "relmse", "psnr_db", "flip",
+                     "time_ms", "compile_s", "ref_floor"])
+    png = picture(shown, a.out / "cross_renderer.png", ratios, sorted(a.spp)[len(a.spp) // 2])
+    rep.image(png, "noisy, default, best of ours, OIDN+aux, reference")
+    rep.write()
+    for r in ratios:
+        print(f"{r['renderer']:>8} {r['scene']:<9} {r['spp']:>3} spp: default {r['default']:<6} "
+              f"/ OIDN+aux {r['default/oidn_aux']:.2f}x; best {r['best']:<16} "
+              f"{r['best/oidn_aux']:.2f}x; default / {r['best_classical']} "
+              f"{r['default/best_classical']:.2f}x")
+    return rows
+
+
+def ratio_rows(rows) -> list[dict]:
+    """Per file: OIDN+aux's relMSE, our default and best methods' and the best classical
+    filter's, and their ratios (raw and with the reference floor taken off)."""
+    out = []
+    for key in dict.fromkeys((r["renderer"], r["scene"], r["spp"]) for r in rows):
+        sub = [r for r in rows if (r["renderer"], r["scene"], r["spp"]) == key]
+        oidn = next(r for r in sub if r["method"] == "oidn_aux")
+        mine = [r for r in sub if r["who"] == "ours"]
+        default = next(r for r in mine if r["method"].endswith("(default)"))
+        best = min(mine, key=lambda r: r["relmse"])
+        classical = min((r for r in mine if r["method"].split()[0] not in LEARNED),
+                        key=lambda r: r["relmse"])
+        fl = oidn["ref_floor"]
+
+        def ratio(x, y, floor=0.0):
+            """x's relMSE over y's, less ``floor`` (nan where an error is not above it)."""
+            if min(x["relmse"], y["relmse"]) <= floor:
+                return float("nan")
+            return (x["relmse"] - floor) / (y["relmse"] - floor)
+        out.append({"renderer": key[0], "scene": key[1], "spp": key[2],
+                    "oidn_aux": oidn["relmse"], "ref_floor": fl,
+                    "default": default["method"].split()[0], "default_relmse": default["relmse"],
+                    "best": best["method"].split()[0], "best_relmse": best["relmse"],
+                    "best_classical": classical["method"].split()[0],
+                    "default/oidn_aux": ratio(default, oidn),
+                    "best/oidn_aux": ratio(best, oidn),
+                    "default/best_classical": ratio(default, classical),
+                    "default/oidn_aux (-floor)": ratio(default, oidn, fl),
+                    "best/oidn_aux (-floor)": ratio(best, oidn, fl)})
+    return out
+
+
+def picture(shown, path, ratios, spp):
+    """A grid, one row per (renderer, scene) at ``spp``: noisy, default, best of ours,
+    OIDN+aux, reference (tonemapped)."""
+    from jaxdenoise.tonemap import tonemap
+
+    picks = [r for r in ratios if r["spp"] == spp]
+    fig, axes = common.figure(len(picks), 5, figsize=(10, 2.1 * len(picks)), squeeze=False)
+    for row, r in zip(axes, picks):
+        cols = [("noisy", "noisy"), (r["default"], f"default {r['default']}"),
+                (r["best"], f"best {r['best']}"), ("oidn_aux", "OIDN+aux"),
+                ("reference", "reference")]
+        for ax, (name, label) in zip(row, cols):
+            ax.imshow(np.asarray(tonemap(shown[r["renderer"], r["scene"], name])),
+                      interpolation="nearest")
+            ax.set_title(f"{r['renderer']} {r['scene']}: {label}", fontsize=7)
+            ax.axis("off")
+    return common.save_figure(fig, path)
+
+
 def main(argv=None):
     p = common.parser(__doc__)
     p.add_argument("--render", action="store_true", help="make the set (missing files only)")

@@ -7,6 +7,8 @@ import functools
 import importlib.resources
 from pathlib import Path
 
+import jax
+
 from . import model as M
 
 __all__ = ["SHIPPED", "shipped_model", "make_method", "register_shipped"]
@@ -17,7 +19,10 @@ NEEDS = ("albedo", "normal", "depth")
 
 @functools.lru_cache(maxsize=None)
 def shipped_model() -> M.KPCNModel:
-    return M.load(SHIPPED)[0]
+    """The shipped model (loaded once). The first call may come from inside a ``jax.jit``
+    trace (``Method.apply``); loading eagerly keeps tracers out of the cache."""
+    with jax.ensure_compile_time_eval():
+        return M.load(SHIPPED)[0]
 
 
 def make_method(load, name: str = "kpcn"):
