@@ -1,0 +1,77 @@
+"""A per-pixel variance estimated from the image itself, for files that carry none (Cycles).
+
+``estimate_variance(frame)`` is the spatial estimate of the luminance moments of SVGF (Schied
+et al. 2017, Sec. 4.2, used there when the temporal history is short): over a small window the
+first and second moments of luminance are averaged with edge-stopping weights from the normal,
+depth and albedo buffers, and their difference is the variance. Neighbouring pixel means of one
+surface are independent estimates of nearly the same value, so their spread estimates the
+variance of a pixel *mean* directly (what ``Frame.variance`` holds), whatever the spp. The
+window's own spread of the signal (shading gradients, textures the guides miss) inflates it;
+``studies.cross_renderer`` measures it against Mitsuba's sample variance.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .frame import Frame
+
+__all__ = ["estimate_variance", "LUMA"]
+
+LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)  # Rec. 709 luminance
+
+
+def _shifted(img, r: int):
+    """Every (dy, dx) shift of ``img`` (H, W, C) within radius r, zero-padded: a list of arrays."""
+    h, w = img.shape[:2]
+    pad = jnp.pad(img, ((r, r), (r, r), (0, 0)))
+    return [pad[r + dy:r + dy + h, r + dx:r + dx + w] for dy in range(-r, r + 1)
+            for dx in range(-r, r + 1)]
+
+
+def estimate_variance(frame: Frame, *, radius: int = 3, sigma_n: float = 128.0,
+                      sigma_depth: float = 0.05, sigma_albedo: float = 0.1) -> jax.Array:
+    """Variance of the pixel mean of luminance, (H, W, 1), from the image's spatial moments.
+
+    Weights of a neighbour q of pixel p (each factor only when the frame has its buffer):
+    ``max(0, n_p . n_q) ** sigma_n`` (SVGF's normal weight),
+    ``exp(-|z_p - z_q| / (sigma_depth |z_p| + 1e-6))`` (a relative depth difference, so depth
+    may be in any unit) and ``exp(-|a_p - a_q|^2 / (2 sigma_albedo^2))`` (keeps texture edges out
+    of the spread). With m1, m2 the weighted means of luminance and its square, the variance is
+    ``(m2 - m1^2) n / (n - 1)``, n = (sum w)^2 / sum w^2 the window's effective size. Luminance is
+    scaled by its image maximum before squaring, so the result stays finite up to float32's
+    range (it is clipped there); a pixel with no neighbour of weight > 0 gets 0. Pure and
+    jittable.
+    """
+    y = jnp.asarray(frame.color, jnp.float32) @ LUMA
+    scale = jax.lax.stop_gradient(jnp.maximum(jnp.max(jnp.abs(y)), 1e-30))
+    y = (y / scale)[..., None]
+    guides = []
+    if frame.normal is not None:
+        n = jnp.asarray(frame.normal, jnp.float32)
+        guides.append(lambda nq, p=n: jnp.maximum(jnp.sum(p * nq, -1, keepdims=True), 0)
+                      ** sigma_n)
+    if frame.depth is not None:
+        z = jnp.asarray(frame.depth, jnp.float32)
+        guides.append(lambda zq, p=z: jnp.exp(-jnp.abs(p - zq) / (sigma_depth * jnp.abs(p)
+                                                                 + 1e-6)))
+    if frame.albedo is not None:
+        a = jnp.asarray(frame.albedo, jnp.float32)
+        guides.append(lambda aq, p=a: jnp.exp(-jnp.sum((p - aq) ** 2, -1, keepdims=True)
+                                              / (2 * sigma_albedo ** 2)))
+    bufs = [g for g in (frame.normal, frame.depth, frame.albedo) if g is not None]
+    shifted = [_shifted(jnp.asarray(b, jnp.float32), radius) for b in bufs]
+    inside = _shifted(jnp.ones_like(y), radius)  # neighbours outside the image weigh 0
+    sw = sw2 = m1 = m2 = 0.0
+    for k, yq in enumerate(_shifted(y, radius)):
+        w = inside[k]
+        for weight, sh in zip(guides, shifted):
+            w = w * weight(sh[k])
+        sw, sw2 = sw + w, sw2 + w * w
+        m1, m2 = m1 + w * yq, m2 + w * yq * yq
+    m1, m2 = m1 / sw, m2 / sw
+    n_eff = sw * sw / sw2
+    var = jnp.maximum(m2 - m1 * m1, 0) * n_eff / jnp.maximum(n_eff - 1, 1e-6)
+    big = jnp.finfo(jnp.float32).max
+    return jnp.where(var > 0, jnp.minimum(var * scale * scale, big), 0).astype(jnp.float32)
