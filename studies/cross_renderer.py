@@ -136,7 +136,11 @@ def score(a):
                          "spp": a.spp, "reference spp": f"{a.ref_spp} (2 seeds)",
                          "repeats": a.repeats},
                         title="Cross-renderer validation: Mitsuba 3 and Cycles files")
-    rows, compiled, shown = [], {}, {}
+    from jaxdenoise.variance import estimate_variance
+    from jaxdenoise.xla import jit
+
+    estimate = jit(estimate_variance)
+    rows, compiled, shown, var_rows = [], {}, {}, []
     refs = {}
     with Progress(len(files), "score") as bar:
         for renderer, scene, spp in files:
@@ -147,12 +151,20 @@ def score(a):
             ref, floor = refs[renderer, scene]
             frame = read_frame(noisy_path(a.set, renderer, scene, a.size, spp)).frame
             default, fns = ours(frame)
-            fj = jax.device_put(frame)
-            entries = [("-", "noisy", lambda: np.asarray(frame.color), False)]
-            entries += [("ours", n, fn, True) for n, fn in fns.items()]
-            entries += [("oidn", n, peers.runner(n, frame), False) for n in ("oidn", "oidn_aux")]
-            for who, name, fn, is_jax in entries:
-                key = (name, frame.present(), frame.shape)
+            # the methods that use a variance, run again on the estimated one
+            estimated = frame._replace(variance=estimate(frame))
+            var_users = ours(estimated)[1].keys() - ours(frame._replace(variance=None))[1].keys()
+            if frame.variance is not None and spp > 1:
+                var_rows.append(variance_row(renderer, scene, spp, frame, estimated))
+            entries = [("-", "noisy", lambda: np.asarray(frame.color), False, frame)]
+            entries += [("ours", n, fn, True, frame) for n, fn in fns.items()]
+            entries += [("oidn", n, peers.runner(n, frame), False, frame)
+                        for n in ("oidn", "oidn_aux")]
+            entries += [("est_var", n + " (estimated variance)", fn, True, estimated)
+                        for n, fn in ours(estimated)[1].items() if n in var_users]
+            for who, name, fn, is_jax, fr in entries:
+                fj = jax.device_put(fr)
+                key = (name, fr.present(), fr.shape)
                 if is_jax:
                     t = common.time_call(compiled.get(key, (fn,))[0], fj, repeats=a.repeats,
                                          warmup=0 if key in compiled else 1)
@@ -170,6 +182,14 @@ def score(a):
                     shown[renderer, scene, name] = out
             shown[renderer, scene, "reference"] = ref
             bar.update(1, file=f"{renderer}/{scene}/{spp}")
+    for vr in var_rows:  # the relMSE of each variance user with the true and the estimated one
+        for r in rows:
+            if (r["renderer"], r["scene"], r["spp"]) == (vr["renderer"], vr["scene"], vr["spp"]):
+                base = r["method"].split()[0]
+                if r["who"] == "est_var":
+                    vr[f"{base} est"] = r["relmse"]
+                elif any(x["method"].startswith(base + " (estimated") for x in rows):
+                    vr[f"{base} true"] = r["relmse"]
     ratios = ratio_rows(rows)
     rep.text("Each noisy file is denoised by every method its buffers allow (Cycles files have no "
              "variance, so the MLP and SVGF do not run on them) and by OIDN; errors are against "
@@ -184,6 +204,16 @@ def score(a):
              "`(-floor)`: the same ratio with the reference floor taken off both errors (nan where "
              "an error is not above the floor).")
     rep.table(ratios, list(ratios[0]), stem="cross_renderer_ratios")
+    rep.text("## Variance estimated from the image",
+             "`jaxdenoise.variance.estimate_variance` (SVGF's spatial luminance moments, "
+             "edge-stopping on normal, depth and albedo) against the sample variance Mitsuba's "
+             "files carry (the pixels where it is > 0): the median and the mean of the "
+             "estimate over the true value, the Pearson correlation of their logarithms, and "
+             "the relMSE of the methods that use a variance with the true and the estimated one. "
+             "On Cycles files the rows `... (estimated variance)` of the big table are the only "
+             "runs of those methods.")
+    if var_rows:
+        rep.table(var_rows, list(var_rows[0]), stem="cross_renderer_variance")
     rep.text("## Every method on every file")
     rep.table(rows, ["renderer", "scene", "spp", "who", "method", "relmse", "psnr_db", "flip",
                      "time_ms", "compile_s", "ref_floor"])
@@ -196,6 +226,17 @@ def score(a):
               f"{r['best/oidn_aux']:.2f}x; default / {r['best_classical']} "
               f"{r['default/best_classical']:.2f}x")
     return rows
+
+
+def variance_row(renderer, scene, spp, frame, estimated) -> dict:
+    """How the estimated variance compares with the file's own, over pixels where it is > 0."""
+    true, est = np.asarray(frame.variance)[..., 0], np.asarray(estimated.variance)[..., 0]
+    ok = (true > 0) & (est > 0)
+    ratio = est[ok] / true[ok]
+    return {"renderer": renderer, "scene": scene, "spp": spp,
+            "median est/true": float(np.median(ratio)),
+            "mean est / mean true": float(est.mean() / true.mean()),
+            "log correlation": float(np.corrcoef(np.log(est[ok]), np.log(true[ok]))[0, 1])}
 
 
 def ratio_rows(rows) -> list[dict]:
