@@ -30,9 +30,13 @@ def _shifted(img, r: int):
             for dx in range(-r, r + 1)]
 
 
-def estimate_variance(frame: Frame, *, radius: int = 3, sigma_n: float = 128.0,
+def estimate_variance(frame: Frame, *, radius: int = 1, sigma_n: float = 128.0,
                       sigma_depth: float = 0.05, sigma_albedo: float = 0.1) -> jax.Array:
     """Variance of the pixel mean of luminance, (H, W, 1), from the image's spatial moments.
+
+    The window is (2 radius + 1)^2 pixels; the default 3x3 is SVGF's own spatial window and gave
+    SVGF's filter its lowest error among radii 1-3 on the cross-renderer set (wider windows
+    take in more of the signal's own variation and overestimate).
 
     Weights of a neighbour q of pixel p (each factor only when the frame has its buffer):
     ``max(0, n_p . n_q) ** sigma_n`` (SVGF's normal weight),

@@ -59,8 +59,9 @@ def render_jobs(cache, scenes, size, spps, ref_spp) -> list[tuple]:
 
 
 def render_set(cache, scenes, size, spps, ref_spp) -> float:
-    """Render the missing files of the set (each render in a fresh renderer process);
-    returns the seconds spent."""
+    """Render the missing files of the set (each render in a fresh renderer process, its
+    wall time recorded in ``render_times.json``); returns the seconds spent."""
+    import json
     import os
     import time
 
@@ -70,9 +71,12 @@ def render_set(cache, scenes, size, spps, ref_spp) -> float:
     xr_scenes.write_assets(assets)
     todo = [j for j in render_jobs(cache, scenes, size, spps, ref_spp) if not j[2].is_file()]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    log = Path(cache) / "render_times.json"
+    times = json.loads(log.read_text()) if log.is_file() else {}
     start = time.perf_counter()
     with Progress(sum(j[3] for j in todo) or 1, "render (samples per pixel)", delay=0) as bar:
         for renderer, scene, path, spp, seed, is_ref in todo:
+            t = time.perf_counter()
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name("partial_" + path.name)
             cmd = [sys.executable, "-m", RENDERERS[renderer], scene, str(tmp), "--spp", str(spp),
@@ -83,6 +87,8 @@ def render_set(cache, scenes, size, spps, ref_spp) -> float:
             if done.returncode != 0 or not tmp.is_file():
                 raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
             tmp.rename(path)
+            times[f"{renderer}/{path.name}"] = time.perf_counter() - t
+            log.write_text(json.dumps(times, indent=1))
             bar.update(spp, file=path.name)
     return time.perf_counter() - start
 
@@ -191,6 +197,7 @@ def score(a):
                 elif any(x["method"].startswith(base + " (estimated") for x in rows):
                     vr[f"{base} true"] = r["relmse"]
     ratios = ratio_rows(rows)
+    rep.text(*set_description(a, refs))
     rep.text("Each noisy file is denoised by every method its buffers allow (Cycles files have no "
              "variance, so the MLP and SVGF do not run on them) and by OIDN; errors are against "
              "the mean of two references of different seeds. `ref_floor` is that reference's own "
@@ -226,6 +233,27 @@ def score(a):
               f"{r['best/oidn_aux']:.2f}x; default / {r['best_classical']} "
               f"{r['default/best_classical']:.2f}x")
     return rows
+
+
+def set_description(a, refs) -> list[str]:
+    """The set's section: scenes, files, render time (when recorded), reference floors."""
+    import json
+
+    log = Path(a.set) / "render_times.json"
+    times = json.loads(log.read_text()) if log.is_file() else {}
+    names = [f"{r}/{p.name}" for r, s, p, *_ in render_jobs(a.set, a.scenes, a.size, a.spp,
+                                                               a.ref_spp)]
+    took = (f"{sum(times[n] for n in names):.0f} s of wall time on this machine "
+            f"(`--render`, every render a process of its own)"
+            if all(n in times for n in names) else "not recorded")
+    scenes = [{"scene": n, "description": xr_scenes.scene(n).description,
+               **{f"ref_floor {r}": refs[r, n][1] for r in RENDERERS}} for n in a.scenes]
+    return ["## The set",
+            f"Scenes of `studies/xr_scenes.py`, each rendered by Mitsuba 3 "
+            f"(`studies/render_mitsuba.py`) and Cycles (`studies/render_cycles.py`) at "
+            f"{a.size}x{a.size}, {', '.join(map(str, a.spp))} spp (seed 0) and two references of "
+            f"{a.ref_spp // 2} spp (seeds {REF_SEEDS[0]}, {REF_SEEDS[1]}), box pixel filter; "
+            f"made in {took}.", common.markdown_table(scenes, list(scenes[0]))]
 
 
 def variance_row(renderer, scene, spp, frame, estimated) -> dict:

@@ -28,9 +28,11 @@ def test_close_to_the_known_variance_of_a_noisy_image(guides):
     noise = rng.normal(0, sigma, (h, w, 1)).astype(np.float32)
     color = 0.5 + np.repeat(noise, 3, -1)  # the same noise in R, G, B: luminance noise sigma
     f = Frame(color, **(_flat_guides(h, w) if guides else {}))
-    v = np.asarray(estimate_variance(f))
+    v = np.asarray(estimate_variance(f))  # 3x3: unbiased, but a 9-sample estimate per pixel
     assert abs(np.mean(v) / sigma ** 2 - 1) < 0.05
-    assert np.percentile(v, 10) > 0.5 * sigma ** 2 and np.percentile(v, 90) < 1.5 * sigma ** 2
+    wide = np.asarray(estimate_variance(f, radius=3))  # 49 samples: each pixel close
+    assert abs(np.mean(wide) / sigma ** 2 - 1) < 0.05
+    assert np.percentile(wide, 10) > 0.6 * sigma ** 2 and np.percentile(wide, 90) < 1.4 * sigma ** 2
 
 
 def test_edges_of_the_guides_keep_a_step_out_of_the_variance():
