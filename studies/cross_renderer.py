@@ -198,8 +198,11 @@ def score(a):
                     vr[f"{base} true"] = r["relmse"]
     ratios = ratio_rows(rows)
     rep.text(*set_description(a, refs))
-    rep.text("Each noisy file is denoised by every method its buffers allow (Cycles files have no "
-             "variance, so the MLP and SVGF do not run on them) and by OIDN; errors are against "
+    rep.text("Each noisy file is denoised by every method its buffers allow and by OIDN; the "
+             "methods that use a variance run once more on the variance "
+             "`jaxdenoise.variance.estimate_variance` makes from the image (rows `est_var`, the "
+             "only runs of the MLP and SVGF on Cycles files, which carry no variance; they are "
+             "left out of the ratios below). Errors are against "
              "the mean of two references of different seeds. `ref_floor` is that reference's own "
              "relMSE (relMSE between the two references / 4): a method's relMSE includes about "
              "this much of the reference's noise, so ratios of errors near it are pulled "
@@ -245,7 +248,7 @@ def set_description(a, refs) -> list[str]:
                                                                a.ref_spp)]
     took = (f"{sum(times[n] for n in names):.0f} s of wall time on this machine "
             f"(`--render`, every render a process of its own)"
-            if all(n in times for n in names) else "not recorded")
+            if all(n in times for n in names) else "(render time not recorded)")
     scenes = [{"scene": n, "description": xr_scenes.scene(n).description,
                **{f"ref_floor {r}": refs[r, n][1] for r in RENDERERS}} for n in a.scenes]
     return ["## The set",
@@ -253,7 +256,7 @@ def set_description(a, refs) -> list[str]:
             f"(`studies/render_mitsuba.py`) and Cycles (`studies/render_cycles.py`) at "
             f"{a.size}x{a.size}, {', '.join(map(str, a.spp))} spp (seed 0) and two references of "
             f"{a.ref_spp // 2} spp (seeds {REF_SEEDS[0]}, {REF_SEEDS[1]}), box pixel filter; "
-            f"made in {took}.", common.markdown_table(scenes, list(scenes[0]))]
+            f"rendered in {took}.", common.markdown_table(scenes, list(scenes[0]))]
 
 
 def variance_row(renderer, scene, spp, frame, estimated) -> dict:

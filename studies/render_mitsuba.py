@@ -10,13 +10,15 @@ the variance of the pixel mean of luminance (Rec. 709), from the samples themsel
 rendered as ``spp`` passes of one sample per pixel (with a box filter a pixel of a one-sample
 pass *is* that sample), so the sample variance of luminance is exact; Mitsuba's ``moment``
 integrator would give only per-channel moments. At 1 spp the variance is 0, as in the tracer.
-A ``--reference`` render has no variance and is made of passes of up to 64 spp (bounded memory).
+A ``--reference`` render has no variance and is made of passes of up to 64 spp (bounded
+memory).
 Meshes are written as PLY files into the asset folder (made by ``xr_scenes.write_assets``).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import struct
 import sys
 from pathlib import Path
@@ -109,8 +111,8 @@ def render(scene_name: str, out, *, spp: int, size: int, seed: int, reference: b
     mi.set_variant("llvm_ad_rgb" if LLVM.exists() else "scalar_rgb")
     assets = xr_scenes.asset_paths(assets_dir)
     scene = mi.load_dict(scene_dict(xr_scenes.scene(scene_name), size, assets, assets_dir))
-    per_pass = min(spp, 64) if reference else 1
-    passes = -(-spp // per_pass)
+    per_pass = math.gcd(spp, 64) if reference else 1
+    passes = spp // per_pass
     total = sq_luma = None
     for k in range(passes):
         img = np.asarray(mi.render(scene, seed=seed * 100003 + k, spp=per_pass), np.float64)

@@ -96,13 +96,15 @@ def sphere(name, center, radius, material, rings=24, segments=48) -> Mesh:
     i, j = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
     a = (i * (segments + 1) + j).ravel()
     b, c, d = a + segments + 1, a + segments + 2, a + 1
-    tris = np.concatenate([np.stack([a, b, c], 1)[i.ravel() > 0],
-                           np.stack([a, c, d], 1)[i.ravel() < rings - 1]])
+    # the quad (a, b, c, d) between rings i and i + 1 loses one triangle at each pole, where
+    # a = d (top) or b = c (bottom) coincide
+    tris = np.concatenate([np.stack([a, b, c], 1)[i.ravel() < rings - 1],
+                           np.stack([a, c, d], 1)[i.ravel() > 0]])
     return Mesh(name, np.asarray(center) + radius * n, n, uv, tris, material, smooth=True)
 
 
 def rod(name, a, b, width, material) -> Mesh:
-    """A thin square-section beam from a to b (both 3-vectors), ``width`` across."""
+    """A thin square-section beam from a to b (both 3-vectors), ``width`` across, open-ended."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     axis = b - a
     k = np.argmin(np.abs(axis))
