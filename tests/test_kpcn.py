@@ -247,6 +247,20 @@ def test_registered_method_denoises_a_render(render_small):
     assert out.shape == (16, 24, 3) and np.all(np.isfinite(out))
 
 
+def test_shipped_model_first_loaded_inside_jit_leaks_no_tracer(render_small):
+    import jax
+
+    from jaxdenoise.kpcn import method
+    if not method.SHIPPED.exists():
+        pytest.skip("no shipped kpcn model")
+    from jaxdenoise.methods import get_method
+    frame = render_small(size=(8, 8)).frame
+    method.shipped_model.cache_clear()  # the first load happens inside the trace below
+    inside = np.asarray(jax.jit(lambda f: get_method("kpcn").apply(f))(frame))
+    outside = np.asarray(get_method("kpcn").apply(frame))  # cached model: no leaked tracer
+    assert np.allclose(inside, outside, atol=1e-5)
+
+
 @pytest.mark.slow
 def test_1024_inference_within_bounded_memory():
     from jaxdenoise.kpcn.network import KPCNConfig as C
