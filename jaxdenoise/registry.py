@@ -61,7 +61,11 @@ def names() -> list[str]:
 
 @functools.lru_cache(maxsize=None)
 def _shipped(name: str) -> Denoiser:
-    return store.load(shipped_path(name), CLASSES)[0]
+    import jax
+
+    # the first load may come from inside a jit trace: keep tracers out of the cache
+    with jax.ensure_compile_time_eval():
+        return store.load(shipped_path(name), CLASSES)[0]
 
 
 def load(name_or_path) -> Denoiser:

@@ -246,6 +246,16 @@ def test_shipped_model_denoises_a_render(render_small):
     assert out.shape == (16, 24, 3) and np.all(np.isfinite(out))
 
 
+def test_shipped_model_first_loaded_inside_jit_leaks_no_tracer(render_small):
+    import jax
+
+    frame = frame_from_render(render_small(size=(8, 8)))
+    registry._shipped.cache_clear()  # the first load happens inside the trace below
+    inside = np.asarray(jax.jit(lambda f: registry.load("kpcn")(f).color)(frame))
+    outside = np.asarray(registry.load("kpcn")(frame).color)  # cached: no leaked tracer
+    assert np.allclose(inside, outside, atol=1e-5)
+
+
 @pytest.mark.slow
 def test_1024_inference_within_bounded_memory():
     from jaxdenoise.kpcn.network import KPCNConfig as C
