@@ -21,7 +21,7 @@ from .denoiser import Denoised, Denoiser, ParameterError
 from .frame import Frame, FrameError, validate_frame
 from .xla import jit
 
-__all__ = ["denoise", "load", "save", "prepare", "run", "describe", "output_exr",
+__all__ = ["denoise", "load", "save", "prepare", "complete", "run", "describe", "output_exr",
            "carried_header", "DenoiseError"]
 
 
@@ -71,6 +71,26 @@ def prepare(frame: Frame, method=None, params=None,
 
 
 @jit
+def _estimate(frame: Frame):
+    from .variance import estimate_variance
+
+    return estimate_variance(frame)
+
+
+def complete(frame: Frame, denoiser: Denoiser) -> tuple[Frame, list[str]]:
+    """``frame`` with the buffers ``denoiser`` needs and the frame lacks estimated from the
+    image (``registry.ESTIMATED``: the variance, ``variance.estimate_variance``), and one line
+    per estimate, for the user to read."""
+    notes = []
+    if "variance" in denoiser.needs and frame.variance is None:
+        var = np.asarray(_estimate(frame))
+        frame = frame._replace(variance=var)
+        notes.append("variance estimated from the image (the input has none): SVGF's spatial "
+                     "estimate of the luminance moments over 3x3")
+    return frame, notes
+
+
+@jit
 def _call(denoiser: Denoiser, frame: Frame) -> Denoised:
     return denoiser(frame)
 
@@ -96,12 +116,13 @@ def denoise(frame, method=None, params=None) -> Denoised:
     ``method`` and ``params`` as in ``prepare``. The frame is checked first (shapes, NaN or
     Inf in any buffer, negative variances: a FrameError names the buffer). Returns a
     ``Denoised`` of numpy arrays: ``color`` (H, W, 3) and, where the method filters one,
-    ``variance`` (H, W, 1).
+    ``variance`` (H, W, 1). A method that uses a variance runs on frames without one on an
+    estimate (``complete``).
     """
     frame, source = _as_frame(frame)
     validate_frame(frame)
     _, denoiser = prepare(frame, method, params, source)
-    return run(denoiser, frame)
+    return run(denoiser, complete(frame, denoiser)[0])
 
 
 def describe(denoiser: Denoiser) -> dict:

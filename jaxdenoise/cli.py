@@ -72,6 +72,9 @@ def _denoise(args) -> int:
         say(line)
     frame = loaded.frame
     name, denoiser = api.prepare(frame, args.method, args.params, source=str(args.input))
+    frame, notes = api.complete(frame, denoiser)
+    for line in notes:
+        say(f"note: {line}")
     say(f"method {name} ({'params from ' + args.params if args.params else 'default params'}"
         f"; needs {', '.join(denoiser.needs) or 'color only'}; given "
         f"{', '.join(frame.present())})")

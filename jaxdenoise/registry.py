@@ -24,7 +24,7 @@ from .kpcn.network import KPCNConfig
 from .mlp.model import MLP, MLPConfig
 
 __all__ = ["MethodError", "CLASSES", "SHIPPED", "PREFERENCE", "names", "load", "save",
-           "name_of", "available", "choose", "shipped_path", "description", "load_file"]
+           "name_of", "available", "choose", "shipped_path", "description", "load_file", "ESTIMATED"]
 
 
 class MethodError(ValueError):
@@ -121,9 +121,19 @@ def _needs(name: str) -> tuple[str, ...]:
     return tuple(load(name).needs)
 
 
+# Buffers a method may use although the frame lacks them: estimated from the image
+# (``jaxdenoise.variance.estimate_variance``; ``api.complete`` does it and says so).
+ESTIMATED = ("variance",)
+
+
+def _have(frame: Frame) -> set:
+    return set(frame.present()) | set(ESTIMATED)
+
+
 def available(frame: Frame | None = None) -> tuple[list[str], list[str]]:
-    """(names of the methods whose buffers the frame has, the others), in preference order."""
-    have = None if frame is None else set(frame.present())
+    """(names of the methods whose buffers the frame has or ``ESTIMATED`` gives, the others),
+    in preference order."""
+    have = None if frame is None else _have(frame)
     ok = [n for n in names() if have is None or set(_needs(n)) <= have]
     return ok, [n for n in names() if n not in ok]
 
@@ -140,7 +150,7 @@ def choose(frame: Frame, method=None, source: str = "the input") -> tuple[str, D
         name, denoiser = name_of(method), method
     else:
         name, denoiser = str(method), load(method)
-    missing = [b for b in denoiser.needs if getattr(frame, b) is None]
+    missing = [b for b in denoiser.needs if b not in _have(frame)]
     if missing:
         raise MethodError(f"method {name!r} needs {', '.join(missing)}, which {source} lacks; "
                           f"methods that work without it: {', '.join(ok) or 'none'}")

@@ -15,11 +15,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .color import LUMA_F32
 from .frame import Frame
 
-__all__ = ["estimate_variance", "LUMA"]
-
-LUMA = jnp.array([0.2126, 0.7152, 0.0722], jnp.float32)  # Rec. 709 luminance
+__all__ = ["estimate_variance"]
 
 
 def _shifted(img, r: int):
@@ -48,7 +47,7 @@ def estimate_variance(frame: Frame, *, radius: int = 1, sigma_n: float = 128.0,
     range (it is clipped there); a pixel with no neighbour of weight > 0 gets 0. Pure and
     jittable.
     """
-    y = jnp.asarray(frame.color, jnp.float32) @ LUMA
+    y = jnp.asarray(frame.color, jnp.float32) @ LUMA_F32
     scale = jax.lax.stop_gradient(jnp.maximum(jnp.max(jnp.abs(y)), 1e-30))
     y = (y / scale)[..., None]
     guides = []

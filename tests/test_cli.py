@@ -96,7 +96,7 @@ def test_list_methods(capsys):
     lines = capsys.readouterr().out.splitlines()
     flagged = {line[2:].split()[0]: line[0] for line in lines if line[:1] in "*- "}
     for name in registry.names():
-        lacks = set(registry.load(name).needs) - {"color", "normal", "depth"}
+        lacks = set(registry.load(name).needs) - {"color", "normal", "depth", *registry.ESTIMATED}
         assert (flagged[name] == "-") == bool(lacks), name
     assert list(flagged.values()).count("*") == 1
 

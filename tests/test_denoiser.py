@@ -97,8 +97,8 @@ def test_missing_buffers_and_unknown_methods_are_named():
         JointBilateral()(f._replace(normal=None))
     with pytest.raises(MethodError, match="unknown method 'nope'.*gaussian"):
         registry.load("nope")
-    with pytest.raises(MethodError, match="'svgf_spatial' needs variance"):
-        registry.choose(f._replace(variance=None, direct=None), "svgf_spatial")
+    with pytest.raises(MethodError, match="'joint_bilateral' needs albedo, normal, depth"):
+        registry.choose(Frame(color=f.color), "joint_bilateral")
     name, d = registry.choose(Frame(color=f.color))
     assert name == "bilateral" and isinstance(d, Bilateral)
 
@@ -218,3 +218,18 @@ def test_fit_returns_the_same_class_with_fitted_leaves_only_where_free():
     for k in ("sigma_color", "sigma_n", "sigma_depth"):
         assert float(getattr(res.denoiser, k)) == float(getattr(start, k))
     assert res.report["train_loss"] <= res.report["initial_loss"]
+
+
+def test_a_method_that_uses_a_variance_runs_on_an_estimate_where_the_file_has_none(capsys):
+    from jaxdenoise.cli import main
+    from jaxdenoise.io import read_exr
+
+    cycles = FIXTURES / "cycles_32x24.exr"  # Cycles writes no variance
+    assert "svgf_spatial" in registry.available(jaxdenoise.readers.read_frame(cycles).frame)[0]
+    out = jaxdenoise.denoise(cycles, "svgf_spatial")
+    assert np.isfinite(out.color).all() and out.variance.shape == (24, 32, 1)
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        assert main(["denoise", str(cycles), "-o", f"{d}/o.exr", "--method", "mlp"]) == 0
+        assert "variance estimated from the image" in capsys.readouterr().out
+        assert read_exr(f"{d}/o.exr")[1]["jaxdenoise.method"] == "mlp"
