@@ -61,11 +61,18 @@ def fwd_and_grad(filter_fn):
         out = out[0] if isinstance(out, tuple) else out
         return jnp.sum(jnp.sin(3 * out) * weights)
 
+    def loss_out(*args):
+        out = filter_fn(args[1], {**args[2], **args[3]}, args[0])
+        return loss(*args), out
+
     def run(x, guides, params):
+        """The output as the forward pass of the reverse mode computes it (the kernels run
+        there; an undifferentiated call takes the custom VJP's primal, on XLA)."""
         fg = {k: v for k, v in guides.items() if k in FLOAT_GUIDES}
         other = {k: v for k, v in guides.items() if k not in FLOAT_GUIDES}
-        out = filter_fn(x, guides, params)
-        return out, jax.grad(loss, argnums=(0, 1, 2))(params, x, fg, other)
+        (_, out), grads = jax.value_and_grad(loss_out, argnums=(0, 1, 2), has_aux=True)(
+            params, x, fg, other)
+        return out, grads
     return run
 
 
@@ -152,10 +159,10 @@ def test_float16_inputs(monkeypatch):
     x, guides = make(4, 7, 9)
     g = {"normal": guides["normal"].astype(np.float16), "depth": guides["depth"]}
     p = {"sigma_s": 1.5, "sigma_color": 0.3, "sigma_n": 4.0, "sigma_depth": 0.1}
-    run = lambda x, g, p: F.joint_bilateral(x, g, p, radius=2)
+    run = fwd_and_grad(lambda x, g, p: F.joint_bilateral(x, g, p, radius=2))
     a, b = both(monkeypatch, run, x.astype(np.float16), g, p)
-    assert a.dtype == jnp.float32
-    close(a, b, 1e-5)
+    assert a[0].dtype == jnp.float32
+    close(a[0], b[0], 1e-5)
 
 
 @pytest.mark.parametrize("sigma", [1e-6, 1e6])
@@ -176,8 +183,8 @@ def test_extreme_sigmas_and_radiance(monkeypatch, sigma):
 def test_fallback_when_disabled(monkeypatch):
     """JAXDENOISE_KERNELS=0: kernel_path says so and no custom call is emitted."""
     x, guides = make(6, 5, 6)
-    fn = lambda x: F.joint_bilateral(x, {"normal": guides["normal"]},
-                                     {"sigma_s": 1.0, "sigma_n": 2.0}, radius=1)
+    fn = jax.grad(lambda x: F.joint_bilateral(x, {"normal": guides["normal"]},
+                                              {"sigma_s": 1.0, "sigma_n": 2.0}, radius=1).sum())
     monkeypatch.setenv(kernels.ENV_DISABLE, "0")
     assert kernels.kernel_path().startswith("xla")
     assert "jaxdenoise_weighted_sum" not in traced(fn).lower(x).as_text()

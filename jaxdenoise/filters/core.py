@@ -32,11 +32,12 @@ number of taps:
 and the cotangent of L is pulled back to the factor coefficients and guide features with
 ``jax.vjp`` of the single tap's log-weight.
 
-On CPU both passes of the custom VJP run the fused C++ kernels of ``jaxdenoise.kernels``
-(``lax.platform_dependent``) when they cover the plan: a ``LogWeight`` of factors from
+Under reverse-mode differentiation on CPU, both passes of the custom VJP run the fused C++
+kernels of ``jaxdenoise.kernels`` (``lax.platform_dependent``) when they cover the plan: a ``LogWeight`` of factors from
 ``factors.FACTORS``, float32 data, the kernels built and not disabled (``kernel_path``). The
-XLA code here is the reference, the path on other platforms and for other plans, and the
-path of ``custom_grad=False`` (forward-mode autodiff).
+XLA code here is the reference, the path on other platforms and for other plans, of
+``custom_grad=False``, and of the custom VJP's primal (calls that are not differentiated, and
+forward mode through ``jaxdenoise.fit.forward``, which inlines that primal).
 """
 
 from __future__ import annotations
@@ -283,7 +284,10 @@ def _forward_any(plan, x, v, coefs, pf, qf, step):
 
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step):
-    return _forward_any(plan, x, v, coefs, pf, qf, step)[0]
+    # The primal stays on the XLA path: forward-mode derivatives (jaxdenoise.fit.forward
+    # inlines this primal and applies jax.jvp) cannot go through an FFI call. Reverse mode
+    # runs the kernels in both passes (_fwd, _bwd).
+    return _forward(plan, x, v, coefs, pf, qf, step)[0]
 
 
 def _fwd(plan, x, v, coefs, pf, qf, step):
