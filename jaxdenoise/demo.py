@@ -140,6 +140,9 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
     tiles = [([f"noisy {spp} spp", f"relMSE {rows[0].relmse:.4f}"], _preview(frame.color))]
     if oidn is not None:
         runs.append(("oidn", None))
+    from .kernels import kernel_path
+
+    say(f"filters' weighted sums on CPU: {kernel_path()} path")
     say(f"denoising with {', '.join(r[0] for r in runs)} (each first call compiles)")
     with Progress(len(runs), "denoising", quiet=quiet, delay=0.0) as bar:
         for name, d in runs:
