@@ -11,7 +11,6 @@ header; the report (iterations, time, loss history, train and held-out loss) als
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 REF_SEED = 1_000_003  # the reference's seed, apart from any noisy seed
 
@@ -85,6 +84,7 @@ def run(args) -> int:
     from . import fit as F
     from . import registry
     from .cli_common import CliError, check_outputs
+    from .io import atomic_write_text
     from .store import to_jsonable
 
     if bool(args.pair) == bool(args.scene):
@@ -121,7 +121,7 @@ def run(args) -> int:
         raise CliError(str(exc).strip('"')) from None
     out = registry.save(args.output, result.denoiser, {"report": report})
     if args.report:
-        Path(args.report).write_text(json.dumps(to_jsonable(report), indent=1))
+        atomic_write_text(args.report, json.dumps(to_jsonable(report), indent=1))
     if not args.quiet:
         r = report
         held_txt = (f", held-out {r['held_out_initial_loss']:.5g} -> {r['held_out_loss']:.5g}"

@@ -18,15 +18,15 @@ import dataclasses
 import io
 import json
 import math
-import os
 import struct
-import tempfile
 from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .io import atomic_write_bytes
 
 __all__ = ["FORMAT", "VERSION", "StoreError", "save", "load", "read_header", "to_jsonable"]
 
@@ -128,26 +128,6 @@ def _skeleton(j, classes):
     return jnp.zeros(tuple(j["array"]), j["dtype"])
 
 
-def _write_atomic(path: Path, payload: bytes) -> None:
-    """Write ``payload`` to a temporary file beside ``path``, fsync it, then rename it over
-    ``path``: a killed process leaves the old file or the new one, never a part."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        os.fchmod(fd, 0o666 & ~umask)  # as an ordinary open() would create it
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save(path, denoiser, classes: dict, meta: dict | None = None) -> Path:
     """Write ``denoiser`` (and a JSON-able ``meta``) to ``path`` atomically."""
     from . import __version__
@@ -158,7 +138,8 @@ def save(path, denoiser, classes: dict, meta: dict | None = None) -> Path:
     leaves = io.BytesIO()
     eqx.tree_serialise_leaves(leaves, denoiser)
     path = Path(path)
-    _write_atomic(path, MAGIC + struct.pack("<Q", len(head)) + head + leaves.getvalue())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, MAGIC + struct.pack("<Q", len(head)) + head + leaves.getvalue())
     return path
 
 
