@@ -33,7 +33,22 @@ from . import store
 from .progress import Progress
 from .xla import jit
 
-__all__ = ["Adam", "LBFGSRounds", "History", "Checkpoint", "fit_weights"]
+__all__ = ["Adam", "LBFGSRounds", "History", "Checkpoint", "fit_weights", "objective",
+           "evaluator"]
+
+
+@functools.lru_cache(maxsize=None)
+def objective(loss: Callable, margin: int) -> Callable:
+    """``(weights, (model, batch)) -> loss(weights, model, batch, margin)``: the learned models'
+    losses in the loop's form, the model travelling with the batch (its arrays are data, not
+    constants of the compilation). One function per (loss, margin): it keys compilations."""
+    return lambda weights, data: loss(weights, data[0], data[1], margin)
+
+
+@functools.lru_cache(maxsize=None)
+def evaluator(loss: Callable, margin: int) -> Callable:
+    """``objective(loss, margin)``, jitted once: the held-out loss of a batch."""
+    return jit(objective(loss, margin))
 
 
 def _finite(tree) -> jax.Array:

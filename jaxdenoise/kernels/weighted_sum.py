@@ -102,7 +102,6 @@ def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv):
     """The kernel's reverse pass: cotangents (x, v, coefs, pf, qf) like the arguments."""
     planes, attrs = pack(factors, taps, x, v, coefs, pf, qf)
     c, h, w = x.shape
-    cv = planes[1].shape[0]
     if v is None:
         vout = gv = jnp.zeros((h, w, 0), F32)
     shapes = [jax.ShapeDtypeStruct(p.shape, F32) for p in planes]

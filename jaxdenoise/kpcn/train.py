@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import json
 import os
 import sys
@@ -29,7 +28,7 @@ import numpy as np
 
 from jaxdenoise import registry
 from jaxdenoise.metrics import relmse
-from jaxdenoise.training import Adam, fit_weights
+from jaxdenoise.training import Adam, evaluator, fit_weights, objective
 from jaxdenoise.xla import jit
 
 from . import data, inputs
@@ -79,17 +78,6 @@ def loss(weights, model: M.KPCN, batch: Arrays, margin: int):
     return relmse(out[inner], batch.reference[inner])
 
 
-@functools.lru_cache(maxsize=None)
-def _objective(margin: int):
-    """``(weights, (model, batch)) -> loss``, one function per margin (it keys compilations)."""
-    return lambda weights, data: loss(weights, data[0], data[1], margin)
-
-
-@functools.lru_cache(maxsize=None)
-def _val_loss(margin: int):
-    return jit(_objective(margin))
-
-
 def norm_stats(arr: Arrays):
     """Per-channel mean and std of the inputs (std floored at 1e-3)."""
     f = arr.feats.reshape(-1, arr.feats.shape[-1]).astype(np.float64)
@@ -113,8 +101,8 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
     vrng = np.random.default_rng(seed + 1)
     val = crops(va, vrng, val_crops, size)
     val_b = [Arrays(*[a[i:i + batch] for a in val]) for i in range(0, val_crops, batch)]
-    objective = _objective(margin)
-    val_fn = _val_loss(margin)
+    fn = objective(loss, margin)
+    val_fn = evaluator(loss, margin)
     val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))  # noqa
     data, drawn = [tr], [0]
 
@@ -124,7 +112,7 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
             data[0] = refresh()
         return model, crops(data[0], rng, batch, size)
 
-    weights, hist = fit_weights(model.weights, objective, next_batch, val_loss,
+    weights, hist = fit_weights(model.weights, fn, next_batch, val_loss,
                                 optimizer=Adam(lr), steps=steps, eval_every=eval_every,
                                 patience=patience, minutes=minutes, seed=seed,
                                 checkpoint=checkpoint, resume=resume, quiet=quiet,

@@ -25,7 +25,6 @@ The shipped model ``jaxdenoise/models/mlp.jdn`` is trained by::
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import sys
@@ -42,7 +41,7 @@ from jaxdenoise.xla import jit
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
 from jaxdenoise.progress import Progress
-from jaxdenoise.training import History, LBFGSRounds, fit_weights
+from jaxdenoise.training import History, LBFGSRounds, evaluator, fit_weights, objective
 
 __all__ = ["Example", "Batch", "render_examples", "make_batch", "loss", "train", "main"]
 
@@ -152,17 +151,6 @@ def loss(weights: dict, model: M.MLP, batch: Batch, margin: int) -> jax.Array:
     return jnp.mean(jax.vmap(one)(batch.frames, batch.features, batch.references))
 
 
-@functools.lru_cache(maxsize=None)
-def _objective(margin: int):
-    """``(weights, (model, batch)) -> loss``, one function per margin (it keys compilations)."""
-    return lambda weights, data: loss(weights, data[0], data[1], margin)
-
-
-@functools.lru_cache(maxsize=None)
-def _val_loss(margin: int):
-    return jit(_objective(margin))
-
-
 def train(model: M.MLP, examples: Sequence[Example], val_examples: Sequence[Example], *,
           rounds: int = 30, iters: int = 4, batch: int = 8, patch: int = 32, margin: int = 6,
           val_batches: int = 2, patience: int = 6, seed: int = 0, diverged: float = 2.0,
@@ -184,9 +172,9 @@ def train(model: M.MLP, examples: Sequence[Example], val_examples: Sequence[Exam
     tr_feats, va_feats = feats(examples), feats(val_examples)
     vrng = np.random.default_rng(seed + 1)
     val = [make_batch(val_examples, va_feats, vrng, batch, patch) for _ in range(val_batches)]
-    val_fn = _val_loss(margin)
+    val_fn = evaluator(loss, margin)
     weights, hist = fit_weights(
-        model.weights, _objective(margin),
+        model.weights, objective(loss, margin),
         lambda rng: (model, make_batch(examples, tr_feats, rng, batch, patch)),
         lambda w: float(np.mean([val_fn(w, (model, b)) for b in val])),
         optimizer=LBFGSRounds(iters), steps=rounds, eval_every=1, patience=patience,
