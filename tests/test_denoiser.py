@@ -46,10 +46,10 @@ def test_classical_filters_are_modules_differentiable_in_their_leaves(name):
 def test_one_output_type_and_variance_where_filtered():
     f = _frame()
     for name in NAMED:
-        out = registry.load(name)(f)
+        out = jaxdenoise.api.run(registry.load(name), f)
         assert isinstance(out, Denoised) and out.color.shape == f.color.shape
         assert (out.variance is not None) == (name == "svgf_spatial")
-    assert registry.load("svgf_spatial")(f).variance.shape == f.variance.shape
+    assert jaxdenoise.api.run(registry.load("svgf_spatial"), f).variance.shape == f.variance.shape
 
 
 def test_static_configuration_and_leaves():
@@ -142,17 +142,16 @@ def test_bad_files_are_refused_with_their_reason(tmp_path):
 def test_front_door_on_a_tracer_render_and_other_renderers_fixtures():
     import tracer
 
-    render = tracer.render("cornell", spp=2, width=20, height=14, quiet=True)
-    out = jaxdenoise.denoise(frame_from_render(render))  # the default: KPCN on the tracer's buffers
+    frame = frame_from_render(tracer.render("cornell", spp=2, width=20, height=14, quiet=True))
+    out = jaxdenoise.denoise(frame)  # the default: KPCN on the tracer's buffers
     assert out.color.shape == (14, 20, 3) and np.isfinite(out.color).all()
-    np.testing.assert_allclose(out.color, registry.load("kpcn")(frame_from_render(render)).color,
-                               rtol=1e-5, atol=1e-5)
+    run = jaxdenoise.api.run
+    np.testing.assert_array_equal(out.color, run(registry.load("kpcn"), frame).color)
     for path in ("cycles_32x24.exr", "mitsuba_aov_24x24.exr"):
         out = jaxdenoise.denoise(FIXTURES / path)
         assert out.color.ndim == 3 and np.isfinite(out.color).all()
-    out = jaxdenoise.denoise(frame_from_render(render), "atrous", {"sigma_n": 64.0})
-    np.testing.assert_allclose(out.color, ATrous(sigma_n=64.0)(frame_from_render(render)).color,
-                               rtol=1e-5, atol=1e-6)
+    out = jaxdenoise.denoise(frame, "atrous", {"sigma_n": 64.0})
+    np.testing.assert_array_equal(out.color, run(ATrous(sigma_n=64.0), frame).color)
 
 
 def test_front_door_refuses_nan_in_any_buffer_and_leaves_inputs_alone():
