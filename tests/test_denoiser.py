@@ -199,7 +199,8 @@ def test_fit_returns_the_same_class_with_fitted_leaves_only_where_free():
     noisy = tracer.render("cornell", spp=2, seed=5, width=16, height=12, quiet=True)
     ref = tracer.render("cornell", spp=64, seed=6, width=16, height=12, quiet=True)
     start = JointBilateral(radius=2)
-    res = fit(start, [frame_from_render(noisy)], [frame_from_render(ref).color], free=("sigma_s",), max_steps=3)
+    res = fit(start, [frame_from_render(noisy)], [frame_from_render(ref).color],
+              free=("sigma_s",), max_steps=3)
     assert type(res.denoiser) is JointBilateral and res.denoiser.radius == 2
     for k in ("sigma_color", "sigma_n", "sigma_depth"):
         assert float(getattr(res.denoiser, k)) == float(getattr(start, k))
