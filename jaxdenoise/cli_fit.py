@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 
-REF_SEED = 1_000_003  # the reference's seed, apart from any noisy seed
 
 
 def register(subparsers) -> None:
@@ -76,7 +75,10 @@ def _renders(scene, spp, seeds, ref_spp, size):
     h, w = size
     frames = [frame_from_render(tracer.render(scene, spp=spp, seed=s, width=w, height=h))
               for s in seeds]
-    ref = tracer.render(scene, spp=ref_spp, seed=REF_SEED, width=w, height=h).buffers["color"]
+    from tracer.cache import REFERENCE_SEED
+
+    ref = tracer.render(scene, spp=ref_spp, seed=REFERENCE_SEED, width=w,
+                        height=h).buffers["color"]
     return frames, [ref] * len(frames)
 
 

@@ -119,7 +119,9 @@ def run_demo(*, scene="cornell", spp=4, ref_spp=1024, size=(64, 64), methods=Non
     noisy = _render(scene, spp, seed, size, quiet)
     say(f"rendered {scene} {size[0]}x{size[1]} at {spp} spp in {time.perf_counter() - t0:.1f} s")
     t0 = time.perf_counter()
-    ref, ref_path, cached = _reference(scene, ref_spp, seed + 1_000_003, size, out, quiet)
+    from tracer.cache import REFERENCE_SEED
+
+    ref, ref_path, cached = _reference(scene, ref_spp, seed + REFERENCE_SEED, size, out, quiet)
     say(f"reference {ref_spp} spp: " + (f"read from {ref_path}" if cached else
                                          f"rendered in {time.perf_counter() - t0:.1f} s"))
     frame = frame_from_render(noisy)

@@ -26,10 +26,13 @@ from .render import Render, render
 from .scene import Scene
 from .scenes import get_scene
 
-__all__ = ["CACHE_FORMAT", "cached_path", "render_cached", "scene_digest", "source_version",
-           "tracer_version"]
+__all__ = ["CACHE_FORMAT", "REFERENCE_SEED", "cached_path", "render_cached", "scene_digest",
+           "source_version", "tracer_version"]
 
 CACHE_FORMAT = 3  # bump when what a cached file holds changes
+# The seed of a reference render is the noisy render's seed plus this, so that no reference
+# shares samples with a noisy render of a small seed.
+REFERENCE_SEED = 1_000_003
 SOURCE = Path(__file__).resolve().parent
 # Options that change how a render runs, never what it gives (bit-identical images).
 _NOT_KEYED = {"quiet", "threads", "pool"}
