@@ -226,6 +226,30 @@ def shade(pts: ShadingPoints, r: Reservoirs, lights: LightSet, visible: Optional
     return out
 
 
+def similar(a: ShadingPoints, b: ShadingPoints, j: np.ndarray, depth_tol: float,
+            normal_tol_deg: float) -> np.ndarray:
+    """(K, N) neighbour test of points a against b[j] (j: (K, N)): depth within ``depth_tol``
+    (relative), normals within ``normal_tol_deg``, both valid (else the input is rejected)."""
+    dz = np.abs(b.depth.take(j) - a.depth) <= depth_tol * np.abs(a.depth)
+    dn = (b.nc.take(j, axis=1) * a.nc[:, None]).sum(axis=0)
+    return (dn >= np.cos(np.radians(normal_tol_deg))) & dz & b.valid.take(j) & a.valid
+
+
+def spatial_neighbours(rng: np.random.Generator, x, y, base, shape: tuple[int, int], k: int,
+                       radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """k random pixels per point within ``radius`` px, uniform over the disc (Bitterli et al.
+    2020, Sec. 4): (j, inside), each (k, N), j the neighbours' flat indices (clipped to the
+    image), inside False where a draw fell off the image or on the point itself."""
+    h, w = shape
+    u = rng.random((len(x), 2 * k)).T  # (2k, N)
+    rad = radius * np.sqrt(u[:k])
+    phi = 2 * np.pi * u[k:]
+    nx = np.rint(x + rad * np.cos(phi)).astype(np.int64)
+    ny = np.rint(y + rad * np.sin(phi)).astype(np.int64)
+    inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h) & ((nx != x) | (ny != y))
+    return base + np.clip(ny, 0, h - 1) * w + np.clip(nx, 0, w - 1), inside
+
+
 @dataclasses.dataclass(frozen=True)
 class ReSTIRConfig:
     """Static configuration of ReSTIR DI (defaults: Bitterli et al. 2020, Sec. 6)."""
@@ -261,12 +285,7 @@ class ReSTIR:
         self.prev = None
 
     def _similar(self, a: ShadingPoints, b: ShadingPoints, j: np.ndarray) -> np.ndarray:
-        """(K, N) neighbour test of points a against b[j] (j: (K, N)): depth within 10%,
-        normals within 25 degrees, both valid."""
-        c = self.config
-        dz = np.abs(b.depth.take(j) - a.depth) <= c.depth_tol * np.abs(a.depth)
-        dn = (b.nc.take(j, axis=1) * a.nc[:, None]).sum(axis=0)
-        return (dn >= np.cos(np.radians(c.normal_tol_deg))) & dz & b.valid.take(j) & a.valid
+        return similar(a, b, j, self.config.depth_tol, self.config.normal_tol_deg)
 
     def _reuse(self, pts: ShadingPoints, r: Reservoirs, src: Reservoirs,
                src_pts: ShadingPoints, j: np.ndarray, mask: np.ndarray, lights: LightSet,
@@ -343,13 +362,7 @@ class ReSTIR:
 
         if c.spatial and c.k > 0:
             for _ in range(c.iterations):
-                u = rng.random((n, 2 * c.k)).T  # (2k, N)
-                rad = c.radius * np.sqrt(u[:c.k])
-                phi = 2 * np.pi * u[c.k:]
-                nx = np.rint(x + rad * np.cos(phi)).astype(np.int64)
-                ny = np.rint(y + rad * np.sin(phi)).astype(np.int64)
-                inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h) & ((nx != x) | (ny != y))
-                j = base + np.clip(ny, 0, h - 1) * w + np.clip(nx, 0, w - 1)
+                j, inside = spatial_neighbours(rng, x, y, base, (h, w), c.k, c.radius)
                 mask = inside & self._similar(pts, pts, j)
                 r, seen = self._reuse(pts, r, r, pts, j, mask, lights, visible, rng)
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from .light_select import luminance
 from .reservoir import Reservoirs
-from .restir import ShadingPoints
+from .restir import ShadingPoints, similar, spatial_neighbours
 
 __all__ = ["GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target", "Samples",
            "new_restir_gi"]
@@ -147,12 +147,7 @@ class ReSTIRGI:
         self.prev = None
 
     def _similar(self, a: ShadingPoints, b: ShadingPoints, j: np.ndarray) -> np.ndarray:
-        """(K, N) neighbour test of points a against b[j]: depth within 10%, normals within
-        25 degrees, both valid (else a disocclusion: the input is rejected)."""
-        c = self.config
-        dz = np.abs(b.depth.take(j) - a.depth) <= c.depth_tol * np.abs(a.depth)
-        dn = (b.nc.take(j, axis=1) * a.nc[:, None]).sum(axis=0)
-        return (dn >= np.cos(np.radians(c.normal_tol_deg))) & dz & b.valid.take(j) & a.valid
+        return similar(a, b, j, self.config.depth_tol, self.config.normal_tol_deg)
 
     def initial(self, pts: ShadingPoints, s: Samples) -> Reservoirs:
         """One reservoir per point from its own sample (M = 1, W = 1 / pdf where p_hat > 0)."""
@@ -291,13 +286,7 @@ class ReSTIRGI:
                                   cap=c.m_clamp)
         if c.spatial and c.k > 0:
             for _ in range(c.iterations):
-                u = rng.random((n, 2 * c.k)).T
-                rad = c.radius * np.sqrt(u[:c.k])
-                phi = 2 * np.pi * u[c.k:]
-                nx = np.rint(x + rad * np.cos(phi)).astype(np.int64)
-                ny = np.rint(y + rad * np.sin(phi)).astype(np.int64)
-                inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h) & ((nx != x) | (ny != y))
-                j = base + np.clip(ny, 0, h - 1) * w + np.clip(nx, 0, w - 1)
+                j, inside = spatial_neighbours(rng, x, y, base, (h, w), c.k, c.radius)
                 mask = inside & self._similar(pts, pts, j)
                 r, seen = self._reuse(pts, r, r, pts, j, mask, visible, rng)
         self.prev = (r, pts)
