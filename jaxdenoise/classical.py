@@ -108,7 +108,7 @@ class _Levels(Filter):
     def shape_ok(self, name, shape):
         return len(shape) in (0, 2) or (len(shape) in (1, 3) and shape[0] == self.levels)
 
-    def allowed_shapes(self, name, hw):
+    def allowed_shapes(self, name):
         return f"a scalar, an (H, W) map, ({self.levels},) or ({self.levels}, H, W)"
 
 

@@ -98,7 +98,7 @@ class Denoiser(eqx.Module):
         place where a denoiser takes new parameter values (fitting goes through it)."""
         return dataclasses.replace(self, **values)
 
-    def allowed_shapes(self, name: str, hw: Optional[tuple[int, int]]) -> str:
+    def allowed_shapes(self, name: str) -> str:
         """A description of the shapes parameter ``name`` takes: a scalar, or an (H, W) map."""
         return "a scalar or an (H, W) map"
 
@@ -113,7 +113,7 @@ class Denoiser(eqx.Module):
         a = np.asarray(value, np.float32)
         if not self.shape_ok(name, a.shape):
             raise ParameterError(f"parameter {name!r} of {type(self).__name__} must be "
-                                 f"{self.allowed_shapes(name, None)}, got shape {a.shape}")
+                                 f"{self.allowed_shapes(name)}, got shape {a.shape}")
         if not np.all(np.isfinite(a)) or np.any(a <= 0):
             raise ParameterError(f"parameter {name!r} of {type(self).__name__} must be positive "
                                  f"and finite")
