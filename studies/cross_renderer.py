@@ -44,10 +44,10 @@ def reference_paths(cache, renderer, scene, size, ref_spp) -> list[Path]:
             for s in REF_SEEDS]
 
 
-def render_jobs(cache, scenes, size, spps, ref_spp) -> list[tuple]:
+def render_jobs(cache, scenes, size, spps, ref_spp, renderers=tuple(RENDERERS)) -> list[tuple]:
     """(renderer, scene, path, spp, seed, is_reference) of every file of the set."""
     jobs = []
-    for renderer in RENDERERS:
+    for renderer in renderers:
         for scene in scenes:
             for spp in spps:
                 jobs.append((renderer, scene, noisy_path(cache, renderer, scene, size, spp),
@@ -58,9 +58,9 @@ def render_jobs(cache, scenes, size, spps, ref_spp) -> list[tuple]:
     return jobs
 
 
-def render_set(cache, scenes, size, spps, ref_spp) -> float:
+def render_set(cache, scenes, size, spps, ref_spp, renderers=tuple(RENDERERS)) -> float:
     """Render the missing files of the set (each render in a fresh renderer process, its
-    wall time recorded in ``render_times.json``); returns the seconds spent."""
+    wall time recorded in ``render_times*.json``); returns the seconds spent."""
     import json
     import os
     import time
@@ -69,9 +69,12 @@ def render_set(cache, scenes, size, spps, ref_spp) -> float:
 
     assets = Path(cache) / "assets"
     xr_scenes.write_assets(assets)
-    todo = [j for j in render_jobs(cache, scenes, size, spps, ref_spp) if not j[2].is_file()]
+    todo = [j for j in render_jobs(cache, scenes, size, spps, ref_spp, renderers)
+            if not j[2].is_file()]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    log = Path(cache) / "render_times.json"
+    # one log per renderer list, so that drivers of different renderers can run at once
+    log = Path(cache) / ("render_times.json" if set(renderers) == set(RENDERERS)
+                         else f"render_times_{'_'.join(renderers)}.json")
     times = json.loads(log.read_text()) if log.is_file() else {}
     start = time.perf_counter()
     with Progress(sum(j[3] for j in todo) or 1, "render (samples per pixel)", delay=0) as bar:
@@ -247,8 +250,9 @@ def set_description(a, refs) -> list[str]:
     """The set's section: scenes, files, render time (when recorded), reference floors."""
     import json
 
-    log = Path(a.set) / "render_times.json"
-    times = json.loads(log.read_text()) if log.is_file() else {}
+    times = {}
+    for log in sorted(Path(a.set).glob("render_times*.json")):
+        times.update(json.loads(log.read_text()))
     names = [f"{r}/{p.name}" for r, s, p, *_ in render_jobs(a.set, a.scenes, a.size, a.spp,
                                                                a.ref_spp)]
     took = (f"{sum(times[n] for n in names):.0f} s of wall time on this machine "
@@ -329,7 +333,10 @@ def picture(shown, path, ratios, spp):
 def main(argv=None):
     p = common.parser(__doc__)
     p.add_argument("--render", action="store_true", help="make the set (missing files only)")
-    p.add_argument("--scenes", nargs="+", default=list(xr_scenes.SCENES))
+    p.add_argument("--scenes", nargs="+", default=list(xr_scenes.SCENES),
+                   help="scene names (default: the set; proc<N>: training scenes, "
+                        "studies.xr_procedural)")
+    p.add_argument("--renderers", nargs="+", choices=list(RENDERERS), default=list(RENDERERS))
     p.add_argument("--size", type=int, default=192, help="image side (default %(default)s)")
     p.add_argument("--spp", type=int, nargs="+", default=[1, 4, 16])
     p.add_argument("--ref-spp", type=int, default=4096,
@@ -339,7 +346,7 @@ def main(argv=None):
     if a.quick:
         a.scenes, a.size, a.spp, a.ref_spp, a.repeats = a.scenes[:1], 16, [2], 16, 1
     if a.render:
-        seconds = render_set(a.set, a.scenes, a.size, a.spp, a.ref_spp)
+        seconds = render_set(a.set, a.scenes, a.size, a.spp, a.ref_spp, a.renderers)
         print(f"rendered in {seconds:.0f} s into {a.set}")
         return None
     return score(a)

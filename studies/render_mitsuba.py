@@ -141,7 +141,8 @@ def render(scene_name: str, out, *, spp: int, size: int, seed: int, reference: b
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("scene", choices=list(xr_scenes.SCENES))
+    p.add_argument("scene", help=f"{', '.join(xr_scenes.SCENES)}, or proc<N>: a training scene "
+                                 "of studies.xr_procedural")
     p.add_argument("out", type=Path)
     p.add_argument("--spp", type=int, default=4)
     p.add_argument("--size", type=int, default=192)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Mesh", "Scene", "SCENES", "scene", "write_assets", "asset_paths"]
+__all__ = ["SCENES", "Mesh", "Scene", "asset_paths", "scene", "write_assets"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -227,11 +227,16 @@ SCENES = {s.name: s for s in (_room(), _open(), _thin(), _interior())}
 
 
 def scene(name: str) -> Scene:
-    """The scene called ``name``; an unknown name is a KeyError listing the known ones."""
+    """The scene called ``name`` (a scene of the set, or ``proc<N>``: ``studies.xr_procedural``);
+    an unknown name is a KeyError listing the known ones."""
+    from studies import xr_procedural
+
+    if xr_procedural.is_procedural(name):
+        return xr_procedural.random_scene(int(name[len(xr_procedural.PREFIX):]))
     try:
         return SCENES[name]
     except KeyError:
-        raise KeyError(f"unknown scene {name!r}; known: {', '.join(SCENES)}") from None
+        raise KeyError(f"unknown scene {name!r}; known: {', '.join(SCENES)} and proc<N>") from None
 
 
 # -- assets (textures and environment maps, written once into the render cache) ---------------
@@ -253,22 +258,36 @@ def _planks(n=256, boards=6):
     return img
 
 
-def _sky(w=256, h=128):
-    """Lat-long sky: blue gradient, a bright sun disc and a dim ground (linear radiance)."""
+def _sky(w=256, h=128, zenith=(0.35, 0.55, 1.0), ground=(0.25, 0.22, 0.2), sun=(0.6, 1.0),
+         sun_radius=0.08, sun_value=300.0):
+    """Lat-long sky: a gradient towards ``zenith``, a dim ``ground`` and a sun disc (elevation,
+    azimuth in radians; none if ``sun_value`` is 0), linear radiance."""
     v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
     elev = (0.5 - v) * np.pi
     sky = np.where(elev[..., None] > 0,
-                   np.array([0.35, 0.55, 1.0]) * (0.4 + 0.6 * np.cos(elev[..., None])),
-                   np.array([0.25, 0.22, 0.2]))
-    sun_dir = np.array([np.cos(0.6) * np.cos(1.0), np.sin(0.6), np.cos(0.6) * np.sin(1.0)])
+                   np.array(zenith) * (0.4 + 0.6 * np.cos(elev[..., None])), np.array(ground))
+    sun_dir = np.array([np.cos(sun[0]) * np.cos(sun[1]), np.sin(sun[0]),
+                        np.cos(sun[0]) * np.sin(sun[1])])
     d = np.stack([np.cos(elev) * np.cos(2 * np.pi * u), np.sin(elev),
                   np.cos(elev) * np.sin(2 * np.pi * u)], -1)
-    sun = (d @ sun_dir) > np.cos(0.08)
-    return np.where(sun[..., None], 300.0, sky)
+    disc = (d @ sun_dir) > np.cos(sun_radius)
+    return np.where(disc[..., None] & (sun_value > 0), sun_value, sky)
 
 
-TEXTURES = {"checker": _checker, "planks": _planks}
-ENVIRONMENTS = {"sky": _sky, "grey": lambda: np.full((16, 32, 3), 1.0)}
+def _stripes(n=256, stripes=10):
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    on = ((i + j) * stripes // n) % 2 == 0
+    return np.where(on[..., None], [0.7, 0.2, 0.15], [0.85, 0.85, 0.8])
+
+
+TEXTURES = {"checker": _checker, "planks": _planks, "stripes": _stripes}
+# "dusk" and "overcast" light the training scenes of ``studies.xr_procedural`` only
+ENVIRONMENTS = {"sky": _sky, "grey": lambda: np.full((16, 32, 3), 1.0),
+                "dusk": lambda: _sky(zenith=(0.25, 0.3, 0.6), ground=(0.15, 0.12, 0.1),
+                                     sun=(0.12, 2.5), sun_radius=0.1, sun_value=120.0) *
+                np.array([1.0, 0.8, 0.6]),
+                "overcast": lambda: _sky(zenith=(0.8, 0.82, 0.85), ground=(0.3, 0.3, 0.3),
+                                         sun_value=0.0)}
 
 
 def asset_paths(folder) -> dict[str, Path]:

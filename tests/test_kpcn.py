@@ -41,7 +41,7 @@ def _synthetic(h=16, w=16, seed=0):
     normal = np.where(left, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]) * np.ones((h, w, 3))
     noise = rng.gamma(2.0, 0.5, (h, w, 3))
     direct = ref_illum * albedo * noise
-    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    f32 = lambda a: np.asarray(a, np.float32)
     var = f32(np.full((h, w, 1), 0.1))
     frame = Frame(color=f32(direct), albedo=f32(albedo), normal=f32(normal),
                   depth=f32(np.full((h, w, 1), 2.0)), variance=var, direct=f32(direct),
@@ -161,7 +161,7 @@ def test_kernel_size_checks():
 def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
     frame, ref = _synthetic(h=8, w=8)
     with jax.enable_x64(True):
-        f64 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), t)  # noqa: E731
+        f64 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), t)
         model = f64(_random_model(scale=0.5, cfg=cfg))
         fr, rf = f64(frame), jnp.asarray(ref, jnp.float64)
 
@@ -174,7 +174,7 @@ def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
         dw = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=a.shape)), model.weights)
         dd = jnp.asarray(rng.normal(size=fr.direct.shape)) * fr.direct
         eps, lossj = 1e-6, jax.jit(loss)
-        step = lambda s: lossj(jax.tree.map(lambda a, d: a + s * d, model.weights, dw),  # noqa
+        step = lambda s: lossj(jax.tree.map(lambda a, d: a + s * d, model.weights, dw),
                                fr.direct + s * dd)
         fd = (step(eps) - step(-eps)) / (2 * eps)
         an = sum(jnp.vdot(gw[k], dw[k]) for k in gw) + jnp.vdot(gd, dd)
@@ -184,7 +184,24 @@ def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
 
 def _arrays(frames_refs):
     pairs = [D.Pair(f, r, 1, "synthetic") for f, r in frames_refs]
-    return T.prepare(pairs)
+    return T.prepare(pairs, buffers=False)
+
+
+def test_training_sees_every_buffer_set_and_every_source_equally():
+    frame, ref = _synthetic()
+    plain = frame._replace(direct=None, indirect=None, direct_variance=None,
+                           indirect_variance=None)
+    sets = T.buffer_sets(frame)
+    assert [f.direct is not None for f in sets] == [True, False, False]
+    assert np.array_equal(sets[1].variance, frame.variance)
+    assert not np.array_equal(sets[2].variance, frame.variance)  # estimated from the image
+    assert len(T.buffer_sets(plain)) == 2
+    (only,) = T.buffer_sets(plain._replace(variance=None))
+    assert only.variance is not None and np.all(np.isfinite(only.variance))
+    pairs = [D.Pair(frame, ref, 1, "proc0/1spp")] * 3 + [D.Pair(plain, ref, 1, "cycles/a/1spp")]
+    arr = T.prepare(pairs)
+    assert len(arr.weight) == 3 * 3 + 2
+    np.testing.assert_allclose([arr.weight[:9].sum(), arr.weight[9:].sum()], [0.5, 0.5])
 
 
 def test_overfitting_one_crop_lowers_the_loss_tenfold():
@@ -199,7 +216,7 @@ def test_overfitting_one_crop_lowers_the_loss_tenfold():
 def test_training_is_deterministic_for_a_seed():
     arr = _arrays([_synthetic(seed=2), _synthetic(seed=3)])
     model = M.new_model(jax.random.PRNGKey(0), TINY, *T.norm_stats(arr))
-    run = lambda: T.train(model, arr, arr, steps=4, batch=1, size=16, margin=0, lr=1e-2,  # noqa
+    run = lambda: T.train(model, arr, arr, steps=4, batch=1, size=16, margin=0, lr=1e-2,
                           val_crops=1, eval_every=2, quiet=True, seed=5)[1].val
     assert run() == run()
 
@@ -223,6 +240,48 @@ def test_save_load_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("hw", [(1, 1), (5, 9)])
+def _scene_like(h=12, w=20, seed=3):
+    """A frame with varied normals, depths and a few misses (depth 0, normal 0)."""
+    rng = np.random.default_rng(seed)
+    f32 = lambda a: np.asarray(a, np.float32)
+    n = rng.normal(size=(h, w, 3))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    depth = rng.uniform(1, 5, (h, w, 1))
+    hole = rng.random((h, w, 1)) < 0.1
+    frame = Frame(color=f32(rng.gamma(1.0, 1.0, (h, w, 3))),
+                  albedo=f32(rng.uniform(0, 1, (h, w, 3))),
+                  normal=f32(np.where(hole, 0, n)), depth=f32(np.where(hole, 0, depth)),
+                  variance=f32(rng.uniform(0, 0.1, (h, w, 1))))
+    return frame
+
+
+def test_inputs_do_not_depend_on_normal_space_or_depth_unit():
+    """Cycles writes camera-space normals, Mitsuba world-space; depth comes in any unit."""
+    frame = _scene_like()
+    q, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))
+    other = frame._replace(normal=np.asarray(frame.normal @ q.T, np.float32),
+                           depth=np.asarray(frame.depth * 1000.0, np.float32))
+    a, b = np.asarray(I.features(frame)), np.asarray(I.features(other))
+    np.testing.assert_allclose(a, b, atol=2e-5)
+    # the depth guide is log depth: the same up to a constant on the hits
+    hit = ~np.asarray(I.miss(frame))[..., 0]
+    ga, gb = (np.asarray(I.guides(f))[..., 3][hit] for f in (frame, other))
+    np.testing.assert_allclose(ga - ga[0], gb - gb[0], atol=1e-4)
+    # a changed depth *does* change the inputs (so the comparison above can fail)
+    warped = frame._replace(depth=np.asarray(frame.depth ** 2, np.float32))
+    assert np.abs(np.asarray(I.features(warped)) - a).max() > 0.1
+
+
+def test_inputs_are_local():
+    """A crop's inputs equal the whole frame's there (last row and column aside): tiles of a
+    frame see what the whole frame would give them."""
+    frame = _scene_like()
+    whole = np.asarray(I.features(frame))
+    crop = Frame(*[None if b is None else np.asarray(b)[2:9, 3:15] for b in frame])
+    part = np.asarray(I.features(crop))
+    np.testing.assert_allclose(part[:-1, :-1], whole[2:8, 3:14], atol=1e-6)
+
+
 def test_inference_on_tiny_and_non_square_frames(hw):
     frame, _ = _synthetic(*hw)
     out = np.asarray(_random_model()(frame).color)

@@ -30,11 +30,11 @@ import dataclasses
 import jax.numpy as jnp
 from jax import lax
 
-from jaxdenoise.filters.core import Plan, weighted_sum
 from jaxdenoise.color import LUMA
+from jaxdenoise.filters.core import Plan, weighted_sum
 from jaxdenoise.filters.named import dense_taps
 
-__all__ = ["apply_kernels", "kernel_plan", "LOGIT_BOUND", "GUIDES", "GUIDE_SCALES"]
+__all__ = ["GUIDES", "GUIDE_SCALES", "LOGIT_BOUND", "apply_kernels", "kernel_plan"]
 
 LOGIT_BOUND = 10.0  # |logit| <= this (soft clamp): weight ratios stay below e^20, no overflow
 GUIDES = ("normal", "depth", "lum")

@@ -1,7 +1,9 @@
 """Training pairs for KPCN: procedural scenes (``tracer.procedural``) rendered at 1 to 64 spp,
 each with a high-spp reference, cached as EXR under a git-ignored directory (``out/kpcn_data``).
 
-A pair is (noisy Frame, reference colour (H, W, 3), spp). Noisy renders of scene s use render
+A pair is (noisy Frame, reference colour (H, W, 3), spp). Pairs from other renderers' files
+come from folders of renders named as ``studies.cross_renderer --render`` names them
+(``folder_pairs``). Noisy renders of scene s use render
 seeds 1000 s + log2(spp), its reference seed 10^6 + s, so no two images share samples.
 Rendering goes scene by scene (reference first), so an interrupted run leaves usable scenes.
 
@@ -14,14 +16,15 @@ Render the data set (the shipped model used scenes 0-87 and colored rooms 1000-1
 from __future__ import annotations
 
 import argparse
-from typing import NamedTuple, Optional, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 from jaxdenoise.frame import Frame, frame_from_render
 from jaxdenoise.progress import Progress
 
-__all__ = ["Pair", "SPPS", "CACHE", "render_cached", "load_pairs", "main"]
+__all__ = ["CACHE", "SPPS", "Pair", "folder_pairs", "load_pairs", "main", "render_cached"]
 
 SPPS = (1, 2, 4, 8, 16, 32, 64)
 CACHE = "out/kpcn_data"
@@ -35,7 +38,7 @@ class Pair(NamedTuple):
 
 
 def render_cached(scene: int, spp: int, seed: int, size: int,
-                  cache_dir: Optional[str] = CACHE, render: bool = True) -> Optional[Frame]:
+                  cache_dir: str | None = CACHE, render: bool = True) -> Frame | None:
     """Frame of procedural scene ``scene`` at ``spp`` (``tracer.render_cached``: read from
     the cache when there). With ``render=False`` a missing cache entry gives None instead of a
     render."""
@@ -54,7 +57,7 @@ def _seed(scene, spp):
 
 
 def load_pairs(scenes: Sequence[int], *, size: int = 80, ref_spp: int = 512,
-               spps: Sequence[int] = SPPS, cache_dir: Optional[str] = CACHE,
+               spps: Sequence[int] = SPPS, cache_dir: str | None = CACHE,
                render: bool = True, quiet: bool = False) -> list[Pair]:
     """Pairs of every scene and spp (rendered and cached as needed). With ``render=False``
     only cached scenes (reference and every spp) are returned."""
@@ -71,6 +74,37 @@ def load_pairs(scenes: Sequence[int], *, size: int = 80, ref_spp: int = 512,
                 continue  # a render with a NaN or Inf is no training target
             out += [Pair(f, np.asarray(ref.color), p, f"proc{s}/{p}spp")
                     for f, p in zip(noisy, spps)]
+    return out
+
+
+def folder_pairs(folder, quiet: bool = False) -> list[Pair]:
+    """Pairs of a folder of another renderer's files: every noisy ``<scene>_<size>px_<spp>spp.exr``
+    whose references ``<scene>_<size>px_ref<n>spp_s<seed>.exr`` (one or more, averaged) are
+    there; named ``<folder name>/<scene>/<spp>spp``. Files are read by ``jaxdenoise.readers``
+    (Mitsuba's and Cycles' layouts); a scene with a non-finite reference is left out."""
+    import re
+    from pathlib import Path
+
+    from jaxdenoise.readers import read_frame
+
+    folder = Path(folder)
+    noisy = re.compile(r"^(?P<scene>.+)_(?P<size>\d+)px_(?P<spp>\d+)spp\.exr$")
+    found = sorted(((m, p) for p in folder.glob("*.exr") if (m := noisy.match(p.name))),
+                   key=lambda t: t[1].name)
+    refs: dict[str, np.ndarray | None] = {}
+    out = []
+    with Progress(len(found), f"read {folder.name}", quiet=quiet) as bar:
+        for m, path in found:
+            key = f"{m['scene']}_{m['size']}px"
+            if key not in refs:
+                files = sorted(folder.glob(f"{key}_ref*spp_s*.exr"))
+                imgs = [np.asarray(read_frame(f).frame.color, np.float64) for f in files]
+                ref = np.mean(imgs, 0).astype(np.float32) if imgs else None
+                refs[key] = ref if ref is not None and np.all(np.isfinite(ref)) else None
+            bar.update(1, file=path.name)
+            if refs[key] is not None:
+                out.append(Pair(read_frame(path).frame, refs[key], int(m["spp"]),
+                                f"{folder.name}/{m['scene']}/{m['spp']}spp"))
     return out
 
 

@@ -1,18 +1,27 @@
-"""Network inputs, as Bako et al. 2017 (KPCN, Sec. 4.1) prepare them, adapted to our AOVs.
+"""Network inputs, as Bako et al. 2017 (KPCN, Sec. 4.1) prepare them, adapted to what any
+renderer's file carries.
 
 The paper splits the image into a diffuse part (divided by albedo) and a specular part (log
 transformed); our tracer splits direct from indirect light instead, so both are demodulated by
 the first-hit albedo (``pipeline.demodulate``: left undivided where albedo is zero) and each is
-filtered by its own predicted kernels. The network sees, per pixel (``N_FEATURES`` channels):
+filtered by its own predicted kernels. Frames without the split (other renderers' files) are
+treated as all-direct, with ``variance`` as its variance.
 
-  log(1 + direct / albedo) (3), log(1 + indirect / albedo) (3), albedo (3), normal (3),
-  relative depth (1), the variances of the two log images (2, first-order: var / (1 + L)^2),
-  and the horizontal and vertical image gradients of the direct and indirect log luminance,
-  albedo, normal and depth (2 x 9).
+Every input is local (a pixel and its right and lower neighbours) and depends neither on the
+scene's units nor on the space the normals are given in, so that files of Mitsuba (world-space
+normals, distance along the ray), Cycles (camera-space normals) and our tracer look alike and
+any tile of a frame gives the net the same inputs as the whole frame. Per pixel
+(``N_FEATURES`` channels):
 
-Depth is divided by the mean depth of the hits of the frame (misses: 0), so the inputs do not
-depend on the scene's units. Frames without the direct/indirect split (other renderers) are
-treated as all-direct, with ``variance`` (or zero) as its variance.
+  log(1 + direct / albedo) (3), log(1 + indirect / albedo) (3), albedo (3), the variances of
+  the two log images (2, first-order: var / (1 + L)^2), the horizontal and vertical differences
+  of the direct and indirect log luminance (4) and of albedo (6), the normal dissimilarity
+  1 - n_p . n_q to the right and lower neighbour (2), the log-depth differences to them (2,
+  clipped to [-1, 1]; 1 where either pixel is a miss) and a miss flag (1).
+
+A pixel is a miss (no surface) where its depth is not a positive finite number or its normal
+is not a unit vector: Mitsuba and Cycles write depth 0 and normal 0 there, our tracer a far
+depth and normal 0.
 """
 
 from __future__ import annotations
@@ -23,10 +32,19 @@ from jaxdenoise.color import LUMA
 from jaxdenoise.frame import Frame
 from jaxdenoise.pipeline import demodulate
 
-__all__ = ["N_FEATURES", "MISS_FRACTION", "split_images", "features", "guides"]
+__all__ = [
+    "MISS_LOG_DEPTH",
+    "N_FEATURES",
+    "N_GUIDES",
+    "features",
+    "guides",
+    "miss",
+    "split_images",
+]
 
-N_FEATURES = 33
-MISS_FRACTION = 0.99  # depth at or above this fraction of the frame's maximum counts as a miss
+N_FEATURES = 26
+N_GUIDES = 4             # normal (3), log depth (1)
+MISS_LOG_DEPTH = 40.0    # the log depth guide of a miss: far from every hit (e^40 units away)
 
 
 def _lum(x):
@@ -35,7 +53,7 @@ def _lum(x):
 
 def split_images(frame: Frame):
     """(images (2, H, W, 3), variances (2, H, W, 1)) of the demodulated direct and indirect
-    light (see the module note for frames without the split)."""
+    light (see the module note for frames without the split; a missing variance is zero)."""
     albedo = jnp.asarray(frame.albedo)
     if frame.direct is not None and frame.indirect is not None:
         parts = [(frame.direct, frame.direct_variance), (frame.indirect, frame.indirect_variance)]
@@ -51,11 +69,23 @@ def split_images(frame: Frame):
     return jnp.stack(imgs), jnp.stack(vars_)
 
 
-def _gradients(x):
-    """Forward differences along x and y (zero at the last column / row), (H, W, 2C)."""
-    gx = jnp.pad(x[:, 1:] - x[:, :-1], ((0, 0), (0, 1), (0, 0)))
-    gy = jnp.pad(x[1:] - x[:-1], ((0, 1), (0, 0), (0, 0)))
-    return jnp.concatenate([gx, gy], -1)
+def _next(x):
+    """(right neighbour, lower neighbour) of every pixel of (H, W, C), the pixel itself at the
+    last column / row (so differences there are 0)."""
+    return (jnp.concatenate([x[:, 1:], x[:, -1:]], 1), jnp.concatenate([x[1:], x[-1:]], 0))
+
+
+def miss(frame: Frame):
+    """(H, W, 1) bool: pixels with no surface (module note)."""
+    depth = jnp.asarray(frame.depth)
+    normal = jnp.asarray(frame.normal)
+    unit = jnp.abs(jnp.sum(normal * normal, -1, keepdims=True) - 1.0) < 0.5
+    return ~(jnp.isfinite(depth) & (depth > 0) & unit)
+
+
+def _log_depth(frame: Frame, missed):
+    depth = jnp.asarray(frame.depth)
+    return jnp.where(missed, MISS_LOG_DEPTH, jnp.log(jnp.where(missed, 1.0, depth)))
 
 
 def features(frame: Frame, images=None, variances=None):
@@ -66,18 +96,28 @@ def features(frame: Frame, images=None, variances=None):
     logs = jnp.log1p(jnp.maximum(images, 0.0))                       # (2, H, W, 3)
     lum = jnp.concatenate([_lum(jnp.maximum(images[0], 0)), _lum(jnp.maximum(images[1], 0))], -1)
     logvar = jnp.maximum(variances[..., 0], 0.0) / (1.0 + jnp.moveaxis(lum, -1, 0)) ** 2
-    depth = jnp.asarray(frame.depth)
-    hit = depth < MISS_FRACTION * jnp.max(depth)
-    mean = jnp.sum(jnp.where(hit, depth, 0.0)) / jnp.maximum(jnp.sum(hit), 1)
-    depth = jnp.where(hit, depth / jnp.maximum(mean, 1e-6), 0.0)
     albedo, normal = jnp.asarray(frame.albedo), jnp.asarray(frame.normal)
+    missed = miss(frame)
     loglum = jnp.stack([_lum(logs[0])[..., 0], _lum(logs[1])[..., 0]], -1)
-    grads = _gradients(jnp.concatenate([loglum, albedo, normal, depth], -1))
-    return jnp.concatenate([logs[0], logs[1], albedo, normal, depth,
-                            jnp.moveaxis(logvar, 0, -1), grads], -1)
+    la = jnp.concatenate([loglum, albedo], -1)
+    diffs = [q - la for q in _next(la)]
+    nd = [1.0 - jnp.sum(normal * q, -1, keepdims=True) for q in _next(normal)]
+    ld = _log_depth(frame, missed)
+    dd = [jnp.where(missed | mq, 1.0, jnp.clip(q - ld, -1.0, 1.0))
+          for q, mq in zip(_next(ld), _next(missed))]
+    return jnp.concatenate([logs[0], logs[1], albedo, jnp.moveaxis(logvar, 0, -1),
+                            *diffs, *nd, *dd, missed.astype(logs.dtype)], -1)
 
 
-def guides(feats):
-    """The guides of guided kernels (``apply``), sliced from raw ``features`` (.., H, W, F):
-    normal (3) and relative depth (1)."""
-    return {"normal": feats[..., 9:12], "depth": feats[..., 12:13]}
+def guides(frame: Frame):
+    """(H, W, N_GUIDES) guides of guided kernels (``apply``): normal (3) and log depth (1,
+    ``MISS_LOG_DEPTH`` at misses), so that guide distances are relative depth differences and
+    do not depend on the normals' space."""
+    missed = miss(frame)
+    normal = jnp.where(missed, 0.0, jnp.asarray(frame.normal))
+    return jnp.concatenate([normal, _log_depth(frame, missed)], -1)
+
+
+def guide_dict(g):
+    """The guides' planes by name, from (.., H, W, N_GUIDES)."""
+    return {"normal": g[..., :3], "depth": g[..., 3:4]}

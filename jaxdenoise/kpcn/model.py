@@ -16,13 +16,13 @@ from jaxdenoise.pipeline import remodulate
 from . import inputs, network
 from .network import KPCNConfig
 
-__all__ = ["KPCN", "new_model", "with_guides", "denoise_parts"]
+__all__ = ["KPCN", "denoise_parts", "new_model", "with_guides"]
 
 
 class KPCN(Denoiser):
     """weights (network pytree), norm_mean / norm_std ((F,) input normalisation), config."""
 
-    needs = ("albedo", "normal", "depth")
+    needs = ("albedo", "normal", "depth", "variance")
     description = ("kernel-predicting CNN (Bako et al. 2017), 3 levels of 5x5 per-pixel kernels "
                    "(guided by normal, depth and luminance) on demodulated direct and indirect "
                    "light")
@@ -34,15 +34,17 @@ class KPCN(Denoiser):
     def parameters(self) -> dict:
         return {}
 
-    def replace(self, **kw) -> "KPCN":
+    def replace(self, **kw) -> KPCN:
         return dataclasses.replace(self, **kw)
 
     def __call__(self, frame: Frame) -> Denoised:
-        """The denoised colour of ``frame`` (needs albedo, normal, depth)."""
+        """The denoised colour of ``frame`` (needs albedo, normal, depth and a variance: the
+        front door estimates one where the file has none, ``api.complete``)."""
         self.check(frame)
         images, variances = inputs.split_images(frame)
         feats = inputs.features(frame, images, variances)
-        out = denoise_parts(self, feats[None], images[None], jnp.asarray(frame.albedo)[None])
+        out = denoise_parts(self, feats[None], images[None], jnp.asarray(frame.albedo)[None],
+                            inputs.guides(frame)[None])
         return Denoised(out[0])
 
 
@@ -73,11 +75,14 @@ def with_guides(model: KPCN) -> KPCN:
     return model.replace(weights=weights, config=new)
 
 
-def denoise_parts(model: KPCN, feats, images, albedo, custom_grad: bool = True):
+def denoise_parts(model: KPCN, feats, images, albedo, guides, custom_grad: bool = True):
     """Batched core: feats (B, H, W, F) raw inputs, images (B, 2, H, W, 3) demodulated direct /
-    indirect, albedo (B, H, W, 3) -> (B, H, W, 3) remodulated colour, direct + indirect."""
+    indirect, albedo (B, H, W, 3), guides (B, H, W, N_GUIDES) -> (B, H, W, 3) remodulated
+    colour, direct + indirect."""
     x = (feats - model.norm_mean) / model.norm_std
     raw = network.forward(model.weights, x, model.config)
-    filt = jax.vmap(lambda im, r, f: network.filter_images(im, r, model.config, custom_grad,
-                                                           inputs.guides(f)))(images, raw, feats)
+    def one(im, r, g):
+        return network.filter_images(im, r, model.config, custom_grad, inputs.guide_dict(g))
+
+    filt = jax.vmap(one)(images, raw, guides)
     return jax.vmap(remodulate)(filt.sum(axis=1), albedo)

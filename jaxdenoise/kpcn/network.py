@@ -29,7 +29,7 @@ from jax import lax
 
 from .apply import GUIDES, apply_kernels, bound_logits
 
-__all__ = ["KPCNConfig", "init", "forward", "kernel_logits", "filter_images"]
+__all__ = ["KPCNConfig", "filter_images", "forward", "init", "kernel_logits"]
 
 
 @dataclasses.dataclass(frozen=True)

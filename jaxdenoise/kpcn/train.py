@@ -21,7 +21,8 @@ import dataclasses
 import json
 import os
 import sys
-from typing import NamedTuple, Optional, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -29,51 +30,89 @@ import numpy as np
 from jaxdenoise import registry
 from jaxdenoise.metrics import relmse
 from jaxdenoise.training import Adam, evaluator, fit_weights, objective
+from jaxdenoise.variance import estimate_variance
 from jaxdenoise.xla import jit
 
 from . import data, inputs
 from . import model as M
 from .network import KPCNConfig
 
-__all__ = ["Arrays", "prepare", "crops", "loss", "train", "main"]
+__all__ = ["Arrays", "crops", "loss", "main", "prepare", "train"]
 
 
 class Arrays(NamedTuple):
-    """Stacked per-image arrays: feats (N, H, W, F), images (N, 2, H, W, 3), albedo and
-    reference (N, H, W, 3)."""
+    """Stacked per-image arrays: feats (N, H, W, F), images (N, 2, H, W, 3), albedo (N, H, W, 3),
+    guides (N, H, W, N_GUIDES), reference (N, H, W, 3) and the sampling weight of each image
+    (N,), so that every source of images (our tracer, each other renderer) is drawn equally
+    often however many images it has."""
     feats: np.ndarray
     images: np.ndarray
     albedo: np.ndarray
+    guides: np.ndarray
     reference: np.ndarray
+    weight: np.ndarray
 
 
 @jit
 def _prepare_one(frame):
     images, variances = inputs.split_images(frame)
-    return inputs.features(frame, images, variances), images
+    return inputs.features(frame, images, variances), images, inputs.guides(frame)
 
 
-def prepare(pairs: Sequence[data.Pair]) -> Arrays:
-    """Network inputs of every pair, computed on whole images (so crops see true gradients)."""
-    out = [_prepare_one(p.frame._replace(objectid=None, motion=None)) for p in pairs]
-    return Arrays(np.stack([np.asarray(f) for f, _ in out]),
-                  np.stack([np.asarray(i) for _, i in out]),
-                  np.stack([np.asarray(p.frame.albedo, np.float32) for p in pairs]),
-                  np.stack([p.reference.astype(np.float32) for p in pairs]))
+_estimate = jit(estimate_variance)
+
+
+def buffer_sets(frame) -> list:
+    """``frame`` as files with fewer buffers would give it: as it is (its variance estimated
+    where it has none, as ``api.complete`` does), without the direct/indirect split if it has
+    one, and with an estimated instead of its own variance if it has one; the model then learns
+    to work on whatever a file carries."""
+    if frame.variance is None:
+        return [frame._replace(variance=np.asarray(_estimate(frame)))]
+    out = [frame]
+    plain = frame._replace(direct=None, indirect=None, direct_variance=None,
+                           indirect_variance=None)
+    if frame.direct is not None:
+        out.append(plain)
+    out.append(plain._replace(variance=np.asarray(_estimate(frame))))
+    return out
+
+
+def source(pair: data.Pair) -> str:
+    """Where a pair comes from: "tracer" or the folder of another renderer's files."""
+    return "tracer" if pair.name.startswith("proc") else pair.name.split("/")[0]
+
+
+def prepare(pairs: Sequence[data.Pair], buffers: bool = True) -> Arrays:
+    """Network inputs of every pair (of each of its ``buffer_sets`` with ``buffers``), computed
+    on whole images (so crops see true neighbours)."""
+    rows, sources = [], []
+    for p in pairs:
+        frame = p.frame._replace(objectid=None, motion=None)
+        for f in (buffer_sets(frame) if buffers else [frame]):
+            feats, images, guides = _prepare_one(f)
+            rows.append((feats, images, f.albedo, guides, p.reference))
+            sources.append(source(p))
+    counts = {s: sources.count(s) for s in set(sources)}
+    weight = np.array([1.0 / (counts[s] * len(counts)) for s in sources])
+    return Arrays(*[np.stack([np.asarray(r[k], np.float32) for r in rows]) for k in range(5)],
+                  weight)
 
 
 def crops(arr: Arrays, rng: np.random.Generator, n: int, size: int) -> Arrays:
-    """``n`` random size x size crops, each of a random image."""
-    idx = rng.integers(0, len(arr.feats), n)
+    """``n`` random size x size crops, each of an image drawn with probability ``arr.weight``."""
+    idx = rng.choice(len(arr.feats), n, p=arr.weight / arr.weight.sum())
     h, w = arr.feats.shape[1:3]
     ys, xs = rng.integers(0, h - size + 1, n), rng.integers(0, w - size + 1, n)
-    cut = lambda a, i, y, x: a[i, ..., y:y + size, x:x + size, :]  # noqa: E731
-    return Arrays(*[np.stack([cut(a, i, y, x) for i, y, x in zip(idx, ys, xs)]) for a in arr])
+    cut = lambda a, i, y, x: a[i, ..., y:y + size, x:x + size, :]
+    return Arrays(*[np.stack([cut(a, i, y, x) for i, y, x in zip(idx, ys, xs)])
+                    for a in arr[:5]], np.ones(n))
 
 
 def loss(weights, model: M.KPCN, batch: Arrays, margin: int):
     """relMSE of the denoised crops' interiors against their references."""
-    out = M.denoise_parts(model.replace(weights=weights), batch.feats, batch.images, batch.albedo)
+    out = M.denoise_parts(model.replace(weights=weights), batch.feats, batch.images, batch.albedo,
+                          batch.guides)
     inner = (slice(None), slice(margin, out.shape[1] - margin), slice(margin, out.shape[2] - margin))
     return relmse(out[inner], batch.reference[inner])
 
@@ -87,7 +126,7 @@ def norm_stats(arr: Arrays):
 def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
           minutes: float = 60.0, batch: int = 8, size: int = 48, margin: int = 8,
           lr: float = 1e-3, val_crops: int = 64, eval_every: int = 100, patience: int = 10,
-          seed: int = 0, checkpoint: Optional[str] = None, resume: bool = False,
+          seed: int = 0, checkpoint: str | None = None, resume: bool = False,
           quiet: bool = False, refresh=None, refresh_every: int = 500):
     """Train ``model`` with Adam through ``jaxdenoise.training.fit_weights``; returns (model
     with the best held-out weights, History).
@@ -103,7 +142,7 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
     val_b = [Arrays(*[a[i:i + batch] for a in val]) for i in range(0, val_crops, batch)]
     fn = objective(loss, margin)
     val_fn = evaluator(loss, margin)
-    val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))  # noqa
+    val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))
     data, drawn = [tr], [0]
 
     def next_batch(rng):
@@ -131,6 +170,9 @@ def _parser():
     p.add_argument("--size", type=int, default=80, help="image size of the cached renders")
     p.add_argument("--ref-spp", type=int, default=512, help="reference spp of the cache")
     p.add_argument("--cache", default=data.CACHE, help="cache directory")
+    p.add_argument("--files", nargs="*", default=[], help="folders of other renderers' files "
+                   "to train on too (data.folder_pairs); their scenes proc<N> with N in "
+                   "--val-scenes are held out")
     p.add_argument("--render", action="store_true", help="render missing scenes (default: "
                    "use the cached ones only)")
     p.add_argument("--width", type=int, default=32, help="hidden channels")
@@ -160,17 +202,25 @@ def _parser():
 
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
-    kw = dict(size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache, render=a.render, quiet=a.quiet)
-    tr_pairs = data.load_pairs(data.parse_range(a.scenes), **kw)
-    va_pairs = data.load_pairs(data.parse_range(a.val_scenes), **kw)
+    kw = dict(size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache, quiet=a.quiet)
+    held_out = {f"proc{s}" for s in data.parse_range(a.val_scenes)}
+
+    def training_pairs(render: bool):
+        pairs = data.load_pairs(data.parse_range(a.scenes), render=render, **kw)
+        return pairs + [p for folder in a.files for p in data.folder_pairs(folder, quiet=True)
+                        if p.name.split("/")[1] not in held_out]
+
+    tr_pairs = training_pairs(a.render)
+    va_pairs = data.load_pairs(data.parse_range(a.val_scenes), render=a.render, **kw)
+    va_pairs += [p for folder in a.files for p in data.folder_pairs(folder, quiet=True)
+                 if p.name.split("/")[1] in held_out]
     if not tr_pairs or not va_pairs:
         raise SystemExit(f"no cached training or held-out pairs under {a.cache}; render them "
                          "with python -m jaxdenoise.kpcn.data")
     tr, va = prepare(tr_pairs), prepare(va_pairs)
     refresh = None
     if a.refresh_every:
-        refresh = lambda: prepare(data.load_pairs(data.parse_range(a.scenes),  # noqa: E731
-                                                  **dict(kw, render=False, quiet=True)))
+        refresh = lambda: prepare(training_pairs(False))
     cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided)
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     if a.init:
@@ -183,12 +233,12 @@ def main(argv=None) -> int:
                         patience=a.patience, seed=a.seed, checkpoint=ckpt, resume=a.resume,
                         quiet=a.quiet, refresh=refresh, refresh_every=a.refresh_every or 1)
     if refresh is not None:
-        tr_pairs = data.load_pairs(data.parse_range(a.scenes), **dict(kw, render=False,
-                                                                      quiet=True))
-    scenes = sorted({p.name.split("/")[0] for p in tr_pairs})
+        tr_pairs = training_pairs(False)
+    scenes = sorted({p.name.rsplit("/", 1)[0] for p in tr_pairs})
     meta = {"command": "python -m jaxdenoise.kpcn.train " + " ".join(sys.argv[1:] if argv is None
                                                                       else argv),
             "train_scenes": len(scenes), "train_pairs": len(tr_pairs),
+            "train_sources": sorted({source(p) for p in tr_pairs}),
             "val_pairs": len(va_pairs), "size": a.size, "ref_spp": a.ref_spp,
             "steps_run": hist.steps, "best_step": hist.best_step,
             "val_relmse_initial": hist.val[0], "val_relmse_best": min(hist.val),
