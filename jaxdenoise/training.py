@@ -13,6 +13,18 @@ evaluation the whole state (weights, the best weights, the optimiser's state, th
 generator's state, the history) is written atomically to ``checkpoint``; ``resume=True`` starts
 from it and reaches the same weights as an uninterrupted run of the same seed (the batches are
 drawn from the restored generator, so the arithmetic is the same).
+
+Data parallelism (``devices``, default every local device): with several devices the loop
+builds a 1-D ``jax.sharding.Mesh`` over them (axis ``"batch"``), splits each batch's leading
+axis over it (``NamedSharding(mesh, P("batch"))``), keeps the weights and the optimiser's state
+replicated, and jits the step with replicated outputs. The losses are means over the batch, so
+XLA's partitioner sums the per-device gradients with one all-reduce and every device applies
+the same update: the same run as on one device, up to the order of the float32 summation. A
+batch whose size the device count does not divide is refused (no padding: a padded sample
+would change the mean). One device (or ``devices=None``) is the plain single-device loop.
+Several processes (multi-host) are not supported: every batch is drawn from one generator and
+one process writes the checkpoint; a multi-host run would need each process to feed its own
+share through ``jax.make_array_from_process_local_data``.
 """
 
 from __future__ import annotations
@@ -21,28 +33,48 @@ import dataclasses
 import functools
 import math
 import time
+from contextlib import nullcontext
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence, Union
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import store
 from .progress import Progress
 from .xla import jit
 
 __all__ = ["Adam", "LBFGSRounds", "History", "Checkpoint", "fit_weights", "objective",
-           "evaluator"]
+           "evaluator", "Objective", "mesh_of", "shard_batch"]
+
+BATCH_AXIS = "batch"
+
+
+@dataclasses.dataclass(frozen=True)
+class Objective:
+    """``(weights, (model, batch)) -> loss(weights, model, batch, margin)``: a learned model's
+    loss in the loop's form, the model travelling with the batch (its arrays are data, not
+    constants of the compilation). ``per_example``: of (model, batch), only the batch has the
+    batch axis first (the part a multi-device run splits; the model is replicated)."""
+
+    loss: Callable
+    margin: int
+
+    def __call__(self, weights, data):
+        return self.loss(weights, data[0], data[1], self.margin)
+
+    @staticmethod
+    def per_example(data):
+        return (False, True)
 
 
 @functools.lru_cache(maxsize=None)
-def objective(loss: Callable, margin: int) -> Callable:
-    """``(weights, (model, batch)) -> loss(weights, model, batch, margin)``: the learned models'
-    losses in the loop's form, the model travelling with the batch (its arrays are data, not
-    constants of the compilation). One function per (loss, margin): it keys compilations."""
-    return lambda weights, data: loss(weights, data[0], data[1], margin)
+def objective(loss: Callable, margin: int) -> Objective:
+    """``Objective(loss, margin)``, one object per (loss, margin): it keys compilations."""
+    return Objective(loss, margin)
 
 
 @functools.lru_cache(maxsize=None)
@@ -69,11 +101,21 @@ class Adam:
         zeros = jax.tree.map(jnp.zeros_like, weights)
         return (zeros, zeros, jnp.zeros((), jnp.int32))
 
-    def update(self, loss, weights, state, batch):
-        return _adam_update(self, loss, weights, state, batch)
+    def update(self, loss, weights, state, batch, sharding=None):
+        """One step: (weights, state, loss value). ``sharding``: where the outputs go (the
+        replicated sharding of a multi-device run; None: jit's default placement)."""
+        return _adam_step(sharding)(self, loss, weights, state, batch)
 
 
-@functools.partial(jit, static_argnums=(0, 1))
+def _jit_kwargs(sharding) -> dict:
+    return {} if sharding is None else {"out_shardings": sharding}
+
+
+@functools.lru_cache(maxsize=None)
+def _adam_step(sharding):
+    return jit(_adam_update, static_argnums=(0, 1), **_jit_kwargs(sharding))
+
+
 def _adam_update(opt: Adam, loss, weights, state, batch):
     value, grads = jax.value_and_grad(loss)(weights, batch)
     m, v, t = state
@@ -100,13 +142,15 @@ class LBFGSRounds:
     def init(self, weights):
         return ()
 
-    def update(self, loss, weights, state, batch):
-        weights, value = _lbfgs_run(self, loss)(weights, batch)
+    def update(self, loss, weights, state, batch, sharding=None):
+        """(weights, state, loss value) after ``iters`` iterations; ``sharding`` as
+        ``Adam.update``'s."""
+        weights, value = _lbfgs_run(self, loss, sharding)(weights, batch)
         return weights, state, value
 
 
 @functools.lru_cache(maxsize=None)
-def _lbfgs_run(opt: LBFGSRounds, loss):
+def _lbfgs_run(opt: LBFGSRounds, loss, sharding):
     import jaxopt
 
     solver = jaxopt.LBFGS(fun=jax.value_and_grad(loss), value_and_grad=True, maxiter=opt.iters,
@@ -116,7 +160,7 @@ def _lbfgs_run(opt: LBFGSRounds, loss):
         w, state = solver.run(weights, batch)
         return w, state.value
 
-    return jit(run)
+    return jit(run, **_jit_kwargs(sharding))
 
 
 @dataclasses.dataclass
@@ -150,11 +194,66 @@ def _restore(path):
     return store.load(path, {"Checkpoint": Checkpoint})
 
 
+def _resolve_devices(devices) -> list:
+    """``"local"``: every local device; an int n: the first n of them; None: none named (the
+    default device); else the given devices. Refuses devices of another process."""
+    if devices is None:
+        return []
+    if isinstance(devices, str):
+        if devices != "local":
+            raise ValueError(f"devices={devices!r}: expected 'local', an int, a sequence of "
+                             "devices or None")
+        return jax.local_devices()
+    if isinstance(devices, int):
+        local = jax.local_devices()
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices={devices}: this process has {len(local)} local "
+                             f"device(s)")
+        return local[:devices]
+    devs = list(devices)
+    other = [d for d in devs if d.process_index != jax.process_index()]
+    if other:
+        raise ValueError(f"devices {other} belong to another process: multi-host training is "
+                         "not supported (the module note says what it would need)")
+    return devs
+
+
+def mesh_of(devices: Union[str, int, Sequence, None] = "local") -> Optional[Mesh]:
+    """The 1-D mesh (axis ``"batch"``) a run on ``devices`` splits its batches over; None for
+    one device or ``devices=None`` (no sharding)."""
+    devs = _resolve_devices(devices)
+    return Mesh(np.array(devs), (BATCH_AXIS,)) if len(devs) > 1 else None
+
+
+def shard_batch(batch, mesh: Mesh, per_example=True):
+    """``batch`` on ``mesh``: the parts ``per_example`` marks (a pytree prefix of bools, or a
+    function of the batch giving one) split along their leading axis, the rest replicated.
+    Raises ValueError when a marked leaf's leading size is not a multiple of the devices."""
+    n = mesh.size
+    split = NamedSharding(mesh, PartitionSpec(BATCH_AXIS))
+    rep = NamedSharding(mesh, PartitionSpec())
+    flags = per_example(batch) if callable(per_example) else per_example
+
+    def put(flag, part):
+        if not flag:
+            return jax.device_put(part, rep)
+        for leaf in jax.tree.leaves(part):
+            size = np.shape(leaf)[0] if np.ndim(leaf) else None
+            if size is None or size % n:
+                raise ValueError(f"a batch of {size} examples (leaf of shape {np.shape(leaf)}) "
+                                 f"does not split evenly over {n} devices: use a batch size "
+                                 f"divisible by {n}, or fewer devices")
+        return jax.device_put(part, split)
+
+    return jax.tree.map(put, flags, batch)
+
+
 def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callable, *,
                 optimizer=Adam(), steps: int = 1000, eval_every: int = 100,
                 patience: int = 10, minutes: float = math.inf, undo_above: float = math.inf,
                 seed: int = 0, checkpoint: Optional[str] = None, resume: bool = False,
-                quiet: bool = False, name: str = "train"):
+                quiet: bool = False, name: str = "train",
+                devices: Union[str, int, Sequence, None] = "local", per_example=None):
     """Train ``weights`` (a pytree); returns (the best held-out weights, History).
 
     Args:
@@ -169,7 +268,36 @@ def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callabl
       undo_above: an evaluation above ``undo_above`` times the best (or not finite) goes back
         to the best weights (one outlier batch threw them off).
       checkpoint, resume: the path written after every evaluation; start from it if it exists.
+      devices: ``"local"`` (every local device, ``jax.local_devices()``), an int n (the first
+        n), a sequence of devices, or None (the default device). With more than one the
+        batches are split over them (module note): every batch size must be a multiple of
+        their number. ``val_loss`` then receives the replicated weights; the returned weights
+        are on the first device.
+      per_example: which parts of a batch have the batch axis first (``shard_batch``); default
+        the loss's own ``per_example`` (``objective`` losses: the batch, not the model), else
+        every leaf.
     """
+    devs = _resolve_devices(devices)
+    mesh = mesh_of(devs) if len(devs) > 1 else None
+    if mesh is None:
+        with jax.default_device(devs[0]) if devs else nullcontext():
+            return _fit(weights, loss, next_batch, val_loss, optimizer, steps, eval_every,
+                        patience, minutes, undo_above, seed, checkpoint, resume, quiet, name,
+                        place=None)
+    rep = NamedSharding(mesh, PartitionSpec())
+    marks = getattr(loss, "per_example", True) if per_example is None else per_example
+    best, hist = _fit(weights, loss, next_batch, val_loss, optimizer, steps, eval_every,
+                      patience, minutes, undo_above, seed, checkpoint, resume, quiet, name,
+                      place=(rep, lambda batch: shard_batch(batch, mesh, marks)))
+    return jax.device_put(best, devs[0]), hist
+
+
+def _fit(weights, loss, next_batch, val_loss, optimizer, steps, eval_every, patience, minutes,
+         undo_above, seed, checkpoint, resume, quiet, name, place):
+    """fit_weights' loop; ``place``: None (one device), or (the replicated sharding, batch ->
+    the sharded batch)."""
+    rep, put_batch = place if place is not None else (None, lambda batch: batch)
+    on = {} if rep is None else {"sharding": rep}
     rng = np.random.default_rng(seed)
     opt_state = optimizer.init(weights)
     hist, best, best_val, since, start = History(), weights, math.inf, 0, 1
@@ -179,6 +307,8 @@ def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callabl
         rng.bit_generator.state = meta["rng"]
         hist = History(**meta["history"])
         best_val, since, start = meta["best_val"], meta["since"], hist.steps + 1
+    if rep is not None:
+        weights, best, opt_state = jax.device_put((weights, best, opt_state), rep)
     if not hist.step:
         best_val = float(val_loss(weights))
         hist.step.append(0)
@@ -188,7 +318,7 @@ def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callabl
         bar.update(start - 1)
         for s in range(start, steps + 1):
             weights, opt_state, value = optimizer.update(loss, weights, opt_state,
-                                                         next_batch(rng))
+                                                         put_batch(next_batch(rng)), **on)
             recent.append(float(value))
             bar.update(1, loss=recent[-1])
             done = time.perf_counter() - t0 > 60 * minutes or s == steps

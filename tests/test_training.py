@@ -2,6 +2,7 @@
 the weights of an uninterrupted run of the same seed. A toy least-squares model keeps the
 compilations to a second."""
 
+import json
 import os
 import signal
 import subprocess
@@ -100,3 +101,85 @@ def test_kill_training_then_resume(tmp_path):
     whole, hist = fit_weights(W0, _loss, _batch, _val, steps=40, **kw)
     assert rhist.steps == 40 and rhist.step == hist.step
     np.testing.assert_array_equal(np.asarray(resumed["w"]), np.asarray(whole["w"]))
+
+
+SHARDED = textwrap.dedent("""
+    import json, sys
+    sys.path.insert(0, {tests!r})
+    import jax, jax.numpy as jnp
+    import test_training as T
+    from jax.sharding import PartitionSpec
+    from jaxdenoise.training import Adam, LBFGSRounds, fit_weights, mesh_of, objective
+
+    def scaled(w, model, batch, margin):  # model: a (3,) scale, travelling with the batch
+        x, y = batch
+        return jnp.mean((x @ (w["w"] * model) - y) ** 2)
+
+    seen = []
+    ndev = lambda a: len(a.sharding.device_set) if hasattr(a, "sharding") else 1
+    whole = lambda a: a.sharding.is_fully_replicated if hasattr(a, "sharding") else True
+
+    class Spy(Adam):  # records where the loop put each step's arrays
+        def update(self, loss, weights, state, batch, **kw):
+            model, (x, _) = batch
+            seen.append(dict(batch_devices=ndev(x),
+                             split=getattr(x, "sharding", None) is not None
+                             and x.sharding.spec == PartitionSpec("batch"),
+                             model_replicated=whole(model), weights_devices=ndev(weights["w"]),
+                             weights_replicated=whole(weights["w"])))
+            return super().update(loss, weights, state, batch, **kw)
+
+    scale = jnp.array([1.0, 0.5, 2.0])
+    loss = objective(scaled, 0)
+    out = dict(devices=jax.local_device_count())
+    for key, opt in [("adam", Spy(lr=0.3)), ("lbfgs", LBFGSRounds(iters=2))]:
+        w, h = fit_weights(T.W0, loss, lambda rng: (scale, T._batch(rng)),
+                           lambda w: float(loss(w, (scale, (T.X, T.Y)))), optimizer=opt,
+                           steps=6, eval_every=2, patience=100, seed=3, quiet=True)
+        out[key] = dict(val=h.val, train=h.train, returned_on=len(w["w"].sharding.device_set))
+    out["seen"] = seen[0]
+    try:  # 6 examples over 4 devices
+        fit_weights(T.W0, T._loss, lambda rng: [a[:6] for a in T._batch(rng)], T._val, steps=1,
+                    quiet=True)
+        out["odd_batch"] = "accepted"
+    except ValueError as e:
+        out["odd_batch"] = str(e)
+    out["mesh_of_2"] = mesh_of(2).size if out["devices"] > 1 else None
+    print(json.dumps(out))
+""")
+
+
+def _sharded_runs(*devices: int) -> list[dict]:
+    """SHARDED's output in one process per device count (at once: XLA_FLAGS must be set before
+    jax is imported)."""
+    script = SHARDED.format(tests=os.path.dirname(__file__))
+    procs = [subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True,
+                              env=dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=(
+                                  f"--xla_force_host_platform_device_count={n}")))
+             for n in devices]
+    outs = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-3000:]
+        outs.append(json.loads(out.strip().splitlines()[-1]))
+    return outs
+
+
+def test_four_devices_train_like_one():
+    """Data-parallel training on 4 virtual CPU devices: the batch is split 4 ways, the model
+    and weights replicated, and the loss history is one device's up to float32 summation order
+    (measured: within 2e-6 relative; the L-BFGS tail at 1e-10 is rounding, hence the atol)."""
+    one, four = _sharded_runs(1, 4)
+    assert one["devices"] == 1 and four["devices"] == 4
+    for key, atol in [("adam", 0.0), ("lbfgs", 1e-9)]:
+        for part in ("val", "train"):
+            np.testing.assert_allclose(four[key][part], one[key][part], rtol=1e-5, atol=atol)
+        assert four[key]["returned_on"] == 1
+    assert four["adam"]["val"][-1] < 0.5 * four["adam"]["val"][0]  # it trains
+    assert four["seen"] == dict(batch_devices=4, split=True,
+                                model_replicated=True, weights_devices=4,
+                                weights_replicated=True)
+    assert one["seen"]["batch_devices"] == 1
+    assert "6 examples" in four["odd_batch"] and "4 devices" in four["odd_batch"]
+    assert one["odd_batch"] == "accepted" and four["mesh_of_2"] == 2
