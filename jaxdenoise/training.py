@@ -278,70 +278,61 @@ def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callabl
         every leaf.
     """
     devs = _resolve_devices(devices)
-    mesh = mesh_of(devs) if len(devs) > 1 else None
-    if mesh is None:
-        with jax.default_device(devs[0]) if devs else nullcontext():
-            return _fit(weights, loss, next_batch, val_loss, optimizer, steps, eval_every,
-                        patience, minutes, undo_above, seed, checkpoint, resume, quiet, name,
-                        place=None)
-    rep = NamedSharding(mesh, PartitionSpec())
-    marks = getattr(loss, "per_example", True) if per_example is None else per_example
-    best, hist = _fit(weights, loss, next_batch, val_loss, optimizer, steps, eval_every,
-                      patience, minutes, undo_above, seed, checkpoint, resume, quiet, name,
-                      place=(rep, lambda batch: shard_batch(batch, mesh, marks)))
-    return jax.device_put(best, devs[0]), hist
-
-
-def _fit(weights, loss, next_batch, val_loss, optimizer, steps, eval_every, patience, minutes,
-         undo_above, seed, checkpoint, resume, quiet, name, place):
-    """fit_weights' loop; ``place``: None (one device), or (the replicated sharding, batch ->
-    the sharded batch)."""
-    rep, put_batch = place if place is not None else (None, lambda batch: batch)
-    on = {} if rep is None else {"sharding": rep}
-    rng = np.random.default_rng(seed)
-    opt_state = optimizer.init(weights)
-    hist, best, best_val, since, start = History(), weights, math.inf, 0, 1
-    if resume and checkpoint and Path(checkpoint).is_file():
-        ck, meta = _restore(checkpoint)
-        weights, best, opt_state = ck.weights, ck.best, ck.opt_state
-        rng.bit_generator.state = meta["rng"]
-        hist = History(**meta["history"])
-        best_val, since, start = meta["best_val"], meta["since"], hist.steps + 1
+    mesh = mesh_of(devs)
+    if mesh is None:  # the default device, or the one named
+        rep, put_batch, on = None, lambda batch: batch, {}
+        home = jax.default_device(devs[0]) if devs else nullcontext()
+    else:
+        marks = getattr(loss, "per_example", True) if per_example is None else per_example
+        rep, home = NamedSharding(mesh, PartitionSpec()), nullcontext()
+        put_batch, on = lambda batch: shard_batch(batch, mesh, marks), {"sharding": rep}
+    with home:
+        rng = np.random.default_rng(seed)
+        opt_state = optimizer.init(weights)
+        hist, best, best_val, since, start = History(), weights, math.inf, 0, 1
+        if resume and checkpoint and Path(checkpoint).is_file():
+            ck, meta = _restore(checkpoint)
+            weights, best, opt_state = ck.weights, ck.best, ck.opt_state
+            rng.bit_generator.state = meta["rng"]
+            hist = History(**meta["history"])
+            best_val, since, start = meta["best_val"], meta["since"], hist.steps + 1
+        if rep is not None:
+            weights, best, opt_state = jax.device_put((weights, best, opt_state), rep)
+        if not hist.step:
+            best_val = float(val_loss(weights))
+            hist.step.append(0)
+            hist.val.append(best_val)
+        t0, recent, s = time.perf_counter() - hist.seconds, [], hist.steps
+        with Progress(steps, name, quiet=quiet) as bar:
+            bar.update(start - 1)
+            for s in range(start, steps + 1):
+                weights, opt_state, value = optimizer.update(loss, weights, opt_state,
+                                                             put_batch(next_batch(rng)), **on)
+                recent.append(float(value))
+                bar.update(1, loss=recent[-1])
+                done = time.perf_counter() - t0 > 60 * minutes or s == steps
+                if s % eval_every and not done:
+                    continue
+                v = float(val_loss(weights))
+                hist.step.append(s)
+                hist.val.append(v)
+                hist.train.append(float(np.mean(recent)))
+                recent = []
+                if math.isfinite(v) and v < best_val:
+                    best, best_val, since, hist.best_step = weights, v, 0, s
+                else:
+                    since += 1
+                    if not math.isfinite(v) or v > undo_above * best_val:
+                        weights = best
+                hist.steps, hist.seconds = s, time.perf_counter() - t0
+                if checkpoint:
+                    _save(checkpoint, weights, best, opt_state,
+                          {"rng": rng.bit_generator.state, "history": dataclasses.asdict(hist),
+                           "best_val": best_val, "since": since})
+                bar.update(0, val=v, best=best_val)
+                if since >= patience or done:
+                    break
+        hist.steps, hist.seconds = s, time.perf_counter() - t0
     if rep is not None:
-        weights, best, opt_state = jax.device_put((weights, best, opt_state), rep)
-    if not hist.step:
-        best_val = float(val_loss(weights))
-        hist.step.append(0)
-        hist.val.append(best_val)
-    t0, recent, s = time.perf_counter() - hist.seconds, [], hist.steps
-    with Progress(steps, name, quiet=quiet) as bar:
-        bar.update(start - 1)
-        for s in range(start, steps + 1):
-            weights, opt_state, value = optimizer.update(loss, weights, opt_state,
-                                                         put_batch(next_batch(rng)), **on)
-            recent.append(float(value))
-            bar.update(1, loss=recent[-1])
-            done = time.perf_counter() - t0 > 60 * minutes or s == steps
-            if s % eval_every and not done:
-                continue
-            v = float(val_loss(weights))
-            hist.step.append(s)
-            hist.val.append(v)
-            hist.train.append(float(np.mean(recent)))
-            recent = []
-            if math.isfinite(v) and v < best_val:
-                best, best_val, since, hist.best_step = weights, v, 0, s
-            else:
-                since += 1
-                if not math.isfinite(v) or v > undo_above * best_val:
-                    weights = best
-            hist.steps, hist.seconds = s, time.perf_counter() - t0
-            if checkpoint:
-                _save(checkpoint, weights, best, opt_state,
-                      {"rng": rng.bit_generator.state, "history": dataclasses.asdict(hist),
-                       "best_val": best_val, "since": since})
-            bar.update(0, val=v, best=best_val)
-            if since >= patience or done:
-                break
-    hist.steps, hist.seconds = s, time.perf_counter() - t0
+        best = jax.device_put(best, devs[0])
     return best, hist

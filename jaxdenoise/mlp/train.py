@@ -155,7 +155,7 @@ def train(model: M.MLP, examples: Sequence[Example], val_examples: Sequence[Exam
           rounds: int = 30, iters: int = 4, batch: int = 8, patch: int = 32, margin: int = 6,
           val_batches: int = 2, patience: int = 6, seed: int = 0, diverged: float = 2.0,
           checkpoint: Optional[str] = None, resume: bool = False,
-          quiet: bool = False) -> tuple[M.MLP, History]:
+          quiet: bool = False, devices="local") -> tuple[M.MLP, History]:
     """Train ``model``'s weights through ``jaxdenoise.training.fit_weights``; returns the model
     with the best held-out weights and the History (one step per round).
 
@@ -164,7 +164,8 @@ def train(model: M.MLP, examples: Sequence[Example], val_examples: Sequence[Exam
     ``val_examples``; training stops after ``patience`` rounds without improvement.
     A round whose held-out loss exceeds ``diverged`` times the best is undone (training goes on
     from the best weights). ``checkpoint``, ``resume``: the run's state after every round, and
-    whether to start from it.
+    whether to start from it. ``devices``: the devices the patches of a batch are split over
+    (``jaxdenoise.training.fit_weights``; default every local device).
     """
     names, spp_feat = model.config.features, "spp" in model.config.features
     compute = jit(F.compute_features, static_argnums=1)
@@ -179,7 +180,7 @@ def train(model: M.MLP, examples: Sequence[Example], val_examples: Sequence[Exam
         lambda w: float(np.mean([val_fn(w, (model, b)) for b in val])),
         optimizer=LBFGSRounds(iters), steps=rounds, eval_every=1, patience=patience,
         undo_above=diverged, seed=seed, checkpoint=checkpoint, resume=resume, quiet=quiet,
-        name="train mlp")
+        name="train mlp", devices=devices)
     return model.replace(weights=weights), hist
 
 
@@ -237,6 +238,8 @@ def _parser():
                    "features, normalisation and weights)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
                    "--checkpoint, to the same result as an uninterrupted run")
+    p.add_argument("--devices", type=int, default=0, help="split each batch over the first "
+                   "N local devices (0: all of them; --batch must be a multiple of N)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -274,7 +277,8 @@ def main(argv=None) -> int:
     model, hist = train(model, tr, va, rounds=a.rounds, iters=a.iters, batch=a.batch,
                         patch=a.patch, margin=a.margin, val_batches=a.val_batches,
                         patience=a.patience, seed=a.seed,
-                        checkpoint=ckpt, resume=a.resume, quiet=a.quiet)
+                        checkpoint=ckpt, resume=a.resume, quiet=a.quiet,
+                        devices=a.devices or "local")
     meta = {"command": "python -m jaxdenoise.mlp.train " + " ".join(argv or sys.argv[1:]),
             "scenes": scenes, "spp": _ints(a.spp), "seeds": _ints(a.seeds),
             "val_seeds": _ints(a.val_seeds), "procedural": a.procedural,
