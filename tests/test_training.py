@@ -183,3 +183,19 @@ def test_four_devices_train_like_one():
     assert one["seen"]["batch_devices"] == 1
     assert "6 examples" in four["odd_batch"] and "4 devices" in four["odd_batch"]
     assert one["odd_batch"] == "accepted" and four["mesh_of_2"] == 2
+
+
+def test_device_choices_on_one_device():
+    """devices=None, 1 and the default are the one-device loop (the same weights); a device
+    count this process lacks, or an unknown name, is refused by name."""
+    import jax
+    kw = dict(optimizer=Adam(lr=0.3), steps=3, eval_every=3, seed=1, quiet=True)
+    runs = [fit_weights(W0, _loss, _batch, _val, devices=d, **kw)[0]["w"]
+            for d in ("local", None, 1, jax.local_devices()[:1])]
+    for w in runs[1:]:
+        np.testing.assert_array_equal(np.asarray(w), np.asarray(runs[0]))
+    n = jax.local_device_count()
+    with pytest.raises(ValueError, match=f"has {n} local device"):
+        fit_weights(W0, _loss, _batch, _val, devices=n + 1, **kw)
+    with pytest.raises(ValueError, match="expected 'local'"):
+        fit_weights(W0, _loss, _batch, _val, devices="gpu", **kw)
