@@ -138,6 +138,14 @@ SHARDED = textwrap.dedent("""
                            steps=6, eval_every=2, patience=100, seed=3, quiet=True)
         out[key] = dict(val=h.val, train=h.train, returned_on=len(w["w"].sharding.device_set))
     out["seen"] = seen[0]
+    import os, tempfile
+    ck = os.path.join(tempfile.mkdtemp(), "ck.jdn")  # resume on these devices
+    kw = dict(optimizer=Adam(lr=0.3), eval_every=2, patience=100, seed=3, quiet=True)
+    whole, _ = fit_weights(T.W0, T._loss, T._batch, T._val, steps=6, **kw)
+    fit_weights(T.W0, T._loss, T._batch, T._val, steps=4, checkpoint=ck, **kw)
+    resumed, _ = fit_weights(T.W0, T._loss, T._batch, T._val, steps=6, checkpoint=ck,
+                             resume=True, **kw)
+    out["resume_identical"] = bool((resumed["w"] == whole["w"]).all())
     try:  # 6 examples over 4 devices
         fit_weights(T.W0, T._loss, lambda rng: [a[:6] for a in T._batch(rng)], T._val, steps=1,
                     quiet=True)
@@ -169,7 +177,8 @@ def _sharded_runs(*devices: int) -> list[dict]:
 def test_four_devices_train_like_one():
     """Data-parallel training on 4 virtual CPU devices: the batch is split 4 ways, the model
     and weights replicated, and the loss history is one device's up to float32 summation order
-    (measured: within 2e-6 relative; the L-BFGS tail at 1e-10 is rounding, hence the atol)."""
+    (measured: within 2e-6 relative; the L-BFGS tail at 1e-10 is rounding, hence the atol);
+    a resumed 4-device run reaches the uninterrupted one's weights exactly."""
     one, four = _sharded_runs(1, 4)
     assert one["devices"] == 1 and four["devices"] == 4
     for key, atol in [("adam", 0.0), ("lbfgs", 1e-9)]:
@@ -183,6 +192,7 @@ def test_four_devices_train_like_one():
     assert one["seen"]["batch_devices"] == 1
     assert "6 examples" in four["odd_batch"] and "4 devices" in four["odd_batch"]
     assert one["odd_batch"] == "accepted" and four["mesh_of_2"] == 2
+    assert four["resume_identical"] and one["resume_identical"]
 
 
 def test_device_choices_on_one_device():
