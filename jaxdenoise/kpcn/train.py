@@ -127,7 +127,7 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
           minutes: float = 60.0, batch: int = 8, size: int = 48, margin: int = 8,
           lr: float = 1e-3, val_crops: int = 64, eval_every: int = 100, patience: int = 10,
           seed: int = 0, checkpoint: str | None = None, resume: bool = False,
-          quiet: bool = False, refresh=None, refresh_every: int = 500):
+          quiet: bool = False, refresh=None, refresh_every: int = 500, devices="local"):
     """Train ``model`` with Adam through ``jaxdenoise.training.fit_weights``; returns (model
     with the best held-out weights, History).
 
@@ -136,7 +136,8 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
     ``resume``: the run's state after every evaluation, and whether to start from it.
     ``refresh``: an optional () -> Arrays called every ``refresh_every`` batches to take in
     training images rendered meanwhile (a run is deterministic for a seed when the data do
-    not change)."""
+    not change). ``devices``: the devices each batch of crops is split over
+    (``training.fit_weights``)."""
     vrng = np.random.default_rng(seed + 1)
     val = crops(va, vrng, val_crops, size)
     val_b = [Arrays(*[a[i:i + batch] for a in val]) for i in range(0, val_crops, batch)]
@@ -155,7 +156,7 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
                                 optimizer=Adam(lr), steps=steps, eval_every=eval_every,
                                 patience=patience, minutes=minutes, seed=seed,
                                 checkpoint=checkpoint, resume=resume, quiet=quiet,
-                                name="train kpcn")
+                                name="train kpcn", devices=devices)
     return model.replace(weights=weights), hist
 
 
@@ -195,6 +196,8 @@ def _parser():
     p.add_argument("--init", default="", help="continue from this model file (its "
                    "configuration and normalisation; Adam restarts; with --guided an unguided "
                    "model gains bandwidth outputs)")
+    p.add_argument("--devices", type=int, default=0, help="split each batch over the first "
+                   "N local devices (0: all of them; --batch must be a multiple of N)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     return p
@@ -231,7 +234,8 @@ def main(argv=None) -> int:
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
                         patience=a.patience, seed=a.seed, checkpoint=ckpt, resume=a.resume,
-                        quiet=a.quiet, refresh=refresh, refresh_every=a.refresh_every or 1)
+                        quiet=a.quiet, refresh=refresh, refresh_every=a.refresh_every or 1,
+                        devices=a.devices or "local")
     if refresh is not None:
         tr_pairs = training_pairs(False)
     scenes = sorted({p.name.rsplit("/", 1)[0] for p in tr_pairs})
