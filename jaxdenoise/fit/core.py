@@ -196,7 +196,7 @@ class Problem:
         def shapes(z, data):
             out = jax.eval_shape(primal, z, data)
             grad = jax.ShapeDtypeStruct(z.shape if kind == "scalar" else out.shape + z.shape,
-                                        jnp.float32)
+                                        out.dtype)  # float32, or float64 under x64
             return out, grad
 
         @jax.custom_jvp
