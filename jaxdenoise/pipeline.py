@@ -47,6 +47,15 @@ def remodulate(illum, albedo):
 FilterFn = Callable[[jnp.ndarray, Optional[jnp.ndarray], Frame], Any]
 
 
+def _at_least_float32(a):
+    """Half-precision floats (an EXR's HALF channels) as float32, other arrays as they are: the
+    demodulation's quotient and the remodulation would otherwise round to float16."""
+    a = jnp.asarray(a)
+    if jnp.issubdtype(a.dtype, jnp.floating) and jnp.finfo(a.dtype).bits < 32:
+        return a.astype(jnp.float32)
+    return a
+
+
 def _luminance_sq(albedo):
     _, a = _safe_albedo(albedo)
     lum = sum(LUMA[i] * a[..., i:i + 1] for i in range(3))
@@ -66,6 +75,7 @@ def filter_frame(frame: Frame, filter_fn: FilterFn, *, demod: bool = True, split
     is remodulated by the squared luminance of the albedo, and the variances of the two halves
     of a split add (their noise is independent).
     """
+    frame = jax.tree.map(_at_least_float32, frame)
     have_split = frame.direct is not None and frame.indirect is not None
     if need_variance:
         have_split = (have_split and frame.direct_variance is not None

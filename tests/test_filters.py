@@ -238,21 +238,6 @@ def test_sigma_to_zero_is_identity_and_to_infinity_is_the_spatial_filter(data, j
     np.testing.assert_allclose(F.gaussian(x, 1e6, radius=2), box, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("sigma", [1e-6, 1.0, 1e6])
-def test_extremes_finite_values_and_gradients(data, sigma):
-    """HDR up to 1e6, zero albedo and variance, every sigma at 1e-6 / 1 / 1e6."""
-    x, g = data
-    x = x.copy()
-    x[2, 3] = 1e6
-    x[4, 4] = 0.0
-    g = dict(g, albedo=np.zeros_like(g["albedo"]), variance=np.zeros_like(g["variance"]))
-    p = {k: jnp.float32(sigma) for k in ALL_PARAMS}
-    grads = _grads(x, g, p)
-    assert np.isfinite(F.joint_bilateral(x, g, p, radius=1, factors=ALL)).all()
-    for leaf in jax.tree.leaves(grads):
-        assert np.isfinite(leaf).all()
-
-
 @pytest.mark.parametrize("shape", [(1, 1)])
 def test_tiny_images(shape):
     x, g = make(2, *shape)

@@ -13,6 +13,7 @@ with d > 0 (the identity) and sigma -> inf gives weight 1 (the factor disappears
 
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple
 
 import jax
@@ -166,9 +167,14 @@ def _normal_logw(c, pf, fp, fq, tap):
     """max(0, n_p . n_q)^sigma_n (SVGF eq. 4), in log space: sigma_n log(clip(n_p . n_q)).
 
     The dot product is clipped to [e^-80, 1] so the log and its gradient stay finite (zero
-    normals, which mark misses, give weight ~0 for sigma_n >= 1; sigma_n = 0 gives weight 1)."""
+    normals, which mark misses, give weight ~0 for sigma_n >= 1; sigma_n = 0 gives weight 1).
+    Below the clip the log's argument is a constant, not the clipped dot: otherwise the
+    gradient there is 0 x sigma_n / e^-80, which overflows float32 (a NaN) once the cotangent
+    exceeds about 1e3 / sigma_n (HDR colours)."""
     dot = chsum(fp["normal"] * fq["normal"])
-    return c[0] * jnp.log(jnp.clip(dot, DOT_TINY, 1.0))
+    kept = dot > DOT_TINY
+    return c[0] * jnp.where(kept, jnp.log(jnp.minimum(jnp.where(kept, dot, 1.0), 1.0)),
+                            math.log(DOT_TINY))
 
 
 def _depth_prepare(p, g):
