@@ -189,6 +189,31 @@ def test_error_nan_and_sanitize(tmp_path, capsys):
     assert all(np.isfinite(out[c]).all() for c in "RGB")
 
 
+@pytest.mark.parametrize("field,channel", [("albedo", "albedo.G"), ("normal", "normal.X"),
+                                           ("depth", "depth.T")])
+def test_nan_in_a_guide_buffer_is_an_error_naming_it_or_sanitized(tmp_path, capsys, field,
+                                                                  channel):
+    """NaN/Inf in albedo, normal or depth: the front door (CLI and jaxdenoise.denoise) names the
+    buffer; --sanitize replaces them with 0 and counts them, and the output is finite."""
+    import jaxdenoise
+    from jaxdenoise.readers import ReadError
+
+    src, header = read_exr(FIX / "mitsuba_aov_24x24.exr")
+    src[channel] = src[channel].copy()
+    src[channel][3, 4], src[channel][5, 6], src[channel][7, 8] = np.nan, np.inf, -np.inf
+    write_exr(tmp_path / "nan.exr", src, header)
+    _error(capsys, ["denoise", str(tmp_path / "nan.exr"), "-o", str(tmp_path / "o.exr")],
+           f"{field} has 3 pixel(s) with NaN or Inf", "--sanitize")
+    assert not (tmp_path / "o.exr").exists()
+    with pytest.raises(ReadError, match=f"{field} has 3 pixel"):
+        jaxdenoise.denoise(str(tmp_path / "nan.exr"))
+    assert main(["denoise", str(tmp_path / "nan.exr"), "-o", str(tmp_path / "o.exr"),
+                 "--sanitize", "--method", "joint_bilateral"]) == 0
+    assert f"replaced NaN/Inf with 0 in 3 {field} pixel(s)" in capsys.readouterr().out
+    out, _ = read_exr(tmp_path / "o.exr")
+    assert all(np.isfinite(out[c]).all() for c in "RGB")
+
+
 def test_error_never_overwrites(tmp_path, capsys):
     shutil.copy(MITSUBA, tmp_path / "in.exr")
     before = _digest(tmp_path / "in.exr")
