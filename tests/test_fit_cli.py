@@ -26,3 +26,20 @@ def test_fit_command_names_bad_input(tmp_path, capsys):
     assert "either as --pair" in capsys.readouterr().err
     assert main(["fit", "--scene", "nowhere", "-o", str(tmp_path / "p.jdn")]) == 2
     assert "unknown scene" in capsys.readouterr().err
+
+
+def test_fit_refuses_an_existing_output_without_force(tmp_path, capsys):
+    """`fit -o` (and `--report`) never replaces an existing file unless --force; the refusal
+    comes before any rendering, and the old file is left as it was."""
+    out, rep = tmp_path / "p.jdn", tmp_path / "r.json"
+    for existing in (out, rep):
+        existing.write_text("old")
+        args = ["fit", "--scene", "cornell", "--method", "bilateral", "-o", str(out)]
+        assert main(args + ["--report", str(rep)]) == 2
+        assert f"output {existing} exists; pass --force" in capsys.readouterr().err
+        assert existing.read_text() == "old"
+        existing.unlink()
+    (tmp_path / "in.exr").write_text("not an exr")
+    assert main(["fit", "--pair", str(tmp_path / "in.exr"), str(tmp_path / "in.exr"),
+                 "-o", str(tmp_path / "in.exr"), "--force"]) == 2
+    assert "jaxdenoise never overwrites its input" in capsys.readouterr().err
