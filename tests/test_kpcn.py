@@ -92,6 +92,45 @@ def test_data_pairs_are_cached_and_read_back(tmp_path):
                         render=False, quiet=True) == []
 
 
+
+def test_killed_data_generation_resumes_to_the_uninterrupted_files(tmp_path):
+    """SIGKILL `python -m jaxdenoise.kpcn.data` once it has written a file, run it again: the
+    cache then holds the files of an uninterrupted run (every channel bit for bit, the header
+    but its render time; each render is written atomically and a rerun renders only what is
+    missing), and no partial file under a cache name."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = ["--scenes", "1-2", "--size", "8", "--ref-spp", "16"]
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    proc = subprocess.Popen([sys.executable, "-m", "jaxdenoise.kpcn.data", *args, "--cache",
+                             str(killed)], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline and not (
+            killed.is_dir() and any(killed.glob("*.exr"))):
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    n_killed = len(list(killed.glob("*.exr")))
+    assert D.main([*args, "--cache", str(killed)]) == 0
+    assert D.main([*args, "--cache", str(whole)]) == 0
+    names = sorted(p.name for p in whole.iterdir())
+    assert len(names) == 2 * (len(D.SPPS) + 1) > n_killed > 0
+    # no partial file under a cache name (a kill mid-write leaves at most a hidden
+    # ".NAME.*" temporary, which no reader opens)
+    assert sorted(p.name for p in killed.iterdir() if not p.name.startswith(".")) == names
+    from tracer.exr import read_exr
+    for n in names:
+        (a, ha), (b, hb) = read_exr(killed / n), read_exr(whole / n)
+        assert sorted(a) == sorted(b) and all(np.array_equal(a[c], b[c]) for c in a), n
+        ha.pop("render_seconds"), hb.pop("render_seconds")
+        assert {k: str(v) for k, v in ha.items()} == {k: str(v) for k, v in hb.items()}, n
+
 # -- kernel application ----------------------------------------------------------------------
 
 def test_kernel_matches_explicit_softmax_sum():
