@@ -46,13 +46,19 @@ def test_edges_of_the_guides_keep_a_step_out_of_the_variance():
     assert np.max(np.asarray(estimate_variance(Frame(color)))) > 0.01  # colour alone sees it
 
 
-def test_finite_at_the_extremes_and_input_untouched():
-    rng = np.random.default_rng(1)
+def test_finite_at_the_extremes_scales_with_the_square_and_input_untouched():
+    """Finite and non-negative from 0 to 3e38; at 1e-6 and 1e6 the estimate of level x an image
+    is level^2 x that of the image (computed in float64), as a variance must be."""
+    base = np.random.default_rng(1).random((8, 8, 3))
+    g = _flat_guides(8, 8)
+    g["depth"][:] = 0.0  # depth 0 everywhere: the relative depth weight stays defined
+    unit = np.asarray(estimate_variance(Frame(base.astype(np.float32), **g)), np.float64)
+    assert unit.max() > 0.01
     for level in (0.0, 1e-30, 1e-6, 1e6, 3e38):
-        color = (level * rng.random((8, 8, 3))).astype(np.float32)
-        g = _flat_guides(8, 8)
-        g["depth"][:] = 0.0  # depth 0 everywhere: the relative depth weight stays defined
+        color = (level * base).astype(np.float32)
         before = color.copy()
         v = np.asarray(estimate_variance(Frame(color, **g)))
         assert np.all(np.isfinite(v)) and np.all(v >= 0), level
+        if level in (1e-6, 1e6):
+            np.testing.assert_allclose(v, level ** 2 * unit, rtol=1e-5, atol=0, err_msg=level)
         assert np.array_equal(color, before)
