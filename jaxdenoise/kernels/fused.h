@@ -85,7 +85,8 @@ struct Normal {
   static void bwd(const TapRow& t, int x, float G) {
     const float v = dot(t, x), cl = clip(v);
     t.gc[x] += G * weight_log(cl);
-    const float u = G * t.c[x] / cl * clip_slope(v);
+    // slope / cl first: below the clip 0 / 1.8e-35 is 0, where G c / cl could overflow (a NaN)
+    const float u = G * t.c[x] * (clip_slope(v) / cl);
     for (int ch = 0; ch < N; ++ch) {
       t.gp[ch][x] += u * t.q[ch][x];
       t.gq[ch][x] += u * t.p[ch][x];

@@ -225,7 +225,7 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       for (int x = s.xa; x < s.xb; ++x) {
         const float cl = std::min(std::max(S[x], kDotTiny), 1.0f);
         gc[x] += G[x] * weight_log(cl);
-        S[x] = G[x] * c[x] / cl * clip_slope(S[x]);
+        S[x] = G[x] * c[x] * (clip_slope(S[x]) / cl);  // slope / cl first: no inf * 0
       }
       for (int ch = 0; ch < f.nq; ++ch) {
         const float* __restrict fp = fr.qf + (f.q0 + ch) * pl + rp;
