@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studies import xr_scenes
+from studies import xr_procedural, xr_scenes
 
 MAX_BOUNCES = 8
 
@@ -144,7 +144,7 @@ def render(scene_name: str, out, *, spp: int, size: int, seed: int, assets_dir) 
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     assets = xr_scenes.asset_paths(assets_dir)
-    build(bpy, xr_scenes.scene(scene_name), size, assets)
+    build(bpy, xr_procedural.lookup(scene_name), size, assets)
     settings(bpy, spp, seed)
     bpy.context.scene.render.filepath = str(Path(out).resolve())
     bpy.ops.render.render(write_still=True)

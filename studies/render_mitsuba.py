@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studies import xr_scenes
+from studies import xr_procedural, xr_scenes
 
 # Dr.Jit's LLVM backend needs LLVM 16 or newer (Debian 12's default LLVM 14/15 abort on
 # ``fminimum``; ``apt-get install libllvm19``); without it the scalar variant renders (slower).
@@ -110,7 +110,7 @@ def render(scene_name: str, out, *, spp: int, size: int, seed: int, reference: b
 
     mi.set_variant("llvm_ad_rgb" if LLVM.exists() else "scalar_rgb")
     assets = xr_scenes.asset_paths(assets_dir)
-    scene = mi.load_dict(scene_dict(xr_scenes.scene(scene_name), size, assets, assets_dir))
+    scene = mi.load_dict(scene_dict(xr_procedural.lookup(scene_name), size, assets, assets_dir))
     per_pass = math.gcd(spp, 64) if reference else 1
     passes = spp // per_pass
     total = sq_luma = None

@@ -8,14 +8,15 @@ same seed gives the same scene on every machine. None of these scenes is one of 
 the validation set (their layouts are drawn, not written), and their skies are the procedural
 ``dusk`` and ``overcast`` maps, not the validation set's ``sky``.
 
-``xr_scenes.scene("proc12")`` resolves these names, so the renderers' scripts render them
-like the validation scenes.
+``lookup(name)`` resolves these names and the validation set's, so the renderers' scripts
+render both alike.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from studies import xr_scenes
 from studies.xr_scenes import (
     ALUMINIUM,
     COPPER,
@@ -42,6 +43,13 @@ SKIES = ("dusk", "overcast")
 
 def is_procedural(name: str) -> bool:
     return name.startswith(PREFIX) and name[len(PREFIX):].isdigit()
+
+
+def lookup(name: str) -> Scene:
+    """Scene ``proc<N>`` (``random_scene(N)``) or the validation set's scene ``name``."""
+    if is_procedural(name):
+        return random_scene(int(name[len(PREFIX):]))
+    return xr_scenes.scene(name)
 
 
 def _material(rng, allow_special=True) -> dict:

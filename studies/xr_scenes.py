@@ -227,16 +227,12 @@ SCENES = {s.name: s for s in (_room(), _open(), _thin(), _interior())}
 
 
 def scene(name: str) -> Scene:
-    """The scene called ``name`` (a scene of the set, or ``proc<N>``: ``studies.xr_procedural``);
-    an unknown name is a KeyError listing the known ones."""
-    from studies import xr_procedural
-
-    if xr_procedural.is_procedural(name):
-        return xr_procedural.random_scene(int(name[len(xr_procedural.PREFIX):]))
+    """The scene of the set called ``name``; an unknown name is a KeyError listing the known
+    ones (training scenes: ``studies.xr_procedural.lookup``)."""
     try:
         return SCENES[name]
     except KeyError:
-        raise KeyError(f"unknown scene {name!r}; known: {', '.join(SCENES)} and proc<N>") from None
+        raise KeyError(f"unknown scene {name!r}; known: {', '.join(SCENES)}") from None
 
 
 # -- assets (textures and environment maps, written once into the render cache) ---------------

@@ -278,7 +278,6 @@ def test_save_load_round_trip(tmp_path):
         registry.load_file(tmp_path / "bad.jdn")
 
 
-@pytest.mark.parametrize("hw", [(1, 1), (5, 9)])
 def _scene_like(h=12, w=20, seed=3):
     """A frame with varied normals, depths and a few misses (depth 0, normal 0)."""
     rng = np.random.default_rng(seed)
@@ -321,6 +320,7 @@ def test_inputs_are_local():
     np.testing.assert_allclose(part[:-1, :-1], whole[2:8, 3:14], atol=1e-6)
 
 
+@pytest.mark.parametrize("hw", [(1, 1), (5, 9)])
 def test_inference_on_tiny_and_non_square_frames(hw):
     frame, _ = _synthetic(*hw)
     out = np.asarray(_random_model()(frame).color)
