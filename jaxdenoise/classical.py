@@ -62,6 +62,11 @@ class Gaussian(Filter):
     sigma_s: jax.Array = _leaf(1.0)
     radius: int = eqx.field(static=True, default=3)
 
+    @property
+    def reach(self) -> int:
+        # a horizontal pass, then a vertical one: r pixels along each axis
+        return F.pass_reach(F.line_taps(self.radius, 1), ("spatial",))
+
     def filter(self, image, variance, frame):
         return F.gaussian(image, self.sigma_s, radius=self.radius)
 
@@ -74,6 +79,10 @@ class Bilateral(Filter):
     sigma_color: jax.Array = _leaf(0.5)
     radius: int = eqx.field(static=True, default=3)
     window: str = eqx.field(static=True, default="square")
+
+    @property
+    def reach(self) -> int:
+        return F.pass_reach(F.dense_taps(self.radius, window=self.window), ("spatial", "color"))
 
     def filter(self, image, variance, frame):
         return F.bilateral(image, self.sigma_s, self.sigma_color, radius=self.radius,
@@ -92,11 +101,15 @@ class JointBilateral(Filter):
     sigma_depth: jax.Array = _leaf(0.05)
     radius: int = eqx.field(static=True, default=5)
     window: str = eqx.field(static=True, default="square")
+    factors = ("spatial", "color", "normal", "depth")
+
+    @property
+    def reach(self) -> int:
+        return F.pass_reach(F.dense_taps(self.radius, window=self.window), self.factors)
 
     def filter(self, image, variance, frame):
         return F.joint_bilateral(image, _guides(frame, ("normal", "depth")), self.parameters(),
-                                 radius=self.radius, window=self.window,
-                                 factors=("spatial", "color", "normal", "depth"))
+                                 radius=self.radius, window=self.window, factors=self.factors)
 
 
 class _Levels(Filter):
@@ -123,6 +136,11 @@ class ATrous(_Levels):
     sigma_color: Optional[jax.Array] = _level_leaf()
     sigma_n: Optional[jax.Array] = _level_leaf()
     sigma_depth: Optional[jax.Array] = _level_leaf()
+    factors = ("color", "normal", "depth")
+
+    @property
+    def reach(self) -> int:
+        return F.atrous_reach(self.levels, self.factors)
 
     def __post_init__(self):
         if self.sigma_color is None:
@@ -134,7 +152,7 @@ class ATrous(_Levels):
 
     def filter(self, image, variance, frame):
         return F.atrous(image, _guides(frame, ("normal", "depth")), self.parameters(),
-                        levels=self.levels, factors=("color", "normal", "depth"))
+                        levels=self.levels, factors=self.factors)
 
 
 class SVGFSpatial(_Levels):
@@ -147,6 +165,10 @@ class SVGFSpatial(_Levels):
     sigma_l: jax.Array = _leaf(F.SVGF_DEFAULTS["sigma_l"])
     sigma_n: jax.Array = _leaf(F.SVGF_DEFAULTS["sigma_n"])
     sigma_z: jax.Array = _leaf(F.SVGF_DEFAULTS["sigma_z"])
+
+    @property
+    def reach(self) -> int:
+        return F.atrous_reach(self.levels, F.SVGF_FACTORS)
 
     def filter(self, image, variance, frame):
         if variance is None:

@@ -72,6 +72,14 @@ class Denoiser(eqx.Module):
     def __call__(self, frame: Frame) -> Denoised:
         raise NotImplementedError
 
+    @property
+    def reach(self) -> Optional[int]:
+        """How far (pixels, max(|dy|, |dx|)) an input pixel can be from an output pixel that it
+        changes, derived from the static configuration: the halo a tile needs to be denoised as
+        in the whole frame (``jaxdenoise.tiles``). None: not local (a frame-wide statistic, or
+        unknown), so the denoiser is never tiled."""
+        return None
+
     def check(self, frame: Frame) -> None:
         """Raise a FrameError naming every buffer of ``needs`` that ``frame`` lacks."""
         frame.require(*self.needs)

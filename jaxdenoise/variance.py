@@ -18,7 +18,9 @@ import jax.numpy as jnp
 from .color import LUMA_F32
 from .frame import Frame
 
-__all__ = ["estimate_variance"]
+__all__ = ["estimate_variance", "RADIUS"]
+
+RADIUS = 1  # the default window's radius: an output pixel reads the inputs within it
 
 
 def _shifted(img, r: int):
@@ -29,7 +31,7 @@ def _shifted(img, r: int):
             for dx in range(-r, r + 1)]
 
 
-def estimate_variance(frame: Frame, *, radius: int = 1, sigma_n: float = 128.0,
+def estimate_variance(frame: Frame, *, radius: int = RADIUS, sigma_n: float = 128.0,
                       sigma_depth: float = 0.05, sigma_albedo: float = 0.1) -> jax.Array:
     """Variance of the pixel mean of luminance, (H, W, 1), from the image's spatial moments.
 
@@ -41,14 +43,19 @@ def estimate_variance(frame: Frame, *, radius: int = 1, sigma_n: float = 128.0,
     ``max(0, n_p . n_q) ** sigma_n`` (SVGF's normal weight),
     ``exp(-|z_p - z_q| / (sigma_depth |z_p| + 1e-6))`` (a relative depth difference, so depth
     may be in any unit) and ``exp(-|a_p - a_q|^2 / (2 sigma_albedo^2))`` (keeps texture edges out
-    of the spread). With m1, m2 the weighted means of luminance and its square, the variance is
+    of the spread). With m1, m2 the weighted means of luminance and its square (taken about
+    the pixel's own luminance, which leaves the variance as it is), the variance is
     ``(m2 - m1^2) n / (n - 1)``, n = (sum w)^2 / sum w^2 the window's effective size. Luminance is
-    scaled by its image maximum before squaring, so the result stays finite up to float32's
-    range (it is clipped there); a pixel with no neighbour of weight > 0 gets 0. Pure and
-    jittable.
+    scaled by the power of two just above its image maximum before squaring, so the result
+    stays finite up to float32's range (it is clipped there); a power of two scales every
+    float exactly, so the result does not depend on which one (a tile of the image, with its own
+    maximum, gets the image's values, ``jaxdenoise.tiles``; values 2^126 below the maximum
+    underflow). A pixel with no neighbour of
+    weight > 0 gets 0. Pure and jittable.
     """
     y = jnp.asarray(frame.color, jnp.float32) @ LUMA_F32
-    scale = jax.lax.stop_gradient(jnp.maximum(jnp.max(jnp.abs(y)), 1e-30))
+    top = jnp.maximum(jnp.max(jnp.abs(y)), 1e-30)
+    scale = jax.lax.stop_gradient(jnp.ldexp(jnp.float32(1), jnp.frexp(top)[1]))
     y = (y / scale)[..., None]
     guides = []
     if frame.normal is not None:
@@ -66,15 +73,18 @@ def estimate_variance(frame: Frame, *, radius: int = 1, sigma_n: float = 128.0,
     bufs = [g for g in (frame.normal, frame.depth, frame.albedo) if g is not None]
     shifted = [_shifted(jnp.asarray(b, jnp.float32), radius) for b in bufs]
     inside = _shifted(jnp.ones_like(y), radius)  # neighbours outside the image weigh 0
-    sw = sw2 = m1 = m2 = 0.0
+    sw = sw2 = pairs = m1 = m2 = 0.0
     for k, yq in enumerate(_shifted(y, radius)):
         w = inside[k]
         for weight, sh in zip(guides, shifted):
             w = w * weight(sh[k])
+        d = yq - y  # about the pixel's own luminance: exactly 0 on a constant image
+        pairs = pairs + w * sw  # sum of w_j w_k over j < k
         sw, sw2 = sw + w, sw2 + w * w
-        m1, m2 = m1 + w * yq, m2 + w * yq * yq
+        m1, m2 = m1 + w * d, m2 + w * d * d
     m1, m2 = m1 / sw, m2 / sw
-    n_eff = sw * sw / sw2
-    var = jnp.maximum(m2 - m1 * m1, 0) * n_eff / jnp.maximum(n_eff - 1, 1e-6)
+    # n / (n - 1) with n = sw^2 / sw2, n - 1 = 2 pairs / sw2: a sum of non-negative terms,
+    # where sw^2 / sw2 - 1 cancels to rounding noise when the neighbours weigh little
+    var = jnp.maximum(m2 - m1 * m1, 0) * (sw * sw) / jnp.maximum(2 * pairs, 1e-6 * sw2)
     big = jnp.finfo(jnp.float32).max
     return jnp.where(var > 0, jnp.minimum(var * scale * scale, big), 0).astype(jnp.float32)

@@ -56,6 +56,25 @@ def b3_taps(level: int) -> tuple[Tap, ...]:
                  for i in range(5) for j in range(5) if (i, j) != (2, 2))
 
 
+# Factors whose p-only features read the pixel's 3x3 neighbourhood (``factors.depth_gradient``,
+# ``factors.gauss3x3``), beyond the taps: factor -> radius.
+FEATURE_REACH = {"depth": 1, "depth_svgf": 1, "luminance_svgf": 1}
+
+
+def pass_reach(taps, factors=()) -> int:
+    """The reach of one weighted sum over ``taps`` with ``factors``: the farthest distance
+    (max(|dy|, |dx|), pixels) of an input pixel that changes an output pixel, its farthest tap
+    or the neighbourhood its p-only features read (``FEATURE_REACH``)."""
+    return max([max(abs(t.dy), abs(t.dx)) for t in taps]
+               + [FEATURE_REACH.get(f, 0) for f in factors] + [0])
+
+
+def atrous_reach(levels: int, factors=()) -> int:
+    """The reach of ``levels`` a-trous passes: level i reads level i - 1's output through its
+    B3 taps dilated by 2^i, so the passes' reaches add (2 (2^levels - 1) for the B3 stencil)."""
+    return sum(pass_reach(b3_taps(i), factors) for i in range(levels))
+
+
 def _planes(a, name, hw=None):
     """(H, W, C) -> (C, H, W); half-precision floats are promoted to float32, since the
     weights' exponentials and normalisers need its range (float16 overflows above 65504)."""
@@ -298,6 +317,7 @@ def atrous_schedule(sigma, levels: int = 5, ratio: float = 0.5):
 
 
 SVGF_DEFAULTS = {"sigma_l": 4.0, "sigma_n": 128.0, "sigma_z": 1.0}
+SVGF_FACTORS = ("luminance_svgf", "normal", "depth_svgf")
 
 
 def svgf_spatial(image, variance, guides, params=None, *, levels: int = 5, custom_grad=True,
@@ -318,7 +338,7 @@ def svgf_spatial(image, variance, guides, params=None, *, levels: int = 5, custo
       (image, variance) after every level (SVGF feeds an early level back as its history).
     """
     params = dict(SVGF_DEFAULTS, **(params or {}))
-    factors = ("luminance_svgf", "normal", "depth_svgf") + (
+    factors = SVGF_FACTORS + (
         ("objectid",) if "objectid" in (guides or {}) else ())
     return atrous(image, guides, params, levels=levels, factors=factors, variance=variance,
                   custom_grad=custom_grad, return_levels=return_levels, scan=scan)

@@ -16,7 +16,10 @@ from jaxdenoise.pipeline import remodulate
 from . import inputs, network
 from .network import KPCNConfig
 
-__all__ = ["KPCN", "new_model", "with_guides", "denoise_parts"]
+__all__ = ["KPCN", "new_model", "with_guides", "denoise_parts", "FEATURE_REACH"]
+
+# How far the network inputs of a pixel read (``inputs.features``: forward differences).
+FEATURE_REACH = 1
 
 
 class KPCN(Denoiser):
@@ -30,6 +33,16 @@ class KPCN(Denoiser):
     norm_mean: jax.Array
     norm_std: jax.Array
     config: KPCNConfig = eqx.field(static=True)
+
+    @property
+    def reach(self) -> int:
+        """The inputs' reach, plus the net's receptive radius (each k x k convolution dilated
+        by d adds d (k // 2)), plus the kernels' (level i: (k // 2) 2^i): a level reads the
+        previous level's output, filtered with the logits predicted at the tap."""
+        cfg = self.config
+        net = sum(d * (self.weights[f"w{i}"].shape[0] // 2) for i, d in enumerate(cfg.dilations))
+        kernels = sum((cfg.k // 2) * 2 ** i for i in range(cfg.levels))
+        return FEATURE_REACH + net + kernels
 
     def parameters(self) -> dict:
         return {}

@@ -29,12 +29,15 @@ import jax.numpy as jnp
 
 from jaxdenoise.frame import Frame, FrameError
 
-__all__ = ["BUFFERS", "STATS", "ALL_FEATURES", "available_features", "compute_features",
-           "feature_stats", "normalise"]
+__all__ = ["BUFFERS", "STATS", "ALL_FEATURES", "STAT_WINDOW", "available_features",
+           "compute_features", "features_reach", "feature_stats", "normalise"]
 
 BUFFERS = ("color", "normal", "albedo", "depth")
 STATS = ("mean1", "mean7", "std7", "meandev3", "mediandev3", "grad")
 ALL_FEATURES = tuple(f"{b}.{s}" for b in BUFFERS for s in STATS) + ("variance", "spp")
+# The side of the window each statistic reads around the pixel (the gradient's central
+# differences read the 3x3 neighbourhood; "variance" and "spp" read the pixel alone).
+STAT_WINDOW = {"mean1": 1, "mean7": 7, "std7": 7, "meandev3": 3, "mediandev3": 3, "grad": 3}
 
 # Buffers whose range is unbounded (HDR radiance, far misses) are log-compressed.
 _LOG_BUFFERS = {"color", "depth"}
@@ -88,17 +91,23 @@ def _buffer_stats(x: jax.Array, stats: Sequence[str]) -> dict[str, jax.Array]:
     if "mean1" in stats:
         out["mean1"] = x.mean(-1)
     if "mean7" in stats or "std7" in stats:
-        m = _box_mean(x, 7)
+        k = STAT_WINDOW["mean7"]
+        m = _box_mean(x, k)
         out["mean7"] = m.mean(-1)
-        var = jnp.maximum(_box_mean(x * x, 7) - m * m, 0.0)
+        var = jnp.maximum(_box_mean(x * x, k) - m * m, 0.0)
         out["std7"] = jnp.sqrt(var + _EPS).mean(-1)
     if "meandev3" in stats or "mediandev3" in stats:
-        win = _window_stack(x, 3)
+        win = _window_stack(x, STAT_WINDOW["meandev3"])
         out["meandev3"] = jnp.abs(win - win.mean(0)).mean(0).mean(-1)
         out["mediandev3"] = jnp.median(jnp.abs(win - jnp.median(win, axis=0)), axis=0).mean(-1)
     if "grad" in stats:
         out["grad"] = _gradient_magnitude(x).mean(-1)
     return {s: out[s] for s in stats}
+
+
+def features_reach(names: Sequence[str]) -> int:
+    """How far (pixels, max(|dy|, |dx|)) from a pixel the features ``names`` read."""
+    return max([STAT_WINDOW[n.split(".")[1]] // 2 for n in names if "." in n] + [0])
 
 
 def compute_features(frame: Frame, names: Sequence[str], spp: Optional[float] = None

@@ -64,6 +64,13 @@ class MLP(Denoiser):
         bufs = {n.split(".")[0] for n in self.config.features if n != "spp"}
         return tuple(sorted((bufs | set(self.filter.needs)) - {"color"}))
 
+    @property
+    def reach(self):
+        """The features' window plus the filter's reach (the predicted maps at a tap feed
+        the filter there)."""
+        inner = self.filter.reach
+        return None if inner is None else F.features_reach(self.config.features) + inner
+
     def parameters(self) -> dict:
         return {}
 
