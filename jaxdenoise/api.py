@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import registry
+from . import registry, tiles
 from .denoiser import Denoised, Denoiser, ParameterError
 from .frame import Frame, FrameError, validate_frame
 from .xla import jit
@@ -77,31 +77,42 @@ def _estimate(frame: Frame):
     return estimate_variance(frame)
 
 
-def complete(frame: Frame, denoiser: Denoiser) -> tuple[Frame, list[str]]:
+def complete(frame: Frame, denoiser: Denoiser, tile=None) -> tuple[Frame, list[str]]:
     """``frame`` with the buffers ``denoiser`` needs and the frame lacks estimated from the
     image (``registry.ESTIMATED``: the variance, ``variance.estimate_variance``), and one line
-    per estimate, for the user to read."""
+    per estimate, for the user to read. ``tile`` as in ``run``: a frame the denoiser runs on
+    by tiles is estimated by tiles too."""
+    from .variance import RADIUS
+
     notes = []
     if "variance" in denoiser.needs and frame.variance is None:
-        var = np.asarray(_estimate(frame))
+        plan = tiles.plan(denoiser, frame.shape, tile)[0]
+        if plan is None:
+            var = np.asarray(_estimate(frame))
+        else:
+            var = tiles.map_tiles(lambda f, _: _estimate(f), frame, halo=RADIUS, tile=plan.tile)
         frame = frame._replace(variance=var)
         notes.append("variance estimated from the image (the input has none): SVGF's spatial "
                      "estimate of the luminance moments over 3x3")
     return frame, notes
 
 
-@jit
-def _call(denoiser: Denoiser, frame: Frame) -> Denoised:
-    return denoiser(frame)
-
-
-def run(denoiser: Denoiser, frame: Frame) -> Denoised:
+def run(denoiser: Denoiser, frame: Frame, tile=None, quiet: bool = True) -> Denoised:
     """``denoiser(frame)`` compiled (one compilation per denoiser structure and frame shape),
-    as numpy arrays; a non-finite output is an error, never a silent NaN image."""
+    as numpy arrays; a non-finite output is an error, never a silent NaN image.
+
+    ``tile``: None tiles frames of more than ``tiles.AUTO_PIXELS`` pixels (``tiles.TILE``
+    pixels a side, a halo of the denoiser's reach: the same result in bounded memory); 0 never
+    tiles; N tiles with N-pixel tiles (``tiles.plan``). ``quiet=False`` shows a progress bar
+    over the tiles of a slow frame."""
     import jax
 
-    jframe = jax.tree.map(jax.numpy.asarray, frame)
-    out = jax.tree.map(np.asarray, _call(denoiser, jframe))
+    plan = tiles.plan(denoiser, frame.shape, tile)[0]
+    if plan is None:
+        jframe = jax.tree.map(jax.numpy.asarray, frame)
+        out = jax.tree.map(np.asarray, tiles.compiled_call(denoiser, jframe))
+    else:
+        out = tiles.denoise_tiled(denoiser, frame, plan.tile, quiet=quiet)
     for field, value in out._asdict().items():
         if value is not None and not np.isfinite(value).all():
             raise DenoiseError(f"{type(denoiser).__name__} produced "
@@ -110,10 +121,11 @@ def run(denoiser: Denoiser, frame: Frame) -> Denoised:
     return out
 
 
-def denoise(frame, method=None, params=None) -> Denoised:
+def denoise(frame, method=None, params=None, tile=None) -> Denoised:
     """Denoise ``frame`` (a Frame, or the path of an EXR of the tracer, Cycles or Mitsuba).
 
-    ``method`` and ``params`` as in ``prepare``. The frame is checked first (shapes, NaN or
+    ``method`` and ``params`` as in ``prepare``, ``tile`` as in ``run`` (large frames are
+    denoised by tiles unless ``tile=0``). The frame is checked first (shapes, NaN or
     Inf in any buffer, negative variances: a FrameError names the buffer). Returns a
     ``Denoised`` of numpy arrays: ``color`` (H, W, 3) and, where the method filters one,
     ``variance`` (H, W, 1). A method that uses a variance runs on frames without one on an
@@ -122,7 +134,7 @@ def denoise(frame, method=None, params=None) -> Denoised:
     frame, source = _as_frame(frame)
     validate_frame(frame)
     _, denoiser = prepare(frame, method, params, source)
-    return run(denoiser, complete(frame, denoiser)[0])
+    return run(denoiser, complete(frame, denoiser, tile)[0], tile)
 
 
 def describe(denoiser: Denoiser) -> dict:

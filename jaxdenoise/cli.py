@@ -54,7 +54,7 @@ def _list_methods(args) -> int:
 
 
 def _denoise(args) -> int:
-    from . import api
+    from . import api, tiles
     from .io import write_exr, write_png
     from .readers import read_frame
     from .tonemap import to_png8
@@ -72,14 +72,15 @@ def _denoise(args) -> int:
         say(line)
     frame = loaded.frame
     name, denoiser = api.prepare(frame, args.method, args.params, source=str(args.input))
-    frame, notes = api.complete(frame, denoiser)
+    frame, notes = api.complete(frame, denoiser, args.tile)
     for line in notes:
         say(f"note: {line}")
     say(f"method {name} ({'params from ' + args.params if args.params else 'default params'}"
         f"; needs {', '.join(denoiser.needs) or 'color only'}; given "
         f"{', '.join(frame.present())})")
+    say(tiles.plan(denoiser, frame.shape, args.tile)[1])
     t0 = time.perf_counter()
-    result = api.run(denoiser, frame).color
+    result = api.run(denoiser, frame, args.tile, quiet=args.quiet).color
     seconds = time.perf_counter() - t0
     channels, header, dropped = api.output_exr(loaded, result, name, denoiser,
                                                  args.input)
@@ -116,6 +117,9 @@ def _add_denoise(sub) -> None:
                    "(default: they are an error)")
     p.add_argument("--max-pixels", type=int, default=16384 * 16384, metavar="N",
                    help="refuse inputs whose header declares more pixels (default 16384^2)")
+    p.add_argument("--tile", type=int, metavar="N", help="denoise by N x N tiles with a halo "
+                   "of the method's reach: the same image in the memory of a tile (default: "
+                   "256-pixel tiles above 1024x1024 pixels; 0: never)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(run=_denoise)

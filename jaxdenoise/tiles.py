@@ -152,8 +152,8 @@ def plan(denoiser: Denoiser, shape: tuple[int, int], tile: Optional[int] = None
     if denoiser.reach is None:
         return None, f"untiled ({type(denoiser).__name__} reads the whole frame: no tiles)"
     windows = layout(shape, tile, denoiser.reach)
-    if len(windows) == 1:
-        return None, f"untiled (one {tile}-pixel tile and its halo cover the frame)"
+    if windows[0].size == tuple(shape):
+        return None, f"untiled (a {tile}-pixel tile and its halo cover the frame)"
     p = Plan(tile, denoiser.reach, windows[0].size, len(windows))
     return p, f"tiled: {p.describe()}"
 
