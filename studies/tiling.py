@@ -71,6 +71,9 @@ def main(argv=None) -> int:
     if a.child is not None:
         print(json.dumps(child(a.size, a.method, a.child, a.child_out, a.cache)))
         return 0
+    rep = common.Report("tiling", a.out, {"size": f"{a.size}x{a.size}", "method": a.method,
+                                          "tiles": a.tiles},
+                        title="Denoising by tiles: peak memory and time")
     big_frame(a.size, a.cache)  # render the cache entry once, outside the measurements
     rows, colors = [], {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -95,9 +98,6 @@ def main(argv=None) -> int:
             if base is not None and c is not None:
                 r["max_rel_diff"] = float(np.max(np.abs(c - base) / (np.abs(base) + 1e-3)))
                 r["relmse_vs_untiled"] = float(np.mean((c - base) ** 2 / (base ** 2 + 0.01)))
-    rep = common.Report("tiling", a.out, {"size": f"{a.size}x{a.size}", "method": a.method,
-                                          "tiles": a.tiles},
-                        title="Denoising by tiles: peak memory and time")
     rep.text(f"Frame: cornell 128x128 at 4 spp, pixels repeated to {a.size}x{a.size}. "
              "`peak_gb`: ru_maxrss of a fresh process that built the frame and denoised it "
              "twice; `floor_gb`: its peak before denoising (imports, model, frame). `first_s` "
