@@ -30,9 +30,10 @@ def _user_errors() -> tuple:
     from .readers import ReadError
     from .registry import MethodError
     from .store import StoreError
+    from .tiles import TileError
 
     return (CliError, ReadError, ExrError, FrameError, MethodError, ParameterError, StoreError,
-            FilterError, DenoiseError)
+            FilterError, DenoiseError, TileError)
 
 
 def _list_methods(args) -> int:

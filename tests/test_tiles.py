@@ -148,6 +148,8 @@ def test_cli_tile_option(tmp_path, capsys, monkeypatch):
                 "tiled: 12 tiles of 8x8 (+3 px halo: windows 14x14)") in text
     for c in "RGB":
         np.testing.assert_allclose(outs[8][c], outs[0][c], rtol=2e-5, atol=1e-6)
+    assert main(["denoise", str(src), "-o", str(tmp_path / "x.exr"), "--tile", "-1"]) == 2
+    assert "tile must be >= 1" in capsys.readouterr().err
     sub = build_parser()._subparsers._group_actions[0].choices["denoise"]
     assert f"{tiles.TILE}-pixel tiles above {int(np.sqrt(tiles.AUTO_PIXELS))}x" in " ".join(
         sub.format_help().split())
