@@ -100,7 +100,8 @@ def render_set(cache, scenes, size, spps, ref_spp, renderers=tuple(RENDERERS)) -
 
 def ours(frame) -> tuple[str, dict]:
     """(name of the default method for ``frame``, {name: jitted fn(frame) -> (H, W, 3)} of every
-    method of the registry that ``frame``'s buffers allow)."""
+    method of the registry that ``frame``'s buffers allow, each given the buffers it needs and
+    the file lacks as ``jaxdenoise denoise`` gives them: estimated, ``api.complete``)."""
     import functools
 
     from jaxdenoise import registry
@@ -112,7 +113,9 @@ def ours(frame) -> tuple[str, dict]:
 
 
 def _call(run, denoiser, frame):
-    return run(denoiser, frame)
+    from jaxdenoise import api
+
+    return run(denoiser, api.complete(frame, denoiser)[0])
 
 
 LEARNED = ("kpcn", "mlp")  # our other methods are the classical filters
