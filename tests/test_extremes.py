@@ -134,7 +134,11 @@ def test_cross_filter_with_zero_albedo_and_variance_matches_float64(sigma):
 LEVELS = {"atrous": 2, "svgf_spatial": 2}
 
 
-@pytest.mark.parametrize("case", ["sigma_1e-6", "sigma_1e6", "hdr_1e6", "float16"])
+# HDR and float16 run by default; the sigma extremes of every factor are in the joint
+# bilateral tests above, so the sigma cases of every denoiser run with the slow tests
+@pytest.mark.parametrize("case", [pytest.param("sigma_1e-6", marks=pytest.mark.slow),
+                                  pytest.param("sigma_1e6", marks=pytest.mark.slow), "hdr_1e6",
+                                  "float16"])
 def test_classical_denoisers_at_the_extremes_match_float64(case):
     _, make_frame, make_params = extremes.cases(8)[case]
     frame = make_frame()

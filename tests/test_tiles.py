@@ -71,7 +71,13 @@ def test_crop_cuts_every_buffer_and_keeps_the_jitter():
             assert np.array_equal(b, a[win.wy:win.wy + 8, win.wx:win.wx + 8]), name
 
 
-@pytest.mark.parametrize("name", registry.names())
+# the multi-level filters need 256x272 frames for their 62-pixel reach: two more compilations
+# of a large frame, so they run with the slow tests (the mechanism is the same for all)
+WIDE = ("atrous", "svgf_spatial")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in WIDE else n
+                                  for n in registry.names()])
 def test_tiled_equals_untiled(name):
     d = registry.load(name)
     tile = max(8, d.reach)
