@@ -337,6 +337,19 @@ def test_frame_without_split_or_aovs():
         _random_model()(frame._replace(normal=None))
 
 
+def test_a_frame_without_split_is_filtered_as_all_direct():
+    """Without the split only the direct image is filtered; the result is the split frame's
+    with a zero indirect image."""
+    frame, _ = _synthetic(8, 12)
+    plain = frame._replace(direct=None, indirect=None, direct_variance=None,
+                           indirect_variance=None)
+    split = frame._replace(direct=frame.color, indirect=np.zeros_like(frame.color),
+                           direct_variance=frame.variance,
+                           indirect_variance=np.zeros_like(frame.variance))
+    model = _random_model(cfg=TINY_GUIDED)
+    np.testing.assert_array_equal(np.asarray(model(plain).color), np.asarray(model(split).color))
+
+
 def test_shipped_model_denoises_a_render(render_small):
     assert registry.shipped_path("kpcn").is_file(), "the trained model must ship in the package"
     frame = frame_from_render(render_small(size=(16, 24)))

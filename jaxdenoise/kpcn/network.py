@@ -92,11 +92,13 @@ def kernel_logits(raw: jax.Array, cfg: KPCNConfig):
 
 def filter_images(images: jax.Array, raw: jax.Array, cfg: KPCNConfig,
                   custom_grad: bool = True, guides=None) -> jax.Array:
-    """Apply the predicted kernels of one image: images (2, H, W, 3) (demodulated direct and
-    indirect), raw (H, W, n_out), guides (``apply_kernels``; needed when ``cfg.guided``)
-    -> (2, H, W, 3)."""
+    """Apply the predicted kernels of one image: images (P, H, W, 3) (demodulated direct and
+    indirect, P = 2; or the direct light alone, P = 1, when a frame has no split and its
+    indirect image is zero), raw (H, W, n_out), guides (``apply_kernels``; needed when
+    ``cfg.guided``) -> (P, H, W, 3)."""
     z, bw = kernel_logits(raw, cfg)
     if cfg.guided and guides is None:
         raise ValueError("a guided KPCN needs the guides normal and depth")
     return jnp.stack([apply_kernels(images[i], z[i], cfg.k, custom_grad,
-                                    None if bw is None else bw[i], guides) for i in range(2)])
+                                    None if bw is None else bw[i], guides)
+                      for i in range(images.shape[0])])
