@@ -4,7 +4,9 @@ For each scene (cornell, whiteroom, thin) at 128 x 128 and each spp (1, 4, 16): 
 the 1024-spp reference (seed 1000) of the noisy render (seed 0), every classical registry
 method at its default parameters (the best one per row is reported as "best classical"), the
 MLP (when shipped), KPCN, and Intel Open Image Denoise with albedo + normal (pyoidn, skipped
-when absent). Then the inference time of KPCN and OIDN on a 512 x 512 frame: medians of 5 runs
+when absent). Then the inference time of KPCN (on the tracer's frame, and on the same frame
+without the direct/indirect split, as other renderers' files come) and OIDN on a 512 x 512
+frame: medians of 5 runs
 after a warm-up, KPCN's compile time apart. Renders are cached by ``studies.common``.
 
     nice -n 10 python -m studies.kpcn_eval [--model jaxdenoise/models/kpcn.jdn]
@@ -71,9 +73,15 @@ def timing(model_path, size=512):
     out = {"size": size}
     t = common.time_call(common.denoise_color(), kmodel, frame, repeats=5)
     out["kpcn_compile_s"], out["kpcn_median_s"] = t["compile_s"], t["median_s"]
+    # as another renderer's file: no direct/indirect split (KPCN filters one image then)
+    plain = frame._replace(direct=None, indirect=None, direct_variance=None,
+                           indirect_variance=None)
+    t = common.time_call(common.denoise_color(), kmodel, plain, repeats=5)
+    out["kpcn_nosplit_compile_s"], out["kpcn_nosplit_median_s"] = t["compile_s"], t["median_s"]
     if importlib.util.find_spec("pyoidn") is not None:
         out["oidn_median_s"] = common.time_call(_oidn(frame), repeats=5)["median_s"]
         out["ratio_kpcn_over_oidn"] = out["kpcn_median_s"] / out["oidn_median_s"]
+        out["ratio_kpcn_nosplit_over_oidn"] = out["kpcn_nosplit_median_s"] / out["oidn_median_s"]
     return out
 
 
