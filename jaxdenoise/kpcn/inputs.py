@@ -36,6 +36,7 @@ __all__ = [
     "MISS_LOG_DEPTH",
     "N_FEATURES",
     "N_GUIDES",
+    "has_split",
     "features",
     "guides",
     "miss",
@@ -51,11 +52,16 @@ def _lum(x):
     return sum(LUMA[i] * x[..., i:i + 1] for i in range(3))
 
 
+def has_split(frame: Frame) -> bool:
+    """Whether ``frame`` carries the direct/indirect split (else it is treated as all-direct)."""
+    return frame.direct is not None and frame.indirect is not None
+
+
 def split_images(frame: Frame):
     """(images (2, H, W, 3), variances (2, H, W, 1)) of the demodulated direct and indirect
     light (see the module note for frames without the split; a missing variance is zero)."""
     albedo = jnp.asarray(frame.albedo)
-    if frame.direct is not None and frame.indirect is not None:
+    if has_split(frame):
         parts = [(frame.direct, frame.direct_variance), (frame.indirect, frame.indirect_variance)]
     else:
         parts = [(frame.color, frame.variance), (jnp.zeros_like(frame.color), None)]

@@ -57,7 +57,7 @@ class KPCN(Denoiser):
         self.check(frame)
         images, variances = inputs.split_images(frame)
         feats = inputs.features(frame, images, variances)
-        if frame.direct is None or frame.indirect is None:
+        if not inputs.has_split(frame):
             images = images[:1]  # the indirect image is zero: filtering it gives zero
         out = denoise_parts(self, feats[None], images[None], jnp.asarray(frame.albedo)[None],
                             inputs.guides(frame)[None])
@@ -93,8 +93,8 @@ def with_guides(model: KPCN) -> KPCN:
 
 def denoise_parts(model: KPCN, feats, images, albedo, guides, custom_grad: bool = True):
     """Batched core: feats (B, H, W, F) raw inputs, images (B, P, H, W, 3) demodulated direct /
-    indirect (``network.filter_images``), albedo (B, H, W, 3), guides (B, H, W, N_GUIDES) -> (B, H, W, 3) remodulated
-    colour, direct + indirect."""
+    indirect (``network.filter_images``), albedo (B, H, W, 3), guides (B, H, W, N_GUIDES)
+    -> (B, H, W, 3) remodulated colour, direct + indirect."""
     x = (feats - model.norm_mean) / model.norm_std
     raw = network.forward(model.weights, x, model.config)
     def one(im, r, g):

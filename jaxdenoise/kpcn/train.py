@@ -208,22 +208,25 @@ def main(argv=None) -> int:
     kw = dict(size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache, quiet=a.quiet)
     held_out = {f"proc{s}" for s in data.parse_range(a.val_scenes)}
 
-    def training_pairs(render: bool):
-        pairs = data.load_pairs(data.parse_range(a.scenes), render=render, **kw)
-        return pairs + [p for folder in a.files for p in data.folder_pairs(folder, quiet=True)
-                        if p.name.split("/")[1] not in held_out]
+    def file_pairs():
+        """(training, held-out) pairs of the --files folders, each file read once."""
+        pairs = [p for folder in a.files for p in data.folder_pairs(folder, quiet=True)]
+        held = [p.name.split("/")[1] in held_out for p in pairs]
+        return ([p for p, h in zip(pairs, held) if not h], [p for p, h in zip(pairs, held) if h])
 
-    tr_pairs = training_pairs(a.render)
-    va_pairs = data.load_pairs(data.parse_range(a.val_scenes), render=a.render, **kw)
-    va_pairs += [p for folder in a.files for p in data.folder_pairs(folder, quiet=True)
-                 if p.name.split("/")[1] in held_out]
+    def training_pairs(render: bool, files: list):
+        return data.load_pairs(data.parse_range(a.scenes), render=render, **kw) + files
+
+    files_tr, files_va = file_pairs()
+    tr_pairs = training_pairs(a.render, files_tr)
+    va_pairs = data.load_pairs(data.parse_range(a.val_scenes), render=a.render, **kw) + files_va
     if not tr_pairs or not va_pairs:
         raise SystemExit(f"no cached training or held-out pairs under {a.cache}; render them "
                          "with python -m jaxdenoise.kpcn.data")
     tr, va = prepare(tr_pairs), prepare(va_pairs)
     refresh = None
     if a.refresh_every:
-        refresh = lambda: prepare(training_pairs(False))
+        refresh = lambda: prepare(training_pairs(False, file_pairs()[0]))
     cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided)
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     if a.init:
@@ -237,7 +240,7 @@ def main(argv=None) -> int:
                         quiet=a.quiet, refresh=refresh, refresh_every=a.refresh_every or 1,
                         devices=a.devices or "local")
     if refresh is not None:
-        tr_pairs = training_pairs(False)
+        tr_pairs = training_pairs(False, file_pairs()[0])
     scenes = sorted({p.name.rsplit("/", 1)[0] for p in tr_pairs})
     meta = {"command": "python -m jaxdenoise.kpcn.train " + " ".join(sys.argv[1:] if argv is None
                                                                       else argv),
