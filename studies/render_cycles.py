@@ -15,7 +15,6 @@ The geometry is turned from the scenes' y-up world to Blender's z-up one: (x, y,
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from pathlib import Path
@@ -153,17 +152,9 @@ def render(scene_name: str, out, *, spp: int, size: int, seed: int, assets_dir) 
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("scene", help=f"{', '.join(xr_scenes.SCENES)}, or proc<N>: a training scene "
-                                 "of studies.xr_procedural")
-    p.add_argument("out", type=Path)
-    p.add_argument("--spp", type=int, default=4)
-    p.add_argument("--size", type=int, default=192)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--assets", type=Path, default=None, help="asset folder (default: beside OUT)")
-    a = p.parse_args(argv)
+    a = xr_procedural.render_parser(__doc__.split("\n\n")[0]).parse_args(argv)
     render(a.scene, a.out, spp=a.spp, size=a.size, seed=a.seed,
-           assets_dir=a.assets or a.out.parent / "assets")
+           assets_dir=xr_procedural.assets_dir(a))
 
 
 if __name__ == "__main__":

@@ -14,6 +14,9 @@ render both alike.
 
 from __future__ import annotations
 
+import argparse
+from pathlib import Path
+
 import numpy as np
 
 from studies import xr_scenes
@@ -33,7 +36,7 @@ from studies.xr_scenes import (
     sphere,
 )
 
-__all__ = ["PREFIX", "is_procedural", "random_scene"]
+__all__ = ["PREFIX", "assets_dir", "is_procedural", "lookup", "random_scene", "render_parser"]
 
 PREFIX = "proc"
 METALS = (GOLD, COPPER, ALUMINIUM)
@@ -149,3 +152,22 @@ def random_scene(seed: int) -> Scene:
     return Scene(f"{PREFIX}{seed}", f"random {kind} number {seed} ({len(objects)} objects)",
                  tuple(meshes), origin=origin, target=target, fov=float(rng.uniform(40, 70)),
                  env=env)
+
+
+def render_parser(description: str) -> argparse.ArgumentParser:
+    """The command line the renderers' scripts share: scene (a name ``lookup`` knows), output
+    EXR, --spp, --size, --seed and --assets (``assets_dir`` of the result gives the folder)."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("scene", help=f"{', '.join(xr_scenes.SCENES)}, or proc<N>: a training scene "
+                                 "of studies.xr_procedural")
+    p.add_argument("out", type=Path)
+    p.add_argument("--spp", type=int, default=4)
+    p.add_argument("--size", type=int, default=192)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--assets", type=Path, default=None, help="asset folder (default: beside OUT)")
+    return p
+
+
+def assets_dir(args) -> Path:
+    """The asset folder of parsed ``render_parser`` arguments."""
+    return args.assets or args.out.parent / "assets"
