@@ -80,6 +80,12 @@ class Denoiser(eqx.Module):
         unknown), so the denoiser is never tiled."""
         return None
 
+    @property
+    def align(self) -> int:
+        """The period of a pixel grid, anchored at the frame's top-left corner, that the
+        result depends on (a net's pooling): tiles start at multiples of it. 1: none."""
+        return 1
+
     def check(self, frame: Frame) -> None:
         """Raise a FrameError naming every buffer of ``needs`` that ``frame`` lacks."""
         frame.require(*self.needs)

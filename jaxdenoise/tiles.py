@@ -68,23 +68,31 @@ class Plan(NamedTuple):
                 f"windows {self.size[1]}x{self.size[0]})")
 
 
-def _axis(n: int, tile: int, halo: int) -> tuple[int, list[tuple[int, int, int]]]:
+def _axis(n: int, tile: int, halo: int, align: int = 1
+          ) -> tuple[int, list[tuple[int, int, int]]]:
     """(window length, [(start, stop, window start)]) along an axis of n pixels.
 
     A window starts ``halo`` before its tile, clamped to [0, n - size]: where clamped, the
     window's side at the border is the image's own, and the other side still has the full
-    halo (the window is 2 halo longer than the tile)."""
-    size = min(n, tile + 2 * halo)
+    halo (the window is 2 halo longer than the tile). ``align``: every window starts at a
+    multiple of it (tile and halo are rounded up to multiples, and the window lengthened
+    until n - size is one too), for denoisers whose result depends on a grid of that period
+    from the frame's corner (``Denoiser.align``: a net's pooling)."""
+    up = lambda v: -(-v // align) * align
+    tile, halo = up(tile), up(halo)
+    size = tile + 2 * halo
+    size = min(n, size + (n - size) % align)
     return size, [(a, min(a + tile, n), min(max(a - halo, 0), n - size))
                   for a in range(0, n, tile)]
 
 
-def layout(shape: tuple[int, int], tile: int, halo: int) -> list[Window]:
-    """The windows of an (H, W) frame, row by row."""
-    if tile < 1 or halo < 0:
-        raise TileError(f"tile must be >= 1 and halo >= 0, got tile {tile}, halo {halo}")
-    sy, rows = _axis(shape[0], tile, halo)
-    sx, cols = _axis(shape[1], tile, halo)
+def layout(shape: tuple[int, int], tile: int, halo: int, align: int = 1) -> list[Window]:
+    """The windows of an (H, W) frame, row by row (``align``: ``_axis``)."""
+    if tile < 1 or halo < 0 or align < 1:
+        raise TileError(f"tile and align must be >= 1 and halo >= 0, got tile {tile}, "
+                        f"halo {halo}, align {align}")
+    sy, rows = _axis(shape[0], tile, halo, align)
+    sx, cols = _axis(shape[1], tile, halo, align)
     return [Window(y0, y1, x0, x1, wy, wx, (sy, sx))
             for y0, y1, wy in rows for x0, x1, wx in cols]
 
@@ -106,13 +114,13 @@ def crop_maps(denoiser: Denoiser, win: Window, shape: tuple[int, int]) -> Denois
 
 
 def map_tiles(fn: Callable, frame: Frame, *, halo: int, tile: int = TILE, desc: str = "tiles",
-              quiet: bool = True):
+              quiet: bool = True, align: int = 1):
     """``fn(window_frame, window)`` on every window, stitched: the pytree of (H, W, C) numpy
     arrays that ``fn`` gives on the whole frame, when its output at a pixel depends only on
     the inputs within ``halo`` pixels. ``fn`` returns a pytree of (h, w, C) arrays (None
     leaves stay None); a progress bar counts the tiles (shown after a second)."""
     shape = tuple(frame.shape)
-    windows = layout(shape, tile, halo)
+    windows = layout(shape, tile, halo, align)
     out = None
     with Progress(len(windows), desc, quiet=quiet) as bar:
         for win in windows:
@@ -151,7 +159,7 @@ def plan(denoiser: Denoiser, shape: tuple[int, int], tile: Optional[int] = None
         tile = TILE
     if denoiser.reach is None:
         return None, f"untiled ({type(denoiser).__name__} reads the whole frame: no tiles)"
-    windows = layout(shape, tile, denoiser.reach)
+    windows = layout(shape, tile, denoiser.reach, denoiser.align)
     if windows[0].size == tuple(shape):
         return None, f"untiled (a {tile}-pixel tile and its halo cover the frame)"
     p = Plan(tile, denoiser.reach, windows[0].size, len(windows))
@@ -172,4 +180,5 @@ def denoise_tiled(denoiser: Denoiser, frame: Frame, tile: int = TILE, *,
     def one(window_frame, win):
         return call(crop_maps(denoiser, win, shape), jax.tree.map(jnp.asarray, window_frame))
 
-    return map_tiles(one, frame, halo=halo, tile=tile, desc="denoise tiles", quiet=quiet)
+    return map_tiles(one, frame, halo=halo, tile=tile, desc="denoise tiles", quiet=quiet,
+                     align=denoiser.align)

@@ -21,12 +21,13 @@ from jaxdenoise.store import StoreError
 
 TINY = KPCNConfig(I.N_FEATURES, width=6, dilations=(1, 2), k=3, levels=2)
 TINY_GUIDED = dataclasses.replace(TINY, guided=True)
+TINY_UNET = dataclasses.replace(TINY_GUIDED, unet=(4, 6, 8))
 
 
 def _random_model(seed=0, scale=1.0, cfg=TINY):
     """A tiny model whose last layer is not small, so kernels are far from uniform."""
     m = M.new_model(jax.random.PRNGKey(seed), cfg)
-    n = len(cfg.dilations)
+    n = len(m.weights) // 2 - 1  # the output layer
     w = dict(m.weights)
     w[f"w{n}"] = scale * jax.random.normal(jax.random.PRNGKey(seed + 1), w[f"w{n}"].shape)
     return m.replace(weights=w)
@@ -178,7 +179,7 @@ def test_whole_multilevel_kernel_is_non_negative_and_sums_to_one(guided):
     np.testing.assert_allclose(np.asarray(ones), 2.5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("cfg", [TINY, TINY_GUIDED], ids=["plain", "guided"])
+@pytest.mark.parametrize("cfg", [TINY, TINY_GUIDED, TINY_UNET], ids=["plain", "guided", "unet"])
 def test_constant_image_stays_constant(cfg):
     frame, _ = _synthetic()
     c = np.full_like(frame.direct, 0.37)
@@ -196,7 +197,7 @@ def test_kernel_size_checks():
 
 # -- gradient and training -----------------------------------------------------------------------
 
-@pytest.mark.parametrize("cfg", [TINY, TINY_GUIDED], ids=["plain", "guided"])
+@pytest.mark.parametrize("cfg", [TINY, TINY_GUIDED, TINY_UNET], ids=["plain", "guided", "unet"])
 def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
     frame, ref = _synthetic(h=8, w=8)
     with jax.enable_x64(True):
@@ -320,11 +321,27 @@ def test_inputs_are_local():
     np.testing.assert_allclose(part[:-1, :-1], whole[2:8, 3:14], atol=1e-6)
 
 
+@pytest.mark.parametrize("cfg", [TINY, TINY_UNET], ids=["plain", "unet"])
 @pytest.mark.parametrize("hw", [(1, 1), (5, 9)])
-def test_inference_on_tiny_and_non_square_frames(hw):
+def test_inference_on_tiny_and_non_square_frames(hw, cfg):
     frame, _ = _synthetic(*hw)
-    out = np.asarray(_random_model()(frame).color)
+    out = np.asarray(_random_model(cfg=cfg)(frame).color)
     assert out.shape == hw + (3,) and np.all(np.isfinite(out))
+
+
+def test_unet_tiles_start_on_its_pooling_grid():
+    """A U-Net's result depends on where its 2x2 pools fall: tiles start on that grid, and a
+    frame whose sides are no multiple of it (odd, non-square) tiled equals it whole."""
+    from jaxdenoise import tiles
+    model = _random_model(scale=2.0, cfg=TINY_UNET)
+    assert model.align == 4
+    frame, _ = _synthetic(2 * model.reach + 23, 2 * model.reach + 13)
+    windows = tiles.layout(frame.shape, 9, model.reach, model.align)
+    assert all(w.wy % 4 == 0 and w.wx % 4 == 0 for w in windows)
+    assert any(0 < w.wy and w.wy + w.size[0] < frame.shape[0] for w in windows)
+    whole = np.asarray(tiles.compiled_call(model, jax.tree.map(jnp.asarray, frame)).color)
+    tiled = tiles.denoise_tiled(model, frame, 9).color
+    np.testing.assert_allclose(tiled, whole, rtol=2e-5, atol=1e-6)
 
 
 def test_frame_without_split_or_aovs():

@@ -37,13 +37,17 @@ class KPCN(Denoiser):
 
     @property
     def reach(self) -> int:
-        """The inputs' reach, plus the net's receptive radius (each k x k convolution dilated
-        by d adds d (k // 2)), plus the kernels' (level i: (k // 2) 2^i): a level reads the
-        previous level's output, filtered with the logits predicted at the tap."""
+        """The inputs' reach, plus the net's receptive radius (``network.receptive_radius``),
+        plus the kernels' (level i: (k // 2) 2^i): a level reads the previous level's output,
+        filtered with the logits predicted at the tap."""
         cfg = self.config
-        net = sum(d * (self.weights[f"w{i}"].shape[0] // 2) for i, d in enumerate(cfg.dilations))
+        net = network.receptive_radius(cfg)
         kernels = sum((cfg.k // 2) * 2 ** i for i in range(cfg.levels))
         return FEATURE_REACH + net + kernels
+
+    @property
+    def align(self) -> int:
+        return self.config.align
 
     def parameters(self) -> dict:
         return {}
@@ -96,7 +100,7 @@ def denoise_parts(model: KPCN, feats, images, albedo, guides, custom_grad: bool 
     indirect (``network.filter_images``), albedo (B, H, W, 3), guides (B, H, W, N_GUIDES)
     -> (B, H, W, 3) remodulated colour, direct + indirect."""
     x = (feats - model.norm_mean) / model.norm_std
-    raw = network.forward(model.weights, x, model.config)
+    raw = network.forward(model.weights, x, model.config, images.shape[1])
     def one(im, r, g):
         return network.filter_images(im, r, model.config, custom_grad, inputs.guide_dict(g))
 

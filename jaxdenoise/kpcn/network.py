@@ -11,6 +11,16 @@ footprint, wider than the paper's 21 x 21, at 1/6 of its per-tap cost; k = 3 wou
 levels (with gaps the net cannot fill) for the same reach, and k = 7 doubles the cost of every
 level for a footprint the 5 x 5 stack already covers.
 
+``unet`` (widths c_0 .. c_S, e.g. (16, 32, 64)): a U-Net-shaped predictor instead (Ronneberger
+et al. 2015; the shape of Open Image Denoise's and of Vogels et al. 2018's kernel predictors):
+one 3 x 3 layer of c_0 channels at full resolution, then per scale s >= 1 a 2 x 2 average pool
+and two 3 x 3 layers of c_s channels; back up, per scale a bilinear 2x upsampling, concatenation
+with the encoder's features of that scale (skip) and one 3 x 3 layer (none at full resolution:
+the 1 x 1 output layer reads the upsampled features and the full-resolution ones). Most of the
+work runs at 1/4 and 1/16 of the pixels and the receptive field grows with every scale, which
+the grain of low-spp flat walls needs; inputs are edge-padded to a multiple of 2^S
+(``UNET_ALIGN``) and the outputs cropped back.
+
 ``guided``: the net also predicts, per image, level and pixel, the bandwidths of the guide
 term (``apply``: normal, depth, log luminance; a = softplus(raw)), 3 more outputs per level, so that kernels stop at edges the guides show without the net having to learn where.
 
@@ -43,6 +53,7 @@ class KPCNConfig:
     k: int = 5
     levels: int = 3
     guided: bool = False
+    unet: tuple[int, ...] = ()
 
     @property
     def per_level(self) -> int:
@@ -50,41 +61,121 @@ class KPCNConfig:
         return self.k * self.k + (len(GUIDES) if self.guided else 0)
 
     @property
+    def align(self) -> int:
+        """The multiple of pixels the net's pooling grid repeats by (1: none)."""
+        return 2 ** (len(self.unet) - 1) if self.unet else 1
+
+    @property
     def n_out(self) -> int:
         return 2 * self.levels * self.per_level
 
 
+def _conv_shapes(cfg: KPCNConfig) -> list[tuple[int, int]]:
+    """(C_in, C_out) of every 3 x 3 layer, in the order ``forward`` runs them."""
+    if not cfg.unet:
+        sizes = [cfg.n_in] + [cfg.width] * len(cfg.dilations)
+        return list(zip(sizes[:-1], sizes[1:]))
+    c = cfg.unet
+    enc = [(cfg.n_in, c[0])] + [p for s in range(1, len(c)) for p in ((c[s - 1], c[s]), (c[s], c[s]))]
+    dec = [(c[s + 1] + c[s], c[s]) for s in range(len(c) - 2, 0, -1)]
+    return enc + dec
+
+
+def receptive_radius(cfg: KPCNConfig) -> int:
+    """How far from a pixel the net's output there reads its input: a 3 x 3 layer dilated by
+    d adds d; in the U-Net a layer at scale s adds 2^s, the pool into scale s 2^(s-1), the
+    upsampling out of it 2^s (its bilinear neighbour), plus the edge padding's alignment."""
+    if not cfg.unet:
+        return sum(cfg.dilations)
+    n = len(cfg.unet)
+    enc = 1 + sum(2 ** (s - 1) + 2 * 2 ** s for s in range(1, n))
+    dec = sum(2 ** s for s in range(1, n)) + sum(2 ** s for s in range(1, n - 1))
+    return enc + dec + cfg.align
+
+
+def _out_width(cfg: KPCNConfig) -> int:
+    return cfg.unet[1] + cfg.unet[0] if cfg.unet else cfg.width
+
+
 def init(key: jax.Array, cfg: KPCNConfig) -> dict:
     """Fresh weights for ``cfg`` (float32 pytree)."""
-    sizes = [cfg.n_in] + [cfg.width] * len(cfg.dilations)
-    keys = jax.random.split(key, len(sizes))
+    if cfg.unet and len(cfg.unet) < 2:
+        raise ValueError(f"a U-Net needs at least two scales, got widths {cfg.unet}")
+    shapes = _conv_shapes(cfg)
+    keys = jax.random.split(key, len(shapes) + 1)
     w = {}
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (a, b) in enumerate(shapes):
         w[f"w{i}"] = jax.random.normal(keys[i], (3, 3, a, b), jnp.float32) * np.sqrt(2 / (9 * a))
         w[f"b{i}"] = jnp.zeros((b,), jnp.float32)
-    n = len(cfg.dilations)
-    w[f"w{n}"] = jax.random.normal(keys[n], (1, 1, cfg.width, cfg.n_out), jnp.float32) * 0.01
+    n = len(shapes)
+    w[f"w{n}"] = jax.random.normal(keys[n], (1, 1, _out_width(cfg), cfg.n_out), jnp.float32) * 0.01
     b = jnp.zeros((2, cfg.levels, cfg.per_level), jnp.float32)
     w[f"b{n}"] = b.at[..., cfg.k * cfg.k:].set(1.0).reshape(-1)  # bandwidths start at ~1.3
     return w
 
 
-def forward(weights: dict, x: jax.Array, cfg: KPCNConfig) -> jax.Array:
-    """Raw outputs (B, H, W, n_out) of the net on normalised inputs (B, H, W, n_in)."""
-    dims = ("NHWC", "HWIO", "NHWC")
-    for i, d in enumerate(cfg.dilations):
-        x = lax.conv_general_dilated(x, weights[f"w{i}"], (1, 1), "SAME", rhs_dilation=(d, d),
-                                     dimension_numbers=dims) + weights[f"b{i}"]
-        x = jax.nn.relu(x)
-    n = len(cfg.dilations)
-    return jnp.einsum("bhwc,co->bhwo", x, weights[f"w{n}"][0, 0]) + weights[f"b{n}"]
+def _conv(x, w, b, dilation: int = 1):
+    y = lax.conv_general_dilated(x, w, (1, 1), "SAME", rhs_dilation=(dilation, dilation),
+                                 dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    return jax.nn.relu(y + b)
+
+
+def _pool2(x):
+    """2 x 2 average pool of (B, H, W, C), H and W even."""
+    b, h, w, c = x.shape
+    return x.reshape(b, h // 2, 2, w // 2, 2, c).mean(axis=(2, 4))
+
+
+def _up2(x):
+    """Bilinear 2x upsampling of (B, H, W, C), pixel centres kept (edge-clamped): an output
+    pixel is 3/4 its parent plus 1/4 the parent's neighbour on its side."""
+    def axis(x, ax):
+        n = x.shape[ax]
+        prev = jnp.concatenate([lax.slice_in_dim(x, 0, 1, axis=ax),
+                                lax.slice_in_dim(x, 0, n - 1, axis=ax)], axis=ax)
+        nxt = jnp.concatenate([lax.slice_in_dim(x, 1, n, axis=ax),
+                               lax.slice_in_dim(x, n - 1, n, axis=ax)], axis=ax)
+        lo, hi = 0.75 * x + 0.25 * prev, 0.75 * x + 0.25 * nxt
+        out = jnp.stack([lo, hi], axis=ax + 1)
+        return out.reshape(x.shape[:ax] + (2 * n,) + x.shape[ax + 1:])
+    return axis(axis(x, 1), 2)
+
+
+def _unet(weights: dict, x: jax.Array, cfg: KPCNConfig) -> jax.Array:
+    """The U-Net's features (B, H, W, c_1 + c_0) before the output layer (module note)."""
+    h, w = x.shape[1:3]
+    a = cfg.align
+    x = jnp.pad(x, ((0, 0), (0, -h % a), (0, -w % a), (0, 0)), mode="edge")
+    i = iter(range(len(_conv_shapes(cfg))))
+    layer = lambda x: _conv(x, weights[f"w{(j := next(i))}"], weights[f"b{j}"])
+    skips = [layer(x)]
+    for _ in cfg.unet[1:]:
+        skips.append(layer(layer(_pool2(skips[-1]))))
+    y = skips.pop()
+    while len(skips) > 1:
+        y = layer(jnp.concatenate([_up2(y), skips.pop()], axis=-1))
+    y = jnp.concatenate([_up2(y), skips.pop()], axis=-1)
+    return y[:, :h, :w]
+
+
+def forward(weights: dict, x: jax.Array, cfg: KPCNConfig, parts: int = 2) -> jax.Array:
+    """Raw outputs (B, H, W, parts n_out / 2) of the net on normalised inputs (B, H, W, n_in):
+    those of the direct and the indirect image (``parts`` 2), or of the direct image alone
+    (1: a frame without the split, whose indirect image is zero)."""
+    if cfg.unet:
+        x = _unet(weights, x, cfg)
+    else:
+        for i, d in enumerate(cfg.dilations):
+            x = _conv(x, weights[f"w{i}"], weights[f"b{i}"], d)
+    n, m = len(_conv_shapes(cfg)), parts * cfg.n_out // 2
+    return jnp.einsum("bhwc,co->bhwo", x, weights[f"w{n}"][0, 0, :, :m]) + weights[f"b{n}"][:m]
 
 
 def kernel_logits(raw: jax.Array, cfg: KPCNConfig):
-    """(H, W, n_out) raw outputs of one image -> (2, L, k^2, H, W) bounded kernel logits and
-    (2, L, len(GUIDES), H, W) guide bandwidths (None unless ``cfg.guided``)."""
+    """(H, W, P n_out / 2) raw outputs of one image -> (P, L, k^2, H, W) bounded kernel logits
+    and (P, L, len(GUIDES), H, W) guide bandwidths (None unless ``cfg.guided``)."""
     h, w = raw.shape[:2]
-    z = jnp.transpose(raw.reshape(h, w, 2, cfg.levels, cfg.per_level), (2, 3, 4, 0, 1))
+    z = jnp.transpose(raw.reshape(h, w, -1, cfg.levels, cfg.per_level), (2, 3, 4, 0, 1))
     kk = cfg.k * cfg.k
     bw = jax.nn.softplus(z[:, :, kk:]) if cfg.guided else None
     return bound_logits(z[:, :, :kk]), bw

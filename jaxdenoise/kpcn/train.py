@@ -177,6 +177,8 @@ def _parser():
     p.add_argument("--render", action="store_true", help="render missing scenes (default: "
                    "use the cached ones only)")
     p.add_argument("--width", type=int, default=32, help="hidden channels")
+    p.add_argument("--unet", default="", help="U-Net predictor with these widths per scale, "
+                   "e.g. 16,32,64 (default: the dilated stack of --width channels)")
     p.add_argument("--k", type=int, default=5, help="kernel side")
     p.add_argument("--levels", type=int, default=3, help="a-trous levels of the kernels")
     p.add_argument("--guided", action="store_true", help="guided kernels: the net also "
@@ -227,7 +229,9 @@ def main(argv=None) -> int:
     refresh = None
     if a.refresh_every:
         refresh = lambda: prepare(training_pairs(False, file_pairs()[0]))
-    cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided)
+    unet = tuple(int(c) for c in a.unet.split(",")) if a.unet else ()
+    cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided,
+                     unet=unet)
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     if a.init:
         model = registry.load_file(a.init)[0]
