@@ -22,7 +22,8 @@ the grain of low-spp flat walls needs; inputs are edge-padded to a multiple of 2
 (``UNET_ALIGN``) and the outputs cropped back.
 
 ``guided``: the net also predicts, per image, level and pixel, the bandwidths of the guide
-term (``apply``: normal, depth, log luminance; a = softplus(raw)), 3 more outputs per level, so that kernels stop at edges the guides show without the net having to learn where.
+term (``apply``: normal, depth, log luminance; a = softplus(raw)), 3 more outputs per level,
+so that kernels stop at edges the guides show without the net having to learn where.
 
 Weights: ``{"w{i}": (3, 3, C_in, C_out) HWIO, "b{i}": (C_out,)}``, He-normal initialisation;
 the last layer starts small, so training starts near uniform (box) kernels.
@@ -76,7 +77,9 @@ def _conv_shapes(cfg: KPCNConfig) -> list[tuple[int, int]]:
         sizes = [cfg.n_in] + [cfg.width] * len(cfg.dilations)
         return list(zip(sizes[:-1], sizes[1:]))
     c = cfg.unet
-    enc = [(cfg.n_in, c[0])] + [p for s in range(1, len(c)) for p in ((c[s - 1], c[s]), (c[s], c[s]))]
+    enc = [(cfg.n_in, c[0])]
+    for s in range(1, len(c)):
+        enc += [(c[s - 1], c[s]), (c[s], c[s])]
     dec = [(c[s + 1] + c[s], c[s]) for s in range(len(c) - 2, 0, -1)]
     return enc + dec
 
