@@ -12,9 +12,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxdenoise import classical
 from jaxdenoise import filters as F
 from jaxdenoise import kernels
-from jaxdenoise.filters.factors import FACTORS
+from jaxdenoise.filters.core import Plan, weighted_sum, xla_primal
+from jaxdenoise.filters.factors import FACTORS, FilterError, LogWeight
+from jaxdenoise.fit.forward import without_custom_vjp
+from jaxdenoise.frame import Frame
+from jaxdenoise.kpcn import apply as A
 
 from filters_data import SCALAR_PARAMS, make, maps
 
@@ -67,7 +72,7 @@ def fwd_and_grad(filter_fn):
 
     def run(x, guides, params):
         """The output as the forward pass of the reverse mode computes it (the kernels run
-        there; an undifferentiated call takes the custom VJP's primal, on XLA)."""
+        there, as in an undifferentiated call's primal: ``test_inference_primal_*``)."""
         fg = {k: v for k, v in guides.items() if k in FLOAT_GUIDES}
         other = {k: v for k, v in guides.items() if k not in FLOAT_GUIDES}
         (_, out), grads = jax.value_and_grad(loss_out, argnums=(0, 1, 2), has_aux=True)(
@@ -87,6 +92,7 @@ def guides_for(factor, guides):
 @pytest.mark.parametrize("factor", sorted(FACTORS))
 def test_each_factor(monkeypatch, factor, per_pixel):
     x, guides = make(0, 9, 13)
+    guides["tap_logits"] = np.moveaxis(_logits(0, 1, 25, 9, 13)[0], 0, -1)  # (H, W, 25)
     names = ("sigma_s",) + tuple(p for p in FACTOR_PARAMS[factor] if p != "sigma_s")
     params = {k: SCALAR_PARAMS[k] for k in names}
     if per_pixel:
@@ -229,3 +235,152 @@ def test_flat_guides_ties(monkeypatch):
     a, b = both(monkeypatch, run, x, g, p)
     close(a[0], b[0], 1e-5)
     close(a[1], b[1], 1e-4)
+
+
+# -- tap logits (KPCN's predicted kernels) ---------------------------------------------------
+
+def _logits(seed, levels, kk, h, w):
+    """Bounded logits with a quarter of them exactly at +-LOGIT_BOUND."""
+    rng = np.random.default_rng(seed)
+    z = np.asarray(A.bound_logits(jnp.asarray(8.0 * rng.normal(size=(levels, kk, h, w)),
+                                              jnp.float32)))
+    at_bound = rng.random(z.shape) < 0.25
+    return np.where(at_bound, np.sign(z) * A.LOGIT_BOUND, z).astype(np.float32)
+
+
+def _tap_logit_sum(k, dilation, guided):
+    """(x, guides, params) -> one weighted sum of ``kpcn.apply.kernel_plan``: the factor
+    "tap_logits" (params["z"], (k*k, H, W)) and, guided, the colour factor's squared distance
+    on normal, depth and log luminance ("color@..."), coefficients params["a"] (3, H, W)."""
+    def fn(x, g, p):
+        planes = lambda a: jnp.moveaxis(a, -1, 0)
+        coefs, qf = {"tap_logits": ()}, {}
+        if guided:
+            qf = {"normal": planes(g["normal"]), "depth": planes(g["depth"]),
+                  "lum": jnp.log1p(planes(x)[:1])}
+            coefs.update({t: (p["a"][i],) for i, t in enumerate(A.GUIDE_TERMS)})
+        plan = A.kernel_plan(k, dilation, guided=guided)
+        return weighted_sum(plan, planes(x), None, coefs, {"tap_logits": p["z"]}, qf)[0]
+    return fn
+
+
+@pytest.mark.parametrize("k,dilation,hw,guided", [
+    (3, 1, (9, 13), True), (3, 2, (1, 1), True), (3, 4, (7, 5), False), (3, 2, (6, 10), False),
+    (5, 1, (11, 8), True), (5, 2, (4, 9), False), (5, 4, (10, 12), True), (5, 1, (1, 6), True)])
+def test_tap_logits(monkeypatch, k, dilation, hw, guided):
+    """The tap-logit factor (and the guide terms) on the kernels against XLA: dilations up to
+    beyond the image, 1x1 and one-row images, logits at +-LOGIT_BOUND; the output and the
+    gradients w.r.t. the logits, the guide coefficients, the image and the guides."""
+    h, w = hw
+    x, guides = make(9, h, w)
+    g = {k_: guides[k_] for k_ in ("normal", "depth")}
+    rng = np.random.default_rng(1)
+    p = {"z": _logits(2, 1, k * k, h, w)[0], "a": rng.random((3, h, w)).astype(np.float32)}
+    run = fwd_and_grad(_tap_logit_sum(k, dilation, guided))
+    a, b = both(monkeypatch, run, x, g, p)
+    close(a[0], b[0], 1e-5)
+    close(a[1], b[1], 1e-4)
+
+
+def test_tap_logits_generic_rows_match_fused(monkeypatch):
+    """KPCN's fused rows (3 channels, guided and not) against the generic rows."""
+    x, guides = make(10, 10, 11)
+    g = {k_: guides[k_] for k_ in ("normal", "depth")}
+    p = {"z": _logits(3, 1, 25, 10, 11)[0], "a": np.full((3, 10, 11), 0.7, np.float32)}
+    monkeypatch.setenv(kernels.ENV_DISABLE, "1")
+    for guided in (False, True):
+        run = traced(fwd_and_grad(_tap_logit_sum(5, 2, guided)))
+        monkeypatch.delenv("JAXDENOISE_KERNEL_FUSED", raising=False)
+        fused = run(x, g, p)
+        monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
+        generic = run(x, g, p)
+        close(fused[0], generic[0], 1e-5)
+        close(fused[1], generic[1], 1e-4)
+
+
+@pytest.mark.parametrize("guided", [False, True])
+def test_kpcn_apply_kernels_on_both_paths(monkeypatch, guided):
+    """KPCN's whole kernel application (3 levels of 5x5, dilated 1, 2, 4) on the kernels
+    equals the XLA path, undifferentiated and its gradients."""
+    h, w = 13, 17
+    x, guides = make(11, h, w)
+    g = {"normal": guides["normal"], "depth": np.log(guides["depth"])}
+    rng = np.random.default_rng(4)
+    p = {"z": _logits(5, 3, 25, h, w), "bw": (3 * rng.random((3, 3, h, w))).astype(np.float32)}
+    fn = lambda x, g, p: A.apply_kernels(x, p["z"], 5, bandwidths=p["bw"] if guided else None,
+                                         guides=g if guided else None)
+    a, b = both(monkeypatch, fn, x, g, p)  # undifferentiated: the primal
+    close(a, b, 1e-5)
+    a, b = both(monkeypatch, fwd_and_grad(fn), x, g, p)
+    close(a[0], b[0], 1e-5)
+    close(a[1], b[1], 1e-4)
+
+
+def test_tap_logits_check_their_inputs():
+    x = jnp.zeros((3, 4, 5))
+    plan = A.kernel_plan(3)
+    with pytest.raises(FilterError, match=r"\(9, H, W\)"):
+        weighted_sum(plan, x, None, {"tap_logits": ()}, {"tap_logits": jnp.zeros((8, 4, 5))}, {})
+    one_sided = Plan((F.Tap(0, 1), F.Tap(0, 2)), LogWeight(("tap_logits",)), (0, 2))
+    with pytest.raises(FilterError, match="middle"):
+        weighted_sum(one_sided, x, None, {"tap_logits": ()}, {"tap_logits": jnp.zeros((3, 4, 5))},
+                     {})
+    spatial_on = Plan(F.dense_taps(1), LogWeight(("spatial@normal",)), (1, 1))
+    with pytest.raises(FilterError, match="compare one feature"):
+        weighted_sum(spatial_on, x, None, {"spatial@normal": (1.0,)}, {}, {"normal": x})
+
+
+def test_factor_on_another_feature(monkeypatch):
+    """"color@albedo" (the colour factor's formula on the albedo) is the albedo factor, on
+    both paths."""
+    x, guides = make(12, 8, 9)
+    alb = jnp.moveaxis(guides["albedo"], -1, 0)
+    c = jnp.float32(2.5)
+
+    def fn(x, term):
+        plan = Plan(F.dense_taps(2), LogWeight(("spatial", term)), (2, 2))
+        return weighted_sum(plan, jnp.moveaxis(x, -1, 0), None,
+                            {"spatial": (jnp.float32(0.3),), term: (c,)}, {}, {"albedo": alb})[0]
+    for kernel in (True, False):
+        monkeypatch.setenv(kernels.ENV_DISABLE, "1" if kernel else "0")
+        close(traced(lambda x: fn(x, "color@albedo"))(x), traced(lambda x: fn(x, "albedo"))(x),
+              1e-6)
+
+
+# -- the kernels in the primal (inference) ----------------------------------------------------
+
+def test_inference_primal_uses_the_kernel(monkeypatch):
+    """An undifferentiated call (a classical denoiser's __call__, KPCN's kernels) runs the
+    kernels' forward pass; traced inside ``xla_primal`` it stays on XLA; both give the same."""
+    monkeypatch.setenv(kernels.ENV_DISABLE, "1")
+    x, guides = make(13, 12, 10)
+    frame = Frame(x, albedo=np.full_like(x, 0.5), normal=guides["normal"],
+                  depth=guides["depth"])
+    for d in (classical.ATrous(), classical.JointBilateral()):
+        fn = lambda f, d=d: d(f).color
+        text = traced(fn).lower(frame).as_text()
+        assert "jaxdenoise_weighted_sum_fwd" in text and "_bwd" not in text
+        with xla_primal():
+            xla = traced(fn)
+            assert "jaxdenoise_weighted_sum" not in xla.lower(frame).as_text()
+            want = xla(frame)
+        close(traced(fn)(frame), want, 1e-5)
+
+
+def test_forward_mode_through_fit_forward_with_the_kernels(monkeypatch):
+    """fit.forward's forward mode (the primal inlined, traced inside ``xla_primal``) works
+    while undifferentiated calls of the same filter run the kernels, and its Jacobian equals
+    the reverse-mode one (whose passes run the kernels)."""
+    monkeypatch.setenv(kernels.ENV_DISABLE, "1")
+    x, guides = make(14, 8, 9)
+    g = {k_: guides[k_] for k_ in ("normal", "depth")}
+    f = lambda s: F.atrous(x, g, {"sigma_color": s[0], "sigma_n": s[1], "sigma_depth": s[2]},
+                           levels=2)
+    s = jnp.array([0.6, 8.0, 0.1])
+    assert "jaxdenoise_weighted_sum_fwd" in traced(f).lower(s).as_text()
+    fwd = traced(jax.jacfwd(without_custom_vjp(f)))(s)
+    rev = traced(jax.jacrev(f))(s)
+    close(fwd, rev, 1e-4)
+    primal, tangent = jax.jvp(without_custom_vjp(f), (s,), (jnp.array([1.0, 0.0, 0.0]),))
+    close(primal, traced(f)(s), 1e-5)
+    close(tangent, rev[..., 0], 1e-4)

@@ -32,16 +32,20 @@ number of taps:
 and the cotangent of L is pulled back to the factor coefficients and guide features with
 ``jax.vjp`` of the single tap's log-weight.
 
-Under reverse-mode differentiation on CPU, both passes of the custom VJP run the fused C++
-kernels of ``jaxdenoise.kernels`` (``lax.platform_dependent``) when they cover the plan: a ``LogWeight`` of factors from
-``factors.FACTORS``, float32 data, the kernels built and not disabled (``kernel_path``). The
-XLA code here is the reference, the path on other platforms and for other plans, of
-``custom_grad=False``, and of the custom VJP's primal (calls that are not differentiated, and
-forward mode through ``jaxdenoise.fit.forward``, which inlines that primal).
+On CPU the custom VJP runs the fused C++ kernels of ``jaxdenoise.kernels``
+(``lax.platform_dependent``) when they cover the plan: a ``LogWeight`` of factors from
+``factors.FACTORS``, float32 data, the kernels built and not disabled (``kernel_path``). They
+run in its primal (calls that are not differentiated: inference) and in both passes of reverse
+mode. The XLA code here is the reference, the path on other platforms and for other plans, of
+``custom_grad=False``, and of the primal traced inside ``xla_primal()``: forward mode through
+``jaxdenoise.fit.forward``, which inlines that primal and applies ``jax.jvp``, cannot go
+through an FFI call.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 from functools import partial
 from typing import Callable, NamedTuple
 
@@ -52,17 +56,20 @@ from jax import lax
 
 from ..kernels import weighted_sum as kernel
 from .bands import banded, slice_add, spatial_axes, take
-from .factors import LogWeight, chsum
+from .factors import LogWeight, chsum, tap_channels
 
 
 class Tap(NamedTuple):
     """One tap: integer pixel offset and the log spatial weight relative to the centre.
 
-    Inside the scanned rows ``dy`` and ``logw`` are traced scalars; ``dx`` is always static."""
+    ``index``: the tap's channel in per-tap planes (``tap_channels``), set by the tap loop for
+    the log-weight callable (None in a plan's taps). Inside the scanned rows ``dy``, ``logw``
+    and ``index`` are traced scalars; ``dx`` is always static."""
 
     dy: int
     dx: int
     logw: float = 0.0
+    index: int | None = None
 
 
 class Plan(NamedTuple):
@@ -94,6 +101,7 @@ class Plan(NamedTuple):
 
 
 _CENTRE = Tap(0, 0)
+
 
 # Unrolled static slices beat the row scan on small stencils and cost compile time on large
 # ones (joint bilateral with colour, normal and depth, 512x512, 64-row bands, one process,
@@ -130,8 +138,9 @@ def _pad(a, pad):
 
 
 def _split_rows(taps):
-    """(unrolled taps, scanned groups): each group (dys, dxs, (rows, len(dxs)) log-weights)
-    holds the rows (two or more) that share one pattern of dx.
+    """(unrolled taps, scanned groups): each group (dys, dxs, (rows, len(dxs)) log-weights,
+    (rows,) channels of each row's first tap) holds the rows (two or more) that share one
+    pattern of dx.
 
     The centre tap is added to its row (its log-weight is forced to 0 in ``_tap_logw``), so
     that a square stencil is rows of one pattern (one group); a disc has a few patterns, one
@@ -143,9 +152,11 @@ def _split_rows(taps):
     patterns = {}
     for dy, row in rows.items():
         patterns.setdefault(tuple(t.dx for t in row), []).append(dy)
-    groups = tuple((tuple(dys), dxs, np.array([[t.logw for t in rows[dy]] for dy in dys]))
+    channel = tap_channels(taps)
+    groups = tuple((tuple(dys), dxs, np.array([[t.logw for t in rows[dy]] for dy in dys]),
+                    np.array([channel[(dy, dxs[0])] for dy in dys]))
                    for dxs, dys in patterns.items() if len(dys) >= 2)
-    scanned = {dy for dys, _, _ in groups for dy in dys}
+    scanned = {dy for dys, _, _, _ in groups for dy in dys}
     return tuple(t for t in taps if t.dy not in scanned), groups
 
 
@@ -172,29 +183,33 @@ def _tap_loop(plan, hw, padded, fn, carry, scat, scan, step=None):
         oy = py + scale(dy)
         rows = {n: take(a, oy, h, spatial_axes(n, a)[0]) for n, a in padded.items()}
         row_acc = {n: jnp.zeros(a.shape[:-2] + (h, a.shape[-1]), a.dtype) for n, a in scat.items()}
-        for dx, lw, centre in row:
+        for dx, lw, centre, index in row:
             ox = px + scale(dx)
             win = {n: take(r, ox, w, spatial_axes(n, r)[1]) for n, r in rows.items()}
-            carry, contrib = fn(carry, Tap(scale(dy), scale(dx), lw), win, centre)
+            carry, contrib = fn(carry, Tap(scale(dy), scale(dx), lw, index), win, centre)
             for n, c in contrib.items():
                 row_acc[n] = slice_add(row_acc[n], ox, c, c.ndim - 1)
         for n, r in row_acc.items():
             scat[n] = slice_add(scat[n], oy, r, r.ndim - 2)
         return carry, scat
 
+    channel = tap_channels(plan.taps)
     unrolled, groups = _split_rows(plan.taps) if scan else (
         tuple(sorted(set(plan.taps) | {_CENTRE})), ())
     for dy in sorted({t.dy for t in unrolled}):
-        row = [(t.dx, t.logw, t.dy == 0 and t.dx == 0) for t in unrolled if t.dy == dy]
+        row = [(t.dx, t.logw, t.dy == 0 and t.dx == 0, channel[(t.dy, t.dx)])
+               for t in unrolled if t.dy == dy]
         carry, scat = one_row(carry, scat, dy, row)
 
-    for dys, dxs, logw in groups:
+    for dys, dxs, logw, first in groups:
         def body(state, xs, dxs=dxs):
-            dy, lw = xs
-            row = [(dx, lw[j], (dy == 0) if dx == 0 else False) for j, dx in enumerate(dxs)]
+            dy, lw, ch = xs
+            row = [(dx, lw[j], (dy == 0) if dx == 0 else False, ch + j)
+                   for j, dx in enumerate(dxs)]
             return one_row(*state, dy, row), None
 
-        xs = (jnp.asarray(dys, jnp.int32), jnp.asarray(logw, jnp.result_type(float)))
+        xs = (jnp.asarray(dys, jnp.int32), jnp.asarray(logw, jnp.result_type(float)),
+              jnp.asarray(first, jnp.int32))
         (carry, scat), _ = lax.scan(body, (carry, dict(scat)), xs)
     return carry, scat
 
@@ -282,12 +297,27 @@ def _forward_any(plan, x, v, coefs, pf, qf, step):
     return _dispatch(plan, kernel.forward, partial(_forward, plan), x, v, coefs, pf, qf, step)
 
 
+_XLA_PRIMAL = contextvars.ContextVar("jaxdenoise_xla_primal", default=False)
+
+
+@contextlib.contextmanager
+def xla_primal():
+    """Within this context, weighted sums traced keep their custom VJP's primal on the XLA
+    path, so that the primal, once inlined (``jaxdenoise.fit.forward.without_custom_vjp``),
+    admits forward-mode derivatives; outside it the primal runs the kernels where they cover
+    the plan. Read at trace time: a function jitted before keeps the path it was traced with."""
+    token = _XLA_PRIMAL.set(True)
+    try:
+        yield
+    finally:
+        _XLA_PRIMAL.reset(token)
+
+
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step):
-    # The primal stays on the XLA path: forward-mode derivatives (jaxdenoise.fit.forward
-    # inlines this primal and applies jax.jvp) cannot go through an FFI call. Reverse mode
-    # runs the kernels in both passes (_fwd, _bwd).
-    return _forward(plan, x, v, coefs, pf, qf, step)[0]
+    if _XLA_PRIMAL.get():
+        return _forward(plan, x, v, coefs, pf, qf, step)[0]
+    return _forward_any(plan, x, v, coefs, pf, qf, step)[0]
 
 
 def _fwd(plan, x, v, coefs, pf, qf, step):
@@ -390,6 +420,8 @@ def weighted_sum(plan: Plan, x, v, coefs, pf, qf, step=None):
     Returns:
       (out, vout): (H, W, C) and (H, W, Cv) or None (channels last, unlike the inputs).
     """
+    if isinstance(plan.logw, LogWeight):
+        plan.logw.check(plan.taps, pf)
     if plan.custom_grad:
         return _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step)
     return _forward(plan, x, v, coefs, pf, qf, step)[0]

@@ -7,6 +7,11 @@ A factor has two halves:
   ``logw(coefs, pf, fp, fq, tap) -> (H, W)`` runs once per tap, from features at p (``fp``,
   ``pf``) and at q = p + (tap.dy, tap.dx) (``fq``).
 
+A factor that compares one q-feature (``Factor.feature``) applies to any other feature as
+the term ``"name@feature"`` (``factor_of``): e.g. ``("color@normal", "color@depth")`` are two
+squared-distance Gaussians on two guides, each with its own coefficients
+(``coefs["color@normal"]``), for callers that build their features themselves.
+
 Gaussians are exp(-d^2 / (2 sigma^2)) throughout; a sigma -> 0 gives weight 0 to every q != p
 with d > 0 (the identity) and sigma -> inf gives weight 1 (the factor disappears).
 """
@@ -38,6 +43,16 @@ class Factor(NamedTuple):
     prepare: Callable
     logw: Callable
     doc: str
+    feature: str | None = None     # the one q-feature it compares ("name@other" replaces it)
+    check: Callable | None = None  # (taps, pf) -> None, raises FilterError on misfit inputs
+
+
+def tap_channels(taps) -> dict[tuple[int, int], int]:
+    """(dy, dx) -> channel of per-tap planes (the tap logits): the rank of the offset among the
+    stencil's offsets, the taps and the centre, in (dy, dx) order (row-major for a square
+    stencil). The C++ kernels number the taps the same way."""
+    offsets = sorted({(t.dy, t.dx) for t in taps} | {(0, 0)})
+    return {o: i for i, o in enumerate(offsets)}
 
 
 def _half_inv_sq(sigma):
@@ -241,38 +256,92 @@ def _objectid_logw(c, pf, fp, fq, tap):
     return jnp.where(same, 0.0, -jnp.inf)
 
 
+# --- predicted kernels ---------------------------------------------------------------------------
+
+def _tap_logits_prepare(p, g):
+    return (), {"tap_logits": g["tap_logits"]}, {}
+
+
+def _tap_logits_logw(c, pf, fp, fq, tap):
+    """Bako et al. 2017 (KPCN), eq. 5: a softmax of per-pixel logits z over the taps, in log
+    space relative to the centre, z_t(p) - z_centre(p) (the mechanism normalises). z is a
+    (K, H, W) p-only plane, channel t the tap's (``tap_channels``), the centre the middle one."""
+    z, i = pf["tap_logits"], tap.index
+    zi = z[i] if isinstance(i, int) else lax.dynamic_index_in_dim(z, i, 0, keepdims=False)
+    return zi - z[z.shape[0] // 2]
+
+
+def _tap_logits_check(taps, pf):
+    channels = tap_channels(taps)
+    k = len(channels)
+    z = pf.get("tap_logits")
+    if z is None or z.ndim != 3 or z.shape[0] != k:
+        raise FilterError(f"tap logits must be a ({k}, H, W) plane, one channel per offset of "
+                          f"the stencil (the centre included), got "
+                          f"{None if z is None else z.shape}")
+    if channels[(0, 0)] != k // 2:
+        raise FilterError("tap logits need the centre to be the stencil's middle offset in "
+                          "(dy, dx) order (true of point-symmetric stencils)")
+
+
 FACTORS: dict[str, Factor] = {
     "spatial": Factor(("sigma_s",), (), _spatial_prepare, _spatial_logw, _spatial_logw.__doc__),
     "color": Factor(("sigma_color",), ("color",), _color_prepare, _color_logw,
-                    _color_logw.__doc__),
+                    _color_logw.__doc__, "color"),
     "color_var_uniform": Factor(("color_k", "noise_std"), ("color",), _color_var_uniform_prepare,
-                                _color_var_uniform_logw, _color_var_uniform_logw.__doc__),
+                                _color_var_uniform_logw, _color_var_uniform_logw.__doc__, "color"),
     "color_var": Factor(("color_k",), ("color", "variance"), _color_var_prepare, _color_var_logw,
                         _color_var_logw.__doc__),
     "luminance_svgf": Factor(("sigma_l",), ("color", "variance"), _luminance_svgf_prepare,
-                             _luminance_svgf_logw, _luminance_svgf_logw.__doc__),
+                             _luminance_svgf_logw, _luminance_svgf_logw.__doc__, "luminance"),
     "normal": Factor(("sigma_n",), ("normal",), _normal_prepare, _normal_logw,
-                     _normal_logw.__doc__),
+                     _normal_logw.__doc__, "normal"),
     "depth": Factor(("sigma_depth",), ("depth",), _depth_prepare, _depth_logw,
                     _depth_logw.__doc__),
     "depth_svgf": Factor(("sigma_z",), ("depth",), _depth_svgf_prepare, _depth_svgf_logw,
                          _depth_svgf_logw.__doc__),
     "albedo": Factor(("sigma_albedo",), ("albedo",), _albedo_prepare, _albedo_logw,
-                     _albedo_logw.__doc__),
+                     _albedo_logw.__doc__, "albedo"),
     "roughness": Factor(("sigma_roughness",), ("roughness",), _roughness_prepare,
-                        _roughness_logw, _roughness_logw.__doc__),
+                        _roughness_logw, _roughness_logw.__doc__, "roughness"),
     "objectid": Factor((), ("objectid",), _objectid_prepare, _objectid_logw,
                        _objectid_logw.__doc__),
+    "tap_logits": Factor((), ("tap_logits",), _tap_logits_prepare, _tap_logits_logw,
+                         _tap_logits_logw.__doc__, check=_tap_logits_check),
 }
+
+
+def factor_of(name: str) -> tuple[Factor, str | None]:
+    """The factor of a log-weight term and the feature it compares instead of its own: "color"
+    is ``FACTORS["color"]`` (None: its own feature), "color@normal" the same formula on the
+    feature "normal" (factors with a ``feature`` only)."""
+    base, at, feature = name.partition("@")
+    if base not in FACTORS:
+        raise FilterError(f"unknown factor {base!r}; known: {sorted(FACTORS)}")
+    fac = FACTORS[base]
+    if at and (fac.feature is None or not feature):
+        raise FilterError(f"factor term {name!r}: only factors that compare one feature apply "
+                          f"to another ({sorted(n for n, f in FACTORS.items() if f.feature)})")
+    return fac, (feature or None)
 
 
 class LogWeight(NamedTuple):
     """The summed log-weight of a fixed tuple of factors: hashable, so usable in a static Plan."""
 
-    factors: tuple[str, ...]
+    factors: tuple[str, ...]  # names in FACTORS, or "name@feature" terms (``factor_of``)
 
     def __call__(self, tap, coefs, pf, fp, fq):
         total = tap.logw
         for name in self.factors:
-            total = total + FACTORS[name].logw(coefs[name], pf, fp, fq, tap)
+            fac, feature = factor_of(name)
+            p, q = (fp, fq) if feature is None else (
+                {fac.feature: fp[feature]}, {fac.feature: fq[feature]})
+            total = total + fac.logw(coefs[name], pf, p, q, tap)
         return total
+
+    def check(self, taps, pf):
+        """Raise FilterError when a term is unknown or its inputs do not fit the stencil."""
+        for name in self.factors:
+            fac = factor_of(name)[0]
+            if fac.check is not None:
+                fac.check(taps, pf)

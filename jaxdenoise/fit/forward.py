@@ -11,7 +11,9 @@ studies/results/fitting_timing_fwd.md).
 ``without_custom_vjp(fn)`` is ``fn`` with every ``custom_vjp_call`` replaced by the primal
 computation it wraps, so plain autodiff, forward mode included, applies to it. The primal is the
 same code, so values and derivatives are the same (up to float rounding); only the memory-saving
-reverse rule is gone, which forward mode does not use. It re-traces ``fn`` to a jaxpr and
+reverse rule is gone, which forward mode does not use. ``fn`` is traced inside
+``filters.core.xla_primal()``, so that the weighted sums' primal is the XLA code (outside it,
+the primal of an undifferentiated call runs the CPU kernels, an FFI call with no derivative). It re-traces ``fn`` to a jaxpr and
 evaluates it, inlining custom-derivative, jit and checkpoint calls and rewriting the sub-jaxprs
 of the other higher-order primitives (scan, while, cond) the same way.
 """
@@ -20,6 +22,8 @@ from __future__ import annotations
 
 import jax
 from jax.extend.core import ClosedJaxpr, Literal
+
+from ..filters.core import xla_primal
 
 # call-like primitives evaluated inline: name -> the param holding the called jaxpr. Custom JVP
 # rules go too (their primitive cannot be re-bound from a jaxpr): their primal's own derivative
@@ -62,7 +66,8 @@ def without_custom_vjp(fn):
     computation, so ``jax.jvp`` / ``jax.jacfwd`` apply. Traced anew at each call: use it inside
     a jitted function."""
     def primal(*args):
-        closed, shape = jax.make_jaxpr(fn, return_shape=True)(*args)
+        with xla_primal():
+            closed, shape = jax.make_jaxpr(fn, return_shape=True)(*args)
         return jax.tree.unflatten(jax.tree.structure(shape), _eval(closed, *jax.tree.leaves(args)))
 
     return primal

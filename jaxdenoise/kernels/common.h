@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <utility>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -25,6 +26,7 @@ enum Code : int32_t {
   kDepthPlane = 6,       // -c (z_q - z_p - o . grad z_p)^2
   kDepthSvgf = 7,        // -|z_p - z_q| / (c |o . grad z_p| + eps)
   kObjectId = 8,         // 0 for the same id (two planes), weight 0 otherwise
+  kTapLogit = 9,         // z_t(p) - z_centre(p), z the p-only plane of per-tap logits
 };
 
 constexpr int kHeader = 8;       // C, Cv, K, P, Q, H, W, number of factors
@@ -123,9 +125,10 @@ inline float clip_slope(float v) {
 }
 inline float sign(float a) { return a > 0.0f ? 1.0f : (a < 0.0f ? -1.0f : 0.0f); }
 
-// One tap on one output row: p = (y, x), q = (y + dy, x + dx) for x in [xa, xb).
+// One tap on one output row: p = (y, x), q = (y + dy, x + dx) for x in [xa, xb); ch and ch0
+// the tap's and the centre's channels in per-tap planes (``Taps::channel``).
 struct Span1 {
-  int y, dy, dx, xa, xb;
+  int y, dy, dx, xa, xb, ch, ch0;
   size_t rp(const Dims& d) const { return size_t(y) * d.pitch; }
   size_t rq(const Dims& d) const { return size_t(y + dy) * d.pitch + dx; }
 };
@@ -152,16 +155,29 @@ struct Scratch {
         wacc(d.W), gfp(size_t(d.Q) * d.pitch) {}
 };
 
-// The taps dilated by the frame's step, and whether tap t reaches row y.
+// The taps dilated by the frame's step, and whether tap t reaches row y. A tap's channel in
+// per-tap planes is the rank of its offset among the offsets of the taps and the centre in
+// (dy, dx) order (jaxdenoise.filters.factors.tap_channels).
 struct Taps {
-  std::vector<int> dy, dx;
+  std::vector<int> dy, dx, channel;
   std::vector<float> logw;
+  int centre = 0;
   Taps(ffi::Span<const int32_t> t, ffi::Span<const float> lw, int step) {
+    std::vector<std::pair<int, int>> offsets = {{0, 0}};
     for (size_t i = 0; i < lw.size(); ++i) {
       dy.push_back(t[2 * i] * step);
       dx.push_back(t[2 * i + 1] * step);
       logw.push_back(lw[i]);
+      offsets.emplace_back(t[2 * i], t[2 * i + 1]);
     }
+    std::sort(offsets.begin(), offsets.end());
+    offsets.erase(std::unique(offsets.begin(), offsets.end()), offsets.end());
+    auto rank = [&](int a, int b) {
+      return int(std::lower_bound(offsets.begin(), offsets.end(), std::make_pair(a, b)) -
+                 offsets.begin());
+    };
+    for (size_t i = 0; i < lw.size(); ++i) channel.push_back(rank(t[2 * i], t[2 * i + 1]));
+    centre = rank(0, 0);
   }
   size_t size() const { return logw.size(); }
   int reach_y() const {
@@ -173,7 +189,8 @@ struct Taps {
   bool span(const Dims& d, size_t t, int y, Span1* s) const {
     const int yq = y + dy[t];
     if (yq < 0 || yq >= d.H) return false;
-    *s = Span1{y, dy[t], dx[t], std::max(0, -dx[t]), std::min(d.W, d.W - dx[t])};
+    *s = Span1{y, dy[t], dx[t], std::max(0, -dx[t]), std::min(d.W, d.W - dx[t]), channel[t],
+               centre};
     return s->xa < s->xb;
   }
 };

@@ -13,9 +13,9 @@ namespace jaxdenoise {
 // One factor's rows at one tap of one output row (p-side rows start at the row, q-side rows
 // at the tap's offset), and for the reverse pass the rows its cotangents go to.
 struct TapRow {
-  const float *c, *p[3], *q[3], *gy, *gx;
+  const float *c, *p[3], *q[3], *gy, *gx, *zt, *zc;
   float oy, ox;
-  float *gc, *gp[3], *gq[3], *ggy, *ggx;
+  float *gc, *gp[3], *gq[3], *ggy, *ggx, *gzt, *gzc;
 };
 
 inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
@@ -29,6 +29,8 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
   }
   t.gy = fr.pf + f.p0 * pl + rp;
   t.gx = t.gy + pl;
+  t.zt = fr.pf + (f.p0 + s.ch) * pl + rp;
+  t.zc = fr.pf + (f.p0 + s.ch0) * pl + rp;
   t.oy = float(s.dy);
   t.ox = float(s.dx);
   if (k) {
@@ -39,6 +41,8 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
     }
     t.ggy = k->gpf + f.p0 * pl + rp;
     t.ggx = t.ggy + pl;
+    t.gzt = k->gpf + (f.p0 + s.ch) * pl + rp;
+    t.gzc = k->gpf + (f.p0 + s.ch0) * pl + rp;
   }
   return t;
 }
@@ -154,6 +158,15 @@ struct ObjectId {
     return (t.p[0][x] == t.q[0][x] && t.p[1][x] == t.q[1][x]) ? 0.0f : -INFINITY;
   }
   static void bwd(const TapRow&, int, float) {}
+};
+
+struct TapLogit {
+  static constexpr int code = kTapLogit, nq = 0;
+  static float logw(const TapRow& t, int x) { return t.zt[x] - t.zc[x]; }
+  static void bwd(const TapRow& t, int x, float G) {
+    t.gzt[x] += G;
+    t.gzc[x] -= G;
+  }
 };
 
 // Accumulators of one output row: (C + 1 + Cv) rows of sc.
@@ -304,7 +317,9 @@ FusedRows fused() {
 
 // The instantiated lists: joint bilateral (spatial, colour, normal, depth), bilateral, the
 // Gaussian's passes, a-trous (colour, normal, depth) and SVGF's spatial filter (luminance,
-// normal, SVGF depth), the last two with and without the object-id test.
+// normal, SVGF depth), the last two with and without the object-id test, and KPCN's
+// predicted kernels (tap logits, with and without the squared distances of normal, depth and
+// log luminance).
 inline const FusedRows* find_fused(const Layout& l) {
   static const std::vector<FusedRows> table = {
       fused<3, 0, Spatial, SqDist<3>, Normal<3>, DepthPlane>(),
@@ -314,6 +329,8 @@ inline const FusedRows* find_fused(const Layout& l) {
       fused<3, 0, SqDist<3>, Normal<3>, DepthPlane, ObjectId>(),
       fused<3, 1, AbsDiff, Normal<3>, DepthSvgf>(),
       fused<3, 1, AbsDiff, Normal<3>, DepthSvgf, ObjectId>(),
+      fused<3, 0, TapLogit>(),
+      fused<3, 0, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
   };
   for (const FusedRows& f : table) {
     if (f.C != l.d.C || f.Cv != l.d.Cv || f.factors.size() != l.factors.size()) continue;

@@ -7,7 +7,7 @@
 //
 // the centre tap weighing exactly 1 and taps outside the image 0. The factors L_f are those of
 // jaxdenoise/filters/factors.py (one code per formula; colour, albedo and roughness share the
-// squared distance). Each output row is one pass over the taps: per tap the log-weights of the
+// squared distance; the tap logits read the tap's own channel of a p-only plane). Each output row is one pass over the taps: per tap the log-weights of the
 // row's valid pixels are summed factor by factor into a row buffer (x innermost, every loop a
 // vector loop over contiguous rows), exponentiated and accumulated; nothing per tap leaves the
 // core's L1 cache. The reverse pass recomputes every weight (no per-tap residuals) and applies
@@ -129,6 +129,12 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       const float* __restrict lq = qq + pl;
       for (int x = s.xa; x < s.xb; ++x)
         L[x] = (qp[x] == qq[x] && lp[x] == lq[x]) ? L[x] : -INFINITY;
+      break;
+    }
+    case kTapLogit: {
+      const float* __restrict zt = fr.pf + (f.p0 + s.ch) * pl + rp;
+      const float* __restrict zc = fr.pf + (f.p0 + s.ch0) * pl + rp;
+      for (int x = s.xa; x < s.xb; ++x) L[x] += zt[x] - zc[x];
       break;
     }
   }
@@ -278,6 +284,15 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
     }
     case kObjectId:
       break;  // a hard test: no gradient
+    case kTapLogit: {
+      float* __restrict gzt = k.gpf + (f.p0 + s.ch) * pl + rp;
+      float* __restrict gzc = k.gpf + (f.p0 + s.ch0) * pl + rp;
+      for (int x = s.xa; x < s.xb; ++x) {
+        gzt[x] += G[x];
+        gzc[x] -= G[x];
+      }
+      break;
+    }
   }
 }
 

@@ -32,14 +32,23 @@ FACTOR_LAYOUT = {
     "depth": (6, ("depth",), "depth_grad"),
     "depth_svgf": (7, ("depth",), "depth_grad"),
     "objectid": (8, ("objectid",), None),
+    "tap_logits": (9, (), "tap_logits"),
 }
 F32 = jnp.float32
+
+
+def layout_of(name):
+    """FACTOR_LAYOUT of a log-weight term: "name@feature" (``filters.factors.factor_of``)
+    reads ``feature`` in place of its factor's first q-feature."""
+    base, _, feature = name.partition("@")
+    code, qn, pn = FACTOR_LAYOUT[base]
+    return code, ((feature,) + qn[1:] if feature else qn), pn
 
 
 def supported(factors, taps, x, v, coefs, pf, qf) -> bool:
     """Whether the kernels cover this weighted sum: enabled, factors known, float32 data, every
     coefficient a scalar or an (H, W) plane, at least one tap."""
-    if not (enabled() and taps and all(f in FACTOR_LAYOUT for f in factors)):
+    if not (enabled() and taps and all(f.partition("@")[0] in FACTOR_LAYOUT for f in factors)):
         return False
     hw = x.shape[1:]
     arrays = [x] + ([] if v is None else [v]) + list(pf.values()) + list(qf.values())
@@ -67,7 +76,7 @@ def pack(factors, taps, x, v, coefs, pf, qf):
     pnames, poff = _offsets(pf)
     coef_planes, rows = [], []
     for name in factors:
-        code, qn, pn = FACTOR_LAYOUT[name]
+        code, qn, pn = layout_of(name)
         k0 = len(coef_planes)
         coef_planes += [jnp.broadcast_to(jnp.asarray(a, F32), hw)[None] for a in coefs[name]]
         rows += [code, k0, qoff[qn[0]] if qn else 0, qf[qn[0]].shape[0] if qn else 0,

@@ -2,11 +2,12 @@
 
 Bako et al. 2017 (KPCN), Eq. 5: out(p) = sum_q w_pq x_q with w_pq = exp(z_pq) / sum_q' exp(z_pq'),
 a softmax of the network's logits z over the k x k neighbourhood of p. Here it runs through
-``filters.core.weighted_sum``: its log-weight callable returns z_pq - z_pp (the mechanism anchors
-the centre tap at log-weight 0 and normalises), and the logits enter as p-only feature planes,
-so the forward pass and the memory-lean custom VJP (weights recomputed per tap, never stored) are
-the library's own; no new hook was needed. Taps outside the image get weight 0 and the rest is
-renormalised (the mechanism's border rule): the kernel is still a softmax over the taps inside.
+``filters.core.weighted_sum`` with the factor "tap_logits" (``filters.factors``): its log-weight
+is z_pq - z_pp (the mechanism anchors the centre tap at log-weight 0 and normalises), the
+logits a (k*k, H, W) p-only plane, so the forward pass, the memory-lean custom VJP (weights
+recomputed per tap, never stored) and the CPU kernels are the library's own. Taps outside the
+image get weight 0 and the rest is renormalised (the mechanism's border rule): the kernel is
+still a softmax over the taps inside.
 
 Multi-scale variant (à-trous style): level i applies its k x k kernel dilated by 2^i to the
 output of level i - 1, so L levels of 5 x 5 taps reach a (4 (2^L - 1) + 1)^2 footprint (29 x 29
@@ -20,18 +21,18 @@ the level's input (re-read after every level, as in a-trous/SVGF; Bako et al. 20
 features to the net only). No albedo guide: the demodulated light does not change at albedo
 edges, and each guide costs about one image channel per tap, forward and reverse. A small net cannot learn from scratch
 where each of its 25 taps crosses a silhouette; with the guide term it only learns how much
-to trust each guide, and the softmax stays a softmax (still Eq. 5, normalised and >= 0).
+to trust each guide, and the softmax stays a softmax (still Eq. 5, normalised and >= 0). Each
+guide term is the colour factor's squared-distance Gaussian on that guide ("color@normal",
+...), its coefficient the plane s_g a_g.
 """
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax.numpy as jnp
-from jax import lax
 
 from jaxdenoise.color import LUMA
 from jaxdenoise.filters.core import Plan, weighted_sum
+from jaxdenoise.filters.factors import LogWeight
 from jaxdenoise.filters.named import dense_taps
 
 __all__ = ["GUIDES", "GUIDE_SCALES", "LOGIT_BOUND", "apply_kernels", "kernel_plan"]
@@ -41,30 +42,8 @@ GUIDES = ("normal", "depth", "lum")
 # s_g: a squared difference of one "typical edge" (normals 90 degrees apart: 2; depth 10%;
 # log luminance 1) times s_g is about 1-2, so bandwidths a_g start at one scale.
 GUIDE_SCALES = (1.0, 100.0, 1.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class _KernelLogW:
-    """Log-weight of a tap: the logit of that tap minus the centre's (hashable: a Plan field)."""
-    k: int
-    dilation: int
-
-    def __call__(self, tap, coefs, pf, fp, fq):
-        r, z = self.k // 2, pf["logits"]
-        i = (tap.dy // self.dilation + r) * self.k + (tap.dx // self.dilation + r)
-        zi = z[i] if isinstance(i, int) else lax.dynamic_index_in_dim(z, i, 0, keepdims=False)
-        return zi - z[(self.k * self.k) // 2]
-
-
-@dataclasses.dataclass(frozen=True)
-class _GuidedLogW(_KernelLogW):
-    """The tap's logit minus the centre's, minus the bandwidth-weighted guide distances."""
-
-    def __call__(self, tap, coefs, pf, fp, fq):
-        z = super().__call__(tap, coefs, pf, fp, fq)
-        for i, (g, s) in enumerate(zip(GUIDES, GUIDE_SCALES)):
-            z = z - s * pf["bandwidth"][i] * jnp.sum((fq[g] - fp[g]) ** 2, axis=0)
-        return z
+# The log-weight terms: the logits, and the squared-distance Gaussian on each guide.
+GUIDE_TERMS = tuple(f"color@{g}" for g in GUIDES)
 
 
 def kernel_plan(k: int, dilation: int = 1, custom_grad: bool = True,
@@ -73,10 +52,9 @@ def kernel_plan(k: int, dilation: int = 1, custom_grad: bool = True,
     if k < 1 or k % 2 == 0:
         raise ValueError(f"kernel size must be odd and positive, got {k}")
     r = k // 2
-    logw = (_GuidedLogW if guided else _KernelLogW)(k, dilation)
-    # Rows of taps in a scan: unrolled (the filters' default for small stencils on large
-    # images), the shipped model's 512x512 inference ran no faster (2.30 against 2.30 s, load
-    # ~4.5) and compiled in 19.8 instead of 8.8 s; the network's convolutions dominate.
+    logw = LogWeight(("tap_logits",) + (GUIDE_TERMS if guided else ()))
+    # Rows of taps in a scan on the XLA path: unrolled (the filters' default for small stencils
+    # on large images) compiled in twice the time and ran no faster.
     return Plan(dense_taps(r, dilation), logw, (r * dilation, r * dilation), custom_grad,
                 scan=True)
 
@@ -116,10 +94,12 @@ def apply_kernels(image, logits, k: int, custom_grad: bool = True, bandwidths=No
         qf = {g: jnp.moveaxis(guides[g], -1, 0) for g in GUIDES[:-1]}
     out = image
     for level in range(logits.shape[0]):
-        pf, q = {"logits": logits[level]}, {}
+        coefs, q = {"tap_logits": ()}, {}
         if guided:
-            pf["bandwidth"], q = bandwidths[level], {**qf, "lum": _log_luminance(x)}
-        out, _ = weighted_sum(kernel_plan(k, 2 ** level, custom_grad, guided), x, None, {},
-                              pf, q)
+            q = {**qf, "lum": _log_luminance(x)}
+            coefs.update({t: (s * bandwidths[level, i],)
+                          for i, (t, s) in enumerate(zip(GUIDE_TERMS, GUIDE_SCALES))})
+        out, _ = weighted_sum(kernel_plan(k, 2 ** level, custom_grad, guided), x, None, coefs,
+                              {"tap_logits": logits[level]}, q)
         x = jnp.moveaxis(out, -1, 0)
     return out
