@@ -328,6 +328,9 @@ def test_tap_logits_check_their_inputs():
     spatial_on = Plan(F.dense_taps(1), LogWeight(("spatial@normal",)), (1, 1))
     with pytest.raises(FilterError, match="compare one feature"):
         weighted_sum(spatial_on, x, None, {"spatial@normal": (1.0,)}, {}, {"normal": x})
+    color_on = Plan(F.dense_taps(1), LogWeight(("color@normal",)), (1, 1))
+    with pytest.raises(FilterError, match="'normal', which is not given"):
+        weighted_sum(color_on, x, None, {"color@normal": (1.0,)}, {}, {"depth": x})
 
 
 def test_factor_on_another_feature(monkeypatch):

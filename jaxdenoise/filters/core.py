@@ -421,7 +421,7 @@ def weighted_sum(plan: Plan, x, v, coefs, pf, qf, step=None):
       (out, vout): (H, W, C) and (H, W, Cv) or None (channels last, unlike the inputs).
     """
     if isinstance(plan.logw, LogWeight):
-        plan.logw.check(plan.taps, pf)
+        plan.logw.check(plan.taps, pf, qf)
     if plan.custom_grad:
         return _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step)
     return _forward(plan, x, v, coefs, pf, qf, step)[0]

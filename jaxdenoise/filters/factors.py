@@ -339,9 +339,13 @@ class LogWeight(NamedTuple):
             total = total + fac.logw(coefs[name], pf, p, q, tap)
         return total
 
-    def check(self, taps, pf):
-        """Raise FilterError when a term is unknown or its inputs do not fit the stencil."""
+    def check(self, taps, pf, qf):
+        """Raise FilterError when a term is unknown, the feature a "name@feature" term reads
+        is not given, or a factor's inputs do not fit the stencil."""
         for name in self.factors:
-            fac = factor_of(name)[0]
+            fac, feature = factor_of(name)
+            if feature is not None and feature not in qf:
+                raise FilterError(f"factor term {name!r} reads the feature {feature!r}, which "
+                                  f"is not given; given: {sorted(qf)}")
             if fac.check is not None:
                 fac.check(taps, pf)

@@ -35,14 +35,15 @@ from jaxdenoise.filters.core import Plan, weighted_sum
 from jaxdenoise.filters.factors import LogWeight
 from jaxdenoise.filters.named import dense_taps
 
-__all__ = ["GUIDES", "GUIDE_SCALES", "LOGIT_BOUND", "apply_kernels", "kernel_plan"]
+__all__ = ["GUIDES", "GUIDE_SCALES", "GUIDE_TERMS", "LOGIT_BOUND", "apply_kernels",
+           "kernel_plan"]
 
 LOGIT_BOUND = 10.0  # |logit| <= this (soft clamp): weight ratios stay below e^20, no overflow
 GUIDES = ("normal", "depth", "lum")
 # s_g: a squared difference of one "typical edge" (normals 90 degrees apart: 2; depth 10%;
 # log luminance 1) times s_g is about 1-2, so bandwidths a_g start at one scale.
 GUIDE_SCALES = (1.0, 100.0, 1.0)
-# The log-weight terms: the logits, and the squared-distance Gaussian on each guide.
+# The guide terms of the log-weight: the colour factor's squared distance on each guide.
 GUIDE_TERMS = tuple(f"color@{g}" for g in GUIDES)
 
 
