@@ -27,6 +27,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
@@ -397,17 +398,31 @@ ffi::Error check(const Layout& l, size_t x_count, size_t step_count, Inputs* in)
   return ffi::Error::Success();
 }
 
+// The packed planes of a call: left uninitialised (every row the kernels read is copied in;
+// the pitch's padding is never read), since zero-filling them cost as much as the copy.
+struct Packed {
+  std::unique_ptr<float[]> data;
+  size_t size = 0;
+  float* reserve(size_t n) {
+    if (n > size) {
+      data.reset(new float[n]);
+      size = n;
+    }
+    return data.get();
+  }
+};
+
 // Frame b's planes copied into the kernels' geometry (``Dims``): x, v, coef, pf, qf in turn.
-Frame pack_frame(const Dims& d, const Inputs& in, size_t b, std::vector<float>& buf) {
+Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
   const int counts[5] = {d.C, d.Cv, d.K, d.P, d.Q};
   const float* src[5] = {in.x + b * in.nx, in.v + b * in.nv, in.coef + b * in.nc,
                          in.pf + b * in.np, in.qf + b * in.nq};
   const int planes = d.C + d.Cv + d.K + d.P + d.Q;
-  buf.resize(planes * d.plane());
+  float* buf = packed.reserve(planes * d.plane());
   const float* first[5];
   size_t k = 0;
   for (int g = 0; g < 5; ++g) {
-    first[g] = buf.data() + k * d.plane();
+    first[g] = buf + k * d.plane();
     k += counts[g];
   }
   parallel_chunks(d.H, thread_count(d.H), [&](int y0, int y1, int) {
@@ -449,7 +464,7 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
   const Dims& d = l.d;
   const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
   const ForwardRow row = fz ? fz->fwd : &forward_row;
-  std::vector<float> packed;
+  Packed packed;
   for (size_t b = 0; b < in.batch; ++b) {
     const Frame fr = pack_frame(d, in, b, packed);
     const Taps tp(taps, tap_logw, fr.step);
@@ -529,7 +544,8 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
   const BackwardRow row = fz ? fz->bwd : &backward_row;
   for (R32* r : {&gx, &gvar, &gcoef, &gpf, &gqf})
     std::fill_n((*r)->typed_data(), (*r)->element_count(), 0.0f);
-  std::vector<float> packed, gp_coef, gp_pf;
+  Packed packed;
+  std::vector<float> gp_coef, gp_pf;
   for (size_t b = 0; b < in.batch; ++b) {
     const Frame fr = pack_frame(d, in, b, packed);
     const Taps tp(taps, tap_logw, fr.step);
