@@ -398,8 +398,11 @@ ffi::Error check(const Layout& l, size_t x_count, size_t step_count, Inputs* in)
   return ffi::Error::Success();
 }
 
-// The packed planes of a call: left uninitialised (every row the kernels read is copied in;
-// the pitch's padding is never read), since zero-filling them cost as much as the copy.
+// The packed planes of a call, left uninitialised (every row the kernels read is copied in;
+// the pitch's padding is never read). Each calling thread keeps its buffer for the next call
+// up to kKeepPacked floats: fresh memory costs a page fault and a cleared page per 4 KiB,
+// which cost as much as the copy, or as the fused rows of KPCN's kernels.
+constexpr size_t kKeepPacked = size_t(64) << 20;  // 256 MiB
 struct Packed {
   std::unique_ptr<float[]> data;
   size_t size = 0;
@@ -410,7 +413,18 @@ struct Packed {
     }
     return data.get();
   }
+  void release_if_large() {
+    if (size > kKeepPacked) {
+      data.reset();
+      size = 0;
+    }
+  }
 };
+
+Packed& thread_packed() {
+  thread_local Packed packed;
+  return packed;
+}
 
 // Frame b's planes copied into the kernels' geometry (``Dims``): x, v, coef, pf, qf in turn.
 Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
@@ -464,7 +478,7 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
   const Dims& d = l.d;
   const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
   const ForwardRow row = fz ? fz->fwd : &forward_row;
-  Packed packed;
+  Packed& packed = thread_packed();
   for (size_t b = 0; b < in.batch; ++b) {
     const Frame fr = pack_frame(d, in, b, packed);
     const Taps tp(taps, tap_logw, fr.step);
@@ -475,6 +489,7 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
             wsum->typed_data() + b * d.hw(), sc);
     });
   }
+  packed.release_if_large();
   return ffi::Error::Success();
 }
 void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cotangents& ct,
@@ -544,7 +559,7 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
   const BackwardRow row = fz ? fz->bwd : &backward_row;
   for (R32* r : {&gx, &gvar, &gcoef, &gpf, &gqf})
     std::fill_n((*r)->typed_data(), (*r)->element_count(), 0.0f);
-  Packed packed;
+  Packed& packed = thread_packed();
   std::vector<float> gp_coef, gp_pf;
   for (size_t b = 0; b < in.batch; ++b) {
     const Frame fr = pack_frame(d, in, b, packed);
@@ -581,6 +596,7 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
     unpack_add(d, gp_coef.data(), d.plane(), 0, d.H, d.K, gcoef->typed_data() + b * in.nc);
     unpack_add(d, gp_pf.data(), d.plane(), 0, d.H, d.P, gpf->typed_data() + b * in.np);
   }
+  packed.release_if_large();
   return ffi::Error::Success();
 }
 
