@@ -19,7 +19,8 @@ import numpy as np
 from . import TARGETS, enabled
 
 # factor name -> (kernel code, q-features read (the first's channels are the distance's), the
-# p-only feature read or None); codes as in weighted_sum.cc's enum Code.
+# p-only feature read or None); codes as in weighted_sum.cc's enum Code. The tap logits' p-only
+# feature has one channel per tap, numbered as ``filters.factors.tap_channels`` does.
 FACTOR_LAYOUT = {
     "spatial": (0, (), None),
     "color": (1, ("color",), None),
