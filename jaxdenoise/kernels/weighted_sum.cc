@@ -7,7 +7,7 @@
 //
 // the centre tap weighing exactly 1 and taps outside the image 0. The factors L_f are those of
 // jaxdenoise/filters/factors.py (one code per formula; colour, albedo and roughness share the
-// squared distance). Each output row is one pass over the taps: per tap the log-weights of the
+// squared distance; the tap logits read the tap's own channel of a p-only plane). Each output row is one pass over the taps: per tap the log-weights of the
 // row's valid pixels are summed factor by factor into a row buffer (x innermost, every loop a
 // vector loop over contiguous rows), exponentiated and accumulated; nothing per tap leaves the
 // core's L1 cache. The reverse pass recomputes every weight (no per-tap residuals) and applies
@@ -27,6 +27,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
@@ -129,6 +130,12 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       const float* __restrict lq = qq + pl;
       for (int x = s.xa; x < s.xb; ++x)
         L[x] = (qp[x] == qq[x] && lp[x] == lq[x]) ? L[x] : -INFINITY;
+      break;
+    }
+    case kTapLogit: {
+      const float* __restrict zt = fr.pf + (f.p0 + s.ch) * pl + rp;
+      const float* __restrict zc = fr.pf + (f.p0 + s.ch0) * pl + rp;
+      for (int x = s.xa; x < s.xb; ++x) L[x] += zt[x] - zc[x];
       break;
     }
   }
@@ -278,6 +285,15 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
     }
     case kObjectId:
       break;  // a hard test: no gradient
+    case kTapLogit: {
+      float* __restrict gzt = k.gpf + (f.p0 + s.ch) * pl + rp;
+      float* __restrict gzc = k.gpf + (f.p0 + s.ch0) * pl + rp;
+      for (int x = s.xa; x < s.xb; ++x) {
+        gzt[x] += G[x];
+        gzc[x] -= G[x];
+      }
+      break;
+    }
   }
 }
 
@@ -382,17 +398,45 @@ ffi::Error check(const Layout& l, size_t x_count, size_t step_count, Inputs* in)
   return ffi::Error::Success();
 }
 
+// The packed planes of a call, left uninitialised (every row the kernels read is copied in;
+// the pitch's padding is never read). Each calling thread keeps its buffer for the next call
+// up to kKeepPacked floats: fresh memory costs a page fault and a cleared page per 4 KiB,
+// which cost as much as the copy, or as the fused rows of KPCN's kernels.
+constexpr size_t kKeepPacked = size_t(64) << 20;  // 256 MiB
+struct Packed {
+  std::unique_ptr<float[]> data;
+  size_t size = 0;
+  float* reserve(size_t n) {
+    if (n > size) {
+      data.reset(new float[n]);
+      size = n;
+    }
+    return data.get();
+  }
+  void release_if_large() {
+    if (size > kKeepPacked) {
+      data.reset();
+      size = 0;
+    }
+  }
+};
+
+Packed& thread_packed() {
+  thread_local Packed packed;
+  return packed;
+}
+
 // Frame b's planes copied into the kernels' geometry (``Dims``): x, v, coef, pf, qf in turn.
-Frame pack_frame(const Dims& d, const Inputs& in, size_t b, std::vector<float>& buf) {
+Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
   const int counts[5] = {d.C, d.Cv, d.K, d.P, d.Q};
   const float* src[5] = {in.x + b * in.nx, in.v + b * in.nv, in.coef + b * in.nc,
                          in.pf + b * in.np, in.qf + b * in.nq};
   const int planes = d.C + d.Cv + d.K + d.P + d.Q;
-  buf.resize(planes * d.plane());
+  float* buf = packed.reserve(planes * d.plane());
   const float* first[5];
   size_t k = 0;
   for (int g = 0; g < 5; ++g) {
-    first[g] = buf.data() + k * d.plane();
+    first[g] = buf + k * d.plane();
     k += counts[g];
   }
   parallel_chunks(d.H, thread_count(d.H), [&](int y0, int y1, int) {
@@ -434,7 +478,7 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
   const Dims& d = l.d;
   const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
   const ForwardRow row = fz ? fz->fwd : &forward_row;
-  std::vector<float> packed;
+  Packed& packed = thread_packed();
   for (size_t b = 0; b < in.batch; ++b) {
     const Frame fr = pack_frame(d, in, b, packed);
     const Taps tp(taps, tap_logw, fr.step);
@@ -445,6 +489,7 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
             wsum->typed_data() + b * d.hw(), sc);
     });
   }
+  packed.release_if_large();
   return ffi::Error::Success();
 }
 void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cotangents& ct,
@@ -514,7 +559,8 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
   const BackwardRow row = fz ? fz->bwd : &backward_row;
   for (R32* r : {&gx, &gvar, &gcoef, &gpf, &gqf})
     std::fill_n((*r)->typed_data(), (*r)->element_count(), 0.0f);
-  std::vector<float> packed, gp_coef, gp_pf;
+  Packed& packed = thread_packed();
+  std::vector<float> gp_coef, gp_pf;
   for (size_t b = 0; b < in.batch; ++b) {
     const Frame fr = pack_frame(d, in, b, packed);
     const Taps tp(taps, tap_logw, fr.step);
@@ -550,6 +596,7 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
     unpack_add(d, gp_coef.data(), d.plane(), 0, d.H, d.K, gcoef->typed_data() + b * in.nc);
     unpack_add(d, gp_pf.data(), d.plane(), 0, d.H, d.P, gpf->typed_data() + b * in.np);
   }
+  packed.release_if_large();
   return ffi::Error::Success();
 }
 
