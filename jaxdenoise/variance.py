@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .color import LUMA_F32
 from .frame import Frame
+from .xla import jit
 
-__all__ = ["estimate_variance", "RADIUS"]
+__all__ = ["estimate_variance", "buffer_sets", "RADIUS"]
 
 RADIUS = 1  # the default window's radius: an output pixel reads the inputs within it
 
@@ -88,3 +90,22 @@ def estimate_variance(frame: Frame, *, radius: int = RADIUS, sigma_n: float = 12
     var = jnp.maximum(m2 - m1 * m1, 0) * (sw * sw) / jnp.maximum(2 * pairs, 1e-6 * sw2)
     big = jnp.finfo(jnp.float32).max
     return jnp.where(var > 0, jnp.minimum(var * scale * scale, big), 0).astype(jnp.float32)
+
+
+_estimate = jit(estimate_variance)
+
+
+def buffer_sets(frame: Frame) -> list[Frame]:
+    """``frame`` as files with fewer buffers would give it, for training learned denoisers on
+    whatever a file carries: as it is (its variance estimated where it has none, as
+    ``api.complete`` does), without the direct/indirect split if it has one, and with an
+    estimated instead of its own variance if it has one. Arrays are numpy."""
+    if frame.variance is None:
+        return [frame._replace(variance=np.asarray(_estimate(frame)))]
+    out = [frame]
+    plain = frame._replace(direct=None, indirect=None, direct_variance=None,
+                           indirect_variance=None)
+    if frame.direct is not None:
+        out.append(plain)
+    out.append(plain._replace(variance=np.asarray(_estimate(frame))))
+    return out

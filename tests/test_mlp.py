@@ -139,6 +139,27 @@ def test_gradient_through_features_mlp_and_filter_matches_finite_differences():
         assert float(an) == pytest.approx(float(fd), rel=1e-5)
 
 
+def test_training_sees_every_buffer_set_in_batches_of_one_set():
+    frame, ref = _frame(seed=1)
+    split = frame._replace(direct=0.5 * frame.color, indirect=0.5 * frame.color,
+                           direct_variance=frame.variance / 4,
+                           indirect_variance=frame.variance / 4,
+                           objectid=np.zeros(frame.shape + (1,), np.uint32))
+    cycles = frame._replace(variance=None)  # a file without a variance
+    ex = T.with_buffer_sets([T.Example(split, ref, 2, "a"), T.Example(cycles, ref, 2, "b")])
+    assert [e.name for e in ex] == ["a", "a", "a", "b"]
+    assert [e.frame.direct is not None for e in ex] == [True, False, False, False]
+    assert all(e.frame.variance is not None and e.frame.objectid is None for e in ex)
+    names = F.available_features(ex[0].frame)
+    feats = [F.compute_features(e.frame, names) for e in ex]
+    rng, drawn = np.random.default_rng(0), set()
+    for _ in range(12):  # a mixed list gives batches whose crops share one set of buffers
+        b = T.make_batch(ex, feats, rng, 3, 8)
+        assert b.features.shape == (3, 8, 8, len(names))
+        drawn.add(b.frames.direct is not None)
+    assert drawn == {True, False}
+
+
 @pytest.fixture(scope="module")
 def overfit():
     """Train on one noisy patch from a mild filter (sigma_s = 1): (model0, trained model,

@@ -30,14 +30,14 @@ import numpy as np
 from jaxdenoise import registry
 from jaxdenoise.metrics import relmse
 from jaxdenoise.training import Adam, evaluator, fit_weights, objective
-from jaxdenoise.variance import estimate_variance
+from jaxdenoise.variance import buffer_sets
 from jaxdenoise.xla import jit
 
 from . import data, inputs
 from . import model as M
 from .network import KPCNConfig
 
-__all__ = ["Arrays", "crops", "loss", "main", "prepare", "train"]
+__all__ = ["Arrays", "buffer_sets", "crops", "loss", "main", "prepare", "train"]
 
 
 class Arrays(NamedTuple):
@@ -57,25 +57,6 @@ class Arrays(NamedTuple):
 def _prepare_one(frame):
     images, variances = inputs.split_images(frame)
     return inputs.features(frame, images, variances), images, inputs.guides(frame)
-
-
-_estimate = jit(estimate_variance)
-
-
-def buffer_sets(frame) -> list:
-    """``frame`` as files with fewer buffers would give it: as it is (its variance estimated
-    where it has none, as ``api.complete`` does), without the direct/indirect split if it has
-    one, and with an estimated instead of its own variance if it has one; the model then learns
-    to work on whatever a file carries."""
-    if frame.variance is None:
-        return [frame._replace(variance=np.asarray(_estimate(frame)))]
-    out = [frame]
-    plain = frame._replace(direct=None, indirect=None, direct_variance=None,
-                           indirect_variance=None)
-    if frame.direct is not None:
-        out.append(plain)
-    out.append(plain._replace(variance=np.asarray(_estimate(frame))))
-    return out
 
 
 def source(pair: data.Pair) -> str:

@@ -15,7 +15,11 @@ the held-out set.
 
 Data: the built-in training scenes at several spp and seeds, plus procedural scenes
 (``tracer.procedural``, rendered and cached by ``jaxdenoise.kpcn.data``, centre-cropped to
-``--size``); the held-out set is other seeds of the built-in scenes and other procedural scenes.
+``--size``) and optionally other renderers' files (``--files``, ``kpcn.data.folder_pairs``);
+the held-out set is other seeds of the built-in scenes and other procedural scenes. Every
+image is trained on in each of its ``variance.buffer_sets`` (with and without the
+direct/indirect split, with its own and with an estimated variance), so the model learns to
+work on whatever a file carries, Cycles' files without a variance included.
 
 The shipped model ``jaxdenoise/models/mlp.jdn`` is trained by::
 
@@ -41,9 +45,11 @@ from jaxdenoise.xla import jit
 from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
 from jaxdenoise.progress import Progress
+from jaxdenoise.variance import buffer_sets
 from jaxdenoise.training import History, LBFGSRounds, evaluator, fit_weights, objective
 
-__all__ = ["Example", "Batch", "render_examples", "make_batch", "loss", "train", "main"]
+__all__ = ["Example", "Batch", "render_examples", "file_examples", "with_buffer_sets",
+           "make_batch", "loss", "train", "main"]
 
 
 class Example(NamedTuple):
@@ -106,13 +112,43 @@ def procedural_examples(scenes: Sequence[int], *, size: int, source_size: int, r
     return [Example(crop(p.frame), p.reference[sl], p.spp, p.name) for p in pairs]
 
 
+def file_examples(folders: Sequence[str], held_out: Sequence[int],
+                  quiet: bool = False) -> tuple[list[Example], list[Example]]:
+    """(training, held-out) examples of folders of other renderers' files
+    (``kpcn.data.folder_pairs``); scenes ``proc<N>`` with N in ``held_out`` are held out."""
+    from jaxdenoise.kpcn.data import folder_pairs
+    held = {f"proc{n}" for n in held_out}
+    ex = [Example(p.frame, p.reference, p.spp, p.name)
+          for folder in folders for p in folder_pairs(folder, quiet=quiet)]
+    out = lambda h: [e for e in ex if (e.name.split("/")[1] in held) == h]
+    return out(False), out(True)
+
+
+# the buffers the MLP and its filter can read; the others (motion, ids, ...) are dropped, so
+# that examples differ only in what ``buffer_sets`` varies
+_KEPT = ("color", "albedo", "normal", "depth", "variance", "direct", "indirect",
+         "direct_variance", "indirect_variance")
+
+
+def with_buffer_sets(examples: Sequence[Example]) -> list[Example]:
+    """Every example in each of its ``variance.buffer_sets`` (the MLP needs a variance: one is
+    estimated where a file has none), keeping only the buffers of ``_KEPT``."""
+    out = []
+    for e in examples:
+        frame = Frame(**{k: getattr(e.frame, k) for k in _KEPT})
+        out += [e._replace(frame=f) for f in buffer_sets(frame)]
+    return out
+
+
 def global_fit(filt, examples: Sequence[Example], steps: int, frames: int = 48,
                quiet: bool = False):
     """The filter fitted on the examples at once (L-BFGS, relMSE; one value per parameter,
     per level for per-level parameters): the baseline the MLP starts from.
-    At most ``frames`` examples, evenly strided over the list (so over scenes, spp and seeds):
-    the fit's cost grows with the pixels, its 4-8 parameters need far fewer."""
+    At most ``frames`` examples with the buffers of the first one (a fit stacks its frames),
+    evenly strided over the list (so over scenes, spp and seeds): the fit's cost grows with
+    the pixels, its 4-8 parameters need far fewer."""
     from jaxdenoise.fit import fit
+    examples = [e for e in examples if e.frame.present() == examples[0].frame.present()]
     ex = list(examples)[::max(1, -(-len(examples) // frames))]
     return fit(filt, [e.frame for e in ex], [e.reference for e in ex],
                parameterisation="per_level", max_steps=steps, quiet=quiet).denoiser
@@ -121,8 +157,15 @@ def global_fit(filt, examples: Sequence[Example], steps: int, frames: int = 48,
 def make_batch(examples: Sequence[Example], feats: Sequence[jax.Array], rng: np.random.Generator,
                n: int, patch: int) -> Batch:
     """``n`` random ``patch`` x ``patch`` crops, each from a random example (features of the
-    whole image were computed beforehand, so crops see their true neighbourhood)."""
-    idx = rng.integers(0, len(examples), n)
+    whole image were computed beforehand, so crops see their true neighbourhood).
+
+    The crops of a batch share one set of buffers (they are stacked): the first example is
+    drawn from all, the others from those with its buffers, so that every example is drawn
+    equally often."""
+    first = int(rng.integers(0, len(examples)))
+    bufs = examples[first].frame.present()
+    same = [i for i, e in enumerate(examples) if e.frame.present() == bufs]
+    idx = [first] + [same[j] for j in rng.integers(0, len(same), n - 1)]
     crops, fs, rs = [], [], []
     for i in idx:
         h, w = examples[i].frame.shape
@@ -215,6 +258,9 @@ def _parser():
     p.add_argument("--procedural-size", type=int, default=80,
                    help="render size of procedural scenes (cropped to --size)")
     p.add_argument("--procedural-ref-spp", type=int, default=512)
+    p.add_argument("--files", nargs="*", default=[], help="folders of other renderers' files "
+                   "to train on too (kpcn.data.folder_pairs); their scenes proc<N> with N in "
+                   "--val-procedural are held out")
     p.add_argument("--init", choices=("global", "default"), default="global",
                    help="start from the global least-squares fit on the training renders "
                         "(default) or from the method's default parameters")
@@ -256,6 +302,8 @@ def main(argv=None) -> int:
                spps=_ints(a.spp), cache_dir=a.procedural_cache or None, quiet=a.quiet)
     tr += procedural_examples(parse_range(a.procedural), **pkw)
     va += procedural_examples(parse_range(a.val_procedural), **pkw)
+    files_tr, files_va = file_examples(a.files, parse_range(a.val_procedural), a.quiet)
+    tr, va = with_buffer_sets(tr + files_tr), with_buffer_sets(va + files_va)
     t_render = time.perf_counter() - t0
     names = F.available_features(tr[0].frame)
     names = tuple(n for n in names if all(n in F.available_features(e.frame) for e in tr))
@@ -282,7 +330,8 @@ def main(argv=None) -> int:
     meta = {"command": "python -m jaxdenoise.mlp.train " + " ".join(argv or sys.argv[1:]),
             "scenes": scenes, "spp": _ints(a.spp), "seeds": _ints(a.seeds),
             "val_seeds": _ints(a.val_seeds), "procedural": a.procedural,
-            "val_procedural": a.val_procedural, "n_train": len(tr), "n_val": len(va),
+            "val_procedural": a.val_procedural, "files": a.files,
+            "n_train": len(tr), "n_val": len(va),
             "size": a.size, "ref_spp": a.ref_spp, "init": a.init,
             "global_fit": ({k: np.asarray(v).tolist() for k, v in model.defaults.items()}
                            if a.init == "global" else None),
