@@ -39,8 +39,8 @@ CLASSES = {c.__name__: c for c in (Gaussian, Bilateral, JointBilateral, ATrous, 
 # class's own). Each file's header names the command that made it (``read_header(...)["meta"]``).
 SHIPPED = {"mlp": ("mlp.jdn", None), "kpcn": ("kpcn.jdn", None),
            "fitted:joint_bilateral": ("fitted_joint_bilateral.jdn",
-                                      "joint bilateral (radius 5), parameters fitted on cornell "
-                                      "at 4 spp")}
+                                      "joint bilateral (radius 5), parameters fitted on 4 spp "
+                                      "renders of rooms and procedural scenes")}
 
 # "Best available" order, most preferred first (held-out relMSE of the built-in scenes,
 # ``python -m studies.kpcn_eval``); methods not listed come after, by name.

@@ -15,7 +15,7 @@ def test_mlp_beats_the_globally_fitted_filter_on_an_unseen_scene(tmp_path):
     from studies import mlp_eval as evaluate
 
     model, meta = registry.load_file(registry.shipped_path("mlp"))
-    assert "thin" not in meta["scenes"] and meta["init"] == "global"
+    assert "thin" not in meta["scenes"] and meta["global_fit"]  # the start the net was trained from
     fitted = {k: np.asarray(v, np.float32) for k, v in meta["global_fit"].items()}
     kw = dict(size=meta["size"], ref_spp=meta["ref_spp"], cache_dir=str(tmp_path), quiet=True)
     test = render_examples(["thin"], [1, 4, 16], [7, 8], **kw)

@@ -332,7 +332,8 @@ def main(argv=None) -> int:
             "val_seeds": _ints(a.val_seeds), "procedural": a.procedural,
             "val_procedural": a.val_procedural, "files": a.files,
             "n_train": len(tr), "n_val": len(va),
-            "size": a.size, "ref_spp": a.ref_spp, "init": a.init,
+            "size": a.size, "ref_spp": a.ref_spp,
+            "init": f"model {a.init_model}" if a.init_model else a.init,
             "global_fit": ({k: np.asarray(v).tolist() for k, v in model.defaults.items()}
                            if a.init == "global" else None),
             "seed": a.seed, "rounds_run": hist.steps, "best_round": hist.best_step,
