@@ -5,9 +5,9 @@ not trained on.
 Renders: the tracer's ``thin`` (in no method's training data) and ``cornell``, 32x32, 4 spp,
 seed 11, against 512 spp (seed 12). Measured on these renders (relMSE, noisy / denoised):
 
-    thin:    kpcn 2.56x, bilateral 2.37x, mlp 2.36x, gaussian 2.35x, fitted:joint_bilateral
+    thin:    kpcn 2.56x, bilateral 2.37x, gaussian 2.35x, mlp 2.33x, fitted:joint_bilateral
              2.29x, joint_bilateral 1.92x, atrous 1.91x, svgf_spatial 1.86x
-    cornell: kpcn 4.51x, svgf_spatial 2.53x, mlp 2.53x, fitted:joint_bilateral 2.09x,
+    cornell: kpcn 4.51x, svgf_spatial 2.53x, mlp 2.37x, fitted:joint_bilateral 2.09x,
              joint_bilateral 2.08x, bilateral 1.59x, atrous 1.44x; gaussian 0.03x
 
 The renders are seeded, so these numbers repeat; the thresholds are 80 % of them (rounded
@@ -29,7 +29,7 @@ LOWERS = {  # scene -> method -> the factor by which it must lower the noisy rel
     "thin": {"kpcn": 2.0, "bilateral": 1.85, "gaussian": 1.85, "mlp": 1.85,
              "fitted:joint_bilateral": 1.8, "joint_bilateral": 1.5, "atrous": 1.5,
              "svgf_spatial": 1.45},
-    "cornell": {"kpcn": 3.6, "svgf_spatial": 2.0, "fitted:joint_bilateral": 1.65, "mlp": 2.0,
+    "cornell": {"kpcn": 3.6, "svgf_spatial": 2.0, "fitted:joint_bilateral": 1.65, "mlp": 1.85,
                 "joint_bilateral": 1.65, "bilateral": 1.25, "atrous": 1.15},
 }
 
@@ -75,10 +75,10 @@ def test_shipped_kpcn_beats_every_classical_filter_on_an_unseen_scene(renders):
 
 
 @pytest.mark.xfail(strict=True, reason="measured: on thin the plain bilateral (0.0444 at 32x32) "
-                   "beats the shipped MLP (0.0445) and the fitted joint bilateral (0.0459), both "
-                   "trained on rooms and procedural scenes with thin objects (the MLP also on "
-                   "other renderers' files); a joint bilateral fitted on thin itself reaches "
-                   "0.0428 only with its normal and depth guides off, which the rooms need")
+                   "beats the shipped MLP (0.0450) and the fitted joint bilateral (0.0459), both "
+                   "trained on rooms and procedural scenes with thin objects; a joint bilateral "
+                   "fitted on thin itself reaches 0.0428 only with its normal and depth guides "
+                   "off, which the rooms need")
 @pytest.mark.parametrize("name", ["mlp", "fitted:joint_bilateral"])
 def test_shipped_mlp_and_fitted_filter_beat_every_classical_filter_on_an_unseen_scene(
         renders, name):
