@@ -355,8 +355,9 @@ def test_frame_without_split_or_aovs():
 
 
 def test_a_frame_without_split_is_filtered_as_all_direct():
-    """Without the split only the direct image is filtered; the result is the split frame's
-    with a zero indirect image."""
+    """Without the split only the direct image is filtered (and only its outputs of the net's
+    last layer computed); the result is the split frame's with a zero indirect image, to float32
+    rounding (the smaller product of the last layer may sum in another order)."""
     frame, _ = _synthetic(8, 12)
     plain = frame._replace(direct=None, indirect=None, direct_variance=None,
                            indirect_variance=None)
@@ -364,7 +365,8 @@ def test_a_frame_without_split_is_filtered_as_all_direct():
                            direct_variance=frame.variance,
                            indirect_variance=np.zeros_like(frame.variance))
     model = _random_model(cfg=TINY_GUIDED)
-    np.testing.assert_array_equal(np.asarray(model(plain).color), np.asarray(model(split).color))
+    np.testing.assert_allclose(np.asarray(model(plain).color), np.asarray(model(split).color),
+                               rtol=1e-6, atol=1e-9)
 
 
 def test_shipped_model_denoises_a_render(render_small):
