@@ -88,9 +88,10 @@ def _axis(n: int, tile: int, halo: int, align: int = 1
 
 def layout(shape: tuple[int, int], tile: int, halo: int, align: int = 1) -> list[Window]:
     """The windows of an (H, W) frame, row by row (``align``: ``_axis``)."""
-    if tile < 1 or halo < 0 or align < 1:
-        raise TileError(f"tile and align must be >= 1 and halo >= 0, got tile {tile}, "
-                        f"halo {halo}, align {align}")
+    if tile < 1 or halo < 0:
+        raise TileError(f"tile must be >= 1 and halo >= 0, got tile {tile}, halo {halo}")
+    if align < 1:
+        raise TileError(f"a denoiser's align must be >= 1, got {align}")
     sy, rows = _axis(shape[0], tile, halo, align)
     sx, cols = _axis(shape[1], tile, halo, align)
     return [Window(y0, y1, x0, x1, wy, wx, (sy, sx))

@@ -50,6 +50,8 @@ def test_layout_partitions_the_frame_and_keeps_a_halo_or_the_border():
     assert {w.size for w in tiles.layout((10, 56), 8, 5)} == {(10, 18)}
     with pytest.raises(tiles.TileError, match="tile must be"):
         tiles.layout(shape, 0, 5)
+    with pytest.raises(tiles.TileError, match="align must be"):
+        tiles.layout(shape, 8, 5, align=0)
 
 
 def test_crop_cuts_every_buffer_and_keeps_the_jitter():
