@@ -264,9 +264,15 @@ def _tap_logit_sum(k, dilation, guided):
     return fn
 
 
+# Four cases cover k 3 and 5, dilations 1, 2 and 4, a 1x1 and non-square images, guided or
+# not; the other four run with the slow tests (each case compiles both paths twice).
+_SLOW = pytest.mark.slow
+
+
 @pytest.mark.parametrize("k,dilation,hw,guided", [
-    (3, 1, (9, 13), True), (3, 2, (1, 1), True), (3, 4, (7, 5), False), (3, 2, (6, 10), False),
-    (5, 1, (11, 8), True), (5, 2, (4, 9), False), (5, 4, (10, 12), True), (5, 1, (1, 6), True)])
+    pytest.param(3, 1, (9, 13), True, marks=_SLOW), (3, 2, (1, 1), True), (3, 4, (7, 5), False),
+    pytest.param(3, 2, (6, 10), False, marks=_SLOW), (5, 1, (11, 8), True), (5, 2, (4, 9), False),
+    pytest.param(5, 4, (10, 12), True, marks=_SLOW), pytest.param(5, 1, (1, 6), True, marks=_SLOW)])
 def test_tap_logits(monkeypatch, k, dilation, hw, guided):
     """The tap-logit factor (and the guide terms) on the kernels against XLA: dilations up to
     beyond the image, 1x1 and one-row images, logits at +-LOGIT_BOUND; the output and the
@@ -298,7 +304,7 @@ def test_tap_logits_generic_rows_match_fused(monkeypatch):
         close(fused[1], generic[1], 1e-4)
 
 
-@pytest.mark.parametrize("guided", [False, True])
+@pytest.mark.parametrize("guided", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_kpcn_apply_kernels_on_both_paths(monkeypatch, guided):
     """KPCN's whole kernel application (3 levels of 5x5, dilated 1, 2, 4) on the kernels
     equals the XLA path, undifferentiated and its gradients."""

@@ -179,7 +179,13 @@ def test_whole_multilevel_kernel_is_non_negative_and_sums_to_one(guided):
     np.testing.assert_allclose(np.asarray(ones), 2.5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("cfg", [TINY, TINY_GUIDED, TINY_UNET], ids=["plain", "guided", "unet"])
+# the U-Net with guided kernels covers the shipped model's kind; the others run with the slow tests
+_PLAIN_SLOW = pytest.param(TINY, id="plain", marks=pytest.mark.slow)
+_GUIDED_SLOW = pytest.param(TINY_GUIDED, id="guided", marks=pytest.mark.slow)
+
+
+@pytest.mark.parametrize("cfg", [_PLAIN_SLOW, pytest.param(TINY_GUIDED, id="guided"),
+                                 pytest.param(TINY_UNET, id="unet")])
 def test_constant_image_stays_constant(cfg):
     frame, _ = _synthetic()
     c = np.full_like(frame.direct, 0.37)
@@ -197,7 +203,7 @@ def test_kernel_size_checks():
 
 # -- gradient and training -----------------------------------------------------------------------
 
-@pytest.mark.parametrize("cfg", [TINY, TINY_GUIDED, TINY_UNET], ids=["plain", "guided", "unet"])
+@pytest.mark.parametrize("cfg", [_PLAIN_SLOW, _GUIDED_SLOW, pytest.param(TINY_UNET, id="unet")])
 def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
     frame, ref = _synthetic(h=8, w=8)
     with jax.enable_x64(True):
