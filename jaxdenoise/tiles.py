@@ -163,7 +163,8 @@ def plan(denoiser: Denoiser, shape: tuple[int, int], tile: Optional[int] = None
     windows = layout(shape, tile, denoiser.reach, denoiser.align)
     if windows[0].size == tuple(shape):
         return None, f"untiled (a {tile}-pixel tile and its halo cover the frame)"
-    p = Plan(tile, denoiser.reach, windows[0].size, len(windows))
+    up = lambda v: -(-v // denoiser.align) * denoiser.align  # as ``_axis`` rounds them
+    p = Plan(up(tile), up(denoiser.reach), windows[0].size, len(windows))
     return p, f"tiled: {p.describe()}"
 
 

@@ -344,6 +344,8 @@ def test_unet_tiles_start_on_its_pooling_grid():
     frame, _ = _synthetic(2 * model.reach + 23, 2 * model.reach + 13)
     windows = tiles.layout(frame.shape, 9, model.reach, model.align)
     assert all(w.wy % 4 == 0 and w.wx % 4 == 0 for w in windows)
+    plan = tiles.plan(model, frame.shape, 9)[0]
+    assert (plan.tile, plan.halo) == (12, -(-model.reach // 4) * 4)  # what the windows use
     assert any(0 < w.wy and w.wy + w.size[0] < frame.shape[0] for w in windows)
     whole = np.asarray(tiles.compiled_call(model, jax.tree.map(jnp.asarray, frame)).color)
     tiled = tiles.denoise_tiled(model, frame, 9).color
