@@ -94,6 +94,24 @@ def test_data_pairs_are_cached_and_read_back(tmp_path):
 
 
 
+def test_other_renderers_folders_are_split_by_held_out_scene(tmp_path):
+    """Files named as ``studies.cross_renderer --render`` names them pair with their references;
+    scenes proc<N> with N held out go to the held-out list, each pair once."""
+    import shutil
+    from pathlib import Path
+    fix = Path(__file__).parent / "fixtures"
+    folder = tmp_path / "mitsuba"
+    folder.mkdir()
+    for scene in ("proc1", "proc7"):
+        shutil.copy(fix / "mitsuba_room_32px_4spp.exr", folder / f"{scene}_32px_4spp.exr")
+        shutil.copy(fix / "mitsuba_room_32px_ref8192spp.exr",
+                    folder / f"{scene}_32px_ref8192spp_s0.exr")
+    train, held = D.held_out_split([folder], [0, 1, 2], quiet=True)
+    assert [p.name for p in train] == ["mitsuba/proc7/4spp"]
+    assert [p.name for p in held] == ["mitsuba/proc1/4spp"]
+    assert held[0].spp == 4 and held[0].reference.shape == (32, 32, 3)
+
+
 def test_killed_data_generation_resumes_to_the_uninterrupted_files(tmp_path):
     """SIGKILL `python -m jaxdenoise.kpcn.data` once it has written a file, run it again: the
     cache then holds the files of an uninterrupted run (every channel bit for bit, the header

@@ -24,7 +24,8 @@ import numpy as np
 from jaxdenoise.frame import Frame, frame_from_render
 from jaxdenoise.progress import Progress
 
-__all__ = ["CACHE", "SPPS", "Pair", "folder_pairs", "load_pairs", "main", "render_cached"]
+__all__ = ["CACHE", "SPPS", "Pair", "folder_pairs", "held_out_split", "load_pairs", "main",
+           "render_cached"]
 
 SPPS = (1, 2, 4, 8, 16, 32, 64)
 CACHE = "out/kpcn_data"
@@ -106,6 +107,16 @@ def folder_pairs(folder, quiet: bool = False) -> list[Pair]:
                 out.append(Pair(read_frame(path).frame, refs[key], int(m["spp"]),
                                 f"{folder.name}/{m['scene']}/{m['spp']}spp"))
     return out
+
+
+def held_out_split(folders, held_out, quiet: bool = False) -> tuple[list[Pair], list[Pair]]:
+    """(training, held-out) pairs of ``folders`` (``folder_pairs``, each file read once): a pair
+    is held out when its scene is ``proc<N>`` with N in ``held_out``."""
+    held = {f"proc{n}" for n in held_out}
+    pairs = [p for folder in folders for p in folder_pairs(folder, quiet=quiet)]
+    is_held = [p.name.split("/")[1] in held for p in pairs]
+    return ([p for p, h in zip(pairs, is_held) if not h],
+            [p for p, h in zip(pairs, is_held) if h])
 
 
 def parse_range(text: str) -> list[int]:

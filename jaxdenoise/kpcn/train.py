@@ -189,13 +189,10 @@ def _parser():
 def main(argv=None) -> int:
     a = _parser().parse_args(argv)
     kw = dict(size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache, quiet=a.quiet)
-    held_out = {f"proc{s}" for s in data.parse_range(a.val_scenes)}
 
     def file_pairs():
-        """(training, held-out) pairs of the --files folders, each file read once."""
-        pairs = [p for folder in a.files for p in data.folder_pairs(folder, quiet=True)]
-        held = [p.name.split("/")[1] in held_out for p in pairs]
-        return ([p for p, h in zip(pairs, held) if not h], [p for p, h in zip(pairs, held) if h])
+        """(training, held-out) pairs of the --files folders."""
+        return data.held_out_split(a.files, data.parse_range(a.val_scenes), quiet=True)
 
     def training_pairs(render: bool, files: list):
         return data.load_pairs(data.parse_range(a.scenes), render=render, **kw) + files

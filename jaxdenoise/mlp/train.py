@@ -115,13 +115,11 @@ def procedural_examples(scenes: Sequence[int], *, size: int, source_size: int, r
 def file_examples(folders: Sequence[str], held_out: Sequence[int],
                   quiet: bool = False) -> tuple[list[Example], list[Example]]:
     """(training, held-out) examples of folders of other renderers' files
-    (``kpcn.data.folder_pairs``); scenes ``proc<N>`` with N in ``held_out`` are held out."""
-    from jaxdenoise.kpcn.data import folder_pairs
-    held = {f"proc{n}" for n in held_out}
-    ex = [Example(p.frame, p.reference, p.spp, p.name)
-          for folder in folders for p in folder_pairs(folder, quiet=quiet)]
-    out = lambda h: [e for e in ex if (e.name.split("/")[1] in held) == h]
-    return out(False), out(True)
+    (``kpcn.data.held_out_split``: scenes ``proc<N>`` with N in ``held_out`` are held out)."""
+    from jaxdenoise.kpcn.data import held_out_split
+    examples = lambda pairs: [Example(p.frame, p.reference, p.spp, p.name) for p in pairs]
+    train, held = held_out_split(folders, held_out, quiet=quiet)
+    return examples(train), examples(held)
 
 
 # the buffers the MLP and its filter can read; the others (motion, ids, ...) are dropped, so
