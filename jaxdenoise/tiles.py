@@ -68,6 +68,10 @@ class Plan(NamedTuple):
                 f"windows {self.size[1]}x{self.size[0]})")
 
 
+def _round_up(v: int, align: int) -> int:
+    return -(-v // align) * align
+
+
 def _axis(n: int, tile: int, halo: int, align: int = 1
           ) -> tuple[int, list[tuple[int, int, int]]]:
     """(window length, [(start, stop, window start)]) along an axis of n pixels.
@@ -78,8 +82,7 @@ def _axis(n: int, tile: int, halo: int, align: int = 1
     multiple of it (tile and halo are rounded up to multiples, and the window lengthened
     until n - size is one too), for denoisers whose result depends on a grid of that period
     from the frame's corner (``Denoiser.align``: a net's pooling)."""
-    up = lambda v: -(-v // align) * align
-    tile, halo = up(tile), up(halo)
+    tile, halo = _round_up(tile, align), _round_up(halo, align)
     size = tile + 2 * halo
     size = min(n, size + (n - size) % align)
     return size, [(a, min(a + tile, n), min(max(a - halo, 0), n - size))
@@ -163,8 +166,8 @@ def plan(denoiser: Denoiser, shape: tuple[int, int], tile: Optional[int] = None
     windows = layout(shape, tile, denoiser.reach, denoiser.align)
     if windows[0].size == tuple(shape):
         return None, f"untiled (a {tile}-pixel tile and its halo cover the frame)"
-    up = lambda v: -(-v // denoiser.align) * denoiser.align  # as ``_axis`` rounds them
-    p = Plan(up(tile), up(denoiser.reach), windows[0].size, len(windows))
+    a = denoiser.align  # the tile and halo as ``_axis`` rounds them for the windows
+    p = Plan(_round_up(tile, a), _round_up(denoiser.reach, a), windows[0].size, len(windows))
     return p, f"tiled: {p.describe()}"
 
 

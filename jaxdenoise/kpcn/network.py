@@ -19,7 +19,7 @@ with the encoder's features of that scale (skip) and one 3 x 3 layer (none at fu
 the 1 x 1 output layer reads the upsampled features and the full-resolution ones). Most of the
 work runs at 1/4 and 1/16 of the pixels and the receptive field grows with every scale, which
 the grain of low-spp flat walls needs; inputs are edge-padded to a multiple of 2^S
-(``UNET_ALIGN``) and the outputs cropped back.
+(``KPCNConfig.align``) and the outputs cropped back.
 
 ``guided``: the net also predicts, per image, level and pixel, the bandwidths of the guide
 term (``apply``: normal, depth, log luminance; a = softplus(raw)), 3 more outputs per level,
@@ -32,6 +32,7 @@ the last layer starts small, so training starts near uniform (box) kernels.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -149,7 +150,7 @@ def _unet(weights: dict, x: jax.Array, cfg: KPCNConfig) -> jax.Array:
     h, w = x.shape[1:3]
     a = cfg.align
     x = jnp.pad(x, ((0, 0), (0, -h % a), (0, -w % a), (0, 0)), mode="edge")
-    i = iter(range(len(_conv_shapes(cfg))))
+    i = itertools.count()  # the layers in _conv_shapes' order
     layer = lambda x: _conv(x, weights[f"w{(j := next(i))}"], weights[f"b{j}"])
     skips = [layer(x)]
     for _ in cfg.unet[1:]:
