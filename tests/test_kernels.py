@@ -57,6 +57,13 @@ def close(a, b, tol):
         np.testing.assert_allclose(x, y, rtol=tol, atol=tol * scale)
 
 
+def close_fwd_and_grad(a, b):
+    """Two (output, gradients) results of ``fwd_and_grad`` agree: the output within 1e-5 and
+    the gradients within 1e-4, relative to their largest value."""
+    close(a[0], b[0], 1e-5)
+    close(a[1], b[1], 1e-4)
+
+
 def fwd_and_grad(filter_fn):
     """(x, guides, params) -> (output, gradient w.r.t. params, image and float guides)."""
     weights = jnp.array([0.3, -0.5, 0.2])
@@ -101,8 +108,7 @@ def test_each_factor(monkeypatch, factor, per_pixel):
     run = fwd_and_grad(lambda x, g, p: F.cross_filter(x, g, p, taps=F.dense_taps(2),
                                                       factors=factors, variance=g.get("variance")))
     a, b = both(monkeypatch, run, x, guides_for(factor, guides), params)
-    close(a[0], b[0], 1e-5)
-    close(a[1], b[1], 1e-4)
+    close_fwd_and_grad(a, b)
 
 
 @pytest.mark.parametrize("window,radius,hw", [("square", 3, (8, 11)), ("disc", 3, (11, 8)),
@@ -117,8 +123,7 @@ def test_windows_and_borders(monkeypatch, window, radius, hw):
         p["sigma_color"] = maps({"sigma_color": 0.4}, h=8, w=11)["sigma_color"]
     run = fwd_and_grad(lambda x, g, p: F.joint_bilateral(x, g, p, radius=radius, window=window))
     a, b = both(monkeypatch, run, x, g, p)
-    close(a[0], b[0], 1e-5)
-    close(a[1], b[1], 1e-4)
+    close_fwd_and_grad(a, b)
 
 
 def test_atrous_dilation(monkeypatch):
@@ -129,8 +134,7 @@ def test_atrous_dilation(monkeypatch):
     p = {"sigma_color": F.atrous_schedule(0.5, 4), "sigma_n": 8.0, "sigma_depth": 0.1}
     run = fwd_and_grad(lambda x, g, p: F.atrous(x, g, p, levels=4))
     a, b = both(monkeypatch, run, x, g, p)
-    close(a[0], b[0], 1e-5)
-    close(a[1], b[1], 1e-4)
+    close_fwd_and_grad(a, b)
 
 
 def test_svgf_variance(monkeypatch):
@@ -140,8 +144,7 @@ def test_svgf_variance(monkeypatch):
     var = guides["variance"]
     run = fwd_and_grad(lambda x, g, p: F.svgf_spatial(x, var, g, p, levels=3))
     a, b = both(monkeypatch, run, x, g, {"sigma_l": 4.0, "sigma_n": 16.0, "sigma_z": 1.0})
-    close(a[0], b[0], 1e-5)
-    close(a[1], b[1], 1e-4)
+    close_fwd_and_grad(a, b)
 
 
 def test_vmap_batch(monkeypatch):
@@ -218,8 +221,7 @@ def test_generic_rows_match_fused(monkeypatch, which):
     fused = run(x, g, p)
     monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
     generic = run(x, g, p)
-    close(fused[0], generic[0], 1e-5)
-    close(fused[1], generic[1], 1e-4)
+    close_fwd_and_grad(fused, generic)
 
 
 def test_flat_guides_ties(monkeypatch):
@@ -233,8 +235,7 @@ def test_flat_guides_ties(monkeypatch):
     p = {"sigma_s": 1.5, "sigma_color": 0.3, "sigma_n": 4.0, "sigma_depth": 0.1}
     run = fwd_and_grad(lambda x, g, p: F.joint_bilateral(x, g, p, radius=1))
     a, b = both(monkeypatch, run, x, g, p)
-    close(a[0], b[0], 1e-5)
-    close(a[1], b[1], 1e-4)
+    close_fwd_and_grad(a, b)
 
 
 # -- tap logits (KPCN's predicted kernels) ---------------------------------------------------
@@ -284,8 +285,7 @@ def test_tap_logits(monkeypatch, k, dilation, hw, guided):
     p = {"z": _logits(2, 1, k * k, h, w)[0], "a": rng.random((3, h, w)).astype(np.float32)}
     run = fwd_and_grad(_tap_logit_sum(k, dilation, guided))
     a, b = both(monkeypatch, run, x, g, p)
-    close(a[0], b[0], 1e-5)
-    close(a[1], b[1], 1e-4)
+    close_fwd_and_grad(a, b)
 
 
 def test_tap_logits_generic_rows_match_fused(monkeypatch):
@@ -300,8 +300,7 @@ def test_tap_logits_generic_rows_match_fused(monkeypatch):
         fused = run(x, g, p)
         monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
         generic = run(x, g, p)
-        close(fused[0], generic[0], 1e-5)
-        close(fused[1], generic[1], 1e-4)
+        close_fwd_and_grad(fused, generic)
 
 
 @pytest.mark.parametrize("guided", [pytest.param(False, marks=pytest.mark.slow), True])
@@ -318,8 +317,7 @@ def test_kpcn_apply_kernels_on_both_paths(monkeypatch, guided):
     a, b = both(monkeypatch, fn, x, g, p)  # undifferentiated: the primal
     close(a, b, 1e-5)
     a, b = both(monkeypatch, fwd_and_grad(fn), x, g, p)
-    close(a[0], b[0], 1e-5)
-    close(a[1], b[1], 1e-4)
+    close_fwd_and_grad(a, b)
 
 
 def test_tap_logits_check_their_inputs():
