@@ -13,9 +13,10 @@ computation it wraps, so plain autodiff, forward mode included, applies to it. T
 same code, so values and derivatives are the same (up to float rounding); only the memory-saving
 reverse rule is gone, which forward mode does not use. ``fn`` is traced inside
 ``filters.core.xla_primal()``, so that the weighted sums' primal is the XLA code (outside it,
-the primal of an undifferentiated call runs the CPU kernels, an FFI call with no derivative). It re-traces ``fn`` to a jaxpr and
-evaluates it, inlining custom-derivative, jit and checkpoint calls and rewriting the sub-jaxprs
-of the other higher-order primitives (scan, while, cond) the same way.
+the primal of an undifferentiated call runs the CPU kernels, an FFI call with no derivative).
+It re-traces ``fn`` to a jaxpr and evaluates it, inlining custom-derivative, jit and checkpoint
+calls and rewriting the sub-jaxprs of the other higher-order primitives (scan, while, cond)
+the same way.
 """
 
 from __future__ import annotations
