@@ -22,6 +22,8 @@ from jaxdenoise.store import StoreError
 TINY = KPCNConfig(I.N_FEATURES, width=6, dilations=(1, 2), k=3, levels=2)
 TINY_GUIDED = dataclasses.replace(TINY, guided=True)
 TINY_UNET = dataclasses.replace(TINY_GUIDED, unet=(4, 6, 8))
+TINY_BLEND = dataclasses.replace(TINY_UNET, blend=True)
+TINY_CLAMPED = dataclasses.replace(TINY_BLEND, lum_clamp=4.0)
 
 
 def _random_model(seed=0, scale=1.0, cfg=TINY):
@@ -203,7 +205,7 @@ _GUIDED_SLOW = pytest.param(TINY_GUIDED, id="guided", marks=pytest.mark.slow)
 
 
 @pytest.mark.parametrize("cfg", [_PLAIN_SLOW, pytest.param(TINY_GUIDED, id="guided"),
-                                 pytest.param(TINY_UNET, id="unet")])
+                                 pytest.param(TINY_BLEND, id="unet-blend")])
 def test_constant_image_stays_constant(cfg):
     frame, _ = _synthetic()
     c = np.full_like(frame.direct, 0.37)
@@ -221,7 +223,8 @@ def test_kernel_size_checks():
 
 # -- gradient and training -----------------------------------------------------------------------
 
-@pytest.mark.parametrize("cfg", [_PLAIN_SLOW, _GUIDED_SLOW, pytest.param(TINY_UNET, id="unet")])
+@pytest.mark.parametrize("cfg", [_PLAIN_SLOW, _GUIDED_SLOW,
+                                 pytest.param(TINY_BLEND, id="unet-blend")])
 def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
     frame, ref = _synthetic(h=8, w=8)
     with jax.enable_x64(True):
@@ -357,13 +360,14 @@ def test_unet_tiles_start_on_its_pooling_grid():
     """A U-Net's result depends on where its 2x2 pools fall: tiles start on that grid, and a
     frame whose sides are no multiple of it (odd, non-square) tiled equals it whole."""
     from jaxdenoise import tiles
-    model = _random_model(scale=2.0, cfg=TINY_UNET)
+    model = _random_model(scale=2.0, cfg=TINY_CLAMPED)  # the clamp's reach counts too
     assert model.align == 4
-    frame, _ = _synthetic(2 * model.reach + 23, 2 * model.reach + 13)
+    halo = -(-model.reach // 4) * 4  # the reach on the grid
+    frame, _ = _synthetic(2 * halo + 35, 2 * halo + 25)  # room for a window away from borders
     windows = tiles.layout(frame.shape, 9, model.reach, model.align)
     assert all(w.wy % 4 == 0 and w.wx % 4 == 0 for w in windows)
     plan = tiles.plan(model, frame.shape, 9)[0]
-    assert (plan.tile, plan.halo) == (12, -(-model.reach // 4) * 4)  # what the windows use
+    assert (plan.tile, plan.halo) == (12, halo)  # what the windows use
     assert any(0 < w.wy and w.wy + w.size[0] < frame.shape[0] for w in windows)
     whole = np.asarray(tiles.compiled_call(model, jax.tree.map(jnp.asarray, frame)).color)
     tiled = tiles.denoise_tiled(model, frame, 9).color
@@ -439,3 +443,72 @@ def test_with_guides_keeps_the_net_and_starts_from_its_kernels():
     np.testing.assert_allclose(z0, z1, rtol=1e-6)
     np.testing.assert_allclose(bw, float(jax.nn.softplus(1.0)), rtol=1e-6)
     assert guided.weights[f"w{n}"].shape[-1] == TINY_GUIDED.n_out
+
+
+def _with_blend_bias(model, value):
+    """``model`` (with ``blend``) whose blend output is the constant ``value`` (raw, before the
+    sigmoid) at every pixel."""
+    from jaxdenoise.kpcn import network as N
+    n = len(N._conv_shapes(model.config))
+    w, b = model.weights[f"w{n}"], model.weights[f"b{n}"]
+    per = model.config.per_part
+    w = w.reshape(*w.shape[:3], 2, per).at[..., -1].set(0.0).reshape(w.shape)
+    b = b.reshape(2, per).at[:, -1].set(value).reshape(-1)
+    return model.replace(weights=dict(model.weights, **{f"w{n}": w, f"b{n}": b}))
+
+
+def test_with_blend_starts_from_the_model_and_blends_linearly():
+    """beta -> 1 is the model without the blend; beta = 1/2 is the mean of beta -> 0 and 1."""
+    plain = _random_model(seed=5, scale=2.0, cfg=TINY_UNET)
+    blend = M.with_blend(plain)
+    assert blend.config == TINY_BLEND and M.with_blend(blend) is blend
+    frame, _ = _synthetic(8, 12)
+    rng = np.random.default_rng(2)
+    frame = frame._replace(albedo=np.float32(rng.uniform(0.1, 0.9, frame.albedo.shape)))
+    run = lambda m: np.asarray(m(frame).color, np.float64)
+    one, zero, half = (run(_with_blend_bias(blend, v)) for v in (40.0, -40.0, 0.0))
+    np.testing.assert_allclose(one, run(plain), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(half, (one + zero) / 2, rtol=1e-5, atol=1e-7)
+    assert np.abs(one - zero).max() > 1e-2
+
+
+def test_demodulated_filtering_keeps_texture_and_as_rendered_blurs_it():
+    """Constant light on a textured albedo: filtered demodulated it comes back exactly; the
+    same kernels on the light as rendered average the texture away."""
+    frame, _ = _synthetic(8, 12)
+    rng = np.random.default_rng(3)
+    albedo = np.float32(rng.uniform(0.1, 0.9, frame.albedo.shape))
+    color = np.float32(0.8 * albedo)
+    flat = frame._replace(color=color, direct=color, albedo=albedo,
+                          normal=np.broadcast_to(np.float32([0, 0, 1]), color.shape),
+                          indirect=np.zeros_like(color))
+    blend = M.with_blend(_random_model(seed=6, cfg=TINY_UNET))
+    demod = np.asarray(_with_blend_bias(blend, 40.0)(flat).color)
+    rendered = np.asarray(_with_blend_bias(blend, -40.0)(flat).color)
+    np.testing.assert_allclose(demod, color, rtol=1e-5)
+    assert np.abs(rendered - color).mean() > 0.02
+
+
+def _spot_and_block(bright=500.0):
+    """(9, 9, 3) grey images with one bright pixel, and with a bright 3 x 3 block."""
+    spot = np.full((9, 9, 3), 0.5, np.float32)
+    block = spot.copy()
+    spot[4, 4] = bright
+    block[3:6, 3:6] = bright
+    return jnp.asarray(spot), jnp.asarray(block)
+
+
+def test_luminance_clamp_spreads_a_firefly_and_keeps_a_bright_area():
+    """A strong luminance guide keeps an isolated bright pixel as it is; with the clamp its
+    energy spreads to its neighbours. A bright area of 3 x 3 pixels is filtered the same with
+    or without the clamp (no pixel of it is an outlier among its neighbours)."""
+    spot, block = _spot_and_block()
+    z = jnp.zeros((1, 9, 9, 9))
+    bw = jnp.zeros((1, 3, 9, 9)).at[:, 2].set(2.0)
+    g = {"normal": jnp.zeros((9, 9, 3)).at[..., 2].set(1.0), "depth": jnp.ones((9, 9, 1))}
+    run = lambda x, c: np.asarray(A.apply_kernels(x, z, 3, bandwidths=bw, guides=g, lum_clamp=c))
+    kept, spread = run(spot, 0.0), run(spot, 1.0)
+    assert kept[4, 4, 0] == pytest.approx(500.0, rel=1e-3)
+    assert spread[4, 4, 0] < 100.0 and spread[3, 4, 0] > 10.0
+    assert spread.sum() == pytest.approx(kept.sum(), rel=0.2)  # spread, not removed
+    np.testing.assert_allclose(run(block, 1.0), run(block, 0.0), rtol=1e-6)

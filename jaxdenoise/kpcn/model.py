@@ -16,7 +16,7 @@ from jaxdenoise.pipeline import remodulate
 from . import inputs, network
 from .network import KPCNConfig
 
-__all__ = ["FEATURE_REACH", "KPCN", "denoise_parts", "new_model", "with_guides"]
+__all__ = ["FEATURE_REACH", "KPCN", "denoise_parts", "new_model", "with_blend", "with_guides"]
 
 # How far the network inputs of a pixel read (``inputs.features``: differences to the right
 # and lower neighbours).
@@ -38,11 +38,13 @@ class KPCN(Denoiser):
     @property
     def reach(self) -> int:
         """The inputs' reach, plus the net's receptive radius (``network.receptive_radius``),
-        plus the kernels' (level i: (k // 2) 2^i): a level reads the previous level's output,
-        filtered with the logits predicted at the tap."""
+        plus the kernels' (level i: (k // 2) 2^i, and 1 for the neighbours of a tap that the
+        luminance guide's clamp reads): a level reads the previous level's output, filtered
+        with the logits predicted at the tap."""
         cfg = self.config
         net = network.receptive_radius(cfg)
-        kernels = sum((cfg.k // 2) * 2 ** i for i in range(cfg.levels))
+        clamp = 1 if cfg.guided and cfg.lum_clamp > 0 else 0
+        kernels = sum((cfg.k // 2) * 2 ** i + clamp for i in range(cfg.levels))
         return FEATURE_REACH + net + kernels
 
     @property
@@ -95,14 +97,42 @@ def with_guides(model: KPCN) -> KPCN:
     return model.replace(weights=weights, config=new)
 
 
+def with_blend(model: KPCN) -> KPCN:
+    """``model`` with the demodulated / as-rendered blend (``network`` module note), to
+    warm-start training: the same net, kernels and bandwidths, and a blend output of zero
+    weights and bias ``network.BLEND_INIT`` (mostly the demodulated result, as before)."""
+    cfg = model.config
+    if cfg.blend:
+        return model
+    new = dataclasses.replace(cfg, blend=True)
+    n = len(network._conv_shapes(cfg))
+    w, b = model.weights[f"w{n}"], model.weights[f"b{n}"]
+    c = w.shape[2]
+    w = jnp.concatenate([w.reshape(c, 2, -1), jnp.zeros((c, 2, 1), w.dtype)], -1)
+    b = jnp.concatenate([b.reshape(2, -1), jnp.full((2, 1), network.BLEND_INIT, b.dtype)], -1)
+    weights = dict(model.weights, **{f"w{n}": w.reshape(1, 1, c, new.n_out),
+                                     f"b{n}": b.reshape(-1)})
+    return model.replace(weights=weights, config=new)
+
+
 def denoise_parts(model: KPCN, feats, images, albedo, guides, custom_grad: bool = True):
     """Batched core: feats (B, H, W, F) raw inputs, images (B, P, H, W, 3) demodulated direct /
     indirect (``network.filter_images``), albedo (B, H, W, 3), guides (B, H, W, N_GUIDES)
-    -> (B, H, W, 3) remodulated colour, direct + indirect."""
+    -> (B, H, W, 3) remodulated colour, direct + indirect (each part blended with its light
+    as rendered by the predicted weights where ``config.blend``)."""
+    cfg = model.config
     x = (feats - model.norm_mean) / model.norm_std
-    raw = network.forward(model.weights, x, model.config, images.shape[1])
-    def one(im, r, g):
-        return network.filter_images(im, r, model.config, custom_grad, inputs.guide_dict(g))
+    raw = network.forward(model.weights, x, cfg, images.shape[1])
+    remod = jax.vmap(jax.vmap(remodulate, (0, None)))
+    if cfg.blend:
+        images = jnp.concatenate([images, remod(images, albedo)], -1)
 
-    filt = jax.vmap(one)(images, raw, guides)
-    return jax.vmap(remodulate)(filt.sum(axis=1), albedo)
+    def one(im, r, g):
+        return network.filter_images(im, r, cfg, custom_grad, inputs.guide_dict(g))
+
+    filt = jax.vmap(one)(images, raw, guides)                       # (B, P, H, W, C)
+    out = remod(filt[..., :3], albedo)
+    if cfg.blend:
+        beta = jax.vmap(lambda r: network.blend_weights(r, cfg))(raw)
+        out = beta * out + (1.0 - beta) * filt[..., 3:]
+    return out.sum(axis=1)

@@ -25,6 +25,14 @@ the grain of low-spp flat walls needs; inputs are edge-padded to a multiple of 2
 term (``apply``: normal, depth, log luminance; a = softplus(raw)), 3 more outputs per level,
 so that kernels stop at edges the guides show without the net having to learn where.
 
+``blend``: the net also predicts, per image and pixel, a weight beta in (0, 1) (a sigmoid), and
+the same kernels also filter the light as rendered (not divided by albedo); the result is
+beta albedo K(light / albedo) + (1 - beta) K(light). Demodulation removes texture from what is
+filtered where the albedo buffer explains the colour's detail; where it does not (a renderer
+whose albedo of a conductor is its specular reflectance; pixels that an edge or a thin rod
+covers in part, whose albedo is an average of unlike surfaces) dividing and multiplying back
+paints the albedo's pattern onto the result, and filtering the light as rendered is better.
+
 Weights: ``{"w{i}": (3, 3, C_in, C_out) HWIO, "b{i}": (C_out,)}``, He-normal initialisation;
 the last layer starts small, so training starts near uniform (box) kernels.
 """
@@ -41,14 +49,19 @@ from jax import lax
 
 from .apply import GUIDES, apply_kernels, bound_logits
 
-__all__ = ["KPCNConfig", "filter_images", "forward", "init", "kernel_logits"]
+__all__ = ["BLEND_INIT", "KPCNConfig", "blend_weights", "filter_images", "forward", "init",
+           "kernel_logits"]
+
+BLEND_INIT = 3.0  # the initial raw blend output: beta = sigmoid(3) = 0.95, mostly demodulated
 
 
 @dataclasses.dataclass(frozen=True)
 class KPCNConfig:
     """Static network configuration. n_in: input channels; width: hidden channels; dilations:
     of the 3 x 3 layers; k: kernel side; levels: a-trous levels of the kernel application;
-    guided: predict guide bandwidths too (module note)."""
+    guided: predict guide bandwidths too; blend: predict the demodulated / as-rendered blend
+    weight (module note); lum_clamp: the luminance guide's outlier clamp
+    (``apply.apply_kernels``; 0: off)."""
     n_in: int
     width: int = 32
     dilations: tuple[int, ...] = (1, 2, 4, 8, 1)
@@ -56,6 +69,8 @@ class KPCNConfig:
     levels: int = 3
     guided: bool = False
     unet: tuple[int, ...] = ()
+    blend: bool = False
+    lum_clamp: float = 0.0
 
     @property
     def per_level(self) -> int:
@@ -68,8 +83,13 @@ class KPCNConfig:
         return 2 ** (len(self.unet) - 1) if self.unet else 1
 
     @property
+    def per_part(self) -> int:
+        """Outputs per image: every level's, then the blend weight's raw value (if ``blend``)."""
+        return self.levels * self.per_level + (1 if self.blend else 0)
+
+    @property
     def n_out(self) -> int:
-        return 2 * self.levels * self.per_level
+        return 2 * self.per_part
 
 
 def _conv_shapes(cfg: KPCNConfig) -> list[tuple[int, int]]:
@@ -114,7 +134,10 @@ def init(key: jax.Array, cfg: KPCNConfig) -> dict:
     n = len(shapes)
     w[f"w{n}"] = jax.random.normal(keys[n], (1, 1, _out_width(cfg), cfg.n_out), jnp.float32) * 0.01
     b = jnp.zeros((2, cfg.levels, cfg.per_level), jnp.float32)
-    w[f"b{n}"] = b.at[..., cfg.k * cfg.k:].set(1.0).reshape(-1)  # bandwidths start at ~1.3
+    b = b.at[..., cfg.k * cfg.k:].set(1.0).reshape(2, -1)  # bandwidths start at ~1.3
+    if cfg.blend:
+        b = jnp.concatenate([b, jnp.full((2, 1), BLEND_INIT, jnp.float32)], 1)
+    w[f"b{n}"] = b.reshape(-1)
     return w
 
 
@@ -179,21 +202,30 @@ def kernel_logits(raw: jax.Array, cfg: KPCNConfig):
     """(H, W, P n_out / 2) raw outputs of one image -> (P, L, k^2, H, W) bounded kernel logits
     and (P, L, len(GUIDES), H, W) guide bandwidths (None unless ``cfg.guided``)."""
     h, w = raw.shape[:2]
-    z = jnp.transpose(raw.reshape(h, w, -1, cfg.levels, cfg.per_level), (2, 3, 4, 0, 1))
+    z = raw.reshape(h, w, -1, cfg.per_part)[..., :cfg.levels * cfg.per_level]
+    z = jnp.transpose(z.reshape(h, w, -1, cfg.levels, cfg.per_level), (2, 3, 4, 0, 1))
     kk = cfg.k * cfg.k
     bw = jax.nn.softplus(z[:, :, kk:]) if cfg.guided else None
     return bound_logits(z[:, :, :kk]), bw
 
 
+def blend_weights(raw: jax.Array, cfg: KPCNConfig) -> jax.Array:
+    """(H, W, P n_out / 2) raw outputs of one image -> (P, H, W, 1) blend weights beta of the
+    demodulated result (module note; ``cfg.blend``)."""
+    h, w = raw.shape[:2]
+    return jnp.moveaxis(jax.nn.sigmoid(raw.reshape(h, w, -1, cfg.per_part)[..., -1:]), 2, 0)
+
+
 def filter_images(images: jax.Array, raw: jax.Array, cfg: KPCNConfig,
                   custom_grad: bool = True, guides=None) -> jax.Array:
-    """Apply the predicted kernels of one image: images (P, H, W, 3) (demodulated direct and
+    """Apply the predicted kernels of one image: images (P, H, W, C) (demodulated direct and
     indirect, P = 2; or the direct light alone, P = 1, when a frame has no split and its
-    indirect image is zero), raw (H, W, n_out), guides (``apply_kernels``; needed when
-    ``cfg.guided``) -> (P, H, W, 3)."""
+    indirect image is zero; C = 3, or 6 with the light as rendered after the demodulated
+    light, which alone gives the luminance guide), raw (H, W, n_out), guides
+    (``apply_kernels``; needed when ``cfg.guided``) -> (P, H, W, C)."""
     z, bw = kernel_logits(raw, cfg)
     if cfg.guided and guides is None:
         raise ValueError("a guided KPCN needs the guides normal and depth")
     return jnp.stack([apply_kernels(images[i], z[i], cfg.k, custom_grad,
-                                    None if bw is None else bw[i], guides)
+                                    None if bw is None else bw[i], guides, cfg.lum_clamp)
                       for i in range(images.shape[0])])

@@ -164,6 +164,12 @@ def _parser():
     p.add_argument("--levels", type=int, default=3, help="a-trous levels of the kernels")
     p.add_argument("--guided", action="store_true", help="guided kernels: the net also "
                    "predicts bandwidths of normal, depth, albedo and luminance terms")
+    p.add_argument("--blend", action="store_true", help="the net also predicts per pixel how "
+                   "much of the result is filtered demodulated (divided by albedo) and how much "
+                   "as rendered (KPCNConfig.blend)")
+    p.add_argument("--lum-clamp", type=float, default=None, help="clamp the luminance guide "
+                   "of a pixel to at most log K above its 8 neighbours' (KPCNConfig.lum_clamp; "
+                   "0: off; default: off, or the --init model's)")
     p.add_argument("--steps", type=int, default=100000, help="training steps at most")
     p.add_argument("--minutes", type=float, default=60.0, help="training time at most")
     p.add_argument("--batch", type=int, default=8, help="crops per step")
@@ -178,7 +184,7 @@ def _parser():
                    "its checkpoint (OUT.ckpt.jdn), to the same result as an uninterrupted run")
     p.add_argument("--init", default="", help="continue from this model file (its "
                    "configuration and normalisation; Adam restarts; with --guided an unguided "
-                   "model gains bandwidth outputs)")
+                   "model gains bandwidth outputs, with --blend a model without it the blend output)")
     p.add_argument("--devices", type=int, default=0, help="split each batch over the first "
                    "N local devices (0: all of them; --batch must be a multiple of N)")
     p.add_argument("--seed", type=int, default=0)
@@ -209,12 +215,17 @@ def main(argv=None) -> int:
         refresh = lambda: prepare(training_pairs(False, file_pairs()[0]))
     unet = tuple(int(c) for c in a.unet.split(",")) if a.unet else ()
     cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided,
-                     unet=unet)
+                     unet=unet, blend=a.blend, lum_clamp=a.lum_clamp or 0.0)
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     if a.init:
         model = registry.load_file(a.init)[0]
         if a.guided:
             model = M.with_guides(model)
+        if a.blend:
+            model = M.with_blend(model)
+        if a.lum_clamp is not None:
+            model = model.replace(config=dataclasses.replace(model.config,
+                                                             lum_clamp=a.lum_clamp))
     ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
