@@ -8,8 +8,8 @@ every sample count, and the equal-time question.
 For each scene and spp the tracer renders one noisy frame (seed 0, cached under studies/cache/)
 and every method denoises it: none, gaussian, bilateral, joint bilateral at radii 2, 3 and 5,
 a-trous at 1 to 5 levels, SVGF's spatial filter, the fitted a-trous (``jaxdenoise.fit``, LM on
-independent seeds), the MLP when a model ships, OIDN and OpenCV's joint bilateral when the
-``peers`` extra is installed. Denoise time is the median of ``--repeats`` runs after a warm-up,
+independent seeds), the MLP and KPCN when their models ship, OIDN and OpenCV's joint
+bilateral when the ``peers`` extra is installed. Denoise time is the median of ``--repeats`` runs after a warm-up,
 compile time apart (paid once per image size, listed in its own table); render time is the
 tracer's wall time for that frame. relMSE is against a ``--ref-spp`` render (seed 1000; one
 value, or one per scene), whose own error is reported as a floor (``reference_floor``).
@@ -45,7 +45,8 @@ class Unfiltered(Denoiser):
 
 def _variants():
     """name -> (family, denoiser): our methods and their radius / level variants, all
-    ``jaxdenoise.classical`` denoisers (``Unfiltered`` for "none") or the shipped MLP."""
+    ``jaxdenoise.classical`` denoisers (``Unfiltered`` for "none") or the shipped models (the
+    MLP and KPCN, the default method)."""
     from jaxdenoise import registry
     from jaxdenoise.classical import ATrous, Bilateral, Gaussian, JointBilateral, SVGFSpatial
 
@@ -57,11 +58,12 @@ def _variants():
     for lv in range(1, 6):
         out[f"atrous_L{lv}"] = ("atrous", ATrous(levels=lv))
     out["svgf_spatial"] = ("svgf_spatial", SVGFSpatial())
-    try:
-        if "mlp" in registry.names():
-            out["mlp"] = ("mlp", registry.load("mlp"))
-    except Exception as e:  # an optional model that fails to load is reported, not fatal
-        print(f"mlp unavailable: {e}")
+    for name in ("mlp", "kpcn"):
+        try:
+            if name in registry.names():
+                out[name] = (name, registry.load(name))
+        except Exception as e:  # an optional model that fails to load is reported, not fatal
+            print(f"{name} unavailable: {e}")
     return out
 
 
@@ -218,7 +220,8 @@ def reference_floor(rows, scenes, size, *, ref_spp, cache, check_seed=None):
 FAMILY_STYLE = {"none": ("k", "o"), "gaussian": ("tab:gray", "v"), "bilateral": ("tab:brown", "^"),
                 "joint_bilateral": ("tab:blue", "s"), "atrous": ("tab:green", "D"),
                 "svgf_spatial": ("tab:red", "P"), "fitted": ("tab:purple", "*"),
-                "mlp": ("tab:pink", "X"), "peer": ("tab:orange", "h")}
+                "mlp": ("tab:pink", "X"), "kpcn": ("tab:olive", "p"),
+                "peer": ("tab:orange", "h")}
 
 
 def plot(rows, scene, ax):

@@ -93,18 +93,19 @@ QUICK_OURS = ("gaussian", "bilateral")
 
 
 def ours(frame, names=None):
-    """name -> denoiser: the classical filters at their defaults and the shipped MLP (when a
-    model ships) that ``frame`` has the buffers for; ``names`` keeps only those. Run them with
-    ``common.denoise_color()(denoiser, frame)``."""
+    """name -> denoiser: the classical filters at their defaults and the shipped models (the
+    MLP and KPCN, when they ship) that ``frame`` has the buffers for; ``names`` keeps only
+    those. Run them with ``common.denoise_color()(denoiser, frame)``."""
     from jaxdenoise import registry
     from jaxdenoise.classical import NAMED
 
     found = {n: cls() for n, cls in NAMED.items()}
-    try:
-        if "mlp" in registry.names():
-            found["mlp"] = registry.load("mlp")
-    except Exception:  # a broken optional model must not stop the peers table
-        pass
+    for name in ("mlp", "kpcn"):
+        try:
+            if name in registry.names():
+                found[name] = registry.load(name)
+        except Exception:  # a broken optional model must not stop the peers table
+            pass
     return {n: d for n, d in found.items()
             if all(getattr(frame, k) is not None for k in d.needs)
             and (names is None or n in names)}
