@@ -71,26 +71,29 @@ def prepare(frame: Frame, method=None, params=None,
 
 
 @jit
-def _estimate(frame: Frame):
+def _estimate(frame: Frame, denoiser: Denoiser):
     from .variance import estimate_variance
 
-    return estimate_variance(frame)
+    return estimate_variance(denoiser.conditioned(frame))
 
 
 def complete(frame: Frame, denoiser: Denoiser, tile=None) -> tuple[Frame, list[str]]:
     """``frame`` with the buffers ``denoiser`` needs and the frame lacks estimated from the
-    image (``registry.ESTIMATED``: the variance, ``variance.estimate_variance``), and one line
-    per estimate, for the user to read. ``tile`` as in ``run``: a frame the denoiser runs on
-    by tiles is estimated by tiles too."""
+    image (``registry.ESTIMATED``: the variance, ``variance.estimate_variance``, of the frame as
+    the denoiser conditions it, ``Denoiser.conditioned``), and one line per estimate, for the
+    user to read. ``tile`` as in ``run``: a frame the denoiser runs on by tiles is estimated by
+    tiles too."""
     from .variance import RADIUS
 
     notes = []
     if "variance" in denoiser.needs and frame.variance is None:
         plan = tiles.plan(denoiser, frame.shape, tile)[0]
         if plan is None:
-            var = np.asarray(_estimate(frame))
+            var = np.asarray(_estimate(frame, denoiser))
         else:
-            var = tiles.map_tiles(lambda f, _: _estimate(f), frame, halo=RADIUS, tile=plan.tile)
+            halo = RADIUS + (denoiser.reach or 0)  # conditioning reads within the reach
+            var = tiles.map_tiles(lambda f, _: _estimate(f, denoiser), frame, halo=halo,
+                                  tile=plan.tile)
         frame = frame._replace(variance=var)
         notes.append("variance estimated from the image (the input has none): SVGF's spatial "
                      "estimate of the luminance moments over 3x3")

@@ -86,6 +86,12 @@ class Denoiser(eqx.Module):
         result depends on (a net's pooling): tiles start at multiples of it. 1: none."""
         return 1
 
+    def conditioned(self, frame: Frame) -> Frame:
+        """``frame`` as this denoiser conditions its input before filtering (KPCN's outlier
+        clamp; the frame itself for most). The front door estimates a missing buffer from
+        this frame (``api.complete``), so that the estimate sees what the filter sees."""
+        return frame
+
     def check(self, frame: Frame) -> None:
         """Raise a FrameError naming every buffer of ``needs`` that ``frame`` lacks."""
         frame.require(*self.needs)

@@ -23,7 +23,7 @@ TINY = KPCNConfig(I.N_FEATURES, width=6, dilations=(1, 2), k=3, levels=2)
 TINY_GUIDED = dataclasses.replace(TINY, guided=True)
 TINY_UNET = dataclasses.replace(TINY_GUIDED, unet=(4, 6, 8))
 TINY_BLEND = dataclasses.replace(TINY_UNET, blend=True)
-TINY_CLAMPED = dataclasses.replace(TINY_BLEND, lum_clamp=4.0)
+TINY_CLAMPED = dataclasses.replace(TINY_BLEND, lum_clamp=4.0, outlier_clamp=16.0)
 
 
 def _random_model(seed=0, scale=1.0, cfg=TINY):
@@ -360,7 +360,7 @@ def test_unet_tiles_start_on_its_pooling_grid():
     """A U-Net's result depends on where its 2x2 pools fall: tiles start on that grid, and a
     frame whose sides are no multiple of it (odd, non-square) tiled equals it whole."""
     from jaxdenoise import tiles
-    model = _random_model(scale=2.0, cfg=TINY_CLAMPED)  # the clamp's reach counts too
+    model = _random_model(scale=2.0, cfg=TINY_CLAMPED)  # the clamps' reach counts too
     assert model.align == 4
     halo = -(-model.reach // 4) * 4  # the reach on the grid
     frame, _ = _synthetic(2 * halo + 35, 2 * halo + 25)  # room for a window away from borders

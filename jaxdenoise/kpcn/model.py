@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 from jaxdenoise.denoiser import Denoised, Denoiser
 from jaxdenoise.frame import Frame
+from jaxdenoise.outliers import clamp_outliers
 from jaxdenoise.pipeline import remodulate
 
 from . import inputs, network
@@ -21,6 +22,9 @@ __all__ = ["FEATURE_REACH", "KPCN", "denoise_parts", "new_model", "with_blend", 
 # How far the network inputs of a pixel read (``inputs.features``: differences to the right
 # and lower neighbours).
 FEATURE_REACH = 1
+# The window radius of the outlier clamp (``KPCNConfig.outlier_clamp``): 7 x 7 pixels, wider
+# than a highlight, narrower than the kernels' reach.
+OUTLIER_RADIUS = 3
 
 
 class KPCN(Denoiser):
@@ -45,7 +49,8 @@ class KPCN(Denoiser):
         net = network.receptive_radius(cfg)
         clamp = 1 if cfg.guided and cfg.lum_clamp > 0 else 0
         kernels = sum((cfg.k // 2) * 2 ** i + clamp for i in range(cfg.levels))
-        return FEATURE_REACH + net + kernels
+        outliers = OUTLIER_RADIUS if cfg.outlier_clamp > 0 else 0
+        return outliers + FEATURE_REACH + net + kernels
 
     @property
     def align(self) -> int:
@@ -61,6 +66,7 @@ class KPCN(Denoiser):
         """The denoised colour of ``frame`` (needs albedo, normal, depth and a variance: the
         front door estimates one where the file has none, ``api.complete``)."""
         self.check(frame)
+        frame = self.conditioned(frame)
         images, variances = inputs.split_images(frame)
         feats = inputs.features(frame, images, variances)
         if not inputs.has_split(frame):
@@ -68,6 +74,27 @@ class KPCN(Denoiser):
         out = denoise_parts(self, feats[None], images[None], jnp.asarray(frame.albedo)[None],
                             inputs.guides(frame)[None])
         return Denoised(out[0])
+
+
+    def conditioned(self, frame: Frame) -> Frame:
+        """``frame`` with its light (colour, and direct and indirect where it has the split)
+        and their variances clamped by ``outliers.clamp_outliers`` where
+        ``config.outlier_clamp`` is set (training sees the frames as rendered)."""
+        k = self.config.outlier_clamp
+        if k <= 0:
+            return frame
+
+        def clamp(x, v):
+            if x is None:
+                return None, v
+            return clamp_outliers(jnp.asarray(x), k, OUTLIER_RADIUS,
+                                  None if v is None else jnp.asarray(v))
+
+        (c, v), (d, dv), (i, iv) = (clamp(frame.color, frame.variance),
+                                    clamp(frame.direct, frame.direct_variance),
+                                    clamp(frame.indirect, frame.indirect_variance))
+        return frame._replace(color=c, variance=v, direct=d, direct_variance=dv, indirect=i,
+                              indirect_variance=iv)
 
 
 def new_model(key, config: KPCNConfig, norm_mean=None, norm_std=None) -> KPCN:

@@ -61,7 +61,8 @@ class KPCNConfig:
     of the 3 x 3 layers; k: kernel side; levels: a-trous levels of the kernel application;
     guided: predict guide bandwidths too; blend: predict the demodulated / as-rendered blend
     weight (module note); lum_clamp: the luminance guide's outlier clamp
-    (``apply.apply_kernels``; 0: off)."""
+    (``apply.apply_kernels``; 0: off); outlier_clamp: k of ``outliers.clamp_outliers``
+    applied to the light before the net sees it (``model.KPCN``; 0: off)."""
     n_in: int
     width: int = 32
     dilations: tuple[int, ...] = (1, 2, 4, 8, 1)
@@ -71,6 +72,7 @@ class KPCNConfig:
     unet: tuple[int, ...] = ()
     blend: bool = False
     lum_clamp: float = 0.0
+    outlier_clamp: float = 0.0
 
     @property
     def per_level(self) -> int:

@@ -1,0 +1,88 @@
+"""Outlier (firefly) clamping: what it clamps, what it keeps, locality, and the front door's
+variance estimate of a frame whose denoiser clamps."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdenoise import api
+from jaxdenoise.outliers import clamp_outliers, outlier_scale
+
+
+def _grey(h=12, w=15, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.float32(rng.uniform(0.4, 0.6, (h, w, 3)))
+
+
+def test_a_firefly_is_clamped_to_k_times_its_window_mean():
+    img = _grey()
+    img[5, 7] = 300.0
+    out, _ = clamp_outliers(jnp.asarray(img), 16.0, 3)
+    out = np.asarray(out)
+    y = img @ np.float32([0.2126, 0.7152, 0.0722])
+    window = y[2:9, 4:11].sum() - y[5, 7]
+    assert out[5, 7] @ np.float32([0.2126, 0.7152, 0.0722]) == pytest.approx(16 * window / 48,
+                                                                                rel=1e-5)
+    np.testing.assert_allclose(out[5, 7] / out[5, 7].sum(), img[5, 7] / img[5, 7].sum(),
+                               rtol=1e-6)  # the colour's hue is kept
+    others = np.ones(img.shape[:2], bool)
+    others[5, 7] = False
+    np.testing.assert_array_equal(out[others], img[others])
+
+
+def test_bright_areas_and_clean_images_are_kept_and_the_input_not_modified():
+    img = _grey()
+    img[4:6, 6:8] = 300.0  # a 2 x 2 highlight: each pixel has three bright neighbours
+    before = img.copy()
+    out, _ = clamp_outliers(jnp.asarray(img), 64.0, 3)
+    np.testing.assert_array_equal(np.asarray(out), img)
+    np.testing.assert_array_equal(img, before)
+    one = np.float32([[[5.0, 1.0, 2.0]]])  # a single pixel has no neighbours to be judged by
+    np.testing.assert_array_equal(np.asarray(clamp_outliers(jnp.asarray(one), 2.0, 3)[0]), one)
+
+
+def test_clamp_is_relative_and_local_and_scales_the_variance_by_the_square():
+    img = _grey(20, 17)
+    img[9, 3] = img[2, 15] = 500.0
+    var = np.float32(np.full(img.shape[:2] + (1,), 0.5))
+    out, v = clamp_outliers(jnp.asarray(img), 16.0, 3, jnp.asarray(var))
+    s = np.asarray(outlier_scale(jnp.asarray(img), 16.0, 3))
+    assert s.min() < 0.1
+    np.testing.assert_allclose(np.asarray(v), var * s * s, rtol=1e-6)
+    big, _ = clamp_outliers(jnp.asarray(img * 1e3), 16.0, 3)
+    np.testing.assert_allclose(np.asarray(big), np.asarray(out) * 1e3, rtol=1e-5)
+    crop = np.asarray(clamp_outliers(jnp.asarray(img[4:18, 0:12]), 16.0, 3)[0])
+    np.testing.assert_array_equal(crop[3:-3, :-3], np.asarray(out)[7:15, 0:9])  # border cut
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="k > 0"):
+        outlier_scale(jnp.ones((4, 4, 3)), 0.0, 3)
+    with pytest.raises(ValueError, match="radius"):
+        outlier_scale(jnp.ones((4, 4, 3)), 4.0, 0)
+
+
+def test_front_door_estimates_the_variance_of_the_clamped_frame():
+    """A file without variance: the estimate that KPCN gets is of the frame it filters, so a
+    firefly it clamps does not leave a high variance around itself."""
+    from jaxdenoise.frame import Frame
+    from jaxdenoise.kpcn import model as M
+    from jaxdenoise.kpcn.inputs import N_FEATURES
+    from jaxdenoise.kpcn.network import KPCNConfig
+
+    h, w = 12, 14
+    color = _grey(h, w)
+    color[6, 6] = 400.0
+    frame = Frame(color=color, albedo=np.full((h, w, 3), 0.5, np.float32),
+                  normal=np.broadcast_to(np.float32([0, 0, 1]), (h, w, 3)).copy(),
+                  depth=np.full((h, w, 1), 2.0, np.float32))
+    cfg = KPCNConfig(N_FEATURES, width=4, dilations=(1,), k=3, levels=1)
+    import jax
+    plain = M.new_model(jax.random.PRNGKey(0), cfg)
+    clamping = plain.replace(config=dataclasses.replace(cfg, outlier_clamp=16.0))
+    v_plain = api.complete(frame, plain)[0].variance
+    v_clamp = api.complete(frame, clamping)[0].variance
+    assert v_plain[5, 6, 0] > 100 * v_clamp[5, 6, 0]
+    assert clamping.reach == plain.reach + M.OUTLIER_RADIUS
