@@ -170,6 +170,10 @@ def _parser():
     p.add_argument("--lum-clamp", type=float, default=None, help="clamp the luminance guide "
                    "of a pixel to at most log K above its 8 neighbours' (KPCNConfig.lum_clamp; "
                    "0: off; default: off, or the --init model's)")
+    p.add_argument("--outlier-clamp", type=float, default=None, help="clamp fireflies of the "
+                   "frames the model denoises to K times their 7x7 mean (KPCNConfig."
+                   "outlier_clamp; inference only: training sees the frames as rendered; "
+                   "default: off, or the --init model's)")
     p.add_argument("--steps", type=int, default=100000, help="training steps at most")
     p.add_argument("--minutes", type=float, default=60.0, help="training time at most")
     p.add_argument("--batch", type=int, default=8, help="crops per step")
@@ -226,6 +230,9 @@ def main(argv=None) -> int:
         if a.lum_clamp is not None:
             model = model.replace(config=dataclasses.replace(model.config,
                                                              lum_clamp=a.lum_clamp))
+    if a.outlier_clamp is not None:
+        model = model.replace(config=dataclasses.replace(model.config,
+                                                         outlier_clamp=a.outlier_clamp))
     ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
