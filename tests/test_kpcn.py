@@ -449,7 +449,7 @@ def _with_blend_bias(model, value):
     """``model`` (with ``blend``) whose blend output is the constant ``value`` (raw, before the
     sigmoid) at every pixel."""
     from jaxdenoise.kpcn import network as N
-    n = len(N._conv_shapes(model.config))
+    n = N.output_layer(model.config)
     w, b = model.weights[f"w{n}"], model.weights[f"b{n}"]
     per = model.config.per_part
     w = w.reshape(*w.shape[:3], 2, per).at[..., -1].set(0.0).reshape(w.shape)

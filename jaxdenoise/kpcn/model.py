@@ -132,7 +132,7 @@ def with_blend(model: KPCN) -> KPCN:
     if cfg.blend:
         return model
     new = dataclasses.replace(cfg, blend=True)
-    n = len(network._conv_shapes(cfg))
+    n = network.output_layer(cfg)
     w, b = model.weights[f"w{n}"], model.weights[f"b{n}"]
     c = w.shape[2]
     w = jnp.concatenate([w.reshape(c, 2, -1), jnp.zeros((c, 2, 1), w.dtype)], -1)

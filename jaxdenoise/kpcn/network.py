@@ -50,7 +50,7 @@ from jax import lax
 from .apply import GUIDES, apply_kernels, bound_logits
 
 __all__ = ["BLEND_INIT", "KPCNConfig", "blend_weights", "filter_images", "forward", "init",
-           "kernel_logits"]
+           "kernel_logits", "output_layer"]
 
 BLEND_INIT = 3.0  # the initial raw blend output: beta = sigmoid(3) = 0.95, mostly demodulated
 
@@ -105,6 +105,11 @@ def _conv_shapes(cfg: KPCNConfig) -> list[tuple[int, int]]:
         enc += [(c[s - 1], c[s]), (c[s], c[s])]
     dec = [(c[s + 1] + c[s], c[s]) for s in range(len(c) - 2, 0, -1)]
     return enc + dec
+
+
+def output_layer(cfg: KPCNConfig) -> int:
+    """The index i of the 1 x 1 output layer's weights ``w{i}``, ``b{i}``."""
+    return len(_conv_shapes(cfg))
 
 
 def receptive_radius(cfg: KPCNConfig) -> int:
