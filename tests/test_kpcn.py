@@ -23,7 +23,7 @@ TINY = KPCNConfig(I.N_FEATURES, width=6, dilations=(1, 2), k=3, levels=2)
 TINY_GUIDED = dataclasses.replace(TINY, guided=True)
 TINY_UNET = dataclasses.replace(TINY_GUIDED, unet=(4, 6, 8))
 TINY_BLEND = dataclasses.replace(TINY_UNET, blend=True)
-TINY_CLAMPED = dataclasses.replace(TINY_BLEND, lum_clamp=4.0, outlier_clamp=16.0)
+TINY_CLAMPED = dataclasses.replace(TINY_BLEND, outlier_clamp=16.0)
 
 
 def _random_model(seed=0, scale=1.0, cfg=TINY):
@@ -360,7 +360,7 @@ def test_unet_tiles_start_on_its_pooling_grid():
     """A U-Net's result depends on where its 2x2 pools fall: tiles start on that grid, and a
     frame whose sides are no multiple of it (odd, non-square) tiled equals it whole."""
     from jaxdenoise import tiles
-    model = _random_model(scale=2.0, cfg=TINY_CLAMPED)  # the clamps' reach counts too
+    model = _random_model(scale=2.0, cfg=TINY_CLAMPED)  # the clamp's reach counts too
     assert model.align == 4
     halo = -(-model.reach // 4) * 4  # the reach on the grid
     frame, _ = _synthetic(2 * halo + 35, 2 * halo + 25)  # room for a window away from borders
@@ -488,27 +488,3 @@ def test_demodulated_filtering_keeps_texture_and_as_rendered_blurs_it():
     np.testing.assert_allclose(demod, color, rtol=1e-5)
     assert np.abs(rendered - color).mean() > 0.02
 
-
-def _spot_and_block(bright=500.0):
-    """(9, 9, 3) grey images with one bright pixel, and with a bright 3 x 3 block."""
-    spot = np.full((9, 9, 3), 0.5, np.float32)
-    block = spot.copy()
-    spot[4, 4] = bright
-    block[3:6, 3:6] = bright
-    return jnp.asarray(spot), jnp.asarray(block)
-
-
-def test_luminance_clamp_spreads_a_firefly_and_keeps_a_bright_area():
-    """A strong luminance guide keeps an isolated bright pixel as it is; with the clamp its
-    energy spreads to its neighbours. A bright area of 3 x 3 pixels is filtered the same with
-    or without the clamp (no pixel of it is an outlier among its neighbours)."""
-    spot, block = _spot_and_block()
-    z = jnp.zeros((1, 9, 9, 9))
-    bw = jnp.zeros((1, 3, 9, 9)).at[:, 2].set(2.0)
-    g = {"normal": jnp.zeros((9, 9, 3)).at[..., 2].set(1.0), "depth": jnp.ones((9, 9, 1))}
-    run = lambda x, c: np.asarray(A.apply_kernels(x, z, 3, bandwidths=bw, guides=g, lum_clamp=c))
-    kept, spread = run(spot, 0.0), run(spot, 1.0)
-    assert kept[4, 4, 0] == pytest.approx(500.0, rel=1e-3)
-    assert spread[4, 4, 0] < 100.0 and spread[3, 4, 0] > 10.0
-    assert spread.sum() == pytest.approx(kept.sum(), rel=0.2)  # spread, not removed
-    np.testing.assert_allclose(run(block, 1.0), run(block, 0.0), rtol=1e-6)

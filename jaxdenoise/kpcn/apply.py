@@ -24,19 +24,9 @@ where each of its 25 taps crosses a silhouette; with the guide term it only lear
 to trust each guide, and the softmax stays a softmax (still Eq. 5, normalised and >= 0). Each
 guide term is the colour factor's squared-distance Gaussian on that guide ("color@normal",
 ...), its coefficient the plane s_g a_g.
-
-Outliers (``lum_clamp`` K > 0): the luminance guide of a pixel is at most log K above the
-largest of its 8 neighbours'. A firefly (one sample of a rare bright path) is far in log
-luminance from everything around it, so an unclamped guide term isolates it: its own kernel
-keeps it and its neighbours' kernels ignore it, and it passes the filter unchanged. With the
-clamp its guide value lies near its neighbours', so the kernels spread its energy over them as
-they would spread any other noise; a bright area of more than one pixel keeps its guide.
 """
 
 from __future__ import annotations
-
-import functools
-import math
 
 import jax.numpy as jnp
 
@@ -75,22 +65,13 @@ def bound_logits(z):
     return LOGIT_BOUND * jnp.tanh(z / LOGIT_BOUND)
 
 
-def _log_luminance(x, clamp: float = 0.0):
-    """(1, H, W) log(1 + luminance) of non-negative planes (3, H, W), with ``clamp`` K > 0 at
-    most log K above the largest of the pixel's 8 neighbours' (module note)."""
-    y = jnp.log1p(sum(LUMA[i] * jnp.maximum(x[i], 0.0) for i in range(3)))
-    if clamp > 0:
-        h, w = y.shape
-        p = jnp.pad(y, 1, mode="edge")
-        nb = functools.reduce(jnp.maximum, [p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-                                            for dy in (-1, 0, 1) for dx in (-1, 0, 1)
-                                            if dy or dx])
-        y = jnp.minimum(y, nb + math.log(clamp))
-    return y[None]
+def _log_luminance(x):
+    """(1, H, W) log(1 + luminance) of non-negative planes (3, H, W)."""
+    return jnp.log1p(sum(LUMA[i] * jnp.maximum(x[i], 0.0) for i in range(3)))[None]
 
 
 def apply_kernels(image, logits, k: int, custom_grad: bool = True, bandwidths=None,
-                  guides=None, lum_clamp: float = 0.0):
+                  guides=None):
     """Filter ``image`` (H, W, C) with per-pixel kernels.
 
     Args:
@@ -101,7 +82,6 @@ def apply_kernels(image, logits, k: int, custom_grad: bool = True, bandwidths=No
       bandwidths: None, or (L, len(GUIDES), H, W) non-negative guide bandwidths a_g.
       guides: with ``bandwidths``, a dict of (H, W, C_g) planes "normal" and "depth";
         "lum" is computed from the first three channels of each level's input.
-      lum_clamp: K > 0 clamps the luminance guide of outliers (module note); 0: off.
 
     Returns:
       (H, W, C) filtered image.
@@ -117,7 +97,7 @@ def apply_kernels(image, logits, k: int, custom_grad: bool = True, bandwidths=No
     for level in range(logits.shape[0]):
         coefs, q = {"tap_logits": ()}, {}
         if guided:
-            q = {**qf, "lum": _log_luminance(x, lum_clamp)}
+            q = {**qf, "lum": _log_luminance(x)}
             coefs.update({t: (s * bandwidths[level, i],)
                           for i, (t, s) in enumerate(zip(GUIDE_TERMS, GUIDE_SCALES))})
         out, _ = weighted_sum(kernel_plan(k, 2 ** level, custom_grad, guided), x, None, coefs,

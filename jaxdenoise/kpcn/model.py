@@ -42,13 +42,11 @@ class KPCN(Denoiser):
     @property
     def reach(self) -> int:
         """The inputs' reach, plus the net's receptive radius (``network.receptive_radius``),
-        plus the kernels' (level i: (k // 2) 2^i, and 1 for the neighbours of a tap that the
-        luminance guide's clamp reads): a level reads the previous level's output, filtered
-        with the logits predicted at the tap."""
+        plus the kernels' (level i: (k // 2) 2^i): a level reads the previous level's output,
+        filtered with the logits predicted at the tap, plus the outlier clamp's window."""
         cfg = self.config
         net = network.receptive_radius(cfg)
-        clamp = 1 if cfg.guided and cfg.lum_clamp > 0 else 0
-        kernels = sum((cfg.k // 2) * 2 ** i + clamp for i in range(cfg.levels))
+        kernels = sum((cfg.k // 2) * 2 ** i for i in range(cfg.levels))
         outliers = OUTLIER_RADIUS if cfg.outlier_clamp > 0 else 0
         return outliers + FEATURE_REACH + net + kernels
 

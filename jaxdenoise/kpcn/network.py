@@ -60,8 +60,7 @@ class KPCNConfig:
     """Static network configuration. n_in: input channels; width: hidden channels; dilations:
     of the 3 x 3 layers; k: kernel side; levels: a-trous levels of the kernel application;
     guided: predict guide bandwidths too; blend: predict the demodulated / as-rendered blend
-    weight (module note); lum_clamp: the luminance guide's outlier clamp
-    (``apply.apply_kernels``; 0: off); outlier_clamp: k of ``outliers.clamp_outliers``
+    weight (module note); outlier_clamp: k of ``outliers.clamp_outliers``
     applied to the light before the net sees it (``model.KPCN``; 0: off)."""
     n_in: int
     width: int = 32
@@ -71,7 +70,6 @@ class KPCNConfig:
     guided: bool = False
     unet: tuple[int, ...] = ()
     blend: bool = False
-    lum_clamp: float = 0.0
     outlier_clamp: float = 0.0
 
     @property
@@ -234,5 +232,5 @@ def filter_images(images: jax.Array, raw: jax.Array, cfg: KPCNConfig,
     if cfg.guided and guides is None:
         raise ValueError("a guided KPCN needs the guides normal and depth")
     return jnp.stack([apply_kernels(images[i], z[i], cfg.k, custom_grad,
-                                    None if bw is None else bw[i], guides, cfg.lum_clamp)
+                                    None if bw is None else bw[i], guides)
                       for i in range(images.shape[0])])

@@ -167,9 +167,6 @@ def _parser():
     p.add_argument("--blend", action="store_true", help="the net also predicts per pixel how "
                    "much of the result is filtered demodulated (divided by albedo) and how much "
                    "as rendered (KPCNConfig.blend)")
-    p.add_argument("--lum-clamp", type=float, default=None, help="clamp the luminance guide "
-                   "of a pixel to at most log K above its 8 neighbours' (KPCNConfig.lum_clamp; "
-                   "0: off; default: off, or the --init model's)")
     p.add_argument("--outlier-clamp", type=float, default=None, help="clamp fireflies of the "
                    "frames the model denoises to K times their 7x7 mean (KPCNConfig."
                    "outlier_clamp; inference only: training sees the frames as rendered; "
@@ -219,7 +216,7 @@ def main(argv=None) -> int:
         refresh = lambda: prepare(training_pairs(False, file_pairs()[0]))
     unet = tuple(int(c) for c in a.unet.split(",")) if a.unet else ()
     cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided,
-                     unet=unet, blend=a.blend, lum_clamp=a.lum_clamp or 0.0)
+                     unet=unet, blend=a.blend)
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg, *norm_stats(tr))
     if a.init:
         model = registry.load_file(a.init)[0]
@@ -227,9 +224,6 @@ def main(argv=None) -> int:
             model = M.with_guides(model)
         if a.blend:
             model = M.with_blend(model)
-        if a.lum_clamp is not None:
-            model = model.replace(config=dataclasses.replace(model.config,
-                                                             lum_clamp=a.lum_clamp))
     if a.outlier_clamp is not None:
         model = model.replace(config=dataclasses.replace(model.config,
                                                          outlier_clamp=a.outlier_clamp))
