@@ -66,11 +66,10 @@ def close_fwd_and_grad(a, b):
 
 def fwd_and_grad(filter_fn):
     """(x, guides, params) -> (output, gradient w.r.t. params, image and float guides)."""
-    weights = jnp.array([0.3, -0.5, 0.2])
-
     def loss(params, x, fg, other):
         out = filter_fn(x, {**fg, **other}, params)
         out = out[0] if isinstance(out, tuple) else out
+        weights = jnp.resize(jnp.array([0.3, -0.5, 0.2]), out.shape[-1])  # one per channel
         return jnp.sum(jnp.sin(3 * out) * weights)
 
     def loss_out(*args):
@@ -306,9 +305,12 @@ def test_tap_logits_generic_rows_match_fused(monkeypatch):
 @pytest.mark.parametrize("guided", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_kpcn_apply_kernels_on_both_paths(monkeypatch, guided):
     """KPCN's whole kernel application (3 levels of 5x5, dilated 1, 2, 4) on the kernels
-    equals the XLA path, undifferentiated and its gradients."""
+    equals the XLA path, undifferentiated and its gradients; guided on 6 channels, as the
+    blend filters the light demodulated and as rendered together."""
     h, w = 13, 17
     x, guides = make(11, h, w)
+    if guided:
+        x = np.concatenate([x, 0.5 * x[..., ::-1]], -1)
     g = {"normal": guides["normal"], "depth": np.log(guides["depth"])}
     rng = np.random.default_rng(4)
     p = {"z": _logits(5, 3, 25, h, w), "bw": (3 * rng.random((3, 3, h, w))).astype(np.float32)}

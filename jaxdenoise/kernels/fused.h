@@ -319,7 +319,8 @@ FusedRows fused() {
 // Gaussian's passes, a-trous (colour, normal, depth) and SVGF's spatial filter (luminance,
 // normal, SVGF depth), the last two with and without the object-id test, and KPCN's
 // predicted kernels (tap logits, with and without the squared distances of normal, depth and
-// log luminance).
+// log luminance; the guided kernels on 3 channels, and on 6 where KPCN filters the light
+// demodulated and as rendered together).
 inline const FusedRows* find_fused(const Layout& l) {
   static const std::vector<FusedRows> table = {
       fused<3, 0, Spatial, SqDist<3>, Normal<3>, DepthPlane>(),
@@ -331,6 +332,7 @@ inline const FusedRows* find_fused(const Layout& l) {
       fused<3, 1, AbsDiff, Normal<3>, DepthSvgf, ObjectId>(),
       fused<3, 0, TapLogit>(),
       fused<3, 0, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
+      fused<6, 0, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
   };
   for (const FusedRows& f : table) {
     if (f.C != l.d.C || f.Cv != l.d.Cv || f.factors.size() != l.factors.size()) continue;
