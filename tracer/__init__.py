@@ -6,7 +6,8 @@ same, rendered once into an EXR cache keyed by every option and the tracer's cod
 ``render_sequence``, ``scenes()`` (name -> one-line description), ``halton_jitter(frame)``
 (the sub-pixel jitter of ``render(jitter=True)``), ``Pipelines(scene)`` (render pipelines
 forked once, for many renders of one scene: ``render(..., pool=)``). EXR files:
-``tracer.exr``. The ``tracer`` command is ``tracer.cli``. The tracer imports neither JAX nor
+``tracer.exr``; per-sample output (``render(..., samples=True)``) and its EXR layout:
+``tracer.samples``. The ``tracer`` command is ``tracer.cli``. The tracer imports neither JAX nor
 jaxdenoise; ``jaxdenoise.frame.frame_from_render(r)`` makes a Render a jaxdenoise Frame.
 """
 

@@ -98,15 +98,17 @@ def scene_digest(scene: Scene, frames=(0,)) -> str:
 
 def _options(kwargs: dict) -> dict:
     """Every keyed option of ``render`` with its default filled in; refuses the ReSTIR state
-    (reservoirs carried between frames cannot be keyed)."""
+    (reservoirs carried between frames cannot be keyed) and per-sample output (not cached)."""
     if kwargs.get("restir") is not None:
         raise ValueError("render_cached cannot key a render that continues a ReSTIR state")
+    if kwargs.get("samples"):
+        raise ValueError("render_cached keeps no per-sample output; call render(samples=True)")
     params = inspect.signature(render).parameters
     unknown = set(kwargs) - set(params)
     if unknown:
         raise TypeError(f"render has no option(s) {', '.join(sorted(unknown))}")
     return {k: kwargs.get(k, p.default) for k, p in params.items()
-            if p.kind is p.KEYWORD_ONLY and k not in _NOT_KEYED | {"restir"}}
+            if p.kind is p.KEYWORD_ONLY and k not in _NOT_KEYED | {"restir", "samples"}}
 
 
 def _buffers(channels: dict) -> dict:

@@ -12,6 +12,7 @@ from .gi_paths import GI_MODES
 from .restir_gi import new_restir_gi
 from .pipelines import Pipelines
 from .render import check_writable, render, validate_args
+from .samples import check_samples, samples_path
 from .scenes import get_scene, scene_names
 
 
@@ -48,6 +49,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="offset frame k's camera by the sub-pixel Halton (2, 3) jitter of index "
                    "k + 1, centred, for temporal anti-aliasing; written to the header as "
                    "jitter_x, jitter_y (pixels); motion vectors stay un-jittered (default off)")
+    r.add_argument("--samples", action="store_true",
+                   help="also write every sample's radiance and first-hit AOVs to NAME.samples.exr "
+                   "beside NAME.exr, as channels s0.R, s0.G, ..., s1.R, ... (see the README); "
+                   "refused above 2^24 samples (width x height x spp) (default off)")
     r.add_argument("--out", "-o", required=True, help="output .exr path")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
     sub.add_parser("scenes", help="list the built-in scenes")
@@ -72,6 +77,8 @@ def main(argv=None) -> int:
                       args.rr_depth, args.frame, args.seed)
         if args.frames < 1:
             raise ValueError(f"--frames must be >= 1, got {args.frames}")
+        if args.samples:
+            check_samples(args.width, args.height, args.spp)
         outputs = _outputs(args.out, args.frame, args.frames)
         for path in outputs:
             check_writable(path)
@@ -87,10 +94,11 @@ def main(argv=None) -> int:
                        height=args.height, max_depth=args.max_depth, rr_depth=args.rr_depth,
                        frame=args.frame + i, quiet=args.quiet, lights=args.lights,
                        restir=restir, jitter=args.jitter, pool=pool, gi=args.gi,
-                       restir_gi=restir_gi)
+                       restir_gi=restir_gi, samples=args.samples)
             r.write(path)
             if not args.quiet:
-                print(f"wrote {path} ({args.width}x{args.height}, {args.spp} spp, "
+                also = f" and {samples_path(path)}" if args.samples else ""
+                print(f"wrote {path}{also} ({args.width}x{args.height}, {args.spp} spp, "
                       f"{r.stats['seconds']:.2f} s, {r.stats['samples_per_s'] / 1e6:.2f} M "
                       "samples/s)")
     return 0

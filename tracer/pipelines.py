@@ -9,8 +9,9 @@ measures both ways).
 A child is a copy of this process at its fork, so it knows only the scene it was forked with:
 a pool is made for one Scene. The work of a render (camera, seed, sizes, depths, light table,
 pixel blocks: ``tracer.workers.Job``) goes to the children pickled through a pipe; the
-statistics come back through shared memory allocated before the fork, sized for the largest image so far (a
-larger image re-forks the children). Blocks are claimed as in a forked render, so a pool gives
+statistics (and, for ``render(samples=True)``, each path's outputs) come back through shared
+memory allocated before the fork, sized for the largest render so far (a larger one re-forks
+the children). Blocks are claimed as in a forked render, so a pool gives
 the same image, bit for bit, as ``render(threads=count)``.
 
     with tracer.Pipelines(scene, count=2) as pool:
@@ -77,6 +78,7 @@ class Pipelines:
             raise ValueError(f"a pool is made for a Scene, got {scene!r}")
         self.scene, self.count = scene, count
         self.capacity = 0  # pixels the shared statistics hold
+        self.sample_capacity = 0  # float32 values the shared per-sample store holds
         self.children: list[tuple[int, int, int]] = []  # (pid, job fd, reply fd)
         self.local: list[int] = []  # pipelines whose fork failed: they run here, after 0
 
@@ -109,11 +111,13 @@ class Pipelines:
                 pass
         self.children = []
 
-    def _start(self, npix: int) -> None:
-        """Fork the children with shared statistics for ``npix`` pixels."""
+    def _start(self, npix: int, sample_floats: int = 0) -> None:
+        """Fork the children with shared statistics for ``npix`` pixels and a shared store of
+        ``sample_floats`` per-sample values."""
         self.close()
-        self.capacity, self.local = npix, []
+        self.capacity, self.sample_capacity, self.local = npix, sample_floats, []
         self.shared = mmap.mmap(-1, 8 * (21 * npix + 2 * self.count + 1))
+        self.sample_shared = mmap.mmap(-1, max(4 * sample_floats, 1))  # untouched pages: free
         whole = np.frombuffer(self.shared, np.float64)
         self.info = whole[21 * npix:-1].reshape(self.count, 2)
         self.claimed = whole[-1:]
@@ -151,11 +155,20 @@ class Pipelines:
             cpu0 = cpu_seconds()
             try:
                 job = pickle.loads(msg)
-                stats = Stats(job.width * job.height, buffer=self.shared, fresh=False)
+                stats = Stats(job.width * job.height, buffer=self.shared, fresh=False,
+                              samples=self._samples(job))
                 run_pipeline(k, self.scene, job, stats, self.info, self.claimed, self.lock)
                 _send(reply_fd, pickle.dumps(cpu_seconds() - cpu0))
             except BaseException:  # noqa: BLE001  (reported to the parent, never raised)
                 _send(reply_fd, pickle.dumps(traceback.format_exc()[-60000:]))
+
+    def _samples(self, job: Job) -> np.ndarray | None:
+        """The (npix, spp, 14) float32 view of the shared per-sample store for ``job``, or None
+        when the job keeps no samples."""
+        if not job.samples:
+            return None
+        shape = (job.width * job.height, job.spp, 14)
+        return np.frombuffer(self.sample_shared, np.float32, int(np.prod(shape))).reshape(shape)
 
     def run(self, scene: Scene, job: Job, bar=None, prelude=None):
         """Trace ``job`` on the pool: (stats, info, CPU seconds of the children); ``prelude``
@@ -164,9 +177,13 @@ class Pipelines:
             raise ValueError(f"this pool was made for scene {self.scene.name!r} (one Scene "
                              f"object); make a Pipelines for {scene.name!r}")
         npix = job.width * job.height
-        if npix > self.capacity or not all(map(_running, self.children)):
-            self._start(npix)
-        stats = Stats(npix, buffer=self.shared)  # zeroed before any pipeline writes
+        need = job.spp * 14 * npix if job.samples else 0
+        if (npix > self.capacity or need > self.sample_capacity
+                or not all(map(_running, self.children))):
+            self._start(max(npix, self.capacity), max(need, self.sample_capacity))
+        stats = Stats(npix, buffer=self.shared, samples=self._samples(job))  # zeroed here
+        if stats.samples is not None:
+            stats.samples[:] = 0
         self.info[:] = 0
         self.claimed[:] = 0
         msg = pickle.dumps(job)

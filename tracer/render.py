@@ -24,7 +24,8 @@ from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .pipelines import Pipelines
 from .restir_gi import new_restir_gi
-from .rng import frame_seed
+from .rng import frame_seed, path_keys, uniform2
+from .samples import SampleBuffers, check_samples, samples_path, write_samples
 from .scene import Scene
 from .scenes import get_scene, scene_names
 from .workers import Job, Stats, cpu_seconds, fork_per_render
@@ -43,7 +44,9 @@ class Render:
     uint32; the fields and names of ``tracer.exr.CHANNELS``, every one present), ``header``
     (EXR attributes) and ``stats`` (timings: seconds, embree_seconds, samples_per_s);
     ``jitter``: the camera's sub-pixel offset (jx, jy) in pixels, (0, 0) when off: pixel (i, j)
-    covers [i + jx, i + 1 + jx) x [j + jy, j + 1 + jy) of the un-jittered image.
+    covers [i + jx, i + 1 + jx) x [j + jy, j + 1 + jy) of the un-jittered image;
+    ``samples``: each sample's outputs, a ``tracer.samples.SampleBuffers`` of (H, W, spp, C)
+    arrays, for ``render(samples=True)``, else None.
 
     ``jaxdenoise.frame.frame_from_render(r)`` turns it into a jaxdenoise Frame."""
 
@@ -51,14 +54,22 @@ class Render:
     header: dict
     stats: dict
     jitter: tuple[float, float] = (0.0, 0.0)
+    samples: SampleBuffers | None = None
 
     def channels(self) -> dict[str, np.ndarray]:
         """EXR channel name (DESIGN.md) -> (H, W) array."""
         return split_channels(self.buffers)
 
     def write(self, path) -> None:
-        """Write the EXR (every channel, the header) to ``path``, atomically."""
-        write_exr(path, self.channels(), self.header)
+        """Write the EXR (every channel, the header) to ``path``, atomically; with samples,
+        first the per-sample EXR ``tracer.samples.samples_path(path)`` (its name is in the
+        main file's header as ``sample_file``)."""
+        header = self.header
+        if self.samples is not None:
+            side = samples_path(path)
+            write_samples(side, self.samples, self.header)
+            header = dict(header, sample_file=side.name)
+        write_exr(path, self.channels(), header)
 
 
 def pixel_blocks(npix: int, spp: int, pipelines: int) -> list[tuple[int, int, int]]:
@@ -117,7 +128,7 @@ def check_writable(path) -> None:
 def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: int, max_depth: int = 5,
            rr_depth: int = 5, frame: int = 0, quiet: bool = True, threads: int = 2,
            lights: str = "power", ris_m: int = 32, restir=None, jitter: bool = False,
-           pool=None, gi: str = "path", restir_gi=None) -> Render:
+           pool=None, gi: str = "path", restir_gi=None, samples: bool = False) -> Render:
     """Render ``scene`` (a built-in name or a Scene) at ``spp`` samples per pixel.
 
     ``lights`` is the light-sampling strategy of the first vertex (``tracer.many_lights``):
@@ -139,10 +150,17 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
 
     ``pool``: a ``tracer.Pipelines`` made for this scene, whose pipelines (forked once) trace
     the render instead of ``threads`` pipelines forked for it; same image, bit for bit.
+
+    ``samples``: also keep every sample's radiance and first-hit AOVs, ``Render.samples`` (a
+    ``tracer.samples.SampleBuffers`` of (H, W, spp, C) float32 arrays; the buffers are the same,
+    bit for bit); refused (ValueError) above ``tracer.samples.MAX_SAMPLES`` samples.
     """
     validate_args(scene, spp, width, height, max_depth, rr_depth, frame, seed)
-    if not isinstance(jitter, (bool, np.bool_)):
-        raise ValueError(f"jitter must be True or False, got {jitter!r}")
+    for name, flag in (("jitter", jitter), ("samples", samples)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise ValueError(f"{name} must be True or False, got {flag!r}")
+    if samples:
+        check_samples(width, height, spp)
     if gi not in GI_MODES:
         raise ValueError(f"unknown gi {gi!r}; known: {', '.join(GI_MODES)}")
     if lights not in LIGHT_STRATEGIES:
@@ -155,7 +173,8 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     blocks = pixel_blocks(npix, spp, max(1, threads))
     n_batches = sum(-(-spp // per) for _, _, per in blocks)
     threads = max(1, min(threads, len(blocks)))
-    job = Job(cam, stream, width, height, spp, max_depth, rr_depth, blocks, n_batches)
+    job = Job(cam, stream, width, height, spp, max_depth, rr_depth, blocks, n_batches,
+              samples=bool(samples))
     start, cpu0 = time.perf_counter(), cpu_seconds()
     table = uniform_lights(sc.lights) if lights == "uniform" else None
     if lights in ("ris", "restir"):
@@ -188,6 +207,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     seconds = time.perf_counter() - start
 
     img = _buffers(stats, width, height, spp, *centre)
+    per_sample = _sample_buffers(stats.samples, stream, width, height) if samples else None
     header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
               "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights, "gi": gi,
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
@@ -206,7 +226,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                  "embree_share": embree_s / max(seconds * len(info), 1e-12),
                  "samples_per_s": npix * spp / max(seconds, 1e-12), "pipelines": len(info),
                  "cpu_seconds": cpu_seconds() - cpu0 + child_cpu}
-    return Render(img, header, run_stats, tuple(cam.jitter))
+    return Render(img, header, run_stats, tuple(cam.jitter), per_sample)
 
 
 def _buffers(total: Stats, width: int, height: int, spp: int, objectid, motion) -> dict:
@@ -223,6 +243,21 @@ def _buffers(total: Stats, width: int, height: int, spp: int, objectid, motion) 
                 indirect=indirect, direct_variance=hw(var[:, 1]),
                 indirect_variance=hw(var[:, 2]), motion=motion, objectid=objectid,
                 roughness=hw(s["roughness"] / spp))
+
+
+def _sample_buffers(raw: np.ndarray, stream: int, width: int, height: int) -> SampleBuffers:
+    """The SampleBuffers of a render from its per-path outputs ``raw`` (npix, spp, 14)
+    (PATH_CHANNELS order on the last axis; copied: a pool reuses its store) and the paths' keys
+    (for the offsets)."""
+    spp = raw.shape[1]
+    per = raw.reshape(height, width, spp, 14).copy()
+    rows = np.cumsum([0] + [c for _, c in PATH_CHANNELS])
+    s = {k: per[..., a:b] for (k, _), a, b in zip(PATH_CHANNELS, rows, rows[1:])}
+    keys = path_keys(stream, np.arange(width * height)[None, :], np.arange(spp)[:, None])
+    jx, jy = uniform2(keys, 0)  # the camera ray's position in its pixel (primary_directions)
+    offset = np.stack([jx, jy], axis=-1).reshape(spp, height, width, 2).transpose(1, 2, 0, 3)
+    return SampleBuffers(color=s["direct"] + s["indirect"], offset=np.ascontiguousarray(offset),
+                         **s)
 
 
 def _centre_pass(sc, width: int, height: int, frame: int, cam):

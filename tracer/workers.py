@@ -32,7 +32,7 @@ from .rng import path_keys
 from .scene import Scene
 
 __all__ = ["POOL_PIPE_FDS", "Job", "Stats", "cpu_seconds", "fork_per_render", "fork_pipeline",
-           "parallel", "run_pipeline", "shared_info"]
+           "parallel", "run_pipeline", "sample_store", "shared_info"]
 
 _Y32 = REC709_Y.astype(np.float32)
 
@@ -43,9 +43,14 @@ class Stats:
     pairwise update (the parallel form of Welford's algorithm; "Algorithms for computing the
     sample variance", 1983, eq. 2.1). All of them are rows of one (21, npix) float64 block,
     in anonymous shared memory when ``shared``, so that a forked pipeline's writes are seen by
-    its parent (counts are whole numbers, exact in float64)."""
+    its parent (counts are whole numbers, exact in float64).
 
-    def __init__(self, npix: int, shared: bool = False, buffer=None, fresh: bool = True):
+    ``samples``: where each path's outputs are also kept, a float32 (npix, spp, 14) array
+    (PATH_CHANNELS order on the last axis: the layout of ``Render.samples``, so that the
+    pipelines do the transposing; shared memory where they are forked), or None."""
+
+    def __init__(self, npix: int, shared: bool = False, buffer=None, fresh: bool = True,
+                 samples: np.ndarray | None = None):
         if buffer is not None:  # a pipeline pool's shared block, zeroed here when ``fresh``
             buf = np.frombuffer(buffer, np.float64, 21 * npix).reshape(21, npix)
             if fresh:
@@ -58,11 +63,16 @@ class Stats:
         self.mean = buf[14:17]  # luminance of colour, direct, indirect
         self.m2 = buf[17:20]
         self.n = buf[20]
+        self.samples = samples
 
-    def add(self, p0: int, count: int, m: int, batch) -> None:
-        """Add a PathBatch of m samples of pixels p0 .. p0 + count - 1 (sample-major)."""
+    def add(self, p0: int, count: int, m: int, batch, s0: int = 0) -> None:
+        """Add a PathBatch of samples s0 .. s0 + m - 1 of pixels p0 .. p0 + count - 1
+        (sample-major)."""
         sl = slice(p0, p0 + count)
-        self.sums[:, sl] += batch.channels.reshape(14, m, count).sum(axis=1)
+        per_path = batch.channels.reshape(14, m, count)
+        self.sums[:, sl] += per_path.sum(axis=1)
+        if self.samples is not None:
+            self.samples[sl, s0:s0 + m] = per_path.transpose(2, 1, 0)
         y = np.empty((3, m, count), np.float32)  # float32 per sample; the merge is float64
         for rgb, row in ((batch.direct, y[1]), (batch.indirect, y[2])):
             np.multiply(rgb[0].reshape(m, count), _Y32[0], out=row)  # no BLAS in a forked child
@@ -92,7 +102,8 @@ class Job:
     """What a render's pipelines need besides the scene (picklable, for ``tracer.Pipelines``):
     blocks as ``tracer.render.pixel_blocks`` makes them; table: the Lights to sample (None: the
     scene's); direct0: (spp, npix, 3) first-vertex direct light of a many-light strategy, or
-    None; indirect0: (spp, npix, 3) first-vertex indirect light of ReSTIR GI, or None."""
+    None; indirect0: (spp, npix, 3) first-vertex indirect light of ReSTIR GI, or None;
+    samples: whether each path's outputs are kept (``Stats.samples``)."""
 
     camera: object
     stream: int
@@ -106,6 +117,7 @@ class Job:
     table: object = None
     direct0: object = None
     indirect0: object = None
+    samples: bool = False
 
 
 def cpu_seconds(children: bool = False) -> float:
@@ -119,6 +131,15 @@ def cpu_seconds(children: bool = False) -> float:
         return 0.0
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
+
+
+def sample_store(shape: tuple[int, ...], shared: bool) -> np.ndarray:
+    """A zeroed float32 array of ``shape`` for ``Stats.samples``, in anonymous shared memory
+    when ``shared`` (seen by pipelines forked after it is made)."""
+    if not shared:
+        return np.zeros(shape, np.float32)
+    n = int(np.prod(shape))
+    return np.frombuffer(mmap.mmap(-1, max(4 * n, 1)), np.float32, n).reshape(shape)
 
 
 def shared_info(count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +180,7 @@ def run_pipeline(k: int, sc: Scene, job: Job, stats: Stats, info: np.ndarray,
                         else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3), keys=keys,
                         indirect0=None if job.indirect0 is None
                         else job.indirect0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
-            stats.add(p0, count, m, res)
+            stats.add(p0, count, m, res, s0)
             info[k] += (res.embree_s, 1)
             if k == 0 and bar is not None:  # the children's progress is read from ``info``
                 bar.update(int(info[:, 1].sum()) - bar.n)
@@ -169,7 +190,9 @@ def fork_per_render(sc: Scene, job: Job, threads: int, bar, prelude=None):
     """Trace a render on ``threads`` pipelines forked for it (``parallel``): (stats, info,
     CPU seconds of the children, which the caller's own CPU time does not count)."""
     threads = max(1, min(threads, len(job.blocks)))
-    stats = Stats(job.width * job.height, shared=threads > 1)
+    npix = job.width * job.height
+    stats = Stats(npix, shared=threads > 1,
+                  samples=sample_store((npix, job.spp, 14), threads > 1) if job.samples else None)
     info, claimed = shared_info(threads)
     lock = multiprocessing.Lock()
     sc.embree(), sc.occluders(), sc.walls()  # BVHs built and committed before any fork
