@@ -2,7 +2,7 @@
 
 Every field is an (H, W, C) array (HWC; float32, except ``objectid`` which is uint32) or
 ``None`` when the source lacks that buffer; ``jitter``, the camera's sub-pixel offset of the
-frame, is a (2,) vector. ``Frame`` is a NamedTuple, hence a pytree: it
+frame, is a (2,) vector; ``samples``, each sample's features, is (H, W, S, SAMPLE_WIDTH). ``Frame`` is a NamedTuple, hence a pytree: it
 passes through ``jax.jit``, ``jax.vmap`` (stack frames on a leading axis) and ``jax.grad``.
 
 The channel names of the tracer's EXRs (../shared/DESIGN.md) map onto the fields through
@@ -17,9 +17,16 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from tracer.exr import CHANNELS, split_channels
+from tracer.samples import SAMPLE_CHANNELS
 
-__all__ = ["Frame", "CHANNELS", "frame_from_channels", "frame_from_render", "frame_to_channels",
-           "FrameError", "validate_frame", "stack_frames"]
+__all__ = ["Frame", "CHANNELS", "SAMPLE_WIDTH", "frame_from_channels", "frame_from_render",
+           "frame_to_channels", "FrameError", "pack_samples", "sample_slices", "validate_frame",
+           "stack_frames"]
+
+# Frame.samples holds the fields of ``tracer.samples.SAMPLE_CHANNELS`` on its last axis, in
+# that order: color 0:3, direct 3:6, indirect 6:9, albedo 9:12, normal 12:15, depth 15,
+# roughness 16, offset 17:19.
+SAMPLE_WIDTH = sum(len(c) for c in SAMPLE_CHANNELS.values())
 
 
 class FrameError(ValueError):
@@ -42,6 +49,9 @@ class Frame(NamedTuple):
       roughness: (H, W, 1) material roughness at the first hit.
       jitter: (2,) the camera's sub-pixel jitter (x, y) in pixels, |jitter| < 1 (the tracer's
         ``Render.jitter``; TAA undoes it), or None for an un-jittered camera.
+      samples: (H, W, S, SAMPLE_WIDTH) each of the pixel's S samples (``tracer.samples``:
+        ``render(samples=True)``, ``jaxdenoise.samples.read_samples``), the fields packed on
+        the last axis (``sample_slices``), or None.
     """
 
     color: np.ndarray
@@ -57,6 +67,7 @@ class Frame(NamedTuple):
     objectid: Optional[np.ndarray] = None
     roughness: Optional[np.ndarray] = None
     jitter: Optional[np.ndarray] = None
+    samples: Optional[np.ndarray] = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -101,12 +112,34 @@ def frame_to_channels(frame: Frame) -> dict[str, np.ndarray]:
     return split_channels(frame._asdict())
 
 
+def sample_slices() -> dict[str, slice]:
+    """field of ``tracer.samples.SAMPLE_CHANNELS`` -> its slice of Frame.samples' last axis."""
+    out, i = {}, 0
+    for field, names in SAMPLE_CHANNELS.items():
+        out[field] = slice(i, i + len(names))
+        i += len(names)
+    return out
+
+
+def pack_samples(samples) -> np.ndarray:
+    """A ``tracer.samples.SampleBuffers`` (fields (H, W, S, C)) -> the (H, W, S, SAMPLE_WIDTH)
+    float32 array of Frame.samples (a new array)."""
+    missing = [f for f in SAMPLE_CHANNELS if getattr(samples, f) is None]
+    if missing:
+        raise FrameError(f"samples lack field(s) {', '.join(missing)}")
+    return np.concatenate([np.asarray(getattr(samples, f), np.float32) for f in SAMPLE_CHANNELS],
+                          axis=-1)
+
+
 def frame_from_render(render) -> Frame:
     """The Frame of a ``tracer.Render`` (its ``buffers``: field -> (H, W, C) numpy array, the
-    tracer's float32 and uint32 arrays, not copied; a jittered render's ``jitter``)."""
+    tracer's float32 and uint32 arrays, not copied; a jittered render's ``jitter``; the samples
+    of ``render(samples=True)``, packed by ``pack_samples``)."""
     jitter = tuple(getattr(render, "jitter", (0.0, 0.0)))
+    samples = getattr(render, "samples", None)
     return Frame(**render.buffers,
-                 jitter=np.asarray(jitter, np.float32) if any(jitter) else None)
+                 jitter=np.asarray(jitter, np.float32) if any(jitter) else None,
+                 samples=None if samples is None else pack_samples(samples))
 
 
 _CHANNEL_COUNT = {field: len(names) for field, names in CHANNELS.items()}
@@ -135,9 +168,14 @@ def validate_frame(frame: Frame, *, normal_tolerance: float = 1e-2,
             if a.shape != (2,) or not np.all(np.isfinite(a)) or np.abs(a).max() >= 1:
                 raise FrameError(f"jitter must be (2,), finite and below 1 pixel, got {a!r}")
             continue
-        c = _CHANNEL_COUNT[field]
-        if a.ndim != 3 or a.shape[2] != c:
-            raise FrameError(f"{field} must be (H, W, {c}), got shape {a.shape}")
+        if field == "samples":
+            if a.ndim != 4 or a.shape[3] != SAMPLE_WIDTH or a.shape[2] < 1:
+                raise FrameError(f"samples must be (H, W, S, {SAMPLE_WIDTH}) with S >= 1, got "
+                                 f"shape {a.shape}")
+        else:
+            c = _CHANNEL_COUNT[field]
+            if a.ndim != 3 or a.shape[2] != c:
+                raise FrameError(f"{field} must be (H, W, {c}), got shape {a.shape}")
         if a.shape[:2] != (h, w):
             raise FrameError(f"{field} is {a.shape[0]}x{a.shape[1]} but color is {h}x{w}")
         if field == "objectid":

@@ -102,9 +102,11 @@ def layout(shape: tuple[int, int], tile: int, halo: int, align: int = 1) -> list
 
 
 def crop(frame: Frame, win: Window) -> Frame:
-    """The window of every (H, W, C) buffer of ``frame`` (numpy views; the jitter as it is)."""
+    """The window of every (H, W, C) and (H, W, S, C) buffer of ``frame`` (numpy views; the
+    jitter as it is)."""
     (h, w), (wy, wx) = win.size, (win.wy, win.wx)
-    cut = lambda a: a if a is None or np.ndim(a) != 3 else np.asarray(a)[wy:wy + h, wx:wx + w]
+    cut = lambda a: (a if a is None or np.ndim(a) not in (3, 4)
+                     else np.asarray(a)[wy:wy + h, wx:wx + w])
     return Frame(*(cut(a) for a in frame))
 
 

@@ -201,3 +201,19 @@ def test_stale_sample_file_is_refused(pair, tmp_path):
     samples_path(tmp_path / "d.exr").replace(samples_path(tmp_path / "c.exr"))
     with pytest.raises(ReadError, match="not the sample file of .*c.exr.*seed \\(9 against 3\\)"):
         read_samples(tmp_path / "c.exr")
+
+
+def test_frame_carries_samples(pair):
+    from jaxdenoise.frame import FrameError, SAMPLE_WIDTH, sample_slices, validate_frame
+
+    r = pair[1]
+    f = validate_frame(frame_from_render(r))
+    assert f.samples.shape == (H, W, S, SAMPLE_WIDTH) and frame_from_render(pair[0]).samples is None
+    for field, sl in sample_slices().items():
+        assert np.array_equal(f.samples[..., sl], getattr(r.samples, field)), field
+    with pytest.raises(FrameError, match="samples must be \\(H, W, S, 19\\)"):
+        validate_frame(f._replace(samples=f.samples[..., :5]))
+    bad = f.samples.copy()
+    bad[0, 0, 0, 0] = np.inf
+    with pytest.raises(FrameError, match="samples has 1 NaN or Inf"):
+        validate_frame(f._replace(samples=bad))
