@@ -2,8 +2,9 @@
 
 Every field is an (H, W, C) array (HWC; float32, except ``objectid`` which is uint32) or
 ``None`` when the source lacks that buffer; ``jitter``, the camera's sub-pixel offset of the
-frame, is a (2,) vector; ``samples``, each sample's features, is (H, W, S, SAMPLE_WIDTH). ``Frame`` is a NamedTuple, hence a pytree: it
-passes through ``jax.jit``, ``jax.vmap`` (stack frames on a leading axis) and ``jax.grad``.
+frame, is a (2,) vector; ``samples``, each sample's features, is (H, W, S, SAMPLE_WIDTH).
+``Frame`` is a NamedTuple, hence a pytree: it passes through ``jax.jit``, ``jax.vmap`` (stack
+frames on a leading axis) and ``jax.grad``.
 
 The channel names of the tracer's EXRs (../shared/DESIGN.md) map onto the fields through
 ``CHANNELS`` (the table of ``tracer.exr``); ``frame_from_channels`` / ``frame_to_channels``

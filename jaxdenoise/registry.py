@@ -21,6 +21,7 @@ from .denoiser import Denoiser, ParameterError
 from .frame import Frame
 from .kpcn.model import KPCN
 from .kpcn.network import KPCNConfig
+from .layer_embedding import LayerConfig, LayerEmbedding
 from .mlp.model import MLP, MLPConfig
 
 __all__ = ["MethodError", "CLASSES", "SHIPPED", "PREFERENCE", "names", "load", "save",
@@ -33,7 +34,8 @@ class MethodError(ValueError):
 
 # The classes a denoiser file may hold (modules and their static configuration types).
 CLASSES = {c.__name__: c for c in (Gaussian, Bilateral, JointBilateral, ATrous, SVGFSpatial,
-                                   MLP, MLPConfig, KPCN, KPCNConfig)}
+                                   MLP, MLPConfig, KPCN, KPCNConfig, LayerEmbedding,
+                                   LayerConfig)}
 
 # Methods that are files in jaxdenoise/models: name -> (file name, description or None for the
 # class's own). Each file's header names the command that made it (``read_header(...)["meta"]``).

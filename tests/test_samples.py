@@ -204,7 +204,7 @@ def test_stale_sample_file_is_refused(pair, tmp_path):
 
 
 def test_frame_carries_samples(pair):
-    from jaxdenoise.frame import FrameError, SAMPLE_WIDTH, sample_slices, validate_frame
+    from jaxdenoise.frame import SAMPLE_WIDTH, FrameError, sample_slices, validate_frame
 
     r = pair[1]
     f = validate_frame(frame_from_render(r))

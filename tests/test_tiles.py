@@ -14,7 +14,7 @@ import pytest
 from guided_frames import guided_frame
 from jaxdenoise import api, registry, tiles
 from jaxdenoise.classical import Gaussian
-from jaxdenoise.frame import Frame
+from jaxdenoise.frame import SAMPLE_WIDTH, Frame
 from jaxdenoise.temporal import SVGF
 
 FIX = Path(__file__).parent / "fixtures"
@@ -62,7 +62,8 @@ def test_crop_cuts_every_buffer_and_keeps_the_jitter():
                ("direct", 3), ("indirect", 3), ("direct_variance", 1), ("indirect_variance", 1),
                ("motion", 2), ("roughness", 1))}
     frame = Frame(**fields, objectid=np.arange(h * w, dtype=np.uint32).reshape(h, w, 1),
-                  jitter=np.array([0.25, -0.5], np.float32))
+                  jitter=np.array([0.25, -0.5], np.float32),
+                  samples=rng.random((h, w, 2, SAMPLE_WIDTH)).astype(np.float32))
     win = tiles.layout((h, w), 4, 2)[5]
     cut = tiles.crop(frame, win)
     for name, a in frame._asdict().items():

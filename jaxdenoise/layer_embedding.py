@@ -1,0 +1,171 @@
+"""Denoising samples, not pixels: a layer-embedding denoiser after Munkberg and Hasselgren 2020
+("Neural Denoising with Layer Embeddings", EGSR), on a Frame's per-sample features.
+
+1. Embed: per sample s of pixel p, a small MLP shared by all samples reads the sample's
+   features (``sample_features``: its demodulated radiance, albedo, normal, relative depth,
+   roughness, position in the pixel, miss flag) and gives an embedding e_s (``embedding``
+   values); the pixel's mean embedding is its context.
+2. Partition: one linear layer of (e_s, the pixel's mean embedding) gives K logits per sample,
+   w_sk = softmax_k: every sample's layer weights sum to one.
+3. Splat: per pixel and layer, R_k = mean_s w_sk L_s (L_s: the sample's radiance / the pixel's
+   albedo) and A_k = mean_s w_sk (the layer's share of the samples).
+4. Filter: a kernel predictor (the KPCN U-Net, ``kpcn.network``) reads the mean embedding and
+   the shares A_k and predicts per layer softmax-normalised kernels (levels of k x k taps
+   dilated 2^i, ``kpcn.apply``: the library's weighted sum); each layer's (R_k, A_k) is
+   filtered with its own kernels.
+5. Composite: out = sum_k K_k(R_k) / sum_k K_k(A_k), remodulated by the pixel's albedo (the
+   paper composites its layers front to back with alpha blending instead; this normalised sum
+   needs no layer order). With identity kernels it is the pixel mean of the samples, since
+   every sample's weights sum to one over the layers.
+
+K is 2: the predictor gives kernels for two images (in KPCN the direct and indirect light),
+and two layers gave most of the paper's gain (as a reading note of it reports: qbhan.oopy.io,
+"Neural Denoising with Layer Embeddings"). Splatting by learned weights lets the samples of a
+pixel that a silhouette cuts go to different layers, each filtered with kernels that keep to
+its side.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tracer.integrator import MISS_DEPTH
+
+from .denoiser import Denoised, Denoiser
+from .frame import Frame, sample_slices
+from .kpcn import network
+from .kpcn.network import KPCNConfig
+from .pipeline import demodulate, remodulate
+
+__all__ = ["LAYERS", "N_SAMPLE_FEATURES", "LayerConfig", "LayerEmbedding", "embed", "new_model",
+           "partition", "sample_features", "splat"]
+
+LAYERS = 2  # K: the kernel predictor's two images
+N_SAMPLE_FEATURES = 14
+COVER_EPS = 1e-6  # sum_k K_k(A_k) below this (no sample nearby in any layer): out = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class LayerConfig:
+    """Static configuration: hidden (widths of the per-sample MLP's hidden layers), embedding
+    (E, values per sample), kernels (the predictor: a ``KPCNConfig`` whose n_in is E + K)."""
+    hidden: tuple[int, ...] = (32, 32)
+    embedding: int = 16
+    kernels: KPCNConfig = KPCNConfig(16 + LAYERS, unet=(16, 32, 64), k=5, levels=3)
+
+
+def sample_features(samples, albedo):
+    """(H, W, S, 19) Frame.samples and the pixels' albedo (H, W, 3) -> (H, W, S,
+    N_SAMPLE_FEATURES) per-sample inputs, local and unit-free: log(1 + radiance / albedo),
+    albedo, normal, log depth minus the pixel's mean log depth (0 for misses), roughness,
+    position in the pixel - 1/2, miss flag."""
+    sl = sample_slices()
+    x = jnp.asarray(samples)
+    a = jnp.asarray(albedo)[:, :, None]
+    light, _ = demodulate(jnp.maximum(x[..., sl["color"]], 0.0), a)
+    depth = x[..., sl["depth"]]
+    missed = (depth >= 0.999 * MISS_DEPTH) | (depth <= 0)
+    logd = jnp.where(missed, 0.0, jnp.log(jnp.where(missed, 1.0, depth)))
+    hits = jnp.maximum(jnp.sum(~missed, axis=2, keepdims=True), 1)
+    rel = jnp.where(missed, 0.0, logd - jnp.sum(logd, axis=2, keepdims=True) / hits)
+    return jnp.concatenate([jnp.log1p(light), x[..., sl["albedo"]], x[..., sl["normal"]], rel,
+                            x[..., sl["roughness"]], x[..., sl["offset"]] - 0.5,
+                            missed.astype(x.dtype)], axis=-1)
+
+
+def embed(mlp: dict, x):
+    """The per-sample MLP: (..., N_SAMPLE_FEATURES) -> (..., E) embeddings (ReLU hidden
+    layers, linear output)."""
+    n = len(mlp) // 2 - 1
+    for i in range(n):
+        x = jax.nn.relu(x @ mlp[f"w{i}"] + mlp[f"b{i}"])
+    return x @ mlp[f"w{n}"] + mlp[f"b{n}"]
+
+
+def partition(weights: dict, emb):
+    """Layer weights (H, W, S, K), summing to 1 over K, from the embeddings (H, W, S, E) and
+    their pixel means: softmax of one linear layer ``weights`` (w (2E, K), b (K,))."""
+    context = jnp.broadcast_to(jnp.mean(emb, axis=2, keepdims=True), emb.shape)
+    z = jnp.concatenate([emb, context], axis=-1) @ weights["w"] + weights["b"]
+    return jax.nn.softmax(z, axis=-1)
+
+
+def splat(light, weights):
+    """Eq. 2: light (H, W, S, 3) and layer weights (H, W, S, K) -> per layer (K, H, W, 4): the
+    weighted sample mean of the light R_k and the layer's share A_k."""
+    r = jnp.einsum("hwsk,hwsc->khwc", weights, light) / light.shape[2]
+    a = jnp.moveaxis(jnp.mean(weights, axis=2), -1, 0)[..., None]
+    return jnp.concatenate([r, a], axis=-1)
+
+
+class LayerEmbedding(Denoiser):
+    """mlp (the per-sample network's weights: w<i> (in, out), b<i>), split (the partition's
+    linear layer: w, b), kernels (the predictor's, ``kpcn.network``), config."""
+
+    needs = ("albedo", "samples")
+    description = ("layer embeddings (Munkberg and Hasselgren 2020): samples embedded, splatted "
+                   "into 2 layers, each filtered by predicted 5x5 kernels, composited")
+    mlp: dict
+    split: dict
+    kernels: dict
+    config: LayerConfig = eqx.field(static=True)
+
+    @property
+    def reach(self):
+        return None  # never tiled (yet): the whole frame's samples in one call
+
+    def parameters(self) -> dict:
+        return {}
+
+    def __call__(self, frame: Frame) -> Denoised:
+        """The denoised colour of ``frame`` (needs albedo and samples)."""
+        self.check(frame)
+        albedo = jnp.asarray(frame.albedo)
+        samples = jnp.asarray(frame.samples)
+        emb = embed(self.mlp, sample_features(samples, albedo))
+        w = partition(self.split, emb)
+        light, _ = demodulate(samples[..., sample_slices()["color"]], albedo[:, :, None])
+        layers = splat(light, w)                                         # (K, H, W, 4)
+        x = jnp.concatenate([jnp.mean(emb, axis=2), jnp.moveaxis(layers[..., 3], 0, -1)], -1)
+        cfg = self.config.kernels
+        raw = network.forward(self.kernels, x[None], cfg, LAYERS)[0]
+        filt = network.filter_images(layers, raw, cfg)                   # (K, H, W, 4)
+        num, cover = jnp.sum(filt[..., :3], axis=0), jnp.sum(filt[..., 3:], axis=0)
+        out = jnp.where(cover > COVER_EPS, num / jnp.maximum(cover, COVER_EPS), 0.0)
+        return Denoised(remodulate(out, albedo))
+
+
+def _normal(rng: np.random.Generator, shape, std: float) -> jax.Array:
+    return jnp.asarray(rng.normal(size=shape) * std, jnp.float32)
+
+
+def new_model(seed: int = 0, config: LayerConfig = LayerConfig()) -> LayerEmbedding:
+    """Fresh weights from ``seed``: He-normal layers (the partition's of variance 1 / fan-in),
+    zero biases, the predictor's output layer small (near box kernels at the start, as
+    ``kpcn.network.init``). Drawn with numpy, which compiles nothing (``jax.random`` compiles
+    a program per weight shape)."""
+    if config.kernels.n_in != config.embedding + LAYERS:
+        raise ValueError(f"the kernel predictor reads embedding + {LAYERS} = "
+                         f"{config.embedding + LAYERS} inputs, its n_in is {config.kernels.n_in}")
+    if config.kernels.guided or config.kernels.blend:
+        raise ValueError("the layers' kernel predictor is unguided and unblended")
+    rng = np.random.default_rng(seed)
+    sizes = (N_SAMPLE_FEATURES,) + tuple(config.hidden) + (config.embedding,)
+    mlp = {}
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        mlp[f"w{i}"], mlp[f"b{i}"] = _normal(rng, (a, b), np.sqrt(2 / a)), jnp.zeros(b)
+    e = config.embedding
+    split = {"w": _normal(rng, (2 * e, LAYERS), np.sqrt(1 / e)), "b": jnp.zeros(LAYERS)}
+    # the predictor's weight names and shapes, without running its initialisation
+    shapes = jax.eval_shape(lambda k: network.init(k, config.kernels), jax.random.PRNGKey(0))
+    last = f"w{len(shapes) // 2 - 1}"
+    kernels = {}
+    for name, s in sorted(shapes.items()):  # w: (kh, kw, in, out) HWIO
+        std = 0.01 if name == last else np.sqrt(2 / np.prod(s.shape[:-1]))
+        kernels[name] = _normal(rng, s.shape, std) if name[0] == "w" else jnp.zeros(s.shape)
+    return LayerEmbedding(mlp, split, kernels, config)
