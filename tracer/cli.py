@@ -12,7 +12,7 @@ from .gi_paths import GI_MODES
 from .restir_gi import new_restir_gi
 from .pipelines import Pipelines
 from .render import check_writable, render, validate_args
-from .samples import check_samples, samples_path
+from .samples import MAX_SAMPLES, check_samples, samples_path
 from .scenes import get_scene, scene_names
 
 
@@ -52,7 +52,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", action="store_true",
                    help="also write every sample's radiance and first-hit AOVs to NAME.samples.exr "
                    "beside NAME.exr, as channels s0.R, s0.G, ..., s1.R, ... (see the README); "
-                   "refused above 2^24 samples (width x height x spp) (default off)")
+                   f"refused above {MAX_SAMPLES} samples (width x height x spp) (default off)")
     r.add_argument("--out", "-o", required=True, help="output .exr path")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
     sub.add_parser("scenes", help="list the built-in scenes")

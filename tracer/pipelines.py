@@ -117,7 +117,8 @@ class Pipelines:
         self.close()
         self.capacity, self.sample_capacity, self.local = npix, sample_floats, []
         self.shared = mmap.mmap(-1, 8 * (21 * npix + 2 * self.count + 1))
-        self.sample_shared = mmap.mmap(-1, max(4 * sample_floats, 1))  # untouched pages: free
+        # untouched pages cost nothing; once written they stay until the pool closes
+        self.sample_shared = mmap.mmap(-1, max(4 * sample_floats, 1))
         whole = np.frombuffer(self.shared, np.float64)
         self.info = whole[21 * npix:-1].reshape(self.count, 2)
         self.claimed = whole[-1:]
