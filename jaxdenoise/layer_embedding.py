@@ -18,9 +18,9 @@
    needs no layer order). With identity kernels it is the pixel mean of the samples, since
    every sample's weights sum to one over the layers.
 
-K is 2: the predictor gives kernels for two images (in KPCN the direct and indirect light),
-and two layers gave most of the paper's gain (as a reading note of it reports: qbhan.oopy.io,
-"Neural Denoising with Layer Embeddings"). Splatting by learned weights lets the samples of a
+K is 2 because the predictor gives kernels for two images (in KPCN the direct and indirect
+light); it is not yet chosen by a measurement, nor are the embedding and kernel sizes.
+Splatting by learned weights lets the samples of a
 pixel that a silhouette cuts go to different layers, each filtered with kernels that keep to
 its side.
 """
