@@ -110,9 +110,11 @@ def test_each_factor(monkeypatch, factor, per_pixel):
     close_fwd_and_grad(a, b)
 
 
-@pytest.mark.parametrize("window,radius,hw", [("square", 3, (8, 11)), ("disc", 3, (11, 8)),
-                                              ("square", 6, (5, 4)), ("disc", 1, (1, 1)),
-                                              ("square", 2, (1, 7))])
+# the disc of radius 3 and the square of radius 6 run with the slow tests (the suite's budget)
+@pytest.mark.parametrize("window,radius,hw", [
+    ("square", 3, (8, 11)), pytest.param("disc", 3, (11, 8), marks=pytest.mark.slow),
+    pytest.param("square", 6, (5, 4), marks=pytest.mark.slow), ("disc", 1, (1, 1)),
+    ("square", 2, (1, 7))])
 def test_windows_and_borders(monkeypatch, window, radius, hw):
     """Square and disc windows, windows larger than the image, 1x1 and one-row images."""
     x, guides = make(1, *hw)

@@ -205,7 +205,8 @@ _GUIDED_SLOW = pytest.param(TINY_GUIDED, id="guided", marks=pytest.mark.slow)
 
 
 @pytest.mark.parametrize("cfg", [_PLAIN_SLOW, pytest.param(TINY_GUIDED, id="guided"),
-                                 pytest.param(TINY_BLEND, id="unet-blend")])
+                                 pytest.param(TINY_BLEND, id="unet-blend",
+                                              marks=pytest.mark.slow)])
 def test_constant_image_stays_constant(cfg):
     frame, _ = _synthetic()
     c = np.full_like(frame.direct, 0.37)
@@ -349,8 +350,8 @@ def test_inputs_are_local():
 
 
 @pytest.mark.parametrize("cfg", [TINY, TINY_UNET], ids=["plain", "unet"])
-@pytest.mark.parametrize("hw", [(1, 1), (5, 9)])
-def test_inference_on_tiny_and_non_square_frames(hw, cfg):
+@pytest.mark.parametrize("hw", [(1, 1), pytest.param((5, 9), marks=pytest.mark.slow)])
+def test_inference_on_tiny_and_non_square_frames(hw, cfg):  # non-square: also the tiles test
     frame, _ = _synthetic(*hw)
     out = np.asarray(_random_model(cfg=cfg)(frame).color)
     assert out.shape == hw + (3,) and np.all(np.isfinite(out))
