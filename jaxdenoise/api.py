@@ -91,7 +91,7 @@ def complete(frame: Frame, denoiser: Denoiser, tile=None) -> tuple[Frame, list[s
         if plan is None:
             var = np.asarray(_estimate(frame, denoiser))
         else:
-            halo = RADIUS + (denoiser.reach or 0)  # conditioning reads within the reach
+            halo = RADIUS + denoiser.conditioning_reach
             var = tiles.map_tiles(lambda f, _: _estimate(f, denoiser), frame, halo=halo,
                                   tile=plan.tile)
         frame = frame._replace(variance=var)

@@ -92,6 +92,11 @@ class Denoiser(eqx.Module):
         this frame (``api.complete``), so that the estimate sees what the filter sees."""
         return frame
 
+    @property
+    def conditioning_reach(self) -> int:
+        """How far (pixels) ``conditioned`` reads around a pixel: 0 for a pixel-wise one."""
+        return 0
+
     def check(self, frame: Frame) -> None:
         """Raise a FrameError naming every buffer of ``needs`` that ``frame`` lacks."""
         frame.require(*self.needs)

@@ -72,7 +72,7 @@ def test_front_door_estimates_the_variance_of_the_clamped_frame():
     from jaxdenoise.kpcn.inputs import N_FEATURES
     from jaxdenoise.kpcn.network import KPCNConfig
 
-    h, w = 12, 14
+    h, w = 24, 26  # big enough to run by tiles of 4 (tiles.plan)
     color = _grey(h, w)
     color[6, 6] = 400.0
     frame = Frame(color=color, albedo=np.full((h, w, 3), 0.5, np.float32),
@@ -85,4 +85,9 @@ def test_front_door_estimates_the_variance_of_the_clamped_frame():
     v_plain = api.complete(frame, plain)[0].variance
     v_clamp = api.complete(frame, clamping)[0].variance
     assert v_plain[5, 6, 0] > 100 * v_clamp[5, 6, 0]
+    assert clamping.conditioning_reach == M.OUTLIER_RADIUS and plain.conditioning_reach == 0
     assert clamping.reach == plain.reach + M.OUTLIER_RADIUS
+    from jaxdenoise import tiles
+    assert tiles.plan(clamping, (h, w), 4)[0] is not None
+    v_tiled = api.complete(frame, clamping, tile=4)[0].variance  # halo: the clamp's window
+    np.testing.assert_allclose(v_tiled, v_clamp, rtol=1e-5, atol=1e-7)

@@ -47,8 +47,7 @@ class KPCN(Denoiser):
         cfg = self.config
         net = network.receptive_radius(cfg)
         kernels = sum((cfg.k // 2) * 2 ** i for i in range(cfg.levels))
-        outliers = OUTLIER_RADIUS if cfg.outlier_clamp > 0 else 0
-        return outliers + FEATURE_REACH + net + kernels
+        return self.conditioning_reach + FEATURE_REACH + net + kernels
 
     @property
     def align(self) -> int:
@@ -73,6 +72,10 @@ class KPCN(Denoiser):
                             inputs.guides(frame)[None])
         return Denoised(out[0])
 
+    @property
+    def conditioning_reach(self) -> int:
+        """The outlier clamp's window radius where it is on."""
+        return OUTLIER_RADIUS if self.config.outlier_clamp > 0 else 0
 
     def conditioned(self, frame: Frame) -> Frame:
         """``frame`` with its light (colour, and direct and indirect where it has the split)
