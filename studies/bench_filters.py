@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import sys
 import time
@@ -102,6 +103,19 @@ FLOPS_PER_TAP = {
     "atrous5": 1 + 7 + 25 + 7 + 15 + 7,
     "svgf5": 1 + 3 + 25 + 8 + 15 + 7 + 3,
 }
+
+
+def cpu_model() -> str:
+    """The CPU's model name and its widest vector extension (the kernels are built for the
+    machine they run on, so the same code runs at other rates on AVX2 and AVX-512 hosts)."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown"
+    name = re.search(r"model name\s*:\s*(.*)", info)
+    flags = set((re.search(r"flags\s*:\s*(.*)", info) or re.search("", "")).group(0).split())
+    isa = next((f for f in ("avx512f", "avx2", "sse4_2") if f in flags), "other")
+    return f"{name.group(1).strip() if name else 'unknown'} ({isa})"
 
 
 def peak_gflops(n=1024, repeats=5):
@@ -258,7 +272,7 @@ def run(quick=False, repeats=3, sizes=None, radii=None, kinds=("jbf", "disc", "a
     sizes = sizes or ((512,) if quick else (512, 1024))
     radii = radii or ((2, 10) if quick else (2, 5, 10))
     out = {"xla_flags": os.environ.get("XLA_FLAGS", ""), "cpu_count": os.cpu_count(),
-           "jax_version": jax.__version__, "repeats": repeats,
+           "cpu": cpu_model(), "jax_version": jax.__version__, "repeats": repeats,
            "load_1min_start": os.getloadavg()[0], "kernel_path": kernels.kernel_path(),
            "peak_gflops": peak_gflops()}
     params = {k: jnp.float32(v) for k, v in JBF_PARAMS.items()}
@@ -323,7 +337,7 @@ TARGETS = [  # the fused kernels' targets
 
 def report(out):
     lines = ["# bench_filters", "", f"`{out.get('command', 'python -m studies.bench_filters')}` — XLA_FLAGS="
-             f"`{out['xla_flags']}`, {out['cpu_count']} CPUs, jax {out['jax_version']}, "
+             f"`{out['xla_flags']}`, {out['cpu_count']} CPUs ({out.get('cpu', 'unknown')}), jax {out['jax_version']}, "
              f"median of {out['repeats']} runs after warm-up (forward, gradient and OpenCV timed in "
              f"turn); weighted sums on `{out.get('kernel_path')}`, measured peak "
              f"{out.get('peak_gflops', float('nan')):.0f} GFLOP/s (float32 sgemm); tap loop "
