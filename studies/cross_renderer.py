@@ -179,6 +179,10 @@ def score(a):
                         for n in ("oidn", "oidn_aux")]
             entries += [("est_var", n + " (estimated variance)", fn, True, estimated)
                         for n, fn in ours(estimated)[1].items() if n in var_users]
+            if frame.variance is not None and default not in var_users:
+                # the default estimates a missing variance itself (api.complete), as on Cycles
+                entries.append(("est_var", default + " (estimated variance)", fns[default], True,
+                                frame._replace(variance=None)))
             for who, name, fn, is_jax, fr in entries:
                 fj = jax.device_put(fr)
                 key = (name, fr.present(), fr.shape)
@@ -213,7 +217,9 @@ def score(a):
              "methods that use a variance run once more on the variance "
              "`jaxdenoise.variance.estimate_variance` makes from the image (rows `est_var`, the "
              "only runs of the MLP and SVGF on Cycles files, which carry no variance; they are "
-             "left out of the ratios below). Errors are against "
+             "left out of the ratios below); on files with a variance the default method runs "
+             "once more without it, estimating it as `jaxdenoise denoise` does (`api.complete`). "
+             "Errors are against "
              "the mean of two references of different seeds. `ref_floor` is that reference's own "
              "relMSE (relMSE between the two references / 4): a method's relMSE includes about "
              "this much of the reference's noise, so ratios of errors near it are pulled "

@@ -16,20 +16,34 @@ def _grey(h=12, w=15, seed=0):
     return np.float32(rng.uniform(0.4, 0.6, (h, w, 3)))
 
 
-def test_a_firefly_is_clamped_to_k_times_its_window_mean():
+LUM = np.float32([0.2126, 0.7152, 0.0722])
+
+
+def test_a_firefly_is_clamped_to_k_times_its_ring_mean():
     img = _grey()
     img[5, 7] = 300.0
     out, _ = clamp_outliers(jnp.asarray(img), 16.0, 3)
     out = np.asarray(out)
-    y = img @ np.float32([0.2126, 0.7152, 0.0722])
-    window = y[2:9, 4:11].sum() - y[5, 7]
-    assert out[5, 7] @ np.float32([0.2126, 0.7152, 0.0722]) == pytest.approx(16 * window / 48,
-                                                                                rel=1e-5)
+    y = img @ LUM
+    ring = y[2:9, 4:11].sum() - y[4:7, 6:9].sum()  # the 7 x 7 window without the 3 x 3 core
+    assert out[5, 7] @ LUM == pytest.approx(16 * ring / 40, rel=1e-5)
     np.testing.assert_allclose(out[5, 7] / out[5, 7].sum(), img[5, 7] / img[5, 7].sum(),
                                rtol=1e-6)  # the colour's hue is kept
     others = np.ones(img.shape[:2], bool)
     others[5, 7] = False
     np.testing.assert_array_equal(out[others], img[others])
+
+
+def test_a_pair_of_fireflies_is_clamped_where_each_would_hide_the_other():
+    """Two bright paths through neighbouring pixels at 1 spp (as in a Mitsuba render of glass
+    at the image's border, where a mean over the whole window let both through)."""
+    img = _grey(10, 12)
+    img[4, 11], img[5, 11] = 214.0, 121.0  # at the border: the window is cut to 7 x 4
+    out = np.asarray(clamp_outliers(jnp.asarray(img), 64.0, 3)[0])
+    y = img @ LUM
+    for r in (4, 5):
+        ring = y[r - 3:r + 4, 8:12].sum() - y[r - 1:r + 2, 10:12].sum()
+        assert out[r, 11] @ LUM == pytest.approx(64 * ring / 22, rel=1e-5)
 
 
 def test_bright_areas_and_clean_images_are_kept_and_the_input_not_modified():
@@ -39,6 +53,10 @@ def test_bright_areas_and_clean_images_are_kept_and_the_input_not_modified():
     out, _ = clamp_outliers(jnp.asarray(img), 64.0, 3)
     np.testing.assert_array_equal(np.asarray(out), img)
     np.testing.assert_array_equal(img, before)
+    lamp = _grey()
+    lamp[3:6, 5:8] = 300.0  # a lamp 3 pixels wide: every pixel has three or more bright ones
+    lamp[9, 2:10] = 300.0  # a highlight along a rod: two bright neighbours each
+    np.testing.assert_array_equal(np.asarray(clamp_outliers(jnp.asarray(lamp), 64.0, 3)[0]), lamp)
     one = np.float32([[[5.0, 1.0, 2.0]]])  # a single pixel has no neighbours to be judged by
     np.testing.assert_array_equal(np.asarray(clamp_outliers(jnp.asarray(one), 2.0, 3)[0]), one)
 
