@@ -2,19 +2,22 @@
 of a noisy render; the shipped learned models beat the classical filters on a scene they were
 not trained on.
 
-Renders: the tracer's ``thin`` (in no method's training data) and ``cornell``, 32x32, 4 spp,
-seed 11, against 512 spp (seed 12). Measured on these renders (relMSE, noisy / denoised):
+Renders: the tracer's ``thin`` and ``bounce`` (in no method's training data) and ``cornell``,
+32x32, 4 spp, seed 11, against 512 spp (seed 12). Measured on these renders (relMSE, noisy /
+denoised):
 
     thin:    kpcn 2.51x, bilateral 2.37x, gaussian 2.35x, mlp 2.33x, fitted:joint_bilateral
              2.29x, joint_bilateral 1.92x, atrous 1.91x, svgf_spatial 1.86x
     cornell: kpcn 3.27x, svgf_spatial 2.53x, mlp 2.37x, fitted:joint_bilateral 2.09x,
              joint_bilateral 2.08x, bilateral 1.59x, atrous 1.44x; gaussian 0.03x
+    bounce:  kpcn 20.0x, mlp 10.1x, fitted:joint_bilateral 6.95x, svgf_spatial 5.09x,
+             atrous 4.22x, gaussian 2.98x, bilateral 1.94x, joint_bilateral 1.89x
 
 The renders are seeded, so these numbers repeat; the thresholds are 80 % of them (rounded
 down), room for another platform's floating point, so that a method that stops filtering, or
 one that filters wrongly, fails. The Gaussian blur makes cornell worse: it spreads the
 light's radiance (about 17) onto the dark ceiling around it, where relMSE divides by r^2 + 0.01;
-it is held to thin only.
+it is held to thin and bounce only.
 """
 
 import numpy as np
@@ -31,6 +34,8 @@ LOWERS = {  # scene -> method -> the factor by which it must lower the noisy rel
              "svgf_spatial": 1.45},
     "cornell": {"kpcn": 2.6, "svgf_spatial": 2.0, "fitted:joint_bilateral": 1.65, "mlp": 1.85,
                 "joint_bilateral": 1.65, "bilateral": 1.25, "atrous": 1.15},
+    "bounce": {"kpcn": 15.9, "mlp": 8.0, "fitted:joint_bilateral": 5.5, "svgf_spatial": 4.0,
+               "atrous": 3.35, "gaussian": 2.35, "bilateral": 1.55, "joint_bilateral": 1.5},
 }
 
 
@@ -55,7 +60,7 @@ def _relmse(renders, scene, name):
 
 
 def test_every_registered_method_is_held_to_a_factor():
-    assert set(LOWERS["thin"]) == set(registry.names())
+    assert all(set(m) == set(registry.names()) for m in (LOWERS["thin"], LOWERS["bounce"]))
 
 
 @pytest.mark.parametrize("scene,name", [(s, n) for s, m in LOWERS.items() for n in m])
@@ -74,12 +79,15 @@ def test_shipped_kpcn_beats_every_classical_filter_on_an_unseen_scene(renders):
     assert _relmse(renders, "thin", "kpcn") < _best_classical(renders, "thin")
 
 
-@pytest.mark.xfail(strict=True, reason="measured: on thin the plain bilateral (0.0444 at 32x32) "
-                   "beats the shipped MLP (0.0450) and the fitted joint bilateral (0.0459), both "
-                   "trained on rooms and procedural scenes with thin objects; a joint bilateral "
-                   "fitted on thin itself reaches 0.0428 only with its normal and depth guides "
-                   "off, which the rooms need")
+THIN_MISS = pytest.mark.xfail(
+    strict=True, reason="measured: on thin the plain bilateral (0.0444 at 32x32) beats the "
+    "shipped MLP (0.0450) and the fitted joint bilateral (0.0459), both trained on rooms and "
+    "procedural scenes with thin objects; a joint bilateral fitted on thin itself reaches "
+    "0.0428 only with its normal and depth guides off, which the rooms need")
+
+
+@pytest.mark.parametrize("scene", ["bounce", pytest.param("thin", marks=THIN_MISS)])
 @pytest.mark.parametrize("name", ["mlp", "fitted:joint_bilateral"])
 def test_shipped_mlp_and_fitted_filter_beat_every_classical_filter_on_an_unseen_scene(
-        renders, name):
-    assert _relmse(renders, "thin", name) < _best_classical(renders, "thin")
+        renders, name, scene):
+    assert _relmse(renders, scene, name) < _best_classical(renders, scene)
