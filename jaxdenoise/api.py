@@ -22,6 +22,7 @@ from .frame import Frame, FrameError, validate_frame
 from .xla import jit
 
 __all__ = ["denoise", "load", "save", "prepare", "complete", "run", "describe", "output_exr",
+           "needs_samples",
            "carried_header", "DenoiseError"]
 
 
@@ -33,11 +34,20 @@ load = registry.load
 save = registry.save
 
 
-def _as_frame(frame) -> tuple[Frame, str]:
+def needs_samples(method) -> bool:
+    """Whether ``method`` (None, a name, a file path or a Denoiser) reads ``Frame.samples``:
+    a file is then read with its per-sample file (``readers.read_frame(..., samples=True)``)."""
+    if method is None:
+        return False
+    d = method if isinstance(method, Denoiser) else registry.load(method)
+    return "samples" in d.needs
+
+
+def _as_frame(frame, method=None) -> tuple[Frame, str]:
     if isinstance(frame, (str, Path)):
         from .readers import read_frame
 
-        return read_frame(frame).frame, str(frame)
+        return read_frame(frame, samples=needs_samples(method)).frame, str(frame)
     if not isinstance(frame, Frame):
         raise FrameError(f"expected a Frame or the path of an EXR, got {type(frame).__name__}")
     return frame, "the frame"
@@ -134,7 +144,7 @@ def denoise(frame, method=None, params=None, tile=None) -> Denoised:
     ``variance`` (H, W, 1). A method that uses a variance runs on frames without one on an
     estimate (``complete``).
     """
-    frame, source = _as_frame(frame)
+    frame, source = _as_frame(frame, method)
     validate_frame(frame)
     _, denoiser = prepare(frame, method, params, source)
     return run(denoiser, complete(frame, denoiser, tile)[0], tile)

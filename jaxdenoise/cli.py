@@ -68,7 +68,8 @@ def _denoise(args) -> int:
     check_outputs((args.output, args.preview), inputs, args.force)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a))
     loaded = read_frame(args.input, albedo=args.albedo, normal=args.normal, layer=args.layer,
-                        sanitize=args.sanitize, max_pixels=args.max_pixels)
+                        sanitize=args.sanitize, max_pixels=args.max_pixels,
+                        samples=api.needs_samples(args.method))
     for line in loaded.describe():
         say(line)
     frame = loaded.frame

@@ -40,13 +40,16 @@ CLASSES = {c.__name__: c for c in (Gaussian, Bilateral, JointBilateral, ATrous, 
 # Methods that are files in jaxdenoise/models: name -> (file name, description or None for the
 # class's own). Each file's header names the command that made it (``read_header(...)["meta"]``).
 SHIPPED = {"mlp": ("mlp.jdn", None), "kpcn": ("kpcn.jdn", None),
+           "layer_embedding": ("layer_embedding.jdn", None),
            "fitted:joint_bilateral": ("fitted_joint_bilateral.jdn",
                                       "joint bilateral (radius 5), parameters fitted on 4 spp "
                                       "renders of rooms and procedural scenes")}
 
 # "Best available" order, most preferred first (held-out relMSE of the built-in scenes,
-# ``python -m studies.kpcn_eval``); methods not listed come after, by name.
-PREFERENCE = ("kpcn", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian")
+# ``python -m studies.kpcn_eval``); methods not listed come after, by name. The layer-embedding
+# model comes after KPCN: it reads the per-sample file, S times the pixels' data, and is the
+# default only where a user asks for it.
+PREFERENCE = ("kpcn", "layer_embedding", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian")
 
 
 def shipped_path(name: str) -> Path:
@@ -110,7 +113,7 @@ def name_of(denoiser: Denoiser) -> str:
     for name, cls in NAMED.items():
         if type(denoiser) is cls:
             return name
-    return {MLP: "mlp", KPCN: "kpcn"}.get(type(denoiser), type(denoiser).__name__)
+    return {MLP: "mlp", KPCN: "kpcn", LayerEmbedding: "layer_embedding"}.get(type(denoiser), type(denoiser).__name__)
 
 
 def description(name: str) -> str:

@@ -18,9 +18,10 @@
    needs no layer order). With identity kernels it is the pixel mean of the samples, since
    every sample's weights sum to one over the layers.
 
-K is 2 because the predictor gives kernels for two images (in KPCN the direct and indirect
-light); it is not yet chosen by a measurement, nor are the embedding and kernel sizes.
-Splatting by learned weights lets the samples of a
+K (``LayerConfig.layers``) is any number >= 1: the predictor's output layer gives
+kernels for K images (``network.forward(..., parts=K)``); K = 1 is a pixel kernel predictor
+on the samples' embeddings. The shipped model's K, embedding and kernel sizes are chosen by
+the measurement in ``studies/results/layer_embedding_training.md``. Splatting by learned weights lets the samples of a
 pixel that a silhouette cuts go to different layers, each filtered with kernels that keep to
 its side.
 """
@@ -36,16 +37,17 @@ import numpy as np
 
 from tracer.integrator import MISS_DEPTH
 
-from .denoiser import Denoised, Denoiser
-from .frame import Frame, sample_slices
-from .kpcn import network
-from .kpcn.network import KPCNConfig
-from .pipeline import demodulate, remodulate
+from ..denoiser import Denoised, Denoiser
+from ..frame import Frame, sample_slices
+from ..kpcn import network
+from ..kpcn.network import KPCNConfig
+from ..pipeline import demodulate, remodulate
 
-__all__ = ["LAYERS", "N_SAMPLE_FEATURES", "LayerConfig", "LayerEmbedding", "embed", "new_model",
+__all__ = ["LAYERS", "N_SAMPLE_FEATURES", "LayerConfig", "LayerEmbedding", "embed", "layer_config",
+           "new_model",
            "partition", "sample_features", "splat"]
 
-LAYERS = 2  # K: the kernel predictor's two images
+LAYERS = 2  # K of the default configuration
 N_SAMPLE_FEATURES = 14
 COVER_EPS = 1e-6  # sum_k K_k(A_k) below this (no sample nearby in any layer): out = 0
 
@@ -53,10 +55,19 @@ COVER_EPS = 1e-6  # sum_k K_k(A_k) below this (no sample nearby in any layer): o
 @dataclasses.dataclass(frozen=True)
 class LayerConfig:
     """Static configuration: hidden (widths of the per-sample MLP's hidden layers), embedding
-    (E, values per sample), kernels (the predictor: a ``KPCNConfig`` whose n_in is E + K)."""
+    (E, values per sample), kernels (the predictor: a ``KPCNConfig`` whose n_in is E + K),
+    layers (K)."""
     hidden: tuple[int, ...] = (32, 32)
     embedding: int = 16
     kernels: KPCNConfig = KPCNConfig(16 + LAYERS, unet=(16, 32, 64), k=5, levels=3)
+    layers: int = LAYERS
+
+
+def layer_config(layers: int = LAYERS, embedding: int = 16, hidden: tuple[int, ...] = (32, 32),
+                 unet: tuple[int, ...] = (16, 32, 64), k: int = 5, levels: int = 3) -> LayerConfig:
+    """A consistent ``LayerConfig``: the predictor's n_in is embedding + layers."""
+    return LayerConfig(tuple(hidden), embedding,
+                       KPCNConfig(embedding + layers, unet=tuple(unet), k=k, levels=levels), layers)
 
 
 def sample_features(samples, albedo):
@@ -109,15 +120,23 @@ class LayerEmbedding(Denoiser):
 
     needs = ("albedo", "samples")
     description = ("layer embeddings (Munkberg and Hasselgren 2020): samples embedded, splatted "
-                   "into 2 layers, each filtered by predicted 5x5 kernels, composited")
+                   "into layers, each filtered by its own predicted kernels, composited")
     mlp: dict
     split: dict
     kernels: dict
     config: LayerConfig = eqx.field(static=True)
 
     @property
-    def reach(self):
-        return None  # never tiled (yet): the whole frame's samples in one call
+    def reach(self) -> int:
+        """The predictor's receptive radius (``network.receptive_radius``) plus the kernels'
+        (level i: (k // 2) 2^i); the sample features read their own pixel only."""
+        cfg = self.config.kernels
+        return network.receptive_radius(cfg) + sum((cfg.k // 2) * 2 ** i
+                                                   for i in range(cfg.levels))
+
+    @property
+    def align(self) -> int:
+        return self.config.kernels.align
 
     def parameters(self) -> dict:
         return {}
@@ -133,7 +152,7 @@ class LayerEmbedding(Denoiser):
         layers = splat(light, w)                                         # (K, H, W, 4)
         x = jnp.concatenate([jnp.mean(emb, axis=2), jnp.moveaxis(layers[..., 3], 0, -1)], -1)
         cfg = self.config.kernels
-        raw = network.forward(self.kernels, x[None], cfg, LAYERS)[0]
+        raw = network.forward(self.kernels, x[None], cfg, self.config.layers)[0]
         filt = network.filter_images(layers, raw, cfg)                   # (K, H, W, 4)
         num, cover = jnp.sum(filt[..., :3], axis=0), jnp.sum(filt[..., 3:], axis=0)
         out = jnp.where(cover > COVER_EPS, num / jnp.maximum(cover, COVER_EPS), 0.0)
@@ -149,9 +168,13 @@ def new_model(seed: int = 0, config: LayerConfig = LayerConfig()) -> LayerEmbedd
     zero biases, the predictor's output layer small (near box kernels at the start, as
     ``kpcn.network.init``). Drawn with numpy, which compiles nothing (``jax.random`` compiles
     a program per weight shape)."""
-    if config.kernels.n_in != config.embedding + LAYERS:
-        raise ValueError(f"the kernel predictor reads embedding + {LAYERS} = "
-                         f"{config.embedding + LAYERS} inputs, its n_in is {config.kernels.n_in}")
+    k_layers = config.layers
+    if k_layers < 1:
+        raise ValueError(f"layers must be >= 1, got {k_layers}")
+    if config.kernels.n_in != config.embedding + k_layers:
+        raise ValueError(f"the kernel predictor reads embedding + {k_layers} = "
+                         f"{config.embedding + k_layers} inputs, its n_in is "
+                         f"{config.kernels.n_in}")
     if config.kernels.guided or config.kernels.blend:
         raise ValueError("the layers' kernel predictor is unguided and unblended")
     rng = np.random.default_rng(seed)
@@ -160,12 +183,15 @@ def new_model(seed: int = 0, config: LayerConfig = LayerConfig()) -> LayerEmbedd
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
         mlp[f"w{i}"], mlp[f"b{i}"] = _normal(rng, (a, b), np.sqrt(2 / a)), jnp.zeros(b)
     e = config.embedding
-    split = {"w": _normal(rng, (2 * e, LAYERS), np.sqrt(1 / e)), "b": jnp.zeros(LAYERS)}
+    split = {"w": _normal(rng, (2 * e, k_layers), np.sqrt(1 / e)), "b": jnp.zeros(k_layers)}
     # the predictor's weight names and shapes, without running its initialisation
     shapes = jax.eval_shape(lambda k: network.init(k, config.kernels), jax.random.PRNGKey(0))
-    last = f"w{len(shapes) // 2 - 1}"
+    n = network.output_layer(config.kernels)
+    out = k_layers * config.kernels.per_part  # the output layer: kernels for K images
+    shapes = dict(shapes, **{f"w{n}": shapes[f"w{n}"].shape[:3] + (out,), f"b{n}": (out,)})
     kernels = {}
     for name, s in sorted(shapes.items()):  # w: (kh, kw, in, out) HWIO
-        std = 0.01 if name == last else np.sqrt(2 / np.prod(s.shape[:-1]))
-        kernels[name] = _normal(rng, s.shape, std) if name[0] == "w" else jnp.zeros(s.shape)
+        s = getattr(s, "shape", s)
+        std = 0.01 if name == f"w{n}" else np.sqrt(2 / np.prod(s[:-1]))
+        kernels[name] = _normal(rng, s, std) if name[0] == "w" else jnp.zeros(s)
     return LayerEmbedding(mlp, split, kernels, config)
