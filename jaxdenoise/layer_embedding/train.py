@@ -162,6 +162,8 @@ def _parser():
     p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
                    "its checkpoint (OUT.ckpt.jdn), to the same result as an uninterrupted run")
+    p.add_argument("--init", default="", help="continue from this model file (its "
+                   "configuration and weights; Adam restarts; the size options are ignored)")
     p.add_argument("--devices", type=int, default=0, help="split each batch over the first "
                    "N local devices (0: all of them; --batch must be a multiple of N)")
     p.add_argument("--seed", type=int, default=0)
@@ -180,6 +182,10 @@ def main(argv=None) -> int:
                          "with python -m jaxdenoise.layer_embedding.data")
     cfg = M.layer_config(a.layers, a.embedding, _ints(a.hidden), _ints(a.unet), a.k, a.levels)
     model = M.new_model(a.seed, cfg)
+    if a.init:
+        model = registry.load_file(a.init)[0]
+        if not isinstance(model, M.LayerEmbedding):
+            raise SystemExit(f"{a.init} holds a {type(model).__name__}, not a LayerEmbedding")
     ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
     model, hist = train(model, prepare(tr_pairs), prepare(va_pairs), steps=a.steps,
                         minutes=a.minutes, batch=a.batch, size=a.crop, margin=a.margin,
@@ -192,7 +198,8 @@ def main(argv=None) -> int:
                        + " ".join(sys.argv[1:] if argv is None else argv),
             "train_scenes": len(scenes), "train_pairs": len(tr_pairs),
             "val_pairs": len(va_pairs), "size": a.size, "ref_spp": a.ref_spp,
-            "spps": list(_ints(a.spp)), "weights": n_weights,
+            "spps": list(_ints(a.spp)), "weights": n_weights, "layers": model.config.layers,
+            "embedding": model.config.embedding, "kernel": model.config.kernels.k,
             "steps_run": hist.steps, "best_step": hist.best_step,
             "val_relmse_initial": hist.val[0], "val_relmse_best": min(hist.val),
             "train_seconds": round(hist.seconds, 1), "history": dataclasses.asdict(hist)}
