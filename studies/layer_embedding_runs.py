@@ -19,11 +19,13 @@ from studies import common
 
 
 def held_out(model, scenes=(0, 1, 2, 3), spps=(4, 8), size=64, cache=data.CACHE) -> dict:
-    """spp -> mean relMSE of ``model`` over the held-out scenes' whole images."""
+    """spp -> mean relMSE of ``model`` (None: the noisy images) over the held-out scenes'
+    whole images."""
     run = common.denoise_color()
     pairs = data.load_pairs(list(scenes), size=size, spps=spps, cache_dir=cache, render=False,
                             quiet=True)
-    return {spp: float(np.mean([relmse(np.asarray(run(model, p.frame)), p.reference)
+    out = lambda f: np.asarray(f.color if model is None else run(model, f))  # noqa: E731
+    return {spp: float(np.mean([relmse(out(p.frame), p.reference)
                                 for p in pairs if p.spp == spp])) for spp in spps}
 
 
@@ -45,6 +47,8 @@ def main(argv=None) -> int:
                      "heldout_4spp": err[4], "heldout_8spp": err[8],
                      "command": f"`{meta['command']}`"})
         print(rows[-1], flush=True)
+    noisy = held_out(None)
+    rows.append({"run": "noisy input", "heldout_4spp": noisy[4], "heldout_8spp": noisy[8]})
     rep = common.Report("layer_embedding_training", a.out, {"runs": len(rows)},
                         title="Layer-embedding denoiser: design runs and the shipped model")
     if a.note:

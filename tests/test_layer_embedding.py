@@ -76,6 +76,18 @@ def test_constant_samples_stay_constant(frame):
     np.testing.assert_allclose(out, np.asarray(frame.albedo) * 0.7, rtol=1e-5)
 
 
+def test_output_lies_within_the_sample_lights(frame):
+    """The composite is a convex combination of sample lights, whatever the kernels."""
+    from jaxdenoise.pipeline import demodulate, remodulate
+
+    out = np.asarray(RUN(_random_model(seed=8), frame))
+    light = np.asarray(demodulate(frame.samples[..., :3], frame.albedo[:, :, None])[0])
+    lo, hi = light.min(axis=(0, 1, 2)), light.max(axis=(0, 1, 2))
+    bound = lambda v: np.asarray(remodulate(np.broadcast_to(v, out.shape), frame.albedo))  # noqa: E731
+    assert np.all(out <= bound(hi) * (1 + 1e-5) + 1e-7)
+    assert np.all(out >= bound(lo) * (1 - 1e-5) - 1e-7)
+
+
 def test_gradient_matches_finite_differences(frame):
     with jax.enable_x64(True):
         f64 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), t)

@@ -41,7 +41,9 @@ def renders():
     out = {}
     for scene in LOWERS:
         kw = dict(width=SIZE, height=SIZE, quiet=True)
-        noisy = frame_from_render(tracer.render(scene, spp=4, seed=11, **kw))
+        # with per-sample output (the pixel buffers are the same, bit for bit) for the
+        # methods that read samples
+        noisy = frame_from_render(tracer.render(scene, spp=4, seed=11, samples=True, **kw))
         ref = frame_from_render(tracer.render(scene, spp=512, seed=12, **kw)).color
         out[scene] = noisy, ref, {}
     return out
@@ -50,7 +52,9 @@ def renders():
 def _relmse(renders, scene, name):
     noisy, ref, done = renders[scene]
     if name not in done:
-        done[name] = float(metrics.relmse(api.run(registry.load(name), noisy).color, ref))
+        d = registry.load(name)
+        frame = noisy if "samples" in d.needs else noisy._replace(samples=None)
+        done[name] = float(metrics.relmse(api.run(d, frame).color, ref))
     return done[name]
 
 

@@ -13,10 +13,15 @@
    the shares A_k and predicts per layer softmax-normalised kernels (levels of k x k taps
    dilated 2^i, ``kpcn.apply``: the library's weighted sum); each layer's (R_k, A_k) is
    filtered with its own kernels.
-5. Composite: out = sum_k K_k(R_k) / sum_k K_k(A_k), remodulated by the pixel's albedo (the
-   paper composites its layers front to back with alpha blending instead; this normalised sum
-   needs no layer order). With identity kernels it is the pixel mean of the samples, since
-   every sample's weights sum to one over the layers.
+5. Composite (``composite``): per layer the filtered mean light m_k = K_k(R_k) / K_k(A_k), a
+   weighted mean of the sample lights near the pixel, so bounded by them; out = sum_k A_k m_k
+   / sum_k A_k over the layers with K_k(A_k) > 0, the pixel's own shares weighing the layers,
+   remodulated by the pixel's albedo (the paper composites its layers front to back with
+   alpha blending instead; this needs no layer order). With identity kernels it is the pixel
+   mean of the samples, since every sample's weights sum to one over the layers. (A single
+   ratio sum_k K_k(R_k) / sum_k K_k(A_k) is not bounded: kernels of two layers that each
+   avoid their layer's samples give a denominator near zero, which the image borders, never
+   inside a crop's loss, show.)
 
 K (``LayerConfig.layers``) is any number >= 1: the predictor's output layer gives
 kernels for K images (``network.forward(..., parts=K)``); K = 1 is a pixel kernel predictor
@@ -43,13 +48,14 @@ from ..kpcn import network
 from ..kpcn.network import KPCNConfig
 from ..pipeline import demodulate, remodulate
 
-__all__ = ["LAYERS", "N_SAMPLE_FEATURES", "LayerConfig", "LayerEmbedding", "embed", "layer_config",
+__all__ = ["LAYERS", "N_SAMPLE_FEATURES", "LayerConfig", "LayerEmbedding", "composite", "embed",
+           "layer_config",
            "new_model",
            "partition", "sample_features", "splat"]
 
 LAYERS = 2  # K of the default configuration
 N_SAMPLE_FEATURES = 14
-COVER_EPS = 1e-6  # sum_k K_k(A_k) below this (no sample nearby in any layer): out = 0
+COVER_EPS = 1e-4  # a layer whose K_k(A_k) is below this has no samples near the pixel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,6 +120,19 @@ def splat(light, weights):
     return jnp.concatenate([r, a], axis=-1)
 
 
+def composite(filtered, shares):
+    """Step 5: filtered layers (K, H, W, 4) (K_k(R_k), K_k(A_k)) and the pixels' own shares
+    A_k (K, H, W, 1) -> (H, W, 3) sum_k A_k m_k / sum_k A_k, m_k = K_k(R_k) / K_k(A_k), over
+    the layers with K_k(A_k) > COVER_EPS (0 where there is none)."""
+    cover = filtered[..., 3:]
+    ok = cover > COVER_EPS
+    mean = jnp.where(ok, filtered[..., :3] / jnp.maximum(cover, COVER_EPS), 0.0)
+    a = jnp.where(ok, shares, 0.0)
+    total = jnp.sum(a, axis=0)
+    return jnp.where(total > COVER_EPS, jnp.sum(a * mean, axis=0) / jnp.maximum(total, COVER_EPS),
+                     0.0)
+
+
 class LayerEmbedding(Denoiser):
     """mlp (the per-sample network's weights: w<i> (in, out), b<i>), split (the partition's
     linear layer: w, b), kernels (the predictor's, ``kpcn.network``), config."""
@@ -154,9 +173,7 @@ class LayerEmbedding(Denoiser):
         cfg = self.config.kernels
         raw = network.forward(self.kernels, x[None], cfg, self.config.layers)[0]
         filt = network.filter_images(layers, raw, cfg)                   # (K, H, W, 4)
-        num, cover = jnp.sum(filt[..., :3], axis=0), jnp.sum(filt[..., 3:], axis=0)
-        out = jnp.where(cover > COVER_EPS, num / jnp.maximum(cover, COVER_EPS), 0.0)
-        return Denoised(remodulate(out, albedo))
+        return Denoised(remodulate(composite(filt, layers[..., 3:]), albedo))
 
 
 def _normal(rng: np.random.Generator, shape, std: float) -> jax.Array:
