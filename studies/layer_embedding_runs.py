@@ -10,6 +10,9 @@ meta) and its relMSE on the whole held-out images (procedural scenes 0-3 at 4 an
 
 from __future__ import annotations
 
+import sys
+import time
+
 import numpy as np
 
 from jaxdenoise import registry
@@ -34,7 +37,7 @@ def main(argv=None) -> int:
     p.add_argument("models", nargs="+", help="model files of the runs")
     p.add_argument("--note", default="", help="a paragraph to put above the table")
     a = p.parse_args(argv)
-    rows = []
+    rows, start = [], time.perf_counter()
     for path in a.models:
         model, meta = registry.load_file(path)
         cfg = model.config
@@ -50,7 +53,10 @@ def main(argv=None) -> int:
     noisy = held_out(None)
     rows.append({"run": "noisy input", "heldout_4spp": noisy[4], "heldout_8spp": noisy[8]})
     rep = common.Report("layer_embedding_training", a.out, {"runs": len(rows)},
-                        title="Layer-embedding denoiser: design runs and the shipped model")
+                        title="Layer-embedding denoiser: design runs and the shipped model",
+                        command="python -m studies.layer_embedding_runs " + " ".join(
+                            sys.argv[1:] if argv is None else argv))
+    rep.start = start
     if a.note:
         rep.text(a.note)
     rep.table(rows, list(rows[0]))

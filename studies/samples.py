@@ -5,7 +5,7 @@ whose pixel buffers are those of the plain render, bit for bit): relMSE and PSNR
 1024-spp reference (seed 1000) of the noisy image, the shipped layer-embedding model, a pixel
 baseline trained on the same data for the same time (the K = 1 design run: one layer, the
 same per-sample embedding and kernel predictor, so a pixel kernel predictor of similar size;
-``--baseline``, skipped when absent), the shipped KPCN (pixel buffers, trained on other data
+``--runs``, with the K = 2 run of the same time; skipped when absent), the shipped KPCN (pixel buffers, trained on other data
 for longer: context), and Intel Open Image Denoise with albedo and normal (pyoidn, skipped
 when absent). Writes ``samples.md``, ``samples.csv`` and ``samples_thin.png`` (crops of thin).
 
@@ -24,7 +24,9 @@ from jaxdenoise.metrics import psnr, relmse
 from jaxdenoise.tonemap import to_png8
 from studies import common
 
-BASELINE = "out/layer_runs/k1.jdn"
+# the design runs of equal time (studies/results/layer_embedding_training.md): the pixel
+# baseline (K = 1) and the layer model (K = 2) trained on the same data for the same minutes
+RUNS = ("pixel_k1=out/layer_runs/k1ks3.jdn", "layers_k2_same_time=out/layer_runs/ks3.jdn")
 
 
 def _oidn(frame):
@@ -36,26 +38,29 @@ def _oidn(frame):
     return pyoidn.denoise(color, alb, nrm, hdr=True, quality="high")
 
 
-def methods(model, baseline):
-    """name -> frame -> (H, W, 3) colour, of the methods this study compares that are here."""
+def methods(model, runs):
+    """name -> frame -> (H, W, 3) colour, of the methods this study compares that are here
+    (``runs``: "name=path" of further model files, skipped when absent)."""
     from pathlib import Path
 
     run = common.denoise_color()
     out = {"layer_embedding": (lambda f, d=registry.load(model): run(d, f))}
-    if Path(baseline).is_file():
-        out["pixel_k1"] = lambda f, d=registry.load(baseline): run(d, f)
+    for item in runs:
+        name, path = item.split("=", 1)
+        if Path(path).is_file():
+            out[name] = lambda f, d=registry.load(path): run(d, f)
     out["kpcn"] = lambda f, d=registry.load("kpcn"): run(d, f._replace(samples=None))
     if importlib.util.find_spec("pyoidn") is not None:
         out["oidn_aux"] = _oidn
     return out
 
 
-def evaluate(model, baseline, scenes=("cornell", "whiteroom", "thin"), spps=(4, 8),
+def evaluate(model, runs, scenes=("cornell", "whiteroom", "thin"), spps=(4, 8),
              size=128, ref_spp=1024, cache=None):
     """(rows of relMSE and PSNR per scene, spp and method; {spp: images of thin})."""
     import tracer
 
-    fns = methods(model, baseline)
+    fns = methods(model, runs)
     rows, thin = [], {}
     for scene in scenes:
         ref = np.asarray(common.render_cached(scene, spp=ref_spp, size=(size, size), seed=1000,
@@ -100,14 +105,15 @@ def crops_figure(thin: dict, path, box=(40, 104, 24, 88)):
 def main(argv=None) -> int:
     p = common.parser(__doc__)
     p.add_argument("--model", default=str(registry.shipped_path("layer_embedding")))
-    p.add_argument("--baseline", default=BASELINE, help="the pixel (K = 1) model file")
+    p.add_argument("--runs", nargs="*", default=list(RUNS), help="further model files to "
+                   "compare, as name=path (default: the equal-time K = 1 and K = 2 runs)")
     p.add_argument("--size", type=int, default=128)
     a = p.parse_args(argv)
     size = 32 if a.quick else a.size
-    rows, thin = evaluate(a.model, a.baseline, size=size, ref_spp=64 if a.quick else 1024,
+    rows, thin = evaluate(a.model, a.runs, size=size, ref_spp=64 if a.quick else 1024,
                           cache=a.cache)
     rep = common.Report("samples", a.out, {"size": size, "spps": "4, 8", "reference spp": 1024,
-                                           "model": a.model, "baseline": a.baseline},
+                                           "model": a.model, "runs": " ".join(a.runs)},
                         title="Denoising samples (layer embeddings) against denoising pixels")
     names = list(dict.fromkeys(r["method"] for r in rows))
     wide = []

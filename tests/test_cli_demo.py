@@ -47,7 +47,9 @@ def test_demo_writes_table_exrs_and_png(tmp_path, capsys):
 
 def test_demo_default_method_set_is_every_registered_one(render_small):
     ok, others = registry.available(frame_from_render(render_small(spp=1, size=(8, 8))))
-    assert set(ok) == set(registry.names()) and not others   # the tracer writes every AOV
+    # the tracer writes every AOV; per-sample output only when asked for
+    assert set(ok) | set(others) == set(registry.names())
+    assert set(others) == {n for n in registry.names() if "samples" in registry.load(n).needs}
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -74,9 +74,24 @@ def test_crop_cuts_every_buffer_and_keeps_the_jitter():
             assert np.array_equal(b, a[win.wy:win.wy + 8, win.wx:win.wx + 8]), name
 
 
-# the multi-level filters need 256x272 frames for their 62-pixel reach: two more compilations
-# of a large frame, so they run with the slow tests (the mechanism is the same for all)
-WIDE = ("atrous", "svgf_spatial")
+# the multi-level filters need 256x272 frames for their 62-pixel reach, the layer-embedding
+# model 176x192 frames with samples: two more compilations of a large frame each, so they run
+# with the slow tests (the mechanism is the same for all; test_layer_embedding tiles a tiny one)
+WIDE = ("atrous", "svgf_spatial", "layer_embedding")
+
+
+def _with_samples(frame, spp=2, seed=3):
+    """``frame`` with random per-sample buffers (unit normals, positive depths)."""
+    from jaxdenoise.frame import SAMPLE_WIDTH, sample_slices
+
+    rng = np.random.default_rng(seed)
+    h, w = frame.shape
+    s = rng.random((h, w, spp, SAMPLE_WIDTH)).astype(np.float32)
+    sl = sample_slices()
+    n = s[..., sl["normal"]] - 0.5
+    s[..., sl["normal"]] = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    s[..., sl["depth"]] += 1.0
+    return frame._replace(samples=s)
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in WIDE else n
@@ -86,6 +101,8 @@ def test_tiled_equals_untiled(name):
     tile = max(8, d.reach)
     h = max(40, 2 * (d.reach + tile) + 8)
     frame = guided_frame(h, h + 16, seed=1)
+    if "samples" in d.needs:
+        frame = _with_samples(frame)
     assert _interior(tiles.layout(frame.shape, tile, d.reach), frame.shape)
     ref = _whole(d, frame)
     out = tiles.denoise_tiled(d, frame, tile)
