@@ -5,10 +5,12 @@ not trained on.
 Renders: the tracer's ``thin`` (in no method's training data) and ``cornell``, 32x32, 4 spp,
 seed 11, against 512 spp (seed 12). Measured on these renders (relMSE, noisy / denoised):
 
-    thin:    kpcn 2.51x, bilateral 2.37x, gaussian 2.35x, mlp 2.33x, fitted:joint_bilateral
-             2.29x, joint_bilateral 1.92x, atrous 1.91x, svgf_spatial 1.86x
+    thin:    kpcn 2.51x, layer_embedding 2.50x, bilateral 2.37x, gaussian 2.35x, mlp 2.33x,
+             fitted:joint_bilateral 2.29x, joint_bilateral 1.92x, atrous 1.91x,
+             svgf_spatial 1.86x
     cornell: kpcn 3.27x, svgf_spatial 2.53x, mlp 2.37x, fitted:joint_bilateral 2.09x,
-             joint_bilateral 2.08x, bilateral 1.59x, atrous 1.44x; gaussian 0.03x
+             joint_bilateral 2.08x, bilateral 1.59x, layer_embedding 1.56x, atrous 1.44x;
+             gaussian 0.03x
 
 The renders are seeded, so these numbers repeat; the thresholds are 80 % of them (rounded
 down), room for another platform's floating point, so that a method that stops filtering, or
@@ -26,11 +28,12 @@ from jaxdenoise.frame import frame_from_render
 
 SIZE = 32
 LOWERS = {  # scene -> method -> the factor by which it must lower the noisy relMSE
-    "thin": {"kpcn": 2.0, "bilateral": 1.85, "gaussian": 1.85, "mlp": 1.85,
+    "thin": {"kpcn": 2.0, "layer_embedding": 1.95, "bilateral": 1.85, "gaussian": 1.85, "mlp": 1.85,
              "fitted:joint_bilateral": 1.8, "joint_bilateral": 1.5, "atrous": 1.5,
              "svgf_spatial": 1.45},
     "cornell": {"kpcn": 2.6, "svgf_spatial": 2.0, "fitted:joint_bilateral": 1.65, "mlp": 1.85,
-                "joint_bilateral": 1.65, "bilateral": 1.25, "atrous": 1.15},
+                "joint_bilateral": 1.65, "bilateral": 1.25, "layer_embedding": 1.2,
+                "atrous": 1.15},
 }
 
 
