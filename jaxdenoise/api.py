@@ -36,7 +36,7 @@ save = registry.save
 
 def needs_samples(method) -> bool:
     """Whether ``method`` (None, a name, a file path or a Denoiser) reads ``Frame.samples``:
-    a file is then read with its per-sample file (``readers.read_frame(..., samples=True)``)."""
+    a file is then read with its per-sample file (``samples.with_samples``)."""
     if method is None:
         return False
     d = method if isinstance(method, Denoiser) else registry.load(method)
@@ -47,7 +47,12 @@ def _as_frame(frame, method=None) -> tuple[Frame, str]:
     if isinstance(frame, (str, Path)):
         from .readers import read_frame
 
-        return read_frame(frame, samples=needs_samples(method)).frame, str(frame)
+        loaded = read_frame(frame).frame
+        if needs_samples(method):
+            from .samples import with_samples
+
+            loaded = with_samples(loaded, frame)
+        return loaded, str(frame)
     if not isinstance(frame, Frame):
         raise FrameError(f"expected a Frame or the path of an EXR, got {type(frame).__name__}")
     return frame, "the frame"

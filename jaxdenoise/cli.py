@@ -68,8 +68,11 @@ def _denoise(args) -> int:
     check_outputs((args.output, args.preview), inputs, args.force)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a))
     loaded = read_frame(args.input, albedo=args.albedo, normal=args.normal, layer=args.layer,
-                        sanitize=args.sanitize, max_pixels=args.max_pixels,
-                        samples=api.needs_samples(args.method))
+                        sanitize=args.sanitize, max_pixels=args.max_pixels)
+    if api.needs_samples(args.method):
+        from .samples import with_samples
+
+        loaded.frame = with_samples(loaded.frame, args.input)
     for line in loaded.describe():
         say(line)
     frame = loaded.frame

@@ -240,18 +240,13 @@ def _aux_from_file(path, field: str, shape, max_pixels: int = MAX_PIXELS
 
 
 def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
-               sanitize: bool = False, max_pixels: int = MAX_PIXELS,
-               samples: bool = False) -> Loaded:
+               sanitize: bool = False, max_pixels: int = MAX_PIXELS) -> Loaded:
     """Read an EXR (and optional separate albedo/normal EXRs) into a validated Frame.
-
-    ``samples``: also read the per-sample file of a tracer render (``jaxdenoise.samples.
-    read_samples``: ``NAME.samples.exr`` beside ``NAME.exr``) into ``Frame.samples``.
 
     Raises:
       ReadError: unreadable file, a header declaring more than ``max_pixels`` pixels, no
         colour channels, guide files of another size, NaN/Inf without ``sanitize``, or any
-        problem ``validate_frame`` finds (negative variance...); with ``samples``, no sample
-        file (or any problem ``read_samples`` finds) or samples of another size.
+        problem ``validate_frame`` finds (negative variance...).
     """
     channels, header = _read(path, None, max_pixels)
     notes = []
@@ -297,17 +292,6 @@ def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
         off = int((defined & (np.abs(length - 1) > 1e-3)).sum())
         if off:
             notes.append(f"normal renormalised in {off} pixel(s) (averaged over samples)")
-    if samples:
-        from .frame import pack_samples
-        from .samples import read_samples
-
-        found_samples = read_samples(path)
-        packed = pack_samples(found_samples.samples)
-        if packed.shape[:2] != shape:
-            raise ReadError(f"{found_samples.path}: samples of {packed.shape[1]}x"
-                            f"{packed.shape[0]} pixels for an image of {shape[1]}x{shape[0]}")
-        fields["samples"] = packed
-        sources["samples"] = str(found_samples.path)
     frame = Frame(**fields)
     try:
         validate_frame(frame)

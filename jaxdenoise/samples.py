@@ -21,7 +21,7 @@ from tracer.samples import MAX_SAMPLES, SAMPLE_CHANNELS, SampleBuffers, samples_
 from .io import ExrError, read_exr
 from .readers import ReadError, check_size
 
-__all__ = ["LoadedSamples", "read_samples"]
+__all__ = ["LoadedSamples", "read_samples", "with_samples"]
 
 _SAMPLE_NAME = re.compile(r"s(\d+)\.(.+)")
 # header attributes a render and its sample file must agree on
@@ -148,3 +148,21 @@ def read_samples(path, *, max_samples: int = MAX_SAMPLES) -> LoadedSamples:
                             "sample(s)")
         fields[field] = buf
     return LoadedSamples(SampleBuffers(**fields), header, path)
+
+
+def with_samples(frame, path):
+    """``frame`` (a Frame read from the render ``path``) with ``Frame.samples`` from the
+    render's per-sample file (``read_samples``, packed by ``frame.pack_samples``).
+
+    Raises:
+      ReadError: as ``read_samples``; samples of another size than the frame.
+    """
+    from .frame import pack_samples
+
+    found = read_samples(path)
+    packed = pack_samples(found.samples)
+    (h, w) = frame.shape
+    if packed.shape[:2] != (h, w):
+        raise ReadError(f"{found.path}: samples of {packed.shape[1]}x{packed.shape[0]} pixels "
+                        f"for an image of {w}x{h}")
+    return frame._replace(samples=packed)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..frame import frame_from_render, pack_samples
+from ..frame import frame_from_render
 from ..kpcn import data as kdata
 from ..kpcn.data import Pair, parse_range
 from ..progress import Progress
@@ -52,10 +52,9 @@ def noisy_path(scene: int, spp: int, size: int, cache_dir: str = CACHE) -> Path:
 def read_noisy(path):
     """The Frame (with ``samples``) of a cached noisy render ``path``."""
     from ..readers import read_frame
-    from ..samples import read_samples
+    from ..samples import with_samples
 
-    frame = read_frame(path).frame
-    return frame._replace(samples=pack_samples(read_samples(path).samples))
+    return with_samples(read_frame(path).frame, path)
 
 
 def render_noisy(scene: int, spp: int, size: int, cache_dir: str = CACHE,
