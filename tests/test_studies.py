@@ -156,3 +156,18 @@ def test_ablation_smoke(tmp_path, cache):
     out = _run(ablation, tmp_path, cache)
     rows = _csv(out / "ablation.csv")
     assert [r["added"] for r in rows] == ["colour", "normal"]
+
+
+@pytest.mark.slow
+def test_samples_smoke(tmp_path, cache):
+    from jaxdenoise import registry
+    from studies import samples
+
+    if not registry.shipped_path("layer_embedding").is_file():
+        pytest.skip("no shipped layer-embedding model")
+    out = _run(samples, tmp_path, cache, "--runs")
+    rows = _csv(out / "samples.csv")
+    # quick sizes: the numbers mean nothing, but every method ran on every scene and spp
+    assert len(rows) == 6 and all(math.isfinite(float(r["layer_embedding"])) and
+                                  math.isfinite(float(r["kpcn"])) for r in rows)
+    assert (out / "samples_thin.png").exists()
