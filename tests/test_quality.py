@@ -6,12 +6,15 @@ Renders: the tracer's ``thin`` and ``bounce`` (in no method's training data) and
 32x32, 4 spp, seed 11, against 512 spp (seed 12). Measured on these renders (relMSE, noisy /
 denoised):
 
-    thin:    kpcn 2.51x, bilateral 2.37x, gaussian 2.35x, mlp 2.33x, fitted:joint_bilateral
-             2.29x, joint_bilateral 1.92x, atrous 1.91x, svgf_spatial 1.86x
+    thin:    kpcn 2.51x, layer_embedding 2.50x, bilateral 2.37x, gaussian 2.35x, mlp 2.33x,
+             fitted:joint_bilateral 2.29x, joint_bilateral 1.92x, atrous 1.91x,
+             svgf_spatial 1.86x
     cornell: kpcn 3.27x, svgf_spatial 2.53x, mlp 2.37x, fitted:joint_bilateral 2.09x,
-             joint_bilateral 2.08x, bilateral 1.59x, atrous 1.44x; gaussian 0.03x
+             joint_bilateral 2.08x, bilateral 1.59x, layer_embedding 1.56x, atrous 1.44x;
+             gaussian 0.03x
     bounce:  kpcn 20.0x, mlp 10.1x, fitted:joint_bilateral 6.95x, svgf_spatial 5.09x,
-             atrous 4.22x, gaussian 2.98x, bilateral 1.94x, joint_bilateral 1.89x
+             atrous 4.22x, gaussian 2.98x, bilateral 1.94x, joint_bilateral 1.89x,
+             layer_embedding 9.04x
 
 The renders are seeded, so these numbers repeat; the thresholds are 80 % of them (rounded
 down), room for another platform's floating point, so that a method that stops filtering, or
@@ -29,13 +32,15 @@ from jaxdenoise.frame import frame_from_render
 
 SIZE = 32
 LOWERS = {  # scene -> method -> the factor by which it must lower the noisy relMSE
-    "thin": {"kpcn": 2.0, "bilateral": 1.85, "gaussian": 1.85, "mlp": 1.85,
+    "thin": {"kpcn": 2.0, "layer_embedding": 1.95, "bilateral": 1.85, "gaussian": 1.85, "mlp": 1.85,
              "fitted:joint_bilateral": 1.8, "joint_bilateral": 1.5, "atrous": 1.5,
              "svgf_spatial": 1.45},
     "cornell": {"kpcn": 2.6, "svgf_spatial": 2.0, "fitted:joint_bilateral": 1.65, "mlp": 1.85,
-                "joint_bilateral": 1.65, "bilateral": 1.25, "atrous": 1.15},
+                "joint_bilateral": 1.65, "bilateral": 1.25, "layer_embedding": 1.2,
+                "atrous": 1.15},
     "bounce": {"kpcn": 15.9, "mlp": 8.0, "fitted:joint_bilateral": 5.5, "svgf_spatial": 4.0,
-               "atrous": 3.35, "gaussian": 2.35, "bilateral": 1.55, "joint_bilateral": 1.5},
+               "atrous": 3.35, "gaussian": 2.35, "bilateral": 1.55, "joint_bilateral": 1.5,
+               "layer_embedding": 7.2},
 }
 
 
@@ -46,7 +51,9 @@ def renders():
     out = {}
     for scene in LOWERS:
         kw = dict(width=SIZE, height=SIZE, quiet=True)
-        noisy = frame_from_render(tracer.render(scene, spp=4, seed=11, **kw))
+        # with per-sample output (the pixel buffers are the same, bit for bit) for the
+        # methods that read samples
+        noisy = frame_from_render(tracer.render(scene, spp=4, seed=11, samples=True, **kw))
         ref = frame_from_render(tracer.render(scene, spp=512, seed=12, **kw)).color
         out[scene] = noisy, ref, {}
     return out
@@ -55,7 +62,9 @@ def renders():
 def _relmse(renders, scene, name):
     noisy, ref, done = renders[scene]
     if name not in done:
-        done[name] = float(metrics.relmse(api.run(registry.load(name), noisy).color, ref))
+        d = registry.load(name)
+        frame = noisy if "samples" in d.needs else noisy._replace(samples=None)
+        done[name] = float(metrics.relmse(api.run(d, frame).color, ref))
     return done[name]
 
 
