@@ -23,8 +23,10 @@ from .kpcn.model import KPCN
 from .kpcn.network import KPCNConfig
 from .layer_embedding import LayerConfig, LayerEmbedding
 from .mlp.model import MLP, MLPConfig
+from .rae.model import RAE
+from .rae.network import RAEConfig
 
-__all__ = ["MethodError", "CLASSES", "SHIPPED", "PREFERENCE", "names", "load", "save",
+__all__ = ["MethodError", "CLASSES", "SHIPPED", "TEMPORAL", "PREFERENCE", "names", "load", "save",
            "name_of", "available", "choose", "shipped_path", "description", "load_file", "ESTIMATED"]
 
 
@@ -35,7 +37,7 @@ class MethodError(ValueError):
 # The classes a denoiser file may hold (modules and their static configuration types).
 CLASSES = {c.__name__: c for c in (Gaussian, Bilateral, JointBilateral, ATrous, SVGFSpatial,
                                    MLP, MLPConfig, KPCN, KPCNConfig, LayerEmbedding,
-                                   LayerConfig)}
+                                   LayerConfig, RAE, RAEConfig)}
 
 # Methods that are files in jaxdenoise/models: name -> (file name, description or None for the
 # class's own). Each file's header names the command that made it (``read_header(...)["meta"]``).
@@ -44,13 +46,19 @@ SHIPPED = {"mlp": ("mlp.jdn", None), "kpcn": ("kpcn.jdn", None),
                                       "joint bilateral (radius 5), parameters fitted on 4 spp "
                                       "renders of rooms and procedural scenes")}
 
+# Temporal models shipped in jaxdenoise/models: name -> file name. ``load`` reads them; they are
+# not single-frame methods, so ``names``, ``available`` and ``choose`` leave them out (run them
+# on sequences: ``jaxdenoise.temporal.filter_sequence``).
+TEMPORAL = {"rae": "rae.jdn"}
+
 # "Best available" order, most preferred first (held-out relMSE of the built-in scenes,
 # ``python -m studies.kpcn_eval``); methods not listed come after, by name.
 PREFERENCE = ("kpcn", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian")
 
 
 def shipped_path(name: str) -> Path:
-    return Path(str(importlib.resources.files("jaxdenoise") / "models" / SHIPPED[name][0]))
+    file = TEMPORAL[name] if name in TEMPORAL else SHIPPED[name][0]
+    return Path(str(importlib.resources.files("jaxdenoise") / "models" / file))
 
 
 def names() -> list[str]:
@@ -75,7 +83,7 @@ def load(name_or_path) -> Denoiser:
     key = str(name_or_path)
     if key in NAMED:
         return NAMED[key]()
-    if key in SHIPPED:
+    if key in SHIPPED or key in TEMPORAL:
         if not shipped_path(key).is_file():
             raise MethodError(f"the model file of {key!r} ({shipped_path(key)}) is missing")
         return _shipped(key)
@@ -110,7 +118,7 @@ def name_of(denoiser: Denoiser) -> str:
     for name, cls in NAMED.items():
         if type(denoiser) is cls:
             return name
-    return {MLP: "mlp", KPCN: "kpcn"}.get(type(denoiser), type(denoiser).__name__)
+    return {MLP: "mlp", KPCN: "kpcn", RAE: "rae"}.get(type(denoiser), type(denoiser).__name__)
 
 
 def description(name: str) -> str:

@@ -109,6 +109,32 @@ def _still(frame: int, camera: Camera) -> Camera:
     return camera
 
 
+def _orbit(frame: int, camera: Camera, yaw: float, dolly: float, rise: float,
+           lo=None, hi=None) -> Camera:
+    """A camera path: the origin turns about the vertical axis through the target by ``yaw``
+    radians per frame, moves towards it by the fraction ``dolly`` of the distance per frame and
+    up by ``rise`` per frame, clipped to the box [lo, hi] where given (inside a room)."""
+    o, t = np.asarray(camera.origin, float), np.asarray(camera.target, float)
+    v = o - t
+    c, s = np.cos(yaw * frame), np.sin(yaw * frame)
+    v = np.array([c * v[0] + s * v[2], v[1], -s * v[0] + c * v[2]]) * (1.0 - dolly) ** frame
+    o = t + v + np.array([0.0, rise * frame, 0.0])
+    if lo is not None:
+        o = np.clip(o, lo, hi)
+    return Camera(tuple(float(x) for x in o), camera.target, fov=camera.fov)
+
+
+def _path(seed: int, camera: Camera, moving: bool, lo=None, hi=None):
+    """The camera path of scene ``seed``: still, or with ``moving`` a small orbit, dolly and
+    rise drawn from their own seeded generator (so the scene itself is the still one's)."""
+    if not moving:
+        return functools.partial(_still, camera=camera)
+    rng = np.random.default_rng([20173, int(seed)])
+    yaw = float(rng.choice([-1, 1]) * np.radians(rng.uniform(0.4, 1.5)))
+    return functools.partial(_orbit, camera=camera, yaw=yaw, dolly=float(rng.uniform(-0.01, 0.015)),
+                             rise=float(rng.uniform(-0.01, 0.01)), lo=lo, hi=hi)
+
+
 def _saturated(rng: np.random.Generator) -> Material:
     """A diffuse wall of a random hue, saturated (one channel high, the others 5-30% of it)."""
     c = rng.uniform(0.05, 0.3, 3)
@@ -118,8 +144,9 @@ def _saturated(rng: np.random.Generator) -> Material:
     return Material(tuple(float(v) for v in rng.uniform(0.3, 0.8) * c))
 
 
-def colored_room(seed: int) -> Scene:
-    """Coloured room number ``seed`` (see the module note), drawn from its own seeded RNG."""
+def colored_room(seed: int, moving: bool = False) -> Scene:
+    """Coloured room number ``seed`` (see the module note), drawn from its own seeded RNG;
+    ``moving``: the camera path of ``_path`` instead of a still camera."""
     rng = np.random.default_rng([20172, int(seed)])
     w, h, d = rng.uniform(0.8, 1.5), rng.uniform(0.8, 1.5), rng.uniform(0.8, 1.5)
     neutral = Material(tuple(float(v) for v in rng.uniform(0.5, 0.9) * rng.uniform(0.75, 1, 3)))
@@ -156,14 +183,16 @@ def colored_room(seed: int) -> Scene:
     origin = (float(rng.uniform(-0.4, 0.4) * w), float(h * rng.uniform(0.7, 1.3)), float(dist))
     target = (float(rng.normal(0, 0.1) * w), float(h * rng.uniform(0.8, 1.1)), 0.0)
     cam = Camera(origin, target, fov=fov)
-    return b.build(f"procedural-{seed}", functools.partial(_still, camera=cam),
+    return b.build(f"procedural-{seed}", _path(seed, cam, moving),
                    f"random coloured room number {seed} ({len(b.objects)} objects)")
 
 
-def random_scene(seed: int) -> Scene:
-    """The random scene number ``seed`` (the same scene for the same seed, on every machine)."""
+def random_scene(seed: int, moving: bool = False) -> Scene:
+    """The random scene number ``seed`` (the same scene for the same seed, on every machine).
+    ``moving``: a camera path of a small orbit, dolly and rise (``_path``, seeded; frame 0 is
+    the still camera) for training temporal denoisers on sequences."""
     if seed >= COLORED_ROOMS:
-        return colored_room(seed)
+        return colored_room(seed, moving)
     rng = np.random.default_rng([20171, int(seed)])
     room = rng.random() < 0.6
     w, d, h = rng.uniform(1.5, 4.0), rng.uniform(1.5, 4.0), rng.uniform(2.0, 3.5)
@@ -186,5 +215,6 @@ def random_scene(seed: int) -> Scene:
     cam = Camera(tuple(float(v) for v in origin), tuple(float(v) for v in target),
                  fov=float(rng.uniform(35, 75)))
     kind = "room" if room else "open scene"
-    return b.build(f"procedural-{seed}", functools.partial(_still, camera=cam),
+    box = ((-0.9 * w, 0.2, -0.9 * d), (0.9 * w, h - 0.2, 0.9 * d)) if room else (None, None)
+    return b.build(f"procedural-{seed}", _path(seed, cam, moving, *box),
                    f"random {kind} number {seed} ({len(b.objects)} objects)")

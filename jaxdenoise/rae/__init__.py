@@ -1,0 +1,1 @@
+"""Recurrent denoising autoencoder (Chaitanya et al. 2017)."""

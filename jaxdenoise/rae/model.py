@@ -1,0 +1,96 @@
+"""The recurrent denoising autoencoder as a temporal denoiser (``temporal.base.Temporal``):
+``init(frame)`` gives the zero hidden state, ``step(state, frame)`` denoises one frame and
+returns the next state, so ``temporal.filter_sequence(model, frames)`` runs a sequence as one
+``lax.scan``. Saved and loaded like every denoiser (``jaxdenoise/models/rae.jdn``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from jaxdenoise.denoiser import Denoised
+from jaxdenoise.frame import Frame
+from jaxdenoise.pipeline import remodulate
+from jaxdenoise.temporal.base import Temporal
+
+from . import network
+from .network import RAEConfig
+
+__all__ = ["RAE", "new_model", "pad_amounts", "denoise_sequence"]
+
+
+def pad_amounts(h: int, w: int, multiple: int) -> tuple[int, int]:
+    """Rows and columns to add (at the bottom and right) for multiples of ``multiple``."""
+    return (-h) % multiple, (-w) % multiple
+
+
+def _pad(x, ph: int, pw: int):
+    """(..., H, W, C) padded at the bottom and right by edge replication."""
+    pad = [(0, 0)] * (x.ndim - 3) + [(0, ph), (0, pw), (0, 0)]
+    return jnp.pad(x, pad, mode="edge")
+
+
+def _inputs(frame: Frame, multiple: int):
+    """(1, H', W', N_IN) padded network inputs of one frame."""
+    x = network.features(jnp.asarray(frame.color), jnp.asarray(frame.albedo),
+                         jnp.asarray(frame.normal), jnp.asarray(frame.depth),
+                         jnp.asarray(frame.roughness))
+    return _pad(x, *pad_amounts(*x.shape[:2], multiple))[None]
+
+
+def illumination(log_illum):
+    """The network's output log(1 + E) as illumination E >= 0."""
+    return jnp.maximum(jnp.expm1(log_illum), 0.0)
+
+
+class RAE(Temporal):
+    """weights (``network.init``'s dict), config (``RAEConfig``, static)."""
+
+    needs = ("albedo", "normal", "depth", "roughness")
+    description = ("recurrent denoising autoencoder (Chaitanya et al. 2017): a U-Net with a "
+                   "hidden state per encoder level, on demodulated illumination, normal, depth "
+                   "and roughness")
+    weights: dict
+    config: RAEConfig = eqx.field(static=True)
+
+    def parameters(self) -> dict:
+        return {}
+
+    def replace(self, **kw) -> "RAE":
+        return dataclasses.replace(self, **kw)
+
+    def init(self, frame: Frame) -> tuple:
+        """Zero hidden states for frames of ``frame``'s size (padded to ``config.multiple``)."""
+        h, w = frame.color.shape[:2]
+        ph, pw = pad_amounts(h, w, self.config.multiple)
+        return network.zero_state(self.config, 1, h + ph, w + pw)
+
+    def step(self, state: tuple, frame: Frame) -> tuple[tuple, Denoised]:
+        """(state, frame) -> (next state, the frame's denoised colour: the predicted
+        illumination remodulated by the frame's albedo)."""
+        self.check(frame)
+        h, w = frame.color.shape[:2]
+        state, out = network.cell(self.weights, self.config, state,
+                                  _inputs(frame, self.config.multiple))
+        color = remodulate(illumination(out[0, :h, :w]), jnp.asarray(frame.albedo))
+        return state, Denoised(color)
+
+
+def new_model(key, config: RAEConfig = RAEConfig()) -> RAE:
+    return RAE(network.init(key, config), config)
+
+
+def denoise_sequence(weights: dict, config: RAEConfig, x, albedo):
+    """Batched training core: x (N, T, H, W, N_IN) inputs (H, W multiples of
+    ``config.multiple``), albedo (N, T, H, W, 3) -> (N, T, H, W, 3) denoised colour, the
+    hidden states carried over T by ``lax.scan`` from zeros."""
+    n, _, h, w, _ = x.shape
+
+    def body(state, xt):
+        return network.cell(weights, config, state, xt)
+
+    _, out = jax.lax.scan(body, network.zero_state(config, n, h, w), jnp.swapaxes(x, 0, 1))
+    return remodulate(illumination(jnp.swapaxes(out, 0, 1)), albedo)

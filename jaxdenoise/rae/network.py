@@ -1,0 +1,120 @@
+"""The recurrent denoising autoencoder's network (Chaitanya et al. 2017, Sec. 4): a U-Net whose
+encoder levels each carry a hidden state from frame to frame.
+
+Per frame, with x the (N, H, W, N_IN) inputs (``features``) and h_l the hidden state of level l
+from the previous frame (zeros on the first frame):
+
+    encoder level l (Sec. 4.2, "recurrent connections"; Fig. 3):
+        a_l   = relu(conv3x3(e_{l-1}))                       e_{-1} = x
+        h_l'  = relu(conv3x3(relu(conv3x3([a_l, h_l]))))     the new hidden state
+        e_l   = h_l', pooled 2x2 (max) as the next level's input
+    decoder level l (deepest first; Sec. 4.1, skip connections):
+        d_l   = relu(conv3x3(relu(conv3x3([upsample2(d_{l+1}), h_l']))))   d_L = h_L'
+    output  = conv3x3(d_0): (N, H, W, 3), the log illumination log(1 + E)
+
+The paper's network is deeper (5 pooled levels and a bottleneck) and wider; ``RAEConfig`` keeps
+the same structure at a size that trains on a few CPU cores. The state is not warped by motion
+vectors (neither is the paper's): the recurrence learns to use the previous frame's features
+as they are, within the receptive field of its convolutions.
+
+Weights are a dict of arrays (``init``); every function here is pure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["N_IN", "RAEConfig", "init", "cell", "zero_state", "features"]
+
+N_IN = 8  # log illumination (3), normal (3), depth as 1 / (1 + z) (1), roughness (1)
+
+
+@dataclasses.dataclass(frozen=True)
+class RAEConfig:
+    """widths: channels of the encoder levels, full resolution first (each further level is
+    pooled 2x2); the input is padded to a multiple of 2^(levels - 1) pixels."""
+
+    widths: tuple = (12, 16, 24, 32)
+
+    @property
+    def levels(self) -> int:
+        return len(self.widths)
+
+    @property
+    def multiple(self) -> int:
+        return 2 ** (self.levels - 1)
+
+
+def _conv_init(key, cin: int, cout: int):
+    """He-normal 3x3 kernel (HWIO) and zero bias."""
+    w = jax.random.normal(key, (3, 3, cin, cout)) * np.sqrt(2.0 / (9 * cin))
+    return w.astype(jnp.float32), jnp.zeros(cout, jnp.float32)
+
+
+def init(key, cfg: RAEConfig) -> dict:
+    """Weights {"e{l}_{0,1,2}", "d{l}_{0,1}", "out"}: each a (w (3, 3, I, O), b (O,)) pair."""
+    ws, keys, out = cfg.widths, iter(jax.random.split(key, 5 * cfg.levels + 1)), {}
+    for l, c in enumerate(ws):
+        cin = N_IN if l == 0 else ws[l - 1]
+        out[f"e{l}_0"] = _conv_init(next(keys), cin, c)
+        out[f"e{l}_1"] = _conv_init(next(keys), 2 * c, c)
+        out[f"e{l}_2"] = _conv_init(next(keys), c, c)
+    for l in range(cfg.levels - 1):
+        out[f"d{l}_0"] = _conv_init(next(keys), ws[l + 1] + ws[l], ws[l])
+        out[f"d{l}_1"] = _conv_init(next(keys), ws[l], ws[l])
+    out["out"] = _conv_init(next(keys), ws[0], 3)
+    return out
+
+
+def _conv(x, wb, act=True):
+    w, b = wb
+    y = jax.lax.conv_general_dilated(x, w, (1, 1), "SAME",
+                                     dimension_numbers=("NHWC", "HWIO", "NHWC")) + b
+    return jax.nn.relu(y) if act else y
+
+
+def _pool(x):
+    return jax.lax.reduce_window(x, -jnp.inf, jax.lax.max, (1, 2, 2, 1), (1, 2, 2, 1), "VALID")
+
+
+def _up(x):
+    return jnp.repeat(jnp.repeat(x, 2, 1), 2, 2)
+
+
+def zero_state(cfg: RAEConfig, n: int, h: int, w: int) -> tuple:
+    """Hidden states of a first frame: zeros (n, h / 2^l, w / 2^l, widths[l]) per level
+    (h, w multiples of ``cfg.multiple``)."""
+    return tuple(jnp.zeros((n, h >> l, w >> l, c), jnp.float32) for l, c in enumerate(cfg.widths))
+
+
+def cell(weights: dict, cfg: RAEConfig, state: tuple, x):
+    """One frame: (state, x (N, H, W, N_IN)) -> (new state, (N, H, W, 3) log illumination);
+    the module note's equations. H, W: multiples of ``cfg.multiple``."""
+    new, e = [], x
+    for l in range(cfg.levels):
+        a = _conv(e, weights[f"e{l}_0"])
+        h = _conv(_conv(jnp.concatenate([a, state[l]], -1), weights[f"e{l}_1"]),
+                  weights[f"e{l}_2"])
+        new.append(h)
+        e = _pool(h)
+    d = new[-1]
+    for l in range(cfg.levels - 2, -1, -1):
+        d = _conv(_conv(jnp.concatenate([_up(d), new[l]], -1), weights[f"d{l}_0"]),
+                  weights[f"d{l}_1"])
+    return tuple(new), _conv(d, weights["out"], act=False)
+
+
+def features(color, albedo, normal, depth, roughness):
+    """(..., H, W, N_IN) network inputs of one or more frames: log(1 + illumination) with the
+    illumination = colour / albedo (``pipeline.demodulate``), the normal, 1 / (1 + depth) (0 at
+    a miss's far depth) and the roughness."""
+    from jaxdenoise.pipeline import demodulate
+
+    illum = demodulate(color, albedo)[0]
+    z = jnp.where(jnp.isfinite(depth), depth, 1e10)
+    return jnp.concatenate([jnp.log1p(jnp.maximum(illum, 0.0)), normal,
+                            1.0 / (1.0 + jnp.maximum(z, 0.0)), roughness], -1)

@@ -1,0 +1,234 @@
+"""Training the recurrent denoising autoencoder on procedural sequences (``data.py``): batches
+of random space-time crops, Adam, held-out early stopping, checkpoints and resume through
+``jaxdenoise.training.fit_weights``; deterministic for a seed.
+
+Loss (Chaitanya et al. 2017, Sec. 5.2): L = 0.8 L_s + 0.1 L_g + 0.1 L_t, each a weighted sum
+over the frames of a crop with weights rising towards its last frame (``frame_weights``: the
+early frames, with little history, count less), on the interior ``margin`` pixels in:
+
+    L_s = mean |T(x_t) - T(r_t)|                               spatial L1
+    L_g = mean |LoG * T(x_t) - LoG * T(r_t)|                   high-frequency error (HFEN)
+    L_t = mean |(T(x_t) - T(x_{t-1})) - (T(r_t) - T(r_{t-1}))|   temporal L1
+
+x: the denoised colour, r: the reference, LoG a 5 x 5 Laplacian of Gaussian (sigma 1), and
+T(v) = log(1 + v / 0.1). T is the "relMSE-friendly" space: its slope 1 / (v + 0.1) is, within
+a factor sqrt 2, the 1 / sqrt(r^2 + 0.01) that weighs an error in the project's relMSE, so an
+L1 in T is relative for bright pixels and absolute for dark ones as relMSE is, while its
+logarithm keeps fireflies from dominating a batch.
+
+    nice -n 10 python -m jaxdenoise.rae.train --minutes 45
+
+writes ``jaxdenoise/models/rae.jdn`` (and ``rae.ckpt.jdn`` after every evaluation; ``--resume``
+continues from it). The file's meta holds the command and the history.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdenoise import registry
+from jaxdenoise.training import Adam, evaluator, fit_weights, objective
+from jaxdenoise.xla import jit
+
+from ..kpcn.data import parse_range
+from . import data, network
+from . import model as M
+from .network import RAEConfig
+
+__all__ = ["Arrays", "prepare", "crops", "frame_weights", "log_space", "log_kernel",
+           "sequence_loss", "loss", "train", "main"]
+
+WEIGHTS = (0.8, 0.1, 0.1)   # L_s, L_g, L_t (Sec. 5.2)
+KNEE = 0.1                  # T(v) = log(1 + v / KNEE)
+
+
+class Arrays(NamedTuple):
+    """Stacked clips: x (N, T, H, W, N_IN) inputs, albedo (N, T, H, W, 3), reference
+    (N, T, H, W, 3)."""
+    x: np.ndarray
+    albedo: np.ndarray
+    reference: np.ndarray
+
+
+@jit
+def _features(color, albedo, normal, depth, roughness):
+    return network.features(color, albedo, normal, depth, roughness)
+
+
+def prepare(clips: Sequence[data.Clip]) -> Arrays:
+    """Network inputs of every clip (all the same shape)."""
+    def stack(c, field):
+        return np.stack([np.asarray(getattr(f, field), np.float32) for f in c.frames])
+
+    xs = [np.asarray(_features(*(stack(c, k) for k in ("color", "albedo", "normal", "depth",
+                                                        "roughness")))) for c in clips]
+    return Arrays(np.stack(xs), np.stack([stack(c, "albedo") for c in clips]),
+                  np.stack([c.reference for c in clips]).astype(np.float32))
+
+
+def crops(arr: Arrays, rng: np.random.Generator, n: int, frames: int, size: int) -> Arrays:
+    """``n`` random crops of ``frames`` consecutive frames and size x size pixels, each of a
+    clip drawn uniformly."""
+    idx = rng.integers(0, len(arr.x), n)
+    t_all, h, w = arr.x.shape[1:4]
+    ts = rng.integers(0, t_all - frames + 1, n)
+    ys, xs = rng.integers(0, h - size + 1, n), rng.integers(0, w - size + 1, n)
+    cut = lambda a, i, t, y, x: a[i, t:t + frames, y:y + size, x:x + size]  # noqa: E731
+    return Arrays(*[np.stack([cut(a, *k) for k in zip(idx, ts, ys, xs)]) for a in arr])
+
+
+def frame_weights(t: int) -> jnp.ndarray:
+    """(t,) weights of a crop's frames, rising as a Gaussian towards the last one (sigma t / 3)
+    and summing to 1."""
+    k = jnp.arange(t, dtype=jnp.float32)
+    w = jnp.exp(-0.5 * ((k - (t - 1)) / max(t / 3.0, 1e-6)) ** 2)
+    return w / w.sum()
+
+
+def log_space(v):
+    """T(v) = log(1 + v / KNEE) of non-negative colour (module note)."""
+    return jnp.log1p(jnp.maximum(v, 0.0) / KNEE)
+
+
+def log_kernel(sigma: float = 1.0, radius: int = 2) -> jnp.ndarray:
+    """(2 r + 1, 2 r + 1) Laplacian of Gaussian, zero-sum."""
+    k = np.arange(-radius, radius + 1, dtype=np.float64)
+    r2 = k[:, None] ** 2 + k[None] ** 2
+    g = (r2 - 2 * sigma ** 2) / sigma ** 4 * np.exp(-r2 / (2 * sigma ** 2))
+    return jnp.asarray(g - g.mean(), jnp.float32)
+
+
+def _log_filter(v):
+    """(N, T, H, W, C) -> (N, T, H - 4, W - 4, C): every channel convolved with ``log_kernel``."""
+    n, t, h, w, c = v.shape
+    flat = jnp.moveaxis(v, -1, 2).reshape(n * t * c, h, w, 1)
+    k = log_kernel()[:, :, None, None]
+    out = jax.lax.conv_general_dilated(flat, k, (1, 1), "VALID",
+                                       dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    return jnp.moveaxis(out.reshape(n, t, c, h - 4, w - 4), 2, -1)
+
+
+def sequence_loss(out, ref, margin: int = 0, weights=WEIGHTS):
+    """The module note's L for (N, T, H, W, 3) output and reference; returns (L, (L_s, L_g,
+    L_t))."""
+    inner = (Ellipsis, slice(margin, out.shape[2] - margin), slice(margin, out.shape[3] - margin),
+             slice(None))
+    a, b = log_space(out[inner]), log_space(ref[inner])
+    t = out.shape[1]
+    wt = frame_weights(t)
+    per_frame = lambda e: jnp.mean(e, axis=(0, 2, 3, 4))  # noqa: E731
+    l_s = jnp.sum(wt * per_frame(jnp.abs(a - b)))
+    l_g = jnp.sum(wt * per_frame(jnp.abs(_log_filter(a) - _log_filter(b))))
+    if t > 1:
+        d = jnp.abs(jnp.diff(a, axis=1) - jnp.diff(b, axis=1))
+        w1 = wt[1:] / wt[1:].sum()
+        l_t = jnp.sum(w1 * per_frame(d))
+    else:
+        l_t = jnp.zeros(())
+    ws, wg, wtm = weights
+    return ws * l_s + wg * l_g + wtm * l_t, (l_s, l_g, l_t)
+
+
+def loss(weights, model: M.RAE, batch: Arrays, margin: int):
+    """``sequence_loss`` of the denoised crops against their references."""
+    out = M.denoise_sequence(weights, model.config, batch.x, batch.albedo)
+    return sequence_loss(out, batch.reference, margin)[0]
+
+
+def train(model: M.RAE, tr: Arrays, va: Arrays, *, steps: int = 100000, minutes: float = 50.0,
+          batch: int = 2, frames: int = 8, size: int = 32, margin: int = 4, lr: float = 1e-3,
+          eval_every: int = 200, patience: int = 10, seed: int = 0,
+          checkpoint: str | None = None, resume: bool = False, quiet: bool = False):
+    """Train ``model`` with Adam through ``training.fit_weights``; returns (model with the
+    best held-out weights, History). The held-out loss is ``loss`` on the whole held-out clips
+    (every frame, every pixel bar the margin), in batches of ``batch``."""
+    fn = objective(loss, margin)
+    val_fn = evaluator(loss, margin)
+    val_b = [Arrays(*[a[i:i + batch] for a in va]) for i in range(0, len(va.x), batch)]
+    val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))  # noqa: E731
+
+    def next_batch(rng):
+        return model, crops(tr, rng, batch, frames, size)
+
+    weights, hist = fit_weights(model.weights, fn, next_batch, val_loss, optimizer=Adam(lr),
+                                steps=steps, eval_every=eval_every, patience=patience,
+                                minutes=minutes, seed=seed, checkpoint=checkpoint,
+                                resume=resume, quiet=quiet, name="train rae", devices=None)
+    return model.replace(weights=weights), hist
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="python -m jaxdenoise.rae.train",
+                                description="Train the recurrent denoising autoencoder on cached "
+                                            "procedural sequences (python -m jaxdenoise.rae.data) "
+                                            "and save it as a denoiser file (.jdn).")
+    p.add_argument("--out", default="jaxdenoise/models/rae.jdn", help="model file to write")
+    p.add_argument("--scenes", default="4-39", help="training scene numbers")
+    p.add_argument("--val-scenes", default="0-3", help="held-out scenes (early stopping)")
+    p.add_argument("--frames-cached", type=int, default=12, help="frames per cached sequence")
+    p.add_argument("--size", type=int, default=64, help="image size of the cached renders")
+    p.add_argument("--ref-spp", type=int, default=128, help="reference spp of the cache")
+    p.add_argument("--cache", default=data.CACHE, help="cache directory")
+    p.add_argument("--render", action="store_true", help="render missing scenes")
+    p.add_argument("--widths", default="12,16,24,32", help="channels per encoder level")
+    p.add_argument("--steps", type=int, default=100000, help="training steps at most")
+    p.add_argument("--minutes", type=float, default=45.0, help="training time at most")
+    p.add_argument("--batch", type=int, default=2, help="crops per step")
+    p.add_argument("--frames", type=int, default=8, help="frames per crop")
+    p.add_argument("--crop", type=int, default=32, help="crop side (a multiple of 8)")
+    p.add_argument("--margin", type=int, default=4, help="crop border left out of the loss")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam step size")
+    p.add_argument("--eval-every", type=int, default=200, help="steps between held-out checks")
+    p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
+                   "its checkpoint (OUT.ckpt.jdn), to the same result as an uninterrupted run")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv=None) -> int:
+    a = _parser().parse_args(argv)
+    kw = dict(frames=a.frames_cached, size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache,
+              render=a.render, quiet=a.quiet)
+    tr_clips = data.load_clips(parse_range(a.scenes), **kw)
+    va_clips = data.load_clips(parse_range(a.val_scenes), **kw)
+    if not tr_clips or not va_clips:
+        raise SystemExit(f"no cached training or held-out sequences under {a.cache}; render "
+                         "them with python -m jaxdenoise.rae.data")
+    tr, va = prepare(tr_clips), prepare(va_clips)
+    cfg = RAEConfig(tuple(int(c) for c in a.widths.split(",")))
+    if a.crop % cfg.multiple:
+        raise SystemExit(f"--crop {a.crop} is not a multiple of {cfg.multiple}")
+    model = M.new_model(jax.random.PRNGKey(a.seed), cfg)
+    ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
+    model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
+                        frames=a.frames, size=a.crop, margin=a.margin, lr=a.lr,
+                        eval_every=a.eval_every, patience=a.patience, seed=a.seed,
+                        checkpoint=ckpt, resume=a.resume, quiet=a.quiet)
+    meta = {"command": "python -m jaxdenoise.rae.train " + " ".join(sys.argv[1:] if argv is None
+                                                                     else argv),
+            "train_clips": len(tr_clips), "val_clips": len(va_clips), "size": a.size,
+            "ref_spp": a.ref_spp, "spps": list(data.SPPS), "steps_run": hist.steps,
+            "best_step": hist.best_step, "val_loss_initial": hist.val[0],
+            "val_loss_best": min(hist.val), "train_seconds": round(hist.seconds, 1),
+            "history": dataclasses.asdict(hist)}
+    registry.save(a.out, model, meta)
+    if os.path.exists(ckpt):
+        os.remove(ckpt)
+    print(json.dumps({k: v for k, v in meta.items() if k != "history"}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
