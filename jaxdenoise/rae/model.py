@@ -92,5 +92,5 @@ def denoise_sequence(weights: dict, config: RAEConfig, x, albedo):
     def body(state, xt):
         return network.cell(weights, config, state, xt)
 
-    _, out = jax.lax.scan(body, network.zero_state(config, n, h, w), jnp.swapaxes(x, 0, 1))
+    _, out = jax.lax.scan(body, network.zero_state(config, n, h, w, x.dtype), jnp.swapaxes(x, 0, 1))
     return remodulate(illumination(jnp.swapaxes(out, 0, 1)), albedo)

@@ -85,10 +85,10 @@ def _up(x):
     return jnp.repeat(jnp.repeat(x, 2, 1), 2, 2)
 
 
-def zero_state(cfg: RAEConfig, n: int, h: int, w: int) -> tuple:
+def zero_state(cfg: RAEConfig, n: int, h: int, w: int, dtype=jnp.float32) -> tuple:
     """Hidden states of a first frame: zeros (n, h / 2^l, w / 2^l, widths[l]) per level
     (h, w multiples of ``cfg.multiple``)."""
-    return tuple(jnp.zeros((n, h >> l, w >> l, c), jnp.float32) for l, c in enumerate(cfg.widths))
+    return tuple(jnp.zeros((n, h >> l, w >> l, c), dtype) for l, c in enumerate(cfg.widths))
 
 
 def cell(weights: dict, cfg: RAEConfig, state: tuple, x):
