@@ -189,3 +189,17 @@ def test_memory_of_a_1024_frame_and_of_a_16_frame_training_step():
     c = jax.ShapeDtypeStruct((1, 16, 128, 128, 3), jnp.float32)
     grad = jax.grad(lambda w, b: train.loss(w, model, b, 4))
     assert _temp_bytes(grad, model.weights, train.Arrays(x, c, c)) < 2 * 2 ** 30
+
+
+def test_light_scaling_of_crops_scales_the_illumination_and_the_reference():
+    arr, parts = _arrays(n=2, t=4)
+    k = np.float32([[1.0, 1.0, 1.0], [2.0, 0.5, 1.5]])
+    out = train.light_scale(arr, k)
+    np.testing.assert_allclose(out.x[0], arr.x[0], atol=1e-6)
+    illum = np.expm1(out.x[1, ..., :3])
+    np.testing.assert_allclose(illum, np.expm1(arr.x[1, ..., :3]) * k[1], rtol=1e-4, atol=1e-6)
+    np.testing.assert_array_equal(out.x[..., 3:], arr.x[..., 3:])
+    np.testing.assert_allclose(out.reference[1], arr.reference[1] * k[1], rtol=1e-6)
+    rng = np.random.default_rng(0)
+    a = train.crops(arr, rng, 3, 2, 8, tint=0.6, exposure=1.0)
+    assert a.x.shape == (3, 2, 8, 8, network.N_IN) and np.all(np.isfinite(a.x))

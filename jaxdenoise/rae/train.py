@@ -46,7 +46,7 @@ from . import model as M
 from .network import RAEConfig
 
 __all__ = ["Arrays", "prepare", "crops", "frame_weights", "log_space", "log_kernel",
-           "sequence_loss", "loss", "train", "main"]
+           "light_scale", "sequence_loss", "loss", "train", "main"]
 
 WEIGHTS = (0.8, 0.1, 0.1)   # L_s, L_g, L_t (Sec. 5.2)
 KNEE = 0.1                  # T(v) = log(1 + v / KNEE)
@@ -76,15 +76,31 @@ def prepare(clips: Sequence[data.Clip]) -> Arrays:
                   np.stack([c.reference for c in clips]).astype(np.float32))
 
 
-def crops(arr: Arrays, rng: np.random.Generator, n: int, frames: int, size: int) -> Arrays:
+def crops(arr: Arrays, rng: np.random.Generator, n: int, frames: int, size: int,
+          tint: float = 0.0, exposure: float = 0.0) -> Arrays:
     """``n`` random crops of ``frames`` consecutive frames and size x size pixels, each of a
-    clip drawn uniformly."""
+    clip drawn uniformly, its light scaled by ``light_scale`` (per channel exp(U(-tint, tint))
+    times exp(U(-exposure, exposure))): the same render of the scene with every emitter's
+    radiance so tinted, since light transport is linear in the emission."""
     idx = rng.integers(0, len(arr.x), n)
     t_all, h, w = arr.x.shape[1:4]
     ts = rng.integers(0, t_all - frames + 1, n)
     ys, xs = rng.integers(0, h - size + 1, n), rng.integers(0, w - size + 1, n)
     cut = lambda a, i, t, y, x: a[i, t:t + frames, y:y + size, x:x + size]  # noqa: E731
-    return Arrays(*[np.stack([cut(a, *k) for k in zip(idx, ts, ys, xs)]) for a in arr])
+    out = Arrays(*[np.stack([cut(a, *k) for k in zip(idx, ts, ys, xs)]) for a in arr])
+    if tint or exposure:
+        k = np.exp(rng.uniform(-tint, tint, (n, 3)) + rng.uniform(-exposure, exposure, (n, 1)))
+        out = light_scale(out, k.astype(np.float32))
+    return out
+
+
+def light_scale(batch: Arrays, k: np.ndarray) -> Arrays:
+    """``batch`` with its light (the noisy illumination inside the inputs, and the reference)
+    multiplied by k (N, 3) per crop and channel."""
+    k5 = k[:, None, None, None, :]
+    illum = np.log1p(k5 * np.expm1(batch.x[..., :3]))
+    return Arrays(np.concatenate([illum, batch.x[..., 3:]], -1).astype(np.float32),
+                  batch.albedo, (batch.reference * k5).astype(np.float32))
 
 
 def frame_weights(t: int) -> jnp.ndarray:
@@ -147,18 +163,20 @@ def loss(weights, model: M.RAE, batch: Arrays, margin: int):
 
 def train(model: M.RAE, tr: Arrays, va: Arrays, *, steps: int = 100000, minutes: float = 50.0,
           batch: int = 2, frames: int = 8, size: int = 32, margin: int = 4, lr: float = 1e-3,
-          eval_every: int = 200, patience: int = 10, seed: int = 0,
-          checkpoint: str | None = None, resume: bool = False, quiet: bool = False):
+          eval_every: int = 200, patience: int = 10, seed: int = 0, tint: float = 0.0,
+          exposure: float = 0.0, checkpoint: str | None = None, resume: bool = False,
+          quiet: bool = False):
     """Train ``model`` with Adam through ``training.fit_weights``; returns (model with the
     best held-out weights, History). The held-out loss is ``loss`` on the whole held-out clips
-    (every frame, every pixel bar the margin), in batches of ``batch``."""
+    (every frame, every pixel bar the margin), in batches of ``batch``; ``tint``,
+    ``exposure``: the training crops' light scaling (``crops``)."""
     fn = objective(loss, margin)
     val_fn = evaluator(loss, margin)
     val_b = [Arrays(*[a[i:i + batch] for a in va]) for i in range(0, len(va.x), batch)]
     val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))  # noqa: E731
 
     def next_batch(rng):
-        return model, crops(tr, rng, batch, frames, size)
+        return model, crops(tr, rng, batch, frames, size, tint, exposure)
 
     weights, hist = fit_weights(model.weights, fn, next_batch, val_loss, optimizer=Adam(lr),
                                 steps=steps, eval_every=eval_every, patience=patience,
@@ -190,6 +208,12 @@ def _parser():
     p.add_argument("--lr", type=float, default=1e-3, help="Adam step size")
     p.add_argument("--eval-every", type=int, default=200, help="steps between held-out checks")
     p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
+    p.add_argument("--tint", type=float, default=0.6, help="per-channel light scaling of the "
+                   "training crops: exp(U(-T, T)) (0: off)")
+    p.add_argument("--exposure", type=float, default=1.0, help="overall light scaling of the "
+                   "training crops: exp(U(-E, E)) (0: off)")
+    p.add_argument("--init", default="", help="continue from this model file (its "
+                   "configuration and weights; Adam restarts)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
                    "its checkpoint (OUT.ckpt.jdn), to the same result as an uninterrupted run")
     p.add_argument("--seed", type=int, default=0)
@@ -211,18 +235,22 @@ def main(argv=None) -> int:
     if a.crop % cfg.multiple:
         raise SystemExit(f"--crop {a.crop} is not a multiple of {cfg.multiple}")
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg)
+    init_meta = {}
+    if a.init:
+        model, init_meta = registry.load_file(a.init)
     ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         frames=a.frames, size=a.crop, margin=a.margin, lr=a.lr,
                         eval_every=a.eval_every, patience=a.patience, seed=a.seed,
-                        checkpoint=ckpt, resume=a.resume, quiet=a.quiet)
+                        tint=a.tint, exposure=a.exposure, checkpoint=ckpt, resume=a.resume, quiet=a.quiet)
     meta = {"command": "python -m jaxdenoise.rae.train " + " ".join(sys.argv[1:] if argv is None
                                                                      else argv),
             "train_clips": len(tr_clips), "val_clips": len(va_clips), "size": a.size,
             "ref_spp": a.ref_spp, "spps": list(data.SPPS), "steps_run": hist.steps,
             "best_step": hist.best_step, "val_loss_initial": hist.val[0],
             "val_loss_best": min(hist.val), "train_seconds": round(hist.seconds, 1),
-            "history": dataclasses.asdict(hist)}
+            "history": dataclasses.asdict(hist),
+            "init": {k: v for k, v in init_meta.items() if k != "history"}}
     registry.save(a.out, model, meta)
     if os.path.exists(ckpt):
         os.remove(ckpt)
