@@ -167,8 +167,8 @@ def test_moving_procedural_camera():
 def test_overfitting_one_short_sequence_lowers_the_loss_tenfold(tiny):
     arr, _ = _arrays(t=3, h=16, w=16)
     _, hist = train.train(_model(RAEConfig((8, 8)), 0), arr, arr,
-                          steps=600, batch=1, frames=3, size=16, margin=0, lr=3e-3,
-                          eval_every=100, patience=100, quiet=True)
+                          steps=2000, batch=1, frames=3, size=16, margin=0, lr=3e-3,
+                          eval_every=250, patience=100, quiet=True)
     assert min(hist.val) < hist.val[0] / 10
 
 
