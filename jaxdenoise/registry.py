@@ -26,8 +26,9 @@ from .mlp.model import MLP, MLPConfig
 from .rae.model import RAE
 from .rae.network import RAEConfig
 
-__all__ = ["MethodError", "CLASSES", "SHIPPED", "TEMPORAL", "PREFERENCE", "names", "load", "save",
-           "name_of", "available", "choose", "shipped_path", "description", "load_file", "ESTIMATED"]
+__all__ = ["MethodError", "CLASSES", "SHIPPED", "TEMPORAL", "PREFERENCE", "names", "load",
+           "save", "name_of", "available", "choose", "shipped_path", "description", "load_file",
+           "ESTIMATED"]
 
 
 class MethodError(ValueError):

@@ -137,8 +137,9 @@ def main(argv=None):
     for scene, spp in seqs:
         get = {r["method"]: r for r in rows if r["scene"] == scene and r["spp"] == spp}
         rae_r, svgf = get["RAE"], get["SVGF + TAA"]
+        lower = rae_r["relMSE (mean)"] < svgf["relMSE (mean)"]
         line = (f"- {scene} {spp} spp: RAE relMSE {rae_r['relMSE (mean)']:.4g} vs SVGF + TAA "
-                f"{svgf['relMSE (mean)']:.4g} ({'lower' if rae_r['relMSE (mean)'] < svgf['relMSE (mean)'] else 'NOT lower'}); "
+                f"{svgf['relMSE (mean)']:.4g} ({'lower' if lower else 'NOT lower'}); "
                 f"flicker {rae_r['flicker']:.4g} vs {svgf['flicker']:.4g} "
                 f"({'at most' if rae_r['flicker'] <= svgf['flicker'] else 'ABOVE'})")
         if "OIDN per frame" in get:

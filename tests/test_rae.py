@@ -2,8 +2,6 @@
 the recurrence's mechanics, the step interface against the batched training core, save/load,
 resume, memory, and the moving procedural camera it trains on."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxdenoise.frame import Frame, frame_from_render
+from jaxdenoise.frame import frame_from_render
 from jaxdenoise.progress import Progress
 
 from ..kpcn.data import parse_range

@@ -58,14 +58,14 @@ def _conv_init(key, cin: int, cout: int):
 def init(key, cfg: RAEConfig) -> dict:
     """Weights {"e{l}_{0,1,2}", "d{l}_{0,1}", "out"}: each a (w (3, 3, I, O), b (O,)) pair."""
     ws, keys, out = cfg.widths, iter(jax.random.split(key, 5 * cfg.levels + 1)), {}
-    for l, c in enumerate(ws):
-        cin = N_IN if l == 0 else ws[l - 1]
-        out[f"e{l}_0"] = _conv_init(next(keys), cin, c)
-        out[f"e{l}_1"] = _conv_init(next(keys), 2 * c, c)
-        out[f"e{l}_2"] = _conv_init(next(keys), c, c)
-    for l in range(cfg.levels - 1):
-        out[f"d{l}_0"] = _conv_init(next(keys), ws[l + 1] + ws[l], ws[l])
-        out[f"d{l}_1"] = _conv_init(next(keys), ws[l], ws[l])
+    for lev, c in enumerate(ws):
+        cin = N_IN if lev == 0 else ws[lev - 1]
+        out[f"e{lev}_0"] = _conv_init(next(keys), cin, c)
+        out[f"e{lev}_1"] = _conv_init(next(keys), 2 * c, c)
+        out[f"e{lev}_2"] = _conv_init(next(keys), c, c)
+    for lev in range(cfg.levels - 1):
+        out[f"d{lev}_0"] = _conv_init(next(keys), ws[lev + 1] + ws[lev], ws[lev])
+        out[f"d{lev}_1"] = _conv_init(next(keys), ws[lev], ws[lev])
     out["out"] = _conv_init(next(keys), ws[0], 3)
     return out
 
@@ -88,23 +88,24 @@ def _up(x):
 def zero_state(cfg: RAEConfig, n: int, h: int, w: int, dtype=jnp.float32) -> tuple:
     """Hidden states of a first frame: zeros (n, h / 2^l, w / 2^l, widths[l]) per level
     (h, w multiples of ``cfg.multiple``)."""
-    return tuple(jnp.zeros((n, h >> l, w >> l, c), dtype) for l, c in enumerate(cfg.widths))
+    return tuple(jnp.zeros((n, h >> lev, w >> lev, c), dtype)
+                 for lev, c in enumerate(cfg.widths))
 
 
 def cell(weights: dict, cfg: RAEConfig, state: tuple, x):
     """One frame: (state, x (N, H, W, N_IN)) -> (new state, (N, H, W, 3) log illumination);
     the module note's equations. H, W: multiples of ``cfg.multiple``."""
     new, e = [], x
-    for l in range(cfg.levels):
-        a = _conv(e, weights[f"e{l}_0"])
-        h = _conv(_conv(jnp.concatenate([a, state[l]], -1), weights[f"e{l}_1"]),
-                  weights[f"e{l}_2"])
+    for lev in range(cfg.levels):
+        a = _conv(e, weights[f"e{lev}_0"])
+        h = _conv(_conv(jnp.concatenate([a, state[lev]], -1), weights[f"e{lev}_1"]),
+                  weights[f"e{lev}_2"])
         new.append(h)
         e = _pool(h)
     d = new[-1]
-    for l in range(cfg.levels - 2, -1, -1):
-        d = _conv(_conv(jnp.concatenate([_up(d), new[l]], -1), weights[f"d{l}_0"]),
-                  weights[f"d{l}_1"])
+    for lev in range(cfg.levels - 2, -1, -1):
+        d = _conv(_conv(jnp.concatenate([_up(d), new[lev]], -1), weights[f"d{lev}_0"]),
+                  weights[f"d{lev}_1"])
     return tuple(new), _conv(d, weights["out"], act=False)
 
 

@@ -242,9 +242,10 @@ def main(argv=None) -> int:
     model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
                         frames=a.frames, size=a.crop, margin=a.margin, lr=a.lr,
                         eval_every=a.eval_every, patience=a.patience, seed=a.seed,
-                        tint=a.tint, exposure=a.exposure, checkpoint=ckpt, resume=a.resume, quiet=a.quiet)
-    meta = {"command": "python -m jaxdenoise.rae.train " + " ".join(sys.argv[1:] if argv is None
-                                                                     else argv),
+                        tint=a.tint, exposure=a.exposure, checkpoint=ckpt, resume=a.resume,
+                        quiet=a.quiet)
+    args = sys.argv[1:] if argv is None else argv
+    meta = {"command": "python -m jaxdenoise.rae.train " + " ".join(args),
             "train_clips": len(tr_clips), "val_clips": len(va_clips), "size": a.size,
             "ref_spp": a.ref_spp, "spps": list(data.SPPS), "steps_run": hist.steps,
             "best_step": hist.best_step, "val_loss_initial": hist.val[0],
