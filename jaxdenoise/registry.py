@@ -23,9 +23,12 @@ from .kpcn.model import KPCN
 from .kpcn.network import KPCNConfig
 from .layer_embedding import LayerConfig, LayerEmbedding
 from .mlp.model import MLP, MLPConfig
+from .rae.model import RAE
+from .rae.network import RAEConfig
 
-__all__ = ["MethodError", "CLASSES", "SHIPPED", "PREFERENCE", "names", "load", "save",
-           "name_of", "available", "choose", "shipped_path", "description", "load_file", "ESTIMATED"]
+__all__ = ["MethodError", "CLASSES", "SHIPPED", "TEMPORAL", "PREFERENCE", "names", "load",
+           "save", "name_of", "available", "choose", "shipped_path", "description", "load_file",
+           "ESTIMATED"]
 
 
 class MethodError(ValueError):
@@ -35,7 +38,7 @@ class MethodError(ValueError):
 # The classes a denoiser file may hold (modules and their static configuration types).
 CLASSES = {c.__name__: c for c in (Gaussian, Bilateral, JointBilateral, ATrous, SVGFSpatial,
                                    MLP, MLPConfig, KPCN, KPCNConfig, LayerEmbedding,
-                                   LayerConfig)}
+                                   LayerConfig, RAE, RAEConfig)}
 
 # Methods that are files in jaxdenoise/models: name -> (file name, description or None for the
 # class's own). Each file's header names the command that made it (``read_header(...)["meta"]``).
@@ -45,15 +48,23 @@ SHIPPED = {"mlp": ("mlp.jdn", None), "kpcn": ("kpcn.jdn", None),
                                       "joint bilateral (radius 5), parameters fitted on 4 spp "
                                       "renders of rooms and procedural scenes")}
 
+# Temporal models shipped in jaxdenoise/models: name -> file name. ``load`` reads them; they are
+# not single-frame methods, so ``names``, ``available`` and ``choose`` leave them out (run them
+# on sequences: ``jaxdenoise.temporal.filter_sequence``).
+TEMPORAL = {"rae": "rae.jdn"}
+
 # "Best available" order, most preferred first (held-out relMSE of the built-in scenes,
-# ``python -m studies.kpcn_eval``); methods not listed come after, by name. The layer-embedding
-# model comes after KPCN: it reads the per-sample file, S times the pixels' data, and is the
-# default only where a user asks for it.
-PREFERENCE = ("kpcn", "layer_embedding", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian")
+# ``python -m studies.kpcn_eval``; the layer-embedding model: ``python -m studies.samples``);
+# methods not listed come after, by name. The layer-embedding model comes last: on the built-in
+# scenes it is behind KPCN, the MLP and the best classical filter, and it reads the per-sample
+# file (S times the pixels' data), so it runs where a user asks for it.
+PREFERENCE = ("kpcn", "mlp", "svgf_spatial", "atrous", "joint_bilateral", "bilateral", "gaussian",
+              "layer_embedding")
 
 
 def shipped_path(name: str) -> Path:
-    return Path(str(importlib.resources.files("jaxdenoise") / "models" / SHIPPED[name][0]))
+    file = TEMPORAL[name] if name in TEMPORAL else SHIPPED[name][0]
+    return Path(str(importlib.resources.files("jaxdenoise") / "models" / file))
 
 
 def names() -> list[str]:
@@ -78,7 +89,7 @@ def load(name_or_path) -> Denoiser:
     key = str(name_or_path)
     if key in NAMED:
         return NAMED[key]()
-    if key in SHIPPED:
+    if key in SHIPPED or key in TEMPORAL:
         if not shipped_path(key).is_file():
             raise MethodError(f"the model file of {key!r} ({shipped_path(key)}) is missing")
         return _shipped(key)
@@ -113,7 +124,8 @@ def name_of(denoiser: Denoiser) -> str:
     for name, cls in NAMED.items():
         if type(denoiser) is cls:
             return name
-    return {MLP: "mlp", KPCN: "kpcn", LayerEmbedding: "layer_embedding"}.get(type(denoiser), type(denoiser).__name__)
+    known = {MLP: "mlp", KPCN: "kpcn", LayerEmbedding: "layer_embedding", RAE: "rae"}
+    return known.get(type(denoiser), type(denoiser).__name__)
 
 
 def description(name: str) -> str:
