@@ -175,6 +175,19 @@ def test_exr_io_and_frames_load_no_jax():
     _loads_none_of("jaxdenoise.io, jaxdenoise.frame", ("jax", "jaxlib"))
 
 
+def test_importing_the_library_starts_no_jax_runtime():
+    """No module creates arrays at import: a process that forks after its imports (the kill
+    tests' server, a user's worker pool) must not hold XLA's threads, or its children hang."""
+    names = sorted(m for m in MODULES if _top(m) == "jaxdenoise")
+    code = ("import importlib; from jax._src import xla_bridge as xb\n"
+            f"for m in {names!r}:\n"
+            "    importlib.import_module(m)\n"
+            "    assert not xb._backends, f'importing {m} started the JAX runtime'")
+    run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+
+
 def test_only_studies_import_studies():
     bad = [f"{m}:{line} imports {t}" for m in MODULES if _top(m) != "studies"
            for t, _, line in _imports(m) if _top(t) == "studies"]

@@ -32,6 +32,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..color import LUMA_F32 as _LUMA
 from ..denoiser import Denoised, positive_leaf
@@ -43,8 +44,9 @@ __all__ = ["TAA", "TAAConfig", "TAAState", "taa_init", "taa_step", "neighbourhoo
            "clip_to_box"]
 
 # RGB -> YCoCg (Malvar and Sullivan 2003), rows Y, Co, Cg, and its exact inverse
-_YCOCG = jnp.array([[0.25, 0.5, 0.25], [0.5, 0.0, -0.5], [-0.25, 0.5, -0.25]], jnp.float32)
-_YCOCG_INV = jnp.array([[1.0, 1.0, -1.0], [1.0, 0.0, 1.0], [1.0, -1.0, -1.0]], jnp.float32)
+# numpy constants: importing the module must not start JAX's runtime (a fork after it hangs)
+_YCOCG = np.array([[0.25, 0.5, 0.25], [0.5, 0.0, -0.5], [-0.25, 0.5, -0.25]], np.float32)
+_YCOCG_INV = np.array([[1.0, 1.0, -1.0], [1.0, 0.0, 1.0], [1.0, -1.0, -1.0]], np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
