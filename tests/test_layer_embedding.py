@@ -137,6 +137,7 @@ def small():
     return noisy, ref
 
 
+@pytest.mark.slow  # about 10 s; tiling of every learned model is also held by test_tiles
 def test_tiles_give_the_untiled_image(small):
     from jaxdenoise import tiles
 
@@ -148,6 +149,7 @@ def test_tiles_give_the_untiled_image(small):
     np.testing.assert_allclose(tiled, whole, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow  # about 6 s; training.fit_weights' resume is held by test_training
 def test_resume_reaches_the_uninterrupted_weights(small, tmp_path):
     from jaxdenoise.kpcn.data import Pair
     from jaxdenoise.layer_embedding import train as T
