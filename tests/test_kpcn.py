@@ -252,7 +252,7 @@ def test_gradient_through_net_and_kernels_matches_finite_differences(cfg):
 
 def _arrays(frames_refs):
     pairs = [D.Pair(f, r, 1, "synthetic") for f, r in frames_refs]
-    return T.prepare(pairs, buffers=False)
+    return T.prepare(pairs, buffers="rendered")
 
 
 def test_training_sees_every_buffer_set_and_every_source_equally():
@@ -270,6 +270,11 @@ def test_training_sees_every_buffer_set_and_every_source_equally():
     arr = T.prepare(pairs)
     assert len(arr.weight) == 3 * 3 + 2
     np.testing.assert_allclose([arr.weight[:9].sum(), arr.weight[9:].sum()], [0.5, 0.5])
+    only_plain = T.prepare(pairs[2:], buffers="plain")  # one frame each: no split, estimated
+    assert len(only_plain.weight) == 2
+    np.testing.assert_array_equal(only_plain.feats, arr.feats[[8, 10]])
+    with pytest.raises(ValueError, match="buffers must be one of"):
+        T.prepare(pairs, buffers="some")
 
 
 def test_overfitting_one_crop_lowers_the_loss_tenfold():

@@ -64,13 +64,28 @@ def source(pair: data.Pair) -> str:
     return "tracer" if pair.name.startswith("proc") else pair.name.split("/")[0]
 
 
-def prepare(pairs: Sequence[data.Pair], buffers: bool = True) -> Arrays:
-    """Network inputs of every pair (of each of its ``buffer_sets`` with ``buffers``), computed
+BUFFER_SETS = ("all", "plain", "rendered")
+
+
+def _frames(frame, buffers: str) -> list:
+    """The frames a pair trains on: each of its ``buffer_sets`` ("all"), only the one a file of
+    colour and AOVs alone gives (no split, estimated variance: "plain"), or the frame as rendered
+    ("rendered")."""
+    if buffers not in BUFFER_SETS:
+        raise ValueError(f"buffers must be one of {BUFFER_SETS}, got {buffers!r}")
+    if buffers == "rendered":
+        return [frame]
+    sets = buffer_sets(frame)
+    return sets if buffers == "all" else sets[-1:]
+
+
+def prepare(pairs: Sequence[data.Pair], buffers: str = "all") -> Arrays:
+    """Network inputs of every pair (of the frames ``_frames`` gives for ``buffers``), computed
     on whole images (so crops see true neighbours)."""
     rows, sources = [], []
     for p in pairs:
         frame = p.frame._replace(objectid=None, motion=None)
-        for f in (buffer_sets(frame) if buffers else [frame]):
+        for f in _frames(frame, buffers):
             feats, images, guides = _prepare_one(f)
             rows.append((feats, images, f.albedo, guides, p.reference))
             sources.append(source(p))
@@ -157,6 +172,10 @@ def _parser():
                    "--val-scenes are held out")
     p.add_argument("--render", action="store_true", help="render missing scenes (default: "
                    "use the cached ones only)")
+    p.add_argument("--buffers", choices=BUFFER_SETS, default="all", help="train and hold out "
+                   "on every buffer set of each render (all), only on colour and AOVs with an "
+                   "estimated variance and no direct/indirect split (plain), or on the renders "
+                   "as they are (rendered)")
     p.add_argument("--width", type=int, default=32, help="hidden channels")
     p.add_argument("--unet", default="", help="U-Net predictor with these widths per scale, "
                    "e.g. 16,32,64 (default: the dilated stack of --width channels)")
@@ -210,10 +229,10 @@ def main(argv=None) -> int:
     if not tr_pairs or not va_pairs:
         raise SystemExit(f"no cached training or held-out pairs under {a.cache}; render them "
                          "with python -m jaxdenoise.kpcn.data")
-    tr, va = prepare(tr_pairs), prepare(va_pairs)
+    tr, va = prepare(tr_pairs, a.buffers), prepare(va_pairs, a.buffers)
     refresh = None
     if a.refresh_every:
-        refresh = lambda: prepare(training_pairs(False, file_pairs()[0]))
+        refresh = lambda: prepare(training_pairs(False, file_pairs()[0]), a.buffers)
     unet = tuple(int(c) for c in a.unet.split(",")) if a.unet else ()
     cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided,
                      unet=unet, blend=a.blend)
