@@ -494,3 +494,14 @@ def test_demodulated_filtering_keeps_texture_and_as_rendered_blurs_it():
     np.testing.assert_allclose(demod, color, rtol=1e-5)
     assert np.abs(rendered - color).mean() > 0.02
 
+
+
+def test_balanced_loss_is_the_error_left_as_a_fraction_of_the_input_error():
+    frame, ref = _synthetic(seed=4)
+    arr = _arrays([(frame, ref)])
+    model = M.new_model(jax.random.PRNGKey(0), TINY, *T.norm_stats(arr))
+    out, noisy, ref_in = T._interiors(model.weights, model, arr, 2)
+    np.testing.assert_allclose(noisy[0], frame.color[2:-2, 2:-2], rtol=1e-6)
+    np.testing.assert_array_equal(ref_in[0], ref[2:-2, 2:-2])
+    expect = float(T.relmse(out, ref_in)) / max(float(T.relmse(noisy, ref_in)), T.BALANCE_FLOOR)
+    assert float(T.balanced_loss(model.weights, model, arr, 2)) == pytest.approx(expect, rel=1e-5)

@@ -25,10 +25,12 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise import registry
-from jaxdenoise.metrics import relmse
+from jaxdenoise.metrics import RELMSE_EPS, relmse
+from jaxdenoise.pipeline import remodulate
 from jaxdenoise.training import Adam, evaluator, fit_weights, objective
 from jaxdenoise.variance import buffer_sets
 from jaxdenoise.xla import jit
@@ -37,7 +39,8 @@ from . import data, inputs
 from . import model as M
 from .network import KPCNConfig
 
-__all__ = ["Arrays", "buffer_sets", "crops", "loss", "main", "prepare", "train"]
+__all__ = ["Arrays", "LOSSES", "balanced_loss", "buffer_sets", "crops", "loss", "main", "prepare",
+           "train"]
 
 
 class Arrays(NamedTuple):
@@ -105,12 +108,35 @@ def crops(arr: Arrays, rng: np.random.Generator, n: int, size: int) -> Arrays:
                     for a in arr[:5]], np.ones(n))
 
 
-def loss(weights, model: M.KPCN, batch: Arrays, margin: int):
-    """relMSE of the denoised crops' interiors against their references."""
+def _interiors(weights, model: M.KPCN, batch: Arrays, margin: int):
+    """(denoised, noisy, reference) crops' interiors, (N, h, w, 3) each."""
     out = M.denoise_parts(model.replace(weights=weights), batch.feats, batch.images, batch.albedo,
                           batch.guides)
     inner = (slice(None), slice(margin, out.shape[1] - margin), slice(margin, out.shape[2] - margin))
-    return relmse(out[inner], batch.reference[inner])
+    noisy = remodulate(batch.images.sum(axis=1), batch.albedo)
+    return out[inner], noisy[inner], batch.reference[inner]
+
+
+def loss(weights, model: M.KPCN, batch: Arrays, margin: int):
+    """relMSE of the denoised crops' interiors against their references."""
+    out, _, ref = _interiors(weights, model, batch, margin)
+    return relmse(out, ref)
+
+
+BALANCE_FLOOR = 1e-3  # the noisy relMSE below which a crop counts as this noisy (flat, clean areas)
+
+
+def balanced_loss(weights, model: M.KPCN, batch: Arrays, margin: int):
+    """Mean over crops of the denoised crop's relMSE over the noisy crop's (floored at
+    ``BALANCE_FLOOR``): the error left as a fraction of the error given. Under plain relMSE the
+    1-spp crops, whose errors are a hundred times those at 64 spp, set nearly all of the
+    gradient; this weighs every noise level alike."""
+    out, noisy, ref = _interiors(weights, model, batch, margin)
+    per_crop = lambda x: jnp.mean((x - ref) ** 2 / (ref * ref + RELMSE_EPS), axis=(1, 2, 3))
+    return jnp.mean(per_crop(out) / jnp.maximum(per_crop(noisy), BALANCE_FLOOR))
+
+
+LOSSES = {"relmse": loss, "balanced": balanced_loss}
 
 
 def norm_stats(arr: Arrays):
@@ -123,7 +149,8 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
           minutes: float = 60.0, batch: int = 8, size: int = 48, margin: int = 8,
           lr: float = 1e-3, val_crops: int = 64, eval_every: int = 100, patience: int = 10,
           seed: int = 0, checkpoint: str | None = None, resume: bool = False,
-          quiet: bool = False, refresh=None, refresh_every: int = 500, devices="local"):
+          quiet: bool = False, refresh=None, refresh_every: int = 500, devices="local",
+          loss_name: str = "relmse"):
     """Train ``model`` with Adam through ``jaxdenoise.training.fit_weights``; returns (model
     with the best held-out weights, History).
 
@@ -133,12 +160,12 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
     ``refresh``: an optional () -> Arrays called every ``refresh_every`` batches to take in
     training images rendered meanwhile (a run is deterministic for a seed when the data do
     not change). ``devices``: the devices each batch of crops is split over
-    (``training.fit_weights``)."""
+    (``training.fit_weights``). ``loss_name``: the loss of ``LOSSES`` trained on and held out."""
     vrng = np.random.default_rng(seed + 1)
     val = crops(va, vrng, val_crops, size)
     val_b = [Arrays(*[a[i:i + batch] for a in val]) for i in range(0, val_crops, batch)]
-    fn = objective(loss, margin)
-    val_fn = evaluator(loss, margin)
+    fn = objective(LOSSES[loss_name], margin)
+    val_fn = evaluator(LOSSES[loss_name], margin)
     val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))
     data, drawn = [tr], [0]
 
@@ -190,6 +217,9 @@ def _parser():
                    "frames the model denoises to K times their 7x7 mean (KPCNConfig."
                    "outlier_clamp; inference only: training sees the frames as rendered; "
                    "default: off, or the --init model's)")
+    p.add_argument("--loss", choices=sorted(LOSSES), default="relmse", help="relmse: the "
+                   "crops' relMSE; balanced: each crop's relMSE over its noisy input's, so "
+                   "that every noise level weighs alike")
     p.add_argument("--steps", type=int, default=100000, help="training steps at most")
     p.add_argument("--minutes", type=float, default=60.0, help="training time at most")
     p.add_argument("--batch", type=int, default=8, help="crops per step")
@@ -251,7 +281,7 @@ def main(argv=None) -> int:
                         size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
                         patience=a.patience, seed=a.seed, checkpoint=ckpt, resume=a.resume,
                         quiet=a.quiet, refresh=refresh, refresh_every=a.refresh_every or 1,
-                        devices=a.devices or "local")
+                        devices=a.devices or "local", loss_name=a.loss)
     if refresh is not None:
         tr_pairs = training_pairs(False, file_pairs()[0])
     scenes = sorted({p.name.rsplit("/", 1)[0] for p in tr_pairs})
