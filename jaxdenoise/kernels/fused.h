@@ -321,7 +321,11 @@ FusedRows fused() {
 // predicted kernels (tap logits, with and without the squared distances of normal, depth and
 // log luminance; the guided kernels on 3 channels, and on 6 where KPCN filters the light
 // demodulated and as rendered together).
-inline const FusedRows* find_fused(const Layout& l) {
+// The entry of the table whose factor list is the plan's in some order (the log-weights are
+// summed, so order does not matter; callers that pass parameters as a dict through jit get
+// them sorted by name), with ``*ordered`` set to the plan's layout with its factors in the
+// entry's order; nullptr when no entry has the plan's factors.
+inline const FusedRows* find_fused(const Layout& l, Layout* ordered) {
   static const std::vector<FusedRows> table = {
       fused<3, 0, Spatial, SqDist<3>, Normal<3>, DepthPlane>(),
       fused<3, 0, Spatial, SqDist<3>>(),
@@ -334,13 +338,25 @@ inline const FusedRows* find_fused(const Layout& l) {
       fused<3, 0, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
       fused<6, 0, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
   };
+  const size_t n = l.factors.size();
   for (const FusedRows& f : table) {
-    if (f.C != l.d.C || f.Cv != l.d.Cv || f.factors.size() != l.factors.size()) continue;
-    bool same = true;
-    for (size_t i = 0; i < f.factors.size(); ++i)
-      same = same && f.factors[i].first == l.factors[i].code &&
-             (f.factors[i].second == l.factors[i].nq || f.factors[i].first == kSpatial);
-    if (same) return &f;
+    if (f.C != l.d.C || f.Cv != l.d.Cv || f.factors.size() != n) continue;
+    std::vector<bool> used(n, false);
+    std::vector<Factor> order;
+    for (const auto& [code, nq] : f.factors) {
+      for (size_t j = 0; j < n; ++j) {
+        const Factor& g = l.factors[j];
+        if (!used[j] && g.code == code && (g.nq == nq || code == kSpatial)) {
+          used[j] = true;
+          order.push_back(g);
+          break;
+        }
+      }
+    }
+    if (order.size() == n) {
+      *ordered = Layout{l.d, order};
+      return &f;
+    }
   }
   return nullptr;
 }

@@ -476,8 +476,10 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
   if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
     return e;
   const Dims& d = l.d;
-  const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
+  Layout ordered;
+  const FusedRows* fz = use_fused() ? find_fused(l, &ordered) : nullptr;
   const ForwardRow row = fz ? fz->fwd : &forward_row;
+  const Layout& lr = fz ? ordered : l;
   Packed& packed = thread_packed();
   for (size_t b = 0; b < in.batch; ++b) {
     const Frame fr = pack_frame(d, in, b, packed);
@@ -485,7 +487,7 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
     parallel_chunks(d.H, thread_count(d.H), [&](int first, int last, int) {
       Scratch sc(d);
       for (int y = first; y < last; ++y)
-        row(l, fr, tp, y, out->typed_data() + b * in.nx, vout->typed_data() + b * in.nv,
+        row(lr, fr, tp, y, out->typed_data() + b * in.nx, vout->typed_data() + b * in.nv,
             wsum->typed_data() + b * d.hw(), sc);
     });
   }
@@ -555,8 +557,10 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
     return e;
   const Dims& d = l.d;
   const int band_planes = d.C + d.Cv + d.Q;
-  const FusedRows* fz = use_fused() ? find_fused(l) : nullptr;
+  Layout ordered;
+  const FusedRows* fz = use_fused() ? find_fused(l, &ordered) : nullptr;
   const BackwardRow row = fz ? fz->bwd : &backward_row;
+  const Layout& lr = fz ? ordered : l;
   for (R32* r : {&gx, &gvar, &gcoef, &gpf, &gqf})
     std::fill_n((*r)->typed_data(), (*r)->element_count(), 0.0f);
   Packed& packed = thread_packed();
@@ -580,7 +584,7 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
       const Sinks k{gp_coef.data(), gp_pf.data(), bands[t].data(), band0[t], band_rows[t]};
       Scratch sc(d);
       std::vector<float> rows(size_t(d.C + d.Cv + 3) * d.pitch);
-      for (int y = first; y < last; ++y) row(l, fr, tp, ct, y, sc, rows, k);
+      for (int y = first; y < last; ++y) row(lr, fr, tp, ct, y, sc, rows, k);
     });
     // Sum the bands into the planes (rows outside the image got no contribution).
     for (int t = 0; t < threads; ++t) {
