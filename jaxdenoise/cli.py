@@ -1,4 +1,4 @@
-"""The ``jaxdenoise`` command: ``demo``, ``denoise`` and ``fit``.
+"""The ``jaxdenoise`` command: ``demo``, ``denoise``, ``denoise-sequence`` and ``fit``.
 
 Every user error (missing file, no colour, guides of another size, a method that needs a
 buffer the file lacks, NaN/Inf, a params file for another filter, an existing output) ends in
@@ -144,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import cli_fit
 
     cli_fit.register(sub)
+    from . import cli_sequence
+
+    cli_sequence.register(sub)
     return parser
 
 
@@ -163,7 +166,7 @@ def main(argv=None) -> int:
     """Run the command line; returns the exit status (0 ok, 2 user error)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("demo", "denoise"):
+    if args.command in ("demo", "denoise", "denoise-sequence"):
         use_compilation_cache()
     run = getattr(args, "run", None) or getattr(args, "func", None)
     if run is None:

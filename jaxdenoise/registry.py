@@ -28,7 +28,7 @@ from .rae.network import RAEConfig
 
 __all__ = ["MethodError", "CLASSES", "SHIPPED", "TEMPORAL", "PREFERENCE", "names", "load",
            "save", "name_of", "available", "choose", "shipped_path", "description", "load_file",
-           "ESTIMATED"]
+           "ESTIMATED", "SEQUENCE", "load_sequence"]
 
 
 class MethodError(ValueError):
@@ -52,6 +52,10 @@ SHIPPED = {"mlp": ("mlp.jdn", None), "kpcn": ("kpcn.jdn", None),
 # not single-frame methods, so ``names``, ``available`` and ``choose`` leave them out (run them
 # on sequences: ``jaxdenoise.temporal.filter_sequence``).
 TEMPORAL = {"rae": "rae.jdn"}
+
+# Sequence methods by name (``load_sequence``): the classical temporal pipelines, built at their
+# defaults, and the shipped temporal models; the first is the default of ``denoise-sequence``.
+SEQUENCE = ("svgf+taa", "svgf", "taa", "rae")
 
 # "Best available" order, most preferred first (held-out relMSE of the built-in scenes,
 # ``python -m studies.kpcn_eval``; the layer-embedding model: ``python -m studies.samples``);
@@ -99,6 +103,22 @@ def load(name_or_path) -> Denoiser:
             raise MethodError(f"{path}: no such file")
         return load_file(path)[0]
     raise MethodError(f"unknown method {key!r}; known: {', '.join(names())}")
+
+
+def load_sequence(name_or_path):
+    """A temporal denoiser (``jaxdenoise.temporal.Temporal``) for whole sequences: a name of
+    ``SEQUENCE`` or the path of a temporal model's file."""
+    from .temporal import SVGF, TAA, Chain, Temporal
+
+    key = str(name_or_path)
+    built = {"svgf+taa": lambda: Chain((SVGF(), TAA())), "svgf": SVGF, "taa": TAA}
+    if key in built:
+        return built[key]()
+    denoiser = load(key)
+    if not isinstance(denoiser, Temporal):
+        raise MethodError(f"{key!r} is a single-frame method, not a sequence method; sequence "
+                          f"methods: {', '.join(SEQUENCE)} (single frames: jaxdenoise denoise)")
+    return denoiser
 
 
 def load_file(path) -> tuple[Denoiser, dict]:
