@@ -47,8 +47,8 @@ from . import store
 from .progress import Progress
 from .xla import jit
 
-__all__ = ["Adam", "LBFGSRounds", "History", "Checkpoint", "fit_weights", "objective",
-           "evaluator", "Objective", "mesh_of", "shard_batch"]
+__all__ = ["Adam", "LBFGSRounds", "History", "Checkpoint", "fit_weights", "fit_model",
+           "objective", "evaluator", "Objective", "mesh_of", "shard_batch", "split_batches"]
 
 BATCH_AXIS = "batch"
 
@@ -336,3 +336,23 @@ def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callabl
     if rep is not None:
         best = jax.device_put(best, devs[0])
     return best, hist
+
+
+def split_batches(arrays, size: int) -> list:
+    """``arrays`` (a NamedTuple of arrays sharing their leading axis) cut along it into
+    consecutive batches of ``size`` (the last one shorter), each of the same NamedTuple."""
+    n = len(arrays[0])
+    return [type(arrays)(*[a[i:i + size] for a in arrays]) for i in range(0, n, size)]
+
+
+def fit_model(model, weights, loss: Callable, margin: int, next_batch: Callable,
+              val_batches: Sequence, **options):
+    """``fit_weights`` of a learned model's ``loss(weights, model, batch, margin)``
+    (``objective``): each step trains on (``model``, ``next_batch(rng)``); the held-out loss
+    is the mean of ``loss`` over ``val_batches`` (``evaluator``: jitted once). ``weights``:
+    the model's trained arrays (a pytree); ``options``: ``fit_weights``'. Returns (the best
+    weights, History)."""
+    val_fn = evaluator(loss, margin)
+    val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_batches]))  # noqa: E731
+    return fit_weights(weights, objective(loss, margin), lambda rng: (model, next_batch(rng)),
+                       val_loss, **options)

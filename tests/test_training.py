@@ -209,3 +209,39 @@ def test_device_choices_on_one_device():
         fit_weights(W0, _loss, _batch, _val, devices=n + 1, **kw)
     with pytest.raises(ValueError, match="expected 'local'"):
         fit_weights(W0, _loss, _batch, _val, devices="gpu", **kw)
+
+
+def test_a_training_command_line_saves_its_command_and_history_and_removes_the_checkpoint(
+        tmp_path, capsys):
+    import argparse
+
+    from jaxdenoise import registry
+    from jaxdenoise.classical import Gaussian
+    from jaxdenoise.training import History
+    from jaxdenoise.training_cli import add_options, checkpoint_path, save_trained, train_kwargs
+
+    p = argparse.ArgumentParser()
+    add_options(p, "out steps minutes batch crop margin lr eval_every patience resume seed quiet",
+                out=str(tmp_path / "m.jdn"), minutes=5.0)
+    a = p.parse_args(["--crop", "16", "--resume"])
+    kw = train_kwargs(a)
+    assert (kw["size"], kw["minutes"], kw["resume"], "devices" in kw) == (16, 5.0, True, False)
+    assert kw["checkpoint"] == str(tmp_path / "m.ckpt.jdn") == checkpoint_path(a.out)
+    with pytest.raises(ValueError, match="out"):
+        add_options(argparse.ArgumentParser(), "out")   # no usual default: one must be given
+    with pytest.raises(ValueError, match="crop"):
+        add_options(argparse.ArgumentParser(), "steps", crop=8)
+
+    open(kw["checkpoint"], "wb").close()
+    hist = History(step=[0, 2], val=[0.5, 0.25], train=[0.4], best_step=2, steps=2, seconds=1.23)
+    save_trained(a.out, Gaussian(), hist, prog="python -m x", argv=["--crop", "16"],
+                 data={"train_pairs": 3}, extra={"init": {}})
+    assert not os.path.exists(kw["checkpoint"])
+    _, meta = registry.load_file(a.out)
+    assert list(meta) == ["command", "train_pairs", "steps_run", "best_step",
+                          "val_relmse_initial", "val_relmse_best", "train_seconds", "history",
+                          "init"]
+    assert meta["command"] == "python -m x --crop 16"
+    assert (meta["val_relmse_initial"], meta["val_relmse_best"]) == (0.5, 0.25)
+    assert meta["history"]["val"] == [0.5, 0.25] and meta["train_seconds"] == 1.2
+    assert "history" not in json.loads(capsys.readouterr().out)

@@ -16,7 +16,7 @@ Render the data set (the shipped model used scenes 0-87 and colored rooms 1000-1
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -24,8 +24,8 @@ import numpy as np
 from jaxdenoise.frame import Frame, frame_from_render
 from jaxdenoise.progress import Progress
 
-__all__ = ["CACHE", "SPPS", "Pair", "folder_pairs", "held_out_split", "load_pairs", "main",
-           "render_cached"]
+__all__ = ["CACHE", "SPPS", "Pair", "add_cache_options", "folder_pairs", "held_out_split",
+           "load_pairs", "main", "reference_color", "render_cached", "scene_pairs", "seed_of"]
 
 SPPS = (1, 2, 4, 8, 16, 32, 64)
 CACHE = "out/kpcn_data"
@@ -53,8 +53,41 @@ def render_cached(scene: int, spp: int, seed: int, size: int,
     return frame_from_render(render_or_read(sc, cache_dir=cache_dir, **opts))
 
 
-def _seed(scene, spp):
+def seed_of(scene: int, spp: int) -> int:
+    """The render seed of scene ``scene``'s noisy image at ``spp``: 1000 scene + log2(spp)."""
     return 1000 * scene + int(np.log2(spp))
+
+
+def reference_color(scene: int, ref_spp: int, size: int, cache_dir: str | None = CACHE,
+                    render: bool = True) -> np.ndarray | None:
+    """(H, W, 3) reference colour of procedural scene ``scene`` (seed 10^6 + scene,
+    ``render_cached``); None where it is not cached and ``render`` is False."""
+    ref = render_cached(scene, ref_spp, 10**6 + scene, size, cache_dir, render)
+    return None if ref is None else np.asarray(ref.color)
+
+
+def scene_pairs(scenes: Sequence[int], spps: Sequence[int], reference: Callable,
+                noisy: Callable, *, label: str, quiet: bool = False, make=Pair,
+                renders: int = 1) -> list:
+    """``make(noisy(s, p), reference(s), p, "proc<s>/<p>spp")`` for every scene s and spp p,
+    scene by scene and reference first (an interrupted run leaves usable scenes).
+
+    ``reference(s)``: the scene's reference colour array, ``noisy(s, p)``: its noisy render(s)
+    at p spp; either None where missing (not cached, not rendered), and then the scene is left
+    out, as is a scene whose reference has a NaN or Inf (no training target). ``label``,
+    ``renders`` (renders per image: the frames of a sequence): the progress bar's."""
+    out = []
+    with Progress(len(scenes) * renders * (len(spps) + 1), label, quiet=quiet) as bar:
+        for s in scenes:
+            ref = reference(s)
+            images = [noisy(s, p) if ref is not None else None for p in spps]
+            bar.update(renders * (len(spps) + 1), scene=s)
+            if ref is None or any(f is None for f in images):
+                continue
+            if not np.all(np.isfinite(ref)):
+                continue
+            out += [make(f, ref, p, f"proc{s}/{p}spp") for f, p in zip(images, spps)]
+    return out
 
 
 def load_pairs(scenes: Sequence[int], *, size: int = 80, ref_spp: int = 512,
@@ -62,20 +95,10 @@ def load_pairs(scenes: Sequence[int], *, size: int = 80, ref_spp: int = 512,
                render: bool = True, quiet: bool = False) -> list[Pair]:
     """Pairs of every scene and spp (rendered and cached as needed). With ``render=False``
     only cached scenes (reference and every spp) are returned."""
-    out = []
-    with Progress(len(scenes) * (len(spps) + 1), "kpcn data", quiet=quiet) as bar:
-        for s in scenes:
-            ref = render_cached(s, ref_spp, 10**6 + s, size, cache_dir, render)
-            noisy = [render_cached(s, p, _seed(s, p), size, cache_dir, render)
-                     if ref is not None else None for p in spps]
-            bar.update(len(spps) + 1, scene=s)
-            if ref is None or any(f is None for f in noisy):
-                continue
-            if not np.all(np.isfinite(ref.color)):
-                continue  # a render with a NaN or Inf is no training target
-            out += [Pair(f, np.asarray(ref.color), p, f"proc{s}/{p}spp")
-                    for f, p in zip(noisy, spps)]
-    return out
+    return scene_pairs(scenes, spps,
+                       lambda s: reference_color(s, ref_spp, size, cache_dir, render),
+                       lambda s, p: render_cached(s, p, seed_of(s, p), size, cache_dir, render),
+                       label="kpcn data", quiet=quiet)
 
 
 def folder_pairs(folder, quiet: bool = False) -> list[Pair]:
@@ -131,14 +154,22 @@ def parse_range(text: str) -> list[int]:
     return out
 
 
+def add_cache_options(parser: argparse.ArgumentParser, *, size: int, ref_spp: int,
+                      cache: str) -> None:
+    """The options ``--size --ref-spp --cache`` of a command line that renders a training set,
+    with their defaults."""
+    parser.add_argument("--size", type=int, default=size, help="image width = height")
+    parser.add_argument("--ref-spp", type=int, default=ref_spp,
+                        help="samples of the references")
+    parser.add_argument("--cache", default=cache, help="cache directory")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxdenoise.kpcn.data",
                                 description="Render (and cache as EXR) KPCN training pairs of "
                                             "procedural scenes.")
     p.add_argument("--scenes", default="0-55", help="scene numbers, e.g. 0-47,50")
-    p.add_argument("--size", type=int, default=80, help="image width = height")
-    p.add_argument("--ref-spp", type=int, default=512, help="samples of the references")
-    p.add_argument("--cache", default=CACHE, help="cache directory")
+    add_cache_options(p, size=80, ref_spp=512, cache=CACHE)
     a = p.parse_args(argv)
     pairs = load_pairs(parse_range(a.scenes), size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache)
     print(f"{len(pairs)} pairs in {a.cache}")

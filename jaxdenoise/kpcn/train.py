@@ -18,9 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
-import sys
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -29,7 +26,8 @@ import numpy as np
 
 from jaxdenoise import registry
 from jaxdenoise.metrics import relmse
-from jaxdenoise.training import Adam, evaluator, fit_weights, objective
+from jaxdenoise.training import Adam, fit_model, split_batches
+from jaxdenoise.training_cli import add_options, need_data, save_trained, train_kwargs
 from jaxdenoise.variance import buffer_sets
 from jaxdenoise.xla import jit
 
@@ -38,6 +36,8 @@ from . import model as M
 from .network import KPCNConfig
 
 __all__ = ["Arrays", "buffer_sets", "crops", "loss", "main", "prepare", "train"]
+
+PROG = "python -m jaxdenoise.kpcn.train"
 
 
 class Arrays(NamedTuple):
@@ -135,43 +135,34 @@ def train(model: M.KPCN, tr: Arrays, va: Arrays, *, steps: int = 100000,
     not change). ``devices``: the devices each batch of crops is split over
     (``training.fit_weights``)."""
     vrng = np.random.default_rng(seed + 1)
-    val = crops(va, vrng, val_crops, size)
-    val_b = [Arrays(*[a[i:i + batch] for a in val]) for i in range(0, val_crops, batch)]
-    fn = objective(loss, margin)
-    val_fn = evaluator(loss, margin)
-    val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))
+    val_b = split_batches(crops(va, vrng, val_crops, size), batch)
     data, drawn = [tr], [0]
 
     def next_batch(rng):
         drawn[0] += 1
         if refresh is not None and drawn[0] % refresh_every == 0:
             data[0] = refresh()
-        return model, crops(data[0], rng, batch, size)
+        return crops(data[0], rng, batch, size)
 
-    weights, hist = fit_weights(model.weights, fn, next_batch, val_loss,
-                                optimizer=Adam(lr), steps=steps, eval_every=eval_every,
-                                patience=patience, minutes=minutes, seed=seed,
-                                checkpoint=checkpoint, resume=resume, quiet=quiet,
-                                name="train kpcn", devices=devices)
+    weights, hist = fit_model(model, model.weights, loss, margin, next_batch, val_b,
+                              optimizer=Adam(lr), steps=steps, eval_every=eval_every,
+                              patience=patience, minutes=minutes, seed=seed,
+                              checkpoint=checkpoint, resume=resume, quiet=quiet,
+                              name="train kpcn", devices=devices)
     return model.replace(weights=weights), hist
 
 
 def _parser():
-    p = argparse.ArgumentParser(prog="python -m jaxdenoise.kpcn.train",
+    p = argparse.ArgumentParser(prog=PROG,
                                 description="Train the kernel-predicting CNN on cached "
                                             "procedural-scene renders (python -m "
                                             "jaxdenoise.kpcn.data) and save it as a denoiser file (.jdn).")
-    p.add_argument("--out", default="jaxdenoise/models/kpcn.jdn", help="model file to write")
-    p.add_argument("--scenes", default="4-55", help="training scene numbers")
-    p.add_argument("--val-scenes", default="0-3", help="held-out scenes (early stopping)")
-    p.add_argument("--size", type=int, default=80, help="image size of the cached renders")
-    p.add_argument("--ref-spp", type=int, default=512, help="reference spp of the cache")
-    p.add_argument("--cache", default=data.CACHE, help="cache directory")
+    add_options(p, "out scenes val_scenes size ref_spp cache", out="jaxdenoise/models/kpcn.jdn",
+                scenes="4-55", size=80, ref_spp=512, cache=data.CACHE)
     p.add_argument("--files", nargs="*", default=[], help="folders of other renderers' files "
                    "to train on too (data.folder_pairs); their scenes proc<N> with N in "
                    "--val-scenes are held out")
-    p.add_argument("--render", action="store_true", help="render missing scenes (default: "
-                   "use the cached ones only)")
+    add_options(p, "render")
     p.add_argument("--buffers", choices=BUFFER_SETS, default="all", help="train and hold out "
                    "on every buffer set of each render (all), only on colour and AOVs with an "
                    "estimated variance and no direct/indirect split (plain), or on the renders "
@@ -190,25 +181,13 @@ def _parser():
                    "frames the model denoises to K times their 7x7 mean (KPCNConfig."
                    "outlier_clamp; inference only: training sees the frames as rendered; "
                    "default: off, or the --init model's)")
-    p.add_argument("--steps", type=int, default=100000, help="training steps at most")
-    p.add_argument("--minutes", type=float, default=60.0, help="training time at most")
-    p.add_argument("--batch", type=int, default=8, help="crops per step")
-    p.add_argument("--crop", type=int, default=48, help="crop side")
-    p.add_argument("--margin", type=int, default=8, help="crop border left out of the loss")
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam step size")
-    p.add_argument("--eval-every", type=int, default=100, help="steps between held-out checks")
-    p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
+    add_options(p, "steps minutes batch crop margin lr eval_every patience")
     p.add_argument("--refresh-every", type=int, default=0, help="re-read the cache every N "
                    "steps to train on scenes rendered meanwhile (0: never)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
-                   "its checkpoint (OUT.ckpt.jdn), to the same result as an uninterrupted run")
-    p.add_argument("--init", default="", help="continue from this model file (its "
-                   "configuration and normalisation; Adam restarts; with --guided an unguided "
-                   "model gains bandwidth outputs, with --blend a model without it the blend output)")
-    p.add_argument("--devices", type=int, default=0, help="split each batch over the first "
-                   "N local devices (0: all of them; --batch must be a multiple of N)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true")
+    add_options(p, "resume init devices seed quiet", helps={"init": "continue from this model "
+                "file (its configuration and normalisation; Adam restarts; with --guided an "
+                "unguided model gains bandwidth outputs, with --blend a model without it the "
+                "blend output)"})
     return p
 
 
@@ -226,9 +205,7 @@ def main(argv=None) -> int:
     files_tr, files_va = file_pairs()
     tr_pairs = training_pairs(a.render, files_tr)
     va_pairs = data.load_pairs(data.parse_range(a.val_scenes), render=a.render, **kw) + files_va
-    if not tr_pairs or not va_pairs:
-        raise SystemExit(f"no cached training or held-out pairs under {a.cache}; render them "
-                         "with python -m jaxdenoise.kpcn.data")
+    need_data(tr_pairs, va_pairs, "pairs", a.cache, "jaxdenoise.kpcn.data")
     tr, va = prepare(tr_pairs, a.buffers), prepare(va_pairs, a.buffers)
     refresh = None
     if a.refresh_every:
@@ -246,27 +223,15 @@ def main(argv=None) -> int:
     if a.outlier_clamp is not None:
         model = model.replace(config=dataclasses.replace(model.config,
                                                          outlier_clamp=a.outlier_clamp))
-    ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
-    model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
-                        size=a.crop, margin=a.margin, lr=a.lr, eval_every=a.eval_every,
-                        patience=a.patience, seed=a.seed, checkpoint=ckpt, resume=a.resume,
-                        quiet=a.quiet, refresh=refresh, refresh_every=a.refresh_every or 1,
-                        devices=a.devices or "local")
+    model, hist = train(model, tr, va, refresh=refresh, refresh_every=a.refresh_every or 1,
+                        **train_kwargs(a))
     if refresh is not None:
         tr_pairs = training_pairs(False, file_pairs()[0])
     scenes = sorted({p.name.rsplit("/", 1)[0] for p in tr_pairs})
-    meta = {"command": "python -m jaxdenoise.kpcn.train " + " ".join(sys.argv[1:] if argv is None
-                                                                      else argv),
-            "train_scenes": len(scenes), "train_pairs": len(tr_pairs),
-            "train_sources": sorted({source(p) for p in tr_pairs}),
-            "val_pairs": len(va_pairs), "size": a.size, "ref_spp": a.ref_spp,
-            "steps_run": hist.steps, "best_step": hist.best_step,
-            "val_relmse_initial": hist.val[0], "val_relmse_best": min(hist.val),
-            "train_seconds": round(hist.seconds, 1), "history": dataclasses.asdict(hist)}
-    registry.save(a.out, model, meta)
-    if os.path.exists(ckpt):
-        os.remove(ckpt)
-    print(json.dumps({k: v for k, v in meta.items() if k != "history"}, indent=1))
+    save_trained(a.out, model, hist, prog=PROG, argv=argv, data={
+        "train_scenes": len(scenes), "train_pairs": len(tr_pairs),
+        "train_sources": sorted({source(p) for p in tr_pairs}),
+        "val_pairs": len(va_pairs), "size": a.size, "ref_spp": a.ref_spp})
     return 0
 
 

@@ -22,22 +22,14 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from ..frame import frame_from_render
-from ..kpcn import data as kdata
-from ..kpcn.data import Pair, parse_range
-from ..progress import Progress
+from ..kpcn.data import (Pair, add_cache_options, parse_range, reference_color, scene_pairs,
+                         seed_of)
 
 __all__ = ["CACHE", "SPPS", "load_pairs", "main", "noisy_path", "read_noisy", "render_noisy", "seed_of"]
 
 CACHE = "out/layer_data"
 SPPS = (2, 4, 8)
-
-
-def seed_of(scene: int, spp: int) -> int:
-    """The render seed of scene ``scene``'s noisy image at ``spp`` (``kpcn.data``'s rule)."""
-    return 1000 * scene + int(np.log2(spp))
 
 
 def noisy_path(scene: int, spp: int, size: int, cache_dir: str = CACHE) -> Path:
@@ -82,20 +74,10 @@ def load_pairs(scenes: Sequence[int], *, size: int = 64, ref_spp: int = 512,
                quiet: bool = False) -> list[Pair]:
     """Pairs of every scene and spp (rendered and cached as needed). With ``render=False``
     only scenes whose reference and every spp are cached are returned."""
-    out = []
-    with Progress(len(scenes) * (len(spps) + 1), "layer data", quiet=quiet) as bar:
-        for s in scenes:
-            ref = kdata.render_cached(s, ref_spp, 10**6 + s, size, cache_dir, render)
-            noisy = [render_noisy(s, p, size, cache_dir, render) if ref is not None else None
-                     for p in spps]
-            bar.update(len(spps) + 1, scene=s)
-            if ref is None or any(f is None for f in noisy):
-                continue
-            if not np.all(np.isfinite(ref.color)):
-                continue  # a render with a NaN or Inf is no training target
-            out += [Pair(f, np.asarray(ref.color), p, f"proc{s}/{p}spp")
-                    for f, p in zip(noisy, spps)]
-    return out
+    return scene_pairs(scenes, spps,
+                       lambda s: reference_color(s, ref_spp, size, cache_dir, render),
+                       lambda s, p: render_noisy(s, p, size, cache_dir, render),
+                       label="layer data", quiet=quiet)
 
 
 def main(argv=None) -> int:
@@ -104,9 +86,7 @@ def main(argv=None) -> int:
                                             "training pairs of procedural scenes.")
     p.add_argument("--scenes", default="0-55", help="scene numbers, e.g. 0-47,50")
     p.add_argument("--spp", default=",".join(map(str, SPPS)), help="noisy spps, e.g. 2,4,8")
-    p.add_argument("--size", type=int, default=64, help="image width = height")
-    p.add_argument("--ref-spp", type=int, default=512, help="samples of the references")
-    p.add_argument("--cache", default=CACHE, help="cache directory")
+    add_cache_options(p, size=64, ref_spp=512, cache=CACHE)
     a = p.parse_args(argv)
     pairs = load_pairs(parse_range(a.scenes), size=a.size, ref_spp=a.ref_spp,
                        spps=parse_range(a.spp), cache_dir=a.cache)

@@ -20,9 +20,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
-import sys
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -33,11 +30,14 @@ from .. import registry
 from ..frame import Frame
 from ..kpcn.data import Pair, parse_range
 from ..metrics import relmse
-from ..training import Adam, evaluator, fit_weights, objective
+from ..training import Adam, fit_model, split_batches
+from ..training_cli import add_options, need_data, save_trained, train_kwargs
 from . import data
 from . import model as M
 
 __all__ = ["Arrays", "crops", "loss", "main", "prepare", "train"]
+
+PROG = "python -m jaxdenoise.layer_embedding.train"
 
 
 class Arrays(NamedTuple):
@@ -105,24 +105,19 @@ def train(model: M.LayerEmbedding, tr: dict[int, Arrays], va: dict[int, Arrays],
     ``checkpoint``, ``resume``: the run's state after every evaluation, and whether to start
     from it."""
     vrng = np.random.default_rng(seed + 1)
-    val_b = []
-    for spp in sorted(va):
-        v = crops(va[spp], vrng, val_crops, size)
-        val_b += [Arrays(*[a[i:i + batch] for a in v]) for i in range(0, val_crops, batch)]
-    fn = objective(loss, margin)
-    val_fn = evaluator(loss, margin)
-    val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))
+    val_b = [b for spp in sorted(va)
+             for b in split_batches(crops(va[spp], vrng, val_crops, size), batch)]
     spps = sorted(tr)
 
     def next_batch(rng):
         spp = spps[rng.integers(len(spps))]
-        return model, crops(tr[spp], rng, batch, size)
+        return crops(tr[spp], rng, batch, size)
 
-    weights, hist = fit_weights(weights_of(model), fn, next_batch, val_loss,
-                                optimizer=Adam(lr), steps=steps, eval_every=eval_every,
-                                patience=patience, minutes=minutes, seed=seed,
-                                checkpoint=checkpoint, resume=resume, quiet=quiet,
-                                name="train layer_embedding", devices=devices)
+    weights, hist = fit_model(model, weights_of(model), loss, margin, next_batch, val_b,
+                              optimizer=Adam(lr), steps=steps, eval_every=eval_every,
+                              patience=patience, minutes=minutes, seed=seed,
+                              checkpoint=checkpoint, resume=resume, quiet=quiet,
+                              name="train layer_embedding", devices=devices)
     return with_weights(model, weights), hist
 
 
@@ -131,43 +126,25 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def _parser():
-    p = argparse.ArgumentParser(prog="python -m jaxdenoise.layer_embedding.train",
+    p = argparse.ArgumentParser(prog=PROG,
                                 description="Train the layer-embedding denoiser on cached "
                                             "per-sample renders of procedural scenes (python -m "
                                             "jaxdenoise.layer_embedding.data) and save it as a "
                                             "denoiser file (.jdn).")
-    p.add_argument("--out", default="jaxdenoise/models/layer_embedding.jdn",
-                   help="model file to write")
-    p.add_argument("--scenes", default="4-55", help="training scene numbers")
-    p.add_argument("--val-scenes", default="0-3", help="held-out scenes (early stopping)")
+    add_options(p, "out scenes val_scenes", out="jaxdenoise/models/layer_embedding.jdn",
+                scenes="4-55")
     p.add_argument("--spp", default="2,4,8", help="spps of the noisy renders")
-    p.add_argument("--size", type=int, default=64, help="image size of the cached renders")
-    p.add_argument("--ref-spp", type=int, default=512, help="reference spp of the cache")
-    p.add_argument("--cache", default=data.CACHE, help="cache directory")
-    p.add_argument("--render", action="store_true", help="render missing scenes (default: "
-                   "use the cached ones only)")
+    add_options(p, "size ref_spp cache render", size=64, ref_spp=512, cache=data.CACHE)
     p.add_argument("--layers", type=int, default=M.LAYERS, help="K, layers per pixel")
     p.add_argument("--embedding", type=int, default=16, help="values per sample embedding")
     p.add_argument("--hidden", default="32,32", help="hidden widths of the per-sample MLP")
     p.add_argument("--unet", default="16,32,64", help="kernel predictor's U-Net widths")
     p.add_argument("--k", type=int, default=5, help="kernel side")
     p.add_argument("--levels", type=int, default=3, help="a-trous levels of the kernels")
-    p.add_argument("--steps", type=int, default=100000, help="training steps at most")
-    p.add_argument("--minutes", type=float, default=60.0, help="training time at most")
-    p.add_argument("--batch", type=int, default=8, help="crops per step")
-    p.add_argument("--crop", type=int, default=48, help="crop side")
-    p.add_argument("--margin", type=int, default=8, help="crop border left out of the loss")
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam step size")
-    p.add_argument("--eval-every", type=int, default=100, help="steps between held-out checks")
-    p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
-                   "its checkpoint (OUT.ckpt.jdn), to the same result as an uninterrupted run")
-    p.add_argument("--init", default="", help="continue from this model file (its "
-                   "configuration and weights; Adam restarts; the size options are ignored)")
-    p.add_argument("--devices", type=int, default=0, help="split each batch over the first "
-                   "N local devices (0: all of them; --batch must be a multiple of N)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true")
+    add_options(p, "steps minutes batch crop margin lr eval_every patience resume init devices "
+                "seed quiet", helps={"init": "continue from this model file (its configuration "
+                                             "and weights; Adam restarts; the size options are "
+                                             "ignored)"})
     return p
 
 
@@ -177,36 +154,21 @@ def main(argv=None) -> int:
               render=a.render, quiet=a.quiet)
     tr_pairs = data.load_pairs(parse_range(a.scenes), **kw)
     va_pairs = data.load_pairs(parse_range(a.val_scenes), **kw)
-    if not tr_pairs or not va_pairs:
-        raise SystemExit(f"no cached training or held-out pairs under {a.cache}; render them "
-                         "with python -m jaxdenoise.layer_embedding.data")
+    need_data(tr_pairs, va_pairs, "pairs", a.cache, "jaxdenoise.layer_embedding.data")
     cfg = M.layer_config(a.layers, a.embedding, _ints(a.hidden), _ints(a.unet), a.k, a.levels)
     model = M.new_model(a.seed, cfg)
     if a.init:
         model = registry.load_file(a.init)[0]
         if not isinstance(model, M.LayerEmbedding):
             raise SystemExit(f"{a.init} holds a {type(model).__name__}, not a LayerEmbedding")
-    ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
-    model, hist = train(model, prepare(tr_pairs), prepare(va_pairs), steps=a.steps,
-                        minutes=a.minutes, batch=a.batch, size=a.crop, margin=a.margin,
-                        lr=a.lr, eval_every=a.eval_every, patience=a.patience, seed=a.seed,
-                        checkpoint=ckpt, resume=a.resume, quiet=a.quiet,
-                        devices=a.devices or "local")
+    model, hist = train(model, prepare(tr_pairs), prepare(va_pairs), **train_kwargs(a))
     scenes = sorted({p.name.rsplit("/", 1)[0] for p in tr_pairs})
     n_weights = sum(int(np.size(x)) for x in jax.tree.leaves(weights_of(model)))
-    meta = {"command": "python -m jaxdenoise.layer_embedding.train "
-                       + " ".join(sys.argv[1:] if argv is None else argv),
-            "train_scenes": len(scenes), "train_pairs": len(tr_pairs),
-            "val_pairs": len(va_pairs), "size": a.size, "ref_spp": a.ref_spp,
-            "spps": list(_ints(a.spp)), "weights": n_weights, "layers": model.config.layers,
-            "embedding": model.config.embedding, "kernel": model.config.kernels.k,
-            "steps_run": hist.steps, "best_step": hist.best_step,
-            "val_relmse_initial": hist.val[0], "val_relmse_best": min(hist.val),
-            "train_seconds": round(hist.seconds, 1), "history": dataclasses.asdict(hist)}
-    registry.save(a.out, model, meta)
-    if os.path.exists(ckpt):
-        os.remove(ckpt)
-    print(json.dumps({k: v for k, v in meta.items() if k != "history"}, indent=1))
+    save_trained(a.out, model, hist, prog=PROG, argv=argv, data={
+        "train_scenes": len(scenes), "train_pairs": len(tr_pairs),
+        "val_pairs": len(va_pairs), "size": a.size, "ref_spp": a.ref_spp,
+        "spps": list(_ints(a.spp)), "weights": n_weights, "layers": model.config.layers,
+        "embedding": model.config.embedding, "kernel": model.config.kernels.k})
     return 0
 
 

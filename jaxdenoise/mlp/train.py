@@ -29,9 +29,7 @@ The shipped model ``jaxdenoise/models/mlp.jdn`` is trained by::
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import sys
 import time
 from typing import NamedTuple, Optional, Sequence
 
@@ -46,10 +44,13 @@ from jaxdenoise.mlp import features as F
 from jaxdenoise.mlp import model as M
 from jaxdenoise.progress import Progress
 from jaxdenoise.variance import buffer_sets
-from jaxdenoise.training import History, LBFGSRounds, evaluator, fit_weights, objective
+from jaxdenoise.training import History, LBFGSRounds, fit_model
+from jaxdenoise.training_cli import add_options, command_line, write_model
 
 __all__ = ["Example", "Batch", "render_examples", "file_examples", "with_buffer_sets",
            "make_batch", "loss", "train", "main"]
+
+PROG = "python -m jaxdenoise.mlp.train"
 
 
 class Example(NamedTuple):
@@ -214,11 +215,9 @@ def train(model: M.MLP, examples: Sequence[Example], val_examples: Sequence[Exam
     tr_feats, va_feats = feats(examples), feats(val_examples)
     vrng = np.random.default_rng(seed + 1)
     val = [make_batch(val_examples, va_feats, vrng, batch, patch) for _ in range(val_batches)]
-    val_fn = evaluator(loss, margin)
-    weights, hist = fit_weights(
-        model.weights, objective(loss, margin),
-        lambda rng: (model, make_batch(examples, tr_feats, rng, batch, patch)),
-        lambda w: float(np.mean([val_fn(w, (model, b)) for b in val])),
+    weights, hist = fit_model(
+        model, model.weights, loss, margin,
+        lambda rng: make_batch(examples, tr_feats, rng, batch, patch), val,
         optimizer=LBFGSRounds(iters), steps=rounds, eval_every=1, patience=patience,
         undo_above=diverged, seed=seed, checkpoint=checkpoint, resume=resume, quiet=quiet,
         name="train mlp", devices=devices)
@@ -233,7 +232,7 @@ def _ints(s):
 
 def _parser():
     p = argparse.ArgumentParser(
-        prog="python -m jaxdenoise.mlp.train",
+        prog=PROG,
         description="Train the Kalantari-style per-pixel filter-parameter MLP through the filter "
                     "on tracer renders of built-in scenes, and save it as a denoiser file (.jdn).")
     p.add_argument("--out", default="jaxdenoise/models/mlp.jdn", help="model file to write")
@@ -282,9 +281,7 @@ def _parser():
                    "features, normalisation and weights)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
                    "--checkpoint, to the same result as an uninterrupted run")
-    p.add_argument("--devices", type=int, default=0, help="split each batch over the first "
-                   "N local devices (0: all of them; --batch must be a multiple of N)")
-    p.add_argument("--quiet", action="store_true")
+    add_options(p, "devices quiet")
     return p
 
 
@@ -325,7 +322,7 @@ def main(argv=None) -> int:
                         patience=a.patience, seed=a.seed,
                         checkpoint=ckpt, resume=a.resume, quiet=a.quiet,
                         devices=a.devices or "local")
-    meta = {"command": "python -m jaxdenoise.mlp.train " + " ".join(argv or sys.argv[1:]),
+    meta = {"command": command_line(PROG, argv),
             "scenes": scenes, "spp": _ints(a.spp), "seeds": _ints(a.seeds),
             "val_seeds": _ints(a.val_seeds), "procedural": a.procedural,
             "val_procedural": a.val_procedural, "files": a.files,
@@ -339,10 +336,7 @@ def main(argv=None) -> int:
             "train_seconds": round(hist.seconds, 1), "render_seconds": round(t_render, 1),
             "global_fit_seconds": round(t_fit, 1),
             "total_seconds": round(time.perf_counter() - t0, 1)}
-    registry.save(a.out, model, meta)
-    if os.path.exists(ckpt):
-        os.remove(ckpt)
-    print(json.dumps(meta, indent=1))
+    write_model(a.out, model, meta, ckpt)
     return 0
 
 

@@ -14,15 +14,15 @@ scenes (``tracer.scenes``) are never drawn here, so they stay a test set.
 from __future__ import annotations
 
 import argparse
+import functools
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 
 from jaxdenoise.frame import frame_from_render
-from jaxdenoise.progress import Progress
 
-from ..kpcn.data import parse_range
+from ..kpcn.data import add_cache_options, parse_range, scene_pairs
 
 __all__ = ["CACHE", "SPPS", "Clip", "load_clips", "main"]
 
@@ -56,25 +56,20 @@ def load_clips(scenes: Sequence[int], *, frames: int = 12, size: int = 64, ref_s
     the scenes cached completely. A scene whose reference has a NaN or Inf is left out."""
     from tracer.procedural import random_scene
 
-    out = []
-    with Progress(len(scenes) * frames * (len(spps) + 1), "rae data", quiet=quiet) as bar:
-        for s in scenes:
-            sc = random_scene(s, moving=True)
-            refs = [_frame(sc, f, ref_spp, 2 * 10**7 + 100 * s + f, size, cache_dir, render)
-                    for f in range(frames)]
-            bar.update(frames, scene=s)
-            noisy = {}
-            for p in spps:
-                noisy[p] = [_frame(sc, f, p, 10**5 * s + 100 * p + f, size, cache_dir, render)
-                            if refs[f] is not None else None for f in range(frames)]
-                bar.update(frames)
-            if any(r is None for r in refs) or any(f is None for v in noisy.values() for f in v):
-                continue
-            ref = np.stack([np.asarray(r.color, np.float32) for r in refs])
-            if not np.all(np.isfinite(ref)):
-                continue
-            out += [Clip(noisy[p], ref, p, f"proc{s}/{p}spp") for p in spps]
-    return out
+    scene = functools.lru_cache(maxsize=1)(lambda s: random_scene(s, moving=True))
+
+    def clip(s, spp, seed):
+        """The frames of scene ``s`` at ``spp`` (frame f of seed ``seed(f)``), or None."""
+        out = [_frame(scene(s), f, spp, seed(f), size, cache_dir, render) for f in range(frames)]
+        return None if any(f is None for f in out) else out
+
+    def reference(s):
+        refs = clip(s, ref_spp, lambda f: 2 * 10**7 + 100 * s + f)
+        return None if refs is None else np.stack([np.asarray(r.color, np.float32) for r in refs])
+
+    return scene_pairs(scenes, spps, reference,
+                       lambda s, p: clip(s, p, lambda f: 10**5 * s + 100 * p + f),
+                       label="rae data", quiet=quiet, make=Clip, renders=frames)
 
 
 def main(argv=None) -> int:
@@ -83,9 +78,7 @@ def main(argv=None) -> int:
                                             "procedural scenes with a moving camera.")
     p.add_argument("--scenes", default="0-39", help="scene numbers, e.g. 0-39")
     p.add_argument("--frames", type=int, default=12, help="frames per sequence")
-    p.add_argument("--size", type=int, default=64, help="image width = height")
-    p.add_argument("--ref-spp", type=int, default=128, help="samples of the references")
-    p.add_argument("--cache", default=CACHE, help="cache directory")
+    add_cache_options(p, size=64, ref_spp=128, cache=CACHE)
     a = p.parse_args(argv)
     clips = load_clips(parse_range(a.scenes), frames=a.frames, size=a.size, ref_spp=a.ref_spp,
                        cache_dir=a.cache)

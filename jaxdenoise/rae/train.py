@@ -25,10 +25,6 @@ continues from it). The file's meta holds the command and the history.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
-import os
-import sys
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -37,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise import registry
-from jaxdenoise.training import Adam, evaluator, fit_weights, objective
+from jaxdenoise.training import Adam, fit_model, split_batches
+from jaxdenoise.training_cli import add_options, need_data, save_trained, train_kwargs
 from jaxdenoise.xla import jit
 
 from ..kpcn.data import parse_range
@@ -47,6 +44,8 @@ from .network import RAEConfig
 
 __all__ = ["Arrays", "prepare", "crops", "frame_weights", "log_space", "log_kernel",
            "light_scale", "sequence_loss", "loss", "train", "main"]
+
+PROG = "python -m jaxdenoise.rae.train"
 
 WEIGHTS = (0.8, 0.1, 0.1)   # L_s, L_g, L_t (Sec. 5.2)
 KNEE = 0.1                  # T(v) = log(1 + v / KNEE)
@@ -170,54 +169,37 @@ def train(model: M.RAE, tr: Arrays, va: Arrays, *, steps: int = 100000, minutes:
     best held-out weights, History). The held-out loss is ``loss`` on the whole held-out clips
     (every frame, every pixel bar the margin), in batches of ``batch``; ``tint``,
     ``exposure``: the training crops' light scaling (``crops``)."""
-    fn = objective(loss, margin)
-    val_fn = evaluator(loss, margin)
-    val_b = [Arrays(*[a[i:i + batch] for a in va]) for i in range(0, len(va.x), batch)]
-    val_loss = lambda w: float(np.mean([val_fn(w, (model, b)) for b in val_b]))  # noqa: E731
-
     def next_batch(rng):
-        return model, crops(tr, rng, batch, frames, size, tint, exposure)
+        return crops(tr, rng, batch, frames, size, tint, exposure)
 
-    weights, hist = fit_weights(model.weights, fn, next_batch, val_loss, optimizer=Adam(lr),
-                                steps=steps, eval_every=eval_every, patience=patience,
-                                minutes=minutes, seed=seed, checkpoint=checkpoint,
-                                resume=resume, quiet=quiet, name="train rae", devices=None)
+    weights, hist = fit_model(model, model.weights, loss, margin, next_batch,
+                              split_batches(va, batch), optimizer=Adam(lr), steps=steps,
+                              eval_every=eval_every, patience=patience, minutes=minutes,
+                              seed=seed, checkpoint=checkpoint, resume=resume, quiet=quiet,
+                              name="train rae", devices=None)
     return model.replace(weights=weights), hist
 
 
 def _parser():
-    p = argparse.ArgumentParser(prog="python -m jaxdenoise.rae.train",
+    p = argparse.ArgumentParser(prog=PROG,
                                 description="Train the recurrent denoising autoencoder on cached "
                                             "procedural sequences (python -m jaxdenoise.rae.data) "
                                             "and save it as a denoiser file (.jdn).")
-    p.add_argument("--out", default="jaxdenoise/models/rae.jdn", help="model file to write")
-    p.add_argument("--scenes", default="4-39", help="training scene numbers")
-    p.add_argument("--val-scenes", default="0-3", help="held-out scenes (early stopping)")
+    add_options(p, "out scenes val_scenes", out="jaxdenoise/models/rae.jdn", scenes="4-39")
     p.add_argument("--frames-cached", type=int, default=12, help="frames per cached sequence")
-    p.add_argument("--size", type=int, default=64, help="image size of the cached renders")
-    p.add_argument("--ref-spp", type=int, default=128, help="reference spp of the cache")
-    p.add_argument("--cache", default=data.CACHE, help="cache directory")
-    p.add_argument("--render", action="store_true", help="render missing scenes")
+    add_options(p, "size ref_spp cache render", size=64, ref_spp=128, cache=data.CACHE,
+                helps={"render": "render missing scenes"})
     p.add_argument("--widths", default="12,16,24,32", help="channels per encoder level")
-    p.add_argument("--steps", type=int, default=100000, help="training steps at most")
-    p.add_argument("--minutes", type=float, default=45.0, help="training time at most")
-    p.add_argument("--batch", type=int, default=2, help="crops per step")
+    add_options(p, "steps minutes batch", minutes=45.0, batch=2)
     p.add_argument("--frames", type=int, default=8, help="frames per crop")
-    p.add_argument("--crop", type=int, default=32, help="crop side (a multiple of 8)")
-    p.add_argument("--margin", type=int, default=4, help="crop border left out of the loss")
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam step size")
-    p.add_argument("--eval-every", type=int, default=200, help="steps between held-out checks")
-    p.add_argument("--patience", type=int, default=10, help="held-out checks without progress")
+    add_options(p, "crop margin lr eval_every patience", crop=32, margin=4, eval_every=200,
+                helps={"crop": "crop side (a multiple of 8)"})
     p.add_argument("--tint", type=float, default=0.6, help="per-channel light scaling of the "
                    "training crops: exp(U(-T, T)) (0: off)")
     p.add_argument("--exposure", type=float, default=1.0, help="overall light scaling of the "
                    "training crops: exp(U(-E, E)) (0: off)")
-    p.add_argument("--init", default="", help="continue from this model file (its "
-                   "configuration and weights; Adam restarts)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run from "
-                   "its checkpoint (OUT.ckpt.jdn), to the same result as an uninterrupted run")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true")
+    add_options(p, "init resume seed quiet", helps={"init": "continue from this model file (its "
+                "configuration and weights; Adam restarts)"})
     return p
 
 
@@ -227,9 +209,7 @@ def main(argv=None) -> int:
               render=a.render, quiet=a.quiet)
     tr_clips = data.load_clips(parse_range(a.scenes), **kw)
     va_clips = data.load_clips(parse_range(a.val_scenes), **kw)
-    if not tr_clips or not va_clips:
-        raise SystemExit(f"no cached training or held-out sequences under {a.cache}; render "
-                         "them with python -m jaxdenoise.rae.data")
+    need_data(tr_clips, va_clips, "sequences", a.cache, "jaxdenoise.rae.data")
     tr, va = prepare(tr_clips), prepare(va_clips)
     cfg = RAEConfig(tuple(int(c) for c in a.widths.split(",")))
     if a.crop % cfg.multiple:
@@ -238,24 +218,12 @@ def main(argv=None) -> int:
     init_meta = {}
     if a.init:
         model, init_meta = registry.load_file(a.init)
-    ckpt = a.out.removesuffix(".jdn") + ".ckpt.jdn"
-    model, hist = train(model, tr, va, steps=a.steps, minutes=a.minutes, batch=a.batch,
-                        frames=a.frames, size=a.crop, margin=a.margin, lr=a.lr,
-                        eval_every=a.eval_every, patience=a.patience, seed=a.seed,
-                        tint=a.tint, exposure=a.exposure, checkpoint=ckpt, resume=a.resume,
-                        quiet=a.quiet)
-    args = sys.argv[1:] if argv is None else argv
-    meta = {"command": "python -m jaxdenoise.rae.train " + " ".join(args),
-            "train_clips": len(tr_clips), "val_clips": len(va_clips), "size": a.size,
-            "ref_spp": a.ref_spp, "spps": list(data.SPPS), "steps_run": hist.steps,
-            "best_step": hist.best_step, "val_loss_initial": hist.val[0],
-            "val_loss_best": min(hist.val), "train_seconds": round(hist.seconds, 1),
-            "history": dataclasses.asdict(hist),
-            "init": {k: v for k, v in init_meta.items() if k != "history"}}
-    registry.save(a.out, model, meta)
-    if os.path.exists(ckpt):
-        os.remove(ckpt)
-    print(json.dumps({k: v for k, v in meta.items() if k != "history"}, indent=1))
+    model, hist = train(model, tr, va, frames=a.frames, tint=a.tint, exposure=a.exposure,
+                        **train_kwargs(a))
+    save_trained(a.out, model, hist, prog=PROG, argv=argv, loss="loss", data={
+        "train_clips": len(tr_clips), "val_clips": len(va_clips), "size": a.size,
+        "ref_spp": a.ref_spp, "spps": list(data.SPPS)},
+        extra={"init": {k: v for k, v in init_meta.items() if k != "history"}})
     return 0
 
 
