@@ -19,8 +19,8 @@ from collections.abc import Sequence
 
 from . import registry
 
-__all__ = ["OPTIONS", "add_options", "checkpoint_path", "command_line", "need_data",
-           "run_meta", "save_trained", "train_kwargs", "write_model"]
+__all__ = ["OPTIONS", "add_options", "check_scenes", "checkpoint_path", "command_line",
+           "need_data", "run_meta", "save_trained", "train_kwargs", "write_model"]
 
 _GIVEN = object()   # no usual value: the command line gives its own
 
@@ -105,6 +105,20 @@ def need_data(train: Sequence, held_out: Sequence, what: str, cache: str,
     if not train or not held_out:
         raise SystemExit(f"no cached training or held-out {what} under {cache}; render them "
                          f"with python -m {module}")
+
+
+def check_scenes(requested: Sequence[int], found: int, cache: str, module: str) -> None:
+    """Raises SystemExit when none of the ``requested`` procedural scenes was ``found`` in
+    ``cache``, and says on stderr how many were, when some are missing: the cache is keyed by
+    the tracer's source, so after a change to the tracer a run would otherwise train on the
+    other renderers' files alone without a word."""
+    if requested and not found:
+        raise SystemExit(f"none of the {len(requested)} training scenes is cached under {cache} "
+                         f"for this tracer (the cache is keyed by its source); render them with "
+                         f"python -m {module} --scenes ... (or pass --render)")
+    if found < len(requested):
+        print(f"note: {found} of {len(requested)} training scenes are cached under {cache}; "
+              "training on those", file=sys.stderr)
 
 
 def command_line(prog: str, argv: Sequence[str] | None) -> str:

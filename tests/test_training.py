@@ -245,3 +245,14 @@ def test_a_training_command_line_saves_its_command_and_history_and_removes_the_c
     assert (meta["val_relmse_initial"], meta["val_relmse_best"]) == (0.5, 0.25)
     assert meta["history"]["val"] == [0.5, 0.25] and meta["train_seconds"] == 1.2
     assert "history" not in json.loads(capsys.readouterr().out)
+
+
+def test_a_cache_without_the_requested_scenes_stops_the_run(capsys):
+    """A tracer change re-keys the render cache: a run must not quietly train without them."""
+    from jaxdenoise.training_cli import check_scenes
+
+    with pytest.raises(SystemExit, match="none of the 3 training scenes is cached under c/"):
+        check_scenes([4, 5, 6], 0, "c/", "jaxdenoise.kpcn.data")
+    check_scenes([4, 5, 6], 2, "c/", "jaxdenoise.kpcn.data")
+    assert "2 of 3 training scenes are cached" in capsys.readouterr().err
+    check_scenes([], 0, "c/", "jaxdenoise.kpcn.data")  # files only: nothing asked of the cache
