@@ -250,9 +250,10 @@ def _per_level(params, levels, hw, dtype):
     return out
 
 
-def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
+def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True, every_level=True):
     """The a-trous levels on planes; returns [(x, v) after level i for i < levels], each
-    channels last ((H, W, C), (H, W, Cv) or None).
+    channels last ((H, W, C), (H, W, Cv) or None); without ``every_level`` only the last
+    (a scan then stacks no per-level outputs: their buffers cost more than a level's packing).
 
     ``scan``: the levels are one ``lax.scan`` (one compiled body, the B3 taps dilated by a
     traced 2^i, every level padded for the widest); False: a Python loop of static, unrolled
@@ -283,10 +284,13 @@ def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True):
 
     def body(carry, xs):
         out = level(*carry, xs[1], None, xs[0])
-        return tuple(map(_to_planes, out)), out
+        return tuple(map(_to_planes, out)), (out if every_level else None)
 
     steps = jnp.asarray([2 ** i for i in range(levels)], jnp.int32)
-    _, (xs, vs) = jax.lax.scan(body, (x, v), (steps, per_level))
+    last, stacked = jax.lax.scan(body, (x, v), (steps, per_level))
+    if not every_level:
+        return [tuple(None if a is None else jnp.moveaxis(a, 0, -1) for a in last)]
+    xs, vs = stacked
     return [(xs[i], None if vs is None else vs[i]) for i in range(levels)]
 
 
@@ -306,7 +310,8 @@ def atrous(image, guides, params, *, levels: int = 5, factors=None, variance=Non
     g = _guide_planes(dict(guides or {}), hw)
     v = None if variance is None else _planes(variance, "variance", hw)
     outs = [(jnp.moveaxis(x, 0, -1), None if v is None else jnp.moveaxis(v, 0, -1))]
-    outs += _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan)
+    outs += _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan,
+                        every_level=return_levels)
     outs = [x if v is None else (x, v) for x, v in outs]
     return outs[1:] if return_levels else outs[-1]
 
