@@ -19,7 +19,7 @@ from .many_lights import KeyedRNG, gbuffer, visibility
 from .restir_gi import ReSTIRGI, Samples
 from .rng import path_keys
 
-__all__ = ["GI_MODES", "first_vertex_gi", "trace_samples", "samples_of"]
+__all__ = ["GI_MODES", "first_vertex_gi", "first_vertices", "trace_samples", "samples_of"]
 
 
 def shared_array(shape: tuple, dtype) -> np.ndarray:
@@ -103,14 +103,25 @@ def samples_of(scene, traced: dict) -> Samples:
     return Samples(traced["xs"], ns, L, traced["pdf1"].astype(np.float64), ok.copy(), reusable)
 
 
+def first_vertices(scene, camera, spp: int, *, seed: int, width: int, height: int):
+    """The ``restir.ShadingPoints`` of the first vertices of a frame's spp * H * W paths
+    (chain-major: index = sample * H * W + pixel), ReSTIR GI's points."""
+    npix = width * height
+    return gbuffer(scene, camera, np.tile(np.arange(npix), spp), np.repeat(np.arange(spp), npix),
+                   seed=seed, width=width, height=height)
+
+
 def first_vertex_gi(scene, frame: int, *, spp: int, seed: int, width: int, height: int,
                     max_depth: int, rr_depth: int, state: Optional[ReSTIRGI],
-                    jitter: bool = False, workers: int = 2, lights=None) -> dict:
+                    jitter: bool = False, workers: int = 2, lights=None,
+                    traced: Optional[dict] = None, pts=None) -> dict:
     """Direct and indirect light at the first vertex of every path of a frame.
 
     Traces the frame's paths (the integrator's keys: path (pixel, sample) is the render's),
     then ReSTIR GI (``state``; None: none, the path tracer's own indirect estimate);
-    ``lights``: the light selection of ``trace`` (None: the scene's).
+    ``lights``: the light selection of ``trace`` (None: the scene's). ``traced``: the paths
+    traced already (``trace_samples``'s dict, e.g. a render's ``workers.record_store``,
+    owned by the caller from then on); ``pts``: their ``first_vertices``, if made already.
     Returns dict direct0, indirect0 (spp, H*W, 3): the first vertex's direct light (NEE and
     MIS-weighted emission, without the emission seen directly) and its indirect light, and
     pt_indirect (spp, H*W, 3), the path tracer's indirect estimate of the same paths.
@@ -119,14 +130,16 @@ def first_vertex_gi(scene, frame: int, *, spp: int, seed: int, width: int, heigh
     pix = np.tile(np.arange(npix), spp)
     smp = np.repeat(np.arange(spp), npix)
     cam = scene.camera(frame, jitter)
-    traced = trace_samples(scene, cam, pix, smp, seed=seed, width=width, height=height,
-                           max_depth=max_depth, rr_depth=rr_depth, workers=workers,
-                           lights=lights)
+    if traced is None:
+        traced = trace_samples(scene, cam, pix, smp, seed=seed, width=width, height=height,
+                               max_depth=max_depth, rr_depth=rr_depth, workers=workers,
+                               lights=lights)
     direct0 = (traced["direct"] - traced["emit0"]).T.reshape(spp, npix, 3)
     pt = traced["indirect"].T.reshape(spp, npix, 3).astype(np.float64)
     if state is None:
         return {"direct0": direct0, "indirect0": pt, "pt_indirect": pt}
-    pts = gbuffer(scene, cam, pix, smp, seed=seed, width=width, height=height)
+    if pts is None:
+        pts = first_vertices(scene, cam, spp, seed=seed, width=width, height=height)
     motion = None
     if frame > 0:
         prev = scene.camera(frame - 1, jitter).project(pts.p, width, height)

@@ -121,7 +121,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     ``w1`` (3, N) the throughput after the first vertex (f cos / pdf, with its roulette),
     ``pdf1`` (N,) that BSDF sample's solid-angle pdf, ``xs`` (3, N) the second vertex,
     ``prim1`` (N,) its triangle, ``ok1`` (N,) bool whether there is a second vertex (a front
-    hit), ``emit0`` (3, N) the emission seen at the first vertex. The indirect output of a
+    hit), ``emit0`` (3, N) the emission seen at the first vertex, ``front0`` (N,) bool whether
+    there is a first vertex (a front hit). The indirect output of a
     path is then w1 times the radiance reflected at xs towards the first vertex.
 
     ``keys``: ``path_keys(seed, pixels, samples)`` if the caller has them (a pixel block's
@@ -208,6 +209,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             _scatter_add(sink, slot.take(e), le)
         if record is not None and b == 0:
             record["emit0"] = direct.copy()  # only the emission seen directly so far
+            record["front0"] = front.copy()
         if record is not None and b == 1:
             q = np.flatnonzero(front)
             sq = slot.take(q)

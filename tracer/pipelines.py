@@ -32,7 +32,8 @@ import traceback
 import numpy as np
 
 from .scene import Scene
-from .workers import POOL_PIPE_FDS, Job, Stats, cpu_seconds, fork_pipeline, run_pipeline
+from .workers import (POOL_PIPE_FDS, Job, Stats, cpu_seconds, fork_pipeline, record_bytes,
+                      record_store, run_pipeline)
 
 
 def _send(fd: int, data: bytes) -> None:
@@ -79,6 +80,7 @@ class Pipelines:
         self.scene, self.count = scene, count
         self.capacity = 0  # pixels the shared statistics hold
         self.sample_capacity = 0  # float32 values the shared per-sample store holds
+        self.record_capacity = 0  # paths the shared first-bounce records hold
         self.children: list[tuple[int, int, int]] = []  # (pid, job fd, reply fd)
         self.local: list[int] = []  # pipelines whose fork failed: they run here, after 0
 
@@ -111,14 +113,16 @@ class Pipelines:
                 pass
         self.children = []
 
-    def _start(self, npix: int, sample_floats: int = 0) -> None:
-        """Fork the children with shared statistics for ``npix`` pixels and a shared store of
-        ``sample_floats`` per-sample values."""
+    def _start(self, npix: int, sample_floats: int = 0, record_paths: int = 0) -> None:
+        """Fork the children with shared statistics for ``npix`` pixels, a shared store of
+        ``sample_floats`` per-sample values and one of ``record_paths`` paths' records."""
         self.close()
         self.capacity, self.sample_capacity, self.local = npix, sample_floats, []
+        self.record_capacity = record_paths
         self.shared = mmap.mmap(-1, 8 * (21 * npix + 2 * self.count + 1))
         # untouched pages cost nothing; once written they stay until the pool closes
         self.sample_shared = mmap.mmap(-1, max(4 * sample_floats, 1))
+        self.record_shared = mmap.mmap(-1, max(record_bytes(record_paths), 1))
         whole = np.frombuffer(self.shared, np.float64)
         self.info = whole[21 * npix:-1].reshape(self.count, 2)
         self.claimed = whole[-1:]
@@ -157,7 +161,7 @@ class Pipelines:
             try:
                 job = pickle.loads(msg)
                 stats = Stats(job.width * job.height, buffer=self.shared, fresh=False,
-                              samples=self._samples(job))
+                              samples=self._samples(job), record=self._record(job))
                 run_pipeline(k, self.scene, job, stats, self.info, self.claimed, self.lock)
                 _send(reply_fd, pickle.dumps(cpu_seconds() - cpu0))
             except BaseException:  # noqa: BLE001  (reported to the parent, never raised)
@@ -171,18 +175,29 @@ class Pipelines:
         shape = (job.width * job.height, job.spp, 14)
         return np.frombuffer(self.sample_shared, np.float32, int(np.prod(shape))).reshape(shape)
 
+    def _record(self, job: Job) -> dict | None:
+        """The ``record_store`` views of the shared records for ``job``, or None when the job
+        keeps none."""
+        return record_store(job.spp * job.width * job.height, self.record_shared) \
+            if job.record else None
+
     def run(self, scene: Scene, job: Job, bar=None, prelude=None):
         """Trace ``job`` on the pool: (stats, info, CPU seconds of the children); ``prelude``
-        as in ``tracer.workers.run_pipeline``."""
+        as in ``tracer.workers.run_pipeline``. ``stats.samples`` and ``stats.record`` are
+        views of the pool's shared memory, overwritten by its next render: copy what you
+        keep."""
         if scene is not self.scene:
             raise ValueError(f"this pool was made for scene {self.scene.name!r} (one Scene "
                              f"object); make a Pipelines for {scene.name!r}")
         npix = job.width * job.height
         need = job.spp * 14 * npix if job.samples else 0
+        paths = job.spp * npix if job.record else 0
         if (npix > self.capacity or need > self.sample_capacity
-                or not all(map(_running, self.children))):
-            self._start(max(npix, self.capacity), max(need, self.sample_capacity))
-        stats = Stats(npix, buffer=self.shared, samples=self._samples(job))  # zeroed here
+                or paths > self.record_capacity or not all(map(_running, self.children))):
+            self._start(max(npix, self.capacity), max(need, self.sample_capacity),
+                        max(paths, self.record_capacity))
+        stats = Stats(npix, buffer=self.shared, samples=self._samples(job),  # zeroed here
+                      record=self._record(job))
         if stats.samples is not None:
             stats.samples[:] = 0
         self.info[:] = 0

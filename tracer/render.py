@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .exr import split_channels, write_exr
-from .gi_paths import GI_MODES, first_vertex_gi
+from .gi_paths import GI_MODES, first_vertex_gi, first_vertices
 from .integrator import MISS_DEPTH, PATH_CHANNELS
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
@@ -184,25 +184,34 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                                           height=height, strategy=lights, ris_m=ris_m,
                                           restir=restir, jitter=jitter)
     job.table = table
-    if gi == "restir":
-        if restir_gi is None:
-            restir_gi = new_restir_gi(width, height, spp)
-        g = first_vertex_gi(sc, frame, spp=spp, seed=stream, width=width, height=height,
-                            max_depth=max_depth, rr_depth=rr_depth, state=restir_gi,
-                            jitter=jitter, lights=table)
-        job.direct0 = g["direct0"] if job.direct0 is None else job.direct0
-        job.indirect0 = g["indirect0"]
+    centre = []  # objectid and motion: traced by pipeline 0 while the others start
+    prelude = lambda: centre.extend(_centre_pass(sc, width, height, frame, cam))  # noqa: E731
+    child_cpu = 0.0
     with tqdm(total=n_batches, desc=f"{sc.name} {width}x{height} {spp}spp", disable=quiet,
               delay=1.0, unit="batch") as bar:
-        centre = []  # objectid and motion: traced by pipeline 0 while the others start
-        prelude = lambda: centre.extend(_centre_pass(sc, width, height, frame, cam))  # noqa: E731
-        if pool is not None:
-            stats, info, child_cpu = pool.run(sc, job, bar, prelude)
-        else:
-            stats, info, child_cpu = fork_per_render(sc, job, threads, bar, prelude)
-        if info[:, 1].sum() != n_batches:  # e.g. a child killed without a status to tell
-            raise RuntimeError(f"render pipelines traced {info[:, 1].sum():.0f} of "
-                               f"{n_batches} batches")
+        if gi == "restir":
+            if restir_gi is None:
+                restir_gi = new_restir_gi(width, height, spp)
+            # the paths with their first bounces, on the render's pipelines; pipeline 0 makes
+            # the G-buffer of ReSTIR GI's first vertices (and the centre pass) meanwhile
+            pts = []
+            gi_prelude = lambda: (prelude(), pts.append(first_vertices(  # noqa: E731
+                sc, cam, spp, seed=stream, width=width, height=height)))
+            stats, info, cpu = _trace(sc, dataclasses.replace(job, record=True, samples=False),
+                                      pool, threads, bar, gi_prelude)
+            _check_batches(info, n_batches)
+            bar.reset()
+            child_cpu += cpu
+            traced = {k: v.copy() for k, v in stats.record.items()}  # a pool reuses its store
+            g = first_vertex_gi(sc, frame, spp=spp, seed=stream, width=width, height=height,
+                                max_depth=max_depth, rr_depth=rr_depth, state=restir_gi,
+                                jitter=jitter, lights=table, traced=traced, pts=pts[0])
+            job.direct0 = g["direct0"] if job.direct0 is None else job.direct0
+            job.indirect0 = g["indirect0"]
+            prelude = None
+        stats, info, cpu = _trace(sc, job, pool, threads, bar, prelude)
+        _check_batches(info, n_batches)
+        child_cpu += cpu
         bar.update(n_batches - bar.n)
     seconds = time.perf_counter() - start
 
@@ -227,6 +236,20 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                  "samples_per_s": npix * spp / max(seconds, 1e-12), "pipelines": len(info),
                  "cpu_seconds": cpu_seconds() - cpu0 + child_cpu}
     return Render(img, header, run_stats, tuple(cam.jitter), per_sample)
+
+
+def _trace(sc: Scene, job: Job, pool, threads: int, bar, prelude):
+    """Trace ``job`` on ``pool`` or on ``threads`` pipelines forked for it: (stats, info,
+    CPU seconds of the children)."""
+    if pool is not None:
+        return pool.run(sc, job, bar, prelude)
+    return fork_per_render(sc, job, threads, bar, prelude)
+
+
+def _check_batches(info: np.ndarray, n_batches: int) -> None:
+    if info[:, 1].sum() != n_batches:  # e.g. a child killed without a status to tell
+        raise RuntimeError(f"render pipelines traced {info[:, 1].sum():.0f} of "
+                           f"{n_batches} batches")
 
 
 def _buffers(total: Stats, width: int, height: int, spp: int, objectid, motion) -> dict:

@@ -31,10 +31,37 @@ from .light_select import REC709_Y
 from .rng import path_keys
 from .scene import Scene
 
-__all__ = ["POOL_PIPE_FDS", "Job", "Stats", "cpu_seconds", "fork_per_render", "fork_pipeline",
-           "parallel", "run_pipeline", "sample_store", "shared_info"]
+__all__ = ["POOL_PIPE_FDS", "RECORD_FIELDS", "Job", "Stats", "cpu_seconds", "fork_per_render",
+           "fork_pipeline", "parallel", "record_bytes", "record_store", "run_pipeline",
+           "sample_store", "shared_info"]
 
 _Y32 = REC709_Y.astype(np.float32)
+
+# What a ``Job(record=True)`` keeps of every path (ReSTIR GI's initial samples): its direct
+# and indirect radiance and the first bounce ``integrator.trace(record=...)`` records, as
+# (name, rows, dtype); the widest dtype first, so that every field of the store is aligned
+RECORD_FIELDS = (("prim1", 1, np.int64), ("direct", 3, np.float32),
+                 ("indirect", 3, np.float32), ("w1", 3, np.float32), ("pdf1", 1, np.float32),
+                 ("xs", 3, np.float32), ("emit0", 3, np.float32), ("ok1", 1, np.bool_),
+                 ("front0", 1, np.bool_))
+
+
+def record_bytes(paths: int) -> int:
+    """Bytes of a ``record_store`` for ``paths`` paths."""
+    return sum(rows * np.dtype(dt).itemsize for _, rows, dt in RECORD_FIELDS) * paths
+
+
+def record_store(paths: int, buffer=None) -> dict:
+    """The per-path arrays of RECORD_FIELDS ((rows, paths), or (paths,) for one row) as views
+    of ``buffer`` (at least ``record_bytes(paths)`` bytes; None: a new zeroed anonymous
+    shared mapping, seen by pipelines forked after it is made)."""
+    buffer = mmap.mmap(-1, max(record_bytes(paths), 1)) if buffer is None else buffer
+    out, offset = {}, 0
+    for name, rows, dt in RECORD_FIELDS:
+        a = np.frombuffer(buffer, dt, rows * paths, offset)
+        out[name] = a if rows == 1 else a.reshape(rows, paths)
+        offset += a.nbytes
+    return out
 
 
 class Stats:
@@ -47,10 +74,14 @@ class Stats:
 
     ``samples``: where each path's outputs are also kept, a float32 (npix, spp, 14) array
     (PATH_CHANNELS order on the last axis: the layout of ``Render.samples``, so that the
-    pipelines do the transposing; shared memory where they are forked), or None."""
+    pipelines do the transposing; shared memory where they are forked), or None.
+
+    ``record``: for a ``Job(record=True)``, the ``record_store`` of the render's spp * npix
+    paths (path index sample * npix + pixel) that the pipelines fill instead of the
+    statistics."""
 
     def __init__(self, npix: int, shared: bool = False, buffer=None, fresh: bool = True,
-                 samples: np.ndarray | None = None):
+                 samples: np.ndarray | None = None, record: dict | None = None):
         if buffer is not None:  # a pipeline pool's shared block, zeroed here when ``fresh``
             buf = np.frombuffer(buffer, np.float64, 21 * npix).reshape(21, npix)
             if fresh:
@@ -64,6 +95,7 @@ class Stats:
         self.m2 = buf[17:20]
         self.n = buf[20]
         self.samples = samples
+        self.record = record
 
     def add(self, p0: int, count: int, m: int, batch, s0: int = 0) -> None:
         """Add a PathBatch of samples s0 .. s0 + m - 1 of pixels p0 .. p0 + count - 1
@@ -103,7 +135,8 @@ class Job:
     blocks as ``tracer.render.pixel_blocks`` makes them; table: the Lights to sample (None: the
     scene's); direct0: (spp, npix, 3) first-vertex direct light of a many-light strategy, or
     None; indirect0: (spp, npix, 3) first-vertex indirect light of ReSTIR GI, or None;
-    samples: whether each path's outputs are kept (``Stats.samples``)."""
+    samples: whether each path's outputs are kept (``Stats.samples``); record: whether the
+    paths' first bounces are kept (``Stats.record``) instead of the statistics."""
 
     camera: object
     stream: int
@@ -118,6 +151,7 @@ class Job:
     direct0: object = None
     indirect0: object = None
     samples: bool = False
+    record: bool = False
 
 
 def cpu_seconds(children: bool = False) -> float:
@@ -173,17 +207,33 @@ def run_pipeline(k: int, sc: Scene, job: Job, stats: Stats, info: np.ndarray,
             m = min(per, spp - s0)
             samples = np.arange(s0, s0 + m)
             keys = path_keys(job.stream, pix[None, :], samples[:, None]).ravel()  # sample-major
+            rec = {} if job.record else None
             res = trace(sc, job.camera, np.tile(pix, m), np.repeat(samples, count),
                         seed=job.stream, width=job.width, height=job.height,
                         max_depth=job.max_depth, rr_depth=job.rr_depth, lights=job.table,
                         direct0=None if job.direct0 is None
                         else job.direct0[s0:s0 + m, p0:p0 + count].reshape(-1, 3), keys=keys,
                         indirect0=None if job.indirect0 is None
-                        else job.indirect0[s0:s0 + m, p0:p0 + count].reshape(-1, 3))
-            stats.add(p0, count, m, res, s0)
+                        else job.indirect0[s0:s0 + m, p0:p0 + count].reshape(-1, 3),
+                        record=rec)
+            if rec is None:
+                stats.add(p0, count, m, res, s0)
+            else:
+                _keep_record(stats.record, {**rec, "direct": res.direct,
+                                            "indirect": res.indirect}, job, p0, count, s0, m)
             info[k] += (res.embree_s, 1)
             if k == 0 and bar is not None:  # the children's progress is read from ``info``
                 bar.update(int(info[:, 1].sum()) - bar.n)
+
+
+def _keep_record(store: dict, rec: dict, job: Job, p0: int, count: int, s0: int,
+                 m: int) -> None:
+    """Write a batch's records (samples s0 .. s0 + m - 1 of pixels p0 .. p0 + count - 1,
+    sample-major) into the render's ``record_store`` (path index sample * npix + pixel)."""
+    npix = job.width * job.height
+    for name, rows, _ in RECORD_FIELDS:
+        dst = store[name].reshape(rows, job.spp, npix)[:, s0:s0 + m, p0:p0 + count]
+        dst[:] = rec[name].reshape(rows, m, count)
 
 
 def fork_per_render(sc: Scene, job: Job, threads: int, bar, prelude=None):
@@ -192,7 +242,8 @@ def fork_per_render(sc: Scene, job: Job, threads: int, bar, prelude=None):
     threads = max(1, min(threads, len(job.blocks)))
     npix = job.width * job.height
     stats = Stats(npix, shared=threads > 1,
-                  samples=sample_store((npix, job.spp, 14), threads > 1) if job.samples else None)
+                  samples=sample_store((npix, job.spp, 14), threads > 1) if job.samples else None,
+                  record=record_store(npix * job.spp) if job.record else None)
     info, claimed = shared_info(threads)
     lock = multiprocessing.Lock()
     sc.embree(), sc.occluders(), sc.walls()  # BVHs built and committed before any fork
