@@ -1,14 +1,14 @@
 """ReSTIR GI on the tracer's frames: the paths' first bounces as initial samples.
 
 Glue between the path tracer and ``restir_gi``: the frame's paths are traced with their first
-bounce recorded (``integrator.trace(record=...)``) on forked processes writing into shared
-memory (each path's result depends only on its key, so the split changes nothing), turned into
+bounce recorded (``integrator.trace(record=...)``; ``tracer.render`` does it on its own
+pipelines, ``trace_samples`` on processes forked for it, writing into shared memory: each
+path's result depends only on its key, so the split changes nothing), turned into
 ``restir_gi.Samples`` (L = indirect / w1) and resampled by a ``restir_gi.ReSTIRGI`` state.
 """
 
 from __future__ import annotations
 
-import mmap
 import os
 from typing import Optional
 
@@ -18,20 +18,15 @@ from .integrator import trace
 from .many_lights import KeyedRNG, gbuffer, visibility
 from .restir_gi import ReSTIRGI, Samples
 from .rng import path_keys
+from .workers import RECORD_FIELDS, record_store
 
 __all__ = ["GI_MODES", "first_vertex_gi", "first_vertices", "trace_samples", "samples_of"]
-
-
-def shared_array(shape: tuple, dtype) -> np.ndarray:
-    """A zeroed array in anonymous shared memory (written by forked children)."""
-    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
-    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype, count=int(np.prod(shape))).reshape(shape)
 
 
 def parallel_rows(work, n: int, workers: int = 2) -> None:
     """Run ``work(lo, hi)`` on ``workers`` contiguous row ranges of [0, n), each range in a
     forked child (the last in this process); ``work`` writes its results into shared arrays
-    (``shared_array``). Results do not depend on ``workers`` when each row's result depends
+    (``workers.record_store``). Results do not depend on ``workers`` when each row's result depends
     only on the row (the tracer's counter-based keys)."""
     edges = np.linspace(0, n, workers + 1).astype(int)
     pids = []
@@ -63,15 +58,12 @@ def trace_samples(scene, camera, pixels: np.ndarray, samples: np.ndarray, *, see
     """The path tracer's paths (pixel, sample) with their first bounce recorded
     (``integrator.trace(record=...)``), traced on ``workers`` forked processes.
 
-    Returns dict of (C, N) / (N,) arrays: direct, indirect (3, N) radiance as the path tracer
-    estimates them, and the record's w1, pdf1, xs, prim1, ok1, emit0. ``lights``: as
-    ``trace``'s (None: the scene's).
+    Returns a ``workers.record_store``: dict of (C, N) / (N,) arrays: channels (14, N) the
+    path outputs (PATH_CHANNELS rows: direct, indirect radiance first), and the record's w1,
+    pdf1, xs, prim1, ok1, emit0, front0. ``lights``: as ``trace``'s (None: the scene's).
     """
     n = len(pixels)
-    out = {"direct": shared_array((3, n), np.float32), "indirect": shared_array((3, n), np.float32),
-           "w1": shared_array((3, n), np.float32), "pdf1": shared_array((n,), np.float32),
-           "xs": shared_array((3, n), np.float32), "prim1": shared_array((n,), np.int64),
-           "ok1": shared_array((n,), np.bool_), "emit0": shared_array((3, n), np.float32)}
+    out = record_store(n)
     scene.embree(), scene.occluders(), scene.walls()  # BVHs built before any fork
 
     def work(lo: int, hi: int) -> None:
@@ -81,9 +73,8 @@ def trace_samples(scene, camera, pixels: np.ndarray, samples: np.ndarray, *, see
         res = trace(scene, camera, pixels[lo:hi], samples[lo:hi], seed=seed, width=width,
                     height=height, max_depth=max_depth, rr_depth=rr_depth, record=rec,
                     lights=lights)
-        out["direct"][:, lo:hi] = res.direct
-        out["indirect"][:, lo:hi] = res.indirect
-        for name in ("w1", "pdf1", "xs", "prim1", "ok1", "emit0"):
+        rec["channels"] = res.channels
+        for name, _, _ in RECORD_FIELDS:
             out[name][..., lo:hi] = rec[name]
 
     parallel_rows(work, n, workers)
@@ -96,7 +87,8 @@ def samples_of(scene, traced: dict) -> Samples:
     vertex's throughput)."""
     w1, ok = traced["w1"], traced["ok1"]
     known = (w1 > 0).all(axis=0)
-    L = np.where(w1 > 0, traced["indirect"] / np.where(w1 > 0, w1, 1.0), 0.0).astype(np.float32)
+    indirect = traced["channels"][3:6]
+    L = np.where(w1 > 0, indirect / np.where(w1 > 0, w1, 1.0), 0.0).astype(np.float32)
     prim = np.maximum(traced["prim1"], 0)
     ns = np.ascontiguousarray(scene.normals[prim].T, np.float32)
     reusable = ok & known & ~scene.glossy[prim]
@@ -134,8 +126,8 @@ def first_vertex_gi(scene, frame: int, *, spp: int, seed: int, width: int, heigh
         traced = trace_samples(scene, cam, pix, smp, seed=seed, width=width, height=height,
                                max_depth=max_depth, rr_depth=rr_depth, workers=workers,
                                lights=lights)
-    direct0 = (traced["direct"] - traced["emit0"]).T.reshape(spp, npix, 3)
-    pt = traced["indirect"].T.reshape(spp, npix, 3).astype(np.float64)
+    direct0 = (traced["channels"][0:3] - traced["emit0"]).T.reshape(spp, npix, 3)
+    pt = traced["channels"][3:6].T.reshape(spp, npix, 3).astype(np.float64)
     if state is None:
         return {"direct0": direct0, "indirect0": pt, "pt_indirect": pt}
     if pts is None:

@@ -103,6 +103,25 @@ def primary_directions(camera: Camera, keys: np.ndarray, pixels: np.ndarray, wid
     return camera.directions(x.astype(np.float32) + jx, y.astype(np.float32) + jy, width, height)
 
 
+def with_first_vertex_light(channels: np.ndarray, emit0: np.ndarray, front0: np.ndarray,
+                            direct0: np.ndarray, indirect0: np.ndarray,
+                            max_depth: int) -> np.ndarray:
+    """The outputs ``trace(direct0=..., indirect0=...)`` gives the paths of a traced record,
+    without tracing them again: a copy of their ``channels`` (14, N) with the radiance rows
+    as that trace sums them (in the same float32 operations, so the same bit for bit): the
+    emission seen directly (``emit0``, (3, N)) plus direct0 (N, 3) at the paths with a first
+    vertex (``front0``, (N,)), and indirect0 (N, 3) there; none of the two where
+    max_depth is 1 (the path ends at its first hit)."""
+    out = channels.copy()
+    direct, indirect = out[0:3], out[3:6]
+    direct[:] = emit0
+    indirect[:] = 0
+    if not 0 <= max_depth <= 1:
+        direct += direct0.T * front0
+        indirect += indirect0.T * front0
+    return out
+
+
 def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *, seed: int,
           width: int, height: int, max_depth: int, rr_depth: int, lights=None,
           direct0=None, keys=None, indirect0=None, record=None) -> PathBatch:

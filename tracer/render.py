@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from .exr import split_channels, write_exr
 from .gi_paths import GI_MODES, first_vertex_gi, first_vertices
-from .integrator import MISS_DEPTH, PATH_CHANNELS
+from .integrator import MISS_DEPTH, PATH_CHANNELS, with_first_vertex_light
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import first_vertex_direct, new_restir, uniform_lights
 from .pipelines import Pipelines
@@ -28,7 +28,7 @@ from .rng import frame_seed, path_keys, uniform2
 from .samples import SampleBuffers, check_samples, samples_path, write_samples
 from .scene import Scene
 from .scenes import get_scene, scene_names
-from .workers import Job, Stats, cpu_seconds, fork_per_render
+from .workers import Job, Stats, cpu_seconds, fork_per_render, stats_of_paths
 
 # 32K paths: fewer numpy calls per path than 8K, arrays still in a core's L2 cache
 BATCH_PATHS = 1 << 15
@@ -186,33 +186,22 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     job.table = table
     centre = []  # objectid and motion: traced by pipeline 0 while the others start
     prelude = lambda: centre.extend(_centre_pass(sc, width, height, frame, cam))  # noqa: E731
-    child_cpu = 0.0
     with tqdm(total=n_batches, desc=f"{sc.name} {width}x{height} {spp}spp", disable=quiet,
               delay=1.0, unit="batch") as bar:
-        if gi == "restir":
-            if restir_gi is None:
-                restir_gi = new_restir_gi(width, height, spp)
-            # the paths with their first bounces, on the render's pipelines; pipeline 0 makes
-            # the G-buffer of ReSTIR GI's first vertices (and the centre pass) meanwhile
+        if gi == "restir":  # pipeline 0 makes ReSTIR GI's G-buffer too, meanwhile
             pts = []
             gi_prelude = lambda: (prelude(), pts.append(first_vertices(  # noqa: E731
                 sc, cam, spp, seed=stream, width=width, height=height)))
-            stats, info, cpu = _trace(sc, dataclasses.replace(job, record=True, samples=False),
-                                      pool, threads, bar, gi_prelude)
-            _check_batches(info, n_batches)
-            bar.reset()
-            child_cpu += cpu
-            traced = {k: v.copy() for k, v in stats.record.items()}  # a pool reuses its store
-            g = first_vertex_gi(sc, frame, spp=spp, seed=stream, width=width, height=height,
-                                max_depth=max_depth, rr_depth=rr_depth, state=restir_gi,
-                                jitter=jitter, lights=table, traced=traced, pts=pts[0])
-            job.direct0 = g["direct0"] if job.direct0 is None else job.direct0
-            job.indirect0 = g["indirect0"]
-            prelude = None
-        stats, info, cpu = _trace(sc, job, pool, threads, bar, prelude)
-        _check_batches(info, n_batches)
-        child_cpu += cpu
+            paths = dataclasses.replace(job, record=True, samples=False)
+            stats, info, child_cpu = _trace(sc, paths, pool, threads, bar, gi_prelude)
+        else:
+            stats, info, child_cpu = _trace(sc, job, pool, threads, bar, prelude)
+        if info[:, 1].sum() != n_batches:  # e.g. a child killed without a status to tell
+            raise RuntimeError(f"render pipelines traced {info[:, 1].sum():.0f} of "
+                               f"{n_batches} batches")
         bar.update(n_batches - bar.n)
+    if gi == "restir":
+        stats = _restir_gi_stats(sc, job, stats.record, pts[0], restir_gi, frame, jitter)
     seconds = time.perf_counter() - start
 
     img = _buffers(stats, width, height, spp, *centre)
@@ -246,10 +235,24 @@ def _trace(sc: Scene, job: Job, pool, threads: int, bar, prelude):
     return fork_per_render(sc, job, threads, bar, prelude)
 
 
-def _check_batches(info: np.ndarray, n_batches: int) -> None:
-    if info[:, 1].sum() != n_batches:  # e.g. a child killed without a status to tell
-        raise RuntimeError(f"render pipelines traced {info[:, 1].sum():.0f} of "
-                           f"{n_batches} batches")
+def _restir_gi_stats(sc: Scene, job: Job, record: dict, pts, state, frame: int,
+                     jitter: bool) -> Stats:
+    """The statistics of a ReSTIR GI render from its traced paths (``record``, the pipelines'
+    ``Job(record=True)`` store) and their first vertices ``pts``: ReSTIR GI (``state``; a new
+    one when None) resamples the first vertex's indirect light, and the paths' outputs become
+    those of ``trace(direct0=..., indirect0=...)`` (the job's direct0, else the path tracer's
+    own), without tracing them again."""
+    w, h, spp = job.width, job.height, job.spp
+    state = new_restir_gi(w, h, spp) if state is None else state
+    traced = {k: v.copy() for k, v in record.items()}  # a pool reuses its store
+    g = first_vertex_gi(sc, frame, spp=spp, seed=job.stream, width=w, height=h,
+                        max_depth=job.max_depth, rr_depth=job.rr_depth, state=state,
+                        jitter=jitter, lights=job.table, traced=traced, pts=pts)
+    direct0 = g["direct0"] if job.direct0 is None else job.direct0
+    channels = with_first_vertex_light(traced["channels"], traced["emit0"], traced["front0"],
+                                       direct0.reshape(-1, 3), g["indirect0"].reshape(-1, 3),
+                                       job.max_depth)
+    return stats_of_paths(job, channels)
 
 
 def _buffers(total: Stats, width: int, height: int, spp: int, objectid, motion) -> dict:

@@ -26,24 +26,24 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .heap import keep_freed_memory
-from .integrator import trace
+from .integrator import PathBatch, trace
 from .light_select import REC709_Y
 from .rng import path_keys
 from .scene import Scene
 
 __all__ = ["POOL_PIPE_FDS", "RECORD_FIELDS", "Job", "Stats", "cpu_seconds", "fork_per_render",
            "fork_pipeline", "parallel", "record_bytes", "record_store", "run_pipeline",
-           "sample_store", "shared_info"]
+           "sample_store", "shared_info", "stats_of_paths"]
 
 _Y32 = REC709_Y.astype(np.float32)
 
-# What a ``Job(record=True)`` keeps of every path (ReSTIR GI's initial samples): its direct
-# and indirect radiance and the first bounce ``integrator.trace(record=...)`` records, as
-# (name, rows, dtype); the widest dtype first, so that every field of the store is aligned
-RECORD_FIELDS = (("prim1", 1, np.int64), ("direct", 3, np.float32),
-                 ("indirect", 3, np.float32), ("w1", 3, np.float32), ("pdf1", 1, np.float32),
-                 ("xs", 3, np.float32), ("emit0", 3, np.float32), ("ok1", 1, np.bool_),
-                 ("front0", 1, np.bool_))
+# What a ``Job(record=True)`` keeps of every path (ReSTIR GI's initial samples): its outputs
+# (``PathBatch.channels``, PATH_CHANNELS rows) and the first bounce ``integrator.trace(
+# record=...)`` records, as (name, rows, dtype); the widest dtype first, so that every field
+# of the store is aligned
+RECORD_FIELDS = (("prim1", 1, np.int64), ("channels", 14, np.float32), ("w1", 3, np.float32),
+                 ("pdf1", 1, np.float32), ("xs", 3, np.float32), ("emit0", 3, np.float32),
+                 ("ok1", 1, np.bool_), ("front0", 1, np.bool_))
 
 
 def record_bytes(paths: int) -> int:
@@ -219,8 +219,8 @@ def run_pipeline(k: int, sc: Scene, job: Job, stats: Stats, info: np.ndarray,
             if rec is None:
                 stats.add(p0, count, m, res, s0)
             else:
-                _keep_record(stats.record, {**rec, "direct": res.direct,
-                                            "indirect": res.indirect}, job, p0, count, s0, m)
+                _keep_record(stats.record, {**rec, "channels": res.channels}, job, p0, count,
+                             s0, m)
             info[k] += (res.embree_s, 1)
             if k == 0 and bar is not None:  # the children's progress is read from ``info``
                 bar.update(int(info[:, 1].sum()) - bar.n)
@@ -234,6 +234,23 @@ def _keep_record(store: dict, rec: dict, job: Job, p0: int, count: int, s0: int,
     for name, rows, _ in RECORD_FIELDS:
         dst = store[name].reshape(rows, job.spp, npix)[:, s0:s0 + m, p0:p0 + count]
         dst[:] = rec[name].reshape(rows, m, count)
+
+
+def stats_of_paths(job: Job, channels: np.ndarray) -> Stats:
+    """The statistics the pipelines of ``job`` would make of paths whose outputs are known:
+    ``channels`` (14, spp * npix) (PATH_CHANNELS rows, path index sample * npix + pixel),
+    added block by block and batch by batch as ``run_pipeline`` adds them (so the same, bit
+    for bit), here in this process."""
+    npix = job.width * job.height
+    stats = Stats(npix, samples=sample_store((npix, job.spp, 14), False) if job.samples else None)
+    per_sample = channels.reshape(14, job.spp, npix)
+    for p0, count, per in job.blocks:
+        for s0 in range(0, job.spp, per):
+            m = min(per, job.spp - s0)
+            ch = per_sample[:, s0:s0 + m, p0:p0 + count].reshape(14, m * count)
+            stats.add(p0, count, m, PathBatch(ch[0:3], ch[3:6], ch[6:9], ch[9:12], ch[12:13],
+                                              ch[13:14], 0.0, ch), s0)
+    return stats
 
 
 def fork_per_render(sc: Scene, job: Job, threads: int, bar, prelude=None):
