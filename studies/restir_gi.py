@@ -152,6 +152,61 @@ def denoised_rows(st: Study, scene: str, motion: str, pool) -> list:
     return rows
 
 
+# the reuse settings scanned at equal time (``--scan``): fields of ``restir_gi.GIConfig``
+SCAN = [{"k": 1, "radius": 5.0}, {"k": 1, "radius": 5.0, "m_clamp": 10.0},
+        {"k": 1, "radius": 5.0, "m_clamp": 100.0}, {"k": 1, "radius": 10.0},
+        {"k": 1, "radius": 20.0}, {"k": 2, "radius": 10.0}, {"k": 3, "radius": 10.0},
+        {"k": 5, "radius": 10.0}, {"k": 3, "radius": 20.0}, {"k": 3, "radius": 30.0},
+        {"k": 3, "radius": 10.0, "iterations": 2}, {"k": 1, "radius": 10.0, "iterations": 2}]
+
+
+def scan_name(cfg: dict) -> str:
+    c = rg.GIConfig(**cfg)
+    return (f"M={c.m_clamp:g} k={c.k} r={c.radius:g} n={c.iterations} "
+            f"{'unbiased' if c.unbiased else 'biased'}")
+
+
+def scan_run(st: Study, scene: str, motion: str, spp: int, cfg: dict, pool) -> dict:
+    """One configuration's sequence, each frame rendered right after path tracing's at the
+    same spp (interleaved): median s/frame of both (frames 1..) and MSE of both at the last
+    frame."""
+    state = rg.new_restir_gi(st.w, st.h, spp, **cfg)
+    t_gi, t_pt = [], []
+    for f in range(st.frames):
+        cf = st.cam_frame(motion, f)
+        kw = dict(spp=spp, seed=1 + f, width=st.w, height=st.h, max_depth=st.depth, frame=cf,
+                  pool=pool)
+        pt = tracer.render(scene, **kw)
+        gi = tracer.render(scene, gi="restir", restir_gi=state, **kw)
+        t_pt.append(pt.stats["seconds"])
+        t_gi.append(gi.stats["seconds"])
+    ref = st.reference(scene, st.cam_frame(motion, st.frames - 1))[0]
+    mse = lambda r: float(np.mean((r.buffers["indirect"].astype(np.float64) - ref) ** 2))  # noqa: E731
+    return {"t": float(np.median(t_gi[1:])), "t_pt": float(np.median(t_pt[1:])),
+            "mse": mse(gi), "mse_pt": mse(pt)}
+
+
+def scan(st: Study, scene: str, spps, configs, pool) -> list[str]:
+    """Equal-time table of the configurations: efficiency ratio MSE_pt t_pt / (MSE t), with
+    path tracing's MSE pooled over all its interleaved runs (one per configuration)."""
+    md = []
+    for motion in ("static", "moving"):
+        for spp in spps:
+            runs = [(cfg, scan_run(st, scene, motion, spp, cfg, pool)) for cfg in configs]
+            mse_pt = float(np.mean([r["mse_pt"] for _, r in runs]))
+            md += [f"\n### {scene}, {motion} camera, {spp} spp\n",
+                   f"Path tracing's MSE at {spp} spp (last frame, mean of {len(runs)} runs): "
+                   f"{mse_pt:.5f}.\n",
+                   "| configuration | s/frame | PT s/frame | MSE | equal samples | "
+                   "equal time (efficiency) |", "|---|---|---|---|---|---|"]
+            for cfg, r in runs:
+                md.append(f"| {scan_name(cfg)} | {r['t']:.3f} | {r['t_pt']:.3f} | "
+                          f"{r['mse']:.5f} | {mse_pt / r['mse']:.1f}x | "
+                          f"{mse_pt * r['t_pt'] / (r['mse'] * r['t']):.2f}x |")
+            print("\n".join(md[-len(runs) - 5:]), flush=True)
+    return md
+
+
 def plot(tables: dict, out: Path) -> None:
     import matplotlib
 
@@ -196,6 +251,9 @@ def main(argv=None) -> int:
     p.add_argument("--no-denoise", action="store_true", help="skip the denoiser section")
     p.add_argument("--out", type=Path, default=OUT)
     p.add_argument("--quick", action="store_true", help="a tiny smoke run (24x16, 3 frames)")
+    p.add_argument("--scan", action="store_true",
+                   help="only the equal-time scan of the reuse settings (restir_gi_scan.md)")
+    p.add_argument("--scan-spp", type=int, nargs="+", default=[1])
     args = p.parse_args(argv)
     if args.quick:
         args.width, args.height, args.frames, args.ref_spp = 24, 16, 3, 16
@@ -208,6 +266,25 @@ def main(argv=None) -> int:
            f"--frames {args.frames} --max-depth {args.max_depth} --ref-spp {args.ref_spp} "
            f"--bias-chains {args.bias_chains} --bias-frames {args.bias_frames} "
            f"--scenes {' '.join(args.scenes)}" + (" --no-denoise" if args.no_denoise else ""))
+    if args.scan:
+        cmd = (f"python -m studies.restir_gi --scan --width {args.width} --height {args.height} "
+               f"--frames {args.frames} --max-depth {args.max_depth} --ref-spp {args.ref_spp} "
+               f"--scenes {' '.join(args.scenes)} --scan-spp {' '.join(map(str, args.scan_spp))}")
+        md = ["# ReSTIR GI reuse settings at equal time\n",
+              f"Command: `{cmd}`. {args.width}x{args.height}, max_depth {args.max_depth}, "
+              f"{args.frames} frames; MSE of the indirect light at the last frame against path "
+              f"tracing at {args.ref_spp} spp. Every ReSTIR GI frame is rendered right after a "
+              "path-traced frame at the same spp (one `tracer.Pipelines` pool of 2); times are "
+              "medians of wall-clock s/frame of `tracer.render` on a 2-core machine shared "
+              "with other jobs. Equal time (efficiency): MSE_pt t_pt / (MSE t), path tracing's "
+              "MSE the mean over its runs.\n"]
+        for scene in args.scenes:
+            with tracer.Pipelines(get_scene(scene), 2) as pool:
+                md += scan(st, scene, args.scan_spp,
+                           [{**c, "unbiased": u} for u in (False, True) for c in SCAN], pool)
+        md.append(f"\nTotal scan time {time.perf_counter() - t0:.0f} s.\n")
+        (out / "restir_gi_scan.md").write_text("\n".join(md))
+        return 0
     cfg = rg.GIConfig()
     md = ["# ReSTIR GI against path tracing\n",
           f"Command: `{cmd}`. ReSTIR GI: temporal reuse (M clamp {cfg.m_clamp:g}), "

@@ -98,24 +98,33 @@ def reconnection_jacobian(x_new: np.ndarray, x_old: np.ndarray, xs: np.ndarray,
     return np.where(ok, ca * db / np.where(ok, cb * da, 1.0), 0.0)
 
 
-def gi_target(pts: ShadingPoints, owner: np.ndarray, xs: np.ndarray, ns: np.ndarray,
+def gi_target(pts: ShadingPoints, owner: Optional[np.ndarray], xs: np.ndarray, ns: np.ndarray,
               L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(p_hat (...), f (3, ...)): the target and the first-bounce integrand f_r cos L of
-    samples (xs, ns, L: (3, ...)) at first vertices pts[owner] (owner: (...) int).
+    samples (xs, ns, L: (3, ...)) at first vertices pts[owner] (owner: (...) int; None: the
+    points themselves, point i at index i of the last axis, (3, ..., N) samples).
 
     f_r cos is the points' BSDF value towards xs: albedo / pi cos at Lambertian points, the
     points' ``bsdf`` at those marked ``specular``; zero where the owner is not valid or lies
     behind the sample's surface."""
-    d = xs - pts.pc.take(owner, axis=1)
+    if owner is None:  # no gather: the points broadcast along the middle axes
+        mid = (1,) * (xs.ndim - 2)
+        at = lambda a: a.reshape(a.shape[:-1] + mid + a.shape[-1:])  # noqa: E731
+        pc, nc, valid, albedo = at(pts.pc), at(pts.nc), at(pts.valid), at(pts.albedo.T)
+    else:
+        pc, nc = pts.pc.take(owner, axis=1), pts.nc.take(owner, axis=1)
+        valid, albedo = pts.valid.take(owner), pts.albedo.T.take(owner, axis=1)
+    d = xs - pc
     d2 = (d * d).sum(axis=0)
-    cos_r = (d * pts.nc.take(owner, axis=1)).sum(axis=0)
-    ok = pts.valid.take(owner) & ((d * ns).sum(axis=0) < 0) & (d2 > 1e-12)  # x_r in front
+    cos_r = (d * nc).sum(axis=0)
+    ok = valid & ((d * ns).sum(axis=0) < 0) & (d2 > 1e-12)  # x_r in front
     scale = np.maximum(cos_r, 0) * ok / (np.pi * np.sqrt(np.maximum(d2, 1e-30)))
-    fcos = pts.albedo.T.take(owner, axis=1) * scale  # (3, ...) Lambertian f_r cos
+    fcos = albedo * scale  # (3, ...) Lambertian f_r cos
     if pts.specular is not None:
-        s = np.flatnonzero(pts.specular.take(owner) & ok)
+        spec = at(pts.specular) if owner is None else pts.specular.take(owner)
+        s = np.flatnonzero(spec & ok)
         if len(s):
-            o = owner.reshape(-1).take(s)
+            o = s % len(pts) if owner is None else owner.reshape(-1).take(s)
             ds = d.reshape(3, -1).take(s, axis=1).T
             sub = pts.take(o)
             val = sub.bsdf(sub, ds / np.sqrt(np.maximum((ds * ds).sum(1), 1e-30))[:, None])
@@ -152,7 +161,7 @@ class ReSTIRGI:
     def initial(self, pts: ShadingPoints, s: Samples) -> Reservoirs:
         """One reservoir per point from its own sample (M = 1, W = 1 / pdf where p_hat > 0)."""
         n = len(pts)
-        ph, _ = gi_target(pts, np.arange(n), s.xs, s.ns, s.L)
+        ph, _ = gi_target(pts, None, s.xs, s.ns, s.L)
         ph = ph * s.ok
         w = np.where(s.pdf > 0, ph / np.where(s.pdf > 0, s.pdf, 1.0), 0.0)
         r = Reservoirs({"xs": s.xs, "ns": s.ns, "L": s.L, "reusable": s.reusable & s.ok},
@@ -174,8 +183,7 @@ class ReSTIRGI:
         m_in = m_in * mask
         fields = {nm: np.concatenate([v[..., None, :], src.sample[nm].take(j, axis=-1)],
                                      axis=-2) for nm, v in r.sample.items()}  # (..., K+1, N)
-        own = np.broadcast_to(np.arange(n), (k + 1, n))
-        ph, _ = gi_target(pts, own, fields["xs"], fields["ns"], fields["L"])
+        ph, _ = gi_target(pts, None, fields["xs"], fields["ns"], fields["L"])
         x_q = _owner_points(src_pts, j)
         jac = reconnection_jacobian(pts.p.T[:, None, :], x_q, src.sample["xs"].take(j, axis=1),
                                     src.sample["ns"].take(j, axis=1))
@@ -290,7 +298,7 @@ class ReSTIRGI:
                 mask = inside & self._similar(pts, pts, j)
                 r, seen = self._reuse(pts, r, r, pts, j, mask, visible, rng)
         self.prev = (r, pts)
-        _, f = gi_target(pts, np.arange(n), r.sample["xs"], r.sample["ns"], r.sample["L"])
+        _, f = gi_target(pts, None, r.sample["xs"], r.sample["ns"], r.sample["L"])
         return f * r.W  # (3, N); W is 0 where the unbiased form found x_s hidden
 
 
