@@ -152,30 +152,39 @@ def denoised_rows(st: Study, scene: str, motion: str, pool) -> list:
     return rows
 
 
-# the reuse settings scanned at equal time (``--scan``): fields of ``restir_gi.GIConfig``
-SCAN = [{"k": 1, "radius": 5.0}, {"k": 1, "radius": 5.0, "m_clamp": 10.0},
-        {"k": 1, "radius": 5.0, "m_clamp": 100.0}, {"k": 1, "radius": 10.0},
-        {"k": 1, "radius": 20.0}, {"k": 2, "radius": 10.0}, {"k": 3, "radius": 10.0},
-        {"k": 5, "radius": 10.0}, {"k": 3, "radius": 20.0}, {"k": 3, "radius": 30.0},
-        {"k": 3, "radius": 10.0, "iterations": 2}, {"k": 1, "radius": 10.0, "iterations": 2}]
+# the reuse settings scanned at equal time (``--scan``): fields of ``restir_gi.GIConfig``;
+# "wide": one setting at a time from the paper's clamp of 30, "focus": around the best of
+# "wide", "clamp": short histories and none
+_WIDE = [{"k": 1, "radius": 5.0}, {"k": 1, "radius": 5.0, "m_clamp": 10.0},
+         {"k": 1, "radius": 5.0, "m_clamp": 100.0}, {"k": 1, "radius": 10.0},
+         {"k": 1, "radius": 20.0}, {"k": 2, "radius": 10.0}, {"k": 3, "radius": 10.0},
+         {"k": 5, "radius": 10.0}, {"k": 3, "radius": 20.0}, {"k": 3, "radius": 30.0},
+         {"k": 3, "radius": 10.0, "iterations": 2}, {"k": 1, "radius": 10.0, "iterations": 2}]
+SCAN = {"wide": [{"m_clamp": 30.0, "iterations": 1, **c} for c in _WIDE],
+        "focus": [{"m_clamp": m, "k": 1, "radius": 5.0} for m in (5.0, 10.0, 20.0, 30.0)]
+        + [{"m_clamp": 10.0, "k": k, "radius": r} for k, r in ((1, 10.0), (2, 5.0), (2, 10.0),
+                                                              (3, 10.0))],
+        "clamp": [{"m_clamp": m, "k": 1, "radius": 5.0} for m in (1.0, 2.0, 3.0, 5.0)]
+        + [{"temporal": False, "k": 1, "radius": 5.0}]}
 
 
 def scan_name(cfg: dict) -> str:
     c = rg.GIConfig(**cfg)
-    return (f"M={c.m_clamp:g} k={c.k} r={c.radius:g} n={c.iterations} "
+    history = f"M={c.m_clamp:g}" if c.temporal else "no temporal"
+    return (f"{history} k={c.k} r={c.radius:g} n={c.iterations} "
             f"{'unbiased' if c.unbiased else 'biased'}")
 
 
-def scan_run(st: Study, scene: str, motion: str, spp: int, cfg: dict, pool) -> dict:
-    """One configuration's sequence, each frame rendered right after path tracing's at the
-    same spp (interleaved): median s/frame of both (frames 1..) and MSE of both at the last
-    frame."""
+def scan_run(st: Study, scene: str, motion: str, spp: int, cfg: dict, pool, rep: int) -> dict:
+    """One configuration's sequence (seeds of repetition ``rep``), each frame rendered right
+    after path tracing's at the same spp (interleaved): median s/frame of both (frames 1..)
+    and MSE of both at the last frame."""
     state = rg.new_restir_gi(st.w, st.h, spp, **cfg)
     t_gi, t_pt = [], []
     for f in range(st.frames):
         cf = st.cam_frame(motion, f)
-        kw = dict(spp=spp, seed=1 + f, width=st.w, height=st.h, max_depth=st.depth, frame=cf,
-                  pool=pool)
+        kw = dict(spp=spp, seed=1 + f + 1000 * rep, width=st.w, height=st.h,
+                  max_depth=st.depth, frame=cf, pool=pool)
         pt = tracer.render(scene, **kw)
         gi = tracer.render(scene, gi="restir", restir_gi=state, **kw)
         t_pt.append(pt.stats["seconds"])
@@ -186,16 +195,21 @@ def scan_run(st: Study, scene: str, motion: str, spp: int, cfg: dict, pool) -> d
             "mse": mse(gi), "mse_pt": mse(pt)}
 
 
-def scan(st: Study, scene: str, spps, configs, pool) -> list[str]:
+def scan(st: Study, scene: str, spps, configs, pool, reps: int = 1) -> list[str]:
     """Equal-time table of the configurations: efficiency ratio MSE_pt t_pt / (MSE t), with
-    path tracing's MSE pooled over all its interleaved runs (one per configuration)."""
+    path tracing's MSE pooled over all its interleaved runs (one per configuration and
+    repetition); a configuration's MSE and times are means over ``reps`` repetitions."""
     md = []
     for motion in ("static", "moving"):
         for spp in spps:
-            runs = [(cfg, scan_run(st, scene, motion, spp, cfg, pool)) for cfg in configs]
+            runs = []
+            for cfg in configs:
+                rs = [scan_run(st, scene, motion, spp, cfg, pool, rep) for rep in range(reps)]
+                runs.append((cfg, {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}))
             mse_pt = float(np.mean([r["mse_pt"] for _, r in runs]))
             md += [f"\n### {scene}, {motion} camera, {spp} spp\n",
-                   f"Path tracing's MSE at {spp} spp (last frame, mean of {len(runs)} runs): "
+                   f"Path tracing's MSE at {spp} spp (last frame, mean of {len(runs) * reps} "
+                   "runs): "
                    f"{mse_pt:.5f}.\n",
                    "| configuration | s/frame | PT s/frame | MSE | equal samples | "
                    "equal time (efficiency) |", "|---|---|---|---|---|---|"]
@@ -254,6 +268,8 @@ def main(argv=None) -> int:
     p.add_argument("--scan", action="store_true",
                    help="only the equal-time scan of the reuse settings (restir_gi_scan.md)")
     p.add_argument("--scan-spp", type=int, nargs="+", default=[1])
+    p.add_argument("--scan-set", choices=sorted(SCAN), default="focus")
+    p.add_argument("--scan-reps", type=int, default=1, help="repetitions (other seeds) of each")
     args = p.parse_args(argv)
     if args.quick:
         args.width, args.height, args.frames, args.ref_spp = 24, 16, 3, 16
@@ -269,7 +285,8 @@ def main(argv=None) -> int:
     if args.scan:
         cmd = (f"python -m studies.restir_gi --scan --width {args.width} --height {args.height} "
                f"--frames {args.frames} --max-depth {args.max_depth} --ref-spp {args.ref_spp} "
-               f"--scenes {' '.join(args.scenes)} --scan-spp {' '.join(map(str, args.scan_spp))}")
+               f"--scenes {' '.join(args.scenes)} --scan-spp {' '.join(map(str, args.scan_spp))} "
+               f"--scan-set {args.scan_set} --scan-reps {args.scan_reps}")
         md = ["# ReSTIR GI reuse settings at equal time\n",
               f"Command: `{cmd}`. {args.width}x{args.height}, max_depth {args.max_depth}, "
               f"{args.frames} frames; MSE of the indirect light at the last frame against path "
@@ -277,13 +294,15 @@ def main(argv=None) -> int:
               "path-traced frame at the same spp (one `tracer.Pipelines` pool of 2); times are "
               "medians of wall-clock s/frame of `tracer.render` on a 2-core machine shared "
               "with other jobs. Equal time (efficiency): MSE_pt t_pt / (MSE t), path tracing's "
-              "MSE the mean over its runs.\n"]
+              f"MSE the mean over its runs; MSE and times of a configuration: means over "
+              f"{args.scan_reps} repetition(s) with other seeds.\n"]
         for scene in args.scenes:
             with tracer.Pipelines(get_scene(scene), 2) as pool:
-                md += scan(st, scene, args.scan_spp,
-                           [{**c, "unbiased": u} for u in (False, True) for c in SCAN], pool)
+                md += scan(st, scene, args.scan_spp, [{**c, "unbiased": u} for u in (False, True)
+                                                      for c in SCAN[args.scan_set]],
+                           pool, args.scan_reps)
         md.append(f"\nTotal scan time {time.perf_counter() - t0:.0f} s.\n")
-        (out / "restir_gi_scan.md").write_text("\n".join(md))
+        (out / f"restir_gi_scan_{args.scan_set}.md").write_text("\n".join(md))
         return 0
     cfg = rg.GIConfig()
     md = ["# ReSTIR GI against path tracing\n",

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import importlib
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -25,6 +26,7 @@ from tracer import gi_paths, pipelines, reservoir, restir_gi
 from tracer.scenes import get_scene
 
 OUT = Path(__file__).parent / "results"
+render = importlib.import_module("tracer.render")  # the module (``tracer.render`` is the function)
 
 # (label, module or class, attribute, depth in the listing); attributes missing from a
 # version of the code are skipped
@@ -45,6 +47,9 @@ PASSES = [
     ("Jacobians", restir_gi, "reconnection_jacobian", 2),
     ("visibility rays (_sees)", restir_gi, "_sees", 2),
     ("reservoir updates (resample)", reservoir.Reservoirs, "resample", 2),
+    ("outputs with the resampled light (with_first_vertex_light)", render,
+     "with_first_vertex_light", 0),
+    ("their statistics (stats_of_paths, this process)", render, "stats_of_paths", 0),
     ("render pipelines: the paths with their first bounces", pipelines.Pipelines, "run", 0),
     ("render pipelines: first hits, AOVs, the given light", pipelines.Pipelines, "run", 0),
 ]

@@ -47,16 +47,19 @@ __all__ = ["GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target", "Sample
 
 @dataclasses.dataclass(frozen=True)
 class GIConfig:
-    """Static configuration of ReSTIR GI: temporal history clamped to M = 30 (Ouyang et al.
-    2021, Sec. 5); one spatial pass of one neighbour within 5 px (the cheapest spatial reuse:
-    at this tracer's image sizes and numpy costs, more neighbours lost at equal time)."""
+    """Static configuration of ReSTIR GI: temporal history clamped to M = 5, one spatial pass
+    of one neighbour within 5 px. These did best at equal time against path tracing, biased
+    and unbiased, still and moving camera, in ``python -m studies.restir_gi --scan``
+    (studies/results/restir_gi_scan_*.md): at this tracer's image sizes and numpy costs more
+    neighbours cost more than they gain, and the unbiased form loses with a longer history
+    (the clamp of 30 of Ouyang et al. 2021, Sec. 5)."""
 
     temporal: bool = True
     spatial: bool = True
     k: int = 1
     radius: float = 5.0
     iterations: int = 1
-    m_clamp: float = 30.0
+    m_clamp: float = 5.0
     unbiased: bool = True
     mis: bool = True
     max_jacobian: float = 10.0  # the biased form rejects reconnections with |J| beyond it
