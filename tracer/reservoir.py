@@ -77,7 +77,10 @@ class Reservoirs:
         w = np.asarray(w, np.float64)
         _check_weights(w)
         k, n = w.shape
-        c = np.cumsum(w, axis=0)
+        c = np.empty_like(w)  # the running sums (np.cumsum's, row by row: faster on axis 0)
+        c[0] = w[0]
+        for i in range(1, k):
+            np.add(c[i - 1], w[i], out=c[i])
         w_sum = c[-1].copy()
         # the first j with c[j] > u w_sum: an input of weight 0 is never kept
         j = np.minimum(np.count_nonzero(c <= u * w_sum, axis=0), k - 1)

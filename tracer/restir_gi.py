@@ -188,13 +188,14 @@ class ReSTIRGI:
                                      axis=-2) for nm, v in r.sample.items()}  # (..., K+1, N)
         ph, _ = gi_target(pts, None, fields["xs"], fields["ns"], fields["L"])
         x_q = _owner_points(src_pts, j)
-        jac = reconnection_jacobian(pts.p.T[:, None, :], x_q, src.sample["xs"].take(j, axis=1),
-                                    src.sample["ns"].take(j, axis=1))
-        usable = mask & src.sample["reusable"].take(j)
+        # the inputs' samples are fields[...][..., 1:, :] (src's gathered once)
+        jac = reconnection_jacobian(pts.p.T[:, None, :], x_q, fields["xs"][:, 1:],
+                                    fields["ns"][:, 1:])
+        usable = mask & fields["reusable"][1:]
         ms = np.concatenate([r.M[None], m_in])
         if self.config.unbiased and self.config.mis:
             return self._reuse_mis(pts, r, src, src_pts, j, mask, usable, fields, ph, jac, ms,
-                                   visible, rng)
+                                   x_q, visible, rng)
         if not self.config.unbiased:  # extreme Jacobians (grazing, close) make fireflies
             lim = self.config.max_jacobian
             usable = usable & (jac >= 1 / lim) & (jac <= lim)
@@ -218,8 +219,8 @@ class ReSTIRGI:
         out.W = out.W * seen  # a sample x_r cannot see contributes 0 (and W = 0 onwards)
         return out, seen
 
-    def _reuse_mis(self, pts, r, src, src_pts, j, mask, usable, fields, ph, jac, ms, visible,
-                   rng):
+    def _reuse_mis(self, pts, r, src, src_pts, j, mask, usable, fields, ph, jac, ms, x_q,
+                   visible, rng):
         """The unbiased step with balance-heuristic weights (generalized RIS: Lin et al. 2022,
         "Generalized resampled importance sampling", Eq. 9 / 23; the MIS weights of Ouyang et
         al. 2021, Sec. 4.3).
@@ -246,7 +247,7 @@ class ReSTIRGI:
         xs_b = np.broadcast_to(xs[:, None], (3, k, k + 1, n))
         ph_a, _ = gi_target(src_pts, ja, xs_b, np.broadcast_to(ns[:, None], xs_b.shape),
                             np.broadcast_to(L[:, None], xs_b.shape))
-        x_a = np.broadcast_to(_owner_points(src_pts, j)[:, :, None], xs_b.shape)
+        x_a = np.broadcast_to(x_q[:, :, None], xs_b.shape)
         j_ra = reconnection_jacobian(x_a, np.broadcast_to(pts.p.T[:, None, None, :], xs_b.shape),
                                      xs_b, np.broadcast_to(ns[:, None], xs_b.shape))
         may = (mask[:, None, :] & reusable[None]) & (ph_a > 0) & (j_ra > 0)  # (K, K+1, N)
@@ -310,7 +311,7 @@ def _sees(visible, p: np.ndarray, n: np.ndarray, x: np.ndarray, mask: np.ndarray
     out = np.zeros(mask.shape, bool)
     i = np.flatnonzero(mask)
     if len(i):
-        f = lambda a: np.broadcast_to(a, (3,) + mask.shape).reshape(3, -1).take(i, axis=1).T  # noqa: E731
+        f = lambda a: np.broadcast_to(a, (3,) + mask.shape)[:, mask].T  # noqa: E731
         out.reshape(-1)[i] = np.asarray(visible(f(p), f(n), f(x), None), bool)
     return out
 
