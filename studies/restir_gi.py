@@ -190,7 +190,8 @@ def scan_run(st: Study, scene: str, motion: str, spp: int, cfg: dict, pool, rep:
         t_pt.append(pt.stats["seconds"])
         t_gi.append(gi.stats["seconds"])
     ref = st.reference(scene, st.cam_frame(motion, st.frames - 1))[0]
-    mse = lambda r: float(np.mean((r.buffers["indirect"].astype(np.float64) - ref) ** 2))  # noqa: E731
+    def mse(r):
+        return float(np.mean((r.buffers["indirect"].astype(np.float64) - ref) ** 2))
     return {"t": float(np.median(t_gi[1:])), "t_pt": float(np.median(t_pt[1:])),
             "mse": mse(gi), "mse_pt": mse(pt)}
 

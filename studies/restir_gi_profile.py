@@ -72,7 +72,8 @@ class Timers:
                 label = lambda a, kw: ("spatial reuse" if kw.get("cap") is None  # noqa: E731
                                        else "temporal reuse")
             if name == "run":  # the pool's record pass (ReSTIR GI's paths) or the final one
-                label = lambda a, kw: PASSES[-2 + (not getattr(a[2], "record", False))][0]  # noqa: E731
+                label = lambda a, kw: (  # noqa: E731
+                    PASSES[-2 + (not getattr(a[2], "record", False))][0])
             if isinstance(fn, classmethod):
                 setattr(owner, name, classmethod(self.wrap(label, fn.__func__)))
             else:

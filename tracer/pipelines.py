@@ -32,8 +32,16 @@ import traceback
 import numpy as np
 
 from .scene import Scene
-from .workers import (POOL_PIPE_FDS, Job, Stats, cpu_seconds, fork_pipeline, record_bytes,
-                      record_store, run_pipeline)
+from .workers import (
+    POOL_PIPE_FDS,
+    Job,
+    Stats,
+    cpu_seconds,
+    fork_pipeline,
+    record_bytes,
+    record_store,
+    run_pipeline,
+)
 
 
 def _send(fd: int, data: bytes) -> None:

@@ -252,7 +252,10 @@ class ReSTIRGI:
                                      xs_b, np.broadcast_to(ns[:, None], xs_b.shape))
         may = (mask[:, None, :] & reusable[None]) & (ph_a > 0) & (j_ra > 0)  # (K, K+1, N)
         diag = np.eye(k, k + 1, 1, dtype=bool)[:, :, None]  # a == i: seen by construction
-        rays = may & ~diag & (w_in[None] > 0)
+        target = ph * v_r
+        # V(o_a, y_i) only where input i can enter (its weight m_i target_i w_i is 0 else,
+        # whatever m_i is)
+        rays = may & ~diag & ((w_in > 0) & (target > 0))[None]
         v_a = diag | _sees(visible, x_a, np.broadcast_to(
             src_pts.n.T.take(j, axis=1)[:, :, None], xs_b.shape), xs_b, rays)
         q = np.concatenate([(ms[0] * ph * v_r)[None],  # row a = 0: the point itself (J = 1)
@@ -260,7 +263,6 @@ class ReSTIRGI:
         qii = np.stack([q[i, i] for i in range(k + 1)])
         tot = q.sum(axis=0)
         m = np.where(tot > 0, qii / np.where(tot > 0, tot, 1.0), 0.0)
-        target = ph * v_r
         out = Reservoirs.resample(fields, m * target * w_in, target, ms.sum(axis=0),
                                   rng.random(n))
         out.finalize(np.ones(n))  # W = w_sum / p_hat_r(y): the m_i normalise already
