@@ -40,6 +40,16 @@ METHODS = {"ReSTIR GI unbiased": {"unbiased": True}, "ReSTIR GI biased": {"unbia
 EXPOSURE = 0.0
 
 
+def reuse_settings() -> str:
+    """The reuse settings ``new_restir_gi`` gives each form, in words."""
+    parts = []
+    for name, unbiased in (("unbiased", True), ("biased", False)):
+        c = rg.new_restir_gi(1, 1, 1, unbiased=unbiased).config
+        parts.append(f"{name}: temporal reuse (M clamp {c.m_clamp:g}), {c.iterations} spatial "
+                     f"pass of k = {c.k} neighbours within {c.radius:g} px")
+    return "; ".join(parts)
+
+
 def relmse(x: np.ndarray, ref: np.ndarray) -> float:
     """mean((x - r)^2 / (r^2 + 0.01)) (the project's metric, ``jaxdenoise.metrics``)."""
     return float(np.mean((x - ref) ** 2 / (ref ** 2 + 0.01)))
@@ -154,7 +164,7 @@ def denoised_rows(st: Study, scene: str, motion: str, pool) -> list:
 
 # the reuse settings scanned at equal time (``--scan``): fields of ``restir_gi.GIConfig``;
 # "wide": one setting at a time from the paper's clamp of 30, "focus": around the best of
-# "wide", "clamp": short histories and none
+# "wide", "clamp": short histories and none, "neighbours", "radius" and "more": small radii at the clamp of 5
 _WIDE = [{"k": 1, "radius": 5.0}, {"k": 1, "radius": 5.0, "m_clamp": 10.0},
          {"k": 1, "radius": 5.0, "m_clamp": 100.0}, {"k": 1, "radius": 10.0},
          {"k": 1, "radius": 20.0}, {"k": 2, "radius": 10.0}, {"k": 3, "radius": 10.0},
@@ -165,7 +175,14 @@ SCAN = {"wide": [{"m_clamp": 30.0, "iterations": 1, **c} for c in _WIDE],
         + [{"m_clamp": 10.0, "k": k, "radius": r} for k, r in ((1, 10.0), (2, 5.0), (2, 10.0),
                                                               (3, 10.0))],
         "clamp": [{"m_clamp": m, "k": 1, "radius": 5.0} for m in (1.0, 2.0, 3.0, 5.0)]
-        + [{"temporal": False, "k": 1, "radius": 5.0}]}
+        + [{"temporal": False, "k": 1, "radius": 5.0}],
+        "neighbours": [{"m_clamp": 5.0, "k": k, "radius": r}
+                       for k, r in ((1, 3.0), (1, 5.0), (2, 3.0), (2, 5.0), (3, 5.0))],
+        "radius": [{"m_clamp": 5.0, "k": k, "radius": r}
+                   for k, r in ((1, 1.5), (1, 2.0), (1, 3.0), (2, 2.0), (3, 2.0), (3, 3.0))],
+        "more": [{"m_clamp": m, "k": k, "radius": r, "iterations": n}
+                 for m, k, r, n in ((5.0, 3, 2.0, 1), (5.0, 5, 2.0, 1), (5.0, 3, 1.5, 1),
+                                    (5.0, 5, 3.0, 1), (5.0, 3, 2.0, 2), (10.0, 3, 2.0, 1))]}
 
 
 def scan_name(cfg: dict) -> str:
@@ -305,10 +322,8 @@ def main(argv=None) -> int:
         md.append(f"\nTotal scan time {time.perf_counter() - t0:.0f} s.\n")
         (out / f"restir_gi_scan_{args.scan_set}.md").write_text("\n".join(md))
         return 0
-    cfg = rg.GIConfig()
     md = ["# ReSTIR GI against path tracing\n",
-          f"Command: `{cmd}`. ReSTIR GI: temporal reuse (M clamp {cfg.m_clamp:g}), "
-          f"{cfg.iterations} spatial pass of k = {cfg.k} neighbours within {cfg.radius:g} px; "
+          f"Command: `{cmd}`. ReSTIR GI ({reuse_settings()}): "
           "unbiased = balance-heuristic MIS weights with visibility rays, biased = sum-M "
           f"normalisation without them. {args.width}x{args.height}, max_depth {args.max_depth}; "
           f"reference: path tracing at {args.ref_spp} spp. MSE / relMSE of the indirect light "

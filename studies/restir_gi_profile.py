@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import tracer
+from studies.restir_gi import reuse_settings
 from tracer import gi_paths, pipelines, reservoir, restir_gi
 from tracer.scenes import get_scene
 
@@ -151,14 +152,12 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     cmd = (f"python -m studies.restir_gi_profile --sizes {' '.join(args.sizes)} "
            f"--frames {args.frames}")
-    cfg = restir_gi.GIConfig()
     md = [f"# {args.title}\n",
           f"Command: `{cmd}`. whiteroom, static camera, 1 spp, max_depth 5, {args.frames} "
           f"frames after a warm-up frame, path tracing and ReSTIR GI frames interleaved "
-          f"(one `tracer.Pipelines` pool of 2); ReSTIR GI defaults (M clamp "
-          f"{cfg.m_clamp:g}, {cfg.iterations} spatial pass of k = {cfg.k} within "
-          f"{cfg.radius:g} px). Passes: inclusive wall-clock seconds per frame (medians), "
-          "nested passes indented under their caller. 2-core machine shared with other jobs.\n"]
+          f"(one `tracer.Pipelines` pool of 2); ReSTIR GI defaults ({reuse_settings()}). "
+          "Passes: inclusive wall-clock seconds per frame (medians), nested passes indented "
+          "under their caller. 2-core machine shared with other jobs.\n"]
     for size in args.sizes:
         w, h = (int(v) for v in size.split("x"))
         md += table(profile(w, h, args.frames), w, h)

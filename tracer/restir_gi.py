@@ -41,23 +41,20 @@ from .light_select import luminance
 from .reservoir import Reservoirs
 from .restir import ShadingPoints, similar, spatial_neighbours
 
-__all__ = ["GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target", "Samples",
-           "new_restir_gi"]
+__all__ = ["EQUAL_TIME", "GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target",
+           "Samples", "new_restir_gi"]
 
 
 @dataclasses.dataclass(frozen=True)
 class GIConfig:
-    """Static configuration of ReSTIR GI: temporal history clamped to M = 5, one spatial pass
-    of one neighbour within 5 px. These did best at equal time against path tracing, biased
-    and unbiased, still and moving camera, in ``python -m studies.restir_gi --scan``
-    (studies/results/restir_gi_scan_*.md): at this tracer's image sizes and numpy costs more
-    neighbours cost more than they gain, and the unbiased form loses with a longer history
-    (the clamp of 30 of Ouyang et al. 2021, Sec. 5)."""
+    """Static configuration of ReSTIR GI; the defaults are the unbiased form's equal-time
+    settings (``EQUAL_TIME``): temporal history clamped to M = 5, one spatial pass of one
+    neighbour within 3 px."""
 
     temporal: bool = True
     spatial: bool = True
     k: int = 1
-    radius: float = 5.0
+    radius: float = 3.0
     iterations: int = 1
     m_clamp: float = 5.0
     unbiased: bool = True
@@ -65,6 +62,15 @@ class GIConfig:
     max_jacobian: float = 10.0  # the biased form rejects reconnections with |J| beyond it
     depth_tol: float = 0.1
     normal_tol_deg: float = 25.0
+
+
+# The spatial reuse of each form (keyed by ``unbiased``) that did best at equal time against
+# path tracing, on the still and the moving camera, in ``python -m studies.restir_gi --scan``
+# (studies/results/restir_gi_scan_*.md), with a history clamped to M = 5 (a longer one lost,
+# the unbiased form most; Ouyang et al. 2021, Sec. 5, clamp at 30): close neighbours (those
+# farther off see other light), one for the unbiased form, whose MIS weights cost K (K + 2)
+# shadow rays per point for K neighbours, three for the biased one, which traces none.
+EQUAL_TIME = {True: {"k": 1, "radius": 3.0}, False: {"k": 3, "radius": 2.0}}
 
 
 @dataclasses.dataclass
@@ -320,5 +326,7 @@ def _sees(visible, p: np.ndarray, n: np.ndarray, x: np.ndarray, mask: np.ndarray
 
 def new_restir_gi(width: int, height: int, spp: int, **config) -> ReSTIRGI:
     """A fresh ReSTIR GI state for (height, width) images with ``spp`` chains; ``config``:
-    fields of ``GIConfig``."""
-    return ReSTIRGI(GIConfig(**config), (height, width), spp)
+    fields of ``GIConfig``, over the spatial reuse ``EQUAL_TIME`` gives its form (biased or
+    unbiased, GIConfig's default)."""
+    form = EQUAL_TIME[bool(config.get("unbiased", GIConfig.unbiased))]
+    return ReSTIRGI(GIConfig(**{**form, **config}), (height, width), spp)
