@@ -99,11 +99,13 @@ class Timers:
         self.saved = []
 
 
-def profile(width: int, height: int, frames: int, scene_name: str = "whiteroom") -> dict:
-    """Per method: median s/frame of ``render`` (frames 1..) and per-pass s/frame (means of
-    frames 1..) for ReSTIR GI; PT and GI frames interleaved."""
+def profile(width: int, height: int, frames: int, scene_name: str = "whiteroom",
+            reuse: dict | None = None) -> dict:
+    """Per method: median s/frame of ``render`` (frames 1..) and per-pass s/frame (medians
+    of frames 1..) for ReSTIR GI (``reuse``: GIConfig fields for both forms over their
+    defaults); PT and GI frames interleaved."""
     scene = get_scene(scene_name)
-    states = {name: restir_gi.new_restir_gi(width, height, 1, unbiased=u)
+    states = {name: restir_gi.new_restir_gi(width, height, 1, unbiased=u, **(reuse or {}))
               for name, u in (("unbiased", True), ("biased", False))}
     times = defaultdict(list)
     passes = {name: defaultdict(list) for name in states}
@@ -149,18 +151,26 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=8)
     p.add_argument("--out", type=Path, default=OUT / "restir_gi_profile.md")
     p.add_argument("--title", default="ReSTIR GI: time per pass")
+    p.add_argument("--reuse", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="GIConfig fields for both forms, e.g. k=1 radius=5 m_clamp=30")
     args = p.parse_args(argv)
+    reuse = {}
+    for item in args.reuse:
+        name, value = item.split("=")
+        reuse[name] = type(getattr(restir_gi.GIConfig, name))(value)
     cmd = (f"python -m studies.restir_gi_profile --sizes {' '.join(args.sizes)} "
-           f"--frames {args.frames}")
+           f"--frames {args.frames}" + (f" --reuse {' '.join(args.reuse)}" if args.reuse else ""))
+    settings = (", ".join(f"{k} = {v:g}" for k, v in reuse.items()) + " for both forms"
+                if reuse else reuse_settings())
     md = [f"# {args.title}\n",
           f"Command: `{cmd}`. whiteroom, static camera, 1 spp, max_depth 5, {args.frames} "
           f"frames after a warm-up frame, path tracing and ReSTIR GI frames interleaved "
-          f"(one `tracer.Pipelines` pool of 2); ReSTIR GI defaults ({reuse_settings()}). "
+          f"(one `tracer.Pipelines` pool of 2); ReSTIR GI: {settings}. "
           "Passes: inclusive wall-clock seconds per frame (medians), nested passes indented "
           "under their caller. 2-core machine shared with other jobs.\n"]
     for size in args.sizes:
         w, h = (int(v) for v in size.split("x"))
-        md += table(profile(w, h, args.frames), w, h)
+        md += table(profile(w, h, args.frames, reuse=reuse), w, h)
     args.out.write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0
