@@ -45,8 +45,9 @@ def reuse_settings() -> str:
     parts = []
     for name, unbiased in (("unbiased", True), ("biased", False)):
         c = rg.new_restir_gi(1, 1, 1, unbiased=unbiased).config
+        limit = "" if unbiased else f", reconnections with |J| > {c.max_jacobian:g} rejected"
         parts.append(f"{name}: temporal reuse (M clamp {c.m_clamp:g}), {c.iterations} spatial "
-                     f"pass of k = {c.k} neighbours within {c.radius:g} px")
+                     f"pass of k = {c.k} neighbours within {c.radius:g} px{limit}")
     return "; ".join(parts)
 
 
@@ -164,7 +165,8 @@ def denoised_rows(st: Study, scene: str, motion: str, pool) -> list:
 
 # the reuse settings scanned at equal time (``--scan``): fields of ``restir_gi.GIConfig``;
 # "wide": one setting at a time from the paper's clamp of 30, "focus": around the best of
-# "wide", "clamp": short histories and none, "neighbours", "radius" and "more": small radii at the clamp of 5
+# "wide", "clamp": short histories and none, "neighbours", "radius" and "more": small radii
+# at the clamp of 5, "jacobian": the biased form's limit on the reconnection Jacobian
 _WIDE = [{"k": 1, "radius": 5.0}, {"k": 1, "radius": 5.0, "m_clamp": 10.0},
          {"k": 1, "radius": 5.0, "m_clamp": 100.0}, {"k": 1, "radius": 10.0},
          {"k": 1, "radius": 20.0}, {"k": 2, "radius": 10.0}, {"k": 3, "radius": 10.0},
@@ -182,13 +184,16 @@ SCAN = {"wide": [{"m_clamp": 30.0, "iterations": 1, **c} for c in _WIDE],
                    for k, r in ((1, 1.5), (1, 2.0), (1, 3.0), (2, 2.0), (3, 2.0), (3, 3.0))],
         "more": [{"m_clamp": m, "k": k, "radius": r, "iterations": n}
                  for m, k, r, n in ((5.0, 3, 2.0, 1), (5.0, 5, 2.0, 1), (5.0, 3, 1.5, 1),
-                                    (5.0, 5, 3.0, 1), (5.0, 3, 2.0, 2), (10.0, 3, 2.0, 1))]}
+                                    (5.0, 5, 3.0, 1), (5.0, 3, 2.0, 2), (10.0, 3, 2.0, 1))],
+        "jacobian": [{"m_clamp": 5.0, "k": k, "radius": 2.0, "max_jacobian": j}
+                     for k in (1, 3) for j in (10.0, 3.0, 2.0)]}
 
 
 def scan_name(cfg: dict) -> str:
     c = rg.GIConfig(**cfg)
     history = f"M={c.m_clamp:g}" if c.temporal else "no temporal"
-    return (f"{history} k={c.k} r={c.radius:g} n={c.iterations} "
+    limit = "" if c.unbiased or "max_jacobian" not in cfg else f" J<={c.max_jacobian:g}"
+    return (f"{history} k={c.k} r={c.radius:g} n={c.iterations}{limit} "
             f"{'unbiased' if c.unbiased else 'biased'}")
 
 

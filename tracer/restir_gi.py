@@ -69,8 +69,10 @@ class GIConfig:
 # (studies/results/restir_gi_scan_*.md), with a history clamped to M = 5 (a longer one lost,
 # the unbiased form most; Ouyang et al. 2021, Sec. 5, clamp at 30): close neighbours (those
 # farther off see other light), one for the unbiased form, whose MIS weights cost K (K + 2)
-# shadow rays per point for K neighbours, three for the biased one, which traces none.
-EQUAL_TIME = {True: {"k": 1, "radius": 3.0}, False: {"k": 3, "radius": 2.0}}
+# shadow rays per point for K neighbours, three for the biased one, which traces none and
+# whose reconnections with |J| beyond 3 (not 10) are rejected (fewer fireflies).
+EQUAL_TIME = {True: {"k": 1, "radius": 3.0},
+              False: {"k": 3, "radius": 2.0, "max_jacobian": 3.0}}
 
 
 @dataclasses.dataclass
