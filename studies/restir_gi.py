@@ -40,6 +40,17 @@ METHODS = {"ReSTIR GI unbiased": {"unbiased": True}, "ReSTIR GI biased": {"unbia
 EXPOSURE = 0.0
 
 
+def reuse_settings() -> str:
+    """The reuse settings ``new_restir_gi`` gives each form, in words."""
+    parts = []
+    for name, unbiased in (("unbiased", True), ("biased", False)):
+        c = rg.new_restir_gi(1, 1, 1, unbiased=unbiased).config
+        limit = "" if unbiased else f", reconnections with |J| > {c.max_jacobian:g} rejected"
+        parts.append(f"{name}: temporal reuse (M clamp {c.m_clamp:g}), {c.iterations} spatial "
+                     f"pass of k = {c.k} neighbours within {c.radius:g} px{limit}")
+    return "; ".join(parts)
+
+
 def relmse(x: np.ndarray, ref: np.ndarray) -> float:
     """mean((x - r)^2 / (r^2 + 0.01)) (the project's metric, ``jaxdenoise.metrics``)."""
     return float(np.mean((x - ref) ** 2 / (ref ** 2 + 0.01)))
@@ -152,6 +163,87 @@ def denoised_rows(st: Study, scene: str, motion: str, pool) -> list:
     return rows
 
 
+# the reuse settings scanned at equal time (``--scan``): fields of ``restir_gi.GIConfig``;
+# "wide": one setting at a time from the paper's clamp of 30, "focus": around the best of
+# "wide", "clamp": short histories and none, "neighbours", "radius" and "more": small radii
+# at the clamp of 5, "jacobian": the biased form's limit on the reconnection Jacobian
+_WIDE = [{"k": 1, "radius": 5.0}, {"k": 1, "radius": 5.0, "m_clamp": 10.0},
+         {"k": 1, "radius": 5.0, "m_clamp": 100.0}, {"k": 1, "radius": 10.0},
+         {"k": 1, "radius": 20.0}, {"k": 2, "radius": 10.0}, {"k": 3, "radius": 10.0},
+         {"k": 5, "radius": 10.0}, {"k": 3, "radius": 20.0}, {"k": 3, "radius": 30.0},
+         {"k": 3, "radius": 10.0, "iterations": 2}, {"k": 1, "radius": 10.0, "iterations": 2}]
+SCAN = {"wide": [{"m_clamp": 30.0, "iterations": 1, **c} for c in _WIDE],
+        "focus": [{"m_clamp": m, "k": 1, "radius": 5.0} for m in (5.0, 10.0, 20.0, 30.0)]
+        + [{"m_clamp": 10.0, "k": k, "radius": r} for k, r in ((1, 10.0), (2, 5.0), (2, 10.0),
+                                                              (3, 10.0))],
+        "clamp": [{"m_clamp": m, "k": 1, "radius": 5.0} for m in (1.0, 2.0, 3.0, 5.0)]
+        + [{"temporal": False, "k": 1, "radius": 5.0}],
+        "neighbours": [{"m_clamp": 5.0, "k": k, "radius": r}
+                       for k, r in ((1, 3.0), (1, 5.0), (2, 3.0), (2, 5.0), (3, 5.0))],
+        "radius": [{"m_clamp": 5.0, "k": k, "radius": r}
+                   for k, r in ((1, 1.5), (1, 2.0), (1, 3.0), (2, 2.0), (3, 2.0), (3, 3.0))],
+        "more": [{"m_clamp": m, "k": k, "radius": r, "iterations": n}
+                 for m, k, r, n in ((5.0, 3, 2.0, 1), (5.0, 5, 2.0, 1), (5.0, 3, 1.5, 1),
+                                    (5.0, 5, 3.0, 1), (5.0, 3, 2.0, 2), (10.0, 3, 2.0, 1))],
+        "jacobian": [{"m_clamp": 5.0, "k": k, "radius": 2.0, "max_jacobian": j}
+                     for k in (1, 3) for j in (10.0, 3.0, 2.0)]}
+
+
+def scan_name(cfg: dict) -> str:
+    c = rg.GIConfig(**cfg)
+    history = f"M={c.m_clamp:g}" if c.temporal else "no temporal"
+    limit = "" if c.unbiased or "max_jacobian" not in cfg else f" J<={c.max_jacobian:g}"
+    return (f"{history} k={c.k} r={c.radius:g} n={c.iterations}{limit} "
+            f"{'unbiased' if c.unbiased else 'biased'}")
+
+
+def scan_run(st: Study, scene: str, motion: str, spp: int, cfg: dict, pool, rep: int) -> dict:
+    """One configuration's sequence (seeds of repetition ``rep``), each frame rendered right
+    after path tracing's at the same spp (interleaved): median s/frame of both (frames 1..)
+    and MSE of both at the last frame."""
+    state = rg.new_restir_gi(st.w, st.h, spp, **cfg)
+    t_gi, t_pt = [], []
+    for f in range(st.frames):
+        cf = st.cam_frame(motion, f)
+        kw = dict(spp=spp, seed=1 + f + 1000 * rep, width=st.w, height=st.h,
+                  max_depth=st.depth, frame=cf, pool=pool)
+        pt = tracer.render(scene, **kw)
+        gi = tracer.render(scene, gi="restir", restir_gi=state, **kw)
+        t_pt.append(pt.stats["seconds"])
+        t_gi.append(gi.stats["seconds"])
+    ref = st.reference(scene, st.cam_frame(motion, st.frames - 1))[0]
+    def mse(r):
+        return float(np.mean((r.buffers["indirect"].astype(np.float64) - ref) ** 2))
+    return {"t": float(np.median(t_gi[1:])), "t_pt": float(np.median(t_pt[1:])),
+            "mse": mse(gi), "mse_pt": mse(pt)}
+
+
+def scan(st: Study, scene: str, spps, configs, pool, reps: int = 1) -> list[str]:
+    """Equal-time table of the configurations: efficiency ratio MSE_pt t_pt / (MSE t), with
+    path tracing's MSE pooled over all its interleaved runs (one per configuration and
+    repetition); a configuration's MSE and times are means over ``reps`` repetitions."""
+    md = []
+    for motion in ("static", "moving"):
+        for spp in spps:
+            runs = []
+            for cfg in configs:
+                rs = [scan_run(st, scene, motion, spp, cfg, pool, rep) for rep in range(reps)]
+                runs.append((cfg, {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}))
+            mse_pt = float(np.mean([r["mse_pt"] for _, r in runs]))
+            md += [f"\n### {scene}, {motion} camera, {spp} spp\n",
+                   f"Path tracing's MSE at {spp} spp (last frame, mean of {len(runs) * reps} "
+                   "runs): "
+                   f"{mse_pt:.5f}.\n",
+                   "| configuration | s/frame | PT s/frame | MSE | equal samples | "
+                   "equal time (efficiency) |", "|---|---|---|---|---|---|"]
+            for cfg, r in runs:
+                md.append(f"| {scan_name(cfg)} | {r['t']:.3f} | {r['t_pt']:.3f} | "
+                          f"{r['mse']:.5f} | {mse_pt / r['mse']:.1f}x | "
+                          f"{mse_pt * r['t_pt'] / (r['mse'] * r['t']):.2f}x |")
+            print("\n".join(md[-len(runs) - 5:]), flush=True)
+    return md
+
+
 def plot(tables: dict, out: Path) -> None:
     import matplotlib
 
@@ -196,6 +288,11 @@ def main(argv=None) -> int:
     p.add_argument("--no-denoise", action="store_true", help="skip the denoiser section")
     p.add_argument("--out", type=Path, default=OUT)
     p.add_argument("--quick", action="store_true", help="a tiny smoke run (24x16, 3 frames)")
+    p.add_argument("--scan", action="store_true",
+                   help="only the equal-time scan of the reuse settings (restir_gi_scan.md)")
+    p.add_argument("--scan-spp", type=int, nargs="+", default=[1])
+    p.add_argument("--scan-set", choices=sorted(SCAN), default="focus")
+    p.add_argument("--scan-reps", type=int, default=1, help="repetitions (other seeds) of each")
     args = p.parse_args(argv)
     if args.quick:
         args.width, args.height, args.frames, args.ref_spp = 24, 16, 3, 16
@@ -208,10 +305,30 @@ def main(argv=None) -> int:
            f"--frames {args.frames} --max-depth {args.max_depth} --ref-spp {args.ref_spp} "
            f"--bias-chains {args.bias_chains} --bias-frames {args.bias_frames} "
            f"--scenes {' '.join(args.scenes)}" + (" --no-denoise" if args.no_denoise else ""))
-    cfg = rg.GIConfig()
+    if args.scan:
+        cmd = (f"python -m studies.restir_gi --scan --width {args.width} --height {args.height} "
+               f"--frames {args.frames} --max-depth {args.max_depth} --ref-spp {args.ref_spp} "
+               f"--scenes {' '.join(args.scenes)} --scan-spp {' '.join(map(str, args.scan_spp))} "
+               f"--scan-set {args.scan_set} --scan-reps {args.scan_reps}")
+        md = ["# ReSTIR GI reuse settings at equal time\n",
+              f"Command: `{cmd}`. {args.width}x{args.height}, max_depth {args.max_depth}, "
+              f"{args.frames} frames; MSE of the indirect light at the last frame against path "
+              f"tracing at {args.ref_spp} spp. Every ReSTIR GI frame is rendered right after a "
+              "path-traced frame at the same spp (one `tracer.Pipelines` pool of 2); times are "
+              "medians of wall-clock s/frame of `tracer.render` on a 2-core machine shared "
+              "with other jobs. Equal time (efficiency): MSE_pt t_pt / (MSE t), path tracing's "
+              f"MSE the mean over its runs; MSE and times of a configuration: means over "
+              f"{args.scan_reps} repetition(s) with other seeds.\n"]
+        for scene in args.scenes:
+            with tracer.Pipelines(get_scene(scene), 2) as pool:
+                md += scan(st, scene, args.scan_spp, [{**c, "unbiased": u} for u in (False, True)
+                                                      for c in SCAN[args.scan_set]],
+                           pool, args.scan_reps)
+        md.append(f"\nTotal scan time {time.perf_counter() - t0:.0f} s.\n")
+        (out / f"restir_gi_scan_{args.scan_set}.md").write_text("\n".join(md))
+        return 0
     md = ["# ReSTIR GI against path tracing\n",
-          f"Command: `{cmd}`. ReSTIR GI: temporal reuse (M clamp {cfg.m_clamp:g}), "
-          f"{cfg.iterations} spatial pass of k = {cfg.k} neighbours within {cfg.radius:g} px; "
+          f"Command: `{cmd}`. ReSTIR GI ({reuse_settings()}): "
           "unbiased = balance-heuristic MIS weights with visibility rays, biased = sum-M "
           f"normalisation without them. {args.width}x{args.height}, max_depth {args.max_depth}; "
           f"reference: path tracing at {args.ref_spp} spp. MSE / relMSE of the indirect light "

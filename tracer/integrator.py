@@ -103,6 +103,25 @@ def primary_directions(camera: Camera, keys: np.ndarray, pixels: np.ndarray, wid
     return camera.directions(x.astype(np.float32) + jx, y.astype(np.float32) + jy, width, height)
 
 
+def with_first_vertex_light(channels: np.ndarray, emit0: np.ndarray, front0: np.ndarray,
+                            direct0: np.ndarray, indirect0: np.ndarray,
+                            max_depth: int) -> np.ndarray:
+    """The outputs ``trace(direct0=..., indirect0=...)`` gives the paths of a traced record,
+    without tracing them again: a copy of their ``channels`` (14, N) with the radiance rows
+    as that trace sums them (in the same float32 operations, so the same bit for bit): the
+    emission seen directly (``emit0``, (3, N)) plus direct0 (N, 3) at the paths with a first
+    vertex (``front0``, (N,)), and indirect0 (N, 3) there; none of the two where
+    max_depth is 1 (the path ends at its first hit)."""
+    out = channels.copy()
+    direct, indirect = out[0:3], out[3:6]
+    direct[:] = emit0
+    indirect[:] = 0
+    if not 0 <= max_depth <= 1:
+        direct += direct0.T * front0
+        indirect += indirect0.T * front0
+    return out
+
+
 def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray, *, seed: int,
           width: int, height: int, max_depth: int, rr_depth: int, lights=None,
           direct0=None, keys=None, indirect0=None, record=None) -> PathBatch:
@@ -121,7 +140,8 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
     ``w1`` (3, N) the throughput after the first vertex (f cos / pdf, with its roulette),
     ``pdf1`` (N,) that BSDF sample's solid-angle pdf, ``xs`` (3, N) the second vertex,
     ``prim1`` (N,) its triangle, ``ok1`` (N,) bool whether there is a second vertex (a front
-    hit), ``emit0`` (3, N) the emission seen at the first vertex. The indirect output of a
+    hit), ``emit0`` (3, N) the emission seen at the first vertex, ``front0`` (N,) bool whether
+    there is a first vertex (a front hit). The indirect output of a
     path is then w1 times the radiance reflected at xs towards the first vertex.
 
     ``keys``: ``path_keys(seed, pixels, samples)`` if the caller has them (a pixel block's
@@ -208,6 +228,7 @@ def trace(scene: Scene, camera: Camera, pixels: np.ndarray, samples: np.ndarray,
             _scatter_add(sink, slot.take(e), le)
         if record is not None and b == 0:
             record["emit0"] = direct.copy()  # only the emission seen directly so far
+            record["front0"] = front.copy()
         if record is not None and b == 1:
             q = np.flatnonzero(front)
             sq = slot.take(q)

@@ -41,27 +41,38 @@ from .light_select import luminance
 from .reservoir import Reservoirs
 from .restir import ShadingPoints, similar, spatial_neighbours
 
-__all__ = ["GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target", "Samples",
-           "new_restir_gi"]
+__all__ = ["EQUAL_TIME", "GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target",
+           "Samples", "new_restir_gi"]
 
 
 @dataclasses.dataclass(frozen=True)
 class GIConfig:
-    """Static configuration of ReSTIR GI: temporal history clamped to M = 30 (Ouyang et al.
-    2021, Sec. 5); one spatial pass of one neighbour within 5 px (the cheapest spatial reuse:
-    at this tracer's image sizes and numpy costs, more neighbours lost at equal time)."""
+    """Static configuration of ReSTIR GI; the defaults are the unbiased form's equal-time
+    settings (``EQUAL_TIME``): temporal history clamped to M = 5, one spatial pass of one
+    neighbour within 3 px."""
 
     temporal: bool = True
     spatial: bool = True
     k: int = 1
-    radius: float = 5.0
+    radius: float = 3.0
     iterations: int = 1
-    m_clamp: float = 30.0
+    m_clamp: float = 5.0
     unbiased: bool = True
     mis: bool = True
     max_jacobian: float = 10.0  # the biased form rejects reconnections with |J| beyond it
     depth_tol: float = 0.1
     normal_tol_deg: float = 25.0
+
+
+# The spatial reuse of each form (keyed by ``unbiased``) that did best at equal time against
+# path tracing, on the still and the moving camera, in ``python -m studies.restir_gi --scan``
+# (studies/results/restir_gi_scan_*.md), with a history clamped to M = 5 (a longer one lost,
+# the unbiased form most; Ouyang et al. 2021, Sec. 5, clamp at 30): close neighbours (those
+# farther off see other light), one for the unbiased form, whose MIS weights cost K (K + 2)
+# shadow rays per point for K neighbours, three for the biased one, which traces none and
+# whose reconnections with |J| beyond 3 (not 10) are rejected (fewer fireflies).
+EQUAL_TIME = {True: {"k": 1, "radius": 3.0},
+              False: {"k": 3, "radius": 2.0, "max_jacobian": 3.0}}
 
 
 @dataclasses.dataclass
@@ -98,24 +109,33 @@ def reconnection_jacobian(x_new: np.ndarray, x_old: np.ndarray, xs: np.ndarray,
     return np.where(ok, ca * db / np.where(ok, cb * da, 1.0), 0.0)
 
 
-def gi_target(pts: ShadingPoints, owner: np.ndarray, xs: np.ndarray, ns: np.ndarray,
+def gi_target(pts: ShadingPoints, owner: Optional[np.ndarray], xs: np.ndarray, ns: np.ndarray,
               L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(p_hat (...), f (3, ...)): the target and the first-bounce integrand f_r cos L of
-    samples (xs, ns, L: (3, ...)) at first vertices pts[owner] (owner: (...) int).
+    samples (xs, ns, L: (3, ...)) at first vertices pts[owner] (owner: (...) int; None: the
+    points themselves, point i at index i of the last axis, (3, ..., N) samples).
 
     f_r cos is the points' BSDF value towards xs: albedo / pi cos at Lambertian points, the
     points' ``bsdf`` at those marked ``specular``; zero where the owner is not valid or lies
     behind the sample's surface."""
-    d = xs - pts.pc.take(owner, axis=1)
+    if owner is None:  # no gather: the points broadcast along the middle axes
+        mid = (1,) * (xs.ndim - 2)
+        at = lambda a: a.reshape(a.shape[:-1] + mid + a.shape[-1:])  # noqa: E731
+        pc, nc, valid, albedo = at(pts.pc), at(pts.nc), at(pts.valid), at(pts.albedo.T)
+    else:
+        pc, nc = pts.pc.take(owner, axis=1), pts.nc.take(owner, axis=1)
+        valid, albedo = pts.valid.take(owner), pts.albedo.T.take(owner, axis=1)
+    d = xs - pc
     d2 = (d * d).sum(axis=0)
-    cos_r = (d * pts.nc.take(owner, axis=1)).sum(axis=0)
-    ok = pts.valid.take(owner) & ((d * ns).sum(axis=0) < 0) & (d2 > 1e-12)  # x_r in front
+    cos_r = (d * nc).sum(axis=0)
+    ok = valid & ((d * ns).sum(axis=0) < 0) & (d2 > 1e-12)  # x_r in front
     scale = np.maximum(cos_r, 0) * ok / (np.pi * np.sqrt(np.maximum(d2, 1e-30)))
-    fcos = pts.albedo.T.take(owner, axis=1) * scale  # (3, ...) Lambertian f_r cos
+    fcos = albedo * scale  # (3, ...) Lambertian f_r cos
     if pts.specular is not None:
-        s = np.flatnonzero(pts.specular.take(owner) & ok)
+        spec = at(pts.specular) if owner is None else pts.specular.take(owner)
+        s = np.flatnonzero(spec & ok)
         if len(s):
-            o = owner.reshape(-1).take(s)
+            o = s % len(pts) if owner is None else owner.reshape(-1).take(s)
             ds = d.reshape(3, -1).take(s, axis=1).T
             sub = pts.take(o)
             val = sub.bsdf(sub, ds / np.sqrt(np.maximum((ds * ds).sum(1), 1e-30))[:, None])
@@ -152,7 +172,7 @@ class ReSTIRGI:
     def initial(self, pts: ShadingPoints, s: Samples) -> Reservoirs:
         """One reservoir per point from its own sample (M = 1, W = 1 / pdf where p_hat > 0)."""
         n = len(pts)
-        ph, _ = gi_target(pts, np.arange(n), s.xs, s.ns, s.L)
+        ph, _ = gi_target(pts, None, s.xs, s.ns, s.L)
         ph = ph * s.ok
         w = np.where(s.pdf > 0, ph / np.where(s.pdf > 0, s.pdf, 1.0), 0.0)
         r = Reservoirs({"xs": s.xs, "ns": s.ns, "L": s.L, "reusable": s.reusable & s.ok},
@@ -174,16 +194,16 @@ class ReSTIRGI:
         m_in = m_in * mask
         fields = {nm: np.concatenate([v[..., None, :], src.sample[nm].take(j, axis=-1)],
                                      axis=-2) for nm, v in r.sample.items()}  # (..., K+1, N)
-        own = np.broadcast_to(np.arange(n), (k + 1, n))
-        ph, _ = gi_target(pts, own, fields["xs"], fields["ns"], fields["L"])
+        ph, _ = gi_target(pts, None, fields["xs"], fields["ns"], fields["L"])
         x_q = _owner_points(src_pts, j)
-        jac = reconnection_jacobian(pts.p.T[:, None, :], x_q, src.sample["xs"].take(j, axis=1),
-                                    src.sample["ns"].take(j, axis=1))
-        usable = mask & src.sample["reusable"].take(j)
+        # the inputs' samples are fields[...][..., 1:, :] (src's gathered once)
+        jac = reconnection_jacobian(pts.p.T[:, None, :], x_q, fields["xs"][:, 1:],
+                                    fields["ns"][:, 1:])
+        usable = mask & fields["reusable"][1:]
         ms = np.concatenate([r.M[None], m_in])
         if self.config.unbiased and self.config.mis:
             return self._reuse_mis(pts, r, src, src_pts, j, mask, usable, fields, ph, jac, ms,
-                                   visible, rng)
+                                   x_q, visible, rng)
         if not self.config.unbiased:  # extreme Jacobians (grazing, close) make fireflies
             lim = self.config.max_jacobian
             usable = usable & (jac >= 1 / lim) & (jac <= lim)
@@ -207,8 +227,8 @@ class ReSTIRGI:
         out.W = out.W * seen  # a sample x_r cannot see contributes 0 (and W = 0 onwards)
         return out, seen
 
-    def _reuse_mis(self, pts, r, src, src_pts, j, mask, usable, fields, ph, jac, ms, visible,
-                   rng):
+    def _reuse_mis(self, pts, r, src, src_pts, j, mask, usable, fields, ph, jac, ms, x_q,
+                   visible, rng):
         """The unbiased step with balance-heuristic weights (generalized RIS: Lin et al. 2022,
         "Generalized resampled importance sampling", Eq. 9 / 23; the MIS weights of Ouyang et
         al. 2021, Sec. 4.3).
@@ -235,12 +255,15 @@ class ReSTIRGI:
         xs_b = np.broadcast_to(xs[:, None], (3, k, k + 1, n))
         ph_a, _ = gi_target(src_pts, ja, xs_b, np.broadcast_to(ns[:, None], xs_b.shape),
                             np.broadcast_to(L[:, None], xs_b.shape))
-        x_a = np.broadcast_to(_owner_points(src_pts, j)[:, :, None], xs_b.shape)
+        x_a = np.broadcast_to(x_q[:, :, None], xs_b.shape)
         j_ra = reconnection_jacobian(x_a, np.broadcast_to(pts.p.T[:, None, None, :], xs_b.shape),
                                      xs_b, np.broadcast_to(ns[:, None], xs_b.shape))
         may = (mask[:, None, :] & reusable[None]) & (ph_a > 0) & (j_ra > 0)  # (K, K+1, N)
         diag = np.eye(k, k + 1, 1, dtype=bool)[:, :, None]  # a == i: seen by construction
-        rays = may & ~diag & (w_in[None] > 0)
+        target = ph * v_r
+        # V(o_a, y_i) only where input i can enter (its weight m_i target_i w_i is 0 else,
+        # whatever m_i is)
+        rays = may & ~diag & ((w_in > 0) & (target > 0))[None]
         v_a = diag | _sees(visible, x_a, np.broadcast_to(
             src_pts.n.T.take(j, axis=1)[:, :, None], xs_b.shape), xs_b, rays)
         q = np.concatenate([(ms[0] * ph * v_r)[None],  # row a = 0: the point itself (J = 1)
@@ -248,7 +271,6 @@ class ReSTIRGI:
         qii = np.stack([q[i, i] for i in range(k + 1)])
         tot = q.sum(axis=0)
         m = np.where(tot > 0, qii / np.where(tot > 0, tot, 1.0), 0.0)
-        target = ph * v_r
         out = Reservoirs.resample(fields, m * target * w_in, target, ms.sum(axis=0),
                                   rng.random(n))
         out.finalize(np.ones(n))  # W = w_sum / p_hat_r(y): the m_i normalise already
@@ -290,7 +312,7 @@ class ReSTIRGI:
                 mask = inside & self._similar(pts, pts, j)
                 r, seen = self._reuse(pts, r, r, pts, j, mask, visible, rng)
         self.prev = (r, pts)
-        _, f = gi_target(pts, np.arange(n), r.sample["xs"], r.sample["ns"], r.sample["L"])
+        _, f = gi_target(pts, None, r.sample["xs"], r.sample["ns"], r.sample["L"])
         return f * r.W  # (3, N); W is 0 where the unbiased form found x_s hidden
 
 
@@ -299,12 +321,14 @@ def _sees(visible, p: np.ndarray, n: np.ndarray, x: np.ndarray, mask: np.ndarray
     out = np.zeros(mask.shape, bool)
     i = np.flatnonzero(mask)
     if len(i):
-        f = lambda a: np.broadcast_to(a, (3,) + mask.shape).reshape(3, -1).take(i, axis=1).T  # noqa: E731
+        f = lambda a: np.broadcast_to(a, (3,) + mask.shape)[:, mask].T  # noqa: E731
         out.reshape(-1)[i] = np.asarray(visible(f(p), f(n), f(x), None), bool)
     return out
 
 
 def new_restir_gi(width: int, height: int, spp: int, **config) -> ReSTIRGI:
     """A fresh ReSTIR GI state for (height, width) images with ``spp`` chains; ``config``:
-    fields of ``GIConfig``."""
-    return ReSTIRGI(GIConfig(**config), (height, width), spp)
+    fields of ``GIConfig``, over the spatial reuse ``EQUAL_TIME`` gives its form (biased or
+    unbiased, GIConfig's default)."""
+    form = EQUAL_TIME[bool(config.get("unbiased", GIConfig.unbiased))]
+    return ReSTIRGI(GIConfig(**{**form, **config}), (height, width), spp)
