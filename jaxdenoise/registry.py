@@ -108,7 +108,10 @@ def load(name_or_path) -> Denoiser:
 def load_sequence(name_or_path):
     """A temporal denoiser (``jaxdenoise.temporal.Temporal``) for whole sequences: a name of
     ``SEQUENCE`` or the path of a temporal model's file."""
-    from .temporal import SVGF, TAA, Chain, Temporal
+    from .temporal.base import Temporal
+    from .temporal.sequence import Chain
+    from .temporal.svgf import SVGF
+    from .temporal.taa import TAA
 
     key = str(name_or_path)
     built = {"svgf+taa": lambda: Chain((SVGF(), TAA())), "svgf": SVGF, "taa": TAA}

@@ -42,7 +42,7 @@ from .light_select import LightSet, luminance
 from .reservoir import Reservoirs
 
 __all__ = ["ShadingPoints", "contribution", "target", "nee", "ris", "shade", "ReSTIRConfig",
-           "ReSTIR", "lambert"]
+           "ReSTIR", "ReuseHistory", "lambert"]
 
 Visibility = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -267,15 +267,13 @@ class ReSTIRConfig:
     normal_tol_deg: float = 25.0
 
 
-class ReSTIR:
-    """ReSTIR DI over a sequence of frames; holds the reservoirs a frame leaves the next.
+class ReuseHistory:
+    """What the reuse of one frame leaves the next (the reservoirs and points of the last frame,
+    ``prev``), and the geometric similarity test of its configuration (``depth_tol``,
+    ``normal_tol_deg``). Points come as S chains of an H x W image, flattened chain-major
+    (index = c*H*W + pixel)."""
 
-    Points come as S chains of an H x W image, flattened chain-major (index = c*H*W + pixel):
-    chains are independent reservoirs per pixel (the lecture's "a small number of
-    independent reservoirs at each pixel"); spatial reuse stays within a chain.
-    """
-
-    def __init__(self, config: ReSTIRConfig, shape: tuple[int, int], chains: int = 1):
+    def __init__(self, config, shape: tuple[int, int], chains: int = 1):
         self.config = config
         self.shape = tuple(shape)
         self.chains = chains
@@ -286,6 +284,13 @@ class ReSTIR:
 
     def _similar(self, a: ShadingPoints, b: ShadingPoints, j: np.ndarray) -> np.ndarray:
         return similar(a, b, j, self.config.depth_tol, self.config.normal_tol_deg)
+
+
+class ReSTIR(ReuseHistory):
+    """ReSTIR DI over a sequence of frames (``ReSTIRConfig``); holds the reservoirs a frame
+    leaves the next. Chains are independent reservoirs per pixel (the lecture's "a small number
+    of independent reservoirs at each pixel"); spatial reuse stays within a chain.
+    """
 
     def _reuse(self, pts: ShadingPoints, r: Reservoirs, src: Reservoirs,
                src_pts: ShadingPoints, j: np.ndarray, mask: np.ndarray, lights: LightSet,

@@ -39,7 +39,7 @@ import numpy as np
 
 from .light_select import luminance
 from .reservoir import Reservoirs
-from .restir import ShadingPoints, similar, spatial_neighbours
+from .restir import ReuseHistory, ShadingPoints, spatial_neighbours
 
 __all__ = ["EQUAL_TIME", "GIConfig", "ReSTIRGI", "reconnection_jacobian", "gi_target",
            "Samples", "new_restir_gi"]
@@ -151,23 +151,9 @@ def _owner_points(pts: ShadingPoints, owner: np.ndarray) -> np.ndarray:
     return pts.p.T.take(owner, axis=1)
 
 
-class ReSTIRGI:
-    """ReSTIR GI over a sequence of frames: holds the reservoirs a frame leaves the next.
-
-    Points come as S chains of an H x W image, flattened chain-major (index = c*H*W + pixel).
-    """
-
-    def __init__(self, config: GIConfig, shape: tuple[int, int], chains: int = 1):
-        self.config = config
-        self.shape = tuple(shape)
-        self.chains = chains
-        self.prev: Optional[tuple[Reservoirs, ShadingPoints]] = None
-
-    def reset(self) -> None:
-        self.prev = None
-
-    def _similar(self, a: ShadingPoints, b: ShadingPoints, j: np.ndarray) -> np.ndarray:
-        return similar(a, b, j, self.config.depth_tol, self.config.normal_tol_deg)
+class ReSTIRGI(ReuseHistory):
+    """ReSTIR GI over a sequence of frames (``GIConfig``): holds the reservoirs a frame leaves
+    the next."""
 
     def initial(self, pts: ShadingPoints, s: Samples) -> Reservoirs:
         """One reservoir per point from its own sample (M = 1, W = 1 / pdf where p_hat > 0)."""
