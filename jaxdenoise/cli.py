@@ -167,6 +167,9 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command in ("demo", "denoise", "denoise-sequence"):
+        from .memory import retain_freed_memory
+
+        retain_freed_memory()  # before JAX starts its threads
         use_compilation_cache()
     run = getattr(args, "run", None) or getattr(args, "func", None)
     if run is None:

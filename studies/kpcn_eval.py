@@ -22,6 +22,7 @@ import numpy as np
 
 from jaxdenoise import registry
 from jaxdenoise.io import atomic_write_text
+from jaxdenoise.memory import retain_freed_memory
 from jaxdenoise.classical import NAMED
 from jaxdenoise.metrics import relmse
 from studies import common
@@ -92,9 +93,15 @@ def main(argv=None) -> int:
     p.add_argument("--model", default=str(registry.shipped_path("kpcn")))
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--no-timing", action="store_true")
+    p.add_argument("--no-eval", action="store_true", help="only the timing")
+    p.add_argument("--release-memory", action="store_true", help="leave glibc's allocator as "
+                   "it is (default: jaxdenoise.memory.retain_freed_memory, as the command "
+                   "line does)")
     p.add_argument("--json", default="", help="also write the results to this file")
     a = p.parse_args(argv)
-    res = {"rows": evaluate(a.model, size=a.size)}
+    if not a.release_memory:
+        retain_freed_memory()
+    res = {"rows": [] if a.no_eval else evaluate(a.model, size=a.size)}
     if not a.no_timing:
         res["timing"] = timing(a.model)
         print(json.dumps(res["timing"]))
