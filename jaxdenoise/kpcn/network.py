@@ -191,34 +191,42 @@ def _unet(weights: dict, x: jax.Array, cfg: KPCNConfig) -> jax.Array:
 
 
 def forward(weights: dict, x: jax.Array, cfg: KPCNConfig, parts: int = 2) -> jax.Array:
-    """Raw outputs (B, H, W, parts n_out / 2) of the net on normalised inputs (B, H, W, n_in):
+    """Raw outputs (B, parts n_out / 2, H, W) of the net on normalised inputs (B, H, W, n_in):
     those of the direct and the indirect image (``parts`` 2), or of the direct image alone
-    (1: a frame without the split, whose indirect image is zero)."""
+    (1: a frame without the split, whose indirect image is zero).
+
+    The outputs come as planes, the layout the kernels read: the last 1 x 1 layer is one
+    matrix product of (outputs, channels) with the features as planes (channels, H W). Made
+    channels last and transposed afterwards, these ~170 planes (178 MB at 512x512) cost
+    XLA:CPU a strided transpose three times the time of the product."""
     if cfg.unet:
         x = _unet(weights, x, cfg)
     else:
         for i, d in enumerate(cfg.dilations):
             x = _conv(x, weights[f"w{i}"], weights[f"b{i}"], d)
     n, m = len(_conv_shapes(cfg)), parts * cfg.n_out // 2
-    return jnp.einsum("bhwc,co->bhwo", x, weights[f"w{n}"][0, 0, :, :m]) + weights[f"b{n}"][:m]
+    b, h, w, c = x.shape
+    planes = jnp.transpose(x, (0, 3, 1, 2)).reshape(b, c, h * w)
+    raw = jnp.matmul(weights[f"w{n}"][0, 0, :, :m].T, planes) + weights[f"b{n}"][:m, None]
+    return raw.reshape(b, m, h, w)
 
 
 def kernel_logits(raw: jax.Array, cfg: KPCNConfig):
-    """(H, W, P n_out / 2) raw outputs of one image -> (P, L, k^2, H, W) bounded kernel logits
+    """(P n_out / 2, H, W) raw outputs of one image -> (P, L, k^2, H, W) bounded kernel logits
     and (P, L, len(GUIDES), H, W) guide bandwidths (None unless ``cfg.guided``)."""
-    h, w = raw.shape[:2]
-    z = raw.reshape(h, w, -1, cfg.per_part)[..., :cfg.levels * cfg.per_level]
-    z = jnp.transpose(z.reshape(h, w, -1, cfg.levels, cfg.per_level), (2, 3, 4, 0, 1))
+    h, w = raw.shape[1:]
+    z = raw.reshape(-1, cfg.per_part, h, w)[:, :cfg.levels * cfg.per_level]
+    z = z.reshape(-1, cfg.levels, cfg.per_level, h, w)
     kk = cfg.k * cfg.k
     bw = jax.nn.softplus(z[:, :, kk:]) if cfg.guided else None
     return bound_logits(z[:, :, :kk]), bw
 
 
 def blend_weights(raw: jax.Array, cfg: KPCNConfig) -> jax.Array:
-    """(H, W, P n_out / 2) raw outputs of one image -> (P, H, W, 1) blend weights beta of the
+    """(P n_out / 2, H, W) raw outputs of one image -> (P, H, W, 1) blend weights beta of the
     demodulated result (module note; ``cfg.blend``)."""
-    h, w = raw.shape[:2]
-    return jnp.moveaxis(jax.nn.sigmoid(raw.reshape(h, w, -1, cfg.per_part)[..., -1:]), 2, 0)
+    h, w = raw.shape[1:]
+    return jax.nn.sigmoid(raw.reshape(-1, cfg.per_part, h, w)[:, -1, :, :, None])
 
 
 def filter_images(images: jax.Array, raw: jax.Array, cfg: KPCNConfig,
@@ -226,7 +234,7 @@ def filter_images(images: jax.Array, raw: jax.Array, cfg: KPCNConfig,
     """Apply the predicted kernels of one image: images (P, H, W, C) (demodulated direct and
     indirect, P = 2; or the direct light alone, P = 1, when a frame has no split and its
     indirect image is zero; C = 3, or 6 with the light as rendered after the demodulated
-    light, which alone gives the luminance guide), raw (H, W, n_out), guides
+    light, which alone gives the luminance guide), raw (P n_out / 2, H, W), guides
     (``apply_kernels``; needed when ``cfg.guided``) -> (P, H, W, C)."""
     z, bw = kernel_logits(raw, cfg)
     if cfg.guided and guides is None:
