@@ -405,16 +405,11 @@ def test_a_frame_without_split_is_filtered_as_all_direct():
                                rtol=1e-6, atol=1e-9)
 
 
-def test_shipped_model_denoises_a_render(render_small):
-    assert registry.shipped_path("kpcn").is_file(), "the trained model must ship in the package"
-    frame = frame_from_render(render_small(size=(16, 24)))
-    out = np.asarray(registry.load("kpcn")(frame).color)
-    assert out.shape == (16, 24, 3) and np.all(np.isfinite(out))
-
-
 def test_shipped_model_first_loaded_inside_jit_leaks_no_tracer(render_small):
+    """(What the shipped model achieves is tested in test_quality and test_fixture_quality.)"""
     import jax
 
+    assert registry.shipped_path("kpcn").is_file(), "the trained model must ship in the package"
     frame = frame_from_render(render_small(size=(8, 8)))
     registry._shipped.cache_clear()  # the first load happens inside the trace below
     inside = np.asarray(jax.jit(lambda f: registry.load("kpcn")(f).color)(frame))
