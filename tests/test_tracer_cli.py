@@ -43,6 +43,8 @@ def test_render_rejects_bad_arguments_before_tracing(no_tracing, kwargs, message
     (["render", "cornell", "--out", "{tmp}"], "must end in .exr"),
     (["render", "cornell", "--out", "{tmp}/a.png"], "must end in .exr"),
     (["render", "cornell", "--frames", "0", "--out", "{tmp}/a.exr"], "--frames must be >= 1"),
+    (["render", "cornell", "--gi-biased", "--out", "{tmp}/a.exr"],
+     "--gi-biased needs --gi restir"),
 ])
 def test_cli_errors_are_clear_and_early(no_tracing, tmp_path, capsys, argv, message):
     (tmp_path / "file.txt").write_text("a file, not a directory")
@@ -87,3 +89,15 @@ def test_motion_vectors_point_to_the_same_surface_in_the_previous_frame():
     assert same.mean() > 0.97
     with pytest.raises(ValueError, match="frames must be"):
         tracer.render_sequence("cornell", frames=0, spp=1, width=4, height=4)
+
+
+def test_cli_renders_restir_gi_in_either_form(tmp_path):
+    forms = {}
+    for extra in ([], ["--gi-biased"]):
+        out = tmp_path / f"gi{len(extra)}.exr"
+        assert main(["render", "whiteroom", "--spp", "1", "--width", "12", "--height", "8",
+                     "--gi", "restir", "--out", str(out), "--quiet", *extra]) == 0
+        channels, header = read_exr(out)
+        forms[header["gi_form"]] = channels["R"]
+    assert set(forms) == {"unbiased", "biased"}
+    assert all(np.all(np.isfinite(r)) for r in forms.values())

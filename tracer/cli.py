@@ -45,6 +45,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="indirect light at the first vertex: path (path tracing) or restir "
                    "(ReSTIR GI: the first bounce resampled across pixels and the frames of "
                    "--frames) (default path)")
+    r.add_argument("--gi-biased", action="store_true",
+                   help="with --gi restir: its biased form (neighbours combined without "
+                   "visibility rays; cheaper, with a few percent of bias: "
+                   "studies/results/restir_gi.md) instead of the unbiased one")
     r.add_argument("--jitter", action="store_true",
                    help="offset frame k's camera by the sub-pixel Halton (2, 3) jitter of index "
                    "k + 1, centred, for temporal anti-aliasing; written to the header as "
@@ -77,6 +81,8 @@ def main(argv=None) -> int:
                       args.rr_depth, args.frame, args.seed)
         if args.frames < 1:
             raise ValueError(f"--frames must be >= 1, got {args.frames}")
+        if args.gi_biased and args.gi != "restir":
+            raise ValueError("--gi-biased needs --gi restir")
         if args.samples:
             check_samples(args.width, args.height, args.spp)
         outputs = _outputs(args.out, args.frame, args.frames)
@@ -86,7 +92,8 @@ def main(argv=None) -> int:
         print(f"tracer: error: {exc}", file=sys.stderr)
         return 2
     restir = new_restir(args.width, args.height, args.spp) if args.lights == "restir" else None
-    restir_gi = new_restir_gi(args.width, args.height, args.spp) if args.gi == "restir" else None
+    restir_gi = (new_restir_gi(args.width, args.height, args.spp, unbiased=not args.gi_biased)
+                 if args.gi == "restir" else None)
     scene = get_scene(args.scene)
     with Pipelines(scene) as pool:  # forked at the first frame, reused by the others
         for i, path in enumerate(outputs):

@@ -201,6 +201,7 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
                                f"{n_batches} batches")
         bar.update(n_batches - bar.n)
     if gi == "restir":
+        restir_gi = new_restir_gi(width, height, spp) if restir_gi is None else restir_gi
         stats = _restir_gi_stats(sc, job, stats.record, pts[0], restir_gi, frame, jitter)
     seconds = time.perf_counter() - start
 
@@ -208,6 +209,8 @@ def render(scene: str | Scene, *, spp: int, seed: int = 0, width: int, height: i
     per_sample = _sample_buffers(stats.samples, stream, width, height) if samples else None
     header = {"scene": sc.name, "spp": spp, "seed": seed, "width": width, "height": height,
               "frame": frame, "max_depth": max_depth, "rr_depth": rr_depth, "lights": lights, "gi": gi,
+              **({"gi_form": "unbiased" if restir_gi.config.unbiased else "biased"}
+                 if gi == "restir" else {}),
               "renderer": "jaxdenoise tracer (numpy + embreex wavefront path tracer)",
               "pixel_filter": "box", "miss_depth": MISS_DEPTH, "miss_albedo": 1.0,
               "emitter_albedo": 1.0, "miss_normal": 0.0, "miss_objectid": 0, "miss_roughness": 0.0,
@@ -238,12 +241,11 @@ def _trace(sc: Scene, job: Job, pool, threads: int, bar, prelude):
 def _restir_gi_stats(sc: Scene, job: Job, record: dict, pts, state, frame: int,
                      jitter: bool) -> Stats:
     """The statistics of a ReSTIR GI render from its traced paths (``record``, the pipelines'
-    ``Job(record=True)`` store) and their first vertices ``pts``: ReSTIR GI (``state``; a new
-    one when None) resamples the first vertex's indirect light, and the paths' outputs become
+    ``Job(record=True)`` store) and their first vertices ``pts``: ReSTIR GI (``state``)
+    resamples the first vertex's indirect light, and the paths' outputs become
     those of ``trace(direct0=..., indirect0=...)`` (the job's direct0, else the path tracer's
     own), without tracing them again."""
     w, h, spp = job.width, job.height, job.spp
-    state = new_restir_gi(w, h, spp) if state is None else state
     traced = {k: v.copy() for k, v in record.items()}  # a pool reuses its store
     g = first_vertex_gi(sc, frame, spp=spp, seed=job.stream, width=w, height=h,
                         max_depth=job.max_depth, rr_depth=job.rr_depth, state=state,
