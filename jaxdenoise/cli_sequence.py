@@ -7,8 +7,8 @@ temporal denoiser over the whole sequence (``jaxdenoise.temporal.filter_sequence
 by default, or any of ``registry.SEQUENCE``, or a temporal model's file) and writes frame k to
 ``out_<k:04d>.exr`` (the tracer's ``--frames`` naming), each with the channels of its input
 but R, G, B. Every frame must have the buffers the method needs (motion vectors for the
-reprojecting methods) and the first frame's size; the camera jitter of a jittered render is
-read from its header (``jitter_x``, ``jitter_y``), so that TAA can undo it.
+reprojecting methods) and the first frame's size; a jittered render's camera jitter comes
+with its frame (``readers.read_frame``), so that TAA can undo it.
 """
 
 from __future__ import annotations
@@ -18,24 +18,17 @@ from pathlib import Path
 
 import numpy as np
 
+from tracer.exr import sequence_path
+
 from .cli_common import CliError, check_outputs
 
 __all__ = ["register", "output_paths"]
 
 
 def output_paths(output: str, frames: int) -> list[Path]:
-    """``output`` with ``_0000``, ``_0001``... before its suffix, one per frame."""
-    path = Path(output)
-    return [path.with_name(f"{path.stem}_{k:04d}{path.suffix}") for k in range(frames)]
-
-
-def _jitter(header: dict):
-    """(2,) float32 jitter of a jittered render's header, or None."""
-    try:
-        jitter = np.array([float(header["jitter_x"]), float(header["jitter_y"])], np.float32)
-    except (KeyError, TypeError, ValueError):
-        return None
-    return jitter if np.any(jitter) else None
+    """``output`` with ``_0000``, ``_0001``... before its suffix, one per frame
+    (``tracer.exr.sequence_path``)."""
+    return [sequence_path(output, k) for k in range(frames)]
 
 
 def _read(paths, args, needs):
@@ -53,7 +46,6 @@ def _read(paths, args, needs):
             raise CliError(f"{path} is {one.frame.shape[0]}x{one.frame.shape[1]} but "
                            f"{paths[0]} is {loaded[0].frame.shape[0]}x"
                            f"{loaded[0].frame.shape[1]}: a sequence's frames share one size")
-        one.frame = one.frame._replace(jitter=_jitter(one.header))
         loaded.append(one)
     return loaded
 

@@ -17,6 +17,8 @@ albedo is clamped to [0, 1] (Cycles writes radiance into its denoising albedo wh
 chain reaches a light; OIDN asks for the same clamp), normals are renormalised (averaging over a
 pixel's samples shortens them; zero stays zero, marking "no hit"), and NaN/Inf values are an
 error unless ``sanitize=True`` replaces them with 0. Each such change is counted in ``notes``.
+A jittered render of the tracer gives its camera jitter (header ``jitter_x``, ``jitter_y``) in
+``Frame.jitter``, as ``frame_from_render`` does, so that TAA can undo it.
 """
 
 from __future__ import annotations
@@ -239,6 +241,15 @@ def _aux_from_file(path, field: str, shape, max_pixels: int = MAX_PIXELS
     return buf, tuple(f"{Path(path).name}:{n}" for n in names)
 
 
+def _jitter(header: dict):
+    """(2,) float32 camera jitter of a jittered render's header, or None."""
+    try:
+        jitter = np.array([float(header["jitter_x"]), float(header["jitter_y"])], np.float32)
+    except (KeyError, TypeError, ValueError):
+        return None
+    return jitter if np.any(jitter) else None
+
+
 def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
                sanitize: bool = False, max_pixels: int = MAX_PIXELS) -> Loaded:
     """Read an EXR (and optional separate albedo/normal EXRs) into a validated Frame.
@@ -292,7 +303,7 @@ def read_frame(path, *, albedo=None, normal=None, layer: str | None = None,
         off = int((defined & (np.abs(length - 1) > 1e-3)).sum())
         if off:
             notes.append(f"normal renormalised in {off} pixel(s) (averaged over samples)")
-    frame = Frame(**fields)
+    frame = Frame(**fields, jitter=_jitter(header))
     try:
         validate_frame(frame)
     except FrameError as exc:

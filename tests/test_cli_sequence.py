@@ -31,6 +31,7 @@ def test_writes_what_filter_sequence_gives_and_undoes_the_jitter(frames, tmp_pat
     jitter = [np.array([lo.header["jitter_x"], lo.header["jitter_y"]], np.float32)
               for lo in loaded]
     assert all(np.any(j) for j in jitter)  # the frames are jittered, so TAA must be told
+    assert all(np.array_equal(lo.frame.jitter, j) for lo, j in zip(loaded, jitter))
     want = filter_sequence(Chain((SVGF(), TAA())),
                            [lo.frame._replace(jitter=j) for lo, j in zip(loaded, jitter)]).color
     for k in range(3):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from .many_lights import STRATEGIES as LIGHT_STRATEGIES
 from .many_lights import new_restir
+from .exr import sequence_path
 from .gi_paths import GI_MODES
 from .restir_gi import new_restir_gi
 from .pipelines import Pipelines
@@ -67,7 +68,7 @@ def _outputs(out: str, first: int, frames: int) -> list[Path]:
     path = Path(out)
     if frames == 1:
         return [path]
-    return [path.with_name(f"{path.stem}_{first + i:04d}{path.suffix}") for i in range(frames)]
+    return [sequence_path(path, first + i) for i in range(frames)]
 
 
 def main(argv=None) -> int:

@@ -15,7 +15,14 @@ import numpy as np
 
 from .atomic import atomic_path
 
-__all__ = ["CHANNELS", "ExrError", "read_exr", "split_channels", "write_exr"]
+__all__ = ["CHANNELS", "ExrError", "read_exr", "sequence_path", "split_channels", "write_exr"]
+
+def sequence_path(path, k: int) -> Path:
+    """Frame ``k`` of a sequence written as numbered EXRs: ``path`` with ``_<k:04d>`` before
+    its suffix (``out.exr`` -> ``out_0003.exr``)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}_{k:04d}{path.suffix}")
+
 
 # field -> EXR channel names, in channel order (DESIGN.md).
 CHANNELS: dict[str, tuple[str, ...]] = {
