@@ -225,6 +225,40 @@ def test_generic_rows_match_fused(monkeypatch, which):
     close_fwd_and_grad(fused, generic)
 
 
+@pytest.mark.parametrize("which,argnums", [("jbf", (0,)), ("atrous", (0, 1)),
+                                           ("svgf", (0, 1)), ("kpcn", (0,))])
+def test_partial_derivatives(monkeypatch, which, argnums):
+    """Derivatives w.r.t. some inputs only (the parameters, or the parameters and the image;
+    the guides never): the reverse kernels then skip the other cotangents, on the fused rows
+    made for it and on the generic rows. Both must equal the same derivatives taken together
+    with the guides' (every cotangent computed, which the other tests hold to the XLA path)."""
+    x, guides = make(12, 9, 11)
+    g = {k: guides[k] for k in ("normal", "depth")}
+    if which == "jbf":
+        p = {"sigma_s": 2.0, "sigma_color": 0.4, "sigma_n": 4.0, "sigma_depth": 0.1}
+        fn = lambda x, g, p: F.joint_bilateral(x, g, p, radius=2)
+    elif which == "atrous":
+        p = {"sigma_color": 0.5, "sigma_n": 8.0, "sigma_depth": 0.1}
+        fn = lambda x, g, p: F.atrous(x, g, p, levels=2)
+    elif which == "svgf":
+        p = {"sigma_l": 4.0, "sigma_n": 16.0, "sigma_z": 1.0}
+        fn = lambda x, g, p: F.svgf_spatial(x, guides["variance"], g, p, levels=2)[0]
+    else:
+        p = {"z": _logits(3, 1, 25, 9, 11)[0], "a": np.full((3, 9, 11), 0.7, np.float32)}
+        fn = _tap_logit_sum(5, 1, True)
+    loss = lambda p, x, g: jnp.sum(jnp.sin(3 * fn(x, g, p)))
+    every = traced(jax.grad(loss, argnums=(0, 1, 2)))
+    some = traced(jax.grad(loss, argnums=argnums))
+    monkeypatch.setenv(kernels.ENV_DISABLE, "1")
+    monkeypatch.delenv("JAXDENOISE_KERNEL_FUSED", raising=False)
+    want = [every(p, x, g)[i] for i in argnums]
+    fused = some(p, x, g)
+    monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
+    generic = some(p, x, g)
+    close(fused, want, 1e-5)
+    close(generic, want, 1e-5)
+
+
 def test_flat_guides_ties(monkeypatch):
     """Identical unit normals (n . n = 1, the clip's bound) and equal depths and colours: JAX
     takes one half of the derivative at such ties; the kernels must too."""

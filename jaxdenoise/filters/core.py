@@ -45,6 +45,7 @@ through an FFI call.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import contextvars
 from functools import partial
 from typing import Callable, NamedTuple
@@ -53,6 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.custom_derivatives import SymbolicZero
 
 from ..kernels import weighted_sum as kernel
 from .bands import banded, slice_add, spatial_axes, take
@@ -320,9 +322,31 @@ def _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step):
     return _forward_any(plan, x, v, coefs, pf, qf, step)[0]
 
 
+@jax.tree_util.register_static
+@dataclasses.dataclass(frozen=True)
+class Perturbed:
+    """Which inputs of one weighted sum carry a derivative (static, a residual of the custom
+    VJP): the reverse pass computes only their cotangents. Guides such as normal and depth
+    are rarely differentiated, and their cotangents take about half of the kernels' reverse
+    stores.
+
+    Attributes: x, v: whether the image and the variance do; pf, qf: the names of the
+    features that do."""
+
+    x: bool
+    v: bool
+    pf: frozenset
+    qf: frozenset
+
+
 def _fwd(plan, x, v, coefs, pf, qf, step):
+    # symbolic_zeros: every array leaf comes as a CustomVJPPrimal (value, perturbed).
+    value = lambda t: jax.tree.map(lambda a: a.value, t)
+    moved = lambda d: frozenset(n for n, a in d.items() if a.perturbed)
+    needs = Perturbed(x.perturbed, v is not None and v.perturbed, moved(pf), moved(qf))
+    x, v, coefs, pf, qf, step = value((x, v, coefs, pf, qf, step))
     (out, vout), wsum = _forward_any(plan, x, v, coefs, pf, qf, step)
-    return (out, vout), (x, v, coefs, pf, qf, step, out, vout, wsum)
+    return (out, vout), (x, v, coefs, pf, qf, step, out, vout, wsum, needs)
 
 
 def _reduce_to(ct, like):
@@ -330,12 +354,24 @@ def _reduce_to(ct, like):
     return ct if ct.shape == jnp.shape(like) else ct.sum()
 
 
+def _dense(ct, primal):
+    """An output cotangent as an array (symbolic zeros come for outputs the loss ignores)."""
+    if primal is None:
+        return None
+    return jnp.zeros_like(primal) if isinstance(ct, SymbolicZero) else ct
+
+
 def _bwd(plan, res, cts):
-    x, v, coefs, pf, qf, step, out, vout, wsum = res
-    g, gv = cts
-    cts = _dispatch(plan, kernel.backward, partial(_bwd_xla, plan), x, v, coefs, pf, qf, step,
-                    out, vout, wsum, g, gv)
-    return cts + (None,)
+    x, v, coefs, pf, qf, step, out, vout, wsum, needs = res
+    g, gv = _dense(cts[0], out), _dense(cts[1], vout)
+    gx, gvv, g_coefs, g_pf, g_qf = _dispatch(
+        plan, partial(kernel.backward, needs=needs), partial(_bwd_xla, plan), x, v, coefs, pf,
+        qf, step, out, vout, wsum, g, gv)
+    # None: a zero cotangent, which lets XLA drop the unperturbed inputs' share of the XLA
+    # path's reverse pass (the kernels skip it through ``needs``).
+    keep = lambda d, names: {n: (a if n in names else None) for n, a in d.items()}
+    return (gx if needs.x else None, gvv if needs.v else None, g_coefs,
+            keep(g_pf, needs.pf), keep(g_qf, needs.qf), None)
 
 
 def _bwd_xla(plan, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv):
@@ -401,7 +437,7 @@ def _bwd_xla(plan, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv):
     return gx, gvv, g_coefs, g_pf, g_qf
 
 
-_weighted_sum_vjp.defvjp(_fwd, _bwd)
+_weighted_sum_vjp.defvjp(_fwd, _bwd, symbolic_zeros=True)
 
 
 def weighted_sum(plan: Plan, x, v, coefs, pf, qf, step=None):

@@ -63,9 +63,13 @@ struct Frame {
   int step;
 };
 
+// The plan, and which cotangents the reverse pass computes: the image's, the variance's and,
+// per factor, its features' (the coefficients' always).
 struct Layout {
   Dims d;
   std::vector<Factor> factors;
+  bool grad_x = true, grad_v = true;
+  std::vector<char> feat_grad;  // one per factor
 };
 
 inline Layout parse(ffi::Span<const int32_t> a) {
@@ -76,7 +80,18 @@ inline Layout parse(ffi::Span<const int32_t> a) {
     const int32_t* f = a.begin() + kHeader + kFactorWidth * i;
     l.factors.push_back(Factor{f[0], f[1], f[2], f[3], f[4], f[5]});
   }
+  l.feat_grad.assign(l.factors.size(), 1);
   return l;
+}
+
+// The reverse kernel's ``grads`` attribute: [x, v, one flag per factor].
+inline ffi::Error parse_grads(ffi::Span<const int32_t> g, Layout* l) {
+  if (g.size() != 2 + l->factors.size())
+    return ffi::Error::InvalidArgument("weighted_sum kernel: grads do not match the layout");
+  l->grad_x = g[0] != 0;
+  l->grad_v = g[1] != 0;
+  for (size_t i = 0; i < l->factors.size(); ++i) l->feat_grad[i] = g[2 + i] != 0;
+  return ffi::Error::Success();
 }
 
 inline float bits_to_float(int32_t i) { return __builtin_bit_cast(float, i); }

@@ -1,7 +1,9 @@
 // Fused rows for the most common factor lists: every factor's log-weight, the weight and its
 // sums in one loop over x per tap (the generic rows of weighted_sum.cc take one loop per
 // factor through a row buffer). One template per list, instantiated in ``fused_rows``; the
-// formulas are those of add_logw / factor_bwd, one struct per factor.
+// formulas are those of add_logw / factor_bwd, one struct per factor. A factor's Grads says whether
+// its reverse pass writes its features' cotangents (``Layout::feat_grad``); ``Full`` is the
+// struct with them, whose forward pass is the same.
 #pragma once
 
 #include <utility>
@@ -49,13 +51,17 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
 
 struct Spatial {
   static constexpr int code = kSpatial, nq = 0;
+  static constexpr bool grads = true;
+  using Full = Spatial;
   static float logw(const TapRow& t, int x) { return -t.c[x] * (t.oy * t.oy + t.ox * t.ox); }
   static void bwd(const TapRow& t, int x, float G) { t.gc[x] -= G * (t.oy * t.oy + t.ox * t.ox); }
 };
 
-template <int N>
+template <int N, bool Grads = true>
 struct SqDist {
   static constexpr int code = kSqDist, nq = N;
+  static constexpr bool grads = Grads;
+  using Full = SqDist<N>;
   static float sq(const TapRow& t, int x) {
     float s = 0.0f;
     for (int ch = 0; ch < N; ++ch) {
@@ -67,6 +73,7 @@ struct SqDist {
   static float logw(const TapRow& t, int x) { return -t.c[x] * sq(t, x); }
   static void bwd(const TapRow& t, int x, float G) {
     t.gc[x] -= G * sq(t, x);
+    if constexpr (!grads) return;
     const float u = -2.0f * G * t.c[x];
     for (int ch = 0; ch < N; ++ch) {
       const float d = u * (t.p[ch][x] - t.q[ch][x]);
@@ -76,9 +83,11 @@ struct SqDist {
   }
 };
 
-template <int N>
+template <int N, bool Grads = true>
 struct Normal {
   static constexpr int code = kNormal, nq = N;
+  static constexpr bool grads = Grads;
+  using Full = Normal<N>;
   static float dot(const TapRow& t, int x) {
     float s = 0.0f;
     for (int ch = 0; ch < N; ++ch) s += t.p[ch][x] * t.q[ch][x];
@@ -89,6 +98,7 @@ struct Normal {
   static void bwd(const TapRow& t, int x, float G) {
     const float v = dot(t, x), cl = clip(v);
     t.gc[x] += G * weight_log(cl);
+    if constexpr (!grads) return;
     // slope / cl first: below the clip 0 / 1.8e-35 is 0, where G c / cl could overflow (a NaN)
     const float u = G * t.c[x] * (clip_slope(v) / cl);
     for (int ch = 0; ch < N; ++ch) {
@@ -98,8 +108,11 @@ struct Normal {
   }
 };
 
+template <bool Grads = true>
 struct DepthPlane {
   static constexpr int code = kDepthPlane, nq = 1;
+  static constexpr bool grads = Grads;
+  using Full = DepthPlane<>;
   static float dist(const TapRow& t, int x) {
     return t.q[0][x] - t.p[0][x] - t.oy * t.gy[x] - t.ox * t.gx[x];
   }
@@ -110,6 +123,7 @@ struct DepthPlane {
   static void bwd(const TapRow& t, int x, float G) {
     const float d = dist(t, x);
     t.gc[x] -= G * d * d;
+    if constexpr (!grads) return;
     const float u = -2.0f * G * t.c[x] * d;
     t.gq[0][x] += u;
     t.gp[0][x] -= u;
@@ -118,8 +132,11 @@ struct DepthPlane {
   }
 };
 
+template <bool Grads = true>
 struct DepthSvgf {
   static constexpr int code = kDepthSvgf, nq = 1;
+  static constexpr bool grads = Grads;
+  using Full = DepthSvgf<>;
   static float slope(const TapRow& t, int x) { return t.oy * t.gy[x] + t.ox * t.gx[x]; }
   static float logw(const TapRow& t, int x) {
     const float scale = t.c[x] * std::fabs(slope(t, x)) + kSvgfZEps;
@@ -132,6 +149,7 @@ struct DepthSvgf {
     const float ge = -G / scale * sign(e);
     const float gs = G * std::fabs(e) / (scale * scale);
     t.gc[x] += gs * std::fabs(a);
+    if constexpr (!grads) return;
     const float ga = gs * t.c[x] * sign(a);
     t.ggy[x] += ga * t.oy;
     t.ggx[x] += ga * t.ox;
@@ -142,6 +160,8 @@ struct DepthSvgf {
 
 struct AbsDiff {
   static constexpr int code = kAbsDiff, nq = 1;
+  static constexpr bool grads = true;
+  using Full = AbsDiff;
   static float logw(const TapRow& t, int x) { return -std::fabs(t.p[0][x] - t.q[0][x]) * t.c[x]; }
   static void bwd(const TapRow& t, int x, float G) {
     const float d = t.p[0][x] - t.q[0][x];
@@ -154,6 +174,8 @@ struct AbsDiff {
 
 struct ObjectId {
   static constexpr int code = kObjectId, nq = 2;
+  static constexpr bool grads = true;
+  using Full = ObjectId;
   static float logw(const TapRow& t, int x) {
     return (t.p[0][x] == t.q[0][x] && t.p[1][x] == t.q[1][x]) ? 0.0f : -INFINITY;
   }
@@ -162,6 +184,8 @@ struct ObjectId {
 
 struct TapLogit {
   static constexpr int code = kTapLogit, nq = 0;
+  static constexpr bool grads = true;
+  using Full = TapLogit;
   static float logw(const TapRow& t, int x) { return t.zt[x] - t.zc[x]; }
   static void bwd(const TapRow& t, int x, float G) {
     t.gzt[x] += G;
@@ -225,7 +249,7 @@ void fused_forward_row(const Layout& l, const Frame& fr, const Taps& taps, int y
   finish_row(d, size_t(y) * d.W, sc, out, vout, wsum);
 }
 
-template <int C, int CV, class... Fs, size_t... I>
+template <int C, int CV, bool GX, class... Fs, size_t... I>
 inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
                          const float* const* vq, float* const* gxq, float* const* gvq,
                          const float* const* gp, const float* const* gvp, const float* inv_w,
@@ -239,14 +263,14 @@ inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
     float G = -g_out[x];
     for (int c = 0; c < C; ++c) {
       G += gp[c][x] * xq[c][x];
-      gxq[c][x] += gp[c][x] * a;
+      if constexpr (GX) gxq[c][x] += gp[c][x] * a;
     }
     G *= a;
     if (CV > 0) {
       float sv = 0.0f;
       for (int c = 0; c < CV; ++c) {
         sv += gvp[c][x] * vq[c][x];
-        gvq[c][x] += gvp[c][x] * a * a;
+        if constexpr (GX) gvq[c][x] += gvp[c][x] * a * a;
       }
       G += 2.0f * (a * a * sv - gv_vout[x] * a);
     }
@@ -254,7 +278,7 @@ inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
   }
 }
 
-template <int C, int CV, class... Fs>
+template <int C, int CV, bool GX, class... Fs>
 void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
                         const Cotangents& ct, int y, Scratch& sc, std::vector<float>& buf,
                         const Sinks& k) {
@@ -286,7 +310,7 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
       vq[c] = fr.v + c * pl + s.rq(d);
       gvq[c] = k.at(d, C + c, y + s.dy) + s.dx;
     }
-    tap_backward<C, CV, Fs...>(rows, taps.logw[t], xq, vq, gxq, gvq, gp, gvp, rb.inv_w,
+    tap_backward<C, CV, GX, Fs...>(rows, taps.logw[t], xq, vq, gxq, gvq, gp, gvp, rb.inv_w,
                                rb.g_out, rb.gv_vout, s.xa, s.xb,
                                std::index_sequence_for<Fs...>{});
   }
@@ -302,17 +326,25 @@ using ForwardRow = void (*)(const Layout&, const Frame&, const Taps&, int, float
 using BackwardRow = void (*)(const Layout&, const Frame&, const Taps&, const Cotangents&, int,
                              Scratch&, std::vector<float>&, const Sinks&);
 
+// One entry of the table: the factors (code, q channels, whether the reverse pass writes their
+// features' cotangents) in the rows' order, and whether it writes the image's and variance's.
 struct FusedRows {
-  std::vector<std::pair<int, int>> factors;  // (code, q channels) in the plan's order
+  struct Entry {
+    int code, nq;
+    bool grads;
+  };
+  std::vector<Entry> factors;
   int C, Cv;
+  bool gx;
   ForwardRow fwd;
   BackwardRow bwd;
 };
 
-template <int C, int CV, class... Fs>
+template <int C, int CV, bool GX, class... Fs>
 FusedRows fused() {
-  return FusedRows{{{Fs::code, Fs::nq}...}, C, CV, &fused_forward_row<C, CV, Fs...>,
-                   &fused_backward_row<C, CV, Fs...>};
+  return FusedRows{{{Fs::code, Fs::nq, Fs::grads}...}, C, CV, GX,
+                   &fused_forward_row<C, CV, typename Fs::Full...>,
+                   &fused_backward_row<C, CV, GX, Fs...>};
 }
 
 // The instantiated lists: joint bilateral (spatial, colour, normal, depth), bilateral, the
@@ -320,41 +352,69 @@ FusedRows fused() {
 // normal, SVGF depth), the last two with and without the object-id test, and KPCN's
 // predicted kernels (tap logits, with and without the squared distances of normal, depth and
 // log luminance; the guided kernels on 3 channels, and on 6 where KPCN filters the light
-// demodulated and as rendered together).
-// The entry of the table whose factor list is the plan's in some order (the log-weights are
-// summed, so order does not matter; callers that pass parameters as a dict through jit get
-// them sorted by name), with ``*ordered`` set to the plan's layout with its factors in the
-// entry's order; nullptr when no entry has the plan's factors.
-inline const FusedRows* find_fused(const Layout& l, Layout* ordered) {
+// demodulated and as rendered together). The reverse passes that skip cotangents come first
+// (``find_fused`` takes the first entry that writes all a call needs): guides left
+// undifferentiated (normal and depth) and, for the joint bilateral and KPCN, the image too
+// (fitting and training differentiate the parameters and network outputs alone).
+inline const std::vector<FusedRows>& fused_table() {
+  using N3 = Normal<3, false>;
+  using Zp = DepthPlane<false>;
+  using Zs = DepthSvgf<false>;
+  using F3 = SqDist<3, false>;
+  using F1 = SqDist<1, false>;
   static const std::vector<FusedRows> table = {
-      fused<3, 0, Spatial, SqDist<3>, Normal<3>, DepthPlane>(),
-      fused<3, 0, Spatial, SqDist<3>>(),
-      fused<3, 0, Spatial>(),
-      fused<3, 0, SqDist<3>, Normal<3>, DepthPlane>(),
-      fused<3, 0, SqDist<3>, Normal<3>, DepthPlane, ObjectId>(),
-      fused<3, 1, AbsDiff, Normal<3>, DepthSvgf>(),
-      fused<3, 1, AbsDiff, Normal<3>, DepthSvgf, ObjectId>(),
-      fused<3, 0, TapLogit>(),
-      fused<3, 0, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
-      fused<6, 0, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
+      fused<3, 0, false, Spatial, F3, N3, Zp>(),
+      fused<3, 0, true, Spatial, SqDist<3>, N3, Zp>(),
+      fused<3, 0, true, Spatial, SqDist<3>, Normal<3>, DepthPlane<>>(),
+      fused<3, 0, true, Spatial, SqDist<3>>(),
+      fused<3, 0, true, Spatial>(),
+      fused<3, 0, true, SqDist<3>, N3, Zp>(),
+      fused<3, 0, true, SqDist<3>, Normal<3>, DepthPlane<>>(),
+      fused<3, 0, true, SqDist<3>, N3, Zp, ObjectId>(),
+      fused<3, 0, true, SqDist<3>, Normal<3>, DepthPlane<>, ObjectId>(),
+      fused<3, 1, true, AbsDiff, N3, Zs>(),
+      fused<3, 1, true, AbsDiff, Normal<3>, DepthSvgf<>>(),
+      fused<3, 1, true, AbsDiff, N3, Zs, ObjectId>(),
+      fused<3, 1, true, AbsDiff, Normal<3>, DepthSvgf<>, ObjectId>(),
+      fused<3, 0, false, TapLogit>(),
+      fused<3, 0, true, TapLogit>(),
+      fused<3, 0, false, TapLogit, F3, F1, F1>(),
+      fused<3, 0, true, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
+      fused<6, 0, false, TapLogit, F3, F1, F1>(),
+      fused<6, 0, true, TapLogit, SqDist<3>, SqDist<1>, SqDist<1>>(),
   };
+  return table;
+}
+
+// The first entry of the table whose factor list is the plan's in some order (the log-weights
+// are summed, so order does not matter; callers that pass parameters as a dict through jit get
+// them sorted by name) and, for the reverse pass, that writes every cotangent the plan asks
+// for; ``*ordered`` is set to the plan's layout with its factors in the entry's order. nullptr
+// when no entry fits.
+inline const FusedRows* find_fused(const Layout& l, bool reverse, Layout* ordered) {
   const size_t n = l.factors.size();
-  for (const FusedRows& f : table) {
+  for (const FusedRows& f : fused_table()) {
     if (f.C != l.d.C || f.Cv != l.d.Cv || f.factors.size() != n) continue;
+    if (reverse && !f.gx && (l.grad_x || l.grad_v)) continue;
     std::vector<bool> used(n, false);
-    std::vector<Factor> order;
-    for (const auto& [code, nq] : f.factors) {
+    Layout o = l;
+    o.factors.clear();
+    o.feat_grad.clear();
+    for (const FusedRows::Entry& e : f.factors) {
       for (size_t j = 0; j < n; ++j) {
         const Factor& g = l.factors[j];
-        if (!used[j] && g.code == code && (g.nq == nq || code == kSpatial)) {
+        const bool fits = g.code == e.code && (g.nq == e.nq || e.code == kSpatial) &&
+                          (!reverse || e.grads || !l.feat_grad[j]);
+        if (!used[j] && fits) {
           used[j] = true;
-          order.push_back(g);
+          o.factors.push_back(g);
+          o.feat_grad.push_back(l.feat_grad[j]);
           break;
         }
       }
     }
-    if (order.size() == n) {
-      *ordered = Layout{l.d, order};
+    if (o.factors.size() == n) {
+      *ordered = std::move(o);
       return &f;
     }
   }

@@ -141,8 +141,9 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
   }
 }
 
-// Pull the log-weight cotangent G of one factor back to its inputs.
-void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
+// Pull the log-weight cotangent G of one factor back to its coefficients and, with ``feat``,
+// its features.
+void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, const Span1& s,
                 const float* __restrict G, float* __restrict S, const Sinks& k) {
   const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
   const float* __restrict c = fr.coef + f.coef * pl + rp;
@@ -195,12 +196,14 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
           const float gm = gnum * h;
           const float p_lo = step_gt(vq[x], vp[x]);  // d min(vp, vq) / d vp
           gc[x] += gden * (vp[x] + vq[x]);
-          gvp[x] += gden * c[x] - gm * (1.0f + p_lo);
-          gvq[x] += gden * c[x] - gm * (1.0f - p_lo);
+          if (feat) {
+            gvp[x] += gden * c[x] - gm * (1.0f + p_lo);
+            gvq[x] += gden * c[x] - gm * (1.0f - p_lo);
+          }
           S[x] = gm * inv_n;
         }
       }
-      for (int ch = 0; ch < f.nq; ++ch) {
+      for (int ch = 0; ch < (feat ? f.nq : 0); ++ch) {
         const float* __restrict fp = fr.qf + (f.q0 + ch) * pl + rp;
         const float* __restrict fq = fr.qf + (f.q0 + ch) * pl + rq;
         float* __restrict gp = gqp(f.q0 + ch);
@@ -221,6 +224,7 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       for (int x = s.xa; x < s.xb; ++x) {
         const float t = qp[x] - qq[x];
         gc[x] -= G[x] * std::fabs(t);
+        if (!feat) continue;
         const float u = -G[x] * c[x] * sign(t);
         gp[x] += u;
         gq[x] -= u;
@@ -234,7 +238,7 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
         gc[x] += G[x] * weight_log(cl);
         S[x] = G[x] * c[x] * (clip_slope(S[x]) / cl);  // slope / cl first: no inf * 0
       }
-      for (int ch = 0; ch < f.nq; ++ch) {
+      for (int ch = 0; ch < (feat ? f.nq : 0); ++ch) {
         const float* __restrict fp = fr.qf + (f.q0 + ch) * pl + rp;
         const float* __restrict fq = fr.qf + (f.q0 + ch) * pl + rq;
         float* __restrict gp = gqp(f.q0 + ch);
@@ -260,6 +264,7 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
         for (int x = s.xa; x < s.xb; ++x) {
           const float t = zq[x] - zp[x] - oy * gy[x] - ox * gx[x];
           gc[x] -= G[x] * t * t;
+          if (!feat) continue;
           const float u = -2.0f * G[x] * c[x] * t;  // dL/dt
           gzq[x] += u;
           gzp[x] -= u;
@@ -274,6 +279,7 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
           const float ge = -G[x] / scale * sign(e);
           const float gs = G[x] * std::fabs(e) / (scale * scale);
           gc[x] += gs * std::fabs(a);
+          if (!feat) continue;
           const float ga = gs * c[x] * sign(a);
           ggy[x] += ga * oy;
           ggx[x] += ga * ox;
@@ -288,7 +294,7 @@ void factor_bwd(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
     case kTapLogit: {
       float* __restrict gzt = k.gpf + (f.p0 + s.ch) * pl + rp;
       float* __restrict gzc = k.gpf + (f.p0 + s.ch0) * pl + rp;
-      for (int x = s.xa; x < s.xb; ++x) {
+      for (int x = s.xa; x < (feat ? s.xb : s.xa); ++x) {
         gzt[x] += G[x];
         gzc[x] -= G[x];
       }
@@ -426,6 +432,27 @@ Packed& thread_packed() {
   return packed;
 }
 
+// The reverse pass's sinks, kept by the calling thread for its next call like its packed
+// planes: each worker's band buffer, and the coefficient and p-feature planes.
+struct BackwardSinks {
+  std::vector<Packed> bands;
+  Packed coef, pf;
+  float* zeroed(Packed& p, size_t n) {
+    float* a = p.reserve(n);
+    std::fill_n(a, n, 0.0f);
+    return a;
+  }
+  void release_if_large() {
+    for (Packed* p : {&coef, &pf}) p->release_if_large();
+    for (Packed& p : bands) p.release_if_large();
+  }
+};
+
+BackwardSinks& thread_sinks() {
+  thread_local BackwardSinks sinks;
+  return sinks;
+}
+
 // Frame b's planes copied into the kernels' geometry (``Dims``): x, v, coef, pf, qf in turn.
 Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
   const int counts[5] = {d.C, d.Cv, d.K, d.P, d.Q};
@@ -450,17 +477,20 @@ Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
   return Frame{first[0], first[1], first[2], first[3], first[4], in.step[b]};
 }
 
-// Add planes of the kernels' geometry (``stride`` apart, rows [y0, y0 + rows)) into XLA
-// planes (H W apart), skipping rows outside the image.
+// Add (or with ``copy``, write) planes of the kernels' geometry (``stride`` apart, rows
+// [y0, y0 + rows)) into XLA planes (H W apart), skipping rows outside the image.
 void unpack_add(const Dims& d, const float* src, size_t stride, int y0, int rows, int planes,
-                float* dst) {
+                float* dst, bool copy = false) {
   for (int p = 0; p < planes; ++p)
     for (int r = 0; r < rows; ++r) {
       const int y = y0 + r;
       if (y < 0 || y >= d.H) continue;
       const float* __restrict a = src + p * stride + size_t(r) * d.pitch;
       float* __restrict o = dst + p * d.hw() + size_t(y) * d.W;
-      for (int x = 0; x < d.W; ++x) o[x] += a[x];
+      if (copy)
+        std::copy_n(a, d.W, o);
+      else
+        for (int x = 0; x < d.W; ++x) o[x] += a[x];
     }
 }
 
@@ -477,7 +507,7 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32>
     return e;
   const Dims& d = l.d;
   Layout ordered;
-  const FusedRows* fz = use_fused() ? find_fused(l, &ordered) : nullptr;
+  const FusedRows* fz = use_fused() ? find_fused(l, false, &ordered) : nullptr;
   const ForwardRow row = fz ? fz->fwd : &forward_row;
   const Layout& lr = fz ? ordered : l;
   Packed& packed = thread_packed();
@@ -520,10 +550,9 @@ void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cota
       const float* __restrict xq = fr.x + c * pl + rq;
       const float* __restrict gc = gp + c * d.pitch;
       float* __restrict gx = k.at(d, c, y + s.dy) + s.dx;
-      for (int x = s.xa; x < s.xb; ++x) {
-        G[x] += gc[x] * xq[x];
-        gx[x] += gc[x] * a[x];
-      }
+      for (int x = s.xa; x < s.xb; ++x) G[x] += gc[x] * xq[x];
+      if (l.grad_x)
+        for (int x = s.xa; x < s.xb; ++x) gx[x] += gc[x] * a[x];
     }
     for (int x = s.xa; x < s.xb; ++x) G[x] *= a[x];
     if (Cv > 0) {
@@ -533,38 +562,57 @@ void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cota
         const float* __restrict vq = fr.v + c * pl + rq;
         const float* __restrict gc = gvp + c * d.pitch;
         float* __restrict gv = k.at(d, C + c, y + s.dy) + s.dx;
-        for (int x = s.xa; x < s.xb; ++x) {
-          S[x] += gc[x] * vq[x];
-          gv[x] += gc[x] * a[x] * a[x];
-        }
+        for (int x = s.xa; x < s.xb; ++x) S[x] += gc[x] * vq[x];
+        if (l.grad_v)
+          for (int x = s.xa; x < s.xb; ++x) gv[x] += gc[x] * a[x] * a[x];
       }
       for (int x = s.xa; x < s.xb; ++x)
         G[x] += 2.0f * (a[x] * a[x] * S[x] - gv_vout[x] * a[x]);
     }
-    for (const Factor& f : l.factors) factor_bwd(f, d, fr, s, G, sc.S.data(), k);
+    for (size_t i = 0; i < l.factors.size(); ++i)
+      factor_bwd(l.factors[i], l.feat_grad[i], d, fr, s, G, sc.S.data(), k);
   }
+}
+
+// Whether any factor that reads q-feature plane q writes its cotangent.
+std::vector<char> qplanes_wanted(const Layout& l) {
+  std::vector<char> want(l.d.Q, 0);
+  for (size_t i = 0; i < l.factors.size(); ++i) {
+    const Factor& f = l.factors[i];
+    if (!l.feat_grad[i]) continue;
+    for (int c = 0; c < f.nq; ++c) want[f.q0 + c] = 1;
+    if (f.code == kColorVar) want[f.q1] = 1;
+  }
+  return want;
 }
 
 ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32> step,
                     F32 out, F32 vout, F32 wsum, F32 g, F32 gv,
                     ffi::Span<const int32_t> layout, ffi::Span<const int32_t> taps,
-                    ffi::Span<const float> tap_logw, R32 gx, R32 gvar, R32 gcoef, R32 gpf,
-                    R32 gqf) {
-  const Layout l = parse(layout);
+                    ffi::Span<const float> tap_logw, ffi::Span<const int32_t> grads, R32 gx,
+                    R32 gvar, R32 gcoef, R32 gpf, R32 gqf) {
+  Layout l = parse(layout);
   Inputs in{x.typed_data(), v.typed_data(), coef.typed_data(), pf.typed_data(),
             qf.typed_data(), step.typed_data()};
   if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
     return e;
+  if (ffi::Error e = parse_grads(grads, &l); e.failure()) return e;
+  const std::vector<char> want_q = qplanes_wanted(l);
   const Dims& d = l.d;
   const int band_planes = d.C + d.Cv + d.Q;
   Layout ordered;
-  const FusedRows* fz = use_fused() ? find_fused(l, &ordered) : nullptr;
+  const FusedRows* fz = use_fused() ? find_fused(l, true, &ordered) : nullptr;
   const BackwardRow row = fz ? fz->bwd : &backward_row;
   const Layout& lr = fz ? ordered : l;
-  for (R32* r : {&gx, &gvar, &gcoef, &gpf, &gqf})
-    std::fill_n((*r)->typed_data(), (*r)->element_count(), 0.0f);
+  // Outputs the caller did not ask for are left unwritten (it drops them); the others are
+  // sums over the threads' overlapping bands.
+  if (l.grad_x) std::fill_n(gx->typed_data(), gx->element_count(), 0.0f);
+  if (l.grad_v) std::fill_n(gvar->typed_data(), gvar->element_count(), 0.0f);
+  for (size_t b = 0; b < in.batch; ++b)
+    for (int q = 0; q < d.Q; ++q)
+      if (want_q[q]) std::fill_n(gqf->typed_data() + b * in.nq + q * d.hw(), d.hw(), 0.0f);
   Packed& packed = thread_packed();
-  std::vector<float> gp_coef, gp_pf;
+  BackwardSinks& sinks = thread_sinks();
   for (size_t b = 0; b < in.batch; ++b) {
     const Frame fr = pack_frame(d, in, b, packed);
     const Taps tp(taps, tap_logw, fr.step);
@@ -573,34 +621,40 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
                         wsum.typed_data() + b * d.hw(), g.typed_data() + b * in.nx,
                         gv.typed_data() + b * in.nv};
     const int threads = thread_count(d.H);
-    std::vector<std::vector<float>> bands(threads);
+    if (sinks.bands.size() < size_t(threads)) sinks.bands.resize(threads);
+    std::vector<float*> bands(threads, nullptr);
     std::vector<int> band0(threads, 0), band_rows(threads, 0);
-    gp_coef.assign(d.K * d.plane(), 0.0f);
-    gp_pf.assign(d.P * d.plane(), 0.0f);
+    float* gp_coef = sinks.zeroed(sinks.coef, d.K * d.plane());
+    float* gp_pf = sinks.zeroed(sinks.pf, d.P * d.plane());
     parallel_chunks(d.H, threads, [&](int first, int last, int t) {
       band0[t] = first - reach;
       band_rows[t] = last - first + 2 * reach;
-      bands[t].assign(band_planes * Sinks::band_plane(d, band_rows[t]), 0.0f);
-      const Sinks k{gp_coef.data(), gp_pf.data(), bands[t].data(), band0[t], band_rows[t]};
+      bands[t] = sinks.zeroed(sinks.bands[t], band_planes * Sinks::band_plane(d, band_rows[t]));
+      const Sinks k{gp_coef, gp_pf, bands[t], band0[t], band_rows[t]};
       Scratch sc(d);
       std::vector<float> rows(size_t(d.C + d.Cv + 3) * d.pitch);
       for (int y = first; y < last; ++y) row(lr, fr, tp, ct, y, sc, rows, k);
     });
     // Sum the bands into the planes (rows outside the image got no contribution).
     for (int t = 0; t < threads; ++t) {
-      if (bands[t].empty()) continue;
+      if (!bands[t]) continue;
       const size_t bp = Sinks::band_plane(d, band_rows[t]);
-      const float* src = bands[t].data();
-      unpack_add(d, src, bp, band0[t], band_rows[t], d.C, gx->typed_data() + b * in.nx);
-      unpack_add(d, src + d.C * bp, bp, band0[t], band_rows[t], d.Cv,
-                 gvar->typed_data() + b * in.nv);
-      unpack_add(d, src + (d.C + d.Cv) * bp, bp, band0[t], band_rows[t], d.Q,
-                 gqf->typed_data() + b * in.nq);
+      const float* src = bands[t];
+      if (l.grad_x)
+        unpack_add(d, src, bp, band0[t], band_rows[t], d.C, gx->typed_data() + b * in.nx);
+      if (l.grad_v)
+        unpack_add(d, src + d.C * bp, bp, band0[t], band_rows[t], d.Cv,
+                   gvar->typed_data() + b * in.nv);
+      for (int q = 0; q < d.Q; ++q)
+        if (want_q[q])
+          unpack_add(d, src + (d.C + d.Cv + q) * bp, bp, band0[t], band_rows[t], 1,
+                     gqf->typed_data() + b * in.nq + q * d.hw());
     }
-    unpack_add(d, gp_coef.data(), d.plane(), 0, d.H, d.K, gcoef->typed_data() + b * in.nc);
-    unpack_add(d, gp_pf.data(), d.plane(), 0, d.H, d.P, gpf->typed_data() + b * in.np);
+    unpack_add(d, gp_coef, d.plane(), 0, d.H, d.K, gcoef->typed_data() + b * in.nc, true);
+    unpack_add(d, gp_pf, d.plane(), 0, d.H, d.P, gpf->typed_data() + b * in.np, true);
   }
   packed.release_if_large();
+  sinks.release_if_large();
   return ffi::Error::Success();
 }
 
@@ -641,6 +695,7 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumBwd, Backward,
                                   .Attr<ffi::Span<const int32_t>>("layout")
                                   .Attr<ffi::Span<const int32_t>>("taps")
                                   .Attr<ffi::Span<const float>>("tap_logw")
+                                  .Attr<ffi::Span<const int32_t>>("grads")
                                   .Ret<F32>()
                                   .Ret<F32>()
                                   .Ret<F32>()

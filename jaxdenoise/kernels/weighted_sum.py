@@ -108,9 +108,22 @@ def forward(factors, taps, x, v, coefs, pf, qf, step):
     return (out, None if v is None else vout), wsum
 
 
-def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv):
-    """The kernel's reverse pass: cotangents (x, v, coefs, pf, qf) like the arguments."""
+def grads_wanted(factors, needs):
+    """The reverse kernel's ``grads`` attribute: [x, v, then per factor whether its features
+    need cotangents], from ``needs`` (``filters.core.Perturbed``; None: everything)."""
+    if needs is None:
+        return np.ones(2 + len(factors), np.int32)
+    feats = lambda name: [n for n in layout_of(name)[1] + (layout_of(name)[2],) if n]
+    per_factor = [any(n in needs.qf or n in needs.pf for n in feats(f)) for f in factors]
+    return np.asarray([needs.x, needs.v] + per_factor, np.int32)
+
+
+def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv, needs=None):
+    """The kernel's reverse pass: cotangents (x, v, coefs, pf, qf) like the arguments; only
+    those of the inputs in ``needs`` (``filters.core.Perturbed``, None: all) are computed,
+    the others come back as zeros."""
     planes, attrs = pack(factors, taps, x, v, coefs, pf, qf)
+    attrs["grads"] = grads_wanted(factors, needs)
     c, h, w = x.shape
     if v is None:
         vout = gv = jnp.zeros((h, w, 0), F32)
