@@ -32,6 +32,12 @@ XLA_FLAGS: unless ``--no-vector-flag`` (or XLA_FLAGS already set), this script s
 ``--xla_cpu_prefer_vector_width=512`` before importing JAX: it made these compute-bound
 filters faster on the benchmark machine (``studies/results/bench_filters.md``). The library
 itself never sets it.
+
+Allocator: unless ``--default-allocator``, the script first calls
+``jaxdenoise.memory.retain_freed_memory`` as the ``jaxdenoise`` command line does, so that
+XLA's buffers freed after one call are reused by the next instead of being faulted in afresh
+(the page faults took about a quarter of a gradient's time at 512x512). OpenCV runs in the
+same process under the same setting.
 Writes studies/results/bench_filters.md (``--quick``: bench_filters_quick.md) and ``--json``.
 """
 
@@ -64,6 +70,7 @@ import numpy as np  # noqa: E402
 from jaxdenoise import filters as F  # noqa: E402
 from jaxdenoise import kernels  # noqa: E402
 from jaxdenoise.io import atomic_write_text  # noqa: E402
+from jaxdenoise.memory import retain_freed_memory  # noqa: E402
 from jaxdenoise.progress import Progress  # noqa: E402
 from jaxdenoise.xla import COMPILER_OPTIONS, jit  # noqa: E402
 
@@ -341,7 +348,8 @@ def report(out):
              f"median of {out['repeats']} runs after warm-up (forward, gradient and OpenCV timed in "
              f"turn); weighted sums on `{out.get('kernel_path')}`, measured peak "
              f"{out.get('peak_gflops', float('nan')):.0f} GFLOP/s (float32 sgemm); tap loop "
-             f"{out.get('tap_loop', 'auto')}; 1-minute load "
+             f"{out.get('tap_loop', 'auto')}; allocator {out.get('allocator', 'glibc default')}; "
+             f"1-minute load "
              f"{out.get('load_1min_start', float('nan')):.1f} at the start, "
              f"{out.get('load_1min_end', float('nan')):.1f} at the end.", "",
              "| figure | value |", "|---|---|"]
@@ -377,13 +385,18 @@ def main(argv=None):
                          "bilateral on OpenCV's disc footprint)")
     ap.add_argument("--no-vector-flag", action="store_true",
                     help=f"do not set XLA_FLAGS={VECTOR_FLAG} (must be decided before JAX loads)")
+    ap.add_argument("--default-allocator", action="store_true",
+                    help="leave glibc's allocator as it is instead of "
+                         "jaxdenoise.memory.retain_freed_memory (what the command line sets)")
     args = ap.parse_args(argv)
+    retained = not args.default_allocator and retain_freed_memory()
     global SCAN, JIT
     SCAN = {"auto": None, "scan": True, "unrolled": False}[args.tap_loop]
     JIT = jax.jit if args.default_emitters else jit
     out = run(quick=args.quick, repeats=args.repeats or (2 if args.quick else 3),
               sizes=args.sizes, radii=args.radii, kinds=tuple(args.only), partial=args.json)
     out["tap_loop"] = args.tap_loop
+    out["allocator"] = "retain_freed_memory" if retained else "glibc default"
     out["command"] = " ".join(["python -m studies.bench_filters"]
                               + list(sys.argv[1:] if argv is None else argv))
     out["load_1min_end"] = os.getloadavg()[0]

@@ -92,6 +92,9 @@ class Plan(NamedTuple):
         5-11x slower; use ``jaxdenoise.xla.jit``. The custom reverse pass unrolls only
         up to ``UNROLL_MAX_TAPS['reverse']`` taps (its unrolled code compiles slowly).
       band_rows: rows per band; None picks them from the padding (``bands.band_layout``).
+      image_features: names of shared features that are the image itself (set by
+        ``weighted_sum``, which leaves them out of ``qf``: the kernels read and differentiate
+        them as x, and the XLA path puts x back in).
     """
 
     taps: tuple[Tap, ...]
@@ -100,6 +103,7 @@ class Plan(NamedTuple):
     custom_grad: bool = True
     scan: bool | None = None
     band_rows: int | None = None
+    image_features: frozenset = frozenset()
 
 
 _CENTRE = Tap(0, 0)
@@ -224,9 +228,14 @@ def _flat(prefix, tree):
     return dict(zip(names, leaves)), lambda d: jax.tree.unflatten(treedef, [d[n] for n in names])
 
 
+def _with_image(plan, x, qf):
+    """``qf`` with the features that are the image put back (``Plan.image_features``)."""
+    return {**qf, **{n: x for n in plan.image_features}}
+
+
 def _forward(plan, x, v, coefs, pf, qf, step):
     """Weighted sums of x (and w^2-weighted of v) on the XLA path. Returns ((out, vout), W),
-    out (H, W, C); ``qf`` unpadded (C', H, W).
+    out (H, W, C); ``qf`` unpadded (C', H, W), without the ``Plan.image_features``.
 
     Weights are computed on planes, but the sums accumulate in (H, W, C): XLA then reads each
     tap's weight plane once for all channels, and the result needs no transpose (a transpose
@@ -234,7 +243,7 @@ def _forward(plan, x, v, coefs, pf, qf, step):
     (``bands.py``)."""
     c, h, w = x.shape
     (py, px) = plan.pad
-    qf = {n: _pad(a, plan.pad) for n, a in qf.items()}
+    qf = {n: _pad(a, plan.pad) for n, a in _with_image(plan, x, qf).items()}
     # Transposed, then padded channels last: padding planes first made XLA add a copy.
     hwc = lambda a: jnp.pad(jnp.moveaxis(a, 0, -1), ((py, py), (px, px), (0, 0)))
     halo = {"_hwc_x": hwc(jnp.concatenate([x, jnp.ones((1, h, w), x.dtype)])), **qf}  # + W
@@ -291,6 +300,7 @@ def _dispatch(plan, kernel_fn, xla_fn, *args):
     factors = _kernel_factors(plan, *args[:5])
     if factors is None:
         return xla_fn(*args)
+    kernel_fn = partial(kernel_fn, image_features=plan.image_features)
     return lax.platform_dependent(*args, cpu=partial(kernel_fn, factors, plan.taps),
                                   default=xla_fn)
 
@@ -375,8 +385,9 @@ def _bwd(plan, res, cts):
 
 
 def _bwd_xla(plan, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv):
-    """The reverse pass on the XLA path: cotangents of (x, v, coefs, pf, qf), qf unpadded."""
-    qf = {n: _pad(a, plan.pad) for n, a in qf.items()}
+    """The reverse pass on the XLA path: cotangents of (x, v, coefs, pf, qf), qf unpadded,
+    the ``Plan.image_features``' added to x's."""
+    qf = {n: _pad(a, plan.pad) for n, a in _with_image(plan, x, qf).items()}
     # The outputs and their cotangents are (H, W, C); the reverse pass works on planes.
     planes = lambda a: None if a is None else jnp.moveaxis(a, -1, 0)
     g, gv, out, vout = planes(g), planes(gv), planes(out), planes(vout)
@@ -434,6 +445,8 @@ def _bwd_xla(plan, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv):
     g_qf = {n: scat["q_" + n][sl] + outs["gf_" + n] for n in qf}
     g_pf = {n: outs["gp_" + n] for n in pf}
     g_coefs = jax.tree.map(_reduce_to, cback({n: outs["g" + n] for n in cflat}), coefs)
+    for n in plan.image_features:
+        gx = gx + g_qf.pop(n)
     return gx, gvv, g_coefs, g_pf, g_qf
 
 
@@ -459,5 +472,10 @@ def weighted_sum(plan: Plan, x, v, coefs, pf, qf, step=None):
     if isinstance(plan.logw, LogWeight):
         plan.logw.check(plan.taps, pf, qf)
     if plan.custom_grad:
+        # A feature that is the image (the same array) goes in once: the custom VJP's rules
+        # see each argument as a separate input and could not tell.
+        same = frozenset(n for n, a in qf.items() if a is x)
+        plan = plan._replace(image_features=plan.image_features | same)
+        qf = {n: a for n, a in qf.items() if n not in same}
         return _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step)
     return _forward(plan, x, v, coefs, pf, qf, step)[0]

@@ -30,7 +30,7 @@ enum Code : int32_t {
 };
 
 constexpr int kHeader = 8;       // C, Cv, K, P, Q, H, W, number of factors
-constexpr int kFactorWidth = 6;  // code, first coefficient, q0, nq, q1, p0
+constexpr int kFactorWidth = 7;  // code, first coefficient, q0, nq, q1, p0, from_x
 constexpr float kVarEps = 1e-10f;
 constexpr float kSvgfZEps = 1e-6f;
 constexpr float kDotTiny = 1.8e-35f;
@@ -38,8 +38,14 @@ constexpr float kDotTiny = 1.8e-35f;
 // about -88, and the object-id test needs an exact 0.
 constexpr float kExpMin = -87.0f;
 
+// from_x: the factor's first q-feature is the image itself (the colour guide of the joint
+// bilateral and of a-trous), read from x's planes (channels q0..) and its cotangent added to
+// x's: no copy of the image among the features, and one cotangent stream instead of two.
 struct Factor {
-  int code, coef, q0, nq, q1, p0;
+  int code, coef, q0, nq, q1, p0, from_x;
+  const float* feats(const float* x, const float* qf) const { return from_x ? x : qf; }
+  // The band plane of the first q-feature's channel 0 (x's planes come first in the bands).
+  int band0(int C, int Cv) const { return from_x ? q0 : C + Cv + q0; }
 };
 
 // The image's shape, and the geometry of the kernels' own copies of their planes: rows of
@@ -78,7 +84,7 @@ inline Layout parse(ffi::Span<const int32_t> a) {
   l.d.set_geometry();
   for (int i = 0; i < a[7]; ++i) {
     const int32_t* f = a.begin() + kHeader + kFactorWidth * i;
-    l.factors.push_back(Factor{f[0], f[1], f[2], f[3], f[4], f[5]});
+    l.factors.push_back(Factor{f[0], f[1], f[2], f[3], f[4], f[5], f[6]});
   }
   l.feat_grad.assign(l.factors.size(), 1);
   return l;
@@ -90,7 +96,10 @@ inline ffi::Error parse_grads(ffi::Span<const int32_t> g, Layout* l) {
     return ffi::Error::InvalidArgument("weighted_sum kernel: grads do not match the layout");
   l->grad_x = g[0] != 0;
   l->grad_v = g[1] != 0;
-  for (size_t i = 0; i < l->factors.size(); ++i) l->feat_grad[i] = g[2 + i] != 0;
+  for (size_t i = 0; i < l->factors.size(); ++i) {
+    l->feat_grad[i] = g[2 + i] != 0;
+    if (l->feat_grad[i] && l->factors[i].from_x) l->grad_x = true;
+  }
   return ffi::Error::Success();
 }
 
@@ -164,10 +173,10 @@ struct Sinks {
 
 // Row scratch of one thread.
 struct Scratch {
-  std::vector<float> L, S, G, acc, vacc, wacc, gfp;
+  std::vector<float> L, S, G, acc, vacc, wacc, gfp;  // gfp: Q feature planes, then C of x
   explicit Scratch(const Dims& d)
       : L(d.W), S(d.W), G(d.W), acc(size_t(d.C) * d.pitch), vacc(size_t(d.Cv) * d.pitch),
-        wacc(d.W), gfp(size_t(d.Q) * d.pitch) {}
+        wacc(d.W), gfp(size_t(d.Q + d.C) * d.pitch) {}
 };
 
 // The taps dilated by the frame's step, and whether tap t reaches row y. A tap's channel in

@@ -25,9 +25,10 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
   const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
   TapRow t{};
   t.c = fr.coef + f.coef * pl + rp;
+  const float* feats = f.feats(fr.x, fr.qf);
   for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
-    t.p[ch] = fr.qf + (f.q0 + ch) * pl + rp;
-    t.q[ch] = fr.qf + (f.q0 + ch) * pl + rq;
+    t.p[ch] = feats + (f.q0 + ch) * pl + rp;
+    t.q[ch] = feats + (f.q0 + ch) * pl + rq;
   }
   t.gy = fr.pf + f.p0 * pl + rp;
   t.gx = t.gy + pl;
@@ -37,9 +38,11 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
   t.ox = float(s.dx);
   if (k) {
     t.gc = k->gcoef + f.coef * pl + rp;
+    // p side: the row's own buffer (Q feature planes, then x's)
+    const int prow = f.from_x ? d.Q + f.q0 : f.q0;
     for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
-      t.gp[ch] = gfp + size_t(f.q0 + ch) * d.pitch;  // p side: the row's own buffer
-      t.gq[ch] = k->at(d, d.C + d.Cv + f.q0 + ch, s.y + s.dy) + s.dx;
+      t.gp[ch] = gfp + size_t(prow + ch) * d.pitch;
+      t.gq[ch] = k->at(d, f.band0(d.C, d.Cv) + ch, s.y + s.dy) + s.dx;
     }
     t.ggy = k->gpf + f.p0 * pl + rp;
     t.ggx = t.ggy + pl;
@@ -287,7 +290,7 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
   const int W = d.W;
   const size_t pl = d.plane();
   const BwdRowBuffers rb = backward_row_start(d, ct, y, buf, k);
-  float* gfp = sc.gfp.data();  // p-side feature cotangents of this row, (Q, W)
+  float* gfp = sc.gfp.data();  // p-side cotangents of this row: features, then x, (Q + C, W)
   std::fill(sc.gfp.begin(), sc.gfp.end(), 0.0f);
   const float* gp[C];
   const float* gvp[CV > 0 ? CV : 1];
@@ -314,8 +317,8 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
                                rb.g_out, rb.gv_vout, s.xa, s.xb,
                                std::index_sequence_for<Fs...>{});
   }
-  for (int q = 0; q < d.Q; ++q) {
-    float* dst = k.at(d, C + CV + q, y);
+  for (int q = 0; q < d.Q + C; ++q) {
+    float* dst = k.at(d, q < d.Q ? C + CV + q : q - d.Q, y);
     const float* src = gfp + size_t(q) * d.pitch;
     for (int x = 0; x < W; ++x) dst[x] += src[x];
   }

@@ -68,8 +68,9 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
               float* __restrict L, float* __restrict S) {
   const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
   const float* __restrict c = fr.coef + f.coef * pl + rp;
-  const float* __restrict qp = fr.qf + f.q0 * pl + rp;
-  const float* __restrict qq = fr.qf + f.q0 * pl + rq;
+  const float* feats = f.feats(fr.x, fr.qf);
+  const float* __restrict qp = feats + f.q0 * pl + rp;
+  const float* __restrict qq = feats + f.q0 * pl + rq;
   const float oy = float(s.dy), ox = float(s.dx);
   switch (f.code) {
     case kSpatial: {
@@ -78,13 +79,13 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       break;
     }
     case kSqDist:
-      sqdist(d, fr.qf, f.q0, f.nq, s, S);
+      sqdist(d, feats, f.q0, f.nq, s, S);
       for (int x = s.xa; x < s.xb; ++x) L[x] -= c[x] * S[x];
       break;
     case kColorVarUniform: {
       const float* __restrict c1 = c + pl;
       const float inv_n = 1.0f / f.nq;
-      sqdist(d, fr.qf, f.q0, f.nq, s, S);
+      sqdist(d, feats, f.q0, f.nq, s, S);
       for (int x = s.xa; x < s.xb; ++x) L[x] -= std::max(0.0f, S[x] * inv_n - c[x]) * c1[x];
       break;
     }
@@ -92,7 +93,7 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       const float* __restrict vp = fr.qf + f.q1 * pl + rp;
       const float* __restrict vq = fr.qf + f.q1 * pl + rq;
       const float inv_n = 1.0f / f.nq;
-      sqdist(d, fr.qf, f.q0, f.nq, s, S);
+      sqdist(d, feats, f.q0, f.nq, s, S);
       for (int x = s.xa; x < s.xb; ++x) {
         const float num = std::max(0.0f, S[x] * inv_n - (vp[x] + std::min(vp[x], vq[x])));
         L[x] -= num / (kVarEps + c[x] * (vp[x] + vq[x]));
@@ -103,7 +104,7 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       for (int x = s.xa; x < s.xb; ++x) L[x] -= std::fabs(qp[x] - qq[x]) * c[x];
       break;
     case kNormal:
-      dot(d, fr.qf, f.q0, f.nq, s, S);
+      dot(d, feats, f.q0, f.nq, s, S);
       for (int x = s.xa; x < s.xb; ++x)
         L[x] += c[x] * weight_log(std::min(std::max(S[x], kDotTiny), 1.0f));
       break;
@@ -150,9 +151,10 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
   float* __restrict gc = k.gcoef + f.coef * pl + rp;
   const float oy = float(s.dy), ox = float(s.dx);
   const int qbase = d.C + d.Cv;  // band planes of the q features
-  // band rows at p (offset 0) and q (offset dx), per q-feature channel
-  auto gqp = [&](int ch) { return k.at(d, qbase + ch, s.y); };
-  auto gqq = [&](int ch) { return k.at(d, qbase + ch, s.y + s.dy) + s.dx; };
+  const float* feats = f.feats(fr.x, fr.qf);
+  // band rows at p (offset 0) and q (offset dx) of the first q-feature's channel ch
+  auto gqp = [&](int ch) { return k.at(d, f.band0(d.C, d.Cv) + ch, s.y); };
+  auto gqq = [&](int ch) { return k.at(d, f.band0(d.C, d.Cv) + ch, s.y + s.dy) + s.dx; };
   switch (f.code) {
     case kSpatial: {
       const float r2 = oy * oy + ox * ox;
@@ -164,7 +166,7 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
     case kColorVar: {
       // dL/dS (in S) and the coefficients' cotangents, then dS to the features.
       const float inv_n = 1.0f / f.nq;
-      sqdist(d, fr.qf, f.q0, f.nq, s, S);
+      sqdist(d, feats, f.q0, f.nq, s, S);
       if (f.code == kSqDist) {
         for (int x = s.xa; x < s.xb; ++x) {
           gc[x] -= G[x] * S[x];
@@ -204,10 +206,10 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
         }
       }
       for (int ch = 0; ch < (feat ? f.nq : 0); ++ch) {
-        const float* __restrict fp = fr.qf + (f.q0 + ch) * pl + rp;
-        const float* __restrict fq = fr.qf + (f.q0 + ch) * pl + rq;
-        float* __restrict gp = gqp(f.q0 + ch);
-        float* __restrict gq = gqq(f.q0 + ch);
+        const float* __restrict fp = feats + (f.q0 + ch) * pl + rp;
+        const float* __restrict fq = feats + (f.q0 + ch) * pl + rq;
+        float* __restrict gp = gqp(ch);
+        float* __restrict gq = gqq(ch);
         for (int x = s.xa; x < s.xb; ++x) {
           const float t = 2.0f * S[x] * (fp[x] - fq[x]);
           gp[x] += t;
@@ -217,10 +219,10 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
       break;
     }
     case kAbsDiff: {
-      const float* __restrict qp = fr.qf + f.q0 * pl + rp;
-      const float* __restrict qq = fr.qf + f.q0 * pl + rq;
-      float* __restrict gp = gqp(f.q0);
-      float* __restrict gq = gqq(f.q0);
+      const float* __restrict qp = feats + f.q0 * pl + rp;
+      const float* __restrict qq = feats + f.q0 * pl + rq;
+      float* __restrict gp = gqp(0);
+      float* __restrict gq = gqq(0);
       for (int x = s.xa; x < s.xb; ++x) {
         const float t = qp[x] - qq[x];
         gc[x] -= G[x] * std::fabs(t);
@@ -232,17 +234,17 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
       break;
     }
     case kNormal: {
-      dot(d, fr.qf, f.q0, f.nq, s, S);
+      dot(d, feats, f.q0, f.nq, s, S);
       for (int x = s.xa; x < s.xb; ++x) {
         const float cl = std::min(std::max(S[x], kDotTiny), 1.0f);
         gc[x] += G[x] * weight_log(cl);
         S[x] = G[x] * c[x] * (clip_slope(S[x]) / cl);  // slope / cl first: no inf * 0
       }
       for (int ch = 0; ch < (feat ? f.nq : 0); ++ch) {
-        const float* __restrict fp = fr.qf + (f.q0 + ch) * pl + rp;
-        const float* __restrict fq = fr.qf + (f.q0 + ch) * pl + rq;
-        float* __restrict gp = gqp(f.q0 + ch);
-        float* __restrict gq = gqq(f.q0 + ch);
+        const float* __restrict fp = feats + (f.q0 + ch) * pl + rp;
+        const float* __restrict fq = feats + (f.q0 + ch) * pl + rq;
+        float* __restrict gp = gqp(ch);
+        float* __restrict gq = gqq(ch);
         for (int x = s.xa; x < s.xb; ++x) {
           gp[x] += S[x] * fq[x];
           gq[x] += S[x] * fp[x];
@@ -252,14 +254,14 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
     }
     case kDepthPlane:
     case kDepthSvgf: {
-      const float* __restrict zp = fr.qf + f.q0 * pl + rp;
-      const float* __restrict zq = fr.qf + f.q0 * pl + rq;
+      const float* __restrict zp = feats + f.q0 * pl + rp;
+      const float* __restrict zq = feats + f.q0 * pl + rq;
       const float* __restrict gy = fr.pf + f.p0 * pl + rp;
       const float* __restrict gx = gy + pl;
       float* __restrict ggy = k.gpf + f.p0 * pl + rp;
       float* __restrict ggx = ggy + pl;
-      float* __restrict gzp = gqp(f.q0);
-      float* __restrict gzq = gqq(f.q0);
+      float* __restrict gzp = gqp(0);
+      float* __restrict gzq = gqq(0);
       if (f.code == kDepthPlane) {
         for (int x = s.xa; x < s.xb; ++x) {
           const float t = zq[x] - zp[x] - oy * gy[x] - ox * gx[x];
@@ -580,7 +582,7 @@ std::vector<char> qplanes_wanted(const Layout& l) {
   for (size_t i = 0; i < l.factors.size(); ++i) {
     const Factor& f = l.factors[i];
     if (!l.feat_grad[i]) continue;
-    for (int c = 0; c < f.nq; ++c) want[f.q0 + c] = 1;
+    for (int c = 0; c < (f.from_x ? 0 : f.nq); ++c) want[f.q0 + c] = 1;
     if (f.code == kColorVar) want[f.q1] = 1;
   }
   return want;

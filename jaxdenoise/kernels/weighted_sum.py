@@ -7,7 +7,10 @@ Every coefficient becomes an (H, W) plane (the reverse pass returns per-pixel co
 summed here for scalar coefficients); features are stacked by name; the layout is an int32
 array: [C, Cv, K, P, Q, H, W, number of factors] and per factor [code, first coefficient,
 first q-feature channel, q-feature channels, second q-feature's channel, first p-feature
-channel]. Batches (``vmap``) reach the kernels as leading dimensions of every buffer.
+channel, whether the first q-feature is the image itself]. The features that are the image
+(``image_features``: the colour guide of the joint bilateral and a-trous, left out of ``qf``
+by ``core.weighted_sum``) are not stacked: their factors read x's planes, and the reverse
+pass adds their cotangents into x's. Batches (``vmap``) reach the kernels as leading dimensions of every buffer.
 """
 
 from __future__ import annotations
@@ -69,10 +72,11 @@ def _stack(planes, hw):
     return jnp.concatenate(planes) if planes else jnp.zeros((0,) + hw, F32)
 
 
-def pack(factors, taps, x, v, coefs, pf, qf):
+def pack(factors, taps, x, v, coefs, pf, qf, image_features=frozenset()):
     """(planes: x, v, coef, pf, qf; static attributes: layout, taps, tap_logw)."""
     c, h, w = x.shape
     hw = (h, w)
+    same = image_features
     qnames, qoff = _offsets(qf)
     pnames, poff = _offsets(pf)
     coef_planes, rows = [], []
@@ -80,8 +84,10 @@ def pack(factors, taps, x, v, coefs, pf, qf):
         code, qn, pn = layout_of(name)
         k0 = len(coef_planes)
         coef_planes += [jnp.broadcast_to(jnp.asarray(a, F32), hw)[None] for a in coefs[name]]
-        rows += [code, k0, qoff[qn[0]] if qn else 0, qf[qn[0]].shape[0] if qn else 0,
-                 qoff[qn[1]] if len(qn) > 1 else 0, poff[pn] if pn else 0]
+        from_x = bool(qn) and qn[0] in same
+        rows += [code, k0, 0 if from_x or not qn else qoff[qn[0]],
+                 (c if from_x else qf[qn[0]].shape[0]) if qn else 0,
+                 qoff[qn[1]] if len(qn) > 1 else 0, poff[pn] if pn else 0, int(from_x)]
     v = jnp.zeros((0,) + hw, F32) if v is None else v
     planes = (x, v, _stack(coef_planes, hw), _stack([pf[n] for n in pnames], hw),
               _stack([qf[n] for n in qnames], hw))
@@ -97,9 +103,9 @@ def _step(step):
     return jnp.asarray(1 if step is None else step, jnp.int32)
 
 
-def forward(factors, taps, x, v, coefs, pf, qf, step):
+def forward(factors, taps, x, v, coefs, pf, qf, step, image_features=frozenset()):
     """The kernel's forward pass: ((out (H, W, C), vout (H, W, Cv) or None), W (H, W))."""
-    planes, attrs = pack(factors, taps, x, v, coefs, pf, qf)
+    planes, attrs = pack(factors, taps, x, v, coefs, pf, qf, image_features)
     c, h, w = x.shape
     cv = planes[1].shape[0]
     shapes = [jax.ShapeDtypeStruct(s, F32) for s in ((h, w, c), (h, w, cv), (h, w))]
@@ -108,22 +114,24 @@ def forward(factors, taps, x, v, coefs, pf, qf, step):
     return (out, None if v is None else vout), wsum
 
 
-def grads_wanted(factors, needs):
+def grads_wanted(factors, needs, image_features=frozenset()):
     """The reverse kernel's ``grads`` attribute: [x, v, then per factor whether its features
     need cotangents], from ``needs`` (``filters.core.Perturbed``; None: everything)."""
     if needs is None:
         return np.ones(2 + len(factors), np.int32)
+    moved = needs.qf | needs.pf | (image_features if needs.x else frozenset())
     feats = lambda name: [n for n in layout_of(name)[1] + (layout_of(name)[2],) if n]
-    per_factor = [any(n in needs.qf or n in needs.pf for n in feats(f)) for f in factors]
+    per_factor = [any(n in moved for n in feats(f)) for f in factors]
     return np.asarray([needs.x, needs.v] + per_factor, np.int32)
 
 
-def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv, needs=None):
-    """The kernel's reverse pass: cotangents (x, v, coefs, pf, qf) like the arguments; only
-    those of the inputs in ``needs`` (``filters.core.Perturbed``, None: all) are computed,
-    the others come back as zeros."""
-    planes, attrs = pack(factors, taps, x, v, coefs, pf, qf)
-    attrs["grads"] = grads_wanted(factors, needs)
+def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv, needs=None,
+             image_features=frozenset()):
+    """The kernel's reverse pass: cotangents (x, v, coefs, pf, qf) like the arguments, x's
+    including those of the ``image_features``; only those of the inputs in ``needs``
+    (``filters.core.Perturbed``, None: all) are computed, the others come back as zeros."""
+    planes, attrs = pack(factors, taps, x, v, coefs, pf, qf, image_features)
+    attrs["grads"] = grads_wanted(factors, needs, image_features)
     c, h, w = x.shape
     if v is None:
         vout = gv = jnp.zeros((h, w, 0), F32)
