@@ -107,11 +107,13 @@ def need_data(train: Sequence, held_out: Sequence, what: str, cache: str,
                          f"with python -m {module}")
 
 
-def check_scenes(requested: Sequence[int], found: int, cache: str, module: str) -> None:
-    """Raises SystemExit when none of the ``requested`` procedural scenes was ``found`` in
-    ``cache``, and says on stderr how many were, when some are missing: the cache is keyed by
-    the tracer's source, so after a change to the tracer a run would otherwise train on the
-    other renderers' files alone without a word."""
+def check_scenes(requested: Sequence[int], items: Sequence, cache: str, module: str) -> None:
+    """Raises SystemExit when ``items`` (pairs or clips named "proc<s>/...", ``scene_pairs``;
+    other renderers' files may be among them) hold none of the ``requested`` procedural scenes,
+    and says on stderr how many they hold, when some are missing: the cache is keyed by the
+    tracer's source, so after a change to the tracer a run would otherwise train on what else
+    it has, or fail later, without naming the cause."""
+    found = len({i.name.split("/")[0] for i in items if i.name.startswith("proc")})
     if requested and not found:
         raise SystemExit(f"none of the {len(requested)} training scenes is cached under {cache} "
                          f"for this tracer (the cache is keyed by its source); render them with "

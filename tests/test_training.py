@@ -247,12 +247,27 @@ def test_a_training_command_line_saves_its_command_and_history_and_removes_the_c
     assert "history" not in json.loads(capsys.readouterr().out)
 
 
-def test_a_cache_without_the_requested_scenes_stops_the_run(capsys):
-    """A tracer change re-keys the render cache: a run must not quietly train without them."""
+@pytest.mark.parametrize("module", ["jaxdenoise.kpcn.train", "jaxdenoise.rae.train",
+                                    "jaxdenoise.layer_embedding.train"])
+def test_a_cache_without_the_requested_scenes_stops_the_run(module, tmp_path):
+    """A tracer change re-keys the render caches: no training may quietly go on without its
+    scenes (each command against an empty cache)."""
+    import importlib
+
+    main = importlib.import_module(module).main
+    with pytest.raises(SystemExit, match=r"none of the 2 training scenes is cached under"):
+        main(["--scenes", "4-5", "--val-scenes", "6", "--cache", str(tmp_path),
+              "--out", str(tmp_path / "m.jdn"), "--quiet"])
+
+
+def test_check_scenes_counts_the_procedural_scenes(capsys):
+    from types import SimpleNamespace as Named
+
     from jaxdenoise.training_cli import check_scenes
 
-    with pytest.raises(SystemExit, match="none of the 3 training scenes is cached under c/"):
-        check_scenes([4, 5, 6], 0, "c/", "jaxdenoise.kpcn.data")
-    check_scenes([4, 5, 6], 2, "c/", "jaxdenoise.kpcn.data")
+    items = [Named(name=n) for n in ("proc4/1spp", "proc4/4spp", "proc6/1spp", "mitsuba/room/4spp")]
+    check_scenes([4, 5, 6], items, "c/", "jaxdenoise.kpcn.data")
     assert "2 of 3 training scenes are cached" in capsys.readouterr().err
-    check_scenes([], 0, "c/", "jaxdenoise.kpcn.data")  # files only: nothing asked of the cache
+    with pytest.raises(SystemExit, match="none of the 3 training scenes is cached under c/"):
+        check_scenes([4, 5, 6], items[3:], "c/", "jaxdenoise.kpcn.data")
+    check_scenes([], items[3:], "c/", "jaxdenoise.kpcn.data")  # files only: nothing asked

@@ -30,7 +30,9 @@ number of taps:
     d vout / d L    = 2 (w^2 v_q / W^2 - vout w / W),
 
 and the cotangent of L is pulled back to the factor coefficients and guide features with
-``jax.vjp`` of the single tap's log-weight.
+``jax.vjp`` of the single tap's log-weight. Only the cotangents of inputs that carry a
+derivative are computed (the custom VJP's symbolic zeros, ``Perturbed``): guides such as
+normal and depth usually carry none.
 
 On CPU the custom VJP runs the fused C++ kernels of ``jaxdenoise.kernels``
 (``lax.platform_dependent``) when they cover the plan: a ``LogWeight`` of factors from

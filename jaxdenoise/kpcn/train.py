@@ -235,9 +235,7 @@ def main(argv=None) -> int:
 
     files_tr, files_va = file_pairs()
     tr_pairs = training_pairs(a.render, files_tr)
-    check_scenes(data.parse_range(a.scenes), len({p.name.split("/")[0] for p in tr_pairs
-                                                  if source(p) == "tracer"}),
-                 a.cache, "jaxdenoise.kpcn.data")
+    check_scenes(data.parse_range(a.scenes), tr_pairs, a.cache, "jaxdenoise.kpcn.data")
     va_pairs = data.load_pairs(data.parse_range(a.val_scenes), render=a.render, **kw) + files_va
     need_data(tr_pairs, va_pairs, "pairs", a.cache, "jaxdenoise.kpcn.data")
     tr, va = prepare(tr_pairs, a.buffers), prepare(va_pairs, a.buffers)

@@ -31,7 +31,7 @@ from ..frame import Frame
 from ..kpcn.data import Pair, parse_range
 from ..metrics import relmse
 from ..training import Adam, fit_model, split_batches
-from ..training_cli import add_options, need_data, save_trained, train_kwargs
+from ..training_cli import add_options, check_scenes, need_data, save_trained, train_kwargs
 from . import data
 from . import model as M
 
@@ -153,6 +153,7 @@ def main(argv=None) -> int:
     kw = dict(size=a.size, ref_spp=a.ref_spp, spps=_ints(a.spp), cache_dir=a.cache,
               render=a.render, quiet=a.quiet)
     tr_pairs = data.load_pairs(parse_range(a.scenes), **kw)
+    check_scenes(parse_range(a.scenes), tr_pairs, a.cache, "jaxdenoise.layer_embedding.data")
     va_pairs = data.load_pairs(parse_range(a.val_scenes), **kw)
     need_data(tr_pairs, va_pairs, "pairs", a.cache, "jaxdenoise.layer_embedding.data")
     cfg = M.layer_config(a.layers, a.embedding, _ints(a.hidden), _ints(a.unet), a.k, a.levels)

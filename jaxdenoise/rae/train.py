@@ -34,7 +34,8 @@ import numpy as np
 
 from jaxdenoise import registry
 from jaxdenoise.training import Adam, fit_model, split_batches
-from jaxdenoise.training_cli import add_options, need_data, save_trained, train_kwargs
+from jaxdenoise.training_cli import (add_options, check_scenes, need_data, save_trained,
+                                     train_kwargs)
 from jaxdenoise.xla import jit
 
 from ..kpcn.data import parse_range
@@ -208,6 +209,7 @@ def main(argv=None) -> int:
     kw = dict(frames=a.frames_cached, size=a.size, ref_spp=a.ref_spp, cache_dir=a.cache,
               render=a.render, quiet=a.quiet)
     tr_clips = data.load_clips(parse_range(a.scenes), **kw)
+    check_scenes(parse_range(a.scenes), tr_clips, a.cache, "jaxdenoise.rae.data")
     va_clips = data.load_clips(parse_range(a.val_scenes), **kw)
     need_data(tr_clips, va_clips, "sequences", a.cache, "jaxdenoise.rae.data")
     tr, va = prepare(tr_clips), prepare(va_clips)
