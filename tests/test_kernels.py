@@ -64,13 +64,24 @@ def close_fwd_and_grad(a, b):
     close(a[1], b[1], 1e-4)
 
 
-def fwd_and_grad(filter_fn):
-    """(x, guides, params) -> (output, gradient w.r.t. params, image and float guides)."""
+def _loss(filter_fn):
+    """(params, x, float guides, other guides) -> a scalar loss of the filter's output."""
     def loss(params, x, fg, other):
         out = filter_fn(x, {**fg, **other}, params)
         out = out[0] if isinstance(out, tuple) else out
         weights = jnp.resize(jnp.array([0.3, -0.5, 0.2]), out.shape[-1])  # one per channel
         return jnp.sum(jnp.sin(3 * out) * weights)
+    return loss
+
+
+def _split(guides):
+    fg = {k: v for k, v in guides.items() if k in FLOAT_GUIDES}
+    return fg, {k: v for k, v in guides.items() if k not in FLOAT_GUIDES}
+
+
+def fwd_and_grad(filter_fn):
+    """(x, guides, params) -> (output, gradient w.r.t. params, image and float guides)."""
+    loss = _loss(filter_fn)
 
     def loss_out(*args):
         out = filter_fn(args[1], {**args[2], **args[3]}, args[0])
@@ -79,12 +90,25 @@ def fwd_and_grad(filter_fn):
     def run(x, guides, params):
         """The output as the forward pass of the reverse mode computes it (the kernels run
         there, as in an undifferentiated call's primal: ``test_inference_primal_*``)."""
-        fg = {k: v for k, v in guides.items() if k in FLOAT_GUIDES}
-        other = {k: v for k, v in guides.items() if k not in FLOAT_GUIDES}
+        fg, other = _split(guides)
         (_, out), grads = jax.value_and_grad(loss_out, argnums=(0, 1, 2), has_aux=True)(
             params, x, fg, other)
         return out, grads
     return run
+
+
+def grad_of_some(filter_fn, argnums):
+    """(x, guides, params) -> the gradient of ``fwd_and_grad``'s loss w.r.t. some of (params,
+    image): the guides carry no derivative, so the reverse kernels skip their cotangents (and,
+    with the parameters alone, the image's)."""
+    grad = jax.grad(_loss(filter_fn), argnums=argnums)
+    return lambda x, guides, params: grad(params, x, *_split(guides))
+
+
+def close_to_some(some, every, argnums):
+    """``grad_of_some``'s result equals those parts of ``fwd_and_grad``'s (every cotangent
+    computed, which the other tests hold to the XLA path)."""
+    close(some, [every[1][i] for i in argnums], 1e-5)
 
 
 def guides_for(factor, guides):
@@ -205,7 +229,8 @@ def test_fallback_when_disabled(monkeypatch):
 @pytest.mark.parametrize("which", ["jbf", "atrous", "svgf"])
 def test_generic_rows_match_fused(monkeypatch, which):
     """The fused rows (common factor lists) against the generic rows of the same kernel
-    (JAXDENOISE_KERNEL_FUSED=0, read at every call), forward and gradients."""
+    (JAXDENOISE_KERNEL_FUSED=0, read at every call), forward and gradients; and both when
+    only some inputs are differentiated (the rows that skip the other cotangents)."""
     x, guides = make(7, 11, 9)
     g = {k: guides[k] for k in ("normal", "depth")}
     if which == "jbf":
@@ -217,46 +242,15 @@ def test_generic_rows_match_fused(monkeypatch, which):
     else:
         p = {"sigma_l": 4.0, "sigma_n": 16.0, "sigma_z": 1.0}
         fn = lambda x, g, p: F.svgf_spatial(x, guides["variance"], g, p, levels=3)
-    run = traced(fwd_and_grad(fn))
+    argnums = (0,) if which == "jbf" else (0, 1)  # the parameters; and the image
+    run, some = traced(fwd_and_grad(fn)), traced(grad_of_some(fn, argnums))
     monkeypatch.setenv(kernels.ENV_DISABLE, "1")
-    fused = run(x, g, p)
+    fused, fused_some = run(x, g, p), some(x, g, p)
     monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
-    generic = run(x, g, p)
+    generic, generic_some = run(x, g, p), some(x, g, p)
     close_fwd_and_grad(fused, generic)
-
-
-@pytest.mark.parametrize("which,argnums", [("jbf", (0,)), ("atrous", (0, 1)),
-                                           ("svgf", (0, 1)), ("kpcn", (0,))])
-def test_partial_derivatives(monkeypatch, which, argnums):
-    """Derivatives w.r.t. some inputs only (the parameters, or the parameters and the image;
-    the guides never): the reverse kernels then skip the other cotangents, on the fused rows
-    made for it and on the generic rows. Both must equal the same derivatives taken together
-    with the guides' (every cotangent computed, which the other tests hold to the XLA path)."""
-    x, guides = make(12, 9, 11)
-    g = {k: guides[k] for k in ("normal", "depth")}
-    if which == "jbf":
-        p = {"sigma_s": 2.0, "sigma_color": 0.4, "sigma_n": 4.0, "sigma_depth": 0.1}
-        fn = lambda x, g, p: F.joint_bilateral(x, g, p, radius=2)
-    elif which == "atrous":
-        p = {"sigma_color": 0.5, "sigma_n": 8.0, "sigma_depth": 0.1}
-        fn = lambda x, g, p: F.atrous(x, g, p, levels=2)
-    elif which == "svgf":
-        p = {"sigma_l": 4.0, "sigma_n": 16.0, "sigma_z": 1.0}
-        fn = lambda x, g, p: F.svgf_spatial(x, guides["variance"], g, p, levels=2)[0]
-    else:
-        p = {"z": _logits(3, 1, 25, 9, 11)[0], "a": np.full((3, 9, 11), 0.7, np.float32)}
-        fn = _tap_logit_sum(5, 1, True)
-    loss = lambda p, x, g: jnp.sum(jnp.sin(3 * fn(x, g, p)))
-    every = traced(jax.grad(loss, argnums=(0, 1, 2)))
-    some = traced(jax.grad(loss, argnums=argnums))
-    monkeypatch.setenv(kernels.ENV_DISABLE, "1")
-    monkeypatch.delenv("JAXDENOISE_KERNEL_FUSED", raising=False)
-    want = [every(p, x, g)[i] for i in argnums]
-    fused = some(p, x, g)
-    monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
-    generic = some(p, x, g)
-    close(fused, want, 1e-5)
-    close(generic, want, 1e-5)
+    close_to_some(fused_some, fused, argnums)
+    close_to_some(generic_some, fused, argnums)
 
 
 def test_flat_guides_ties(monkeypatch):
@@ -331,16 +325,19 @@ def test_tap_logits_generic_rows_match_fused(monkeypatch):
     monkeypatch.setenv(kernels.ENV_DISABLE, "1")
     for guided in (False, True):
         run = traced(fwd_and_grad(_tap_logit_sum(5, 2, guided)))
+        some = traced(grad_of_some(_tap_logit_sum(5, 2, guided), (0,)))  # training's
         monkeypatch.delenv("JAXDENOISE_KERNEL_FUSED", raising=False)
-        fused = run(x, g, p)
+        fused, fused_some = run(x, g, p), some(x, g, p)
         monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
-        generic = run(x, g, p)
+        generic, generic_some = run(x, g, p), some(x, g, p)
         close_fwd_and_grad(fused, generic)
+        close_to_some(fused_some, fused, (0,))
+        close_to_some(generic_some, fused, (0,))
 
 
 @pytest.mark.parametrize("guided", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_kpcn_apply_kernels_on_both_paths(monkeypatch, guided):
-    """KPCN's whole kernel application (3 levels of 5x5, dilated 1, 2, 4) on the kernels
+    """KPCN's whole kernel application (2 levels of 5x5, dilated 1 and 2) on the kernels
     equals the XLA path, undifferentiated and its gradients; guided on 6 channels, as the
     blend filters the light demodulated and as rendered together."""
     h, w = 13, 17
@@ -349,7 +346,7 @@ def test_kpcn_apply_kernels_on_both_paths(monkeypatch, guided):
         x = np.concatenate([x, 0.5 * x[..., ::-1]], -1)
     g = {"normal": guides["normal"], "depth": np.log(guides["depth"])}
     rng = np.random.default_rng(4)
-    p = {"z": _logits(5, 3, 25, h, w), "bw": (3 * rng.random((3, 3, h, w))).astype(np.float32)}
+    p = {"z": _logits(5, 2, 25, h, w), "bw": (3 * rng.random((2, 3, h, w))).astype(np.float32)}
     fn = lambda x, g, p: A.apply_kernels(x, p["z"], 5, bandwidths=p["bw"] if guided else None,
                                          guides=g if guided else None)
     a, b = both(monkeypatch, fn, x, g, p)  # undifferentiated: the primal

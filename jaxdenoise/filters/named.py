@@ -231,23 +231,26 @@ def joint_bilateral(image, guides, params, *, radius: int = 3, window="square", 
 
 
 def _per_level(params, levels, hw, dtype):
-    """Every parameter as (L,) or (L, H, W): scalars and (H, W) maps repeat over the levels."""
-    out = {}
+    """The parameters split into (per level: (L,) or (L, H, W); shared by every level: () or
+    (H, W)). Shared ones stay out of the levels' scan: as its inputs they would be repeated,
+    and every coefficient made from them saved once per level for the reverse pass."""
+    per_level, shared = {}, {}
     for k, v in params.items():
         v = jnp.asarray(v, dtype)
         if v.ndim in (1, 3):
             if v.shape[0] != levels:
                 raise FilterError(f"per-level parameter {k!r} has {v.shape[0]} levels, "
                                   f"expected {levels}")
+            per_level[k] = v
         elif v.ndim in (0, 2):
-            v = jnp.broadcast_to(v, (levels,) + v.shape)
+            shared[k] = v
         else:
             raise FilterError(f"parameter {k!r} must be (), (L,), (H, W) or (L, H, W), "
                               f"got shape {v.shape}")
-        if v.shape[1:] not in ((), hw):
-            raise FilterError(f"parameter {k!r} has per-pixel shape {v.shape[1:]}, image is {hw}")
-        out[k] = v
-    return out
+        if v.shape[v.ndim % 2:] not in ((), hw):
+            raise FilterError(f"parameter {k!r} has per-pixel shape {v.shape[v.ndim % 2:]}, "
+                              f"image is {hw}")
+    return per_level, shared
 
 
 def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True, every_level=True):
@@ -261,7 +264,7 @@ def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True, every_
     compile time (``python -m studies.bench_filters`` measures both), so the scan stays the
     default."""
     hw = x.shape[1:]
-    per_level = _per_level(params, levels, hw, x.dtype)
+    per_level, shared = _per_level(params, levels, hw, x.dtype)
     reach = 2 * 2 ** (levels - 1)
 
     def level(x, v, p, i, step):
@@ -277,13 +280,13 @@ def _atrous_chw(x, v, g, params, levels, factors, custom_grad, scan=True, every_
         outs = []
         both = lambda out: (out, tuple(map(_to_planes, out)))
         for i in range(levels):
-            out, (x, v) = _materialise(both, level(x, v, {k: a[i] for k, a in per_level.items()},
-                                                   i, None))
+            p = {**shared, **{k: a[i] for k, a in per_level.items()}}
+            out, (x, v) = _materialise(both, level(x, v, p, i, None))
             outs.append(out)
         return outs
 
     def body(carry, xs):
-        out = level(*carry, xs[1], None, xs[0])
+        out = level(*carry, {**shared, **xs[1]}, None, xs[0])
         return tuple(map(_to_planes, out)), (out if every_level else None)
 
     steps = jnp.asarray([2 ** i for i in range(levels)], jnp.int32)
