@@ -26,6 +26,12 @@ TINY_BLEND = dataclasses.replace(TINY_UNET, blend=True)
 TINY_CLAMPED = dataclasses.replace(TINY_BLEND, outlier_clamp=16.0)
 
 
+def _jitted_color(model, frame):
+    """The model's colour on the frame in one compilation (called eagerly, every operation
+    of the network compiles on its own: three times as long)."""
+    return jax.jit(lambda m, f: m(f).color)(model, frame)
+
+
 def _random_model(seed=0, scale=1.0, cfg=TINY):
     """A tiny model whose last layer is not small, so kernels are far from uniform."""
     m = M.new_model(jax.random.PRNGKey(seed), cfg)
@@ -211,7 +217,7 @@ def test_constant_image_stays_constant(cfg):
     frame, _ = _synthetic()
     c = np.full_like(frame.direct, 0.37)
     frame = frame._replace(color=c, direct=c, albedo=np.full_like(c, 0.5))
-    out = np.asarray(_random_model(scale=3.0, cfg=cfg)(frame).color)
+    out = np.asarray(_jitted_color(_random_model(scale=3.0, cfg=cfg), frame))
     np.testing.assert_allclose(out, 0.37, rtol=1e-5)
 
 
@@ -358,7 +364,7 @@ def test_inputs_are_local():
 @pytest.mark.parametrize("hw", [(1, 1), pytest.param((5, 9), marks=pytest.mark.slow)])
 def test_inference_on_tiny_and_non_square_frames(hw, cfg):  # non-square: also the tiles test
     frame, _ = _synthetic(*hw)
-    out = np.asarray(_random_model(cfg=cfg)(frame).color)
+    out = np.asarray(_jitted_color(_random_model(cfg=cfg), frame))
     assert out.shape == hw + (3,) and np.all(np.isfinite(out))
 
 
