@@ -36,8 +36,8 @@ itself never sets it.
 Allocator: unless ``--default-allocator``, the script first calls
 ``jaxdenoise.memory.retain_freed_memory`` as the ``jaxdenoise`` command line does, so that
 XLA's buffers freed after one call are reused by the next instead of being faulted in afresh
-(the page faults took about a quarter of a gradient's time at 512x512). OpenCV runs in the
-same process under the same setting.
+(``studies/results/bench_filters_quick_default_allocator.md`` is a run without it). OpenCV
+runs in the same process under the same setting.
 Writes studies/results/bench_filters.md (``--quick``: bench_filters_quick.md) and ``--json``.
 """
 

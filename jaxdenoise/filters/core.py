@@ -47,8 +47,8 @@ through an FFI call.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import contextvars
+import dataclasses
 from functools import partial
 from typing import Callable, NamedTuple
 
@@ -339,8 +339,8 @@ def _weighted_sum_vjp(plan, x, v, coefs, pf, qf, step):
 class Perturbed:
     """Which inputs of one weighted sum carry a derivative (static, a residual of the custom
     VJP): the reverse pass computes only their cotangents. Guides such as normal and depth
-    are rarely differentiated, and their cotangents take about half of the kernels' reverse
-    stores.
+    are rarely differentiated, and their cotangents are a large share of the kernels'
+    reverse stores.
 
     Attributes: x, v: whether the image and the variance do; pf, qf: the names of the
     features that do."""

@@ -10,7 +10,8 @@ first q-feature channel, q-feature channels, second q-feature's channel, first p
 channel, whether the first q-feature is the image itself]. The features that are the image
 (``image_features``: the colour guide of the joint bilateral and a-trous, left out of ``qf``
 by ``core.weighted_sum``) are not stacked: their factors read x's planes, and the reverse
-pass adds their cotangents into x's. Batches (``vmap``) reach the kernels as leading dimensions of every buffer.
+pass adds their cotangents into x's. Batches (``vmap``) reach the kernels as leading
+dimensions of every buffer.
 """
 
 from __future__ import annotations
@@ -76,7 +77,6 @@ def pack(factors, taps, x, v, coefs, pf, qf, image_features=frozenset()):
     """(planes: x, v, coef, pf, qf; static attributes: layout, taps, tap_logw)."""
     c, h, w = x.shape
     hw = (h, w)
-    same = image_features
     qnames, qoff = _offsets(qf)
     pnames, poff = _offsets(pf)
     coef_planes, rows = [], []
@@ -84,7 +84,7 @@ def pack(factors, taps, x, v, coefs, pf, qf, image_features=frozenset()):
         code, qn, pn = layout_of(name)
         k0 = len(coef_planes)
         coef_planes += [jnp.broadcast_to(jnp.asarray(a, F32), hw)[None] for a in coefs[name]]
-        from_x = bool(qn) and qn[0] in same
+        from_x = bool(qn) and qn[0] in image_features
         rows += [code, k0, 0 if from_x or not qn else qoff[qn[0]],
                  (c if from_x else qf[qn[0]].shape[0]) if qn else 0,
                  qoff[qn[1]] if len(qn) > 1 else 0, poff[pn] if pn else 0, int(from_x)]
