@@ -3,8 +3,8 @@
 XLA:CPU allocates every call's buffers afresh and frees them at the end. glibc serves blocks
 above its mmap threshold (32 MB at most, and 64 MB in the arenas of other threads) with fresh
 mappings and unmaps them when freed, so every page of such a buffer is faulted in again at
-every call. A learned denoiser at 512x512 has buffers of over 100 MB (KPCN's 170 logit planes
-alone are 178 MB), and the faults cost it about a third of its time
+every call. A learned denoiser at 512x512 has buffers of over 100 MB (KPCN's 170 logit
+planes alone), and the faults cost it a large share of its time
 (``studies/results/memory.md``). ``retain_freed_memory`` sets glibc to one arena, no mappings
 for large blocks and no trimming, so that freed memory stays in the process and is reused.
 

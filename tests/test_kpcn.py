@@ -28,7 +28,7 @@ TINY_CLAMPED = dataclasses.replace(TINY_BLEND, outlier_clamp=16.0)
 
 def _jitted_color(model, frame):
     """The model's colour on the frame in one compilation (called eagerly, every operation
-    of the network compiles on its own: three times as long)."""
+    of the network compiles on its own)."""
     return jax.jit(lambda m, f: m(f).color)(model, frame)
 
 

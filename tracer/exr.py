@@ -17,6 +17,7 @@ from .atomic import atomic_path
 
 __all__ = ["CHANNELS", "ExrError", "read_exr", "sequence_path", "split_channels", "write_exr"]
 
+
 def sequence_path(path, k: int) -> Path:
     """Frame ``k`` of a sequence written as numbered EXRs: ``path`` with ``_<k:04d>`` before
     its suffix (``out.exr`` -> ``out_0003.exr``)."""

@@ -247,9 +247,9 @@ def _per_level(params, levels, hw, dtype):
         else:
             raise FilterError(f"parameter {k!r} must be (), (L,), (H, W) or (L, H, W), "
                               f"got shape {v.shape}")
-        if v.shape[v.ndim % 2:] not in ((), hw):
-            raise FilterError(f"parameter {k!r} has per-pixel shape {v.shape[v.ndim % 2:]}, "
-                              f"image is {hw}")
+        per_pixel = v.shape[1:] if k in per_level else v.shape
+        if per_pixel not in ((), hw):
+            raise FilterError(f"parameter {k!r} has per-pixel shape {per_pixel}, image is {hw}")
     return per_level, shared
 
 

@@ -1,9 +1,9 @@
 // Fused rows for the most common factor lists: every factor's log-weight, the weight and its
 // sums in one loop over x per tap (the generic rows of weighted_sum.cc take one loop per
-// factor through a row buffer). One template per list, instantiated in ``fused_rows``; the
-// formulas are those of add_logw / factor_bwd, one struct per factor. A factor's Grads says whether
-// its reverse pass writes its features' cotangents (``Layout::feat_grad``); ``Full`` is the
-// struct with them, whose forward pass is the same.
+// factor through a row buffer). One template per list, instantiated in ``fused_table``; the
+// formulas are those of add_logw / factor_bwd, one struct per factor. A factor's Grads says
+// whether its reverse pass writes its features' cotangents (``Layout::feat_grad``); ``Full``
+// is the struct with them, whose forward pass is the same.
 #pragma once
 
 #include <utility>
@@ -314,8 +314,8 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
       gvq[c] = k.at(d, C + c, y + s.dy) + s.dx;
     }
     tap_backward<C, CV, GX, Fs...>(rows, taps.logw[t], xq, vq, gxq, gvq, gp, gvp, rb.inv_w,
-                               rb.g_out, rb.gv_vout, s.xa, s.xb,
-                               std::index_sequence_for<Fs...>{});
+                                   rb.g_out, rb.gv_vout, s.xa, s.xb,
+                                   std::index_sequence_for<Fs...>{});
   }
   for (int q = 0; q < d.Q + C; ++q) {
     float* dst = k.at(d, q < d.Q ? C + CV + q : q - d.Q, y);

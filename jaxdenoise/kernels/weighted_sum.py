@@ -129,7 +129,8 @@ def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv, n
              image_features=frozenset()):
     """The kernel's reverse pass: cotangents (x, v, coefs, pf, qf) like the arguments, x's
     including those of the ``image_features``; only those of the inputs in ``needs``
-    (``filters.core.Perturbed``, None: all) are computed, the others come back as zeros."""
+    (``filters.core.Perturbed``, None: all) are computed, and the others are left unwritten
+    (any values): the caller must drop them, as ``core._bwd`` does."""
     planes, attrs = pack(factors, taps, x, v, coefs, pf, qf, image_features)
     attrs["grads"] = grads_wanted(factors, needs, image_features)
     c, h, w = x.shape

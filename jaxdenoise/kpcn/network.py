@@ -197,8 +197,8 @@ def forward(weights: dict, x: jax.Array, cfg: KPCNConfig, parts: int = 2) -> jax
 
     The outputs come as planes, the layout the kernels read: the last 1 x 1 layer is one
     matrix product of (outputs, channels) with the features as planes (channels, H W). Made
-    channels last and transposed afterwards, these ~170 planes (178 MB at 512x512) cost
-    XLA:CPU a strided transpose three times the time of the product."""
+    channels last and transposed afterwards, these ~170 planes cost XLA:CPU a strided
+    transpose that took longer than the product itself."""
     if cfg.unet:
         x = _unet(weights, x, cfg)
     else:
