@@ -113,7 +113,8 @@ def check_scenes(requested: Sequence[int], items: Sequence, cache: str, module: 
     and says on stderr how many they hold, when some are missing: the cache is keyed by the
     tracer's source, so after a change to the tracer a run would otherwise train on what else
     it has, or fail later, without naming the cause."""
-    found = len({i.name.split("/")[0] for i in items if i.name.startswith("proc")})
+    from jaxdenoise.kpcn.data import procedural_scene
+    found = len({procedural_scene(i.name) for i in items} - {None})
     if requested and not found:
         raise SystemExit(f"none of the {len(requested)} training scenes is cached under {cache} "
                          f"for this tracer (the cache is keyed by its source); render them with "

@@ -265,7 +265,9 @@ def test_check_scenes_counts_the_procedural_scenes(capsys):
 
     from jaxdenoise.training_cli import check_scenes
 
-    items = [Named(name=n) for n in ("proc4/1spp", "proc4/4spp", "proc6/1spp", "mitsuba/room/4spp")]
+    # a folder of files whose name starts with "proc" is not a procedural scene
+    names = ("proc4/1spp", "proc4/4spp", "proc6/1spp", "mitsuba/room/4spp", "procyon/room/4spp")
+    items = [Named(name=n) for n in names]
     check_scenes([4, 5, 6], items, "c/", "jaxdenoise.kpcn.data")
     assert "2 of 3 training scenes are cached" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="none of the 3 training scenes is cached under c/"):

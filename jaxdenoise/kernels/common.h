@@ -58,12 +58,16 @@ struct Dims {
   size_t pstride = 0;
   size_t plane() const { return pstride; }
   size_t hw() const { return size_t(H) * W; }
+  // Row y of a plane read only at p (coefficients, p-only features and their cotangents):
+  // those stay in XLA's buffers, H W floats apart, since a tap reads few of them at a time.
+  size_t prow(int y) const { return size_t(y) * W; }
   void set_geometry() {
     pitch = (W + 15) / 16 * 16 + 16;        // one cache line beyond 64-byte rows
     pstride = size_t(H) * pitch + 5 * 16;   // successive planes 5 cache lines apart in sets
   }
 };
 
+// x, v and qf in the kernels' geometry; coef and pf in XLA's (``Dims::prow``).
 struct Frame {
   const float *x, *v, *coef, *pf, *qf;
   int step;
@@ -155,10 +159,11 @@ struct Span1 {
   int y, dy, dx, xa, xb, ch, ch0;
   size_t rp(const Dims& d) const { return size_t(y) * d.pitch; }
   size_t rq(const Dims& d) const { return size_t(y + dy) * d.pitch + dx; }
+  size_t pp(const Dims& d) const { return d.prow(y); }  // the row in p-only planes
 };
 
-// Gradient sinks of one thread: coefficient and p-feature planes (K and P planes of the
-// kernels' geometry; a thread writes only its own rows), and a band buffer of rows
+// Gradient sinks of one thread: coefficient and p-feature planes (K and P planes of XLA's
+// geometry, the outputs themselves; a thread writes only its own rows), and a band buffer of rows
 // [band0, band0 + rows) for everything read at q: C + Cv + Q planes of ``band_plane()``.
 struct Sinks {
   float* gcoef;

@@ -22,32 +22,32 @@ struct TapRow {
 
 inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
                       const Sinks* k, float* gfp) {
-  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
   TapRow t{};
-  t.c = fr.coef + f.coef * pl + rp;
+  t.c = fr.coef + f.coef * hw + pp;
   const float* feats = f.feats(fr.x, fr.qf);
   for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
     t.p[ch] = feats + (f.q0 + ch) * pl + rp;
     t.q[ch] = feats + (f.q0 + ch) * pl + rq;
   }
-  t.gy = fr.pf + f.p0 * pl + rp;
-  t.gx = t.gy + pl;
-  t.zt = fr.pf + (f.p0 + s.ch) * pl + rp;
-  t.zc = fr.pf + (f.p0 + s.ch0) * pl + rp;
+  t.gy = fr.pf + f.p0 * hw + pp;
+  t.gx = t.gy + hw;
+  t.zt = fr.pf + (f.p0 + s.ch) * hw + pp;
+  t.zc = fr.pf + (f.p0 + s.ch0) * hw + pp;
   t.oy = float(s.dy);
   t.ox = float(s.dx);
   if (k) {
-    t.gc = k->gcoef + f.coef * pl + rp;
+    t.gc = k->gcoef + f.coef * hw + pp;
     // p side: the row's own buffer (Q feature planes, then x's)
     const int prow = f.from_x ? d.Q + f.q0 : f.q0;
     for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
       t.gp[ch] = gfp + size_t(prow + ch) * d.pitch;
       t.gq[ch] = k->at(d, f.band0(d.C, d.Cv) + ch, s.y + s.dy) + s.dx;
     }
-    t.ggy = k->gpf + f.p0 * pl + rp;
-    t.ggx = t.ggy + pl;
-    t.gzt = k->gpf + (f.p0 + s.ch) * pl + rp;
-    t.gzc = k->gpf + (f.p0 + s.ch0) * pl + rp;
+    t.ggy = k->gpf + f.p0 * hw + pp;
+    t.ggx = t.ggy + hw;
+    t.gzt = k->gpf + (f.p0 + s.ch) * hw + pp;
+    t.gzc = k->gpf + (f.p0 + s.ch0) * hw + pp;
   }
   return t;
 }

@@ -20,7 +20,9 @@
 //
 // Inputs are float32 planes: x (C, H, W), v (Cv, H, W), coef (K, H, W) (every coefficient as a
 // plane), pf (P, H, W) p-only features, qf (Q, H, W) features read at p and q, step (int32),
-// each with the same leading batch dimensions (vmap's broadcast_all).
+// each with the same leading batch dimensions (vmap's broadcast_all). The planes read at q are
+// copied into padded rows (``Dims``); those read only at p, and their cotangents, are used in
+// place.
 
 #include <algorithm>
 #include <cmath>
@@ -66,8 +68,8 @@ void dot(const Dims& d, const float* qf, int q0, int nq, const Span1& s, float* 
 // L[x] += the factor's log-weight.
 void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
               float* __restrict L, float* __restrict S) {
-  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
-  const float* __restrict c = fr.coef + f.coef * pl + rp;
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
+  const float* __restrict c = fr.coef + f.coef * hw + pp;
   const float* feats = f.feats(fr.x, fr.qf);
   const float* __restrict qp = feats + f.q0 * pl + rp;
   const float* __restrict qq = feats + f.q0 * pl + rq;
@@ -83,7 +85,7 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       for (int x = s.xa; x < s.xb; ++x) L[x] -= c[x] * S[x];
       break;
     case kColorVarUniform: {
-      const float* __restrict c1 = c + pl;
+      const float* __restrict c1 = c + hw;
       const float inv_n = 1.0f / f.nq;
       sqdist(d, feats, f.q0, f.nq, s, S);
       for (int x = s.xa; x < s.xb; ++x) L[x] -= std::max(0.0f, S[x] * inv_n - c[x]) * c1[x];
@@ -109,8 +111,8 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
         L[x] += c[x] * weight_log(std::min(std::max(S[x], kDotTiny), 1.0f));
       break;
     case kDepthPlane: {
-      const float* __restrict gy = fr.pf + f.p0 * pl + rp;
-      const float* __restrict gx = gy + pl;
+      const float* __restrict gy = fr.pf + f.p0 * hw + pp;
+      const float* __restrict gx = gy + hw;
       for (int x = s.xa; x < s.xb; ++x) {
         const float t = qq[x] - qp[x] - oy * gy[x] - ox * gx[x];
         L[x] -= c[x] * t * t;
@@ -118,8 +120,8 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       break;
     }
     case kDepthSvgf: {
-      const float* __restrict gy = fr.pf + f.p0 * pl + rp;
-      const float* __restrict gx = gy + pl;
+      const float* __restrict gy = fr.pf + f.p0 * hw + pp;
+      const float* __restrict gx = gy + hw;
       for (int x = s.xa; x < s.xb; ++x) {
         const float scale = c[x] * std::fabs(oy * gy[x] + ox * gx[x]) + kSvgfZEps;
         L[x] -= std::fabs(qp[x] - qq[x]) / scale;
@@ -134,8 +136,8 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       break;
     }
     case kTapLogit: {
-      const float* __restrict zt = fr.pf + (f.p0 + s.ch) * pl + rp;
-      const float* __restrict zc = fr.pf + (f.p0 + s.ch0) * pl + rp;
+      const float* __restrict zt = fr.pf + (f.p0 + s.ch) * hw + pp;
+      const float* __restrict zc = fr.pf + (f.p0 + s.ch0) * hw + pp;
       for (int x = s.xa; x < s.xb; ++x) L[x] += zt[x] - zc[x];
       break;
     }
@@ -146,9 +148,9 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
 // its features.
 void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, const Span1& s,
                 const float* __restrict G, float* __restrict S, const Sinks& k) {
-  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
-  const float* __restrict c = fr.coef + f.coef * pl + rp;
-  float* __restrict gc = k.gcoef + f.coef * pl + rp;
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
+  const float* __restrict c = fr.coef + f.coef * hw + pp;
+  float* __restrict gc = k.gcoef + f.coef * hw + pp;
   const float oy = float(s.dy), ox = float(s.dx);
   const int qbase = d.C + d.Cv;  // band planes of the q features
   const float* feats = f.feats(fr.x, fr.qf);
@@ -173,8 +175,8 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
           S[x] = -G[x] * c[x];
         }
       } else if (f.code == kColorVarUniform) {
-        const float* __restrict c1 = c + pl;
-        float* __restrict gc1 = gc + pl;
+        const float* __restrict c1 = c + hw;
+        float* __restrict gc1 = gc + hw;
         for (int x = s.xa; x < s.xb; ++x) {
           const float m = S[x] * inv_n - c[x];
           const float h = step_gt(m, 0.0f);  // d max(0, m) / dm
@@ -256,10 +258,10 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
     case kDepthSvgf: {
       const float* __restrict zp = feats + f.q0 * pl + rp;
       const float* __restrict zq = feats + f.q0 * pl + rq;
-      const float* __restrict gy = fr.pf + f.p0 * pl + rp;
-      const float* __restrict gx = gy + pl;
-      float* __restrict ggy = k.gpf + f.p0 * pl + rp;
-      float* __restrict ggx = ggy + pl;
+      const float* __restrict gy = fr.pf + f.p0 * hw + pp;
+      const float* __restrict gx = gy + hw;
+      float* __restrict ggy = k.gpf + f.p0 * hw + pp;
+      float* __restrict ggx = ggy + hw;
       float* __restrict gzp = gqp(0);
       float* __restrict gzq = gqq(0);
       if (f.code == kDepthPlane) {
@@ -294,8 +296,8 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
     case kObjectId:
       break;  // a hard test: no gradient
     case kTapLogit: {
-      float* __restrict gzt = k.gpf + (f.p0 + s.ch) * pl + rp;
-      float* __restrict gzc = k.gpf + (f.p0 + s.ch0) * pl + rp;
+      float* __restrict gzt = k.gpf + (f.p0 + s.ch) * hw + pp;
+      float* __restrict gzc = k.gpf + (f.p0 + s.ch0) * hw + pp;
       for (int x = s.xa; x < (feat ? s.xb : s.xa); ++x) {
         gzt[x] += G[x];
         gzc[x] -= G[x];
@@ -434,18 +436,16 @@ Packed& thread_packed() {
   return packed;
 }
 
-// The reverse pass's sinks, kept by the calling thread for its next call like its packed
-// planes: each worker's band buffer, and the coefficient and p-feature planes.
+// The reverse pass's band buffers, one per worker, kept by the calling thread for its next
+// call like its packed planes.
 struct BackwardSinks {
   std::vector<Packed> bands;
-  Packed coef, pf;
   float* zeroed(Packed& p, size_t n) {
     float* a = p.reserve(n);
     std::fill_n(a, n, 0.0f);
     return a;
   }
   void release_if_large() {
-    for (Packed* p : {&coef, &pf}) p->release_if_large();
     for (Packed& p : bands) p.release_if_large();
   }
 };
@@ -455,44 +455,42 @@ BackwardSinks& thread_sinks() {
   return sinks;
 }
 
-// Frame b's planes copied into the kernels' geometry (``Dims``): x, v, coef, pf, qf in turn.
+// Frame b: the planes read at q (x, v, qf) copied into the kernels' geometry (``Dims``), the
+// p-only ones (coef, pf) read where they are.
 Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
-  const int counts[5] = {d.C, d.Cv, d.K, d.P, d.Q};
-  const float* src[5] = {in.x + b * in.nx, in.v + b * in.nv, in.coef + b * in.nc,
-                         in.pf + b * in.np, in.qf + b * in.nq};
-  const int planes = d.C + d.Cv + d.K + d.P + d.Q;
+  const int counts[3] = {d.C, d.Cv, d.Q};
+  const float* src[3] = {in.x + b * in.nx, in.v + b * in.nv, in.qf + b * in.nq};
+  const int planes = d.C + d.Cv + d.Q;
   float* buf = packed.reserve(planes * d.plane());
-  const float* first[5];
+  const float* first[3];
   size_t k = 0;
-  for (int g = 0; g < 5; ++g) {
+  for (int g = 0; g < 3; ++g) {
     first[g] = buf + k * d.plane();
     k += counts[g];
   }
   parallel_chunks(d.H, thread_count(d.H), [&](int y0, int y1, int) {
     size_t k = 0;
-    for (int g = 0; g < 5; ++g)
+    for (int g = 0; g < 3; ++g)
       for (int c = 0; c < counts[g]; ++c, ++k)
         for (int y = y0; y < y1; ++y)
           std::memcpy(&buf[k * d.plane() + size_t(y) * d.pitch], src[g] + c * d.hw() + y * d.W,
                       d.W * sizeof(float));
   });
-  return Frame{first[0], first[1], first[2], first[3], first[4], in.step[b]};
+  return Frame{first[0], first[1], in.coef + b * in.nc, in.pf + b * in.np, first[2],
+               in.step[b]};
 }
 
-// Add (or with ``copy``, write) planes of the kernels' geometry (``stride`` apart, rows
-// [y0, y0 + rows)) into XLA planes (H W apart), skipping rows outside the image.
+// Add planes of the kernels' geometry (``stride`` apart, rows [y0, y0 + rows)) into XLA planes
+// (H W apart), skipping rows outside the image.
 void unpack_add(const Dims& d, const float* src, size_t stride, int y0, int rows, int planes,
-                float* dst, bool copy = false) {
+                float* dst) {
   for (int p = 0; p < planes; ++p)
     for (int r = 0; r < rows; ++r) {
       const int y = y0 + r;
       if (y < 0 || y >= d.H) continue;
       const float* __restrict a = src + p * stride + size_t(r) * d.pitch;
       float* __restrict o = dst + p * d.hw() + size_t(y) * d.W;
-      if (copy)
-        std::copy_n(a, d.W, o);
-      else
-        for (int x = 0; x < d.W; ++x) o[x] += a[x];
+      for (int x = 0; x < d.W; ++x) o[x] += a[x];
     }
 }
 
@@ -626,8 +624,11 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
     if (sinks.bands.size() < size_t(threads)) sinks.bands.resize(threads);
     std::vector<float*> bands(threads, nullptr);
     std::vector<int> band0(threads, 0), band_rows(threads, 0);
-    float* gp_coef = sinks.zeroed(sinks.coef, d.K * d.plane());
-    float* gp_pf = sinks.zeroed(sinks.pf, d.P * d.plane());
+    // The p-side cotangents go straight to the outputs: each row is written by one thread.
+    float* gp_coef = gcoef->typed_data() + b * in.nc;
+    float* gp_pf = gpf->typed_data() + b * in.np;
+    std::fill_n(gp_coef, in.nc, 0.0f);
+    std::fill_n(gp_pf, in.np, 0.0f);
     parallel_chunks(d.H, threads, [&](int first, int last, int t) {
       band0[t] = first - reach;
       band_rows[t] = last - first + 2 * reach;
@@ -652,8 +653,6 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
           unpack_add(d, src + (d.C + d.Cv + q) * bp, bp, band0[t], band_rows[t], 1,
                      gqf->typed_data() + b * in.nq + q * d.hw());
     }
-    unpack_add(d, gp_coef, d.plane(), 0, d.H, d.K, gcoef->typed_data() + b * in.nc, true);
-    unpack_add(d, gp_pf, d.plane(), 0, d.H, d.P, gpf->typed_data() + b * in.np, true);
   }
   packed.release_if_large();
   sinks.release_if_large();

@@ -25,7 +25,8 @@ from jaxdenoise.frame import Frame, frame_from_render
 from jaxdenoise.progress import Progress
 
 __all__ = ["CACHE", "SPPS", "Pair", "add_cache_options", "folder_pairs", "held_out_split",
-           "load_pairs", "main", "reference_color", "render_cached", "scene_pairs", "seed_of"]
+           "load_pairs", "main", "procedural_scene", "reference_color", "render_cached",
+           "scene_name", "scene_pairs", "seed_of"]
 
 SPPS = (1, 2, 4, 8, 16, 32, 64)
 CACHE = "out/kpcn_data"
@@ -66,6 +67,18 @@ def reference_color(scene: int, ref_spp: int, size: int, cache_dir: str | None =
     return None if ref is None else np.asarray(ref.color)
 
 
+def scene_name(scene: int) -> str:
+    """The name of procedural scene ``scene`` in training items: "proc<scene>"."""
+    return f"proc{scene}"
+
+
+def procedural_scene(item_name: str) -> str | None:
+    """The procedural scene of a training item ("proc<s>/..." -> "proc<s>"), or None for an
+    item of another renderer's files ("<folder>/<scene>/...")."""
+    head = item_name.split("/")[0]
+    return head if head.startswith("proc") and head[4:].isdigit() else None
+
+
 def scene_pairs(scenes: Sequence[int], spps: Sequence[int], reference: Callable,
                 noisy: Callable, *, label: str, quiet: bool = False, make=Pair,
                 renders: int = 1) -> list:
@@ -86,7 +99,7 @@ def scene_pairs(scenes: Sequence[int], spps: Sequence[int], reference: Callable,
                 continue
             if not np.all(np.isfinite(ref)):
                 continue
-            out += [make(f, ref, p, f"proc{s}/{p}spp") for f, p in zip(images, spps)]
+            out += [make(f, ref, p, f"{scene_name(s)}/{p}spp") for f, p in zip(images, spps)]
     return out
 
 
@@ -135,7 +148,7 @@ def folder_pairs(folder, quiet: bool = False) -> list[Pair]:
 def held_out_split(folders, held_out, quiet: bool = False) -> tuple[list[Pair], list[Pair]]:
     """(training, held-out) pairs of ``folders`` (``folder_pairs``, each file read once): a pair
     is held out when its scene is ``proc<N>`` with N in ``held_out``."""
-    held = {f"proc{n}" for n in held_out}
+    held = {scene_name(n) for n in held_out}
     pairs = [p for folder in folders for p in folder_pairs(folder, quiet=quiet)]
     is_held = [p.name.split("/")[1] in held for p in pairs]
     return ([p for p, h in zip(pairs, is_held) if not h],

@@ -65,7 +65,7 @@ def _prepare_one(frame):
 
 def source(pair: data.Pair) -> str:
     """Where a pair comes from: "tracer" or the folder of another renderer's files."""
-    return "tracer" if pair.name.startswith("proc") else pair.name.split("/")[0]
+    return "tracer" if data.procedural_scene(pair.name) else pair.name.split("/")[0]
 
 
 BUFFER_SETS = ("all", "plain", "rendered")
