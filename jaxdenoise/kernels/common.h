@@ -29,8 +29,8 @@ enum Code : int32_t {
   kTapLogit = 9,         // z_t(p) - z_centre(p), z the p-only plane of per-tap logits
 };
 
-constexpr int kHeader = 8;       // C, Cv, K, P, Q, H, W, number of factors
-constexpr int kFactorWidth = 7;  // code, first coefficient, q0, nq, q1, p0, from_x
+constexpr int kHeader = 9;       // C, Cv, K, P, Q, H, W, number of factors, Ks
+constexpr int kFactorWidth = 8;  // code, first coefficient, q0, nq, q1, p0, from_x, scalar
 constexpr float kVarEps = 1e-10f;
 constexpr float kSvgfZEps = 1e-6f;
 constexpr float kDotTiny = 1.8e-35f;
@@ -41,8 +41,10 @@ constexpr float kExpMin = -87.0f;
 // from_x: the factor's first q-feature is the image itself (the colour guide of the joint
 // bilateral and of a-trous), read from x's planes (channels q0..) and its cotangent added to
 // x's: no copy of the image among the features, and one cotangent stream instead of two.
+// scalar: its coefficients are scalars (``coef`` indexes the Ks scalars, not the K planes),
+// read from a row that holds the value and pulled back into a row summed at the end.
 struct Factor {
-  int code, coef, q0, nq, q1, p0, from_x;
+  int code, coef, q0, nq, q1, p0, from_x, scalar;
   const float* feats(const float* x, const float* qf) const { return from_x ? x : qf; }
   // The band plane of the first q-feature's channel 0 (x's planes come first in the bands).
   int band0(int C, int Cv) const { return from_x ? q0 : C + Cv + q0; }
@@ -53,7 +55,7 @@ struct Factor {
 // multiple of 4 KiB at 512x512: the twenty-odd rows one tap reads would then share one set
 // of the 8-way L1 cache and evict each other (the fused loop ran 1.8x slower).
 struct Dims {
-  int C, Cv, K, P, Q, H, W;
+  int C, Cv, K, P, Q, H, W, Ks;
   int pitch = 0;
   size_t pstride = 0;
   size_t plane() const { return pstride; }
@@ -67,9 +69,10 @@ struct Dims {
   }
 };
 
-// x, v and qf in the kernels' geometry; coef and pf in XLA's (``Dims::prow``).
+// x, v and qf in the kernels' geometry; coef and pf in XLA's (``Dims::prow``); srow: Ks rows
+// of ``pitch`` floats, each filled with one scalar coefficient.
 struct Frame {
-  const float *x, *v, *coef, *pf, *qf;
+  const float *x, *v, *coef, *pf, *qf, *srow;
   int step;
 };
 
@@ -84,11 +87,11 @@ struct Layout {
 
 inline Layout parse(ffi::Span<const int32_t> a) {
   Layout l;
-  l.d = Dims{a[0], a[1], a[2], a[3], a[4], a[5], a[6]};
+  l.d = Dims{a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[8]};
   l.d.set_geometry();
   for (int i = 0; i < a[7]; ++i) {
     const int32_t* f = a.begin() + kHeader + kFactorWidth * i;
-    l.factors.push_back(Factor{f[0], f[1], f[2], f[3], f[4], f[5], f[6]});
+    l.factors.push_back(Factor{f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7]});
   }
   l.feat_grad.assign(l.factors.size(), 1);
   return l;
@@ -170,11 +173,24 @@ struct Sinks {
   float* gpf;
   float* band;
   int band0, rows;
+  float* gsrow;  // Ks rows of ``pitch`` floats: the scalar coefficients' cotangents, per x
   static size_t band_plane(const Dims& d, int rows) { return size_t(rows) * d.pitch + 5 * 16; }
   float* at(const Dims& d, int plane_index, int y) const {
     return band + plane_index * band_plane(d, rows) + size_t(y - band0) * d.pitch;
   }
 };
+
+// A factor's first coefficient on row y (the next one ``coef_stride`` floats on), and where its
+// cotangent goes: a plane's row, or the scalar's row.
+inline const float* coef_row(const Factor& f, const Dims& d, const Frame& fr, int y) {
+  return f.scalar ? fr.srow + size_t(f.coef) * d.pitch : fr.coef + f.coef * d.hw() + d.prow(y);
+}
+inline float* gcoef_row(const Factor& f, const Dims& d, const Sinks& k, int y) {
+  return f.scalar ? k.gsrow + size_t(f.coef) * d.pitch : k.gcoef + f.coef * d.hw() + d.prow(y);
+}
+inline size_t coef_stride(const Factor& f, const Dims& d) {
+  return f.scalar ? size_t(d.pitch) : d.hw();
+}
 
 // Row scratch of one thread.
 struct Scratch {

@@ -24,7 +24,7 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
                       const Sinks* k, float* gfp) {
   const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
   TapRow t{};
-  t.c = fr.coef + f.coef * hw + pp;
+  t.c = coef_row(f, d, fr, s.y);
   const float* feats = f.feats(fr.x, fr.qf);
   for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
     t.p[ch] = feats + (f.q0 + ch) * pl + rp;
@@ -37,7 +37,7 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
   t.oy = float(s.dy);
   t.ox = float(s.dx);
   if (k) {
-    t.gc = k->gcoef + f.coef * hw + pp;
+    t.gc = gcoef_row(f, d, *k, s.y);
     // p side: the row's own buffer (Q feature planes, then x's)
     const int prow = f.from_x ? d.Q + f.q0 : f.q0;
     for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {

@@ -18,8 +18,8 @@
 // then each factor's derivative; gradients at q go to a per-thread band buffer summed at the
 // end, so threads never write the same memory. Rows are split over std::threads.
 //
-// Inputs are float32 planes: x (C, H, W), v (Cv, H, W), coef (K, H, W) (every coefficient as a
-// plane), pf (P, H, W) p-only features, qf (Q, H, W) features read at p and q, step (int32),
+// Inputs are float32 planes: x (C, H, W), v (Cv, H, W), coef (K, H, W) (the coefficients given
+// per pixel), scal (Ks,) (the scalar ones), pf (P, H, W) p-only features, qf (Q, H, W) features read at p and q, step (int32),
 // each with the same leading batch dimensions (vmap's broadcast_all). The planes read at q are
 // copied into padded rows (``Dims``); those read only at p, and their cotangents, are used in
 // place.
@@ -69,7 +69,7 @@ void dot(const Dims& d, const float* qf, int q0, int nq, const Span1& s, float* 
 void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
               float* __restrict L, float* __restrict S) {
   const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
-  const float* __restrict c = fr.coef + f.coef * hw + pp;
+  const float* __restrict c = coef_row(f, d, fr, s.y);
   const float* feats = f.feats(fr.x, fr.qf);
   const float* __restrict qp = feats + f.q0 * pl + rp;
   const float* __restrict qq = feats + f.q0 * pl + rq;
@@ -85,7 +85,7 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       for (int x = s.xa; x < s.xb; ++x) L[x] -= c[x] * S[x];
       break;
     case kColorVarUniform: {
-      const float* __restrict c1 = c + hw;
+      const float* __restrict c1 = c + coef_stride(f, d);
       const float inv_n = 1.0f / f.nq;
       sqdist(d, feats, f.q0, f.nq, s, S);
       for (int x = s.xa; x < s.xb; ++x) L[x] -= std::max(0.0f, S[x] * inv_n - c[x]) * c1[x];
@@ -149,8 +149,8 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
 void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, const Span1& s,
                 const float* __restrict G, float* __restrict S, const Sinks& k) {
   const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
-  const float* __restrict c = fr.coef + f.coef * hw + pp;
-  float* __restrict gc = k.gcoef + f.coef * hw + pp;
+  const float* __restrict c = coef_row(f, d, fr, s.y);
+  float* __restrict gc = gcoef_row(f, d, k, s.y);
   const float oy = float(s.dy), ox = float(s.dx);
   const int qbase = d.C + d.Cv;  // band planes of the q features
   const float* feats = f.feats(fr.x, fr.qf);
@@ -175,8 +175,8 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
           S[x] = -G[x] * c[x];
         }
       } else if (f.code == kColorVarUniform) {
-        const float* __restrict c1 = c + hw;
-        float* __restrict gc1 = gc + hw;
+        const float* __restrict c1 = c + coef_stride(f, d);
+        float* __restrict gc1 = gc + coef_stride(f, d);
         for (int x = s.xa; x < s.xb; ++x) {
           const float m = S[x] * inv_n - c[x];
           const float h = step_gt(m, 0.0f);  // d max(0, m) / dm
@@ -387,9 +387,9 @@ void parallel_chunks(int n, int threads, F&& f) {
 
 // The inputs: every buffer carries the same batch dimensions in front.
 struct Inputs {
-  const float *x, *v, *coef, *pf, *qf;
+  const float *x, *v, *coef, *scal, *pf, *qf;
   const int32_t* step;
-  size_t nx, nv, nc, np, nq, batch;
+  size_t nx, nv, nc, ns, np, nq, batch;
 };
 
 ffi::Error check(const Layout& l, size_t x_count, size_t step_count, Inputs* in) {
@@ -403,6 +403,7 @@ ffi::Error check(const Layout& l, size_t x_count, size_t step_count, Inputs* in)
   in->nx = frame;
   in->nv = size_t(d.Cv) * d.hw();
   in->nc = size_t(d.K) * d.hw();
+  in->ns = size_t(d.Ks);
   in->np = size_t(d.P) * d.hw();
   in->nq = size_t(d.Q) * d.hw();
   return ffi::Error::Success();
@@ -461,7 +462,9 @@ Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
   const int counts[3] = {d.C, d.Cv, d.Q};
   const float* src[3] = {in.x + b * in.nx, in.v + b * in.nv, in.qf + b * in.nq};
   const int planes = d.C + d.Cv + d.Q;
-  float* buf = packed.reserve(planes * d.plane());
+  float* buf = packed.reserve(planes * d.plane() + size_t(d.Ks) * d.pitch);
+  float* srow = buf + planes * d.plane();
+  for (int j = 0; j < d.Ks; ++j) std::fill_n(srow + size_t(j) * d.pitch, d.W, in.scal[b * in.ns + j]);
   const float* first[3];
   size_t k = 0;
   for (int g = 0; g < 3; ++g) {
@@ -476,7 +479,7 @@ Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
           std::memcpy(&buf[k * d.plane() + size_t(y) * d.pitch], src[g] + c * d.hw() + y * d.W,
                       d.W * sizeof(float));
   });
-  return Frame{first[0], first[1], in.coef + b * in.nc, in.pf + b * in.np, first[2],
+  return Frame{first[0], first[1], in.coef + b * in.nc, in.pf + b * in.np, first[2], srow,
                in.step[b]};
 }
 
@@ -497,12 +500,12 @@ void unpack_add(const Dims& d, const float* src, size_t stride, int y0, int rows
 using F32 = ffi::Buffer<ffi::F32>;
 using R32 = ffi::ResultBuffer<ffi::F32>;
 
-ffi::Error Forward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32> step,
+ffi::Error Forward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf, ffi::Buffer<ffi::S32> step,
                    ffi::Span<const int32_t> layout, ffi::Span<const int32_t> taps,
                    ffi::Span<const float> tap_logw, R32 out, R32 vout, R32 wsum) {
   const Layout l = parse(layout);
-  Inputs in{x.typed_data(), v.typed_data(), coef.typed_data(), pf.typed_data(),
-            qf.typed_data(), step.typed_data()};
+  Inputs in{x.typed_data(), v.typed_data(), coef.typed_data(), scal.typed_data(),
+            pf.typed_data(), qf.typed_data(), step.typed_data()};
   if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
     return e;
   const Dims& d = l.d;
@@ -586,14 +589,14 @@ std::vector<char> qplanes_wanted(const Layout& l) {
   return want;
 }
 
-ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32> step,
-                    F32 out, F32 vout, F32 wsum, F32 g, F32 gv,
+ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
+                    ffi::Buffer<ffi::S32> step, F32 out, F32 vout, F32 wsum, F32 g, F32 gv,
                     ffi::Span<const int32_t> layout, ffi::Span<const int32_t> taps,
                     ffi::Span<const float> tap_logw, ffi::Span<const int32_t> grads, R32 gx,
-                    R32 gvar, R32 gcoef, R32 gpf, R32 gqf) {
+                    R32 gvar, R32 gcoef, R32 gscal, R32 gpf, R32 gqf) {
   Layout l = parse(layout);
-  Inputs in{x.typed_data(), v.typed_data(), coef.typed_data(), pf.typed_data(),
-            qf.typed_data(), step.typed_data()};
+  Inputs in{x.typed_data(), v.typed_data(), coef.typed_data(), scal.typed_data(),
+            pf.typed_data(), qf.typed_data(), step.typed_data()};
   if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
     return e;
   if (ffi::Error e = parse_grads(grads, &l); e.failure()) return e;
@@ -629,15 +632,33 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 pf, F32 qf, ffi::Buffer<ffi::S32
     float* gp_pf = gpf->typed_data() + b * in.np;
     std::fill_n(gp_coef, in.nc, 0.0f);
     std::fill_n(gp_pf, in.np, 0.0f);
+    // per thread, the scalars' cotangents summed over its rows
+    std::vector<std::vector<double>> scalar_sums(threads, std::vector<double>(d.Ks, 0.0));
     parallel_chunks(d.H, threads, [&](int first, int last, int t) {
       band0[t] = first - reach;
       band_rows[t] = last - first + 2 * reach;
       bands[t] = sinks.zeroed(sinks.bands[t], band_planes * Sinks::band_plane(d, band_rows[t]));
-      const Sinks k{gp_coef, gp_pf, bands[t], band0[t], band_rows[t]};
+      std::vector<float> gsrow(size_t(d.Ks) * d.pitch, 0.0f);
+      const Sinks k{gp_coef, gp_pf, bands[t], band0[t], band_rows[t], gsrow.data()};
       Scratch sc(d);
       std::vector<float> rows(size_t(d.C + d.Cv + 3) * d.pitch);
-      for (int y = first; y < last; ++y) row(lr, fr, tp, ct, y, sc, rows, k);
+      for (int y = first; y < last; ++y) {
+        row(lr, fr, tp, ct, y, sc, rows, k);
+        // folded into doubles row by row: the sums cancel, and float rows would lose digits
+        for (int j = 0; j < d.Ks; ++j) {
+          float* r = gsrow.data() + size_t(j) * d.pitch;
+          double sum = 0.0;
+          for (int x = 0; x < d.W; ++x) sum += r[x];
+          scalar_sums[t][j] += sum;
+          std::fill_n(r, d.W, 0.0f);
+        }
+      }
     });
+    for (int j = 0; j < d.Ks; ++j) {
+      double total = 0.0;
+      for (int t = 0; t < threads; ++t) total += scalar_sums[t][j];
+      gscal->typed_data()[b * in.ns + j] = float(total);
+    }
     // Sum the bands into the planes (rows outside the image got no contribution).
     for (int t = 0; t < threads; ++t) {
       if (!bands[t]) continue;
@@ -672,6 +693,7 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumFwd, Forward,
                                   .Arg<F32>()
                                   .Arg<F32>()
                                   .Arg<F32>()
+                                  .Arg<F32>()
                                   .Arg<ffi::Buffer<ffi::S32>>()
                                   .Attr<ffi::Span<const int32_t>>("layout")
                                   .Attr<ffi::Span<const int32_t>>("taps")
@@ -687,6 +709,7 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumBwd, Backward,
                                   .Arg<F32>()
                                   .Arg<F32>()
                                   .Arg<F32>()
+                                  .Arg<F32>()
                                   .Arg<ffi::Buffer<ffi::S32>>()
                                   .Arg<F32>()
                                   .Arg<F32>()
@@ -697,6 +720,7 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumBwd, Backward,
                                   .Attr<ffi::Span<const int32_t>>("taps")
                                   .Attr<ffi::Span<const float>>("tap_logw")
                                   .Attr<ffi::Span<const int32_t>>("grads")
+                                  .Ret<F32>()
                                   .Ret<F32>()
                                   .Ret<F32>()
                                   .Ret<F32>()

@@ -3,11 +3,13 @@ features into the planes and layout that ``weighted_sum.cc`` reads, the two FFI 
 unpacking of the reverse pass's planes into the cotangents of ``core.weighted_sum``'s
 arguments.
 
-Every coefficient becomes an (H, W) plane (the reverse pass returns per-pixel cotangents,
-summed here for scalar coefficients); features are stacked by name; the layout is an int32
-array: [C, Cv, K, P, Q, H, W, number of factors] and per factor [code, first coefficient,
-first q-feature channel, q-feature channels, second q-feature's channel, first p-feature
-channel, whether the first q-feature is the image itself]. The features that are the image
+A factor whose coefficients are all scalars passes them as scalars (the kernels hold them in a
+row and sum their cotangents); the others' coefficients become (H, W) planes (the reverse pass
+returns per-pixel cotangents, summed here for a scalar among planes). Features are stacked by
+name. The layout is an int32 array: [C, Cv, K, P, Q, H, W, number of factors, Ks] and per
+factor [code, first coefficient (plane or scalar), first q-feature channel, q-feature
+channels, second q-feature's channel, first p-feature channel, whether the first q-feature is
+the image itself, whether its coefficients are scalars]. The features that are the image
 (``image_features``: the colour guide of the joint bilateral and a-trous, left out of ``qf``
 by ``core.weighted_sum``) are not stacked: their factors read x's planes, and the reverse
 pass adds their cotangents into x's. Batches (``vmap``) reach the kernels as leading
@@ -73,26 +75,38 @@ def _stack(planes, hw):
     return jnp.concatenate(planes) if planes else jnp.zeros((0,) + hw, F32)
 
 
+def _scalar(coefs) -> bool:
+    return all(jnp.shape(a) == () for a in coefs)
+
+
 def pack(factors, taps, x, v, coefs, pf, qf, image_features=frozenset()):
-    """(planes: x, v, coef, pf, qf; static attributes: layout, taps, tap_logw)."""
+    """(planes: x, v, coef, scal, pf, qf; static attributes: layout, taps, tap_logw)."""
     c, h, w = x.shape
     hw = (h, w)
     qnames, qoff = _offsets(qf)
     pnames, poff = _offsets(pf)
-    coef_planes, rows = [], []
+    coef_planes, scalars, rows = [], [], []
     for name in factors:
         code, qn, pn = layout_of(name)
-        k0 = len(coef_planes)
-        coef_planes += [jnp.broadcast_to(jnp.asarray(a, F32), hw)[None] for a in coefs[name]]
+        scalar = _scalar(coefs[name])
+        if scalar:
+            k0 = len(scalars)
+            scalars += [jnp.asarray(a, F32) for a in coefs[name]]
+        else:
+            k0 = len(coef_planes)
+            coef_planes += [jnp.broadcast_to(jnp.asarray(a, F32), hw)[None]
+                            for a in coefs[name]]
         from_x = bool(qn) and qn[0] in image_features
         rows += [code, k0, 0 if from_x or not qn else qoff[qn[0]],
                  (c if from_x else qf[qn[0]].shape[0]) if qn else 0,
-                 qoff[qn[1]] if len(qn) > 1 else 0, poff[pn] if pn else 0, int(from_x)]
+                 qoff[qn[1]] if len(qn) > 1 else 0, poff[pn] if pn else 0, int(from_x),
+                 int(scalar)]
     v = jnp.zeros((0,) + hw, F32) if v is None else v
-    planes = (x, v, _stack(coef_planes, hw), _stack([pf[n] for n in pnames], hw),
+    scal = jnp.stack(scalars) if scalars else jnp.zeros((0,), F32)
+    planes = (x, v, _stack(coef_planes, hw), scal, _stack([pf[n] for n in pnames], hw),
               _stack([qf[n] for n in qnames], hw))
-    layout = [c, v.shape[0], len(coef_planes), planes[3].shape[0], planes[4].shape[0], h, w,
-              len(factors)] + rows
+    layout = [c, v.shape[0], len(coef_planes), planes[4].shape[0], planes[5].shape[0], h, w,
+              len(factors), len(scalars)] + rows
     attrs = dict(layout=np.asarray(layout, np.int32),
                  taps=np.asarray([(t.dy, t.dx) for t in taps], np.int32).ravel(),
                  tap_logw=np.asarray([t.logw for t in taps], np.float32))
@@ -138,13 +152,18 @@ def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv, n
         vout = gv = jnp.zeros((h, w, 0), F32)
     shapes = [jax.ShapeDtypeStruct(p.shape, F32) for p in planes]
     call = jax.ffi.ffi_call(TARGETS["bwd"], shapes, vmap_method="broadcast_all")
-    gx, gvar, gcoef, gpf, gqf = call(*planes, _step(step), out, vout, wsum, g, gv, **attrs)
-    g_coefs, k = {}, 0
+    gx, gvar, gcoef, gscal, gpf, gqf = call(*planes, _step(step), out, vout, wsum, g, gv,
+                                            **attrs)
+    g_coefs, k, j = {}, 0, 0
     for name in factors:
         vals = []
         for a in coefs[name]:
-            vals.append(gcoef[k] if jnp.shape(a) == (h, w) else gcoef[k].sum())
-            k += 1
+            if _scalar(coefs[name]):
+                vals.append(gscal[j])
+                j += 1
+            else:
+                vals.append(gcoef[k] if jnp.shape(a) == (h, w) else gcoef[k].sum())
+                k += 1
         g_coefs[name] = type(coefs[name])(vals)
     split = lambda feats, planes: {n: planes[o:o + feats[n].shape[0]]
                                    for n, o in _offsets(feats)[1].items()}
