@@ -118,12 +118,13 @@ def test_forward_jacobian_through_custom_vjp_filters_is_exact(cornell):
 def test_lbfgs_line_search_reaches_the_atrous_optimum(render_small):
     """jaxopt's default unit step cap made the zoom line search fail early on a-trous
     (gradients ~1e-2; at 32x32 it stopped at relMSE 0.0532 after 7 iterations): L-BFGS must now
-    converge to the optimistix BFGS optimum."""
+    converge to the optimistix BFGS optimum (0.0498). At the optimum, where the loss changes
+    below float32's resolution, its line search may still end with "no further decrease"."""
     noisy = frame_from_render(render_small("cornell", spp=4, seed=0, size=(32, 32)))
     ref = render_small("cornell", spp=64, seed=99, size=(32, 32)).buffers["color"]
     out = {s: F.fit("atrous", [noisy], [ref], solver=s, max_steps=60, tol=1e-7)
            for s in ("lbfgs", "optx_bfgs")}
-    assert "line search failed" not in out["lbfgs"].report["message"]
+    assert out["lbfgs"].report["iterations"] > 7
     lb, bf = (out[s].report["train_loss"] for s in ("lbfgs", "optx_bfgs"))
     assert lb <= bf * (1 + 1e-3), (lb, bf)
 

@@ -52,12 +52,20 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
   return t;
 }
 
+// Each factor's State holds what its log-weight computed and its reverse pass reuses: the
+// reverse pass writes cotangents through pointers that could alias the features, so the
+// compiler would otherwise reload them and recompute (a log, for the normals).
 struct Spatial {
   static constexpr int code = kSpatial, nq = 0;
   static constexpr bool grads = true;
   using Full = Spatial;
-  static float logw(const TapRow& t, int x) { return -t.c[x] * (t.oy * t.oy + t.ox * t.ox); }
-  static void bwd(const TapRow& t, int x, float G) { t.gc[x] -= G * (t.oy * t.oy + t.ox * t.ox); }
+  struct State {};
+  static float logw(const TapRow& t, int x, State&) {
+    return -t.c[x] * (t.oy * t.oy + t.ox * t.ox);
+  }
+  static void bwd(const TapRow& t, int x, float G, const State&) {
+    t.gc[x] -= G * (t.oy * t.oy + t.ox * t.ox);
+  }
 };
 
 template <int N, bool Grads = true>
@@ -65,23 +73,24 @@ struct SqDist {
   static constexpr int code = kSqDist, nq = N;
   static constexpr bool grads = Grads;
   using Full = SqDist<N>;
-  static float sq(const TapRow& t, int x) {
-    float s = 0.0f;
+  struct State {
+    float d[N], sq;
+  };
+  static float logw(const TapRow& t, int x, State& s) {
+    s.sq = 0.0f;
     for (int ch = 0; ch < N; ++ch) {
-      const float d = t.p[ch][x] - t.q[ch][x];
-      s += d * d;
+      s.d[ch] = t.p[ch][x] - t.q[ch][x];
+      s.sq += s.d[ch] * s.d[ch];
     }
-    return s;
+    return -t.c[x] * s.sq;
   }
-  static float logw(const TapRow& t, int x) { return -t.c[x] * sq(t, x); }
-  static void bwd(const TapRow& t, int x, float G) {
-    t.gc[x] -= G * sq(t, x);
+  static void bwd(const TapRow& t, int x, float G, const State& s) {
+    t.gc[x] -= G * s.sq;
     if constexpr (!grads) return;
     const float u = -2.0f * G * t.c[x];
     for (int ch = 0; ch < N; ++ch) {
-      const float d = u * (t.p[ch][x] - t.q[ch][x]);
-      t.gp[ch][x] += d;
-      t.gq[ch][x] -= d;
+      t.gp[ch][x] += u * s.d[ch];
+      t.gq[ch][x] -= u * s.d[ch];
     }
   }
 };
@@ -91,22 +100,29 @@ struct Normal {
   static constexpr int code = kNormal, nq = N;
   static constexpr bool grads = Grads;
   using Full = Normal<N>;
-  static float dot(const TapRow& t, int x) {
-    float s = 0.0f;
-    for (int ch = 0; ch < N; ++ch) s += t.p[ch][x] * t.q[ch][x];
-    return s;
-  }
+  struct State {
+    float p[N], q[N], v, cl, lg;
+  };
   static float clip(float v) { return std::min(std::max(v, kDotTiny), 1.0f); }
-  static float logw(const TapRow& t, int x) { return t.c[x] * weight_log(clip(dot(t, x))); }
-  static void bwd(const TapRow& t, int x, float G) {
-    const float v = dot(t, x), cl = clip(v);
-    t.gc[x] += G * weight_log(cl);
+  static float logw(const TapRow& t, int x, State& s) {
+    s.v = 0.0f;
+    for (int ch = 0; ch < N; ++ch) {
+      s.p[ch] = t.p[ch][x];
+      s.q[ch] = t.q[ch][x];
+      s.v += s.p[ch] * s.q[ch];
+    }
+    s.cl = clip(s.v);
+    s.lg = weight_log(s.cl);
+    return t.c[x] * s.lg;
+  }
+  static void bwd(const TapRow& t, int x, float G, const State& s) {
+    t.gc[x] += G * s.lg;
     if constexpr (!grads) return;
     // slope / cl first: below the clip 0 / 1.8e-35 is 0, where G c / cl could overflow (a NaN)
-    const float u = G * t.c[x] * (clip_slope(v) / cl);
+    const float u = G * t.c[x] * (clip_slope(s.v) / s.cl);
     for (int ch = 0; ch < N; ++ch) {
-      t.gp[ch][x] += u * t.q[ch][x];
-      t.gq[ch][x] += u * t.p[ch][x];
+      t.gp[ch][x] += u * s.q[ch];
+      t.gq[ch][x] += u * s.p[ch];
     }
   }
 };
@@ -116,18 +132,17 @@ struct DepthPlane {
   static constexpr int code = kDepthPlane, nq = 1;
   static constexpr bool grads = Grads;
   using Full = DepthPlane<>;
-  static float dist(const TapRow& t, int x) {
-    return t.q[0][x] - t.p[0][x] - t.oy * t.gy[x] - t.ox * t.gx[x];
+  struct State {
+    float d;
+  };
+  static float logw(const TapRow& t, int x, State& s) {
+    s.d = t.q[0][x] - t.p[0][x] - t.oy * t.gy[x] - t.ox * t.gx[x];
+    return -t.c[x] * s.d * s.d;
   }
-  static float logw(const TapRow& t, int x) {
-    const float d = dist(t, x);
-    return -t.c[x] * d * d;
-  }
-  static void bwd(const TapRow& t, int x, float G) {
-    const float d = dist(t, x);
-    t.gc[x] -= G * d * d;
+  static void bwd(const TapRow& t, int x, float G, const State& s) {
+    t.gc[x] -= G * s.d * s.d;
     if constexpr (!grads) return;
-    const float u = -2.0f * G * t.c[x] * d;
+    const float u = -2.0f * G * t.c[x] * s.d;
     t.gq[0][x] += u;
     t.gp[0][x] -= u;
     t.ggy[x] -= u * t.oy;
@@ -140,20 +155,21 @@ struct DepthSvgf {
   static constexpr int code = kDepthSvgf, nq = 1;
   static constexpr bool grads = Grads;
   using Full = DepthSvgf<>;
-  static float slope(const TapRow& t, int x) { return t.oy * t.gy[x] + t.ox * t.gx[x]; }
-  static float logw(const TapRow& t, int x) {
-    const float scale = t.c[x] * std::fabs(slope(t, x)) + kSvgfZEps;
-    return -std::fabs(t.p[0][x] - t.q[0][x]) / scale;
+  struct State {
+    float a, scale, e;
+  };
+  static float logw(const TapRow& t, int x, State& s) {
+    s.a = t.oy * t.gy[x] + t.ox * t.gx[x];
+    s.scale = t.c[x] * std::fabs(s.a) + kSvgfZEps;
+    s.e = t.p[0][x] - t.q[0][x];
+    return -std::fabs(s.e) / s.scale;
   }
-  static void bwd(const TapRow& t, int x, float G) {
-    const float a = slope(t, x);
-    const float scale = t.c[x] * std::fabs(a) + kSvgfZEps;
-    const float e = t.p[0][x] - t.q[0][x];
-    const float ge = -G / scale * sign(e);
-    const float gs = G * std::fabs(e) / (scale * scale);
-    t.gc[x] += gs * std::fabs(a);
+  static void bwd(const TapRow& t, int x, float G, const State& s) {
+    const float ge = -G / s.scale * sign(s.e);
+    const float gs = G * std::fabs(s.e) / (s.scale * s.scale);
+    t.gc[x] += gs * std::fabs(s.a);
     if constexpr (!grads) return;
-    const float ga = gs * t.c[x] * sign(a);
+    const float ga = gs * t.c[x] * sign(s.a);
     t.ggy[x] += ga * t.oy;
     t.ggx[x] += ga * t.ox;
     t.gp[0][x] += ge;
@@ -165,11 +181,16 @@ struct AbsDiff {
   static constexpr int code = kAbsDiff, nq = 1;
   static constexpr bool grads = true;
   using Full = AbsDiff;
-  static float logw(const TapRow& t, int x) { return -std::fabs(t.p[0][x] - t.q[0][x]) * t.c[x]; }
-  static void bwd(const TapRow& t, int x, float G) {
-    const float d = t.p[0][x] - t.q[0][x];
-    t.gc[x] -= G * std::fabs(d);
-    const float u = -G * t.c[x] * sign(d);
+  struct State {
+    float d;
+  };
+  static float logw(const TapRow& t, int x, State& s) {
+    s.d = t.p[0][x] - t.q[0][x];
+    return -std::fabs(s.d) * t.c[x];
+  }
+  static void bwd(const TapRow& t, int x, float G, const State& s) {
+    t.gc[x] -= G * std::fabs(s.d);
+    const float u = -G * t.c[x] * sign(s.d);
     t.gp[0][x] += u;
     t.gq[0][x] -= u;
   }
@@ -179,20 +200,49 @@ struct ObjectId {
   static constexpr int code = kObjectId, nq = 2;
   static constexpr bool grads = true;
   using Full = ObjectId;
-  static float logw(const TapRow& t, int x) {
+  struct State {};
+  static float logw(const TapRow& t, int x, State&) {
     return (t.p[0][x] == t.q[0][x] && t.p[1][x] == t.q[1][x]) ? 0.0f : -INFINITY;
   }
-  static void bwd(const TapRow&, int, float) {}
+  static void bwd(const TapRow&, int, float, const State&) {}
 };
 
 struct TapLogit {
   static constexpr int code = kTapLogit, nq = 0;
   static constexpr bool grads = true;
   using Full = TapLogit;
-  static float logw(const TapRow& t, int x) { return t.zt[x] - t.zc[x]; }
-  static void bwd(const TapRow& t, int x, float G) {
+  struct State {};
+  static float logw(const TapRow& t, int x, State&) { return t.zt[x] - t.zc[x]; }
+  static void bwd(const TapRow& t, int x, float G, const State&) {
     t.gzt[x] += G;
     t.gzc[x] -= G;
+  }
+};
+
+// The factors' log-weights summed in turn, each keeping its State; ``k(L)`` then gives the
+// log-weight's cotangent G, and on the way back each factor's reverse pass (with ``Reverse``)
+// pulls G back with its State. A recursion rather than a tuple of States: gcc 12 fails on a
+// tuple inside a simd loop.
+template <bool Reverse, class... Fs>
+struct Chain;
+
+template <bool Reverse>
+struct Chain<Reverse> {
+  template <class K>
+  [[gnu::always_inline]] static float run(const TapRow*, int, float L, K& k) {
+    return k(L);
+  }
+};
+
+template <bool Reverse, class F, class... Rest>
+struct Chain<Reverse, F, Rest...> {
+  template <class K>
+  [[gnu::always_inline]] static float run(const TapRow* rows, int x, float L, K& k) {
+    typename F::State s;
+    L += F::logw(rows[0], x, s);
+    const float G = Chain<Reverse, Rest...>::run(rows + 1, x, L, k);
+    if constexpr (Reverse) F::bwd(rows[0], x, G, s);
+    return G;
   }
 };
 
@@ -209,21 +259,22 @@ struct RowAcc {
   }
 };
 
-template <int C, int CV, class... Fs, size_t... I>
+template <int C, int CV, class... Fs>
 inline void tap_forward(const TapRow* rows, float lw0, const float* const* xq,
-                        const float* const* vq, const RowAcc<C, CV>& acc, int xa, int xb,
-                        std::index_sequence<I...>) {
+                        const float* const* vq, const RowAcc<C, CV>& acc, int xa, int xb) {
   float* const* a = acc.a;
   float* const* va = acc.v;
   float* w_acc = acc.w;
 #pragma omp simd
   for (int x = xa; x < xb; ++x) {
-    float L = lw0;
-    ((L += Fs::logw(rows[I], x)), ...);
-    const float w = weight_exp(L);
-    w_acc[x] += w;
-    for (int c = 0; c < C; ++c) a[c][x] += w * xq[c][x];
-    for (int c = 0; c < CV; ++c) va[c][x] += w * w * vq[c][x];
+    auto accumulate = [&](float L) {
+      const float w = weight_exp(L);
+      w_acc[x] += w;
+      for (int c = 0; c < C; ++c) a[c][x] += w * xq[c][x];
+      for (int c = 0; c < CV; ++c) va[c][x] += w * w * vq[c][x];
+      return 0.0f;
+    };
+    Chain<false, Fs...>::run(rows, x, lw0, accumulate);
   }
 }
 
@@ -246,38 +297,37 @@ void fused_forward_row(const Layout& l, const Frame& fr, const Taps& taps, int y
     for (int i = 0; i < NF; ++i) rows[i] = tap_row(l.factors[i], d, fr, s, nullptr, nullptr);
     for (int c = 0; c < C; ++c) xq[c] = fr.x + c * pl + s.rq(d);
     for (int c = 0; c < CV; ++c) vq[c] = fr.v + c * pl + s.rq(d);
-    tap_forward<C, CV, Fs...>(rows, taps.logw[t], xq, vq, acc, s.xa, s.xb,
-                              std::index_sequence_for<Fs...>{});
+    tap_forward<C, CV, Fs...>(rows, taps.logw[t], xq, vq, acc, s.xa, s.xb);
   }
   finish_row(d, size_t(y) * d.W, sc, out, vout, wsum);
 }
 
-template <int C, int CV, bool GX, class... Fs, size_t... I>
+template <int C, int CV, bool GX, class... Fs>
 inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
                          const float* const* vq, float* const* gxq, float* const* gvq,
                          const float* const* gp, const float* const* gvp, const float* inv_w,
-                         const float* g_out, const float* gv_vout, int xa, int xb,
-                         std::index_sequence<I...>) {
+                         const float* g_out, const float* gv_vout, int xa, int xb) {
 #pragma omp simd
   for (int x = xa; x < xb; ++x) {
-    float L = lw0;
-    ((L += Fs::logw(rows[I], x)), ...);
-    const float a = weight_exp(L) * inv_w[x];
-    float G = -g_out[x];
-    for (int c = 0; c < C; ++c) {
-      G += gp[c][x] * xq[c][x];
-      if constexpr (GX) gxq[c][x] += gp[c][x] * a;
-    }
-    G *= a;
-    if (CV > 0) {
-      float sv = 0.0f;
-      for (int c = 0; c < CV; ++c) {
-        sv += gvp[c][x] * vq[c][x];
-        if constexpr (GX) gvq[c][x] += gvp[c][x] * a * a;
+    auto cotangent = [&](float L) {
+      const float a = weight_exp(L) * inv_w[x];
+      float G = -g_out[x];
+      for (int c = 0; c < C; ++c) {
+        G += gp[c][x] * xq[c][x];
+        if constexpr (GX) gxq[c][x] += gp[c][x] * a;
       }
-      G += 2.0f * (a * a * sv - gv_vout[x] * a);
-    }
-    (Fs::bwd(rows[I], x, G), ...);
+      G *= a;
+      if (CV > 0) {
+        float sv = 0.0f;
+        for (int c = 0; c < CV; ++c) {
+          sv += gvp[c][x] * vq[c][x];
+          if constexpr (GX) gvq[c][x] += gvp[c][x] * a * a;
+        }
+        G += 2.0f * (a * a * sv - gv_vout[x] * a);
+      }
+      return G;
+    };
+    Chain<true, Fs...>::run(rows, x, lw0, cotangent);
   }
 }
 
@@ -314,8 +364,7 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
       gvq[c] = k.at(d, C + c, y + s.dy) + s.dx;
     }
     tap_backward<C, CV, GX, Fs...>(rows, taps.logw[t], xq, vq, gxq, gvq, gp, gvp, rb.inv_w,
-                                   rb.g_out, rb.gv_vout, s.xa, s.xb,
-                                   std::index_sequence_for<Fs...>{});
+                                   rb.g_out, rb.gv_vout, s.xa, s.xb);
   }
   for (int q = 0; q < d.Q + C; ++q) {
     float* dst = k.at(d, q < d.Q ? C + CV + q : q - d.Q, y);
