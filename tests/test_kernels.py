@@ -245,15 +245,18 @@ def test_generic_rows_match_fused(monkeypatch, which):
     else:
         p = {"sigma_l": 4.0, "sigma_n": 16.0, "sigma_z": 1.0}
         fn = lambda x, g, p: F.svgf_spatial(x, guides["variance"], g, p, levels=3)
-    argnums = (0,) if which == "jbf" else (0, 1)  # the parameters; and the image
-    run, some = traced(fwd_and_grad(fn)), traced(grad_of_some(fn, argnums))
+    # the parameters (the joint bilateral's fit); and the image (its own colour guide)
+    argsets = [(0,), (0, 1)] if which == "jbf" else [(0, 1)]
+    run = traced(fwd_and_grad(fn))
+    some = [traced(grad_of_some(fn, argnums)) for argnums in argsets]
     monkeypatch.setenv(kernels.ENV_DISABLE, "1")
-    fused, fused_some = run(x, g, p), some(x, g, p)
+    fused, fused_some = run(x, g, p), [f(x, g, p) for f in some]
     monkeypatch.setenv("JAXDENOISE_KERNEL_FUSED", "0")
-    generic, generic_some = run(x, g, p), some(x, g, p)
+    generic, generic_some = run(x, g, p), [f(x, g, p) for f in some]
     close_fwd_and_grad(fused, generic)
-    close_to_some(fused_some, fused, argnums)
-    close_to_some(generic_some, fused, argnums)
+    for argnums, f, gen in zip(argsets, fused_some, generic_some):
+        close_to_some(f, fused, argnums)
+        close_to_some(gen, fused, argnums)
 
 
 def test_flat_guides_ties(monkeypatch):
