@@ -83,6 +83,7 @@ struct Layout {
   std::vector<Factor> factors;
   bool grad_x = true, grad_v = true;
   std::vector<char> feat_grad;  // one per factor
+  std::vector<char> writes_q;   // per q-feature plane: whether the reverse rows write to it
 };
 
 inline Layout parse(ffi::Span<const int32_t> a) {

@@ -341,7 +341,10 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
   const size_t pl = d.plane();
   const BwdRowBuffers rb = backward_row_start(d, ct, y, buf, k);
   float* gfp = sc.gfp.data();  // p-side cotangents of this row: features, then x, (Q + C, W)
-  std::fill(sc.gfp.begin(), sc.gfp.end(), 0.0f);
+  // the rows written here (and added to the bands below): the features some factor writes, x
+  auto written = [&](int q) { return q >= d.Q || l.writes_q[q]; };
+  for (int q = 0; q < d.Q + C; ++q)
+    if (written(q)) std::fill_n(gfp + size_t(q) * d.pitch, W, 0.0f);
   const float* gp[C];
   const float* gvp[CV > 0 ? CV : 1];
   for (int c = 0; c < C; ++c) gp[c] = rb.gp + size_t(c) * d.pitch;
@@ -367,6 +370,7 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
                                    rb.g_out, rb.gv_vout, s.xa, s.xb);
   }
   for (int q = 0; q < d.Q + C; ++q) {
+    if (!written(q)) continue;
     float* dst = k.at(d, q < d.Q ? C + CV + q : q - d.Q, y);
     const float* src = gfp + size_t(q) * d.pitch;
     for (int x = 0; x < W; ++x) dst[x] += src[x];

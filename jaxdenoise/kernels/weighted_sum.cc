@@ -441,11 +441,6 @@ Packed& thread_packed() {
 // call like its packed planes.
 struct BackwardSinks {
   std::vector<Packed> bands;
-  float* zeroed(Packed& p, size_t n) {
-    float* a = p.reserve(n);
-    std::fill_n(a, n, 0.0f);
-    return a;
-  }
   void release_if_large() {
     for (Packed& p : bands) p.release_if_large();
   }
@@ -577,12 +572,13 @@ void backward_row(const Layout& l, const Frame& fr, const Taps& taps, const Cota
   }
 }
 
-// Whether any factor that reads q-feature plane q writes its cotangent.
-std::vector<char> qplanes_wanted(const Layout& l) {
+// Per q-feature plane, whether a factor that reads it writes its cotangent: with
+// ``writes``[i] (one per factor) for whether factor i does.
+std::vector<char> qplanes_written(const Layout& l, const std::vector<char>& writes) {
   std::vector<char> want(l.d.Q, 0);
   for (size_t i = 0; i < l.factors.size(); ++i) {
     const Factor& f = l.factors[i];
-    if (!l.feat_grad[i]) continue;
+    if (!writes[i]) continue;
     for (int c = 0; c < (f.from_x ? 0 : f.nq); ++c) want[f.q0 + c] = 1;
     if (f.code == kColorVar) want[f.q1] = 1;
   }
@@ -600,13 +596,17 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
   if (ffi::Error e = check(l, x.element_count(), step.element_count(), &in); e.failure())
     return e;
   if (ffi::Error e = parse_grads(grads, &l); e.failure()) return e;
-  const std::vector<char> want_q = qplanes_wanted(l);
+  const std::vector<char> want_q = qplanes_written(l, l.feat_grad);
   const Dims& d = l.d;
   const int band_planes = d.C + d.Cv + d.Q;
   Layout ordered;
   const FusedRows* fz = use_fused() ? find_fused(l, true, &ordered) : nullptr;
   const BackwardRow row = fz ? fz->bwd : &backward_row;
-  const Layout& lr = fz ? ordered : l;
+  Layout& lr = fz ? ordered : l;
+  // the fused rows write the features of every factor whose entry has cotangents
+  std::vector<char> writes = lr.feat_grad;
+  for (size_t i = 0; fz && i < writes.size(); ++i) writes[i] = fz->factors[i].grads;
+  lr.writes_q = qplanes_written(lr, writes);
   // Outputs the caller did not ask for are left unwritten (it drops them); the others are
   // sums over the threads' overlapping bands.
   if (l.grad_x) std::fill_n(gx->typed_data(), gx->element_count(), 0.0f);
@@ -637,7 +637,12 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
     parallel_chunks(d.H, threads, [&](int first, int last, int t) {
       band0[t] = first - reach;
       band_rows[t] = last - first + 2 * reach;
-      bands[t] = sinks.zeroed(sinks.bands[t], band_planes * Sinks::band_plane(d, band_rows[t]));
+      // the feature planes no row writes are neither cleared nor read back
+      const size_t bp = Sinks::band_plane(d, band_rows[t]);
+      bands[t] = sinks.bands[t].reserve(band_planes * bp);
+      for (int q = 0; q < band_planes; ++q)
+        if (q < d.C + d.Cv || lr.writes_q[q - d.C - d.Cv])
+          std::fill_n(bands[t] + q * bp, bp, 0.0f);
       std::vector<float> gsrow(size_t(d.Ks) * d.pitch, 0.0f);
       const Sinks k{gp_coef, gp_pf, bands[t], band0[t], band_rows[t], gsrow.data()};
       Scratch sc(d);
