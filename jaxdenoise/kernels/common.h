@@ -60,16 +60,20 @@ struct Dims {
   size_t pstride = 0;
   size_t plane() const { return pstride; }
   size_t hw() const { return size_t(H) * W; }
-  // Row y of a plane read only at p (coefficients, p-only features and their cotangents):
-  // those stay in XLA's buffers, H W floats apart, since a tap reads few of them at a time.
-  size_t prow(int y) const { return size_t(y) * W; }
+  // Row y of plane i of planes read only at p (coefficients, p-only features and their
+  // cotangents): those stay in XLA's buffers, H W floats apart, since a tap reads few of them
+  // at a time.
+  template <class T>
+  T* p_row(T* planes, int i, int y) const {
+    return planes + size_t(i) * hw() + size_t(y) * W;
+  }
   void set_geometry() {
     pitch = (W + 15) / 16 * 16 + 16;        // one cache line beyond 64-byte rows
     pstride = size_t(H) * pitch + 5 * 16;   // successive planes 5 cache lines apart in sets
   }
 };
 
-// x, v and qf in the kernels' geometry; coef and pf in XLA's (``Dims::prow``); srow: Ks rows
+// x, v and qf in the kernels' geometry; coef and pf in XLA's (``Dims::p_row``); srow: Ks rows
 // of ``pitch`` floats, each filled with one scalar coefficient.
 struct Frame {
   const float *x, *v, *coef, *pf, *qf, *srow;
@@ -163,12 +167,11 @@ struct Span1 {
   int y, dy, dx, xa, xb, ch, ch0;
   size_t rp(const Dims& d) const { return size_t(y) * d.pitch; }
   size_t rq(const Dims& d) const { return size_t(y + dy) * d.pitch + dx; }
-  size_t pp(const Dims& d) const { return d.prow(y); }  // the row in p-only planes
 };
 
 // Gradient sinks of one thread: coefficient and p-feature planes (K and P planes of XLA's
-// geometry, the outputs themselves; a thread writes only its own rows), and a band buffer of rows
-// [band0, band0 + rows) for everything read at q: C + Cv + Q planes of ``band_plane()``.
+// geometry, the outputs themselves; a thread writes only its own rows), and a band buffer of
+// rows [band0, band0 + rows) for everything read at q: C + Cv + Q planes of ``band_plane()``.
 struct Sinks {
   float* gcoef;
   float* gpf;
@@ -184,10 +187,10 @@ struct Sinks {
 // A factor's first coefficient on row y (the next one ``coef_stride`` floats on), and where its
 // cotangent goes: a plane's row, or the scalar's row.
 inline const float* coef_row(const Factor& f, const Dims& d, const Frame& fr, int y) {
-  return f.scalar ? fr.srow + size_t(f.coef) * d.pitch : fr.coef + f.coef * d.hw() + d.prow(y);
+  return f.scalar ? fr.srow + size_t(f.coef) * d.pitch : d.p_row(fr.coef, f.coef, y);
 }
 inline float* gcoef_row(const Factor& f, const Dims& d, const Sinks& k, int y) {
-  return f.scalar ? k.gsrow + size_t(f.coef) * d.pitch : k.gcoef + f.coef * d.hw() + d.prow(y);
+  return f.scalar ? k.gsrow + size_t(f.coef) * d.pitch : d.p_row(k.gcoef, f.coef, y);
 }
 inline size_t coef_stride(const Factor& f, const Dims& d) {
   return f.scalar ? size_t(d.pitch) : d.hw();

@@ -22,7 +22,7 @@ struct TapRow {
 
 inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
                       const Sinks* k, float* gfp) {
-  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
   TapRow t{};
   t.c = coef_row(f, d, fr, s.y);
   const float* feats = f.feats(fr.x, fr.qf);
@@ -30,10 +30,10 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
     t.p[ch] = feats + (f.q0 + ch) * pl + rp;
     t.q[ch] = feats + (f.q0 + ch) * pl + rq;
   }
-  t.gy = fr.pf + f.p0 * hw + pp;
-  t.gx = t.gy + hw;
-  t.zt = fr.pf + (f.p0 + s.ch) * hw + pp;
-  t.zc = fr.pf + (f.p0 + s.ch0) * hw + pp;
+  t.gy = d.p_row(fr.pf, f.p0, s.y);
+  t.gx = d.p_row(fr.pf, f.p0 + 1, s.y);
+  t.zt = d.p_row(fr.pf, f.p0 + s.ch, s.y);
+  t.zc = d.p_row(fr.pf, f.p0 + s.ch0, s.y);
   t.oy = float(s.dy);
   t.ox = float(s.dx);
   if (k) {
@@ -44,10 +44,10 @@ inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Spa
       t.gp[ch] = gfp + size_t(prow + ch) * d.pitch;
       t.gq[ch] = k->at(d, f.band0(d.C, d.Cv) + ch, s.y + s.dy) + s.dx;
     }
-    t.ggy = k->gpf + f.p0 * hw + pp;
-    t.ggx = t.ggy + hw;
-    t.gzt = k->gpf + (f.p0 + s.ch) * hw + pp;
-    t.gzc = k->gpf + (f.p0 + s.ch0) * hw + pp;
+    t.ggy = d.p_row(k->gpf, f.p0, s.y);
+    t.ggx = d.p_row(k->gpf, f.p0 + 1, s.y);
+    t.gzt = d.p_row(k->gpf, f.p0 + s.ch, s.y);
+    t.gzc = d.p_row(k->gpf, f.p0 + s.ch0, s.y);
   }
   return t;
 }

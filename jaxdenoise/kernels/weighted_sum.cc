@@ -7,8 +7,9 @@
 //
 // the centre tap weighing exactly 1 and taps outside the image 0. The factors L_f are those of
 // jaxdenoise/filters/factors.py (one code per formula; colour, albedo and roughness share the
-// squared distance; the tap logits read the tap's own channel of a p-only plane). Each output row is one pass over the taps: per tap the log-weights of the
-// row's valid pixels are summed factor by factor into a row buffer (x innermost, every loop a
+// squared distance; the tap logits read the tap's own channel of a p-only plane). Each output
+// row is one pass over the taps: per tap the log-weights of the row's valid pixels are summed
+// factor by factor into a row buffer (x innermost, every loop a
 // vector loop over contiguous rows), exponentiated and accumulated; nothing per tap leaves the
 // core's L1 cache. The reverse pass recomputes every weight (no per-tap residuals) and applies
 //
@@ -19,8 +20,9 @@
 // end, so threads never write the same memory. Rows are split over std::threads.
 //
 // Inputs are float32 planes: x (C, H, W), v (Cv, H, W), coef (K, H, W) (the coefficients given
-// per pixel), scal (Ks,) (the scalar ones), pf (P, H, W) p-only features, qf (Q, H, W) features read at p and q, step (int32),
-// each with the same leading batch dimensions (vmap's broadcast_all). The planes read at q are
+// per pixel), scal (Ks,) (the scalar ones), pf (P, H, W) p-only features, qf (Q, H, W)
+// features read at p and q, step (int32), each with the same leading batch dimensions (vmap's
+// broadcast_all). The planes read at q are
 // copied into padded rows (``Dims``); those read only at p, and their cotangents, are used in
 // place.
 
@@ -68,7 +70,7 @@ void dot(const Dims& d, const float* qf, int q0, int nq, const Span1& s, float* 
 // L[x] += the factor's log-weight.
 void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
               float* __restrict L, float* __restrict S) {
-  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
   const float* __restrict c = coef_row(f, d, fr, s.y);
   const float* feats = f.feats(fr.x, fr.qf);
   const float* __restrict qp = feats + f.q0 * pl + rp;
@@ -111,8 +113,8 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
         L[x] += c[x] * weight_log(std::min(std::max(S[x], kDotTiny), 1.0f));
       break;
     case kDepthPlane: {
-      const float* __restrict gy = fr.pf + f.p0 * hw + pp;
-      const float* __restrict gx = gy + hw;
+      const float* __restrict gy = d.p_row(fr.pf, f.p0, s.y);
+      const float* __restrict gx = d.p_row(fr.pf, f.p0 + 1, s.y);
       for (int x = s.xa; x < s.xb; ++x) {
         const float t = qq[x] - qp[x] - oy * gy[x] - ox * gx[x];
         L[x] -= c[x] * t * t;
@@ -120,8 +122,8 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       break;
     }
     case kDepthSvgf: {
-      const float* __restrict gy = fr.pf + f.p0 * hw + pp;
-      const float* __restrict gx = gy + hw;
+      const float* __restrict gy = d.p_row(fr.pf, f.p0, s.y);
+      const float* __restrict gx = d.p_row(fr.pf, f.p0 + 1, s.y);
       for (int x = s.xa; x < s.xb; ++x) {
         const float scale = c[x] * std::fabs(oy * gy[x] + ox * gx[x]) + kSvgfZEps;
         L[x] -= std::fabs(qp[x] - qq[x]) / scale;
@@ -136,8 +138,8 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
       break;
     }
     case kTapLogit: {
-      const float* __restrict zt = fr.pf + (f.p0 + s.ch) * hw + pp;
-      const float* __restrict zc = fr.pf + (f.p0 + s.ch0) * hw + pp;
+      const float* __restrict zt = d.p_row(fr.pf, f.p0 + s.ch, s.y);
+      const float* __restrict zc = d.p_row(fr.pf, f.p0 + s.ch0, s.y);
       for (int x = s.xa; x < s.xb; ++x) L[x] += zt[x] - zc[x];
       break;
     }
@@ -148,7 +150,7 @@ void add_logw(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
 // its features.
 void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, const Span1& s,
                 const float* __restrict G, float* __restrict S, const Sinks& k) {
-  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d), hw = d.hw(), pp = s.pp(d);
+  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
   const float* __restrict c = coef_row(f, d, fr, s.y);
   float* __restrict gc = gcoef_row(f, d, k, s.y);
   const float oy = float(s.dy), ox = float(s.dx);
@@ -258,10 +260,10 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
     case kDepthSvgf: {
       const float* __restrict zp = feats + f.q0 * pl + rp;
       const float* __restrict zq = feats + f.q0 * pl + rq;
-      const float* __restrict gy = fr.pf + f.p0 * hw + pp;
-      const float* __restrict gx = gy + hw;
-      float* __restrict ggy = k.gpf + f.p0 * hw + pp;
-      float* __restrict ggx = ggy + hw;
+      const float* __restrict gy = d.p_row(fr.pf, f.p0, s.y);
+      const float* __restrict gx = d.p_row(fr.pf, f.p0 + 1, s.y);
+      float* __restrict ggy = d.p_row(k.gpf, f.p0, s.y);
+      float* __restrict ggx = d.p_row(k.gpf, f.p0 + 1, s.y);
       float* __restrict gzp = gqp(0);
       float* __restrict gzq = gqq(0);
       if (f.code == kDepthPlane) {
@@ -296,8 +298,8 @@ void factor_bwd(const Factor& f, bool feat, const Dims& d, const Frame& fr, cons
     case kObjectId:
       break;  // a hard test: no gradient
     case kTapLogit: {
-      float* __restrict gzt = k.gpf + (f.p0 + s.ch) * hw + pp;
-      float* __restrict gzc = k.gpf + (f.p0 + s.ch0) * hw + pp;
+      float* __restrict gzt = d.p_row(k.gpf, f.p0 + s.ch, s.y);
+      float* __restrict gzc = d.p_row(k.gpf, f.p0 + s.ch0, s.y);
       for (int x = s.xa; x < (feat ? s.xb : s.xa); ++x) {
         gzt[x] += G[x];
         gzc[x] -= G[x];
@@ -459,7 +461,8 @@ Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
   const int planes = d.C + d.Cv + d.Q;
   float* buf = packed.reserve(planes * d.plane() + size_t(d.Ks) * d.pitch);
   float* srow = buf + planes * d.plane();
-  for (int j = 0; j < d.Ks; ++j) std::fill_n(srow + size_t(j) * d.pitch, d.W, in.scal[b * in.ns + j]);
+  for (int j = 0; j < d.Ks; ++j)
+    std::fill_n(srow + size_t(j) * d.pitch, d.W, in.scal[b * in.ns + j]);
   const float* first[3];
   size_t k = 0;
   for (int g = 0; g < 3; ++g) {
@@ -649,7 +652,7 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
       std::vector<float> rows(size_t(d.C + d.Cv + 3) * d.pitch);
       for (int y = first; y < last; ++y) {
         row(lr, fr, tp, ct, y, sc, rows, k);
-        // folded into doubles row by row: the sums cancel, and float rows would lose digits
+        // folded into doubles row by row, so that a float sums one row's taps only
         for (int j = 0; j < d.Ks; ++j) {
           float* r = gsrow.data() + size_t(j) * d.pitch;
           double sum = 0.0;

@@ -76,6 +76,7 @@ def _stack(planes, hw):
 
 
 def _scalar(coefs) -> bool:
+    """Whether a factor's coefficients all are scalars (passed as such, not as planes)."""
     return all(jnp.shape(a) == () for a in coefs)
 
 
@@ -156,9 +157,9 @@ def backward(factors, taps, x, v, coefs, pf, qf, step, out, vout, wsum, g, gv, n
                                             **attrs)
     g_coefs, k, j = {}, 0, 0
     for name in factors:
-        vals = []
+        vals, scalar = [], _scalar(coefs[name])
         for a in coefs[name]:
-            if _scalar(coefs[name]):
+            if scalar:
                 vals.append(gscal[j])
                 j += 1
             else:

@@ -67,16 +67,20 @@ def reference_color(scene: int, ref_spp: int, size: int, cache_dir: str | None =
     return None if ref is None else np.asarray(ref.color)
 
 
+PROCEDURAL = "proc"  # a procedural scene's name: this prefix and its number
+
+
 def scene_name(scene: int) -> str:
     """The name of procedural scene ``scene`` in training items: "proc<scene>"."""
-    return f"proc{scene}"
+    return f"{PROCEDURAL}{scene}"
 
 
 def procedural_scene(item_name: str) -> str | None:
     """The procedural scene of a training item ("proc<s>/..." -> "proc<s>"), or None for an
     item of another renderer's files ("<folder>/<scene>/...")."""
     head = item_name.split("/")[0]
-    return head if head.startswith("proc") and head[4:].isdigit() else None
+    number = head.removeprefix(PROCEDURAL)
+    return head if number != head and number.isdigit() else None
 
 
 def scene_pairs(scenes: Sequence[int], spps: Sequence[int], reference: Callable,
