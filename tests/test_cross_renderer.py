@@ -47,9 +47,18 @@ def test_render_jobs_cover_every_file_once(tmp_path):
     assert {j[3] for j in refs} == {32} and {j[4] for j in refs} == set(xr.REF_SEEDS)
 
 
-def _row(method, relmse, who="ours"):
-    return {"renderer": "mitsuba", "scene": "room", "spp": 4, "who": who, "method": method,
-            "relmse": relmse, "ref_floor": 0.01}
+def test_render_jobs_name_every_noisy_seed_apart(tmp_path):
+    jobs = xr.render_jobs(tmp_path, ["room"], 32, [4], 64, renderers=["mitsuba"], seeds=3)
+    noisy = [j for j in jobs if not j[5]]
+    assert [j[4] for j in noisy] == [0, 1, 2]
+    # seed 0 keeps the name kpcn.data.folder_pairs reads; the others do not match it
+    assert [j[2].name for j in noisy] == ["room_32px_4spp.exr", "room_32px_4spp_s1.exr",
+                                          "room_32px_4spp_s2.exr"]
+
+
+def _row(method, relmse, who="ours", seed=0):
+    return {"renderer": "mitsuba", "scene": "room", "spp": 4, "seed": seed, "who": who,
+            "method": method, "relmse": relmse, "ref_floor": 0.01}
 
 
 def test_ratio_rows_pick_default_best_and_classical():
@@ -63,6 +72,21 @@ def test_ratio_rows_pick_default_best_and_classical():
     assert r["default/oidn_aux (-floor)"] == pytest.approx(2.5)
     rows[5]["relmse"] = 0.005  # OIDN below the reference floor: no floor-corrected ratio
     assert math.isnan(xr.ratio_rows(rows)[0]["best/oidn_aux (-floor)"])
+
+
+def test_ratio_rows_average_the_seeds_and_give_the_range_of_one_seed():
+    rows = []
+    for seed, (kpcn, jbf, oidn) in enumerate([(0.06, 0.05, 0.03), (0.02, 0.05, 0.02)]):
+        rows += [_row("kpcn (default)", kpcn, seed=seed), _row("joint_bilateral", jbf, seed=seed),
+                 _row("oidn_aux", oidn, "oidn", seed=seed)]
+    (r,) = xr.ratio_rows(rows)
+    assert r["default_relmse"] == pytest.approx(0.04)
+    assert r["default/oidn_aux"] == pytest.approx(0.04 / 0.025)  # a ratio of the means
+    assert r["default/best_classical"] == pytest.approx(0.8)
+    assert (r["default/oidn_aux lowest seed"], r["default/oidn_aux highest seed"]) == \
+        pytest.approx((1.0, 2.0))
+    means = xr.seed_means(rows)
+    assert len(means) == 3 and {m["seeds"] for m in means} == {2}
 
 
 @pytest.mark.slow
