@@ -39,7 +39,8 @@ RESULTS = ROOT / "results"
 CACHE = Path(os.environ.get("JAXDENOISE_STUDIES_CACHE", ROOT / "cache"))
 
 VERSIONS = ("jax", "jaxlib", "numpy", "jaxopt", "optimistix", "equinox", "embreex", "OpenEXR",
-            "matplotlib", "pyoidn", "opencv-contrib-python-headless", "scikit-image")
+            "matplotlib", "pyoidn", "opencv-contrib-python-headless", "scikit-image", "mitsuba",
+            "bpy", "flip-evaluator")
 
 
 # -- machine and versions ---------------------------------------------------------------------
