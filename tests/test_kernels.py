@@ -139,16 +139,17 @@ def test_each_factor(monkeypatch, factor, per_pixel):
 
 # the disc of radius 3 and the square of radius 6 run with the slow tests (the suite's budget)
 @pytest.mark.parametrize("window,radius,hw", [
-    ("square", 3, (8, 11)), pytest.param("disc", 3, (11, 8), marks=pytest.mark.slow),
+    ("square", 3, (6, 37)), pytest.param("disc", 3, (11, 8), marks=pytest.mark.slow),
     pytest.param("square", 6, (5, 4), marks=pytest.mark.slow), ("disc", 1, (1, 1)),
     ("square", 2, (1, 7))])
 def test_windows_and_borders(monkeypatch, window, radius, hw):
-    """Square and disc windows, windows larger than the image, 1x1 and one-row images."""
+    """Square and disc windows, windows larger than the image, 1x1 and one-row images, and rows
+    of 37 pixels: two whole 16-pixel blocks per tap and a last block that overlaps them."""
     x, guides = make(1, *hw)
     g = {k: guides[k] for k in ("normal", "depth")}
     p = {"sigma_s": 2.0, "sigma_color": 0.4, "sigma_n": 4.0, "sigma_depth": 0.1}
-    if hw == (8, 11):  # one scalar and one per-pixel coefficient in the same call
-        p["sigma_color"] = maps({"sigma_color": 0.4}, h=8, w=11)["sigma_color"]
+    if hw == (6, 37):  # one scalar and one per-pixel coefficient in the same call
+        p["sigma_color"] = maps({"sigma_color": 0.4}, h=6, w=37)["sigma_color"]
     run = fwd_and_grad(lambda x, g, p: F.joint_bilateral(x, g, p, radius=radius, window=window))
     a, b = both(monkeypatch, run, x, g, p)
     close_fwd_and_grad(a, b)
@@ -166,8 +167,9 @@ def test_atrous_dilation(monkeypatch):
 
 
 def test_svgf_variance(monkeypatch):
-    """SVGF's spatial filter: the variance filtered with squared weights, and fed back."""
-    x, guides = make(3, 10, 14)
+    """SVGF's spatial filter: the variance filtered with squared weights, and fed back; rows
+    wider than one block of pixels."""
+    x, guides = make(3, 5, 37)
     g = {k: guides[k] for k in ("normal", "depth")}
     var = guides["variance"]
     run = fwd_and_grad(lambda x, g, p: F.svgf_spatial(x, var, g, p, levels=3))
@@ -307,7 +309,7 @@ _SLOW = pytest.mark.slow
 
 @pytest.mark.parametrize("k,dilation,hw,guided", [
     pytest.param(3, 1, (9, 13), True, marks=_SLOW), (3, 2, (1, 1), True), (3, 4, (7, 5), False),
-    pytest.param(3, 2, (6, 10), False, marks=_SLOW), (5, 1, (11, 8), True), (5, 2, (4, 9), False),
+    pytest.param(3, 2, (6, 10), False, marks=_SLOW), (5, 1, (11, 8), True), (5, 2, (4, 37), False),
     pytest.param(5, 4, (10, 12), True, marks=_SLOW), pytest.param(5, 1, (1, 6), True, marks=_SLOW)])
 def test_tap_logits(monkeypatch, k, dilation, hw, guided):
     """The tap-logit factor (and the guide terms) on the kernels against XLA: dilations up to

@@ -259,23 +259,49 @@ struct RowAcc {
   }
 };
 
+// Runs f(x, live) for x in [xa, xb) in blocks of kLanes pixels, each one vector iteration, and
+// no scalar tail: the span's last kLanes pixels run as one more block whose lanes that an
+// earlier block ran are dead (f gives them weight 0), so every read stays inside the span. A
+// scalar tail runs the whole weight chain (a log and an exp) one pixel at a time: up to 15 of
+// them per tap and row cost as much as a third of the vector work on 512-pixel rows. Spans
+// shorter than a block run as one plain loop.
+constexpr int kLanes = 16;
+
+template <class F>
+[[gnu::always_inline]] inline void for_lanes(int xa, int xb, F&& f) {
+  if (xb - xa < kLanes) {
+#pragma omp simd
+    for (int x = xa; x < xb; ++x) f(x, true);
+    return;
+  }
+  int x0 = xa;
+  for (; x0 + kLanes <= xb; x0 += kLanes) {
+#pragma omp simd
+    for (int i = 0; i < kLanes; ++i) f(x0 + i, true);
+  }
+  if (x0 < xb) {
+    const int first = xb - kLanes;
+#pragma omp simd
+    for (int i = 0; i < kLanes; ++i) f(first + i, first + i >= x0);
+  }
+}
+
 template <int C, int CV, class... Fs>
 inline void tap_forward(const TapRow* rows, float lw0, const float* const* xq,
                         const float* const* vq, const RowAcc<C, CV>& acc, int xa, int xb) {
   float* const* a = acc.a;
   float* const* va = acc.v;
   float* w_acc = acc.w;
-#pragma omp simd
-  for (int x = xa; x < xb; ++x) {
-    auto accumulate = [&](float L) {
-      const float w = weight_exp(L);
+  for_lanes(xa, xb, [&](int x, bool live) __attribute__((always_inline)) {
+    auto accumulate = [&](float L) __attribute__((always_inline)) {
+      const float w = weight_exp(live ? L : -INFINITY);
       w_acc[x] += w;
       for (int c = 0; c < C; ++c) a[c][x] += w * xq[c][x];
       for (int c = 0; c < CV; ++c) va[c][x] += w * w * vq[c][x];
       return 0.0f;
     };
     Chain<false, Fs...>::run(rows, x, lw0, accumulate);
-  }
+  });
 }
 
 template <int C, int CV, class... Fs>
@@ -307,10 +333,9 @@ inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
                          const float* const* vq, float* const* gxq, float* const* gvq,
                          const float* const* gp, const float* const* gvp, const float* inv_w,
                          const float* g_out, const float* gv_vout, int xa, int xb) {
-#pragma omp simd
-  for (int x = xa; x < xb; ++x) {
-    auto cotangent = [&](float L) {
-      const float a = weight_exp(L) * inv_w[x];
+  for_lanes(xa, xb, [&](int x, bool live) __attribute__((always_inline)) {
+    auto cotangent = [&](float L) __attribute__((always_inline)) {
+      const float a = weight_exp(live ? L : -INFINITY) * inv_w[x];
       float G = -g_out[x];
       for (int c = 0; c < C; ++c) {
         G += gp[c][x] * xq[c][x];
@@ -328,7 +353,7 @@ inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
       return G;
     };
     Chain<true, Fs...>::run(rows, x, lw0, cotangent);
-  }
+  });
 }
 
 template <int C, int CV, bool GX, class... Fs>
