@@ -333,9 +333,10 @@ inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
                          const float* const* vq, float* const* gxq, float* const* gvq,
                          const float* const* gp, const float* const* gvp, const float* inv_w,
                          const float* g_out, const float* gv_vout, int xa, int xb) {
-  for_lanes(xa, xb, [&](int x, bool live) __attribute__((always_inline)) {
-    auto cotangent = [&](float L) __attribute__((always_inline)) {
-      const float a = weight_exp(live ? L : -INFINITY) * inv_w[x];
+#pragma omp simd
+  for (int x = xa; x < xb; ++x) {
+    auto cotangent = [&](float L) {
+      const float a = weight_exp(L) * inv_w[x];
       float G = -g_out[x];
       for (int c = 0; c < C; ++c) {
         G += gp[c][x] * xq[c][x];
@@ -353,7 +354,7 @@ inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
       return G;
     };
     Chain<true, Fs...>::run(rows, x, lw0, cotangent);
-  });
+  };
 }
 
 template <int C, int CV, bool GX, class... Fs>

@@ -667,21 +667,23 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
       for (int t = 0; t < threads; ++t) total += scalar_sums[t][j];
       gscal->typed_data()[b * in.ns + j] = float(total);
     }
-    // Sum the bands into the planes (rows outside the image got no contribution).
-    for (int t = 0; t < threads; ++t) {
-      if (!bands[t]) continue;
-      const size_t bp = Sinks::band_plane(d, band_rows[t]);
-      const float* src = bands[t];
-      if (l.grad_x)
-        unpack_add(d, src, bp, band0[t], band_rows[t], d.C, gx->typed_data() + b * in.nx);
-      if (l.grad_v)
-        unpack_add(d, src + d.C * bp, bp, band0[t], band_rows[t], d.Cv,
-                   gvar->typed_data() + b * in.nv);
-      for (int q = 0; q < d.Q; ++q)
-        if (want_q[q])
-          unpack_add(d, src + (d.C + d.Cv + q) * bp, bp, band0[t], band_rows[t], 1,
-                     gqf->typed_data() + b * in.nq + q * d.hw());
-    }
+    // Sum the bands into the planes (rows outside the image got no contribution), the output
+    // rows split over the threads as the rows were.
+    parallel_chunks(d.H, threads, [&](int y0, int y1, int) {
+      for (int t = 0; t < threads; ++t) {
+        const int lo = std::max(y0, band0[t]), hi = std::min(y1, band0[t] + band_rows[t]);
+        if (!bands[t] || lo >= hi) continue;
+        const size_t bp = Sinks::band_plane(d, band_rows[t]);
+        const float* src = bands[t] + size_t(lo - band0[t]) * d.pitch;
+        if (l.grad_x) unpack_add(d, src, bp, lo, hi - lo, d.C, gx->typed_data() + b * in.nx);
+        if (l.grad_v)
+          unpack_add(d, src + d.C * bp, bp, lo, hi - lo, d.Cv, gvar->typed_data() + b * in.nv);
+        for (int q = 0; q < d.Q; ++q)
+          if (want_q[q])
+            unpack_add(d, src + (d.C + d.Cv + q) * bp, bp, lo, hi - lo, 1,
+                       gqf->typed_data() + b * in.nq + q * d.hw());
+      }
+    });
   }
   packed.release_if_large();
   sinks.release_if_large();
