@@ -273,7 +273,8 @@ def score(a):
               f"/ OIDN+aux {r['default/oidn_aux']:.2f}x; best {r['best']:<16} "
               f"{r['best/oidn_aux']:.2f}x; default / {r['best_classical']} "
               f"{r['default/best_classical']:.2f}x; default / OIDN+aux on one seed "
-              f"{r['default/oidn_aux lowest seed']:.2f}x to {r['default/oidn_aux highest seed']:.2f}x")
+              f"{r['default/oidn_aux lowest seed']:.2f}x to "
+              f"{r['default/oidn_aux highest seed']:.2f}x")
     return rows
 
 

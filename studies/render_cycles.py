@@ -1,4 +1,6 @@
-"""Render a scene of ``studies.xr_scenes`` with Blender Cycles, headless (``pip install bpy``).
+"""Render a scene of ``studies.xr_scenes`` with Blender Cycles, headless (``pip install
+--no-deps bpy``: bpy 5.0.1 asks for numpy 1.26, which jax cannot import; it renders with
+numpy 2).
 
     python -m studies.render_cycles SCENE OUT.exr --spp 4 --size 192 --seed 0
 
