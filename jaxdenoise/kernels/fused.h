@@ -354,7 +354,7 @@ inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
       return G;
     };
     Chain<true, Fs...>::run(rows, x, lw0, cotangent);
-  };
+  }
 }
 
 template <int C, int CV, bool GX, class... Fs>
