@@ -18,21 +18,15 @@ the image's units, except where the neighbours are (nearly) black: the ring's me
 at ``MEAN_FLOOR`` (in the image's units). Every pixel depends on its window only, so a tiled
 frame gives the whole frame's result. At higher spp fireflies fall under the threshold by
 themselves. The clamp removes energy: the result is biased where it acts.
-
-``add_fireflies`` makes such outliers on purpose, for training learned denoisers on them: a
-renderer's fireflies are rare in any one set of training renders, and a net that never saw one
-where its guides cut a pixel off from its neighbours (a glass object's silhouette) keeps it.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 from .color import luminance
 
-__all__ = ["CORE", "FIREFLY_GAIN", "MEAN_FLOOR", "add_fireflies", "clamp_outliers",
-           "outlier_scale", "window_sum"]
+__all__ = ["CORE", "MEAN_FLOOR", "clamp_outliers", "outlier_scale", "window_sum"]
 
 MEAN_FLOOR = 1e-4
 CORE = 1  # radius of the core left out of the reference mean (module note)
@@ -75,33 +69,3 @@ def clamp_outliers(color, k: float, radius: int = 3, variance=None):
     (H, W, 1) scaled by the square of the same factor, as for scaled samples, or None)."""
     s = outlier_scale(color, k, radius)
     return color * s, None if variance is None else variance * (s * s)
-
-
-FIREFLY_GAIN = (4.0, 128.0)  # the range of a made firefly's excess over its neighbourhood
-
-
-def add_fireflies(frame, rng: np.random.Generator, rate: float, gain=FIREFLY_GAIN):
-    """``frame`` (a ``Frame`` of numpy arrays) with fireflies added: each pixel with probability
-    ``rate`` gains the excess e = g m, m the mean colour of its 3 x 3 window (floored at
-    ``MEAN_FLOOR``) and g log-uniform in ``gain``, as one bright path adds it to a pixel mean.
-    The excess goes to the indirect light where the frame has the split (the bright rare paths
-    are indirect ones), and its luminance squared to the variances there are: an outlier
-    sample adds about the square of what it moves the mean by to the variance of the mean."""
-    color = np.asarray(frame.color, np.float32)
-    h, w, _ = color.shape
-    hit = rng.random((h, w)) < rate
-    if not hit.any():
-        return frame
-    p = np.pad(color, ((1, 1), (1, 1), (0, 0)), mode="edge")
-    mean = sum(p[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)) / 9.0
-    g = np.exp(rng.uniform(np.log(gain[0]), np.log(gain[1]), (h, w, 1)))
-    excess = np.where(hit[..., None], g * np.maximum(mean, MEAN_FLOOR), 0.0).astype(np.float32)
-    ev = (np.asarray(luminance(excess)) ** 2)[..., None].astype(np.float32)
-    out = {"color": color + excess}
-    if frame.indirect is not None:
-        out["indirect"] = np.asarray(frame.indirect, np.float32) + excess
-    for name in ("variance", "indirect_variance"):
-        v = getattr(frame, name)
-        if v is not None and (name == "variance" or frame.indirect is not None):
-            out[name] = np.asarray(v, np.float32) + ev
-    return frame._replace(**out)

@@ -283,20 +283,6 @@ def test_training_sees_every_buffer_set_and_every_source_equally():
         T.prepare(pairs, buffers="some")
 
 
-def test_fireflies_are_added_to_copies_of_the_low_spp_pairs_only():
-    frame, ref = _synthetic()
-    pairs = [D.Pair(frame, ref, spp, f"proc0/{spp}spp") for spp in (1, 4, 16)]
-    plain = T.prepare(pairs, buffers="rendered")
-    arr = T.prepare(pairs, buffers="rendered", fireflies=0.05, seed=3)
-    assert len(arr.weight) == 5  # the three pairs, then copies of the 1 and 4 spp ones
-    np.testing.assert_array_equal(arr.feats[:3], plain.feats)
-    for made, base in ((3, 0), (4, 1)):
-        np.testing.assert_array_equal(arr.reference[made], plain.reference[base])
-        assert np.any(arr.images[made] > plain.images[base])
-    np.testing.assert_array_equal(
-        T.prepare(pairs, buffers="rendered", fireflies=0.05, seed=3).feats, arr.feats)
-
-
 def test_overfitting_one_crop_lowers_the_loss_tenfold():
     arr = _arrays([_synthetic(seed=1)])
     model = M.new_model(jax.random.PRNGKey(0), TINY, *T.norm_stats(arr))

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from jaxdenoise import api
-from jaxdenoise.frame import Frame
-from jaxdenoise.outliers import FIREFLY_GAIN, add_fireflies, clamp_outliers, outlier_scale
+from jaxdenoise.outliers import clamp_outliers, outlier_scale
 
 
 def _grey(h=12, w=15, seed=0):
@@ -110,30 +109,3 @@ def test_front_door_estimates_the_variance_of_the_clamped_frame():
     assert tiles.plan(clamping, (h, w), 4)[0] is not None
     v_tiled = api.complete(frame, clamping, tile=4)[0].variance  # halo: the clamp's window
     np.testing.assert_allclose(v_tiled, v_clamp, rtol=1e-5, atol=1e-7)
-
-
-def test_add_fireflies_adds_rare_bright_excess_and_its_variance():
-    rng = np.random.default_rng(0)
-    color = np.full((64, 48, 3), 0.25, np.float32)
-    frame = Frame(color, variance=np.full((64, 48, 1), 0.01, np.float32),
-                  direct=color * 0.5, indirect=color * 0.5,
-                  direct_variance=np.zeros((64, 48, 1), np.float32),
-                  indirect_variance=np.zeros((64, 48, 1), np.float32))
-    before = frame.color.copy()
-    out = add_fireflies(frame, rng, 0.01)
-    np.testing.assert_array_equal(frame.color, before)  # the input is not modified
-    hit = np.any(out.color != frame.color, axis=-1)
-    assert 5 <= hit.sum() <= 70  # about 1 % of 3072 pixels
-    excess = (out.color - frame.color)[hit]
-    lo, hi = FIREFLY_GAIN
-    assert np.all(excess >= 0.25 * lo * 0.999) and np.all(excess <= 0.25 * hi * 1.001)
-    np.testing.assert_allclose(out.indirect - frame.indirect, out.color - frame.color)
-    np.testing.assert_array_equal(out.direct, frame.direct)
-    np.testing.assert_allclose(out.variance[hit, 0] - 0.01, excess[:, 0] ** 2, rtol=1e-4)
-    np.testing.assert_allclose(out.indirect_variance[hit, 0], excess[:, 0] ** 2, rtol=1e-4)
-    np.testing.assert_array_equal(out.variance[~hit], frame.variance[~hit])
-
-
-def test_add_fireflies_at_rate_zero_is_the_frame():
-    frame = Frame(np.ones((8, 8, 3), np.float32))
-    assert add_fireflies(frame, np.random.default_rng(1), 0.0) is frame

@@ -27,7 +27,6 @@ import numpy as np
 
 from jaxdenoise import registry
 from jaxdenoise.metrics import RELMSE_EPS, relmse
-from jaxdenoise.outliers import add_fireflies
 from jaxdenoise.pipeline import remodulate
 from jaxdenoise.training import Adam, fit_model, split_batches
 from jaxdenoise.training_cli import (add_options, check_scenes, need_data, save_trained,
@@ -84,26 +83,9 @@ def _frames(frame, buffers: str) -> list:
     return sets if buffers == "all" else sets[-1:]
 
 
-FIREFLY_MAX_SPP = 4  # renders at more samples per pixel get no made fireflies (``prepare``)
-
-
-def _with_fireflies(pairs: Sequence[data.Pair], rate: float, seed: int) -> list:
-    """``pairs``, then a copy of each pair of at most ``FIREFLY_MAX_SPP`` spp with fireflies
-    added (``outliers.add_fireflies``; the reference unchanged): at higher spp a renderer's
-    outliers fall to a few times their neighbours, which real highlights also are."""
-    rng = np.random.default_rng(seed)
-    made = [p._replace(frame=add_fireflies(p.frame, rng, rate), name=p.name + "+fireflies")
-            for p in pairs if p.spp <= FIREFLY_MAX_SPP]
-    return list(pairs) + made
-
-
-def prepare(pairs: Sequence[data.Pair], buffers: str = "all", fireflies: float = 0.0,
-            seed: int = 0) -> Arrays:
+def prepare(pairs: Sequence[data.Pair], buffers: str = "all") -> Arrays:
     """Network inputs of every pair (of the frames ``_frames`` gives for ``buffers``), computed
-    on whole images (so crops see true neighbours); with ``fireflies`` > 0 also of copies of
-    the low-spp pairs with fireflies at that rate per pixel (``_with_fireflies``, seeded)."""
-    if fireflies > 0:
-        pairs = _with_fireflies(pairs, fireflies, seed)
+    on whole images (so crops see true neighbours)."""
     rows, sources = [], []
     for p in pairs:
         frame = p.frame._replace(objectid=None, motion=None)
@@ -227,9 +209,6 @@ def _parser():
                    "frames the model denoises to K times their 7x7 mean (KPCNConfig."
                    "outlier_clamp; inference only: training sees the frames as rendered; "
                    "default: off, or the --init model's)")
-    p.add_argument("--fireflies", type=float, default=0.0, metavar="RATE", help="also train "
-                   f"on copies of the renders of at most {FIREFLY_MAX_SPP} spp with fireflies "
-                   "added at RATE per pixel (outliers.add_fireflies; default 0: none)")
     p.add_argument("--loss", choices=sorted(LOSSES), default="relmse", help="relmse: the "
                    "crops' relMSE; balanced: each crop's relMSE over its noisy input's, so "
                    "that every noise level weighs alike")
@@ -259,11 +238,10 @@ def main(argv=None) -> int:
     check_scenes(data.parse_range(a.scenes), tr_pairs, a.cache, "jaxdenoise.kpcn.data")
     va_pairs = data.load_pairs(data.parse_range(a.val_scenes), render=a.render, **kw) + files_va
     need_data(tr_pairs, va_pairs, "pairs", a.cache, "jaxdenoise.kpcn.data")
-    tr, va = prepare(tr_pairs, a.buffers, a.fireflies, a.seed), prepare(va_pairs, a.buffers)
+    tr, va = prepare(tr_pairs, a.buffers), prepare(va_pairs, a.buffers)
     refresh = None
     if a.refresh_every:
-        refresh = lambda: prepare(training_pairs(False, file_pairs()[0]), a.buffers,
-                                  a.fireflies, a.seed)
+        refresh = lambda: prepare(training_pairs(False, file_pairs()[0]), a.buffers)
     unet = tuple(int(c) for c in a.unet.split(",")) if a.unet else ()
     cfg = KPCNConfig(inputs.N_FEATURES, a.width, k=a.k, levels=a.levels, guided=a.guided,
                      unet=unet, blend=a.blend)
