@@ -32,7 +32,8 @@ def extensions():
     march = os.environ.get("JAXDENOISE_MARCH", "native")
     return [Extension(
         "jaxdenoise.kernels._weighted_sum", ["jaxdenoise/kernels/weighted_sum.cc"],
-        depends=["jaxdenoise/kernels/common.h", "jaxdenoise/kernels/fused.h"],
+        depends=["jaxdenoise/kernels/common.h", "jaxdenoise/kernels/factors.h",
+                 "jaxdenoise/kernels/fused.h"],
         include_dirs=[inc], language="c++", optional=True,
         # -fno-math-errno / -fno-trapping-math let gcc vectorise min, max, floor and selects;
         # the kernels' exp and log are their own polynomials, so no -ffast-math is needed.

@@ -118,48 +118,107 @@ inline ffi::Error parse_grads(ffi::Span<const int32_t> g, Layout* l) {
 inline float bits_to_float(int32_t i) { return __builtin_bit_cast(float, i); }
 inline int32_t float_to_bits(float f) { return __builtin_bit_cast(int32_t, f); }
 
+// A block of kLanes pixels as one value (gcc's vector extension: one zmm register with
+// AVX-512, two ymm with AVX2), so that the fused rows can keep a block's sums and its p-side
+// features in registers over all the taps (fused.h). The weight formulas are templates over
+// the value type T, a float or a block, through the few operations below.
+constexpr int kLanes = 16;
+using Vf = float __attribute__((vector_size(4 * kLanes)));
+using Vi = int32_t __attribute__((vector_size(4 * kLanes)));
+
+template <class T>
+inline T splat(float f) {
+  return T{} + f;
+}
+inline int32_t as_bits(float f) { return float_to_bits(f); }
+inline Vi as_bits(Vf v) { return reinterpret_cast<Vi>(v); }
+inline float from_bits(int32_t i) { return bits_to_float(i); }
+inline Vf from_bits(Vi i) { return reinterpret_cast<Vf>(i); }
+inline float to_float(int32_t i) { return float(i); }
+inline Vf to_float(Vi i) { return __builtin_convertvector(i, Vf); }
+inline int32_t to_int(float f) { return int32_t(f); }
+inline Vi to_int(Vf f) { return __builtin_convertvector(f, Vi); }
+// std::max and std::min, lane by lane
+template <class T>
+inline T max_of(T a, T b) {
+  return a < b ? b : a;
+}
+template <class T>
+inline T min_of(T a, T b) {
+  return b < a ? b : a;
+}
+inline float abs_of(float a) { return std::fabs(a); }
+inline Vf abs_of(Vf a) { return from_bits(as_bits(a) & 0x7fffffff); }
+// the nearest integer (a float's halves rounded up, a block's to even: either keeps the
+// exp's reduced argument within ln2 / 2)
+inline float nearest(float y) { return std::floor(y + 0.5f); }
+inline Vf nearest(Vf y) { return (y + 12582912.0f) - 12582912.0f; }  // 1.5 2^23, |y| < 2^22
+template <class T>
+inline T load(const float* p, int x) {
+  if constexpr (sizeof(T) == sizeof(float)) {
+    return p[x];
+  } else {
+    T v;
+    __builtin_memcpy(&v, p + x, sizeof v);
+    return v;
+  }
+}
+inline void store(float* p, int x, Vf v) { __builtin_memcpy(p + x, &v, sizeof v); }
+
 // exp(x) for x <= 0, 0 below kExpMin; Cody-Waite reduction and a degree-6 Taylor polynomial
 // on |r| <= ln2/2 (relative error about 1.2e-7), branch-free so that loops vectorise.
-inline float weight_exp(float x) {
-  const float xc = std::max(x, kExpMin);
-  const float n = std::floor(xc * 1.44269504088896341f + 0.5f);
-  const float r = (xc - n * 0.693359375f) + n * 2.12194440e-4f;
-  float p = 1.0f / 720.0f;
+template <class T>
+inline T weight_exp(T x) {
+  const T xc = max_of(x, splat<T>(kExpMin));
+  const T n = nearest(xc * 1.44269504088896341f);
+  const T r = (xc - n * 0.693359375f) + n * 2.12194440e-4f;
+  T p = splat<T>(1.0f / 720.0f);
   p = p * r + 1.0f / 120.0f;
   p = p * r + 1.0f / 24.0f;
   p = p * r + 1.0f / 6.0f;
   p = p * r + 0.5f;
   p = p * r + 1.0f;
   p = p * r + 1.0f;
-  const float scale = bits_to_float((int32_t(n) + 127) << 23);
-  return x > kExpMin ? p * scale : 0.0f;
+  const T scale = from_bits((to_int(n) + 127) << 23);
+  return x > splat<T>(kExpMin) ? p * scale : splat<T>(0.0f);
 }
 
 // log(x) for normal positive x, branch-free: x = m 2^e with m in [2/3, 4/3) (the exponent
 // taken after subtracting 2/3's bits), log m = t - t^2/2 + t^3 P(t), t = m - 1, P of degree 6
 // fitted by least squares on Chebyshev nodes of [-1/3, 1/3] (absolute error below 1e-8).
-inline float weight_log(float x) {
-  const int32_t b = float_to_bits(x);
-  const int32_t e = (b - 0x3f2aaaab) >> 23;
-  const float t = bits_to_float(b - e * (1 << 23)) - 1.0f;
-  float p = 1.422383421e-01f;
+template <class T>
+inline T weight_log(T x) {
+  const auto b = as_bits(x);
+  const auto e = (b - 0x3f2aaaab) >> 23;
+  const T t = from_bits(b - e * (1 << 23)) - 1.0f;
+  T p = splat<T>(1.422383421e-01f);
   p = p * t - 1.528810930e-01f;
   p = p * t + 1.395095832e-01f;
   p = p * t - 1.644335834e-01f;
   p = p * t + 2.001433316e-01f;
   p = p * t - 2.500544456e-01f;
   p = p * t + 3.333313096e-01f;
-  return float(e) * 0.693147180559945f + (t - 0.5f * t * t + t * t * t * p);
+  return to_float(e) * 0.693147180559945f + (t - 0.5f * t * t + t * t * t * p);
 }
+
+inline void add(float* p, int x, float v) { p[x] += v; }
+inline void add(float* p, int x, Vf v) { store(p, x, load<Vf>(p, x) + v); }
 
 // JAX's derivatives of max and min at a tie give each side one half.
 inline float step_gt(float a, float b) { return a > b ? 1.0f : (a == b ? 0.5f : 0.0f); }
 // d clip(v, tiny, 1) / dv as JAX takes it: 1 inside, one half at either bound (identical unit
 // normals give exactly 1), 0 outside.
-inline float clip_slope(float v) {
-  return (v > kDotTiny && v < 1.0f) ? 1.0f : ((v == kDotTiny || v == 1.0f) ? 0.5f : 0.0f);
+template <class T>
+inline T clip_slope(T v) {
+  const T one = splat<T>(1.0f), tiny = splat<T>(kDotTiny);
+  return ((v > tiny) & (v < one)) ? one
+                                  : (((v == tiny) | (v == one)) ? splat<T>(0.5f) : splat<T>(0.0f));
 }
-inline float sign(float a) { return a > 0.0f ? 1.0f : (a < 0.0f ? -1.0f : 0.0f); }
+template <class T>
+inline T sign(T a) {
+  const T zero = splat<T>(0.0f);
+  return a > zero ? splat<T>(1.0f) : (a < zero ? splat<T>(-1.0f) : zero);
+}
 
 // One tap on one output row: p = (y, x), q = (y + dy, x + dx) for x in [xa, xb); ch and ch0
 // the tap's and the centre's channels in per-tap planes (``Taps::channel``).
@@ -229,9 +288,11 @@ struct Taps {
     centre = rank(0, 0);
   }
   size_t size() const { return logw.size(); }
-  int reach_y() const {
+  int reach_y() const { return reach(dy); }
+  int reach_x() const { return reach(dx); }
+  static int reach(const std::vector<int>& o) {
     int r = 0;
-    for (int v : dy) r = std::max(r, std::abs(v));
+    for (int v : o) r = std::max(r, std::abs(v));
     return r;
   }
   // The tap's pixels on row y, or false when none is inside the image.

@@ -1,247 +1,100 @@
 // Fused rows for the most common factor lists: every factor's log-weight, the weight and its
-// sums in one loop over x per tap (the generic rows of weighted_sum.cc take one loop per
-// factor through a row buffer). One template per list, instantiated in ``fused_table``; the
-// formulas are those of add_logw / factor_bwd, one struct per factor. A factor's Grads says
-// whether its reverse pass writes its features' cotangents (``Layout::feat_grad``); ``Full``
-// is the struct with them, whose forward pass is the same.
+// sums in one pass over the taps per block of pixels (the generic rows of weighted_sum.cc
+// take one loop per factor through a row buffer). One template per list of factors
+// (factors.h), instantiated in ``fused_table``.
 #pragma once
 
 #include <utility>
 
-#include "common.h"
+#include "factors.h"
 
 namespace jaxdenoise {
 
-// One factor's rows at one tap of one output row (p-side rows start at the row, q-side rows
-// at the tap's offset), and for the reverse pass the rows its cotangents go to.
-struct TapRow {
-  const float *c, *p[3], *q[3], *gy, *gx, *zt, *zc;
-  float oy, ox;
-  float *gc, *gp[3], *gq[3], *ggy, *ggx, *gzt, *gzc;
+// Every factor's P at one pixel or block, read from one tap's rows (any tap's: the p side is
+// the row's). A recursion rather than a tuple: gcc 12 fails on a tuple inside a simd loop.
+template <class T, class... Fs>
+struct PSide;
+
+template <class T>
+struct PSide<T> {
+  PSide(const TapRow*, int) {}
 };
 
-inline TapRow tap_row(const Factor& f, const Dims& d, const Frame& fr, const Span1& s,
-                      const Sinks* k, float* gfp) {
-  const size_t pl = d.plane(), rp = s.rp(d), rq = s.rq(d);
-  TapRow t{};
-  t.c = coef_row(f, d, fr, s.y);
-  const float* feats = f.feats(fr.x, fr.qf);
-  for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
-    t.p[ch] = feats + (f.q0 + ch) * pl + rp;
-    t.q[ch] = feats + (f.q0 + ch) * pl + rq;
-  }
-  t.gy = d.p_row(fr.pf, f.p0, s.y);
-  t.gx = d.p_row(fr.pf, f.p0 + 1, s.y);
-  t.zt = d.p_row(fr.pf, f.p0 + s.ch, s.y);
-  t.zc = d.p_row(fr.pf, f.p0 + s.ch0, s.y);
-  t.oy = float(s.dy);
-  t.ox = float(s.dx);
-  if (k) {
-    t.gc = gcoef_row(f, d, *k, s.y);
-    // p side: the row's own buffer (Q feature planes, then x's)
-    const int prow = f.from_x ? d.Q + f.q0 : f.q0;
-    for (int ch = 0; ch < std::min(f.nq, 3); ++ch) {
-      t.gp[ch] = gfp + size_t(prow + ch) * d.pitch;
-      t.gq[ch] = k->at(d, f.band0(d.C, d.Cv) + ch, s.y + s.dy) + s.dx;
-    }
-    t.ggy = d.p_row(k->gpf, f.p0, s.y);
-    t.ggx = d.p_row(k->gpf, f.p0 + 1, s.y);
-    t.gzt = d.p_row(k->gpf, f.p0 + s.ch, s.y);
-    t.gzc = d.p_row(k->gpf, f.p0 + s.ch0, s.y);
-  }
-  return t;
-}
-
-// Each factor's State holds what its log-weight computed and its reverse pass reuses: the
-// reverse pass writes cotangents through pointers that could alias the features, so the
-// compiler would otherwise reload them and recompute (a log, for the normals).
-struct Spatial {
-  static constexpr int code = kSpatial, nq = 0;
-  static constexpr bool grads = true;
-  using Full = Spatial;
-  struct State {};
-  static float logw(const TapRow& t, int x, State&) {
-    return -t.c[x] * (t.oy * t.oy + t.ox * t.ox);
-  }
-  static void bwd(const TapRow& t, int x, float G, const State&) {
-    t.gc[x] -= G * (t.oy * t.oy + t.ox * t.ox);
-  }
+template <class T, class F, class... Rest>
+struct PSide<T, F, Rest...> {
+  typename F::template P<T> head;
+  PSide<T, Rest...> tail;
+  [[gnu::always_inline]] PSide(const TapRow* rows, int x)
+      : head(F::template at_p<T>(rows[0], x)), tail(rows + 1, x) {}
 };
 
-template <int N, bool Grads = true>
-struct SqDist {
-  static constexpr int code = kSqDist, nq = N;
-  static constexpr bool grads = Grads;
-  using Full = SqDist<N>;
-  struct State {
-    float d[N], sq;
-  };
-  static float logw(const TapRow& t, int x, State& s) {
-    s.sq = 0.0f;
-    for (int ch = 0; ch < N; ++ch) {
-      s.d[ch] = t.p[ch][x] - t.q[ch][x];
-      s.sq += s.d[ch] * s.d[ch];
-    }
-    return -t.c[x] * s.sq;
-  }
-  static void bwd(const TapRow& t, int x, float G, const State& s) {
-    t.gc[x] -= G * s.sq;
-    if constexpr (!grads) return;
-    const float u = -2.0f * G * t.c[x];
-    for (int ch = 0; ch < N; ++ch) {
-      t.gp[ch][x] += u * s.d[ch];
-      t.gq[ch][x] -= u * s.d[ch];
-    }
-  }
-};
-
-template <int N, bool Grads = true>
-struct Normal {
-  static constexpr int code = kNormal, nq = N;
-  static constexpr bool grads = Grads;
-  using Full = Normal<N>;
-  struct State {
-    float p[N], q[N], v, cl, lg;
-  };
-  static float clip(float v) { return std::min(std::max(v, kDotTiny), 1.0f); }
-  static float logw(const TapRow& t, int x, State& s) {
-    s.v = 0.0f;
-    for (int ch = 0; ch < N; ++ch) {
-      s.p[ch] = t.p[ch][x];
-      s.q[ch] = t.q[ch][x];
-      s.v += s.p[ch] * s.q[ch];
-    }
-    s.cl = clip(s.v);
-    s.lg = weight_log(s.cl);
-    return t.c[x] * s.lg;
-  }
-  static void bwd(const TapRow& t, int x, float G, const State& s) {
-    t.gc[x] += G * s.lg;
-    if constexpr (!grads) return;
-    // slope / cl first: below the clip 0 / 1.8e-35 is 0, where G c / cl could overflow (a NaN)
-    const float u = G * t.c[x] * (clip_slope(s.v) / s.cl);
-    for (int ch = 0; ch < N; ++ch) {
-      t.gp[ch][x] += u * s.q[ch];
-      t.gq[ch][x] += u * s.p[ch];
-    }
-  }
-};
-
-template <bool Grads = true>
-struct DepthPlane {
-  static constexpr int code = kDepthPlane, nq = 1;
-  static constexpr bool grads = Grads;
-  using Full = DepthPlane<>;
-  struct State {
-    float d;
-  };
-  static float logw(const TapRow& t, int x, State& s) {
-    s.d = t.q[0][x] - t.p[0][x] - t.oy * t.gy[x] - t.ox * t.gx[x];
-    return -t.c[x] * s.d * s.d;
-  }
-  static void bwd(const TapRow& t, int x, float G, const State& s) {
-    t.gc[x] -= G * s.d * s.d;
-    if constexpr (!grads) return;
-    const float u = -2.0f * G * t.c[x] * s.d;
-    t.gq[0][x] += u;
-    t.gp[0][x] -= u;
-    t.ggy[x] -= u * t.oy;
-    t.ggx[x] -= u * t.ox;
-  }
-};
-
-template <bool Grads = true>
-struct DepthSvgf {
-  static constexpr int code = kDepthSvgf, nq = 1;
-  static constexpr bool grads = Grads;
-  using Full = DepthSvgf<>;
-  struct State {
-    float a, scale, e;
-  };
-  static float logw(const TapRow& t, int x, State& s) {
-    s.a = t.oy * t.gy[x] + t.ox * t.gx[x];
-    s.scale = t.c[x] * std::fabs(s.a) + kSvgfZEps;
-    s.e = t.p[0][x] - t.q[0][x];
-    return -std::fabs(s.e) / s.scale;
-  }
-  static void bwd(const TapRow& t, int x, float G, const State& s) {
-    const float ge = -G / s.scale * sign(s.e);
-    const float gs = G * std::fabs(s.e) / (s.scale * s.scale);
-    t.gc[x] += gs * std::fabs(s.a);
-    if constexpr (!grads) return;
-    const float ga = gs * t.c[x] * sign(s.a);
-    t.ggy[x] += ga * t.oy;
-    t.ggx[x] += ga * t.ox;
-    t.gp[0][x] += ge;
-    t.gq[0][x] -= ge;
-  }
-};
-
-struct AbsDiff {
-  static constexpr int code = kAbsDiff, nq = 1;
-  static constexpr bool grads = true;
-  using Full = AbsDiff;
-  struct State {
-    float d;
-  };
-  static float logw(const TapRow& t, int x, State& s) {
-    s.d = t.p[0][x] - t.q[0][x];
-    return -std::fabs(s.d) * t.c[x];
-  }
-  static void bwd(const TapRow& t, int x, float G, const State& s) {
-    t.gc[x] -= G * std::fabs(s.d);
-    const float u = -G * t.c[x] * sign(s.d);
-    t.gp[0][x] += u;
-    t.gq[0][x] -= u;
-  }
-};
-
-struct ObjectId {
-  static constexpr int code = kObjectId, nq = 2;
-  static constexpr bool grads = true;
-  using Full = ObjectId;
-  struct State {};
-  static float logw(const TapRow& t, int x, State&) {
-    return (t.p[0][x] == t.q[0][x] && t.p[1][x] == t.q[1][x]) ? 0.0f : -INFINITY;
-  }
-  static void bwd(const TapRow&, int, float, const State&) {}
-};
-
-struct TapLogit {
-  static constexpr int code = kTapLogit, nq = 0;
-  static constexpr bool grads = true;
-  using Full = TapLogit;
-  struct State {};
-  static float logw(const TapRow& t, int x, State&) { return t.zt[x] - t.zc[x]; }
-  static void bwd(const TapRow& t, int x, float G, const State&) {
-    t.gzt[x] += G;
-    t.gzc[x] -= G;
-  }
-};
-
-// The factors' log-weights summed in turn, each keeping its State; ``k(L)`` then gives the
-// log-weight's cotangent G, and on the way back each factor's reverse pass (with ``Reverse``)
-// pulls G back with its State. A recursion rather than a tuple of States: gcc 12 fails on a
-// tuple inside a simd loop.
-template <bool Reverse, class... Fs>
+// The factors' log-weights summed in turn; ``k(L)`` then takes the weight. R: TapRow, or TapQ
+// where only the log-weights are read.
+template <class... Fs>
 struct Chain;
 
-template <bool Reverse>
-struct Chain<Reverse> {
-  template <class K>
-  [[gnu::always_inline]] static float run(const TapRow*, int, float L, K& k) {
+template <>
+struct Chain<> {
+  template <class R, class T, class K>
+  [[gnu::always_inline]] static void run(const R*, int, const PSide<T>&, T L, K& k) {
+    k(L);
+  }
+};
+
+template <class F, class... Rest>
+struct Chain<F, Rest...> {
+  template <class R, class T, class K>
+  [[gnu::always_inline]] static void run(const R* rows, int x, const PSide<T, F, Rest...>& p,
+                                         T L, K& k) {
+    typename F::template State<T> s;
+    Chain<Rest...>::run(rows + 1, x, p.tail, L + F::logw(rows[0], x, p.head, s), k);
+  }
+};
+
+// Every factor's PG (zero to start), and their ``flush``.
+template <class T, class... Fs>
+struct PGrads;
+
+template <class T>
+struct PGrads<T> {
+  void flush(const TapRow*, int) const {}
+};
+
+template <class T, class F, class... Rest>
+struct PGrads<T, F, Rest...> {
+  typename F::template PG<T> head{};
+  PGrads<T, Rest...> tail;
+  [[gnu::always_inline]] void flush(const TapRow* rows, int x) const {
+    F::flush(rows[0], x, head);
+    tail.flush(rows + 1, x);
+  }
+};
+
+// The reverse chain: the log-weights summed in turn, each factor keeping its State; ``k(L)``
+// then gives the log-weight's cotangent G, and on the way back each factor's ``bwd`` pulls G
+// back with its State. A recursion rather than a tuple of States: gcc 12 fails on a tuple
+// inside a simd loop.
+template <class... Fs>
+struct RChain;
+
+template <>
+struct RChain<> {
+  template <class T, class K>
+  [[gnu::always_inline]] static T run(const TapRow*, int, const PSide<T>&, PGrads<T>&, T L,
+                                      K& k) {
     return k(L);
   }
 };
 
-template <bool Reverse, class F, class... Rest>
-struct Chain<Reverse, F, Rest...> {
-  template <class K>
-  [[gnu::always_inline]] static float run(const TapRow* rows, int x, float L, K& k) {
-    typename F::State s;
-    L += F::logw(rows[0], x, s);
-    const float G = Chain<Reverse, Rest...>::run(rows + 1, x, L, k);
-    if constexpr (Reverse) F::bwd(rows[0], x, G, s);
+template <class F, class... Rest>
+struct RChain<F, Rest...> {
+  template <class T, class K>
+  [[gnu::always_inline]] static T run(const TapRow* rows, int x, const PSide<T, F, Rest...>& p,
+                                      PGrads<T, F, Rest...>& g, T L, K& k) {
+    typename F::template State<T> s;
+    L += F::logw(rows[0], x, p.head, s);
+    const T G = RChain<Rest...>::run(rows + 1, x, p.tail, g.tail, L, k);
+    F::bwd(rows[0], x, G, p.head, s, g.head);
     return G;
   }
 };
@@ -265,8 +118,6 @@ struct RowAcc {
 // scalar tail runs the whole weight chain (a log and an exp) one pixel at a time: up to 15 of
 // them per tap and row cost as much as a third of the vector work on 512-pixel rows. Spans
 // shorter than a block run as one plain loop.
-constexpr int kLanes = 16;
-
 template <class F>
 [[gnu::always_inline]] inline void for_lanes(int xa, int xb, F&& f) {
   if (xb - xa < kLanes) {
@@ -286,6 +137,8 @@ template <class F>
   }
 }
 
+// One tap's share of the pixels [xa, xb) of a row, pixel by pixel (rows narrower than a
+// block).
 template <int C, int CV, class... Fs>
 inline void tap_forward(const TapRow* rows, float lw0, const float* const* xq,
                         const float* const* vq, const RowAcc<C, CV>& acc, int xa, int xb) {
@@ -300,8 +153,80 @@ inline void tap_forward(const TapRow* rows, float lw0, const float* const* xq,
       for (int c = 0; c < CV; ++c) va[c][x] += w * w * vq[c][x];
       return 0.0f;
     };
-    Chain<false, Fs...>::run(rows, x, lw0, accumulate);
+    const PSide<float, Fs...> p(rows, x);
+    Chain<Fs...>::run(rows, x, p, lw0, accumulate);
   });
+}
+
+// What one tap of a row reads besides its factors' rows: the image and variance at q and the
+// tap's spatial log-weight.
+template <int C, int CV>
+struct TapImage {
+  const float* xq[C];
+  const float* vq[CV > 0 ? CV : 1];
+  float lw;
+};
+
+// Every tap's share of the kLanes pixels from x0 on, the taps innermost: the block's sums and
+// its p-side features stay in registers over the taps, where a pass per tap loads and stores
+// the sums and reloads the features once per tap (1.4x to 1.5x the time on a-trous rows).
+// Lanes left of ``done`` are dead (weight 0: an earlier block ran them). With ``Edge`` a tap's
+// lanes outside its span are dead too, their loads at q inside the packed planes' zero margins
+// (``pack_frame``); without it every tap spans the block.
+template <bool Edge, int C, int CV, class... Fs>
+[[gnu::always_inline]] inline void block_forward(const TapRow* prow, const TapQ* rows,
+                                                 const TapImage<C, CV>* img, const Span1* spans,
+                                                 int taps, const RowAcc<C, CV>& acc, int x0,
+                                                 int done) {
+  constexpr int NF = sizeof...(Fs);
+  Vi x;
+  for (int i = 0; i < kLanes; ++i) x[i] = x0 + i;
+  const Vi live = x >= done;
+  const PSide<Vf, Fs...> p(prow, x0);
+  Vf w = load<Vf>(acc.w, x0), a[C], v[CV > 0 ? CV : 1];
+  for (int c = 0; c < C; ++c) a[c] = load<Vf>(acc.a[c], x0);
+  for (int c = 0; c < CV; ++c) v[c] = load<Vf>(acc.v[c], x0);
+  for (int t = 0; t < taps; ++t) {
+    Vi m = live;
+    if constexpr (Edge) {
+      const Span1& s = spans[t];
+      if (x0 >= s.xb || x0 + kLanes <= s.xa) continue;
+      m &= (x >= s.xa) & (x < s.xb);
+    }
+    const TapImage<C, CV>& q = img[t];
+    auto accumulate = [&](Vf L) __attribute__((always_inline)) {
+      const Vf wt = m ? weight_exp(L) : splat<Vf>(0.0f);
+      w += wt;
+      for (int c = 0; c < C; ++c) a[c] += wt * load<Vf>(q.xq[c], x0);
+      for (int c = 0; c < CV; ++c) v[c] += wt * wt * load<Vf>(q.vq[c], x0);
+      return Vf{};
+    };
+    Chain<Fs...>::run(rows + size_t(t) * NF, x0, p, splat<Vf>(q.lw), accumulate);
+  }
+  store(acc.w, x0, w);
+  for (int c = 0; c < C; ++c) store(acc.a[c], x0, a[c]);
+  for (int c = 0; c < CV; ++c) store(acc.v[c], x0, v[c]);
+}
+
+// A row of at least kLanes pixels in blocks of kLanes, the last block ending at the row's end
+// (its lanes that the block before it ran dead, as in ``for_lanes``); the blocks that every tap
+// spans, [lo, hi), without the span tests.
+template <int C, int CV, class... Fs>
+inline void blocks_forward(const TapRow* prow, const TapQ* rows, const TapImage<C, CV>* img,
+                           const Span1* spans, int taps, const RowAcc<C, CV>& acc, int W) {
+  int lo = 0, hi = W;
+  for (int t = 0; t < taps; ++t) {
+    lo = std::max(lo, spans[t].xa);
+    hi = std::min(hi, spans[t].xb);
+  }
+  for (int done = 0; done < W;) {
+    const int x0 = std::min(done, W - kLanes);
+    if (x0 >= lo && x0 + kLanes <= hi)
+      block_forward<false, C, CV, Fs...>(prow, rows, img, spans, taps, acc, x0, done);
+    else
+      block_forward<true, C, CV, Fs...>(prow, rows, img, spans, taps, acc, x0, done);
+    done = x0 + kLanes;
+  }
 }
 
 template <int C, int CV, class... Fs>
@@ -314,46 +239,122 @@ void fused_forward_row(const Layout& l, const Frame& fr, const Taps& taps, int y
   for (int x = 0; x < d.W; ++x) acc.w[x] = 1.0f;
   for (int c = 0; c < C; ++c) std::copy_n(fr.x + c * pl + rp, d.W, acc.a[c]);
   for (int c = 0; c < CV; ++c) std::copy_n(fr.v + c * pl + rp, d.W, acc.v[c]);
+  // the taps that reach row y: their rows, image rows and spans (kept per thread: allocated
+  // once, not per row)
+  static thread_local std::vector<TapRow> rows;
+  static thread_local std::vector<TapQ> qrows;
+  static thread_local std::vector<TapImage<C, CV>> img;
+  static thread_local std::vector<Span1> spans;
+  rows.clear();
+  qrows.clear();
+  img.clear();
+  spans.clear();
   Span1 s;
-  TapRow rows[NF];
-  const float* xq[C];
-  const float* vq[CV > 0 ? CV : 1];
   for (size_t t = 0; t < taps.size(); ++t) {
     if (!taps.span(d, t, y, &s)) continue;
-    for (int i = 0; i < NF; ++i) rows[i] = tap_row(l.factors[i], d, fr, s, nullptr, nullptr);
-    for (int c = 0; c < C; ++c) xq[c] = fr.x + c * pl + s.rq(d);
-    for (int c = 0; c < CV; ++c) vq[c] = fr.v + c * pl + s.rq(d);
-    tap_forward<C, CV, Fs...>(rows, taps.logw[t], xq, vq, acc, s.xa, s.xb);
+    for (int i = 0; i < NF; ++i) {
+      rows.push_back(tap_row(l.factors[i], d, fr, s, nullptr, nullptr));
+      qrows.emplace_back(rows.back());
+    }
+    TapImage<C, CV> q;
+    for (int c = 0; c < C; ++c) q.xq[c] = fr.x + c * pl + s.rq(d);
+    for (int c = 0; c < CV; ++c) q.vq[c] = fr.v + c * pl + s.rq(d);
+    q.lw = taps.logw[t];
+    img.push_back(q);
+    spans.push_back(s);
+  }
+  const int n = img.size();
+  if (d.W >= kLanes && n > 0) {
+    blocks_forward<C, CV, Fs...>(rows.data(), qrows.data(), img.data(), spans.data(), n, acc,
+                                 d.W);
+  } else {  // rows narrower than a block: tap by tap
+    for (int t = 0; t < n; ++t)
+      tap_forward<C, CV, Fs...>(rows.data() + size_t(t) * NF, img[t].lw, img[t].xq, img[t].vq,
+                                acc, spans[t].xa, spans[t].xb);
   }
   finish_row<C, CV>(d, size_t(y) * d.W, sc, out, vout, wsum);
 }
 
+// What one tap of a row reads and writes in the reverse pass besides its factors' rows.
+template <int C, int CV>
+struct TapCotangents {
+  const float* xq[C];
+  const float* vq[CV > 0 ? CV : 1];
+  float* gxq[C];
+  float* gvq[CV > 0 ? CV : 1];
+  float lw;
+};
+
+// The row's buffers of the reverse pass (``backward_row_start``), per channel.
+template <int C, int CV>
+struct RowCotangents {
+  const float* gp[C];
+  const float* gvp[CV > 0 ? CV : 1];
+  const float *inv_w, *g_out, *gv_vout;
+};
+
+// One tap's reverse pass at a pixel or block: G of the log-weight from the output's cotangent
+// and the image's cotangent at q (``GX``), then the factors' (``RChain``). ``live``: where the
+// weight counts (all lanes of a pixel).
+template <int C, int CV, bool GX, class T, class M, class... Fs>
+[[gnu::always_inline]] inline void tap_reverse(const TapRow* rows, const TapCotangents<C, CV>& q,
+                                               const RowCotangents<C, CV>& r, int x, M live,
+                                               const PSide<T, Fs...>& p, PGrads<T, Fs...>& g) {
+  auto cotangent = [&](T L) __attribute__((always_inline)) {
+    const T a = (live ? weight_exp(L) : splat<T>(0.0f)) * load<T>(r.inv_w, x);
+    T G = -load<T>(r.g_out, x);
+    for (int c = 0; c < C; ++c) {
+      const T gc = load<T>(r.gp[c], x);
+      G += gc * load<T>(q.xq[c], x);
+      if constexpr (GX) add(q.gxq[c], x, gc * a);
+    }
+    G *= a;
+    if constexpr (CV > 0) {
+      T sv = splat<T>(0.0f);
+      for (int c = 0; c < CV; ++c) {
+        const T gvc = load<T>(r.gvp[c], x);
+        sv += gvc * load<T>(q.vq[c], x);
+        if constexpr (GX) add(q.gvq[c], x, gvc * a * a);
+      }
+      G += 2.0f * (a * a * sv - load<T>(r.gv_vout, x) * a);
+    }
+    return G;
+  };
+  RChain<Fs...>::run(rows, x, p, g, splat<T>(q.lw), cotangent);
+}
+
+// One tap's reverse pass over the pixels [xa, xb) of a row, pixel by pixel.
 template <int C, int CV, bool GX, class... Fs>
-inline void tap_backward(const TapRow* rows, float lw0, const float* const* xq,
-                         const float* const* vq, float* const* gxq, float* const* gvq,
-                         const float* const* gp, const float* const* gvp, const float* inv_w,
-                         const float* g_out, const float* gv_vout, int xa, int xb) {
+inline void tap_backward(const TapRow* rows, const TapCotangents<C, CV>& q,
+                         const RowCotangents<C, CV>& r, int xa, int xb) {
 #pragma omp simd
   for (int x = xa; x < xb; ++x) {
-    auto cotangent = [&](float L) {
-      const float a = weight_exp(L) * inv_w[x];
-      float G = -g_out[x];
-      for (int c = 0; c < C; ++c) {
-        G += gp[c][x] * xq[c][x];
-        if constexpr (GX) gxq[c][x] += gp[c][x] * a;
-      }
-      G *= a;
-      if (CV > 0) {
-        float sv = 0.0f;
-        for (int c = 0; c < CV; ++c) {
-          sv += gvp[c][x] * vq[c][x];
-          if constexpr (GX) gvq[c][x] += gvp[c][x] * a * a;
-        }
-        G += 2.0f * (a * a * sv - gv_vout[x] * a);
-      }
-      return G;
-    };
-    Chain<true, Fs...>::run(rows, x, lw0, cotangent);
+    const PSide<float, Fs...> p(rows, x);
+    PGrads<float, Fs...> g;
+    tap_reverse<C, CV, GX>(rows, q, r, x, true, p, g);
+    g.flush(rows, x);
+  }
+}
+
+// Every tap's reverse pass over the pixels [lo, hi) (at least kLanes of them, each reached by
+// every tap) in blocks of kLanes, the taps innermost: the block's p-side features and
+// cotangents stay in registers over the taps (``blocks_forward``); the last block ends at hi,
+// its lanes that the block before it ran dead.
+template <int C, int CV, bool GX, class... Fs>
+inline void blocks_backward(const TapRow* rows, const TapCotangents<C, CV>* q, int taps,
+                            const RowCotangents<C, CV>& r, int lo, int hi) {
+  constexpr int NF = sizeof...(Fs);
+  for (int done = lo; done < hi;) {
+    const int x0 = std::min(done, hi - kLanes);
+    Vi x;
+    for (int i = 0; i < kLanes; ++i) x[i] = x0 + i;
+    const Vi live = x >= done;
+    const PSide<Vf, Fs...> p(rows, x0);
+    PGrads<Vf, Fs...> g;
+    for (int t = 0; t < taps; ++t)
+      tap_reverse<C, CV, GX>(rows + size_t(t) * NF, q[t], r, x0, live, p, g);
+    g.flush(rows, x0);
+    done = x0 + kLanes;
   }
 }
 
@@ -371,30 +372,49 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
   auto written = [&](int q) { return q >= d.Q || l.writes_q[q]; };
   for (int q = 0; q < d.Q + C; ++q)
     if (written(q)) std::fill_n(gfp + size_t(q) * d.pitch, W, 0.0f);
-  const float* gp[C];
-  const float* gvp[CV > 0 ? CV : 1];
-  for (int c = 0; c < C; ++c) gp[c] = rb.gp + size_t(c) * d.pitch;
-  for (int c = 0; c < CV; ++c) gvp[c] = rb.gvp + size_t(c) * d.pitch;
+  RowCotangents<C, CV> r;
+  for (int c = 0; c < C; ++c) r.gp[c] = rb.gp + size_t(c) * d.pitch;
+  for (int c = 0; c < CV; ++c) r.gvp[c] = rb.gvp + size_t(c) * d.pitch;
+  r.inv_w = rb.inv_w;
+  r.g_out = rb.g_out;
+  r.gv_vout = rb.gv_vout;
+  // the taps that reach row y (kept per thread, as in ``fused_forward_row``)
+  static thread_local std::vector<TapRow> rows;
+  static thread_local std::vector<TapCotangents<C, CV>> taps_q;
+  static thread_local std::vector<Span1> spans;
+  rows.clear();
+  taps_q.clear();
+  spans.clear();
+  int lo = 0, hi = W;
   Span1 s;
-  TapRow rows[NF];
-  const float* xq[C];
-  const float* vq[CV > 0 ? CV : 1];
-  float* gxq[C];
-  float* gvq[CV > 0 ? CV : 1];
   for (size_t t = 0; t < taps.size(); ++t) {
     if (!taps.span(d, t, y, &s)) continue;
-    for (int i = 0; i < NF; ++i) rows[i] = tap_row(l.factors[i], d, fr, s, &k, gfp);
+    for (int i = 0; i < NF; ++i) rows.push_back(tap_row(l.factors[i], d, fr, s, &k, gfp));
+    TapCotangents<C, CV> q;
     for (int c = 0; c < C; ++c) {
-      xq[c] = fr.x + c * pl + s.rq(d);
-      gxq[c] = k.at(d, c, y + s.dy) + s.dx;
+      q.xq[c] = fr.x + c * pl + s.rq(d);
+      q.gxq[c] = k.at(d, c, y + s.dy) + s.dx;
     }
     for (int c = 0; c < CV; ++c) {
-      vq[c] = fr.v + c * pl + s.rq(d);
-      gvq[c] = k.at(d, C + c, y + s.dy) + s.dx;
+      q.vq[c] = fr.v + c * pl + s.rq(d);
+      q.gvq[c] = k.at(d, C + c, y + s.dy) + s.dx;
     }
-    tap_backward<C, CV, GX, Fs...>(rows, taps.logw[t], xq, vq, gxq, gvq, gp, gvp, rb.inv_w,
-                                   rb.g_out, rb.gv_vout, s.xa, s.xb);
+    q.lw = taps.logw[t];
+    taps_q.push_back(q);
+    spans.push_back(s);
+    lo = std::max(lo, s.xa);
+    hi = std::min(hi, s.xb);
   }
+  const int n = taps_q.size();
+  if (hi - lo < kLanes) lo = hi = W;  // no blocks: every pixel tap by tap
+  for (int t = 0; t < n; ++t) {        // the pixels outside [lo, hi), tap by tap
+    const Span1& st = spans[t];
+    const TapRow* tr = rows.data() + size_t(t) * NF;
+    const int left = std::min(lo, st.xb), right = std::max(hi, st.xa);
+    if (st.xa < left) tap_backward<C, CV, GX, Fs...>(tr, taps_q[t], r, st.xa, left);
+    if (right < st.xb) tap_backward<C, CV, GX, Fs...>(tr, taps_q[t], r, right, st.xb);
+  }
+  if (hi > lo && n > 0) blocks_backward<C, CV, GX, Fs...>(rows.data(), taps_q.data(), n, r, lo, hi);
   for (int q = 0; q < d.Q + C; ++q) {
     if (!written(q)) continue;
     float* dst = k.at(d, q < d.Q ? C + CV + q : q - d.Q, y);

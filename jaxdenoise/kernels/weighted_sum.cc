@@ -454,28 +454,42 @@ BackwardSinks& thread_sinks() {
 }
 
 // Frame b: the planes read at q (x, v, qf) copied into the kernels' geometry (``Dims``), the
-// p-only ones (coef, pf) read where they are.
-Frame pack_frame(const Dims& d, const Inputs& in, size_t b, Packed& packed) {
+// p-only ones (coef, pf) read where they are. ``margin`` zero floats lie before the first
+// plane and after the scalar rows, and the rows' padding and the gaps between planes are
+// zero too: the fused rows' blocks at a row's ends load whole blocks at q (the lanes outside
+// a tap's span dead), which reach up to the taps' horizontal reach past the row, and those
+// loads stay inside the buffer and read finite values.
+Frame pack_frame(const Dims& d, const Inputs& in, size_t b, int margin, Packed& packed) {
   const int counts[3] = {d.C, d.Cv, d.Q};
   const float* src[3] = {in.x + b * in.nx, in.v + b * in.nv, in.qf + b * in.nq};
   const int planes = d.C + d.Cv + d.Q;
-  float* buf = packed.reserve(planes * d.plane() + size_t(d.Ks) * d.pitch);
+  const size_t m = size_t(margin), body = planes * d.plane() + size_t(d.Ks) * d.pitch;
+  float* const buf = packed.reserve(body + 2 * m) + m;
+  std::fill_n(buf - m, m, 0.0f);
+  std::fill_n(buf + body, m, 0.0f);
   float* srow = buf + planes * d.plane();
-  for (int j = 0; j < d.Ks; ++j)
+  for (int j = 0; j < d.Ks; ++j) {
     std::fill_n(srow + size_t(j) * d.pitch, d.W, in.scal[b * in.ns + j]);
+    std::fill_n(srow + size_t(j) * d.pitch + d.W, d.pitch - d.W, 0.0f);
+  }
   const float* first[3];
   size_t k = 0;
   for (int g = 0; g < 3; ++g) {
     first[g] = buf + k * d.plane();
     k += counts[g];
   }
+  const size_t rows_end = size_t(d.H) * d.pitch;
+  for (int p = 0; p < planes; ++p)
+    std::fill_n(buf + p * d.plane() + rows_end, d.plane() - rows_end, 0.0f);
   parallel_chunks(d.H, thread_count(d.H), [&](int y0, int y1, int) {
     size_t k = 0;
     for (int g = 0; g < 3; ++g)
       for (int c = 0; c < counts[g]; ++c, ++k)
-        for (int y = y0; y < y1; ++y)
-          std::memcpy(&buf[k * d.plane() + size_t(y) * d.pitch], src[g] + c * d.hw() + y * d.W,
-                      d.W * sizeof(float));
+        for (int y = y0; y < y1; ++y) {
+          float* row = &buf[k * d.plane() + size_t(y) * d.pitch];
+          std::memcpy(row, src[g] + c * d.hw() + y * d.W, d.W * sizeof(float));
+          std::fill_n(row + d.W, d.pitch - d.W, 0.0f);
+        }
   });
   return Frame{first[0], first[1], in.coef + b * in.nc, in.pf + b * in.np, first[2], srow,
                in.step[b]};
@@ -513,8 +527,8 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf, ffi::Buffer
   const Layout& lr = fz ? ordered : l;
   Packed& packed = thread_packed();
   for (size_t b = 0; b < in.batch; ++b) {
-    const Frame fr = pack_frame(d, in, b, packed);
-    const Taps tp(taps, tap_logw, fr.step);
+    const Taps tp(taps, tap_logw, in.step[b]);
+    const Frame fr = pack_frame(d, in, b, tp.reach_x() + kLanes, packed);
     parallel_chunks(d.H, thread_count(d.H), [&](int first, int last, int) {
       Scratch sc(d);
       for (int y = first; y < last; ++y)
@@ -620,8 +634,8 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
   Packed& packed = thread_packed();
   BackwardSinks& sinks = thread_sinks();
   for (size_t b = 0; b < in.batch; ++b) {
-    const Frame fr = pack_frame(d, in, b, packed);
-    const Taps tp(taps, tap_logw, fr.step);
+    const Taps tp(taps, tap_logw, in.step[b]);
+    const Frame fr = pack_frame(d, in, b, tp.reach_x() + kLanes, packed);
     const int reach = tp.reach_y();
     const Cotangents ct{out.typed_data() + b * in.nx, vout.typed_data() + b * in.nv,
                         wsum.typed_data() + b * d.hw(), g.typed_data() + b * in.nx,
