@@ -169,7 +169,7 @@ struct TapImage {
 
 // Every tap's share of the kLanes pixels from x0 on, the taps innermost: the block's sums and
 // its p-side features stay in registers over the taps, where a pass per tap loads and stores
-// the sums and reloads the features once per tap (1.4x to 1.5x the time on a-trous rows).
+// the sums and reloads the features once per tap.
 // Lanes left of ``done`` are dead (weight 0: an earlier block ran them). With ``Edge`` a tap's
 // lanes outside its span are dead too, their loads at q inside the packed planes' zero margins
 // (``pack_frame``); without it every tap spans the block.
