@@ -166,6 +166,18 @@ def test_atrous_dilation(monkeypatch):
     close_fwd_and_grad(a, b)
 
 
+def test_atrous_dilation_on_rows_of_blocks(monkeypatch):
+    """Four a-trous levels on rows of 40 pixels: at steps 4 and 8 the taps reach 8 and 16
+    pixels, so the blocks at a row's ends hold lanes outside some taps' spans and, at step 8,
+    taps that reach none of a block's pixels."""
+    x, guides = make(5, 4, 40)
+    g = {k: guides[k] for k in ("normal", "depth")}
+    p = {"sigma_color": F.atrous_schedule(0.5, 4), "sigma_n": 8.0, "sigma_depth": 0.1}
+    run = fwd_and_grad(lambda x, g, p: F.atrous(x, g, p, levels=4))
+    a, b = both(monkeypatch, run, x, g, p)
+    close_fwd_and_grad(a, b)
+
+
 def test_svgf_variance(monkeypatch):
     """SVGF's spatial filter: the variance filtered with squared weights, and fed back; rows
     wider than one block of pixels."""
