@@ -112,29 +112,30 @@ struct RowAcc {
   }
 };
 
-// Runs f(x, live) for x in [xa, xb) in blocks of kLanes pixels, each one vector iteration, and
-// no scalar tail: the span's last kLanes pixels run as one more block whose lanes that an
-// earlier block ran are dead (f gives them weight 0), so every read stays inside the span. A
-// scalar tail runs the whole weight chain (a log and an exp) one pixel at a time: up to 15 of
-// them per tap and row cost as much as a third of the vector work on 512-pixel rows. Spans
-// shorter than a block run as one plain loop.
+// Runs f(x0, x, live) for the blocks of kLanes pixels that cover [lo, hi) (at least kLanes
+// pixels), x the block's pixels and live its lanes that no earlier block ran: the last block
+// ends at hi and overlaps the one before it, so that no pixel runs one at a time (a scalar
+// tail runs the whole weight chain, a log and an exp, per pixel).
 template <class F>
-[[gnu::always_inline]] inline void for_lanes(int xa, int xb, F&& f) {
-  if (xb - xa < kLanes) {
-#pragma omp simd
-    for (int x = xa; x < xb; ++x) f(x, true);
-    return;
+[[gnu::always_inline]] inline void for_blocks(int lo, int hi, F&& f) {
+  Vi lane;
+  for (int i = 0; i < kLanes; ++i) lane[i] = i;
+  for (int done = lo; done < hi;) {
+    const int x0 = std::min(done, hi - kLanes);
+    const Vi x = lane + x0;
+    f(x0, x, x >= done);
+    done = x0 + kLanes;
   }
-  int x0 = xa;
-  for (; x0 + kLanes <= xb; x0 += kLanes) {
-#pragma omp simd
-    for (int i = 0; i < kLanes; ++i) f(x0 + i, true);
+}
+
+// The pixels [lo, hi) of a row that every one of the ``n`` taps' spans reaches.
+inline std::pair<int, int> reached_by_all(const Span1* spans, int n, int W) {
+  int lo = 0, hi = W;
+  for (int t = 0; t < n; ++t) {
+    lo = std::max(lo, spans[t].xa);
+    hi = std::min(hi, spans[t].xb);
   }
-  if (x0 < xb) {
-    const int first = xb - kLanes;
-#pragma omp simd
-    for (int i = 0; i < kLanes; ++i) f(first + i, first + i >= x0);
-  }
+  return {lo, hi};
 }
 
 // One tap's share of the pixels [xa, xb) of a row, pixel by pixel (rows narrower than a
@@ -145,17 +146,17 @@ inline void tap_forward(const TapRow* rows, float lw0, const float* const* xq,
   float* const* a = acc.a;
   float* const* va = acc.v;
   float* w_acc = acc.w;
-  for_lanes(xa, xb, [&](int x, bool live) __attribute__((always_inline)) {
+#pragma omp simd
+  for (int x = xa; x < xb; ++x) {
     auto accumulate = [&](float L) __attribute__((always_inline)) {
-      const float w = weight_exp(live ? L : -INFINITY);
+      const float w = weight_exp(L);
       w_acc[x] += w;
       for (int c = 0; c < C; ++c) a[c][x] += w * xq[c][x];
       for (int c = 0; c < CV; ++c) va[c][x] += w * w * vq[c][x];
-      return 0.0f;
     };
     const PSide<float, Fs...> p(rows, x);
     Chain<Fs...>::run(rows, x, p, lw0, accumulate);
-  });
+  }
 }
 
 // What one tap of a row reads besides its factors' rows: the image and variance at q and the
@@ -167,21 +168,18 @@ struct TapImage {
   float lw;
 };
 
-// Every tap's share of the kLanes pixels from x0 on, the taps innermost: the block's sums and
-// its p-side features stay in registers over the taps, where a pass per tap loads and stores
-// the sums and reloads the features once per tap.
-// Lanes left of ``done`` are dead (weight 0: an earlier block ran them). With ``Edge`` a tap's
-// lanes outside its span are dead too, their loads at q inside the packed planes' zero margins
-// (``pack_frame``); without it every tap spans the block.
+// Every tap's share of the block of kLanes pixels x from x0 on, the taps innermost: the
+// block's sums and its p-side features stay in registers over the taps, where a pass per tap
+// loads and stores the sums and reloads the features once per tap. Lanes not ``live`` are
+// dead (weight 0: an earlier block ran them). With ``Edge`` a tap's lanes outside its span are
+// dead too, their loads at q inside the packed planes' zero margins (``pack_frame``); without
+// it every tap spans the block.
 template <bool Edge, int C, int CV, class... Fs>
 [[gnu::always_inline]] inline void block_forward(const TapRow* prow, const TapQ* rows,
                                                  const TapImage<C, CV>* img, const Span1* spans,
                                                  int taps, const RowAcc<C, CV>& acc, int x0,
-                                                 int done) {
+                                                 Vi x, Vi live) {
   constexpr int NF = sizeof...(Fs);
-  Vi x;
-  for (int i = 0; i < kLanes; ++i) x[i] = x0 + i;
-  const Vi live = x >= done;
   const PSide<Vf, Fs...> p(prow, x0);
   Vf w = load<Vf>(acc.w, x0), a[C], v[CV > 0 ? CV : 1];
   for (int c = 0; c < C; ++c) a[c] = load<Vf>(acc.a[c], x0);
@@ -199,7 +197,6 @@ template <bool Edge, int C, int CV, class... Fs>
       w += wt;
       for (int c = 0; c < C; ++c) a[c] += wt * load<Vf>(q.xq[c], x0);
       for (int c = 0; c < CV; ++c) v[c] += wt * wt * load<Vf>(q.vq[c], x0);
-      return Vf{};
     };
     Chain<Fs...>::run(rows + size_t(t) * NF, x0, p, splat<Vf>(q.lw), accumulate);
   }
@@ -208,25 +205,18 @@ template <bool Edge, int C, int CV, class... Fs>
   for (int c = 0; c < CV; ++c) store(acc.v[c], x0, v[c]);
 }
 
-// A row of at least kLanes pixels in blocks of kLanes, the last block ending at the row's end
-// (its lanes that the block before it ran dead, as in ``for_lanes``); the blocks that every tap
-// spans, [lo, hi), without the span tests.
+// A row of at least kLanes pixels in blocks (``for_blocks``); the blocks that every tap spans
+// without the span tests.
 template <int C, int CV, class... Fs>
 inline void blocks_forward(const TapRow* prow, const TapQ* rows, const TapImage<C, CV>* img,
                            const Span1* spans, int taps, const RowAcc<C, CV>& acc, int W) {
-  int lo = 0, hi = W;
-  for (int t = 0; t < taps; ++t) {
-    lo = std::max(lo, spans[t].xa);
-    hi = std::min(hi, spans[t].xb);
-  }
-  for (int done = 0; done < W;) {
-    const int x0 = std::min(done, W - kLanes);
-    if (x0 >= lo && x0 + kLanes <= hi)
-      block_forward<false, C, CV, Fs...>(prow, rows, img, spans, taps, acc, x0, done);
+  const std::pair<int, int> all = reached_by_all(spans, taps, W);
+  for_blocks(0, W, [&](int x0, Vi x, Vi live) __attribute__((always_inline)) {
+    if (x0 >= all.first && x0 + kLanes <= all.second)
+      block_forward<false, C, CV, Fs...>(prow, rows, img, spans, taps, acc, x0, x, live);
     else
-      block_forward<true, C, CV, Fs...>(prow, rows, img, spans, taps, acc, x0, done);
-    done = x0 + kLanes;
-  }
+      block_forward<true, C, CV, Fs...>(prow, rows, img, spans, taps, acc, x0, x, live);
+  });
 }
 
 template <int C, int CV, class... Fs>
@@ -337,25 +327,19 @@ inline void tap_backward(const TapRow* rows, const TapCotangents<C, CV>& q,
 }
 
 // Every tap's reverse pass over the pixels [lo, hi) (at least kLanes of them, each reached by
-// every tap) in blocks of kLanes, the taps innermost: the block's p-side features and
-// cotangents stay in registers over the taps (``blocks_forward``); the last block ends at hi,
-// its lanes that the block before it ran dead.
+// every tap) in blocks (``for_blocks``), the taps innermost: the block's p-side features and
+// cotangents stay in registers over the taps (``block_forward``).
 template <int C, int CV, bool GX, class... Fs>
 inline void blocks_backward(const TapRow* rows, const TapCotangents<C, CV>* q, int taps,
                             const RowCotangents<C, CV>& r, int lo, int hi) {
   constexpr int NF = sizeof...(Fs);
-  for (int done = lo; done < hi;) {
-    const int x0 = std::min(done, hi - kLanes);
-    Vi x;
-    for (int i = 0; i < kLanes; ++i) x[i] = x0 + i;
-    const Vi live = x >= done;
+  for_blocks(lo, hi, [&](int x0, Vi, Vi live) __attribute__((always_inline)) {
     const PSide<Vf, Fs...> p(rows, x0);
     PGrads<Vf, Fs...> g;
     for (int t = 0; t < taps; ++t)
       tap_reverse<C, CV, GX>(rows + size_t(t) * NF, q[t], r, x0, live, p, g);
     g.flush(rows, x0);
-    done = x0 + kLanes;
-  }
+  });
 }
 
 template <int C, int CV, bool GX, class... Fs>
@@ -385,7 +369,6 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
   rows.clear();
   taps_q.clear();
   spans.clear();
-  int lo = 0, hi = W;
   Span1 s;
   for (size_t t = 0; t < taps.size(); ++t) {
     if (!taps.span(d, t, y, &s)) continue;
@@ -402,10 +385,9 @@ void fused_backward_row(const Layout& l, const Frame& fr, const Taps& taps,
     q.lw = taps.logw[t];
     taps_q.push_back(q);
     spans.push_back(s);
-    lo = std::max(lo, s.xa);
-    hi = std::min(hi, s.xb);
   }
   const int n = taps_q.size();
+  auto [lo, hi] = reached_by_all(spans.data(), n, W);
   if (hi - lo < kLanes) lo = hi = W;  // no blocks: every pixel tap by tap
   for (int t = 0; t < n; ++t) {        // the pixels outside [lo, hi), tap by tap
     const Span1& st = spans[t];
