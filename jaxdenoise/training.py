@@ -364,9 +364,11 @@ def fit_weights(weights, loss: Callable, next_batch: Callable, val_loss: Callabl
 
 def split_batches(arrays, size: int) -> list:
     """``arrays`` (a NamedTuple of arrays sharing their leading axis) cut along it into
-    consecutive batches of ``size`` (the last one shorter), each of the same NamedTuple."""
+    consecutive batches of ``size`` (the last one shorter), each of the same NamedTuple;
+    ``None`` fields stay ``None``."""
     n = len(arrays[0])
-    return [type(arrays)(*[a[i:i + size] for a in arrays]) for i in range(0, n, size)]
+    return [type(arrays)(*[None if a is None else a[i:i + size] for a in arrays])
+            for i in range(0, n, size)]
 
 
 def fit_model(model, weights, loss: Callable, margin: int, next_batch: Callable,

@@ -26,15 +26,18 @@ def _arrays(seed=0, t=T, h=H, w=W, n=1):
     normal = np.broadcast_to(np.float32([0, 0, 1]), (n, t, h, w, 3))
     depth = rng.uniform(1, 3, (n, t, h, w, 1)).astype(np.float32)
     rough = rng.uniform(0, 1, (n, t, h, w, 1)).astype(np.float32)
+    motion = rng.uniform(-1.5, 1.5, (n, t, h, w, 2)).astype(np.float32)
     x = np.asarray(network.features(color, albedo, normal, depth, rough))
     ref = (color * 0.5 + 0.1).astype(np.float32)
-    return train.Arrays(x, albedo, ref), (color, albedo, normal, depth, rough)
+    geom = np.asarray(M.geometry(depth, normal))
+    return (train.Arrays(x, albedo, ref, geom, motion),
+            (color, albedo, normal, depth, rough, motion))
 
 
 def _frames(parts, i=0):
-    color, albedo, normal, depth, rough = parts
+    color, albedo, normal, depth, rough, motion = parts
     return [Frame(color[i, t], albedo[i, t], np.ascontiguousarray(normal[i, t]), depth[i, t],
-                  roughness=rough[i, t]) for t in range(color.shape[1])]
+                  roughness=rough[i, t], motion=motion[i, t]) for t in range(color.shape[1])]
 
 
 def _model(cfg, seed=1):
@@ -116,13 +119,66 @@ def test_kernel_output_keeps_constant_light_and_steps_like_the_core():
     frames = _frames((const,) + parts[1:])
     seq = filter_sequence(model, frames).color
     np.testing.assert_allclose(seq, const[0], rtol=1e-5)
-    x = np.asarray(network.features(const, *parts[1:]))
+    x = np.asarray(network.features(const, *parts[1:5]))
     core = _core(model.weights, cfg, x, arr.albedo)[0]
     np.testing.assert_allclose(seq, np.asarray(core), rtol=1e-5, atol=1e-6)
     start = _model(TINY).weights
     warm = train.matching_weights(network.init(jax.random.PRNGKey(0), cfg), start)
     assert all(np.array_equal(warm[k][0], start[k][0]) for k in warm if k != "out")
     assert warm["out"][0].shape == (3, 3, 3, 50) and not np.any(warm["out"][0])
+    grown = train.matching_weights(network.init(jax.random.PRNGKey(0), HISTORY), start)
+    w, b = grown["e0_0"]
+    assert w.shape[2] == network.N_IN + network.N_HISTORY
+    np.testing.assert_array_equal(w[:, :, :network.N_IN], start["e0_0"][0])
+    assert not np.any(w[:, :, network.N_IN:])
+
+
+HISTORY = RAEConfig((3, 4), kernels=2, history=True)
+
+
+def test_history_output_keeps_constant_light_and_steps_like_the_core():
+    """With the warped previous output fed back (``RAEConfig.history``) the output is still an
+    average of noisy illumination: constant light stays constant through the warps; the step
+    interface equals the batched core; the model needs motion vectors."""
+    model = _model(HISTORY, seed=4)
+    arr, parts = _arrays(h=8, w=8, t=4)
+    const = (0.37 * parts[1]).astype(np.float32)
+    seq = filter_sequence(model, _frames((const,) + parts[1:])).color
+    np.testing.assert_allclose(seq, const[0], rtol=1e-5)
+    seq = filter_sequence(model, _frames(parts)).color
+    core = _core(model.weights, HISTORY, arr.x, arr.albedo, arr.geometry, arr.motion)[0]
+    np.testing.assert_allclose(seq, np.asarray(core), rtol=1e-5, atol=1e-6)
+    assert "motion" in model.needs
+    with pytest.raises(ValueError, match="motion"):
+        model(_frames(parts)[0]._replace(motion=None))
+
+
+def test_history_gradient_reaches_the_first_frame_through_the_warp():
+    """In float64, the last frame's output differentiated through the warped history matches
+    central differences in the first frame's input; with the hidden-state weights zeroed the
+    first frame is reached through the warped output alone."""
+    model = _model(HISTORY, seed=5)
+    cut = dict(model.weights)
+    for lev, c in enumerate(HISTORY.widths):
+        w, b = cut[f"e{lev}_1"]
+        cut[f"e{lev}_1"] = (w.at[:, :, c:, :].set(0.0), b)
+    arr, _ = _arrays(t=3, seed=6)
+    with jax.enable_x64(True):
+        x64 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), t)  # noqa: E731
+        w0, a = x64(cut), x64(arr)
+
+        @jax.jit
+        def f(x0):
+            x = a.x.at[:, 0].set(x0)
+            out = M.denoise_sequence(w0, HISTORY, x, a.albedo, a.geometry, a.motion)
+            return jnp.mean(jnp.log1p(out[:, -1]))
+
+        g = jax.grad(f)(a.x[:, 0])
+        assert float(jnp.abs(g[..., :3]).max()) > 0
+        v = jnp.asarray(np.random.default_rng(7).normal(size=g.shape))
+        eps = 1e-6
+        fd = (f(a.x[:, 0] + eps * v) - f(a.x[:, 0] - eps * v)) / (2 * eps)
+        assert abs(float(fd) - float(jnp.vdot(g, v))) <= 1e-5 * abs(float(fd)) + 1e-12
 
 
 def test_save_load_round_trip(tiny, tmp_path):

@@ -6,6 +6,7 @@ returns the next state, so ``temporal.filter_sequence(model, frames)`` runs a se
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -15,11 +16,13 @@ from jaxdenoise.denoiser import Denoised
 from jaxdenoise.frame import Frame
 from jaxdenoise.pipeline import remodulate
 from jaxdenoise.temporal.base import Temporal
+from jaxdenoise.temporal.reproject import Geometry, reproject
 
 from . import network
 from .network import RAEConfig
 
-__all__ = ["RAE", "new_model", "pad_amounts", "denoise_sequence"]
+__all__ = ["RAE", "History", "new_model", "pad_amounts", "geometry", "warp_history",
+           "frame_forward", "zero_carry", "denoise_sequence"]
 
 
 def pad_amounts(h: int, w: int, multiple: int) -> tuple[int, int]:
@@ -33,12 +36,47 @@ def _pad(x, ph: int, pw: int):
     return jnp.pad(x, pad, mode="edge")
 
 
-def _inputs(frame: Frame, multiple: int):
-    """(1, H', W', N_IN) padded network inputs of one frame."""
-    x = network.features(jnp.asarray(frame.color), jnp.asarray(frame.albedo),
-                         jnp.asarray(frame.normal), jnp.asarray(frame.depth),
-                         jnp.asarray(frame.roughness))
-    return _pad(x, *pad_amounts(*x.shape[:2], multiple))[None]
+HISTORY_CAP = 32.0  # the longest history length fed to the network
+
+
+class History(NamedTuple):
+    """What ``RAEConfig.history`` carries from frame to frame, per batch element: the output
+    illumination (N, H, W, 3), its history length (N, H, W) and the frame's geometry (N, H, W,
+    GEOMETRY): depth (far depth at a miss), normal, object id."""
+    illum: jax.Array
+    length: jax.Array
+    geometry: jax.Array
+
+
+GEOMETRY = 5
+
+
+def geometry(depth, normal, objectid=None):
+    """(..., H, W, GEOMETRY) geometry planes of ``History`` from a frame's depth (..., 1),
+    normal (..., 3) and object id (..., 1; zeros where absent)."""
+    z = jnp.where(jnp.isfinite(depth), depth, 1e10).astype(jnp.float32)
+    oid = jnp.zeros_like(z) if objectid is None else jnp.asarray(objectid, jnp.float32)
+    return jnp.concatenate([z, jnp.asarray(normal, jnp.float32), oid], -1)
+
+
+def _as_geometry(g) -> Geometry:
+    return Geometry(g[..., :1], g[..., 1:4], g[..., 4:5])
+
+
+def warp_history(hist: History, geom, motion):
+    """The previous frame's output fetched along ``motion`` (N, H, W, 2) with SVGF's
+    consistency tests (``temporal.reproject``) against this frame's geometry (N, H, W,
+    GEOMETRY): (illumination (N, H, W, 3), history length (N, H, W), valid (N, H, W))."""
+    def one(illum, length, g_prev, g, m):
+        r = reproject(illum, length, _as_geometry(g_prev), _as_geometry(g), m)
+        return r.values, r.history_len, r.valid
+    return jax.vmap(one)(hist.illum, hist.length, hist.geometry, geom, motion)
+
+
+def zero_history(n: int, h: int, w: int, dtype=jnp.float32) -> History:
+    """The history of a first frame: length 0 everywhere, so nothing is fetched."""
+    return History(jnp.zeros((n, h, w, 3), dtype), jnp.zeros((n, h, w), dtype),
+                   jnp.zeros((n, h, w, GEOMETRY), dtype))
 
 
 def illumination(log_illum):
@@ -47,11 +85,12 @@ def illumination(log_illum):
 
 
 def output_illumination(config: RAEConfig, out, x):
-    """Illumination (N, H, W, 3) from the network's output (N, H, W, config.n_out) and its
-    inputs x (N, H, W, N_IN): the direct output as ``illumination``, or the noisy illumination
-    of x filtered with the predicted kernels (``kpcn.apply.apply_kernels``: a softmax over
-    each 5x5 neighbourhood, level i dilated 2^i, of the logits soft-clamped as KPCN's), which
-    keeps the output within the range of the inputs it averages."""
+    """The frame's own illumination estimate (N, H, W, 3) from the network's output (N, H, W,
+    config.n_out) and its inputs x (N, H, W, N_IN): the direct output as ``illumination``, or
+    the noisy illumination of x filtered with the predicted kernels (``kpcn.apply.apply_kernels``:
+    a softmax over each 5x5 neighbourhood, level i dilated 2^i, of the logits soft-clamped as
+    KPCN's), which keeps the output within the range of the inputs it averages."""
+    out = out[..., :config.n_spatial]
     if not config.kernels:
         return illumination(out)
     from jaxdenoise.kpcn.apply import apply_kernels, bound_logits
@@ -63,15 +102,51 @@ def output_illumination(config: RAEConfig, out, x):
     return jax.vmap(lambda im, z: apply_kernels(im, z, network.KERNEL))(noisy, logits)
 
 
+def frame_forward(weights: dict, config: RAEConfig, carry: tuple, x, geom=None, motion=None):
+    """One frame of a batch: carry (hidden states at the padded size, ``History`` or None), x
+    (N, H, W, N_IN) inputs, with ``config.history`` the frame's geometry (N, H, W, GEOMETRY)
+    and motion (N, H, W, 2) -> (next carry, illumination (N, H, W, 3)).
+
+    With history the output is a * warped + (1 - a) * own, a = sigmoid(network's last channel)
+    where the reprojection is valid and 0 where it is not (Hasselgren et al. 2020, Sec. 4)."""
+    hidden, hist = carry
+    n, h, w, _ = x.shape
+    inp = x
+    if config.history:
+        warped, length, valid = warp_history(hist, geom, motion)
+        inp = jnp.concatenate([x, network.history_features(warped, length)], -1)
+    hidden, out = network.cell(weights, config, hidden,
+                               _pad(inp, *pad_amounts(h, w, config.multiple)))
+    out = out[:, :h, :w]
+    illum = output_illumination(config, out, x)
+    if config.history:
+        a = (jax.nn.sigmoid(out[..., -1]) * valid)[..., None]
+        illum = a * warped + (1.0 - a) * illum
+        hist = History(illum, jnp.where(valid, jnp.minimum(length + 1.0, HISTORY_CAP), 1.0),
+                       geom)
+    return (hidden, hist), illum
+
+
+def zero_carry(config: RAEConfig, n: int, h: int, w: int, dtype=jnp.float32) -> tuple:
+    """The carry of ``frame_forward`` before a first frame of size (h, w)."""
+    ph, pw = pad_amounts(h, w, config.multiple)
+    hist = zero_history(n, h, w, dtype) if config.history else None
+    return network.zero_state(config, n, h + ph, w + pw, dtype), hist
+
+
 class RAE(Temporal):
     """weights (``network.init``'s dict), config (``RAEConfig``, static)."""
 
-    needs = ("albedo", "normal", "depth", "roughness")
     description = ("recurrent denoising autoencoder (Chaitanya et al. 2017): a U-Net with a "
                    "hidden state per encoder level, on demodulated illumination, normal, depth "
                    "and roughness")
     weights: dict
     config: RAEConfig = eqx.field(static=True)
+
+    @property
+    def needs(self) -> tuple:
+        return ("albedo", "normal", "depth", "roughness") + (
+            ("motion",) if self.config.history else ())
 
     def parameters(self) -> dict:
         return {}
@@ -80,37 +155,39 @@ class RAE(Temporal):
         return dataclasses.replace(self, **kw)
 
     def init(self, frame: Frame) -> tuple:
-        """Zero hidden states for frames of ``frame``'s size (padded to ``config.multiple``)."""
-        h, w = frame.color.shape[:2]
-        ph, pw = pad_amounts(h, w, self.config.multiple)
-        return network.zero_state(self.config, 1, h + ph, w + pw)
+        """The carry of a first frame of ``frame``'s size (``zero_carry``)."""
+        return zero_carry(self.config, 1, *frame.color.shape[:2])
 
     def step(self, state: tuple, frame: Frame) -> tuple[tuple, Denoised]:
         """(state, frame) -> (next state, the frame's denoised colour: the predicted
         illumination remodulated by the frame's albedo)."""
         self.check(frame)
-        h, w = frame.color.shape[:2]
-        x = _inputs(frame, self.config.multiple)
-        state, out = network.cell(self.weights, self.config, state, x)
-        illum = output_illumination(self.config, out, x)[0, :h, :w]
-        color = remodulate(illum, jnp.asarray(frame.albedo))
-        return state, Denoised(color)
+        x = network.features(jnp.asarray(frame.color), jnp.asarray(frame.albedo),
+                             jnp.asarray(frame.normal), jnp.asarray(frame.depth),
+                             jnp.asarray(frame.roughness))[None]
+        geom = motion = None
+        if self.config.history:
+            geom = geometry(jnp.asarray(frame.depth), frame.normal, frame.objectid)[None]
+            motion = jnp.asarray(frame.motion, jnp.float32)[None]
+        state, illum = frame_forward(self.weights, self.config, state, x, geom, motion)
+        return state, Denoised(remodulate(illum[0], jnp.asarray(frame.albedo)))
 
 
 def new_model(key, config: RAEConfig = RAEConfig()) -> RAE:
     return RAE(network.init(key, config), config)
 
 
-def denoise_sequence(weights: dict, config: RAEConfig, x, albedo):
-    """Batched training core: x (N, T, H, W, N_IN) inputs (H, W multiples of
-    ``config.multiple``), albedo (N, T, H, W, 3) -> (N, T, H, W, 3) denoised colour, the
-    hidden states carried over T by ``lax.scan`` from zeros."""
+def denoise_sequence(weights: dict, config: RAEConfig, x, albedo, geom=None, motion=None):
+    """Batched training core: x (N, T, H, W, N_IN) inputs, albedo (N, T, H, W, 3), with
+    ``config.history`` geometry (N, T, H, W, GEOMETRY) and motion (N, T, H, W, 2) -> (N, T, H,
+    W, 3) denoised colour, the carry of ``frame_forward`` taken over T by ``lax.scan`` from
+    ``zero_carry``."""
     n, _, h, w, _ = x.shape
+    t_first = lambda a: None if a is None else jnp.swapaxes(a, 0, 1)  # noqa: E731
 
-    def body(state, xt):
-        state, out = network.cell(weights, config, state, xt)
-        return state, output_illumination(config, out, xt)
+    def body(carry, xs):
+        return frame_forward(weights, config, carry, *xs)
 
-    _, illum = jax.lax.scan(body, network.zero_state(config, n, h, w, x.dtype),
-                            jnp.swapaxes(x, 0, 1))
+    _, illum = jax.lax.scan(body, zero_carry(config, n, h, w, x.dtype),
+                            (t_first(x), t_first(geom), t_first(motion)))
     return remodulate(jnp.swapaxes(illum, 0, 1), albedo)

@@ -13,12 +13,19 @@ from the previous frame (zeros on the first frame):
     output  = conv3x3(d_0): (N, H, W, 3), the log illumination log(1 + E); or, with
               ``RAEConfig.kernels`` = L > 0, (N, H, W, 25 L) logits of L dilated 5x5 kernels
               that ``model`` applies to the frame's noisy illumination (kernel prediction,
-              Bako et al. 2017, in place of the paper's direct output)
+              Bako et al. 2017, in place of the paper's direct output); with
+              ``RAEConfig.history``, one more channel: the logit of the blend weight of the
+              warped previous output (``model``)
+
+With ``RAEConfig.history`` the inputs also hold the previous frame's output warped by the
+motion vectors and its history length (``history_features``): the feedback of Hasselgren et
+al. 2020 ("Neural Temporal Adaptive Sampling and Denoising", Sec. 4), which lets the network
+accumulate over frames along the motion rather than only within its receptive field.
 
 The paper's network is deeper (5 pooled levels and a bottleneck) and wider; ``RAEConfig`` keeps
-the same structure at a size that trains on a few CPU cores. The state is not warped by motion
-vectors (neither is the paper's): the recurrence learns to use the previous frame's features
-as they are, within the receptive field of its convolutions.
+the same structure at a size that trains on a few CPU cores. The hidden state is not warped by
+motion vectors (neither is the paper's): the recurrence learns to use the previous frame's
+features as they are, within the receptive field of its convolutions.
 
 Weights are a dict of arrays (``init``); every function here is pure.
 """
@@ -31,9 +38,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["N_IN", "KERNEL", "RAEConfig", "init", "cell", "zero_state", "features"]
+__all__ = ["N_IN", "N_HISTORY", "KERNEL", "RAEConfig", "init", "cell", "zero_state", "features",
+           "history_features"]
 
 N_IN = 8  # log illumination (3), normal (3), depth as 1 / (1 + z) (1), roughness (1)
+N_HISTORY = 4  # warped previous output as log(1 + E) (3), 1 / (1 + history length) (1)
 KERNEL = 5  # side of the predicted kernels
 
 
@@ -41,14 +50,25 @@ KERNEL = 5  # side of the predicted kernels
 class RAEConfig:
     """widths: channels of the encoder levels, full resolution first (each further level is
     pooled 2x2); the input is padded to a multiple of 2^(levels - 1) pixels. kernels: 0 for
-    the direct output, L > 0 for L levels of predicted 5x5 kernels (level i dilated 2^i)."""
+    the direct output, L > 0 for L levels of predicted 5x5 kernels (level i dilated 2^i).
+    history: feed back the warped previous output and blend it in (module note)."""
 
     widths: tuple = (12, 16, 24, 32)
     kernels: int = 0
+    history: bool = False
+
+    @property
+    def n_spatial(self) -> int:
+        """Output channels of the frame's own estimate (direct or kernel logits)."""
+        return KERNEL * KERNEL * self.kernels if self.kernels else 3
 
     @property
     def n_out(self) -> int:
-        return KERNEL * KERNEL * self.kernels if self.kernels else 3
+        return self.n_spatial + int(self.history)
+
+    @property
+    def n_in(self) -> int:
+        return N_IN + N_HISTORY * int(self.history)
 
     @property
     def levels(self) -> int:
@@ -69,7 +89,7 @@ def init(key, cfg: RAEConfig) -> dict:
     """Weights {"e{l}_{0,1,2}", "d{l}_{0,1}", "out"}: each a (w (3, 3, I, O), b (O,)) pair."""
     ws, keys, out = cfg.widths, iter(jax.random.split(key, 5 * cfg.levels + 1)), {}
     for lev, c in enumerate(ws):
-        cin = N_IN if lev == 0 else ws[lev - 1]
+        cin = cfg.n_in if lev == 0 else ws[lev - 1]
         out[f"e{lev}_0"] = _conv_init(next(keys), cin, c)
         out[f"e{lev}_1"] = _conv_init(next(keys), 2 * c, c)
         out[f"e{lev}_2"] = _conv_init(next(keys), c, c)
@@ -77,8 +97,10 @@ def init(key, cfg: RAEConfig) -> dict:
         out[f"d{lev}_0"] = _conv_init(next(keys), ws[lev + 1] + ws[lev], ws[lev])
         out[f"d{lev}_1"] = _conv_init(next(keys), ws[lev], ws[lev])
     out["out"] = _conv_init(next(keys), ws[0], cfg.n_out)
-    if cfg.kernels:  # zero logits: every kernel starts as a box
-        out["out"] = tuple(jnp.zeros_like(a) for a in out["out"])
+    if cfg.kernels or cfg.history:  # zero logits: box kernels, history blended at 1/2
+        w, b = out["out"]
+        keep = 0 if cfg.kernels else cfg.n_spatial
+        out["out"] = (w.at[..., keep:].set(0.0), b)
     return out
 
 
@@ -105,7 +127,7 @@ def zero_state(cfg: RAEConfig, n: int, h: int, w: int, dtype=jnp.float32) -> tup
 
 
 def cell(weights: dict, cfg: RAEConfig, state: tuple, x):
-    """One frame: (state, x (N, H, W, N_IN)) -> (new state, (N, H, W, cfg.n_out) output);
+    """One frame: (state, x (N, H, W, cfg.n_in)) -> (new state, (N, H, W, cfg.n_out) output);
     the module note's equations. H, W: multiples of ``cfg.multiple``."""
     new, e = [], x
     for lev in range(cfg.levels):
@@ -131,3 +153,10 @@ def features(color, albedo, normal, depth, roughness):
     z = jnp.where(jnp.isfinite(depth), depth, 1e10)
     return jnp.concatenate([jnp.log1p(jnp.maximum(illum, 0.0)), normal,
                             1.0 / (1.0 + jnp.maximum(z, 0.0)), roughness], -1)
+
+
+def history_features(warped, length):
+    """(..., H, W, N_HISTORY) inputs of the warped previous output (..., H, W, 3) and its
+    reprojected history length (..., H, W) (0 where disoccluded)."""
+    return jnp.concatenate([jnp.log1p(jnp.maximum(warped, 0.0)),
+                            (1.0 / (1.0 + length))[..., None]], -1)

@@ -54,10 +54,13 @@ KNEE = 0.1                  # T(v) = log(1 + v / KNEE)
 
 class Arrays(NamedTuple):
     """Stacked clips: x (N, T, H, W, N_IN) inputs, albedo (N, T, H, W, 3), reference
-    (N, T, H, W, 3)."""
+    (N, T, H, W, 3); for a model with ``RAEConfig.history`` also geometry (N, T, H, W,
+    ``model.GEOMETRY``) and motion (N, T, H, W, 2)."""
     x: np.ndarray
     albedo: np.ndarray
     reference: np.ndarray
+    geometry: np.ndarray | None = None
+    motion: np.ndarray | None = None
 
 
 @jit
@@ -70,10 +73,19 @@ def prepare(clips: Sequence[data.Clip]) -> Arrays:
     def stack(c, field):
         return np.stack([np.asarray(getattr(f, field), np.float32) for f in c.frames])
 
+    def motion(c):
+        return np.stack([np.zeros(f.color.shape[:2] + (2,), np.float32) if f.motion is None
+                         else np.asarray(f.motion, np.float32) for f in c.frames])
+
+    def geom(c):
+        oid = None if c.frames[0].objectid is None else stack(c, "objectid")
+        return np.asarray(M.geometry(stack(c, "depth"), stack(c, "normal"), oid))
+
     xs = [np.asarray(_features(*(stack(c, k) for k in ("color", "albedo", "normal", "depth",
                                                         "roughness")))) for c in clips]
     return Arrays(np.stack(xs), np.stack([stack(c, "albedo") for c in clips]),
-                  np.stack([c.reference for c in clips]).astype(np.float32))
+                  np.stack([c.reference for c in clips]).astype(np.float32),
+                  np.stack([geom(c) for c in clips]), np.stack([motion(c) for c in clips]))
 
 
 def crops(arr: Arrays, rng: np.random.Generator, n: int, frames: int, size: int,
@@ -87,7 +99,8 @@ def crops(arr: Arrays, rng: np.random.Generator, n: int, frames: int, size: int,
     ts = rng.integers(0, t_all - frames + 1, n)
     ys, xs = rng.integers(0, h - size + 1, n), rng.integers(0, w - size + 1, n)
     cut = lambda a, i, t, y, x: a[i, t:t + frames, y:y + size, x:x + size]  # noqa: E731
-    out = Arrays(*[np.stack([cut(a, *k) for k in zip(idx, ts, ys, xs)]) for a in arr])
+    out = Arrays(*[None if a is None else np.stack([cut(a, *k) for k in zip(idx, ts, ys, xs)])
+                   for a in arr])
     if tint or exposure:
         k = np.exp(rng.uniform(-tint, tint, (n, 3)) + rng.uniform(-exposure, exposure, (n, 1)))
         out = light_scale(out, k.astype(np.float32))
@@ -99,8 +112,8 @@ def light_scale(batch: Arrays, k: np.ndarray) -> Arrays:
     multiplied by k (N, 3) per crop and channel."""
     k5 = k[:, None, None, None, :]
     illum = np.log1p(k5 * np.expm1(batch.x[..., :3]))
-    return Arrays(np.concatenate([illum, batch.x[..., 3:]], -1).astype(np.float32),
-                  batch.albedo, (batch.reference * k5).astype(np.float32))
+    return batch._replace(x=np.concatenate([illum, batch.x[..., 3:]], -1).astype(np.float32),
+                          reference=(batch.reference * k5).astype(np.float32))
 
 
 def frame_weights(t: int) -> jnp.ndarray:
@@ -157,17 +170,31 @@ def sequence_loss(out, ref, margin: int = 0, weights=WEIGHTS):
 
 def loss(weights, model: M.RAE, batch: Arrays, margin: int):
     """``sequence_loss`` of the denoised crops against their references."""
-    out = M.denoise_sequence(weights, model.config, batch.x, batch.albedo)
+    extra = (batch.geometry, batch.motion) if model.config.history else ()
+    out = M.denoise_sequence(weights, model.config, batch.x, batch.albedo, *extra)
     return sequence_loss(out, batch.reference, margin)[0]
 
 
 def matching_weights(new: dict, start: dict) -> dict:
-    """``new`` with each entry that ``start`` has in the same shapes replaced by ``start``'s."""
-    def same(a, b):
-        return jax.tree.structure(a) == jax.tree.structure(b) and all(
-            x.shape == y.shape for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    """``new`` with each entry that ``start`` has in the same shapes replaced by ``start``'s,
+    and each convolution that reads more input channels than ``start``'s (the same otherwise)
+    given ``start``'s weights for its first channels and zeros for the others, so that new
+    inputs start ignored."""
+    def shapes(t):
+        return [a.shape for a in jax.tree.leaves(t)]
 
-    return {k: start[k] if k in start and same(v, start[k]) else v for k, v in new.items()}
+    def take(v, s):
+        if jax.tree.structure(v) != jax.tree.structure(s):
+            return v
+        if shapes(v) == shapes(s):
+            return s
+        (w, b), (ws, bs) = v, s
+        if (w.ndim == 4 and b.shape == bs.shape and w.shape[:2] == ws.shape[:2]
+                and w.shape[3] == ws.shape[3] and w.shape[2] > ws.shape[2]):
+            return jnp.zeros_like(w).at[:, :, :ws.shape[2]].set(ws), bs
+        return v
+
+    return {k: take(v, start[k]) if k in start else v for k, v in new.items()}
 
 
 def train(model: M.RAE, tr: Arrays, va: Arrays, *, steps: int = 100000, minutes: float = 50.0,
@@ -202,9 +229,12 @@ def _parser():
     p.add_argument("--widths", default="12,16,24,32", help="channels per encoder level")
     p.add_argument("--kernels", type=int, default=0, help="levels of predicted 5x5 kernels "
                    "(0: the direct output of Chaitanya et al.)")
+    p.add_argument("--history", action="store_true", help="feed back the previous output "
+                   "warped by the motion vectors and blend it in (RAEConfig.history)")
     p.add_argument("--init-weights", default="", help="a model file whose weights of the same "
-                   "name and shape start this run (the others start as new); the model of "
-                   "--widths and --kernels")
+                   "name and shape start this run (the others start as new; a first layer "
+                   "with more inputs keeps its weights for the old ones); the model of "
+                   "--widths, --kernels and --history")
     add_options(p, "steps minutes batch", minutes=45.0, batch=2)
     p.add_argument("--frames", type=int, default=8, help="frames per crop")
     add_options(p, "crop margin lr eval_every patience", crop=32, margin=4, eval_every=200,
@@ -227,7 +257,7 @@ def main(argv=None) -> int:
     va_clips = data.load_clips(parse_range(a.val_scenes), **kw)
     need_data(tr_clips, va_clips, "sequences", a.cache, "jaxdenoise.rae.data")
     tr, va = prepare(tr_clips), prepare(va_clips)
-    cfg = RAEConfig(tuple(int(c) for c in a.widths.split(",")), a.kernels)
+    cfg = RAEConfig(tuple(int(c) for c in a.widths.split(",")), a.kernels, a.history)
     if a.crop % cfg.multiple:
         raise SystemExit(f"--crop {a.crop} is not a multiple of {cfg.multiple}")
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg)
