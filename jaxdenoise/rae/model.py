@@ -22,7 +22,7 @@ from . import network
 from .network import RAEConfig
 
 __all__ = ["RAE", "History", "new_model", "pad_amounts", "geometry", "warp_history",
-           "frame_forward", "zero_carry", "denoise_sequence"]
+           "accumulate", "frame_forward", "zero_carry", "denoise_sequence"]
 
 
 def pad_amounts(h: int, w: int, multiple: int) -> tuple[int, int]:
@@ -40,9 +40,10 @@ HISTORY_CAP = 32.0  # the longest history length fed to the network
 
 
 class History(NamedTuple):
-    """What ``RAEConfig.history`` carries from frame to frame, per batch element: the output
-    illumination (N, H, W, 3), its history length (N, H, W) and the frame's geometry (N, H, W,
-    GEOMETRY): depth (far depth at a miss), normal, object id."""
+    """What ``RAEConfig.history`` carries from frame to frame, per batch element: the
+    accumulated noisy illumination (N, H, W, 3; ``accumulate``), its history length (N, H, W)
+    and the frame's geometry (N, H, W, GEOMETRY): depth (far depth at a miss), normal, object
+    id."""
     illum: jax.Array
     length: jax.Array
     geometry: jax.Array
@@ -84,12 +85,13 @@ def illumination(log_illum):
     return jnp.maximum(jnp.expm1(log_illum), 0.0)
 
 
-def output_illumination(config: RAEConfig, out, x):
-    """The frame's own illumination estimate (N, H, W, 3) from the network's output (N, H, W,
-    config.n_out) and its inputs x (N, H, W, N_IN): the direct output as ``illumination``, or
-    the noisy illumination of x filtered with the predicted kernels (``kpcn.apply.apply_kernels``:
-    a softmax over each 5x5 neighbourhood, level i dilated 2^i, of the logits soft-clamped as
-    KPCN's), which keeps the output within the range of the inputs it averages."""
+def output_illumination(config: RAEConfig, out, image):
+    """The frame's illumination (N, H, W, 3) from the network's output (N, H, W, config.n_out):
+    the direct output as ``illumination``, or ``image`` (N, H, W, 3: the noisy illumination, or
+    with ``config.history`` its temporal accumulation) filtered with the predicted kernels
+    (``kpcn.apply.apply_kernels``: a softmax over each 5x5 neighbourhood, level i dilated 2^i,
+    of the logits soft-clamped as KPCN's), which keeps the output within the range of the
+    inputs it averages."""
     out = out[..., :config.n_spatial]
     if not config.kernels:
         return illumination(out)
@@ -98,8 +100,18 @@ def output_illumination(config: RAEConfig, out, x):
     n, h, w, _ = out.shape
     logits = jnp.moveaxis(bound_logits(out).reshape(n, h, w, config.kernels, network.KERNEL ** 2),
                           (1, 2), (3, 4))
-    noisy = illumination(x[..., :3])
-    return jax.vmap(lambda im, z: apply_kernels(im, z, network.KERNEL))(noisy, logits)
+    return jax.vmap(lambda im, z: apply_kernels(im, z, network.KERNEL))(image, logits)
+
+
+def accumulate(noisy, warped, length, valid, z):
+    """Temporal accumulation of the noisy illumination (N, H, W, 3) with the warped history
+    (N, H, W, 3), as SVGF integrates colour (Schied et al. 2017, Eq. 1): acc = a warped +
+    (1 - a) noisy, with the history's weight a = sigmoid(z + log n) learnt around the running
+    mean's n / (n + 1) (z = 0), n the reprojected history length, and a = 0 where the
+    reprojection failed. Returns (acc, the history length of acc)."""
+    a = jax.nn.sigmoid(z + jnp.log(jnp.maximum(length, 1e-6))) * valid
+    acc = a[..., None] * warped + (1.0 - a[..., None]) * noisy
+    return acc, jnp.where(valid, jnp.minimum(length + 1.0, HISTORY_CAP), 1.0)
 
 
 def frame_forward(weights: dict, config: RAEConfig, carry: tuple, x, geom=None, motion=None):
@@ -107,8 +119,12 @@ def frame_forward(weights: dict, config: RAEConfig, carry: tuple, x, geom=None, 
     (N, H, W, N_IN) inputs, with ``config.history`` the frame's geometry (N, H, W, GEOMETRY)
     and motion (N, H, W, 2) -> (next carry, illumination (N, H, W, 3)).
 
-    With history the output is a * warped + (1 - a) * own, a = sigmoid(network's last channel)
-    where the reprojection is valid and 0 where it is not (Hasselgren et al. 2020, Sec. 4)."""
+    With history the network also reads the previous frame's accumulation warped to this
+    frame, its last output channel sets the weight of that history in this frame's
+    accumulation (``accumulate``), and the predicted kernels filter the accumulation: SVGF's
+    order (integrate in time, then filter in space) with a learnt blend and learnt kernels.
+    The accumulation, not the filtered output, is what the next frame fetches, so no pixel is
+    filtered twice."""
     hidden, hist = carry
     n, h, w, _ = x.shape
     inp = x
@@ -118,13 +134,11 @@ def frame_forward(weights: dict, config: RAEConfig, carry: tuple, x, geom=None, 
     hidden, out = network.cell(weights, config, hidden,
                                _pad(inp, *pad_amounts(h, w, config.multiple)))
     out = out[:, :h, :w]
-    illum = output_illumination(config, out, x)
+    image = illumination(x[..., :3])
     if config.history:
-        a = (jax.nn.sigmoid(out[..., -1]) * valid)[..., None]
-        illum = a * warped + (1.0 - a) * illum
-        hist = History(illum, jnp.where(valid, jnp.minimum(length + 1.0, HISTORY_CAP), 1.0),
-                       geom)
-    return (hidden, hist), illum
+        image, length = accumulate(image, warped, length, valid, out[..., -1])
+        hist = History(image, length, geom)
+    return (hidden, hist), output_illumination(config, out, image)
 
 
 def zero_carry(config: RAEConfig, n: int, h: int, w: int, dtype=jnp.float32) -> tuple:

@@ -14,13 +14,16 @@ from the previous frame (zeros on the first frame):
               ``RAEConfig.kernels`` = L > 0, (N, H, W, 25 L) logits of L dilated 5x5 kernels
               that ``model`` applies to the frame's noisy illumination (kernel prediction,
               Bako et al. 2017, in place of the paper's direct output); with
-              ``RAEConfig.history``, one more channel: the logit of the blend weight of the
-              warped previous output (``model``)
+              ``RAEConfig.history``, one more channel: the weight of the history in the
+              frame's temporal accumulation (``model.accumulate``)
 
-With ``RAEConfig.history`` the inputs also hold the previous frame's output warped by the
-motion vectors and its history length (``history_features``): the feedback of Hasselgren et
-al. 2020 ("Neural Temporal Adaptive Sampling and Denoising", Sec. 4), which lets the network
-accumulate over frames along the motion rather than only within its receptive field.
+With ``RAEConfig.history`` the inputs also hold the previous frame's accumulated illumination
+warped by the motion vectors and its history length (``history_features``), and the kernels
+filter this frame's accumulation instead of its noisy illumination: SVGF's temporal
+integration (Schied et al. 2017, Sec. 4.1) with a learnt blend, fed back to the network as
+Hasselgren et al. 2020 ("Neural Temporal Adaptive Sampling and Denoising") feed back the
+warped previous frame, so that the network accumulates along the motion rather than only
+within its receptive field.
 
 The paper's network is deeper (5 pooled levels and a bottleneck) and wider; ``RAEConfig`` keeps
 the same structure at a size that trains on a few CPU cores. The hidden state is not warped by
@@ -42,7 +45,7 @@ __all__ = ["N_IN", "N_HISTORY", "KERNEL", "RAEConfig", "init", "cell", "zero_sta
            "history_features"]
 
 N_IN = 8  # log illumination (3), normal (3), depth as 1 / (1 + z) (1), roughness (1)
-N_HISTORY = 4  # warped previous output as log(1 + E) (3), 1 / (1 + history length) (1)
+N_HISTORY = 4  # warped accumulation as log(1 + E) (3), 1 / (1 + history length) (1)
 KERNEL = 5  # side of the predicted kernels
 
 
@@ -51,7 +54,8 @@ class RAEConfig:
     """widths: channels of the encoder levels, full resolution first (each further level is
     pooled 2x2); the input is padded to a multiple of 2^(levels - 1) pixels. kernels: 0 for
     the direct output, L > 0 for L levels of predicted 5x5 kernels (level i dilated 2^i).
-    history: feed back the warped previous output and blend it in (module note)."""
+    history: accumulate the noisy illumination along the motion vectors before the kernels
+    (module note)."""
 
     widths: tuple = (12, 16, 24, 32)
     kernels: int = 0
@@ -97,7 +101,7 @@ def init(key, cfg: RAEConfig) -> dict:
         out[f"d{lev}_0"] = _conv_init(next(keys), ws[lev + 1] + ws[lev], ws[lev])
         out[f"d{lev}_1"] = _conv_init(next(keys), ws[lev], ws[lev])
     out["out"] = _conv_init(next(keys), ws[0], cfg.n_out)
-    if cfg.kernels or cfg.history:  # zero logits: box kernels, history blended at 1/2
+    if cfg.kernels or cfg.history:  # zero logits: box kernels, history as a running mean
         w, b = out["out"]
         keep = 0 if cfg.kernels else cfg.n_spatial
         out["out"] = (w.at[..., keep:].set(0.0), b)
@@ -156,7 +160,7 @@ def features(color, albedo, normal, depth, roughness):
 
 
 def history_features(warped, length):
-    """(..., H, W, N_HISTORY) inputs of the warped previous output (..., H, W, 3) and its
-    reprojected history length (..., H, W) (0 where disoccluded)."""
+    """(..., H, W, N_HISTORY) inputs of the warped accumulated illumination (..., H, W, 3) and
+    its reprojected history length (..., H, W) (0 where disoccluded)."""
     return jnp.concatenate([jnp.log1p(jnp.maximum(warped, 0.0)),
                             (1.0 / (1.0 + length))[..., None]], -1)

@@ -229,8 +229,9 @@ def _parser():
     p.add_argument("--widths", default="12,16,24,32", help="channels per encoder level")
     p.add_argument("--kernels", type=int, default=0, help="levels of predicted 5x5 kernels "
                    "(0: the direct output of Chaitanya et al.)")
-    p.add_argument("--history", action="store_true", help="feed back the previous output "
-                   "warped by the motion vectors and blend it in (RAEConfig.history)")
+    p.add_argument("--history", action="store_true", help="accumulate the noisy illumination "
+                   "along the motion vectors, with a learnt blend, before the kernels filter it "
+                   "(RAEConfig.history)")
     p.add_argument("--init-weights", default="", help="a model file whose weights of the same "
                    "name and shape start this run (the others start as new; a first layer "
                    "with more inputs keeps its weights for the old ones); the model of "
