@@ -17,7 +17,8 @@
 //   d vout / d v_q = w^2 / W^2,       d vout / d L = 2 (w^2 v_q / W^2 - vout w / W),
 //
 // then each factor's derivative; gradients at q go to a per-thread band buffer summed at the
-// end, so threads never write the same memory. Rows are split over std::threads.
+// end, so threads never write the same memory. Rows are split over XLA's intra-op thread
+// pool (``parallel_chunks``).
 //
 // Inputs are float32 planes: x (C, H, W), v (Cv, H, W), coef (K, H, W) (the coefficients given
 // per pixel), scal (Ks,) (the scalar ones), pf (P, H, W) p-only features, qf (Q, H, W)
@@ -27,6 +28,7 @@
 // place.
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -372,19 +374,35 @@ struct FlushDenormals {
   ~FlushDenormals() { _mm_setcsr(saved); }
 };
 
-// f(first, last, thread) over [0, n) in contiguous chunks, the calling thread taking the first.
+// f(first, last, chunk) over [0, n) in ``threads`` contiguous chunks, run by the workers of
+// XLA's intra-op thread pool: the threads that own the cores while the call runs (an idle one
+// spins waiting for work, so a thread of our own would compete with it for a core). Every
+// runner, the caller first, claims chunks until none is left, so the call finishes even when
+// no worker is free (or the pool runs a task at once in the caller, as it does where it has
+// no threads); a worker that starts late claims nothing and touches only the shared
+// counters, which it keeps alive.
 template <class F>
-void parallel_chunks(int n, int threads, F&& f) {
+void parallel_chunks(int n, int threads, F&& f, ffi::ThreadPool& pool) {
   const int chunk = (n + threads - 1) / threads;
-  auto run = [&f](int first, int last, int t) {
+  const int chunks = (n + chunk - 1) / chunk;
+  auto run = [&f, n, chunk](int c) {
     FlushDenormals ftz;
-    f(first, last, t);
+    f(c * chunk, std::min(n, (c + 1) * chunk), c);
   };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < threads && t * chunk < n; ++t)
-    pool.emplace_back(run, t * chunk, std::min(n, (t + 1) * chunk), t);
-  run(0, std::min(n, chunk), 0);
-  for (auto& th : pool) th.join();
+  struct Counters {
+    std::atomic<int> next{0}, done{0};
+  };
+  auto shared = std::make_shared<Counters>();
+  auto drain = [chunks](Counters& k, const decltype(run)* r) {
+    for (int c; (c = k.next.fetch_add(1)) < chunks;) {
+      (*r)(c);
+      k.done.fetch_add(1, std::memory_order_release);
+    }
+  };
+  for (int c = 1; c < chunks; ++c)
+    pool.Schedule([shared, drain, r = &run] { drain(*shared, r); });
+  drain(*shared, &run);
+  while (shared->done.load(std::memory_order_acquire) < chunks) std::this_thread::yield();
 }
 
 // The inputs: every buffer carries the same batch dimensions in front.
@@ -459,7 +477,8 @@ BackwardSinks& thread_sinks() {
 // zero too: the fused rows' blocks at a row's ends load whole blocks at q (the lanes outside
 // a tap's span dead), which reach up to the taps' horizontal reach past the row, and those
 // loads stay inside the buffer and read finite values.
-Frame pack_frame(const Dims& d, const Inputs& in, size_t b, int margin, Packed& packed) {
+Frame pack_frame(const Dims& d, const Inputs& in, size_t b, int margin, Packed& packed,
+                 ffi::ThreadPool& thread_pool) {
   const int counts[3] = {d.C, d.Cv, d.Q};
   const float* src[3] = {in.x + b * in.nx, in.v + b * in.nv, in.qf + b * in.nq};
   const int planes = d.C + d.Cv + d.Q;
@@ -490,7 +509,7 @@ Frame pack_frame(const Dims& d, const Inputs& in, size_t b, int margin, Packed& 
           std::memcpy(row, src[g] + c * d.hw() + y * d.W, d.W * sizeof(float));
           std::fill_n(row + d.W, d.pitch - d.W, 0.0f);
         }
-  });
+  }, thread_pool);
   return Frame{first[0], first[1], in.coef + b * in.nc, in.pf + b * in.np, first[2], srow,
                in.step[b]};
 }
@@ -512,9 +531,10 @@ void unpack_add(const Dims& d, const float* src, size_t stride, int y0, int rows
 using F32 = ffi::Buffer<ffi::F32>;
 using R32 = ffi::ResultBuffer<ffi::F32>;
 
-ffi::Error Forward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf, ffi::Buffer<ffi::S32> step,
-                   ffi::Span<const int32_t> layout, ffi::Span<const int32_t> taps,
-                   ffi::Span<const float> tap_logw, R32 out, R32 vout, R32 wsum) {
+ffi::Error Forward(ffi::ThreadPool thread_pool, F32 x, F32 v, F32 coef, F32 scal, F32 pf,
+                   F32 qf, ffi::Buffer<ffi::S32> step, ffi::Span<const int32_t> layout,
+                   ffi::Span<const int32_t> taps, ffi::Span<const float> tap_logw, R32 out,
+                   R32 vout, R32 wsum) {
   const Layout l = parse(layout);
   Inputs in{x.typed_data(), v.typed_data(), coef.typed_data(), scal.typed_data(),
             pf.typed_data(), qf.typed_data(), step.typed_data()};
@@ -528,13 +548,13 @@ ffi::Error Forward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf, ffi::Buffer
   Packed& packed = thread_packed();
   for (size_t b = 0; b < in.batch; ++b) {
     const Taps tp(taps, tap_logw, in.step[b]);
-    const Frame fr = pack_frame(d, in, b, tp.reach_x() + kLanes, packed);
+    const Frame fr = pack_frame(d, in, b, tp.reach_x() + kLanes, packed, thread_pool);
     parallel_chunks(d.H, thread_count(d.H), [&](int first, int last, int) {
       Scratch sc(d);
       for (int y = first; y < last; ++y)
         row(lr, fr, tp, y, out->typed_data() + b * in.nx, vout->typed_data() + b * in.nv,
             wsum->typed_data() + b * d.hw(), sc);
-    });
+    }, thread_pool);
   }
   packed.release_if_large();
   return ffi::Error::Success();
@@ -602,9 +622,9 @@ std::vector<char> qplanes_written(const Layout& l, const std::vector<char>& writ
   return want;
 }
 
-ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
-                    ffi::Buffer<ffi::S32> step, F32 out, F32 vout, F32 wsum, F32 g, F32 gv,
-                    ffi::Span<const int32_t> layout, ffi::Span<const int32_t> taps,
+ffi::Error Backward(ffi::ThreadPool thread_pool, F32 x, F32 v, F32 coef, F32 scal, F32 pf,
+                    F32 qf, ffi::Buffer<ffi::S32> step, F32 out, F32 vout, F32 wsum, F32 g,
+                    F32 gv, ffi::Span<const int32_t> layout, ffi::Span<const int32_t> taps,
                     ffi::Span<const float> tap_logw, ffi::Span<const int32_t> grads, R32 gx,
                     R32 gvar, R32 gcoef, R32 gscal, R32 gpf, R32 gqf) {
   Layout l = parse(layout);
@@ -635,7 +655,7 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
   BackwardSinks& sinks = thread_sinks();
   for (size_t b = 0; b < in.batch; ++b) {
     const Taps tp(taps, tap_logw, in.step[b]);
-    const Frame fr = pack_frame(d, in, b, tp.reach_x() + kLanes, packed);
+    const Frame fr = pack_frame(d, in, b, tp.reach_x() + kLanes, packed, thread_pool);
     const int reach = tp.reach_y();
     const Cotangents ct{out.typed_data() + b * in.nx, vout.typed_data() + b * in.nv,
                         wsum.typed_data() + b * d.hw(), g.typed_data() + b * in.nx,
@@ -675,7 +695,7 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
           std::fill_n(r, d.W, 0.0f);
         }
       }
-    });
+    }, thread_pool);
     for (int j = 0; j < d.Ks; ++j) {
       double total = 0.0;
       for (int t = 0; t < threads; ++t) total += scalar_sums[t][j];
@@ -697,7 +717,7 @@ ffi::Error Backward(F32 x, F32 v, F32 coef, F32 scal, F32 pf, F32 qf,
             unpack_add(d, src + (d.C + d.Cv + q) * bp, bp, lo, hi - lo, 1,
                        gqf->typed_data() + b * in.nq + q * d.hw());
       }
-    });
+    }, thread_pool);
   }
   packed.release_if_large();
   sinks.release_if_large();
@@ -712,6 +732,7 @@ using jaxdenoise::Forward;
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumFwd, Forward,
                               ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
                                   .Arg<F32>()
                                   .Arg<F32>()
                                   .Arg<F32>()
@@ -728,6 +749,7 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumFwd, Forward,
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxdenoiseWeightedSumBwd, Backward,
                               ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
                                   .Arg<F32>()
                                   .Arg<F32>()
                                   .Arg<F32>()
