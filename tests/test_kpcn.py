@@ -368,11 +368,14 @@ def test_inference_on_tiny_and_non_square_frames(hw, cfg):  # non-square: also t
     assert out.shape == hw + (3,) and np.all(np.isfinite(out))
 
 
-def test_unet_tiles_start_on_its_pooling_grid():
+@pytest.mark.parametrize("mirror", [False, True], ids=["one", "mirrored"])
+def test_unet_tiles_start_on_its_pooling_grid(mirror):
     """A U-Net's result depends on where its 2x2 pools fall: tiles start on that grid, and a
-    frame whose sides are no multiple of it (odd, non-square) tiled equals it whole."""
+    frame whose sides are no multiple of it (odd, non-square) tiled equals it whole, also
+    where the mirrored frame is denoised too (``KPCNConfig.mirror``)."""
     from jaxdenoise import tiles
-    model = _random_model(scale=2.0, cfg=TINY_CLAMPED)  # the clamp's reach counts too
+    cfg = dataclasses.replace(TINY_CLAMPED, mirror=mirror)
+    model = _random_model(scale=2.0, cfg=cfg)  # the clamp's reach counts too
     assert model.align == 4
     halo = -(-model.reach // 4) * 4  # the reach on the grid
     frame, _ = _synthetic(2 * halo + 35, 2 * halo + 25)  # room for a window away from borders
@@ -384,6 +387,26 @@ def test_unet_tiles_start_on_its_pooling_grid():
     whole = np.asarray(tiles.compiled_call(model, jax.tree.map(jnp.asarray, frame)).color)
     tiled = tiles.denoise_tiled(model, frame, 9).color
     np.testing.assert_allclose(tiled, whole, rtol=2e-5, atol=1e-6)
+
+
+def test_mirrored_model_is_equivariant_under_a_left_right_flip():
+    """With ``KPCNConfig.mirror`` the output is the mean over both orientations: denoising the
+    mirrored frame gives the mirrored output (width a multiple of the pooling grid), and the
+    mean lies between the two orientations' own outputs."""
+    cfg = dataclasses.replace(TINY_BLEND, mirror=True)
+    model = _random_model(scale=2.0, cfg=cfg)
+    frame, _ = _synthetic(8, 12)
+    flip = lambda a: None if a is None or np.ndim(a) != 3 else np.ascontiguousarray(  # noqa: E731
+        np.asarray(a)[:, ::-1])
+    flipped = frame._replace(**{k: flip(getattr(frame, k)) for k in frame._fields})
+    out = np.asarray(model(jax.tree.map(jnp.asarray, frame)).color)
+    back = np.asarray(model(jax.tree.map(jnp.asarray, flipped)).color)
+    np.testing.assert_allclose(back[:, ::-1], out, rtol=1e-5, atol=1e-6)
+    one = model.replace(config=dataclasses.replace(cfg, mirror=False))
+    a = np.asarray(one(jax.tree.map(jnp.asarray, frame)).color)
+    b = np.asarray(one(jax.tree.map(jnp.asarray, flipped)).color)[:, ::-1]
+    np.testing.assert_allclose(out, 0.5 * (a + b), rtol=1e-5, atol=1e-6)
+    assert np.abs(a - b).max() > 1e-4  # the two orientations differ: the mean does something
 
 
 def test_frame_without_split_or_aovs():

@@ -8,6 +8,7 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxdenoise.denoiser import Denoised, Denoiser
 from jaxdenoise.frame import Frame
@@ -61,8 +62,24 @@ class KPCN(Denoiser):
 
     def __call__(self, frame: Frame) -> Denoised:
         """The denoised colour of ``frame`` (needs albedo, normal, depth and a variance: the
-        front door estimates one where the file has none, ``api.complete``)."""
+        front door estimates one where the file has none, ``api.complete``).
+
+        With ``config.mirror``, the mean of the outputs of the frame and of its left-right
+        mirror image (a self-ensemble, as the geometric self-ensemble of Lim et al. 2017,
+        "Enhanced Deep Residual Networks for Single Image Super-Resolution", averages a
+        network over flips and rotations): the inputs' differences to the right neighbour make the net's output depend on the orientation,
+        and the mean cancels what of its error does. Only the horizontal mirror: light comes
+        from above in most scenes, which a vertical flip would turn over."""
         self.check(frame)
+        out = self._denoise(frame)
+        if self.config.mirror:
+            w = frame.shape[1]
+            back = self._denoise(_mirrored(frame, self.align))
+            out = 0.5 * (out + jnp.flip(back, 1)[:, :w])
+        return Denoised(out)
+
+    def _denoise(self, frame: Frame):
+        """(H, W, 3) denoised colour of one orientation of ``frame``."""
         frame = self.conditioned(frame)
         images, variances = inputs.split_images(frame)
         feats = inputs.features(frame, images, variances)
@@ -70,7 +87,7 @@ class KPCN(Denoiser):
             images = images[:1]  # the indirect image is zero: filtering it gives zero
         out = denoise_parts(self, feats[None], images[None], jnp.asarray(frame.albedo)[None],
                             inputs.guides(frame)[None])
-        return Denoised(out[0])
+        return out[0]
 
     @property
     def conditioning_reach(self) -> int:
@@ -96,6 +113,22 @@ class KPCN(Denoiser):
                                     clamp(frame.indirect, frame.indirect_variance))
         return frame._replace(color=c, variance=v, direct=d, direct_variance=dv, indirect=i,
                               indirect_variance=iv)
+
+
+def _mirrored(frame: Frame, align: int) -> Frame:
+    """``frame`` padded on the right to a multiple of ``align`` columns (edge replication) and
+    mirrored left-right; motion's x component negated. Padding first puts the mirrored net's
+    pooling grid where it is in the mirrored whole frame for every tile that starts at a
+    multiple of ``align`` (``tiles.plan``), so tiles still join seamlessly."""
+    pad = (-frame.shape[1]) % align
+
+    def flip(name, a):
+        if a is None or np.ndim(a) != 3:
+            return a
+        a = jnp.flip(jnp.pad(jnp.asarray(a), ((0, 0), (0, pad), (0, 0)), mode="edge"), 1)
+        return a * jnp.asarray([-1.0, 1.0], a.dtype) if name == "motion" else a
+
+    return frame._replace(**{k: flip(k, getattr(frame, k)) for k in frame._fields})
 
 
 def new_model(key, config: KPCNConfig, norm_mean=None, norm_std=None) -> KPCN:

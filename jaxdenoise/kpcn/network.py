@@ -61,7 +61,8 @@ class KPCNConfig:
     of the 3 x 3 layers; k: kernel side; levels: a-trous levels of the kernel application;
     guided: predict guide bandwidths too; blend: predict the demodulated / as-rendered blend
     weight (module note); outlier_clamp: k of ``outliers.clamp_outliers``
-    applied to the light before the net sees it (``model.KPCN``; 0: off)."""
+    applied to the light before the net sees it (``model.KPCN``; 0: off); mirror: average the
+    output with that of the left-right mirrored frame (``model.KPCN``)."""
     n_in: int
     width: int = 32
     dilations: tuple[int, ...] = (1, 2, 4, 8, 1)
@@ -71,6 +72,7 @@ class KPCNConfig:
     unet: tuple[int, ...] = ()
     blend: bool = False
     outlier_clamp: float = 0.0
+    mirror: bool = False
 
     @property
     def per_level(self) -> int:
