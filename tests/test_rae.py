@@ -134,21 +134,25 @@ def test_kernel_output_keeps_constant_light_and_steps_like_the_core():
 
 
 HISTORY = RAEConfig((3, 4), kernels=2, history=True)
+GUIDED = RAEConfig((3, 4), kernels=2, history=True, guided=True)
 
 
-def test_history_output_keeps_constant_light_and_steps_like_the_core():
-    """With the warped previous output fed back (``RAEConfig.history``) the output is still an
-    average of noisy illumination: constant light stays constant through the warps; the step
-    interface equals the batched core; the model needs motion vectors."""
-    model = _model(HISTORY, seed=4)
+@pytest.mark.parametrize("cfg", [HISTORY, GUIDED], ids=["history", "guided"])
+def test_history_output_keeps_constant_light_and_steps_like_the_core(cfg):
+    """With the temporal accumulation (``RAEConfig.history``), guided kernels or not, the
+    output is still an average of noisy illumination: constant light stays constant through
+    the warps; the step interface equals the batched core; the model needs motion vectors."""
+    model = _model(cfg, seed=4)
     arr, parts = _arrays(h=8, w=8, t=4)
     const = (0.37 * parts[1]).astype(np.float32)
     seq = filter_sequence(model, _frames((const,) + parts[1:])).color
     np.testing.assert_allclose(seq, const[0], rtol=1e-5)
     seq = filter_sequence(model, _frames(parts)).color
-    core = _core(model.weights, HISTORY, arr.x, arr.albedo, arr.geometry, arr.motion)[0]
+    core = _core(model.weights, cfg, arr.x, arr.albedo, arr.geometry, arr.motion)[0]
     np.testing.assert_allclose(seq, np.asarray(core), rtol=1e-5, atol=1e-6)
     assert "motion" in model.needs
+    with pytest.raises(ValueError, match="guided"):
+        RAEConfig((3, 4), kernels=2, guided=True)
     with pytest.raises(ValueError, match="motion"):
         model(_frames(parts)[0]._replace(motion=None))
 

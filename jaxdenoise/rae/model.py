@@ -22,7 +22,7 @@ from . import network
 from .network import RAEConfig
 
 __all__ = ["RAE", "History", "new_model", "pad_amounts", "geometry", "warp_history",
-           "accumulate", "frame_forward", "zero_carry", "denoise_sequence"]
+           "accumulate", "guides", "frame_forward", "zero_carry", "denoise_sequence"]
 
 
 def pad_amounts(h: int, w: int, multiple: int) -> tuple[int, int]:
@@ -85,22 +85,40 @@ def illumination(log_illum):
     return jnp.maximum(jnp.expm1(log_illum), 0.0)
 
 
-def output_illumination(config: RAEConfig, out, image):
+def guides(geom):
+    """The guides of guided kernels (``kpcn.apply``) from ``History`` geometry (N, H, W,
+    GEOMETRY): the normal and the log depth, relative depth differences as KPCN's guides
+    (``kpcn.inputs.MISS_LOG_DEPTH`` at a miss)."""
+    from jaxdenoise.kpcn.inputs import MISS_LOG_DEPTH
+
+    z = geom[..., :1]
+    hit = (z > 0) & (z < 1e9)
+    return {"normal": geom[..., 1:4],
+            "depth": jnp.where(hit, jnp.log(jnp.where(hit, z, 1.0)), MISS_LOG_DEPTH)}
+
+
+def output_illumination(config: RAEConfig, out, image, geom=None):
     """The frame's illumination (N, H, W, 3) from the network's output (N, H, W, config.n_out):
     the direct output as ``illumination``, or ``image`` (N, H, W, 3: the noisy illumination, or
     with ``config.history`` its temporal accumulation) filtered with the predicted kernels
     (``kpcn.apply.apply_kernels``: a softmax over each 5x5 neighbourhood, level i dilated 2^i,
     of the logits soft-clamped as KPCN's), which keeps the output within the range of the
-    inputs it averages."""
+    inputs it averages; with ``config.guided`` the kernels are guided by ``guides(geom)``.
+    """
     out = out[..., :config.n_spatial]
     if not config.kernels:
         return illumination(out)
     from jaxdenoise.kpcn.apply import apply_kernels, bound_logits
 
     n, h, w, _ = out.shape
-    logits = jnp.moveaxis(bound_logits(out).reshape(n, h, w, config.kernels, network.KERNEL ** 2),
-                          (1, 2), (3, 4))
-    return jax.vmap(lambda im, z: apply_kernels(im, z, network.KERNEL))(image, logits)
+    kk = network.KERNEL ** 2
+    z = jnp.moveaxis(out.reshape(n, h, w, config.kernels, config.per_level), (1, 2), (3, 4))
+    logits = bound_logits(z[:, :, :kk])
+    if not config.guided:
+        return jax.vmap(lambda im, zl: apply_kernels(im, zl, network.KERNEL))(image, logits)
+    bandwidths = jax.nn.softplus(z[:, :, kk:])
+    return jax.vmap(lambda im, zl, bw, g: apply_kernels(im, zl, network.KERNEL, True, bw, g))(
+        image, logits, bandwidths, guides(geom))
 
 
 def accumulate(noisy, warped, length, valid, z):
@@ -138,7 +156,7 @@ def frame_forward(weights: dict, config: RAEConfig, carry: tuple, x, geom=None, 
     if config.history:
         image, length = accumulate(image, warped, length, valid, out[..., -1])
         hist = History(image, length, geom)
-    return (hidden, hist), output_illumination(config, out, image)
+    return (hidden, hist), output_illumination(config, out, image, geom)
 
 
 def zero_carry(config: RAEConfig, n: int, h: int, w: int, dtype=jnp.float32) -> tuple:

@@ -55,16 +55,30 @@ class RAEConfig:
     pooled 2x2); the input is padded to a multiple of 2^(levels - 1) pixels. kernels: 0 for
     the direct output, L > 0 for L levels of predicted 5x5 kernels (level i dilated 2^i).
     history: accumulate the noisy illumination along the motion vectors before the kernels
-    (module note)."""
+    (module note). guided: the kernels are guided by normal, depth and luminance differences
+    with predicted bandwidths, as KPCN's (``kpcn.apply``; needs kernels and history, whose
+    geometry gives the guides)."""
 
     widths: tuple = (12, 16, 24, 32)
     kernels: int = 0
     history: bool = False
+    guided: bool = False
+
+    def __post_init__(self):
+        if self.guided and not (self.kernels and self.history):
+            raise ValueError("RAEConfig.guided needs kernels > 0 and history")
+
+    @property
+    def per_level(self) -> int:
+        """Outputs per kernel level: the logits, then one bandwidth per guide if guided."""
+        from jaxdenoise.kpcn.apply import GUIDES
+
+        return KERNEL * KERNEL + (len(GUIDES) if self.guided else 0)
 
     @property
     def n_spatial(self) -> int:
         """Output channels of the frame's own estimate (direct or kernel logits)."""
-        return KERNEL * KERNEL * self.kernels if self.kernels else 3
+        return self.per_level * self.kernels if self.kernels else 3
 
     @property
     def n_out(self) -> int:

@@ -232,10 +232,13 @@ def _parser():
     p.add_argument("--history", action="store_true", help="accumulate the noisy illumination "
                    "along the motion vectors, with a learnt blend, before the kernels filter it "
                    "(RAEConfig.history)")
+    p.add_argument("--guided", action="store_true", help="guide the kernels by normal, depth "
+                   "and luminance with predicted bandwidths (RAEConfig.guided; needs --kernels "
+                   "and --history)")
     p.add_argument("--init-weights", default="", help="a model file whose weights of the same "
                    "name and shape start this run (the others start as new; a first layer "
                    "with more inputs keeps its weights for the old ones); the model of "
-                   "--widths, --kernels and --history")
+                   "--widths, --kernels, --history and --guided")
     add_options(p, "steps minutes batch", minutes=45.0, batch=2)
     p.add_argument("--frames", type=int, default=8, help="frames per crop")
     add_options(p, "crop margin lr eval_every patience", crop=32, margin=4, eval_every=200,
@@ -258,7 +261,8 @@ def main(argv=None) -> int:
     va_clips = data.load_clips(parse_range(a.val_scenes), **kw)
     need_data(tr_clips, va_clips, "sequences", a.cache, "jaxdenoise.rae.data")
     tr, va = prepare(tr_clips), prepare(va_clips)
-    cfg = RAEConfig(tuple(int(c) for c in a.widths.split(",")), a.kernels, a.history)
+    cfg = RAEConfig(tuple(int(c) for c in a.widths.split(",")), a.kernels, a.history,
+                    a.guided)
     if a.crop % cfg.multiple:
         raise SystemExit(f"--crop {a.crop} is not a multiple of {cfg.multiple}")
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg)
