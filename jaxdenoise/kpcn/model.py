@@ -67,9 +67,10 @@ class KPCN(Denoiser):
         With ``config.mirror``, the mean of the outputs of the frame and of its left-right
         mirror image (a self-ensemble, as the geometric self-ensemble of Lim et al. 2017,
         "Enhanced Deep Residual Networks for Single Image Super-Resolution", averages a
-        network over flips and rotations): the inputs' differences to the right neighbour make the net's output depend on the orientation,
-        and the mean cancels what of its error does. Only the horizontal mirror: light comes
-        from above in most scenes, which a vertical flip would turn over."""
+        network over flips and rotations): the inputs' differences to the right neighbour
+        make the net's output depend on the orientation, and the mean cancels what of its
+        error does. Only the horizontal mirror: light comes from above in most scenes, which a
+        vertical flip would turn over."""
         self.check(frame)
         out = self._denoise(frame)
         if self.config.mirror:
