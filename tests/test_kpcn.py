@@ -390,9 +390,13 @@ def test_unet_tiles_start_on_its_pooling_grid(mirror):
 
 
 def test_mirrored_model_is_equivariant_under_a_left_right_flip():
-    """With ``KPCNConfig.mirror`` the output is the mean over both orientations: denoising the
-    mirrored frame gives the mirrored output (width a multiple of the pooling grid), and the
-    mean lies between the two orientations' own outputs."""
+    """With ``KPCNConfig.mirror`` denoising the mirrored frame gives the mirrored output (width
+    a multiple of the pooling grid). ``mirror_raw`` turns the mirrored frame's raw outputs
+    into the frame's own: applied to the frame's images they give exactly the single pass on
+    the mirrored frame, flipped back (so its taps are mirrored right), and the ensemble
+    applies the mean of both raw outputs."""
+    from jaxdenoise.kpcn import inputs
+    from jaxdenoise.kpcn.model import apply_predicted, mirror_raw, predict
     cfg = dataclasses.replace(TINY_BLEND, mirror=True)
     model = _random_model(scale=2.0, cfg=cfg)
     frame, _ = _synthetic(8, 12)
@@ -402,10 +406,17 @@ def test_mirrored_model_is_equivariant_under_a_left_right_flip():
     out = np.asarray(model(jax.tree.map(jnp.asarray, frame)).color)
     back = np.asarray(model(jax.tree.map(jnp.asarray, flipped)).color)
     np.testing.assert_allclose(back[:, ::-1], out, rtol=1e-5, atol=1e-6)
+
     one = model.replace(config=dataclasses.replace(cfg, mirror=False))
-    a = np.asarray(one(jax.tree.map(jnp.asarray, frame)).color)
+    raw, raw_flipped = (predict(one, inputs.features(f)[None], 2) for f in (frame, flipped))
+    images = inputs.split_images(frame)[0][None]
+    rest = (jnp.asarray(frame.albedo)[None], inputs.guides(frame)[None])
+    via = np.asarray(apply_predicted(one, mirror_raw(raw_flipped, cfg), images, *rest))[0]
     b = np.asarray(one(jax.tree.map(jnp.asarray, flipped)).color)[:, ::-1]
-    np.testing.assert_allclose(out, 0.5 * (a + b), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(via, b, rtol=1e-5, atol=1e-6)
+    mean = apply_predicted(one, 0.5 * (raw + mirror_raw(raw_flipped, cfg)), images, *rest)
+    np.testing.assert_allclose(out, np.asarray(mean)[0], rtol=1e-5, atol=1e-6)
+    a = np.asarray(one(jax.tree.map(jnp.asarray, frame)).color)
     assert np.abs(a - b).max() > 1e-4  # the two orientations differ: the mean does something
 
 

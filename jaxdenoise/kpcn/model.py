@@ -18,7 +18,8 @@ from jaxdenoise.pipeline import remodulate
 from . import inputs, network
 from .network import KPCNConfig
 
-__all__ = ["FEATURE_REACH", "KPCN", "denoise_parts", "new_model", "with_blend", "with_guides"]
+__all__ = ["FEATURE_REACH", "KPCN", "apply_predicted", "denoise_parts", "mirror_raw", "new_model",
+           "predict", "with_blend", "with_guides"]
 
 # How far the network inputs of a pixel read (``inputs.features``: differences to the right
 # and lower neighbours).
@@ -64,31 +65,29 @@ class KPCN(Denoiser):
         """The denoised colour of ``frame`` (needs albedo, normal, depth and a variance: the
         front door estimates one where the file has none, ``api.complete``).
 
-        With ``config.mirror``, the mean of the outputs of the frame and of its left-right
-        mirror image (a self-ensemble, as the geometric self-ensemble of Lim et al. 2017,
-        "Enhanced Deep Residual Networks for Single Image Super-Resolution", averages a
-        network over flips and rotations): the inputs' differences to the right neighbour
-        make the net's output depend on the orientation, and the mean cancels what of its
-        error does. Only the horizontal mirror: light comes from above in most scenes, which a
+        With ``config.mirror``, a self-ensemble over the frame and its left-right mirror image
+        (as the geometric self-ensemble of Lim et al. 2017, "Enhanced Deep Residual Networks
+        for Single Image Super-Resolution", averages a network over flips and rotations): the
+        inputs' differences to the right neighbour make the net's output depend on the
+        orientation, and the ensemble cancels what of its error does. The raw outputs of the
+        net on both orientations are averaged (the mirrored one flipped back, its taps
+        mirrored: ``mirror_raw``) before one application of the kernels, whose cost is then
+        paid once. Only the horizontal mirror: light comes from above in most scenes, which a
         vertical flip would turn over."""
         self.check(frame)
-        out = self._denoise(frame)
-        if self.config.mirror:
-            w = frame.shape[1]
-            back = self._denoise(_mirrored(frame, self.align))
-            out = 0.5 * (out + jnp.flip(back, 1)[:, :w])
-        return Denoised(out)
-
-    def _denoise(self, frame: Frame):
-        """(H, W, 3) denoised colour of one orientation of ``frame``."""
         frame = self.conditioned(frame)
         images, variances = inputs.split_images(frame)
         feats = inputs.features(frame, images, variances)
         if not inputs.has_split(frame):
             images = images[:1]  # the indirect image is zero: filtering it gives zero
-        out = denoise_parts(self, feats[None], images[None], jnp.asarray(frame.albedo)[None],
-                            inputs.guides(frame)[None])
-        return out[0]
+        raw = predict(self, feats[None], images.shape[0])
+        if self.config.mirror:
+            mirrored = _mirrored(frame, self.align)
+            back = predict(self, inputs.features(mirrored)[None], images.shape[0])
+            raw = 0.5 * (raw + mirror_raw(back, self.config)[..., :frame.shape[1]])
+        out = apply_predicted(self, raw, images[None], jnp.asarray(frame.albedo)[None],
+                              inputs.guides(frame)[None])
+        return Denoised(out[0])
 
     @property
     def conditioning_reach(self) -> int:
@@ -177,14 +176,33 @@ def with_blend(model: KPCN) -> KPCN:
     return model.replace(weights=weights, config=new)
 
 
-def denoise_parts(model: KPCN, feats, images, albedo, guides, custom_grad: bool = True):
-    """Batched core: feats (B, H, W, F) raw inputs, images (B, P, H, W, 3) demodulated direct /
-    indirect (``network.filter_images``), albedo (B, H, W, 3), guides (B, H, W, N_GUIDES)
-    -> (B, H, W, 3) remodulated colour, direct + indirect (each part blended with its light
-    as rendered by the predicted weights where ``config.blend``)."""
-    cfg = model.config
+def predict(model: KPCN, feats, parts: int):
+    """The net's raw outputs (B, parts n_out / 2, H, W) on raw inputs (B, H, W, F)
+    (``network.forward``; ``parts`` 1 for a frame without the split)."""
     x = (feats - model.norm_mean) / model.norm_std
-    raw = network.forward(model.weights, x, cfg, images.shape[1])
+    return network.forward(model.weights, x, model.config, parts)
+
+
+def mirror_raw(raw, cfg: KPCNConfig):
+    """Raw outputs (B, M, H, W) of a mirrored frame as outputs of the frame itself: flipped
+    left-right, and each level's k x k logits (row-major taps, dy then dx) with dx negated,
+    since the mirrored frame's tap (dy, dx) is the frame's (dy, -dx). Bandwidths and blend
+    weights belong to the pixel and are only flipped."""
+    k = cfg.k
+    taps = np.arange(k * k).reshape(k, k)[:, ::-1].ravel()
+    level = np.concatenate([taps, np.arange(k * k, cfg.per_level)])
+    part = np.concatenate([level + i * cfg.per_level for i in range(cfg.levels)]
+                          + [np.arange(cfg.levels * cfg.per_level, cfg.per_part)])
+    order = np.concatenate([part + i * cfg.per_part for i in range(raw.shape[1] // cfg.per_part)])
+    return jnp.flip(raw[:, order], -1)
+
+
+def apply_predicted(model: KPCN, raw, images, albedo, guides, custom_grad: bool = True):
+    """The kernels of raw outputs (B, P n_out / 2, H, W) applied: images (B, P, H, W, 3)
+    demodulated direct / indirect (``network.filter_images``), albedo (B, H, W, 3), guides (B,
+    H, W, N_GUIDES) -> (B, H, W, 3) remodulated colour, direct + indirect (each part blended
+    with its light as rendered by the predicted weights where ``config.blend``)."""
+    cfg = model.config
     remod = jax.vmap(jax.vmap(remodulate, (0, None)))
     if cfg.blend:
         images = jnp.concatenate([images, remod(images, albedo)], -1)
@@ -198,3 +216,11 @@ def denoise_parts(model: KPCN, feats, images, albedo, guides, custom_grad: bool 
         beta = jax.vmap(lambda r: network.blend_weights(r, cfg))(raw)
         out = beta * out + (1.0 - beta) * filt[..., 3:]
     return out.sum(axis=1)
+
+
+def denoise_parts(model: KPCN, feats, images, albedo, guides, custom_grad: bool = True):
+    """Batched core of one orientation: feats (B, H, W, F) raw inputs, images (B, P, H, W, 3),
+    albedo (B, H, W, 3), guides (B, H, W, N_GUIDES) -> (B, H, W, 3) (``predict``, then
+    ``apply_predicted``)."""
+    raw = predict(model, feats, images.shape[1])
+    return apply_predicted(model, raw, images, albedo, guides, custom_grad)
