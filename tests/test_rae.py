@@ -135,9 +135,11 @@ def test_kernel_output_keeps_constant_light_and_steps_like_the_core():
 
 HISTORY = RAEConfig((3, 4), kernels=2, history=True)
 GUIDED = RAEConfig((3, 4), kernels=2, history=True, guided=True)
+CLAMPED = RAEConfig((3, 4), kernels=2, history=True, guided=True, outlier_clamp=8.0,
+                    history_clamp=1, guide_floor=0.5)
 
 
-@pytest.mark.parametrize("cfg", [HISTORY, GUIDED], ids=["history", "guided"])
+@pytest.mark.parametrize("cfg", [HISTORY, GUIDED, CLAMPED], ids=["history", "guided", "clamped"])
 def test_history_output_keeps_constant_light_and_steps_like_the_core(cfg):
     """With the temporal accumulation (``RAEConfig.history``), guided kernels or not, the
     output is still an average of noisy illumination: constant light stays constant through
@@ -155,6 +157,29 @@ def test_history_output_keeps_constant_light_and_steps_like_the_core(cfg):
         RAEConfig((3, 4), kernels=2, guided=True)
     with pytest.raises(ValueError, match="motion"):
         model(_frames(parts)[0]._replace(motion=None))
+
+
+def test_history_clamp_bounds_by_the_same_surface_window_maximum():
+    """``clamp_history`` lowers a warped value to the maximum of this frame's noisy values
+    around the pixel on its own object (window of radius 1), ignores brighter pixels of other
+    objects, and leaves values below the bound as they are."""
+    noisy = np.full((1, 4, 5, 3), 0.2, np.float32)
+    noisy[0, 1, 2] = 0.5                      # same object, inside the window of (2, 2)
+    noisy[0, 2, 3] = 9.0                      # another object's light, inside the window too
+    oid = np.zeros((1, 4, 5), np.float32)
+    oid[0, 2, 3] = 1.0
+    warped = np.full((1, 4, 5, 3), 0.1, np.float32)
+    warped[0, 2, 2] = 4.0                     # a ghost: no longer in this frame's samples
+    out = np.asarray(M.clamp_history(jnp.asarray(warped), jnp.asarray(noisy), jnp.asarray(oid),
+                                     1))
+    np.testing.assert_allclose(out[0, 2, 2], 0.5)
+    keep = np.ones((4, 5), bool)
+    keep[2, 2] = False
+    np.testing.assert_array_equal(out[0][keep], warped[0][keep])
+    with pytest.raises(ValueError, match="history_clamp"):
+        RAEConfig((3, 4), kernels=2, history_clamp=1)
+    with pytest.raises(ValueError, match="guide_floor"):
+        RAEConfig((3, 4), kernels=2, history=True, guide_floor=1.0)
 
 
 def test_history_gradient_reaches_the_first_frame_through_the_warp():

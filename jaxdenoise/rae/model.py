@@ -14,6 +14,7 @@ import jax.numpy as jnp
 
 from jaxdenoise.denoiser import Denoised
 from jaxdenoise.frame import Frame
+from jaxdenoise.outliers import clamp_outliers
 from jaxdenoise.pipeline import remodulate
 from jaxdenoise.temporal.base import Temporal
 from jaxdenoise.temporal.reproject import Geometry, reproject
@@ -22,7 +23,8 @@ from . import network
 from .network import RAEConfig
 
 __all__ = ["RAE", "History", "new_model", "pad_amounts", "geometry", "warp_history",
-           "accumulate", "guides", "frame_forward", "zero_carry", "denoise_sequence"]
+           "accumulate", "clamp_history", "guides", "frame_forward", "zero_carry",
+           "denoise_sequence"]
 
 
 def pad_amounts(h: int, w: int, multiple: int) -> tuple[int, int]:
@@ -37,6 +39,7 @@ def _pad(x, ph: int, pw: int):
 
 
 HISTORY_CAP = 32.0  # the longest history length fed to the network
+OUTLIER_RADIUS = 3  # the window radius of ``RAEConfig.outlier_clamp`` (as KPCN's)
 
 
 class History(NamedTuple):
@@ -116,9 +119,29 @@ def output_illumination(config: RAEConfig, out, image, geom=None):
     logits = bound_logits(z[:, :, :kk])
     if not config.guided:
         return jax.vmap(lambda im, zl: apply_kernels(im, zl, network.KERNEL))(image, logits)
-    bandwidths = jax.nn.softplus(z[:, :, kk:])
+    bandwidths = jax.nn.softplus(z[:, :, kk:]) + config.guide_floor
     return jax.vmap(lambda im, zl, bw, g: apply_kernels(im, zl, network.KERNEL, True, bw, g))(
         image, logits, bandwidths, guides(geom))
+
+
+def clamp_history(warped, noisy, objectid, radius: int):
+    """The warped history (N, H, W, 3) bounded above by the maximum of this frame's noisy
+    illumination (N, H, W, 3) over each pixel's (2 radius + 1)^2 window, among the pixels of
+    its object id (N, H, W): the colour clamp of temporal antialiasing (Karis 2014, "High
+    Quality Temporal Supersampling"), on the same surface only and one-sided, because at 1-2
+    spp a window's minimum is mostly 0 while its maximum still bounds the true value. It
+    removes what the history keeps of a firefly or of a light's moving edge once this frame's
+    samples around the pixel no longer show it."""
+    n, h, w, _ = noisy.shape
+    r = radius
+    im = jnp.pad(noisy, ((0, 0), (r, r), (r, r), (0, 0)))
+    oid = jnp.pad(objectid, ((0, 0), (r, r), (r, r)), constant_values=-1.0)
+    bound = noisy
+    for dy in range(2 * r + 1):
+        for dx in range(2 * r + 1):
+            same = (oid[:, dy:dy + h, dx:dx + w] == objectid)[..., None]
+            bound = jnp.maximum(bound, jnp.where(same, im[:, dy:dy + h, dx:dx + w], 0.0))
+    return jnp.minimum(warped, bound)
 
 
 def accumulate(noisy, warped, length, valid, z):
@@ -142,17 +165,25 @@ def frame_forward(weights: dict, config: RAEConfig, carry: tuple, x, geom=None, 
     accumulation (``accumulate``), and the predicted kernels filter the accumulation: SVGF's
     order (integrate in time, then filter in space) with a learnt blend and learnt kernels.
     The accumulation, not the filtered output, is what the next frame fetches, so no pixel is
-    filtered twice."""
+    filtered twice. ``config.outlier_clamp`` clamps the frame's fireflies before anything reads
+    it, and ``config.history_clamp`` bounds the warped history (``clamp_history``), so that
+    neither a firefly nor the edge of a moving light lingers in the accumulation."""
     hidden, hist = carry
     n, h, w, _ = x.shape
+    image = illumination(x[..., :3])
+    if config.outlier_clamp > 0:
+        image = jax.vmap(lambda im: clamp_outliers(im, config.outlier_clamp, OUTLIER_RADIUS)[0])(
+            image)
+        x = jnp.concatenate([jnp.log1p(image), x[..., 3:]], -1)
     inp = x
     if config.history:
         warped, length, valid = warp_history(hist, geom, motion)
+        if config.history_clamp:
+            warped = clamp_history(warped, image, geom[..., 4], config.history_clamp)
         inp = jnp.concatenate([x, network.history_features(warped, length)], -1)
     hidden, out = network.cell(weights, config, hidden,
                                _pad(inp, *pad_amounts(h, w, config.multiple)))
     out = out[:, :h, :w]
-    image = illumination(x[..., :3])
     if config.history:
         image, length = accumulate(image, warped, length, valid, out[..., -1])
         hist = History(image, length, geom)

@@ -57,16 +57,27 @@ class RAEConfig:
     history: accumulate the noisy illumination along the motion vectors before the kernels
     (module note). guided: the kernels are guided by normal, depth and luminance differences
     with predicted bandwidths, as KPCN's (``kpcn.apply``; needs kernels and history, whose
-    geometry gives the guides)."""
+    geometry gives the guides). outlier_clamp: k of ``outliers.clamp_outliers`` applied to
+    each frame's noisy illumination before the net and the accumulation see it (0: off).
+    history_clamp: radius of the window whose same-surface maximum bounds the warped history
+    (``model.clamp_history``; 0: off). guide_floor: the least bandwidth of every guide term
+    (added to the predicted ones)."""
 
     widths: tuple = (12, 16, 24, 32)
     kernels: int = 0
     history: bool = False
     guided: bool = False
+    outlier_clamp: float = 0.0
+    history_clamp: int = 0
+    guide_floor: float = 0.0
 
     def __post_init__(self):
         if self.guided and not (self.kernels and self.history):
             raise ValueError("RAEConfig.guided needs kernels > 0 and history")
+        if self.history_clamp and not self.history:
+            raise ValueError("RAEConfig.history_clamp needs history")
+        if self.guide_floor and not self.guided:
+            raise ValueError("RAEConfig.guide_floor needs guided kernels")
 
     @property
     def per_level(self) -> int:

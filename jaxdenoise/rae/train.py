@@ -235,10 +235,18 @@ def _parser():
     p.add_argument("--guided", action="store_true", help="guide the kernels by normal, depth "
                    "and luminance with predicted bandwidths (RAEConfig.guided; needs --kernels "
                    "and --history)")
+    p.add_argument("--outlier-clamp", type=float, default=0.0, help="clamp each frame's "
+                   "fireflies to K times their ring's mean first (RAEConfig.outlier_clamp; 0: "
+                   "off)")
+    p.add_argument("--history-clamp", type=int, default=0, help="bound the warped history by "
+                   "the same-surface maximum of this frame's noisy illumination over a window "
+                   "of this radius (RAEConfig.history_clamp; 0: off)")
+    p.add_argument("--guide-floor", type=float, default=0.0, help="least bandwidth of every "
+                   "guide term (RAEConfig.guide_floor)")
     p.add_argument("--init-weights", default="", help="a model file whose weights of the same "
                    "name and shape start this run (the others start as new; a first layer "
                    "with more inputs keeps its weights for the old ones); the model of "
-                   "--widths, --kernels, --history and --guided")
+                   "--widths, --kernels, --history, --guided and the clamps")
     add_options(p, "steps minutes batch", minutes=45.0, batch=2)
     p.add_argument("--frames", type=int, default=8, help="frames per crop")
     add_options(p, "crop margin lr eval_every patience", crop=32, margin=4, eval_every=200,
@@ -262,7 +270,7 @@ def main(argv=None) -> int:
     need_data(tr_clips, va_clips, "sequences", a.cache, "jaxdenoise.rae.data")
     tr, va = prepare(tr_clips), prepare(va_clips)
     cfg = RAEConfig(tuple(int(c) for c in a.widths.split(",")), a.kernels, a.history,
-                    a.guided)
+                    a.guided, a.outlier_clamp, a.history_clamp, a.guide_floor)
     if a.crop % cfg.multiple:
         raise SystemExit(f"--crop {a.crop} is not a multiple of {cfg.multiple}")
     model = M.new_model(jax.random.PRNGKey(a.seed), cfg)
