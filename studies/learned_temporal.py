@@ -114,7 +114,9 @@ def main(argv=None):
         "machine (not a speed comparison).",
         f"RAE model: `{meta.get('command', args.model)}` ({meta.get('train_clips', '?')} "
         f"training clips of {meta.get('size', '?')}x{meta.get('size', '?')}, "
-        f"{meta.get('steps_run', '?')} steps, best at {meta.get('best_step', '?')}).")
+        f"{meta.get('steps_run', '?')} steps, best at {meta.get('best_step', '?')}); "
+        f"configuration: `{rae.config}`" + (f"; {meta['note']}" if meta.get("note") else "") +
+        ".")
     rows, per_frame_rows, curves = [], [], {}
     for (scene, spp), (noisy, ref) in seqs.items():
         outs, secs = run_methods(noisy, rae, kpcn)
