@@ -241,15 +241,21 @@ def test_sequence_loss_terms():
     rng = np.random.default_rng(0)
     ref = jnp.asarray(rng.uniform(0, 2, (1, 4, 12, 12, 3)), jnp.float32)
     loss = jax.jit(train.sequence_loss)
-    total, (ls, lg, lt) = loss(ref, ref)
+    total, (ls, lg, lt, lr) = loss(ref, ref)
     assert float(total) == 0.0
     shifted = ref * 2.0  # the same everywhere: no temporal error beyond the spatial one
-    _, (ls, lg, lt) = loss(shifted, ref)
+    total, (ls, lg, lt, lr) = loss(shifted, ref)
     assert float(ls) > 0 and float(lg) > 0 and float(lt) > 0
+    np.testing.assert_allclose(float(total), 0.8 * ls + 0.1 * lg + 0.1 * lt, rtol=1e-6)
+    # L_r: each frame's relMSE (here the error is the reference itself), by the frames' weights
+    r2 = np.asarray(ref) ** 2
+    per_frame = (r2 / (r2 + 0.01)).mean(axis=(0, 2, 3, 4))
+    np.testing.assert_allclose(float(lr), float(np.sum(train.frame_weights(4) * per_frame)),
+                               rtol=1e-5)
     flick = ref.at[:, 1::2].multiply(1.5)  # alternate frames brighter: temporal error
-    _, (_, _, lt_f) = loss(flick, ref)
+    _, (_, _, lt_f, _) = loss(flick, ref)
     steady = ref * 1.5 ** 0.5
-    _, (_, _, lt_s) = loss(steady, ref)
+    _, (_, _, lt_s, _) = loss(steady, ref)
     assert float(lt_f) > float(lt_s)
     w = train.frame_weights(8)
     assert np.isclose(float(w.sum()), 1.0) and np.all(np.diff(np.asarray(w)) > 0)

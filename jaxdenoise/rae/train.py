@@ -9,12 +9,15 @@ early frames, with little history, count less), on the interior ``margin`` pixel
     L_s = mean |T(x_t) - T(r_t)|                               spatial L1
     L_g = mean |LoG * T(x_t) - LoG * T(r_t)|                   high-frequency error (HFEN)
     L_t = mean |(T(x_t) - T(x_{t-1})) - (T(r_t) - T(r_{t-1}))|   temporal L1
+    L_r = mean (x_t - r_t)^2 / (r_t^2 + 0.01)                  relMSE (weight 0 unless asked)
 
 x: the denoised colour, r: the reference, LoG a 5 x 5 Laplacian of Gaussian (sigma 1), and
 T(v) = log(1 + v / 0.1). T is the "relMSE-friendly" space: its slope 1 / (v + 0.1) is, within
 a factor sqrt 2, the 1 / sqrt(r^2 + 0.01) that weighs an error in the project's relMSE, so an
 L1 in T is relative for bright pixels and absolute for dark ones as relMSE is, while its
-logarithm keeps fireflies from dominating a batch.
+logarithm keeps fireflies from dominating a batch. That also keeps a few pixels far off (a
+light's pixels pulled into its neighbours) from counting much, which relMSE, squared, counts
+fully: ``--relmse-weight`` adds L_r itself.
 
     nice -n 10 python -m jaxdenoise.rae.train --minutes 45
 
@@ -48,7 +51,7 @@ __all__ = ["Arrays", "prepare", "crops", "matching_weights", "frame_weights", "l
 
 PROG = "python -m jaxdenoise.rae.train"
 
-WEIGHTS = (0.8, 0.1, 0.1)   # L_s, L_g, L_t (Sec. 5.2)
+WEIGHTS = (0.8, 0.1, 0.1, 0.0)   # L_s, L_g, L_t (Sec. 5.2), L_r
 KNEE = 0.1                  # T(v) = log(1 + v / KNEE)
 
 
@@ -149,7 +152,7 @@ def _log_filter(v):
 
 def sequence_loss(out, ref, margin: int = 0, weights=WEIGHTS):
     """The module note's L for (N, T, H, W, 3) output and reference; returns (L, (L_s, L_g,
-    L_t))."""
+    L_t, L_r))."""
     inner = (Ellipsis, slice(margin, out.shape[2] - margin), slice(margin, out.shape[3] - margin),
              slice(None))
     a, b = log_space(out[inner]), log_space(ref[inner])
@@ -164,15 +167,18 @@ def sequence_loss(out, ref, margin: int = 0, weights=WEIGHTS):
         l_t = jnp.sum(w1 * per_frame(d))
     else:
         l_t = jnp.zeros(())
-    ws, wg, wtm = weights
-    return ws * l_s + wg * l_g + wtm * l_t, (l_s, l_g, l_t)
+    x, r = out[inner], ref[inner]
+    l_r = jnp.sum(wt * per_frame((x - r) ** 2 / (r * r + 0.01)))
+    ws, wg, wtm, wr = weights
+    return ws * l_s + wg * l_g + wtm * l_t + wr * l_r, (l_s, l_g, l_t, l_r)
 
 
-def loss(weights, model: M.RAE, batch: Arrays, margin: int):
-    """``sequence_loss`` of the denoised crops against their references."""
+def loss(weights, model: M.RAE, batch: Arrays, margin: int, relmse_weight: float = 0.0):
+    """``sequence_loss`` of the denoised crops against their references, with L_r weighted by
+    ``relmse_weight``."""
     extra = (batch.geometry, batch.motion) if model.config.history else ()
     out = M.denoise_sequence(weights, model.config, batch.x, batch.albedo, *extra)
-    return sequence_loss(out, batch.reference, margin)[0]
+    return sequence_loss(out, batch.reference, margin, WEIGHTS[:3] + (relmse_weight,))[0]
 
 
 def matching_weights(new: dict, start: dict) -> dict:
@@ -200,16 +206,20 @@ def matching_weights(new: dict, start: dict) -> dict:
 def train(model: M.RAE, tr: Arrays, va: Arrays, *, steps: int = 100000, minutes: float = 50.0,
           batch: int = 2, frames: int = 8, size: int = 32, margin: int = 4, lr: float = 1e-3,
           eval_every: int = 200, patience: int = 10, seed: int = 0, tint: float = 0.0,
-          exposure: float = 0.0, checkpoint: str | None = None, resume: bool = False,
-          quiet: bool = False):
+          exposure: float = 0.0, relmse_weight: float = 0.0, checkpoint: str | None = None,
+          resume: bool = False, quiet: bool = False):
     """Train ``model`` with Adam through ``training.fit_weights``; returns (model with the
     best held-out weights, History). The held-out loss is ``loss`` on the whole held-out clips
     (every frame, every pixel bar the margin), in batches of ``batch``; ``tint``,
-    ``exposure``: the training crops' light scaling (``crops``)."""
+    ``exposure``: the training crops' light scaling (``crops``); ``relmse_weight``: of L_r in
+    the loss (the held-out loss too)."""
     def next_batch(rng):
         return crops(tr, rng, batch, frames, size, tint, exposure)
 
-    weights, hist = fit_model(model, model.weights, loss, margin, next_batch,
+    def weighted_loss(w, m, b, mg):
+        return loss(w, m, b, mg, relmse_weight)
+
+    weights, hist = fit_model(model, model.weights, weighted_loss, margin, next_batch,
                               split_batches(va, batch), optimizer=Adam(lr), steps=steps,
                               eval_every=eval_every, patience=patience, minutes=minutes,
                               seed=seed, checkpoint=checkpoint, resume=resume, quiet=quiet,
@@ -255,6 +265,8 @@ def _parser():
                    "training crops: exp(U(-T, T)) (0: off)")
     p.add_argument("--exposure", type=float, default=1.0, help="overall light scaling of the "
                    "training crops: exp(U(-E, E)) (0: off)")
+    p.add_argument("--relmse-weight", type=float, default=0.0, help="weight of the relMSE "
+                   "term L_r in the loss (module note; 0: the paper's loss)")
     add_options(p, "init resume seed quiet", helps={"init": "continue from this model file (its "
                 "configuration and weights; Adam restarts)"})
     return p
@@ -281,7 +293,7 @@ def main(argv=None) -> int:
         start, init_meta = registry.load_file(a.init_weights)
         model = model.replace(weights=matching_weights(model.weights, start.weights))
     model, hist = train(model, tr, va, frames=a.frames, tint=a.tint, exposure=a.exposure,
-                        **train_kwargs(a))
+                        relmse_weight=a.relmse_weight, **train_kwargs(a))
     save_trained(a.out, model, hist, prog=PROG, argv=argv, loss="loss", data={
         "train_clips": len(tr_clips), "val_clips": len(va_clips), "size": a.size,
         "ref_spp": a.ref_spp, "spps": list(data.SPPS)},
