@@ -109,11 +109,11 @@ def test_shipped_layer_embedding_beats_every_classical_filter_on_an_unseen_scene
 
 # The sequence model (``jaxdenoise.rae``, trained on procedural scenes only) on whiteroom's
 # moving camera, 32x32, 6 frames at 1 spp against 256 spp, relMSE over the sequence, measured:
-# RAE 0.103; per frame at their defaults gaussian 0.750, atrous 1.40, bilateral 1.54,
+# RAE 0.094; per frame at their defaults gaussian 0.750, atrous 1.40, bilateral 1.54,
 # joint_bilateral 1.55, svgf_spatial 1.84 (the noisy input's: the tracer's variance of one
 # sample is 0, so SVGF's luminance test keeps every pixel as it is); noisy 1.84. SVGF + TAA, a
 # temporal method, is ahead of the RAE (``studies/results/learned_temporal.md``).
-RAE_LOWERS = 14.4  # 80 % of the measured 17.9x
+RAE_LOWERS = 15.7  # 80 % of the measured 19.6x
 
 
 def test_shipped_rae_beats_every_classical_filter_on_an_unseen_sequence():
