@@ -9,7 +9,7 @@ early frames, with little history, count less), on the interior ``margin`` pixel
     L_s = mean |T(x_t) - T(r_t)|                               spatial L1
     L_g = mean |LoG * T(x_t) - LoG * T(r_t)|                   high-frequency error (HFEN)
     L_t = mean |(T(x_t) - T(x_{t-1})) - (T(r_t) - T(r_{t-1}))|   temporal L1
-    L_r = mean (x_t - r_t)^2 / (r_t^2 + 0.01)                  relMSE (weight 0 unless asked)
+    L_r = mean (x_t - r_t)^2 / (r_t^2 + 0.01)                  relMSE (``metrics.relmse``)
 
 x: the denoised colour, r: the reference, LoG a 5 x 5 Laplacian of Gaussian (sigma 1), and
 T(v) = log(1 + v / 0.1). T is the "relMSE-friendly" space: its slope 1 / (v + 0.1) is, within
@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdenoise import registry
+from jaxdenoise.metrics import relmse
 from jaxdenoise.training import Adam, fit_model, split_batches
 from jaxdenoise.training_cli import (add_options, check_scenes, need_data, save_trained,
                                      train_kwargs)
@@ -167,8 +168,7 @@ def sequence_loss(out, ref, margin: int = 0, weights=WEIGHTS):
         l_t = jnp.sum(w1 * per_frame(d))
     else:
         l_t = jnp.zeros(())
-    x, r = out[inner], ref[inner]
-    l_r = jnp.sum(wt * per_frame((x - r) ** 2 / (r * r + 0.01)))
+    l_r = jnp.sum(wt * jax.vmap(relmse, in_axes=1)(out[inner], ref[inner]))
     ws, wg, wtm, wr = weights
     return ws * l_s + wg * l_g + wtm * l_t + wr * l_r, (l_s, l_g, l_t, l_r)
 
