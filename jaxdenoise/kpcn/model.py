@@ -18,7 +18,7 @@ from jaxdenoise.pipeline import remodulate
 from . import inputs, network
 from .network import KPCNConfig
 
-__all__ = ["FEATURE_REACH", "KPCN", "apply_predicted", "denoise_parts", "mirror_raw", "new_model",
+__all__ = ["FEATURE_REACH", "KPCN", "apply_predicted", "denoise_parts", "mirror_order", "mirror_raw", "new_model",
            "predict", "with_blend", "with_guides"]
 
 # How far the network inputs of a pixel read (``inputs.features``: differences to the right
@@ -80,11 +80,15 @@ class KPCN(Denoiser):
         feats = inputs.features(frame, images, variances)
         if not inputs.has_split(frame):
             images = images[:1]  # the indirect image is zero: filtering it gives zero
-        raw = predict(self, feats[None], images.shape[0])
+        parts = images.shape[0]
         if self.config.mirror:
-            mirrored = _mirrored(frame, self.align)
-            back = predict(self, inputs.features(mirrored)[None], images.shape[0])
-            raw = 0.5 * (raw + mirror_raw(back, self.config)[..., :frame.shape[1]])
+            back = network.features(self.weights, _normalised(self, inputs.features(
+                _mirrored(frame, self.align))[None]), self.config)
+            raw = network.output(self.weights, network.features(
+                self.weights, _normalised(self, feats[None]), self.config), self.config, parts,
+                mirror_order(self.config, parts), jnp.flip(back, 2)[:, :, :frame.shape[1]])
+        else:
+            raw = predict(self, feats[None], parts)
         out = apply_predicted(self, raw, images[None], jnp.asarray(frame.albedo)[None],
                               inputs.guides(frame)[None])
         return Denoised(out[0])
@@ -176,25 +180,33 @@ def with_blend(model: KPCN) -> KPCN:
     return model.replace(weights=weights, config=new)
 
 
+def _normalised(model: KPCN, feats):
+    return (feats - model.norm_mean) / model.norm_std
+
+
 def predict(model: KPCN, feats, parts: int):
     """The net's raw outputs (B, parts n_out / 2, H, W) on raw inputs (B, H, W, F)
     (``network.forward``; ``parts`` 1 for a frame without the split)."""
-    x = (feats - model.norm_mean) / model.norm_std
-    return network.forward(model.weights, x, model.config, parts)
+    return network.forward(model.weights, _normalised(model, feats), model.config, parts)
 
 
-def mirror_raw(raw, cfg: KPCNConfig):
-    """Raw outputs (B, M, H, W) of a mirrored frame as outputs of the frame itself: flipped
-    left-right, and each level's k x k logits (row-major taps, dy then dx) with dx negated,
-    since the mirrored frame's tap (dy, dx) is the frame's (dy, -dx). Bandwidths and blend
-    weights belong to the pixel and are only flipped."""
+def mirror_order(cfg: KPCNConfig, parts: int) -> np.ndarray:
+    """The permutation of raw outputs (``mirror_raw``) that makes a mirrored frame's outputs
+    those of the frame: each level's k x k logits (row-major taps, dy then dx) with dx
+    negated, since the mirrored frame's tap (dy, dx) is the frame's (dy, -dx). Bandwidths
+    and blend weights belong to the pixel and keep their place."""
     k = cfg.k
     taps = np.arange(k * k).reshape(k, k)[:, ::-1].ravel()
     level = np.concatenate([taps, np.arange(k * k, cfg.per_level)])
     part = np.concatenate([level + i * cfg.per_level for i in range(cfg.levels)]
                           + [np.arange(cfg.levels * cfg.per_level, cfg.per_part)])
-    order = np.concatenate([part + i * cfg.per_part for i in range(raw.shape[1] // cfg.per_part)])
-    return jnp.flip(raw[:, order], -1)
+    return np.concatenate([part + i * cfg.per_part for i in range(parts)])
+
+
+def mirror_raw(raw, cfg: KPCNConfig):
+    """Raw outputs (B, M, H, W) of a mirrored frame as outputs of the frame itself: flipped
+    left-right and permuted by ``mirror_order``."""
+    return jnp.flip(raw[:, mirror_order(cfg, raw.shape[1] // cfg.per_part)], -1)
 
 
 def apply_predicted(model: KPCN, raw, images, albedo, guides, custom_grad: bool = True):

@@ -50,7 +50,7 @@ from jax import lax
 from .apply import GUIDES, apply_kernels, bound_logits
 
 __all__ = ["BLEND_INIT", "KPCNConfig", "blend_weights", "filter_images", "forward", "init",
-           "kernel_logits", "output_layer"]
+           "features", "kernel_logits", "output", "output_layer"]
 
 BLEND_INIT = 3.0  # the initial raw blend output: beta = sigmoid(3) = 0.95, mostly demodulated
 
@@ -192,25 +192,48 @@ def _unet(weights: dict, x: jax.Array, cfg: KPCNConfig) -> jax.Array:
     return y[:, :h, :w]
 
 
+def features(weights: dict, x: jax.Array, cfg: KPCNConfig) -> jax.Array:
+    """The features (B, H, W, C) the 1 x 1 output layer reads, of normalised inputs (B, H, W,
+    n_in): the U-Net's (``_unet``) or the dilated stack's last layer."""
+    if cfg.unet:
+        return _unet(weights, x, cfg)
+    for i, d in enumerate(cfg.dilations):
+        x = _conv(x, weights[f"w{i}"], weights[f"b{i}"], d)
+    return x
+
+
+def output(weights: dict, x: jax.Array, cfg: KPCNConfig, parts: int = 2, order=None,
+           mirrored=None) -> jax.Array:
+    """The 1 x 1 output layer: raw outputs (B, parts n_out / 2, H, W) of features x (B, H,
+    W, C).
+
+    ``mirrored`` (B, H, W, C), with ``order`` (the permutation of ``model.mirror_raw``): the
+    mean of the outputs of x and of features of the mirrored frame already flipped back, the
+    latter's outputs permuted by ``order``. By linearity this is one product with the two
+    feature sets stacked and the permuted weights beside the plain ones, so the ~170 output
+    planes are written once instead of twice and then averaged.
+
+    The outputs come as planes, the layout the kernels read: the layer is one matrix product
+    of (outputs, channels) with the features as planes (channels, H W). Made channels last
+    and transposed afterwards, these planes cost XLA:CPU a strided transpose that took
+    longer than the product itself."""
+    n, m = len(_conv_shapes(cfg)), parts * cfg.n_out // 2
+    w, bias = weights[f"w{n}"][0, 0, :, :m].T, weights[f"b{n}"][:m]
+    if mirrored is not None:
+        x = jnp.concatenate([x, mirrored], -1)
+        w = 0.5 * jnp.concatenate([w, w[order]], 1)
+        bias = 0.5 * (bias + bias[order])
+    b, h, wd, c = x.shape
+    planes = jnp.transpose(x, (0, 3, 1, 2)).reshape(b, c, h * wd)
+    raw = jnp.matmul(w, planes) + bias[:, None]
+    return raw.reshape(b, m, h, wd)
+
+
 def forward(weights: dict, x: jax.Array, cfg: KPCNConfig, parts: int = 2) -> jax.Array:
     """Raw outputs (B, parts n_out / 2, H, W) of the net on normalised inputs (B, H, W, n_in):
     those of the direct and the indirect image (``parts`` 2), or of the direct image alone
-    (1: a frame without the split, whose indirect image is zero).
-
-    The outputs come as planes, the layout the kernels read: the last 1 x 1 layer is one
-    matrix product of (outputs, channels) with the features as planes (channels, H W). Made
-    channels last and transposed afterwards, these ~170 planes cost XLA:CPU a strided
-    transpose that took longer than the product itself."""
-    if cfg.unet:
-        x = _unet(weights, x, cfg)
-    else:
-        for i, d in enumerate(cfg.dilations):
-            x = _conv(x, weights[f"w{i}"], weights[f"b{i}"], d)
-    n, m = len(_conv_shapes(cfg)), parts * cfg.n_out // 2
-    b, h, w, c = x.shape
-    planes = jnp.transpose(x, (0, 3, 1, 2)).reshape(b, c, h * w)
-    raw = jnp.matmul(weights[f"w{n}"][0, 0, :, :m].T, planes) + weights[f"b{n}"][:m, None]
-    return raw.reshape(b, m, h, w)
+    (1: a frame without the split, whose indirect image is zero)."""
+    return output(weights, features(weights, x, cfg), cfg, parts)
 
 
 def kernel_logits(raw: jax.Array, cfg: KPCNConfig):
