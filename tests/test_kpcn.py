@@ -372,9 +372,11 @@ def test_inference_on_tiny_and_non_square_frames(hw, cfg):  # non-square: also t
 def test_unet_tiles_start_on_its_pooling_grid(mirror):
     """A U-Net's result depends on where its 2x2 pools fall: tiles start on that grid, and a
     frame whose sides are no multiple of it (odd, non-square) tiled equals it whole, also
-    where the mirrored frame is denoised too (``KPCNConfig.mirror``)."""
+    where the mirrored frame is denoised too (``KPCNConfig.mirror``) and the blend weights
+    are refitted over a window (``sure_radius``, whose reach counts)."""
     from jaxdenoise import tiles
-    cfg = dataclasses.replace(TINY_CLAMPED, mirror=mirror)
+    cfg = dataclasses.replace(TINY_CLAMPED, mirror=mirror, sure_radius=2 if mirror else 0,
+                              sure_ridge=1.0)
     model = _random_model(scale=2.0, cfg=cfg)  # the clamp's reach counts too
     assert model.align == 4
     halo = -(-model.reach // 4) * 4  # the reach on the grid
@@ -418,6 +420,32 @@ def test_mirrored_model_is_equivariant_under_a_left_right_flip():
     np.testing.assert_allclose(out, np.asarray(mean)[0], rtol=1e-5, atol=1e-6)
     a = np.asarray(one(jax.tree.map(jnp.asarray, frame)).color)
     assert np.abs(a - b).max() > 1e-4  # the two orientations differ: the mean does something
+
+
+def test_sure_blend_shift_fits_the_noisy_light():
+    """``sure_blend_shift``: without the ridge the shifted blend equals the noisy light where
+    it is one of the two results (weights 0 or 1); no shift where the results agree; with
+    the ridge, the window sums of its formula (edge-replicated borders)."""
+    from jaxdenoise.kpcn.model import sure_blend_shift
+    rng = np.random.default_rng(0)
+    dem, asr = rng.uniform(0.1, 2.0, (2, 7, 5, 3)).astype(np.float32)
+    beta = 0.7
+    blended = beta * dem + (1 - beta) * asr
+    for noisy, want in ((asr, 0.0), (dem, 1.0)):
+        s = np.asarray(sure_blend_shift(dem - asr, noisy, blended, 2, 0.0))
+        np.testing.assert_allclose(beta + s, want, atol=1e-5)
+    same = np.asarray(sure_blend_shift(np.zeros_like(dem), asr, asr, 1, 1.0))
+    assert np.all(same == 0.0)
+    noisy = rng.uniform(0.0, 3.0, dem.shape).astype(np.float32)
+    s = np.asarray(sure_blend_shift(dem - asr, noisy, blended, 1, 3.0))[..., 0]
+    w = 1.0 / (blended.mean(-1) ** 2 + 0.01)
+    d, r = dem - asr, noisy - blended
+    pad = lambda a: np.pad(a, 1, mode="edge")  # noqa: E731
+    num, dd, rr = (pad(w * np.sum(a * b, -1)) for a, b in ((d, r), (d, d), (r, r)))
+    win = lambda a, y, x: a[y:y + 3, x:x + 3].sum()  # noqa: E731
+    want = np.array([[win(num, y, x) / (win(dd, y, x) + 3.0 * win(rr, y, x)) for x in range(5)]
+                     for y in range(7)])
+    np.testing.assert_allclose(s, want, rtol=1e-4)
 
 
 def test_frame_without_split_or_aovs():

@@ -9,17 +9,19 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from jaxdenoise.denoiser import Denoised, Denoiser
 from jaxdenoise.frame import Frame
+from jaxdenoise.metrics import RELMSE_EPS
 from jaxdenoise.outliers import clamp_outliers
 from jaxdenoise.pipeline import remodulate
 
 from . import inputs, network
 from .network import KPCNConfig
 
-__all__ = ["FEATURE_REACH", "KPCN", "apply_predicted", "denoise_parts", "mirror_order", "mirror_raw", "new_model",
-           "predict", "with_blend", "with_guides"]
+__all__ = ["FEATURE_REACH", "KPCN", "apply_predicted", "denoise_parts", "mirror_order",
+           "mirror_raw", "new_model", "predict", "sure_blend_shift", "with_blend", "with_guides"]
 
 # How far the network inputs of a pixel read (``inputs.features``: differences to the right
 # and lower neighbours).
@@ -49,7 +51,7 @@ class KPCN(Denoiser):
         cfg = self.config
         net = network.receptive_radius(cfg)
         kernels = sum((cfg.k // 2) * 2 ** i for i in range(cfg.levels))
-        return self.conditioning_reach + FEATURE_REACH + net + kernels
+        return self.conditioning_reach + FEATURE_REACH + net + kernels + cfg.sure_radius
 
     @property
     def align(self) -> int:
@@ -226,8 +228,45 @@ def apply_predicted(model: KPCN, raw, images, albedo, guides, custom_grad: bool 
     out = remod(filt[..., :3], albedo)
     if cfg.blend:
         beta = jax.vmap(lambda r: network.blend_weights(r, cfg))(raw)
+        if cfg.sure_radius > 0:
+            blended = (beta * out + (1.0 - beta) * filt[..., 3:]).sum(axis=1)
+            shift = jax.vmap(sure_blend_shift, (0, 0, 0, None, None))(
+                (out - filt[..., 3:]).sum(axis=1), images[:, :, ..., 3:].sum(axis=1), blended,
+                cfg.sure_radius, cfg.sure_ridge)
+            beta = jnp.clip(beta + shift[:, None], 0.0, 1.0)
         out = beta * out + (1.0 - beta) * filt[..., 3:]
     return out.sum(axis=1)
+
+
+def _box(x, r: int):
+    """Sums of (H, W) over (2 r + 1)^2 windows, the borders edge-replicated."""
+    k = 2 * r + 1
+    return lax.reduce_window(jnp.pad(x, r, mode="edge"), 0.0, lax.add, (k, k), (1, 1), "VALID")
+
+
+def sure_blend_shift(delta, noisy, blended, radius: int, ridge: float):
+    """The shift of the blend weights (H, W, 1) that fits, per pixel and by least squares
+    over its (2 r + 1)^2 window, the blended result (H, W, 3) ``blended`` + s ``delta`` to the
+    noisy light ``noisy`` (H, W, 3), where ``delta`` is the demodulated result minus the one
+    as rendered (summed over the parts), in relMSE's weights 1 / (blended^2 + 0.01):
+
+        s = sum_N w delta . (noisy - blended) / (sum_N w |delta|^2 + ridge sum_N w |noisy -
+        blended|^2).
+
+    Stein's unbiased risk estimate (Stein 1981) of either result is its squared distance to
+    the noisy light minus the noise variance plus twice the noise's share in it; both apply the
+    same kernels to the same samples, so the last two terms cancel in their difference (where
+    albedo varies slowly) and the fit ranks the blends by their error, as Rousselle et al.
+    2013 ("Robust Denoising using Feature and Color Information") weigh candidate filters by
+    SURE estimates over a window. The ridge shrinks the shift toward the net's weights where
+    the noise (the residual's energy) outweighs the evidence: at 1 spp, and where both
+    results agree."""
+    w = lax.stop_gradient(1.0 / (jnp.mean(blended, -1) ** 2 + RELMSE_EPS))
+    res = noisy - blended
+    num = _box(w * jnp.sum(delta * res, -1), radius)
+    den = _box(w * jnp.sum(delta * delta, -1), radius) + ridge * _box(w * jnp.sum(res * res, -1),
+                                                                      radius)
+    return jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)[..., None]
 
 
 def denoise_parts(model: KPCN, feats, images, albedo, guides, custom_grad: bool = True):

@@ -62,7 +62,9 @@ class KPCNConfig:
     guided: predict guide bandwidths too; blend: predict the demodulated / as-rendered blend
     weight (module note); outlier_clamp: k of ``outliers.clamp_outliers``
     applied to the light before the net sees it (``model.KPCN``; 0: off); mirror: average the
-    output with that of the left-right mirrored frame (``model.KPCN``)."""
+    output with that of the left-right mirrored frame (``model.KPCN``); sure_radius,
+    sure_ridge: the blend weights refitted to the noisy light per pixel over a (2 r + 1)^2
+    window (``model.sure_blend_shift``; radius 0: off; needs ``blend``)."""
     n_in: int
     width: int = 32
     dilations: tuple[int, ...] = (1, 2, 4, 8, 1)
@@ -73,6 +75,8 @@ class KPCNConfig:
     blend: bool = False
     outlier_clamp: float = 0.0
     mirror: bool = False
+    sure_radius: int = 0
+    sure_ridge: float = 0.0
 
     @property
     def per_level(self) -> int:
