@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdenoise.fit.losses import RELMSE_EPS
+from jaxdenoise.metrics import RELMSE_EPS
 from jaxdenoise.progress import Progress
 from jaxdenoise.xla import jit
 

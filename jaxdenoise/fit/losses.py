@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-RELMSE_EPS = 0.01
+from jaxdenoise.metrics import RELMSE_EPS
+
 L1_EPS = 1e-3
 LOSSES = ("relmse", "mse", "l1", "tonemapped_mse")
 
