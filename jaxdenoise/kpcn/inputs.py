@@ -38,6 +38,8 @@ __all__ = [
     "N_GUIDES",
     "has_split",
     "features",
+    "guide_dict",
+    "guide_planes",
     "guides",
     "miss",
     "split_images",
@@ -83,14 +85,15 @@ def _next(x):
 
 def miss(frame: Frame):
     """(H, W, 1) bool: pixels with no surface (module note)."""
-    depth = jnp.asarray(frame.depth)
-    normal = jnp.asarray(frame.normal)
+    return _missed(jnp.asarray(frame.depth), jnp.asarray(frame.normal))
+
+
+def _missed(depth, normal):
     unit = jnp.abs(jnp.sum(normal * normal, -1, keepdims=True) - 1.0) < 0.5
     return ~(jnp.isfinite(depth) & (depth > 0) & unit)
 
 
-def _log_depth(frame: Frame, missed):
-    depth = jnp.asarray(frame.depth)
+def _log_depth(depth, missed):
     return jnp.where(missed, MISS_LOG_DEPTH, jnp.log(jnp.where(missed, 1.0, depth)))
 
 
@@ -108,7 +111,7 @@ def features(frame: Frame, images=None, variances=None):
     la = jnp.concatenate([loglum, albedo], -1)
     diffs = [q - la for q in _next(la)]
     nd = [1.0 - jnp.sum(normal * q, -1, keepdims=True) for q in _next(normal)]
-    ld = _log_depth(frame, missed)
+    ld = _log_depth(jnp.asarray(frame.depth), missed)
     dd = [jnp.where(missed | mq, 1.0, jnp.clip(q - ld, -1.0, 1.0))
           for q, mq in zip(_next(ld), _next(missed))]
     return jnp.concatenate([logs[0], logs[1], albedo, jnp.moveaxis(logvar, 0, -1),
@@ -119,9 +122,13 @@ def guides(frame: Frame):
     """(H, W, N_GUIDES) guides of guided kernels (``apply``): normal (3) and log depth (1,
     ``MISS_LOG_DEPTH`` at misses), so that guide distances are relative depth differences and
     do not depend on the normals' space."""
-    missed = miss(frame)
-    normal = jnp.where(missed, 0.0, jnp.asarray(frame.normal))
-    return jnp.concatenate([normal, _log_depth(frame, missed)], -1)
+    return guide_planes(jnp.asarray(frame.depth), jnp.asarray(frame.normal))
+
+
+def guide_planes(depth, normal):
+    """``guides`` of depth (..., 1) and normal (..., 3) planes -> (..., N_GUIDES)."""
+    missed = _missed(depth, normal)
+    return jnp.concatenate([jnp.where(missed, 0.0, normal), _log_depth(depth, missed)], -1)
 
 
 def guide_dict(g):

@@ -90,14 +90,11 @@ def illumination(log_illum):
 
 def guides(geom):
     """The guides of guided kernels (``kpcn.apply``) from ``History`` geometry (N, H, W,
-    GEOMETRY): the normal and the log depth, relative depth differences as KPCN's guides
-    (``kpcn.inputs.MISS_LOG_DEPTH`` at a miss)."""
-    from jaxdenoise.kpcn.inputs import MISS_LOG_DEPTH
+    GEOMETRY): KPCN's (``kpcn.inputs.guide_planes``: the normal and the log depth, relative
+    depth differences, with its miss rule)."""
+    from jaxdenoise.kpcn.inputs import guide_dict, guide_planes
 
-    z = geom[..., :1]
-    hit = (z > 0) & (z < 1e9)
-    return {"normal": geom[..., 1:4],
-            "depth": jnp.where(hit, jnp.log(jnp.where(hit, z, 1.0)), MISS_LOG_DEPTH)}
+    return guide_dict(guide_planes(geom[..., :1], geom[..., 1:4]))
 
 
 def output_illumination(config: RAEConfig, out, image, geom=None):
