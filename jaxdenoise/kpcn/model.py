@@ -239,9 +239,12 @@ def apply_predicted(model: KPCN, raw, images, albedo, guides, custom_grad: bool 
 
 
 def _box(x, r: int):
-    """Sums of (H, W) over (2 r + 1)^2 windows, the borders edge-replicated."""
+    """Sums of (H, W) over (2 r + 1)^2 windows, the borders edge-replicated (rows, then
+    columns: 2 (2 r + 1) additions per pixel)."""
     k = 2 * r + 1
-    return lax.reduce_window(jnp.pad(x, r, mode="edge"), 0.0, lax.add, (k, k), (1, 1), "VALID")
+    x = jnp.pad(x, r, mode="edge")
+    x = lax.reduce_window(x, 0.0, lax.add, (1, k), (1, 1), "VALID")
+    return lax.reduce_window(x, 0.0, lax.add, (k, 1), (1, 1), "VALID")
 
 
 def sure_blend_shift(delta, noisy, blended, radius: int, ridge: float):
