@@ -112,9 +112,15 @@ def main(argv=None) -> int:
     size = 32 if a.quick else a.size
     rows, thin = evaluate(a.model, a.runs, size=size, ref_spp=64 if a.quick else 1024,
                           cache=a.cache)
+    from pathlib import Path
+
+    absent = [r for r in a.runs if not Path(r.split("=", 1)[1]).is_file()]
     rep = common.Report("samples", a.out, {"size": size, "spps": "4, 8", "reference spp": 1024,
-                                           "model": a.model, "runs": " ".join(a.runs)},
+                                           "model": a.model,
+                                           "runs": " ".join(r for r in a.runs if r not in absent)},
                         title="Denoising samples (layer embeddings) against denoising pixels")
+    if absent:
+        rep.text("Left out, their files not found: " + ", ".join(absent) + ".")
     names = list(dict.fromkeys(r["method"] for r in rows))
     wide = []
     for scene, spp in dict.fromkeys((r["scene"], r["spp"]) for r in rows):
