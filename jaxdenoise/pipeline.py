@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from .color import LUMA
 from .denoiser import Denoised
 from .frame import Frame
+from .xla import sum_slices
 
 ALBEDO_EPS = 1e-3  # albedo below this (per channel) is treated as "no albedo"
 
@@ -100,4 +101,4 @@ def filter_frame(frame: Frame, filter_fn: FilterFn, *, demod: bool = True, split
         variances = jnp.stack([jnp.asarray(frame.direct_variance),
                                jnp.asarray(frame.indirect_variance)])
     out, vout = jax.vmap(one)(images, variances)
-    return Denoised(out.sum(axis=0), None if vout is None else vout.sum(axis=0))
+    return Denoised(sum_slices(out, 0), None if vout is None else sum_slices(vout, 0))

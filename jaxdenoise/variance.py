@@ -18,7 +18,7 @@ import numpy as np
 
 from .color import LUMA_F32
 from .frame import Frame
-from .xla import jit
+from .xla import jit, sum_slices
 
 __all__ = ["estimate_variance", "buffer_sets", "RADIUS"]
 
@@ -62,7 +62,7 @@ def estimate_variance(frame: Frame, *, radius: int = RADIUS, sigma_n: float = 12
     guides = []
     if frame.normal is not None:
         n = jnp.asarray(frame.normal, jnp.float32)
-        guides.append(lambda nq, p=n: jnp.maximum(jnp.sum(p * nq, -1, keepdims=True), 0)
+        guides.append(lambda nq, p=n: jnp.maximum(sum_slices(p * nq, -1, keepdims=True), 0)
                       ** sigma_n)
     if frame.depth is not None:
         z = jnp.asarray(frame.depth, jnp.float32)
@@ -70,7 +70,7 @@ def estimate_variance(frame: Frame, *, radius: int = RADIUS, sigma_n: float = 12
                                                                  + 1e-6)))
     if frame.albedo is not None:
         a = jnp.asarray(frame.albedo, jnp.float32)
-        guides.append(lambda aq, p=a: jnp.exp(-jnp.sum((p - aq) ** 2, -1, keepdims=True)
+        guides.append(lambda aq, p=a: jnp.exp(-sum_slices((p - aq) ** 2, -1, keepdims=True)
                                               / (2 * sigma_albedo ** 2)))
     bufs = [g for g in (frame.normal, frame.depth, frame.albedo) if g is not None]
     shifted = [_shifted(jnp.asarray(b, jnp.float32), radius) for b in bufs]

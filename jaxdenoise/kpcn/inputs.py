@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from jaxdenoise.color import LUMA
 from jaxdenoise.frame import Frame
 from jaxdenoise.pipeline import demodulate
+from jaxdenoise.xla import sum_slices
 
 __all__ = [
     "MISS_LOG_DEPTH",
@@ -89,7 +90,7 @@ def miss(frame: Frame):
 
 
 def _missed(depth, normal):
-    unit = jnp.abs(jnp.sum(normal * normal, -1, keepdims=True) - 1.0) < 0.5
+    unit = jnp.abs(sum_slices(normal * normal, -1, keepdims=True) - 1.0) < 0.5
     return ~(jnp.isfinite(depth) & (depth > 0) & unit)
 
 
@@ -110,7 +111,7 @@ def features(frame: Frame, images=None, variances=None):
     loglum = jnp.stack([_lum(logs[0])[..., 0], _lum(logs[1])[..., 0]], -1)
     la = jnp.concatenate([loglum, albedo], -1)
     diffs = [q - la for q in _next(la)]
-    nd = [1.0 - jnp.sum(normal * q, -1, keepdims=True) for q in _next(normal)]
+    nd = [1.0 - sum_slices(normal * q, -1, keepdims=True) for q in _next(normal)]
     ld = _log_depth(jnp.asarray(frame.depth), missed)
     dd = [jnp.where(missed | mq, 1.0, jnp.clip(q - ld, -1.0, 1.0))
           for q, mq in zip(_next(ld), _next(missed))]

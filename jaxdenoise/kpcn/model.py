@@ -17,6 +17,7 @@ from jaxdenoise.frame import Frame
 from jaxdenoise.metrics import RELMSE_EPS
 from jaxdenoise.outliers import clamp_outliers
 from jaxdenoise.pipeline import remodulate
+from jaxdenoise.xla import sum_slices
 
 from . import inputs, network
 from .network import KPCNConfig
@@ -228,31 +229,21 @@ def apply_predicted(model: KPCN, raw, images, albedo, guides, custom_grad: bool 
     filt = jax.vmap(one)(images, raw, guides)                       # (B, P, H, W, C)
     out = remod(filt[..., :3], albedo)
     if not cfg.blend:
-        return _sum_slices(out, 1)
+        return sum_slices(out, 1)
     beta = jax.vmap(lambda r: network.blend_weights(r, cfg))(raw)
     delta = out - filt[..., 3:]
-    blended = _sum_slices(filt[..., 3:] + beta * delta, 1)
+    blended = sum_slices(filt[..., 3:] + beta * delta, 1)
     if cfg.sure_radius <= 0:
         return blended
     # One shift for all parts, bounded so that every part's weight stays in [0, 1]: the
     # result is then one line through the blend, which two passes over the parts give.
-    delta = _sum_slices(delta, 1)
+    delta = sum_slices(delta, 1)
     shift = jax.vmap(sure_blend_shift, (0, 0, 0, None, None))(
-        delta, _sum_slices(images[..., 3:], 1), blended, cfg.sure_radius, cfg.sure_ridge)
+        delta, sum_slices(images[..., 3:], 1), blended, cfg.sure_radius, cfg.sure_ridge)
     parts = [beta[:, i] for i in range(beta.shape[1])]
     shift = jnp.clip(shift, -functools.reduce(jnp.minimum, parts),
                      1.0 - functools.reduce(jnp.maximum, parts))
     return blended + shift * delta
-
-
-def _sum_slices(x, axis: int):
-    """Sum over a short axis (the parts, the colour channels) as slice additions, which XLA
-    fuses into the elementwise loops around them: as a reduce on CPU it took 10-20x as long
-    (51 ms against 3.4 ms for the two parts of a 512x512 frame)."""
-    out = lax.index_in_dim(x, 0, axis, keepdims=False)
-    for i in range(1, x.shape[axis]):
-        out = out + lax.index_in_dim(x, i, axis, keepdims=False)
-    return out
 
 
 def _box(x, r: int):
@@ -281,11 +272,11 @@ def sure_blend_shift(delta, noisy, blended, radius: int, ridge: float):
     SURE estimates over a window. The ridge shrinks the shift toward the net's weights where
     the noise (the residual's energy) outweighs the evidence: at 1 spp, and where both
     results agree."""
-    w = lax.stop_gradient(1.0 / ((_sum_slices(blended, -1) / 3) ** 2 + RELMSE_EPS))
+    w = lax.stop_gradient(1.0 / ((sum_slices(blended, -1) / 3) ** 2 + RELMSE_EPS))
     res = noisy - blended
-    num = _box(w * _sum_slices(delta * res, -1), radius)
-    den = (_box(w * _sum_slices(delta * delta, -1), radius)
-           + ridge * _box(w * _sum_slices(res * res, -1), radius))
+    num = _box(w * sum_slices(delta * res, -1), radius)
+    den = (_box(w * sum_slices(delta * delta, -1), radius)
+           + ridge * _box(w * sum_slices(res * res, -1), radius))
     return jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)[..., None]
 
 
