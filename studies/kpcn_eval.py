@@ -20,7 +20,7 @@ import json
 
 import numpy as np
 
-from jaxdenoise import registry
+from jaxdenoise import api, registry
 from jaxdenoise.io import atomic_write_text
 from jaxdenoise.memory import retain_freed_memory
 from jaxdenoise.classical import NAMED
@@ -79,10 +79,16 @@ def timing(model_path, size=512):
                            indirect_variance=None)
     t = common.time_call(common.denoise_color(), kmodel, plain, repeats=5)
     out["kpcn_nosplit_compile_s"], out["kpcn_nosplit_median_s"] = t["compile_s"], t["median_s"]
+    # as a Cycles file: no split and no variance, which the front door estimates first
+    # (``api.complete``), timed with it
+    bare, run = plain._replace(variance=None), common.denoise_color()
+    t = common.time_call(lambda: run(kmodel, api.complete(bare, kmodel)[0]), repeats=5)
+    out["kpcn_novar_compile_s"], out["kpcn_novar_median_s"] = t["compile_s"], t["median_s"]
     if importlib.util.find_spec("pyoidn") is not None:
         out["oidn_median_s"] = common.time_call(_oidn(frame), repeats=5)["median_s"]
         out["ratio_kpcn_over_oidn"] = out["kpcn_median_s"] / out["oidn_median_s"]
         out["ratio_kpcn_nosplit_over_oidn"] = out["kpcn_nosplit_median_s"] / out["oidn_median_s"]
+        out["ratio_kpcn_novar_over_oidn"] = out["kpcn_novar_median_s"] / out["oidn_median_s"]
     return out
 
 

@@ -1,7 +1,8 @@
 """What glibc's page faults cost the learned denoisers, and what keeping freed memory buys.
 
-Each round times KPCN (the tracer's frame, and the same frame without the direct/indirect
-split, as other renderers' files come) and OIDN at 512x512 (``studies.kpcn_eval``'s timing:
+Each round times KPCN (the tracer's frame; the same frame without the direct/indirect
+split, as other renderers' files come; and without the variance too, as Cycles' files come,
+estimated first by ``api.complete`` and timed with it) and OIDN at 512x512 (``studies.kpcn_eval``'s timing:
 medians of 5 runs after a warm-up) in two fresh processes, one with
 ``jaxdenoise.memory.retain_freed_memory`` (what the command line does) and one without
 (``--release-memory``), in turn; the table gives the median over rounds of each.
@@ -20,7 +21,7 @@ from pathlib import Path
 
 from studies import common
 
-KEYS = ("kpcn_median_s", "kpcn_nosplit_median_s", "oidn_median_s")
+KEYS = ("kpcn_median_s", "kpcn_nosplit_median_s", "kpcn_novar_median_s", "oidn_median_s")
 
 
 def timing(retain: bool) -> dict:
@@ -51,6 +52,8 @@ def main(argv=None) -> int:
             row[k] = statistics.median(r[k] for r in runs[retain])
         row["kpcn / oidn"] = row["kpcn_median_s"] / row["oidn_median_s"]
         row["kpcn no split / oidn"] = row["kpcn_nosplit_median_s"] / row["oidn_median_s"]
+        row["kpcn no split, no variance / oidn"] = (row["kpcn_novar_median_s"]
+                                                    / row["oidn_median_s"])
         rows.append(row)
     report.text("Seconds per 512x512 frame (medians over rounds of the per-process medians); "
                 "the ratios are within each setting, OIDN timed in the same process.")
