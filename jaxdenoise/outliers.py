@@ -32,10 +32,11 @@ MEAN_FLOOR = 1e-4
 CORE = 1  # radius of the core left out of the reference mean (module note)
 
 
-def window_sum(x, radius: int):
-    """Sum of (H, W) ``x`` over each pixel's (2 radius + 1)^2 window, cut at the borders."""
+def window_sum(x, radius: int, mode: str = "constant"):
+    """Sum of (H, W) ``x`` over each pixel's (2 radius + 1)^2 window, cut at the borders
+    (``mode`` "constant") or with the border pixels repeated ("edge"), rows then columns."""
     h, w = x.shape
-    p = jnp.pad(x, radius)
+    p = jnp.pad(x, radius, mode=mode)
     rows = sum(p[dy:dy + h] for dy in range(2 * radius + 1))
     return sum(rows[:, dx:dx + w] for dx in range(2 * radius + 1))
 

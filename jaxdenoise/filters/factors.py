@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from ..color import luminance
+from ..xla import sum_slices
 
 VAR_EPS = 1e-10    # Rousselle et al. 2012's epsilon in the variance-normalised distance
 SVGF_L_EPS = 1e-10  # Schied et al. 2017: sigma_l sqrt(g(Var)) + eps
@@ -61,12 +62,9 @@ def _half_inv_sq(sigma):
 
 @jax.custom_jvp
 def chsum(a):
-    """Sum over the leading (channel) axis as plane additions: XLA fuses these into the tap's
-    elementwise loop, where a reduce over axis 0 runs much slower on CPU."""
-    out = a[0]
-    for i in range(1, a.shape[0]):
-        out = out + a[i]
-    return out
+    """Sum over the leading (channel) axis as plane additions (``xla.sum_slices``), with a
+    reduce's derivative (below)."""
+    return sum_slices(a, 0)
 
 
 @chsum.defjvp

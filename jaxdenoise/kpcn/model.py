@@ -15,7 +15,7 @@ from jax import lax
 from jaxdenoise.denoiser import Denoised, Denoiser
 from jaxdenoise.frame import Frame
 from jaxdenoise.metrics import RELMSE_EPS
-from jaxdenoise.outliers import clamp_outliers
+from jaxdenoise.outliers import clamp_outliers, window_sum
 from jaxdenoise.pipeline import remodulate
 from jaxdenoise.xla import sum_slices
 
@@ -246,15 +246,6 @@ def apply_predicted(model: KPCN, raw, images, albedo, guides, custom_grad: bool 
     return blended + shift * delta
 
 
-def _box(x, r: int):
-    """Sums of (H, W) over (2 r + 1)^2 windows, the borders edge-replicated (rows, then
-    columns: 2 (2 r + 1) additions per pixel)."""
-    k = 2 * r + 1
-    x = jnp.pad(x, r, mode="edge")
-    x = lax.reduce_window(x, 0.0, lax.add, (1, k), (1, 1), "VALID")
-    return lax.reduce_window(x, 0.0, lax.add, (k, 1), (1, 1), "VALID")
-
-
 def sure_blend_shift(delta, noisy, blended, radius: int, ridge: float):
     """The shift of the blend weights (H, W, 1) that fits, per pixel and by least squares
     over its (2 r + 1)^2 window, the blended result (H, W, 3) ``blended`` + s ``delta`` to the
@@ -274,9 +265,9 @@ def sure_blend_shift(delta, noisy, blended, radius: int, ridge: float):
     results agree."""
     w = lax.stop_gradient(1.0 / ((sum_slices(blended, -1) / 3) ** 2 + RELMSE_EPS))
     res = noisy - blended
-    num = _box(w * sum_slices(delta * res, -1), radius)
-    den = (_box(w * sum_slices(delta * delta, -1), radius)
-           + ridge * _box(w * sum_slices(res * res, -1), radius))
+    num = window_sum(w * sum_slices(delta * res, -1), radius, "edge")
+    den = (window_sum(w * sum_slices(delta * delta, -1), radius, "edge")
+           + ridge * window_sum(w * sum_slices(res * res, -1), radius, "edge"))
     return jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)[..., None]
 
 
